@@ -32,6 +32,10 @@ from ddnd_deploy.train.distill import DECODER_CHOICES, ENCODER_CHOICES
 @click.option("--pose-scale", default=1.0, show_default=True, type=float, help="PoseNet input scale (0.5: half size).")
 @click.option("--pose-source", type=click.Choice(["posenet", "gt"]), default="posenet", show_default=True,
               help="posenet: learn ego-motion; gt: the exact poses of procedural scenes (as from odometry).")
+@click.option("--pose-pretrain-steps", default=0, show_default=True, type=click.IntRange(0),
+              help="Supervised PoseNet steps on procedural scenes' exact poses before training (stands in "
+                   "for ImageNet weights; the depth network still learns self-supervised).")
+@click.option("--pose-pretrain-lr", default=1e-3, show_default=True, type=float)
 @click.option("--min-depth", default=0.1, show_default=True, type=float)
 @click.option("--max-depth", default=100.0, show_default=True, type=float)
 @click.option("--no-augment", is_flag=True, help="No brightness/contrast jitter or flips.")

@@ -55,6 +55,8 @@ class TrainOptions:
     threads: int | None = None
     pose_scale: float = 1.0
     pose_source: str = "posenet"  # or "gt": the exact poses of procedural scenes (odometry)
+    pose_pretrain_steps: int = 0  # supervised PoseNet steps on procedural scenes before training
+    pose_pretrain_lr: float = 1e-3
     min_depth: float = 0.1
     max_depth: float = 100.0
     smoothness: float = SMOOTHNESS_WEIGHT
@@ -187,6 +189,22 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
 
     if opts.pose_source not in ("posenet", "gt"):
         raise DDNDError(f"pose source must be posenet or gt, got {opts.pose_source}")
+    pose_pretrained = None
+    if opts.pose_pretrain_steps and opts.pose_source == "posenet" and not opts.resume:
+        from ddnd_deploy.train.posepretrain import pretrain_posenet
+
+        pose_data = dataset
+        if opts.data != "synthetic":  # poses are known only for procedural scenes
+            pose_data = TripletDataset(training_sequences("synthetic", opts.height, opts.width, opts.train_scenes,
+                                                          opts.frames_per_scene, progress=progress and main,
+                                                          cache_dir=opts.scene_cache), augment=opts.augment,
+                                       seed=opts.seed)
+        # every process runs the same seeded pretraining; DDP then broadcasts rank 0's weights
+        pose_pretrained = pretrain_posenet(posenet, pose_data, opts.pose_pretrain_steps, opts.batch_size,
+                                           opts.pose_pretrain_lr, opts.seed, device, progress=progress and main)
+        if main:
+            print("PoseNet pretrained: " + ", ".join(f"{k} {v:.4f}" for k, v in pose_pretrained.items()),
+                  file=sys.stderr)
     params = [p for n, p in model.named_parameters() if p.requires_grad
               and not (opts.pose_source == "gt" and n.startswith("posenet."))]
     optimizer = torch.optim.AdamW(params, lr=opts.lr, weight_decay=opts.weight_decay)
@@ -226,7 +244,7 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
         meta = {"train": dataclasses.asdict(opts), "step": step, "total_steps": total, "history": history,
                 "elapsed_s": elapsed_before + time.time() - t_start, "world_size": world,
                 "min_depth": opts.min_depth, "max_depth": opts.max_depth, "final": final,
-                "data": opts.data, "depth_range": list(eval_set.depth_range) if eval_set is not None else None}
+                "data": opts.data, "pose_pretrain": pose_pretrained, "depth_range": list(eval_set.depth_range) if eval_set is not None else None}
         save_checkpoint(opts.out, cfg, depthnet.state_dict(), meta)
         resume = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
                   "history": history, "elapsed_s": meta["elapsed_s"]}
