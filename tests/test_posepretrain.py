@@ -83,3 +83,13 @@ def test_training_with_pose_pretraining_records_it(tmp_path):
     _, _, meta = load_checkpoint(result["out"])
     assert meta["train"]["pose_pretrain_steps"] == 3
     assert set(meta["pose_pretrain"]) == {"t_cos", "t_len_err", "rot_err"}
+
+
+def test_training_with_posenet_reports_pose_agreement_on_held_out_scenes(tmp_path):
+    tiny = dict(height=32, width=32, train_scenes=1, frames_per_scene=6, eval_scenes=1, batch_size=4, threads=1,
+                eval_every=1, augment=False)
+    result = train(TrainOptions(out=str(tmp_path / "m.pt"), steps=2, **tiny), progress=False)
+    for entry in (result["untrained"], result["final"]):
+        assert -1.0 <= entry["pose_t_cos"] <= 1.0 and entry["pose_rot_err"] >= 0 and entry["pose_t_len_err"] >= 0
+    gt = train(TrainOptions(out=str(tmp_path / "g.pt"), steps=1, pose_source="gt", **tiny), progress=False)
+    assert "pose_t_cos" not in gt["final"]  # exact poses: no PoseNet to measure

@@ -131,6 +131,36 @@ def _load_teacher(opts: TrainOptions, device):
     return teacher.to(device).eval(), tcfg
 
 
+def _pose_eval_batch(opts: TrainOptions) -> dict:
+    """Triplets with exact poses from held-out procedural scenes, to follow PoseNet's learning."""
+    from ddnd_deploy.data import scenes
+    from ddnd_deploy.data.triplets import TripletDataset, scene_sequences
+
+    seeds = range(scenes.EVAL_SEEDS.start, scenes.EVAL_SEEDS.start + 4)
+    data = TripletDataset(scene_sequences(seeds, 16, opts.height, opts.width, progress=False,
+                                          cache_dir=opts.scene_cache))
+    return torch.utils.data.default_collate([data[i] for i in range(0, len(data), 2)])
+
+
+def _pose_metrics(posenet, batch: dict, device) -> dict:
+    """PoseNet against the exact poses: translation cosine, relative length error, rotation error."""
+    from ddnd_deploy.train.posepretrain import pose_agreement, predict_relative_poses
+
+    was_training = posenet.training
+    posenet.eval()
+    with torch.no_grad():
+        pred = predict_relative_poses(posenet, batch["frames"].to(device))
+    posenet.train(was_training)
+    return {f"pose_{k}": v for k, v in pose_agreement(pred.cpu(), batch["rel_poses"]).items()}
+
+
+def _describe(m: dict) -> str:
+    text = f"abs_rel {m['abs_rel']:.4f} a1 {m['a1']:.4f}"
+    if "pose_t_cos" in m:
+        text += f" pose: t_cos {m['pose_t_cos']:.3f} t_len_err {m['pose_t_len_err']:.3f} rot_err {m['pose_rot_err']:.4f}"
+    return text
+
+
 def resume_path(out: str) -> Path:
     return Path(str(out) + ".resume")
 
@@ -228,17 +258,23 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
         except DDNDError as exc:  # a source without ground truth trains without evaluation
             print(f"note: no evaluation during training ({exc})", file=sys.stderr)
 
+    pose_batch = None
+    if main and opts.pose_source == "posenet" and opts.data == "synthetic":
+        pose_batch = _pose_eval_batch(opts)
+
     def evaluate() -> dict:
         m = evaluate_depths(depthnet, eval_set.images, eval_set.depths, eval_set.depth_range, opts.min_depth,
                             opts.max_depth, eval_set.kitti_crop, device=str(device))
         depthnet.train()
+        if pose_batch is not None:
+            m.update(_pose_metrics(posenet, pose_batch, device))
         return m
 
     untrained = None
     if main and step == 0 and eval_set is not None and len(eval_set.images):
         untrained = evaluate()
         history.append({"step": 0, **untrained})
-        print(f"step 0 (untrained): abs_rel {untrained['abs_rel']:.4f} a1 {untrained['a1']:.4f}", file=sys.stderr)
+        print(f"step 0 (untrained): {_describe(untrained)}", file=sys.stderr)
 
     def save(final: bool) -> None:
         meta = {"train": dataclasses.asdict(opts), "step": step, "total_steps": total, "history": history,
@@ -294,8 +330,7 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
             if main and eval_set is not None and opts.eval_every and step % opts.eval_every == 0 and step < total:
                 m = evaluate()
                 history.append({"step": step, **m})
-                bar.write(f"step {step}: abs_rel {m['abs_rel']:.4f} a1 {m['a1']:.4f} loss {losses['loss'].item():.4f}",
-                          file=sys.stderr)
+                bar.write(f"step {step}: {_describe(m)} loss {losses['loss'].item():.4f}", file=sys.stderr)
                 save(final=False)
             if opts.max_minutes and (time.time() - t_start) > 60 * opts.max_minutes:
                 stopped_early = True
