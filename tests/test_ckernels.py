@@ -18,7 +18,7 @@ from ddnd_deploy.emit.carray import DTYPE_CODES, c_array
 from ddnd_deploy.quant import kernels as K
 from ddnd_deploy.quant.fixedpoint import (float32_parts, quantize_multiplier,
                                           quantize_multiplier_array)
-from ddnd_deploy.quant.lower_other import _float32_add_params
+from ddnd_deploy.quant.lower_other import float32_add_params
 from ddnd_deploy.quant.intgraph import dtype_range
 
 RNG = np.random.default_rng(1234)
@@ -199,16 +199,22 @@ def build_driver() -> str:
     d.case("lut_i8", K.lut(x, table, -128), "int8",
            f"ddnd_lut({d.arr('lut8_x', x)}, {d.arr('lut8_t', table)}, -128, DDND_INT8, 60, {{y}}, {{yd}})")
 
+    x = rand((1, 3, 4, 50), "int16")
+    table = np.clip(np.cumsum(np.random.default_rng(5).integers(0, 3, 65536)) // 300 - 128, -128, 127)
+    th, y0 = K.table_steps(table, -32768)
+    d.case("lut_steps", K.lut_steps(x, th, y0), "int8",
+           f"ddnd_lut_steps({d.arr('ls_x', x)}, {d.arr('ls_t', th.astype(np.int16), 'int16')}, {len(th)}, {y0}, "
+           f"DDND_INT16, 600, {{y}}, {{yd}})")
     a = rand((1, 4, 3, 5), "int8"); bc = rand((1, 4, 1, 1), "int8"); b2 = rand((1, 4, 3, 5), "int8")
-    ma, mb, sa, sb, rr = _float32_add_params("t", 1 / 70, 1 / 192, 1 / 68)
-    d.case("add_bcast", K.add(a, 3, bc, -2, ma, mb, sa, sb, rr, 1, -128, 127), "int8",
-           f"ddnd_add({d.arr('add_a', a)}, 3, {d.arr('add_c', bc)}, -2, {ma}, {mb}, {sa}, {sb}, {rr}, "
-           f"1, -128, 127, "
+    ma, mb, sa, sb, fx, rr = float32_add_params("t", 1 / 70, 3, 1 / 192, -2, 1 / 68, 1)
+    d.case("add_bcast", K.add(a, bc, ma, mb, sa, sb, fx, rr, -128, 127, True), "int8",
+           f"ddnd_add({d.arr('add_a', a)}, {d.arr('add_c', bc)}, {ma}, {mb}, {sa}, {sb}, {fx}, {rr}, "
+           f"-128, 127, 1, "
            f"DDND_INT8, DDND_INT8, {d.arr('add_dims', [1, 4, 3, 5], 'int32')}, "
            f"{d.arr('add_bs', [0, 1, 0, 0], 'int32')}, {{y}}, {{yd}})")
-    ma, mb, sa, sb, rr = _float32_add_params("t", 0.013, 2.1e-4, 0.017)
-    d.case("add_act", K.add(a, 3, b2, -2, ma, mb, sa, sb, rr, 1, -128, 127), "int8",
-           f"ddnd_add(add_a, 3, {d.arr('add_b2', b2)}, -2, {ma}, {mb}, {sa}, {sb}, {rr}, 1, -128, 127, "
+    ma, mb, sa, sb, fx, rr = float32_add_params("t", 0.013, 3, 2.1e-4, -2, 0.017, 1)
+    d.case("add_act", K.add(a, b2, ma, mb, sa, sb, fx, rr, -128, 127), "int8",
+           f"ddnd_add(add_a, {d.arr('add_b2', b2)}, {ma}, {mb}, {sa}, {sb}, {fx}, {rr}, -128, 127, 0, "
            f"DDND_INT8, DDND_INT8, add_dims, {d.arr('add_bs2', [60, 15, 5, 1], 'int32')}, {{y}}, {{yd}})")
     mm, ss = quantize_multiplier(1.0 / 150)
     d.case("mul_bcast", K.mul(a, 3, bc, -2, mm, ss, 1, -128, 127), "int8",

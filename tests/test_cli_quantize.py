@@ -26,7 +26,7 @@ def setup(tmp_path, monkeypatch):
 
 def test_quantize_writes_a_qdq_model_and_summary(setup, cli_run):
     tmp, model, calib = setup
-    res = cli_run("quantize", model, "--calib", calib, "--method", "minmax", "--int16", "disp_0", "--json")
+    res = cli_run("quantize", model, "--calib", calib, "--method", "minmax", "--int16", "disp_0", "--int8-head", "--json")
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
     out = tmp / "tiny.int8.onnx"
@@ -36,8 +36,17 @@ def test_quantize_writes_a_qdq_model_and_summary(setup, cli_run):
     q = onnx.load(out)
     meta = {p.key: p.value for p in q.metadata_props}
     assert meta["ddnd.quant.scheme"] == "sq8" and meta["ddnd.quant.int16"] == "disp_0"
-    again = cli_run("quantize", model, "--calib", calib, "--method", "minmax", "--int16", "disp_0", "-o", tmp / "b.onnx")
+    again = cli_run("quantize", model, "--calib", calib, "--method", "minmax", "--int16", "disp_0", "--int8-head",
+                    "-o", tmp / "b.onnx")
     assert again.exit_code == 0 and "calibration cache" in again.stdout and "QuantizeLinear 12" in again.stdout
+    # the default also keeps the input of disp_0's Sigmoid in int16
+    default = cli_run("quantize", model, "--calib", calib, "--method", "minmax", "-o", tmp / "c.onnx", "--json")
+    assert default.exit_code == 0, default.output
+    summary = json.loads(default.stdout)
+    assert summary["activation_dtypes"] == {"int16": 1, "int8": 10, "uint8": 1}
+    head = {p.key: p.value for p in onnx.load(tmp / "c.onnx").metadata_props}["ddnd.quant.int16"]
+    sigmoid = next(n for n in onnx.load(model).graph.node if n.op_type == "Sigmoid" and n.output[0] == "disp_0")
+    assert head == sigmoid.input[0]
     assert (tmp / "b.onnx").read_bytes() == out.read_bytes()  # deterministic
     default = cli_run("quantize", model, "--calib", calib, "-o", tmp / "c.onnx")
     assert default.exit_code == 0 and "calibration: mixed 99.99, scales snapped to 1/n" in default.stdout

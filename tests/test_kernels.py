@@ -14,7 +14,7 @@ from ddnd_deploy.quant.fixedpoint import (isqrt, multiply_by_quantized_multiplie
                                           quantize_multiplier, quantize_multiplier_pair,
                                           float32_parts, reciprocal, requantize,
                                           round_shift_even)
-from ddnd_deploy.quant.lower_other import _float32_add_params
+from ddnd_deploy.quant.lower_other import float32_add_params
 
 
 @given(st.floats(min_value=2.0**-31, max_value=2.0**29, allow_nan=False))
@@ -203,26 +203,65 @@ def test_layernorm_softmax_l2norm_within_one_lsb():
     assert np.max(np.abs(l2 - ref)) <= 1
 
 
-@pytest.mark.parametrize("sa, sb, sy", [(1 / 70, 1 / 192, 1 / 68), (0.013, 2.1e-4, 0.017),
-                                        (1 / 3, 1 / 5, 1 / 7)])
-def test_add_is_orts_float32_qlinearadd(sa, sb, sy):
-    rng = np.random.default_rng(4)
-    a, b = rng.integers(-128, 128, 4000), rng.integers(-128, 128, 4000)
-    a[:2], b[:2] = 0, 25   # 24 * 68 / 192 = 8.5 exactly: ORT's float32 rounds it to 8
-    y = K.add(a, 0, b, 1, *_float32_add_params("t", sa, sb, sy), -3, -128, 127)
-    F = np.float32
-    ra, rb = F(F(sa) / F(sy)), F(F(sb) / F(sy))
-    ref = np.clip(np.rint(ra * a.astype(F) + rb * (b - 1).astype(F)) - 3, -128, 127)
-    assert np.array_equal(y, ref)
+def _ort_qlinear_add(a, b, sa, za, sb, zb, sy, zy):
+    """ONNX Runtime's own QLinearAdd (com.microsoft) on int8 vectors a, b."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    from ddnd_deploy.ortsession import ort_session
+
+    def scalar(name, value, dtype):
+        return helper.make_tensor(name, dtype, [], [value])
+
+    inits = [scalar("sa", sa, TensorProto.FLOAT), scalar("za", za, TensorProto.INT8),
+             scalar("sb", sb, TensorProto.FLOAT), scalar("zb", zb, TensorProto.INT8),
+             scalar("sy", sy, TensorProto.FLOAT), scalar("zy", zy, TensorProto.INT8)]
+    node = helper.make_node("QLinearAdd", ["a", "sa", "za", "b", "sb", "zb", "sy", "zy"], ["y"],
+                            domain="com.microsoft")
+    graph = helper.make_graph([node], "qladd", [helper.make_tensor_value_info("a", TensorProto.INT8, [a.size]),
+                                                helper.make_tensor_value_info("b", TensorProto.INT8, [b.size])],
+                              [helper.make_tensor_value_info("y", TensorProto.INT8, [a.size])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17), helper.make_opsetid("com.microsoft", 1)])
+    return ort_session(model.SerializeToString()).run(None, {"a": a.astype(np.int8), "b": b.astype(np.int8)})[0]
+
+
+def _has_avx2() -> bool:
+    try:
+        return " avx2 " in open("/proc/cpuinfo").read().replace("\n", " ")
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _has_avx2(), reason="the kernel models ORT's AVX2 QLinearAdd; this CPU has no AVX2")
+@pytest.mark.parametrize("sa, za, sb, zb, sy, zy", [(1 / 70, 0, 1 / 192, 1, 1 / 68, -3), (0.013, -16, 2.1e-4, 7, 0.017, -14),
+                                                    (1 / 3, 5, 1 / 5, -9, 1 / 7, 2), (0.0213, -14, 0.0171, -17, 0.0257, -13)])
+def test_add_is_onnx_runtimes_qlinearadd_on_every_operand_pair(sa, za, sb, zb, sy, zy):
+    a, b = np.meshgrid(np.arange(-128, 128), np.arange(-128, 128))
+    a, b = a.reshape(-1), b.reshape(-1)
+    y = K.add(a, b, *float32_add_params("t", sa, za, sb, zb, sy, zy)[:4],
+              *float32_add_params("t", sa, za, sb, zb, sy, zy)[4:], -128, 127)
+    ref = _ort_qlinear_add(a, b, sa, za, sb, zb, sy, zy)
+    assert np.array_equal(y, ref.astype(np.int64)), f"{int((y != ref).sum())} of 65536 differ"
 
 
 def test_add_and_concat_requantize():
     a = np.array([[-128, 0, 127]])
     b = np.array([[5, -5, 100]])
-    y = K.add(a, -1, b, 2, *_float32_add_params("t", 0.1, 0.05, 0.2), 4, -128, 127)
+    y = K.add(a, b, *float32_add_params("t", 0.1, -1, 0.05, 2, 0.2, 4), -128, 127)
     ref = np.clip(np.round(0.5 * (a + 1) + 0.25 * (b - 2)) + 4, -128, 127)  # exact, ties even
     assert np.array_equal(y, ref)
     m1, s1 = quantize_multiplier(1.0)
     m2, s2 = quantize_multiplier(0.5)
     c = K.concat([a, b], [0, 0], [m1, m2], [s1, s2], 0, 1, -128, 127)
     assert c.tolist() == [[-128, 0, 127, 2, -2, 50]]  # 2.5 and -2.5 round to even
+
+
+def test_lut_steps_equal_the_monotone_table_they_replace():
+    codes = np.arange(-32768, 32768)
+    sigmoid = np.clip(np.rint(1 / (1 + np.exp(-codes * 4e-4)) * 255) - 128, -128, 127).astype(np.int64)
+    jumpy = np.clip(np.cumsum(np.random.default_rng(1).integers(0, 40, 65536)) // 9000 - 128, -128, 127)
+    for table in (sigmoid, jumpy):
+        th, y0 = K.table_steps(table, -32768)
+        assert len(th) <= 255 and np.all(np.diff(th) >= 0)
+        assert np.array_equal(K.lut_steps(codes, th, y0), K.lut(codes, table, -32768))
+    assert K.table_steps(np.array([0, 2, 1]), 0) is None  # not monotone: stays a table

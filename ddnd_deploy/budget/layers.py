@@ -16,7 +16,7 @@ KIND_OF_OP = {
     "dwconv2d": "depthwise",
     "matmul": "matmul",
     "avgpool": "pool",
-    "lut": "elementwise", "add": "elementwise", "mul": "elementwise", "requant": "elementwise",
+    "lut": "elementwise", "lut_steps": "elementwise", "add": "elementwise", "mul": "elementwise", "requant": "elementwise",
     "layernorm": "reduction", "softmax": "reduction", "l2norm": "reduction",
     "concat": "movement", "upsample2x": "movement", "pad_reflect": "movement",
     "transpose": "movement", "reshape": "movement",

@@ -21,6 +21,8 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--symmetric", is_flag=True, help="Symmetric int8 activations (zero point 0).")
 @click.option("--snap/--no-snap", default=True, show_default=True,
               help="Widen int8 scales to 1/n so that integers such as ELU's -1 are exact.")
+@click.option("--int16-head/--int8-head", "int16_head", default=True, show_default=True,
+              help="Keep the input of the Sigmoid that makes the first output (disp_0) in int16.")
 @click.option("--int16", "int16", multiple=True, metavar="NAME", help="Keep this tensor in int16 (repeatable), e.g. disp_0.")
 @click.option("--limit", type=int, default=None, help="Use at most N calibration frames.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
@@ -29,12 +31,12 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
               help="Calibration cache folder [default: $DDND_DEPLOY_CACHE or ~/.cache/ddnd-deploy].")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def quantize(model, calib, method, percentile, symmetric, snap, int16, limit, output, no_cache, cache_dir, as_json):
+def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, limit, output, no_cache, cache_dir, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
     from ddnd_deploy.quant.api import quantize_model
 
     summary = quantize_model(model, calib, output, method=method, percentile=percentile, symmetric=symmetric,
-                             int16=int16, limit=limit, cache_dir=cache_dir, use_cache=not no_cache, progress=True,
+                             int16=int16, int16_head=int16_head, limit=limit, cache_dir=cache_dir, use_cache=not no_cache, progress=True,
                              snap=snap)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))

@@ -221,11 +221,16 @@ def generic_call(node, graph, ptr, consts) -> str:
         shs = [int(v) for v in np.asarray(p["shift"]).reshape(-1)]
         sh = shs[0]
         if op == "add":
-            return (f"ddnd_add({x}, {zx}, {b}, {bzp}, {c_int(mult[0])}, {c_int(mult[1])}, "
-                    f"{shs[0]}, {shs[1]}, {shs[2]}, {zy}, {sat}, "
+            fixed = int(np.asarray(p["fixed"]).reshape(-1)[0])
+            return (f"ddnd_add({x}, {b}, {c_int(mult[0])}, {c_int(mult[1])}, "
+                    f"{shs[0]}, {shs[1]}, {c_int(fixed)}, {shs[2]}, {sat}, {int(a.get('b_scalar', 0))}, "
                     f"{xd}, {DTYPE_CODES[bdt]}, {dims}, {strides}, {y}, {yd});")
         return (f"ddnd_mul({x}, {zx}, {b}, {bzp}, {c_int(mult[0])}, {sh}, {zy}, {sat}, {xd}, "
                 f"{DTYPE_CODES[bdt]}, {dims}, {strides}, {y}, {yd});")
+    if op == "lut_steps":
+        th = np.asarray(p["thresholds"]).astype(np.int16)
+        return (f"ddnd_lut_steps({x}, {c('thresholds', th, 'int16')}, {len(th)}, {a['y0']}, {xd}, "
+                f"{_prod(xi.shape)}, {y}, {yd});")
     if op == "lut":
         table = np.asarray(p["lut"]).astype(np.int64).astype(yi.dtype)   # the oracle's astype
         return (f"ddnd_lut({x}, {c('lut', table, yi.dtype)}, {a['in_min']}, {xd}, {_prod(xi.shape)}, "

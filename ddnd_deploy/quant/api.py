@@ -24,6 +24,17 @@ from ddnd_deploy.quant.qdq import choose_qparams, write_qdq
 DEFAULT_METHOD = "mixed"
 DEFAULT_PERCENTILE = 99.99
 DEFAULT_SNAP = True
+# The input of the Sigmoid that makes the first output (disp_0) in int16: on held-out real frames
+# the distilled student's oracle abs_rel went 0.0103 -> 0.0094 and SQNR 37.95 -> 38.72 dB (the
+# sigmoid's slope turns one int8 logit step into about three disparity steps). Its 65536-entry
+# table is kept as its <= 255 steps (kernels.lut_steps), so it costs 510 bytes, not 64 KiB.
+DEFAULT_INT16_HEAD = True
+
+
+def head_sigmoid_input(graph) -> str | None:
+    """The input tensor of the Sigmoid that produces the graph's first output, if there is one."""
+    node = graph.producer(graph.outputs[0]) if graph.outputs else None
+    return node.inputs[0] if node is not None and node.op == "Sigmoid" else None
 
 
 def uses_percentile(method: str) -> bool:
@@ -48,6 +59,7 @@ def qdq_bytes(
     progress: bool = False,
     extra_meta: dict | None = None,
     snap: bool = DEFAULT_SNAP,
+    int16_head: bool = DEFAULT_INT16_HEAD,
 ) -> tuple[bytes, dict]:
     """Calibrate on ``frames`` (N x H x W uint8, already model-sized) and return (QDQ bytes, info).
 
@@ -56,6 +68,8 @@ def qdq_bytes(
     if method not in METHODS:
         raise DDNDError(f"unknown calibration method {method!r}; choose one of {', '.join(METHODS)}")
     graph = load_graph(float_onnx)
+    head = head_sigmoid_input(graph) if int16_head else None
+    int16 = tuple(int16) + ((head,) if head and head not in int16 else ())
     ranges, info = calibrate(graph, frames, method, percentile, symmetric, cache_dir, use_cache, progress)
     qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap)
     source = Path(float_onnx).read_bytes() if not isinstance(float_onnx, (bytes, onnx.ModelProto)) else b""
@@ -103,6 +117,7 @@ def quantize_model(
     use_cache: bool = True,
     progress: bool = True,
     snap: bool = DEFAULT_SNAP,
+    int16_head: bool = DEFAULT_INT16_HEAD,
 ) -> dict:
     """Quantize ``float_onnx`` on frames from ``calib_src`` and write the QDQ ONNX atomically to ``out``.
 
@@ -117,7 +132,7 @@ def quantize_model(
     _, channels, height, width = graph.tensors[graph.inputs[0]].shape
     frames, names = load_frames(calib_src, height, width, limit=limit, channels=channels)
     data, info = qdq_bytes(float_onnx, frames, method, percentile, symmetric, int16, cache_dir, use_cache, progress,
-                           snap=snap)
+                           snap=snap, int16_head=int16_head)
     write_bytes(out, data)
     return {
         "output": str(out),

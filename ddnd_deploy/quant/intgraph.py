@@ -52,7 +52,7 @@ import numpy as np
 DTYPES = {"int8": np.int8, "uint8": np.uint8, "int16": np.int16, "int32": np.int32}
 
 OPS = (
-    "conv2d", "dwconv2d", "matmul", "lut", "add", "mul", "concat", "upsample2x",
+    "conv2d", "dwconv2d", "matmul", "lut", "lut_steps", "add", "mul", "concat", "upsample2x",
     "pad_reflect", "avgpool", "layernorm", "softmax", "l2norm", "transpose", "reshape",
     "requant", "pointwise", "gather",
 )

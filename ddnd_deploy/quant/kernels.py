@@ -111,21 +111,46 @@ def lut(x, table, in_min):
     return np.asarray(table)[x.astype(I64) - in_min].astype(I64)
 
 
-def add(a, a_zp, b, b_zp, a_mant, b_mant, a_shift, b_shift, right, y_zp, qmin, qmax):
-    """y = rint(float32(r_a (a - a_zp)) + float32(r_b (b - b_zp))) + y_zp, as ORT's QLinearAdd.
+def lut_steps(x, thresholds, y0):
+    """A non-decreasing 16-bit-input table as its steps: y = y0 + #{k : thresholds[k] <= x}.
 
-    ORT computes the ratios r_a = s_a / s_y, r_b = s_b / s_y in float32 and the sum in float32;
-    with r_a = a_mant 2^(a_shift - right), r_b = b_mant 2^(b_shift - right) (a_mant, b_mant
-    float32 mantissas < 2^24) every value is an integer multiple of 2^-right, so
-    t_a = round_sig24((a - a_zp) a_mant) << a_shift (the same for b), v = round_sig24(t_a + t_b),
-    y = round_shift_even(v, right) + y_zp: integer-only and bit-exact against float32. b
-    broadcasts. C loop: for i: t_a, t_b, v, y[i] = sat(...).
-    Overflow: |d| <= 2^16 (int16 operands), |d mant| < 2^40, shifts <= 22 (the lowering
-    shortens a mantissa otherwise): |t| < 2^62, |t_a + t_b| < 2^63.
+    Equal to the 65536-entry ``lut`` it replaces when every output step is a threshold (repeated
+    where the table jumps by more than one): at most 255 int16 values instead of 64 KiB.
+    C loop: for i: binary search of x[i] in the sorted thresholds (8 comparisons).
     """
-    ta = round_sig24((a.astype(I64) - a_zp) * I64(a_mant)) << I64(a_shift)
-    tb = round_sig24((b.astype(I64) - b_zp) * I64(b_mant)) << I64(b_shift)
-    y = round_shift_even(round_sig24(ta + tb), right) + y_zp
+    return I64(y0) + np.searchsorted(np.asarray(thresholds, dtype=I64), np.asarray(x, dtype=I64),
+                                     side="right").astype(I64)
+
+
+def table_steps(table, in_min: int):
+    """(thresholds, y0) of ``lut_steps`` for a non-decreasing table, or None if it is not."""
+    t = np.asarray(table, dtype=I64)
+    if t.size < 2 or np.any(np.diff(t) < 0):
+        return None
+    y0 = int(t[0])
+    jumps = np.nonzero(np.diff(t))[0] + 1          # indices where the value rises
+    thresholds = np.repeat(jumps + in_min, np.diff(t)[jumps - 1])
+    return thresholds.astype(I64), y0
+
+
+def add(a, b, a_mant, b_mant, a_shift, b_shift, fixed, right, qmin, qmax, b_scalar=False):
+    """y = rint(fma(a, r_a, fma(b, r_b, F))), saturated: ONNX Runtime's x86 (AVX2) QLinearAdd.
+
+    ORT computes the ratios r_a = s_a / s_y, r_b = s_b / s_y and the fixed part
+    F = z_y - (r_a z_a + r_b z_b) in float32, then per element two fused multiply-adds on the
+    raw operands and a round-half-even conversion; when b is one value per innermost span
+    (``b_scalar``, b broadcast along the last axis) it adds float32(b r_b) to F first instead.
+    With r_a = a_mant 2^(a_shift - right), r_b = b_mant 2^(b_shift - right) and
+    F = fixed 2^-right every value is an integer multiple of 2^-right and each float32 rounding
+    is ``round_sig24``: u = round_sig24((b b_mant << b_shift) + fixed), v = round_sig24((a a_mant
+    << a_shift) + u), y = round_shift_even(v, right). b broadcasts. C loop: for i: u, v, y[i].
+    Overflow: |a|, |b| <= 2^16 (int16), mantissas < 2^24, shifts <= 22: terms < 2^62;
+    |fixed| < 2^62 by construction in the lowering.
+    """
+    tb = (np.asarray(b).astype(I64) * I64(b_mant)) << I64(b_shift)
+    u = round_sig24(I64(fixed) + round_sig24(tb)) if b_scalar else round_sig24(tb + I64(fixed))
+    ta = (np.asarray(a).astype(I64) * I64(a_mant)) << I64(a_shift)
+    y = round_shift_even(round_sig24(ta + u), right)
     return np.clip(y, qmin, qmax)
 
 

@@ -17,6 +17,7 @@ from onnx import numpy_helper
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.fixedpoint import quantize_multiplier_array, quantize_real
+from ddnd_deploy.quant import kernels as K
 from ddnd_deploy.quant.intgraph import IntNode, TensorInfo, dtype_range
 from ddnd_deploy.quant.lower_other import OtherHandlers
 
@@ -61,6 +62,10 @@ class Builder(OtherHandlers):
 
     # ---- bookkeeping -------------------------------------------------------------
     def emit(self, name, op, inputs, outputs, attrs=None, params=None, macs=0):
+        if op == "lut" and len(params["lut"]) == 65536 and np.asarray(params["lut"]).dtype.itemsize == 1:
+            steps = K.table_steps(params["lut"], attrs["in_min"])
+            if steps is not None:  # a monotone int16 -> 8-bit table (a Sigmoid): keep its steps
+                op, attrs, params = "lut_steps", {"y0": steps[1]}, {"thresholds": steps[0].astype(np.int16)}
         self.nodes.append(IntNode(name, op, list(inputs), list(outputs), attrs or {},
                                   params or {}, int(macs)))
 

@@ -62,9 +62,13 @@ class OtherHandlers:
             inputs, params, attrs = acts, {"const": bq.astype(np.int8 if bq.min() >= -128
                                                               and bq.max() <= 127 else np.int32)}, {"const_zp": bz}
         if node.op_type == "Add":
-            ma, mb, sa, sb, right = _float32_add_params(node.name, a.scale, bs, y.scale)
+            bshape = tuple(self.t(acts[1]).shape) if len(acts) == 2 else tuple(bq.shape)
+            b_scalar = bshape != tuple(a.shape) and bshape[-1] == 1 and a.shape[-1] != 1
+            ma, mb, sa, sb, fixed, right = float32_add_params(node.name, a.scale, a.zero_point, bs, bz,
+                                                              y.scale, y.zero_point)
             params.update(multiplier=np.array([ma, mb], np.int32),
-                          shift=np.array([sa, sb, right], np.int32))
+                          shift=np.array([sa, sb, right], np.int32), fixed=np.array([fixed], np.int64))
+            attrs = {**attrs, "b_scalar": int(b_scalar)}
             self.emit(node.name, "add", inputs, [out], attrs, params, int(np.prod(y.shape)))
         else:
             m, s = _mq(a.scale * bs / y.scale)
@@ -251,24 +255,41 @@ class OtherHandlers:
                   {"lut": table.astype(np.int8 if y.dtype == "int8" else np.uint8)}, 0)
 
 
-def _float32_add_params(name, sa, sb, sy):
-    """(a_mant, b_mant, a_shift, b_shift, right) of kernels.add for ORT's float32 ratios.
+def float32_add_params(name, sa, za, sb, zb, sy, zy):
+    """(a_mant, b_mant, a_shift, b_shift, fixed, right) of kernels.add, as ORT's x86 QLinearAdd.
 
-    r = float32(s / s_y) = mant 2^e; with e0 = min(e_a, e_b) the shifts are e - e0 and
-    right = -e0. A shift above 22 (ratios 2^22 apart) or right above 62 would overflow, so the
-    smaller term's mantissa is shortened (rounded) instead: close to ORT, no longer exact.
+    ORT's float32 values: r = float32(s / s_y) = mant 2^e for a and b, and the fixed part
+    F = float32(z_y - float32(float32(r_a z_a) + float32(r_b z_b))) = mant_F 2^e_F. They share
+    the grid 2^e0 with e0 the smallest exponent, so right = -e0, shifts e - e0 and
+    fixed = mant_F 2^(e_F - e0). Two ratios more than 2^22 apart (or right above 62) would
+    overflow: the smaller one's mantissa is then shortened (rounded) instead, and an F finer than
+    the grid is rounded onto it: close to ORT, no longer bit-exact (neither occurs for scales a
+    calibration gives; the parity tests check the common case).
     """
-    parts = [list(float32_parts(float(np.float32(s) / np.float32(sy)))) for s in (sa, sb)]
+    f32 = np.float32
+    ra, rb = f32(sa) / f32(sy), f32(sb) / f32(sy)
+    fixed_f = f32(f32(zy) - f32(f32(ra * f32(za)) + f32(rb * f32(zb))))
+    parts = [list(float32_parts(float(r))) for r in (ra, rb)]
     parts = [[0, p[1]] if p[0] == 0 else p for p in parts]
     top = max(p[1] for p in parts)
     e0 = max(min(p[1] for p in parts), top - 22, -62)
     for p in parts:
         if p[1] < e0:
             p[0], p[1] = (p[0] + (1 << (e0 - p[1] - 1))) >> (e0 - p[1]), e0
+    if fixed_f != 0:
+        mf, ef = float32_parts(abs(float(fixed_f)))
+        if ef < e0:  # F needs a finer grid: lower e0 while the shifts stay <= 22 and right <= 62
+            e0 = min(e0, max(ef, top - 22, -62))
+        fixed = mf << (ef - e0) if ef >= e0 else (mf + (1 << (e0 - ef - 1))) >> (e0 - ef)
+        fixed = -fixed if fixed_f < 0 else fixed
+    else:
+        fixed = 0
     if e0 >= 0:
         raise DDNDError(f"node {name!r} (Add): input / output scale ratio >= 2^23 cannot be "
                         "requantized; recalibrate the model")
-    return parts[0][0], parts[1][0], parts[0][1] - e0, parts[1][1] - e0, -e0
+    if abs(fixed) >= 1 << 61:
+        raise DDNDError(f"node {name!r} (Add): zero points too large for the output scale")
+    return parts[0][0], parts[1][0], parts[0][1] - e0, parts[1][1] - e0, int(fixed), -e0
 
 
 def _is8(t: TensorInfo) -> bool:

@@ -44,11 +44,14 @@ def _call(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> np.ndar
         else:
             b, zb = env[node.inputs[1]], t[node.inputs[1]].zero_point
         if op == "add":
-            return K.add(x, zx, b, zb, p["multiplier"][0], p["multiplier"][1], p["shift"][0],
-                         p["shift"][1], p["shift"][2], zy, qmin, qmax)
+            return K.add(x, b, p["multiplier"][0], p["multiplier"][1], p["shift"][0],
+                         p["shift"][1], int(p["fixed"][0]), p["shift"][2], qmin, qmax,
+                         bool(a.get("b_scalar", 0)))
         return K.mul(x, zx, b, zb, p["multiplier"][0], p["shift"][0], zy, qmin, qmax)
     if op == "lut":
         return K.lut(x, p["lut"], a["in_min"])
+    if op == "lut_steps":
+        return K.lut_steps(x, p["thresholds"], a["y0"])
     if op == "requant":
         return K.requant(x, zx, p["multiplier"][0], p["shift"][0], zy, qmin, qmax)
     if op == "concat":

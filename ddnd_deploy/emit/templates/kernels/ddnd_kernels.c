@@ -167,14 +167,36 @@ void ddnd_lut(const void *x, const void *table, int32_t in_min,
     }
 }
 
-void ddnd_add(const void *a, int32_t a_zp, const void *b, int32_t b_zp, int32_t a_mant,
-              int32_t b_mant, int32_t a_shift, int32_t b_shift, int32_t right, int32_t y_zp,
-              int32_t qmin, int32_t qmax, int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
+void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, int32_t y0,
+                    int32_t x_dtype, int32_t n, void *y, int32_t y_dtype)
+{
+    /* y = y0 + (number of thresholds <= x): binary search in the sorted thresholds. */
+    int32_t i;
+    for (i = 0; i < n; ++i) {
+        const int32_t v = ld(x, x_dtype, i);
+        int32_t lo = 0, hi = n_steps;   /* invariant: thresholds[0..lo) <= v < thresholds[hi..) */
+        while (lo < hi) {
+            const int32_t mid = lo + (hi - lo) / 2;
+            if (thresholds[mid] <= v) {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        st(y, y_dtype, i, y0 + lo);
+    }
+}
+
+void ddnd_add(const void *a, const void *b, int32_t a_mant, int32_t b_mant, int32_t a_shift,
+              int32_t b_shift, int64_t fixed, int32_t right, int32_t qmin, int32_t qmax,
+              int32_t b_scalar, int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
               const int32_t b_strides[4], void *y, int32_t y_dtype)
 {
-    /* ORT's float32 QLinearAdd emulated: t = round_sig24(d mant) << shift for a and b,
-     * y = round_shift_even(round_sig24(t_a + t_b), right) + y_zp.
-     * Overflow: |d| <= 2^16, |d mant| < 2^40, shifts <= 22: |t| < 2^62, |t_a + t_b| < 2^63. */
+    /* ORT's x86 QLinearAdd emulated: y = rint(fma(a, r_a, fma(b, r_b, F))) on the raw operands,
+     * every value an integer multiple of 2^-right and each float32 rounding a round_sig24:
+     * u = round_sig24(b b_mant 2^b_shift + fixed) (b_scalar: fixed + round_sig24(b ...)),
+     * y = round_shift_even(round_sig24(a a_mant 2^a_shift + u), right).
+     * Overflow: |a|, |b| <= 2^16, mantissas < 2^24, shifts <= 22: terms < 2^62; |fixed| < 2^61. */
     int64_t i = 0;
     int32_t d0, d1, d2, d3;
     for (d0 = 0; d0 < dims[0]; ++d0) {
@@ -183,11 +205,12 @@ void ddnd_add(const void *a, int32_t a_zp, const void *b, int32_t b_zp, int32_t 
                 for (d3 = 0; d3 < dims[3]; ++d3, ++i) {
                     const int64_t bi = (int64_t)d0 * b_strides[0] + (int64_t)d1 * b_strides[1]
                                        + (int64_t)d2 * b_strides[2] + (int64_t)d3 * b_strides[3];
-                    const int64_t ta = ddnd_round_sig24((int64_t)(ld(a, a_dtype, i) - a_zp) * a_mant)
-                                       * ((int64_t)1 << a_shift);   /* no << of negatives */
-                    const int64_t tb = ddnd_round_sig24((int64_t)(ld(b, b_dtype, bi) - b_zp) * b_mant)
-                                       * ((int64_t)1 << b_shift);
-                    const int64_t v = ddnd_round_shift_even(ddnd_round_sig24(ta + tb), right) + y_zp;
+                    const int64_t tb = (int64_t)ld(b, b_dtype, bi) * b_mant
+                                       * ((int64_t)1 << b_shift);   /* no << of negatives */
+                    const int64_t u = b_scalar ? ddnd_round_sig24(fixed + ddnd_round_sig24(tb))
+                                               : ddnd_round_sig24(tb + fixed);
+                    const int64_t ta = (int64_t)ld(a, a_dtype, i) * a_mant * ((int64_t)1 << a_shift);
+                    const int64_t v = ddnd_round_shift_even(ddnd_round_sig24(ta + u), right);
                     st(y, y_dtype, i, ddnd_sat(v, qmin, qmax));
                 }
             }

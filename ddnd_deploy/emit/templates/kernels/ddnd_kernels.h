@@ -58,11 +58,16 @@ void ddnd_matmul_act(const void *a, int32_t a_zp, const void *b, int32_t b_zp,
 void ddnd_lut(const void *x, const void *table, int32_t in_min,
               int32_t x_dtype, int32_t n, void *y, int32_t y_dtype);
 
-/* Elementwise add; a has the output's 4-D shape dims, b is read with b_strides (0 where it
- * broadcasts). */
-void ddnd_add(const void *a, int32_t a_zp, const void *b, int32_t b_zp, int32_t a_mant,
-              int32_t b_mant, int32_t a_shift, int32_t b_shift, int32_t right, int32_t y_zp,
-              int32_t qmin, int32_t qmax, int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
+/* A monotone 16-bit-input table kept as its n_steps sorted thresholds (see quant/kernels.py
+ * lut_steps): y = y0 + number of thresholds <= x. */
+void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, int32_t y0,
+                    int32_t x_dtype, int32_t n, void *y, int32_t y_dtype);
+
+/* Elementwise add on raw operands (zero points folded into fixed, see quant/kernels.py add);
+ * a has the output's 4-D shape dims, b is read with b_strides (0 where it broadcasts). */
+void ddnd_add(const void *a, const void *b, int32_t a_mant, int32_t b_mant, int32_t a_shift,
+              int32_t b_shift, int64_t fixed, int32_t right, int32_t qmin, int32_t qmax,
+              int32_t b_scalar, int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
               const int32_t b_strides[4], void *y, int32_t y_dtype);
 
 /* Elementwise multiply, b broadcast as in ddnd_add. */
