@@ -238,8 +238,7 @@ def _has_avx2() -> bool:
 def test_add_is_onnx_runtimes_qlinearadd_on_every_operand_pair(sa, za, sb, zb, sy, zy):
     a, b = np.meshgrid(np.arange(-128, 128), np.arange(-128, 128))
     a, b = a.reshape(-1), b.reshape(-1)
-    y = K.add(a, b, *float32_add_params("t", sa, za, sb, zb, sy, zy)[:4],
-              *float32_add_params("t", sa, za, sb, zb, sy, zy)[4:], -128, 127)
+    y = K.add(a, b, *float32_add_params("t", sa, za, sb, zb, sy, zy), -128, 127)
     ref = _ort_qlinear_add(a, b, sa, za, sb, zb, sy, zy)
     assert np.array_equal(y, ref.astype(np.int64)), f"{int((y != ref).sum())} of 65536 differ"
 

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.train.distill import DecoderTap, Distiller, run_with_features
-from ddnd_deploy.train.geometry import intrinsics_to_pixels, pose_to_matrix
+from ddnd_deploy.train.geometry import intrinsics_to_pixels
 from ddnd_deploy.train.losses import SMOOTHNESS_WEIGHT, self_supervised_loss
 
 
@@ -84,17 +84,16 @@ class SelfSupervisedModel(nn.Module):
 
     def forward(self, frames, frames_aug, k_norm, teacher_out=None, rel_poses=None):
         prev, target, nxt = frames[:, 0], frames[:, 1], frames[:, 2]
-        a_prev, a_target, a_next = frames_aug[:, 0], frames_aug[:, 1], frames_aug[:, 2]
+        a_target = frames_aug[:, 1]
         student_out = run_with_features(self.depthnet, a_target, self.tap)
         disps = student_out[2]
         if rel_poses is not None:
             t_prev, t_next = rel_poses[:, 0], rel_poses[:, 1]
         else:
-            # one PoseNet pass for both pairs, in temporal order: (t-1, t) and (t, t+1)
-            axis_angle, translation = self.posenet(torch.cat([a_prev, a_target]), torch.cat([a_target, a_next]))
-            b = frames.shape[0]
-            t_prev = pose_to_matrix(axis_angle[:b], translation[:b], invert=True)
-            t_next = pose_to_matrix(axis_angle[b:], translation[b:])
+            from ddnd_deploy.train.posepretrain import predict_relative_poses
+
+            rel = predict_relative_poses(self.posenet, frames_aug)  # one PoseNet pass for both pairs
+            t_prev, t_next = rel[:, 0], rel[:, 1]
         k = intrinsics_to_pixels(k_norm, *target.shape[-2:])
         from ddnd_deploy.nn.depthnet import disp_to_depth
 
