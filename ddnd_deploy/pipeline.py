@@ -37,7 +37,7 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
     from ddnd_deploy.budget.report import write_reports
     from ddnd_deploy.emit.build import rv32_missing
     from ddnd_deploy.emit.check import build_emitted
-    from ddnd_deploy.emit.writer import emit
+    from ddnd_deploy.emit.writer import default_placement, emit
     from ddnd_deploy.export.onnx_export import export_onnx
     from ddnd_deploy.nn.checkpoint import load_model
     from ddnd_deploy.quant.api import quantize_model
@@ -71,10 +71,9 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
     t = time.perf_counter()
     graph = lower_qdq(qdq_path)
     profile = load_target(target)
-    first = compute_budget(graph, profile)
-    placement = {name: "L3" for name in first["l3"]["weights_layers"]}
+    placement = default_placement(graph)        # what `ddnd-deploy emit` uses too
     c_dir = build_dir / target
-    emit(graph, c_dir, target=target, placement=placement)
+    emit(graph, c_dir, target=target)
     stage("emit", c_dir, t, f"{len(graph.nodes)} kernels, {len(placement)} layers' weights in L3")
 
     t = time.perf_counter()

@@ -49,7 +49,7 @@ def test_tiled_conv_fits_l1_and_double_buffers():
 
 
 def test_layer_too_big_for_l1_raises(tmp_path):
-    text = (TARGETS_DIR / "gap8.toml").read_text().replace("size = 65_536", "size = 12_000")
+    text = (TARGETS_DIR / "gap8.toml").read_text().replace("size = 65_536", "size = 14_000")
     (tmp_path / "tiny.toml").write_text(text)
     g = conv_graph(80, 80, 8, 10)
     with pytest.raises(DoesNotFit, match=r"L1: layer 'conv'.*bytes over"):

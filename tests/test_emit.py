@@ -117,9 +117,13 @@ def test_hot_ops_take_the_fast_kernels(emitted, tiny):
         return (n.op in ("pointwise", "dwconv2d") or (n.op == "conv2d" and n.attrs["groups"] == 1)
                 or (n.op == "matmul" and "weight" in n.params))
 
-    hot = [n for n in graph.nodes if eligible(n)]
-    fast = re.findall(r"ddnd_(?:conv2d|dwconv2d|matmul)_s8_y(?:8|16)\(", text)
-    assert len(hot) > 10 and len(fast) == len(hot)
+    hot = [i for i, n in enumerate(graph.nodes) if eligible(n)]
+    # each layer's compute function (one call per distinct tile geometry) takes a fast kernel
+    bodies = {int(m[1]): m[2] for m in re.finditer(r"static void L(\d{3})_compute(.*?)\n}\n", text, re.S)}
+    fast = [i for i, body in bodies.items()
+            if re.search(r"ddnd_(?:conv2d|dwconv2d|matmul)_s8_y(?:8|16)\(", body)]
+    assert len(hot) > 10 and fast == hot
+    hot = [graph.nodes[i] for i in hot]
     assert sum(n.macs for n in hot) > 0.9 * graph.macs
     assert "ddnd_conv2d(" not in text
 

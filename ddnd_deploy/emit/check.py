@@ -19,7 +19,8 @@ from ddnd_deploy.emit import build
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.intgraph import DTYPES
 
-HARNESS_SOURCES = ["ddnd_kernels.c", "ddnd_network.c", "ddnd_control.c", "ddnd_pgm.c",
+HARNESS_SOURCES = ["ddnd_kernels.c", "ddnd_network.c", "ddnd_tiles.c", "ddnd_port_mem.c",
+                   "ddnd_l3_image.c", "ddnd_control.c", "ddnd_pgm.c",
                    "ddnd_app.c", "ddnd_port_files.c", "host/host_main.c"]
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import shutil
 import string
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,11 +23,13 @@ from ddnd_deploy.emit.calls import node_call
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_array
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import atomic_dir
+from ddnd_deploy.budget.memory import align_up
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 STATIC_SOURCES = {  # template folder -> files copied as they are
     "common": ["ddnd_arith.h", "ddnd_port.h", "ddnd_port_host.c", "ddnd_port_files.c",
-               "ddnd_port_rv32.c", "ddnd_pgm.h", "ddnd_pgm.c"],
+               "ddnd_port_rv32.c", "ddnd_pgm.h", "ddnd_pgm.c", "ddnd_tiles.h", "ddnd_tiles.c",
+               "ddnd_port_mem.c"],
     "kernels": ["ddnd_kernels.h", "ddnd_kernels.c", "ddnd_dot.h", "ddnd_kernels_fast.h"],
     "control": ["ddnd_control.h", "ddnd_control.c"],
     "app": ["ddnd_app.h", "ddnd_app.c"],
@@ -92,55 +95,134 @@ def _plan(graph, strategy: str):
     return plan
 
 
-def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, str] | None = None,
-                    output: str | None = None, model_name: str = "ddnd") -> dict[str, str]:
-    """{file name: text} of ddnd_network.h, ddnd_network.c and ddnd_weights.h."""
+CAMERA_BYTES = 324 * 244     # the HM01B0 frame the GAP8 application grabs (AI deck)
+
+
+def c_string(text: str) -> str:
+    """A C string literal of text: printable ASCII kept, everything else an octal escape."""
+    out = []
+    for b in str(text).encode("utf-8"):
+        ch = chr(b)
+        out.append(ch if 32 <= b < 127 and ch not in '"\\?' else f"\\{b:03o}")
+    return '"' + "".join(out) + '"'
+
+
+@dataclass
+class Program:
+    """The tiled program of a graph: arena plan, layers, L1 and L3 sizes (what emit writes)."""
+
+    plan: object
+    layers: list
+    l1_bytes: int
+    l3_bytes: int
+    staging_bytes: int
+    camera_offset: int
+    arena_bytes: int
+    l3_image: bytes
+
+
+L3_PARAM_THRESHOLD = 256     # layers with more parameter bytes keep them in L3 (HyperRAM)
+
+
+def default_placement(graph) -> dict[str, str]:
+    """Where each layer's parameters live: L3 for every layer with more than 256 bytes of them.
+
+    The activation arena (about 340 KB for the shipped model at 128x160) and the code leave
+    no room in the GAP8's 512 KB L2 for the 330 KB of weights, so they stream from HyperRAM
+    through the L2 staging buffer, layer by layer. ``emit`` and ``pipeline`` both use this.
+    """
+    return {n.name: "L3" for n in graph.nodes if n.param_bytes > L3_PARAM_THRESHOLD}
+
+
+def build_program(graph, profile=None, plan_strategy: str = "greedy",
+                  placement: dict[str, str] | None = None, camera_bytes: int = CAMERA_BYTES) -> Program:
+    """Plan the arena, tile every layer for the profile's L1 and lay out the L3 image."""
+    from ddnd_deploy.emit.tiled import tiled_layers
+    from ddnd_deploy.targets.profile import load_target
+
+    profile = profile or load_target("gap8")
     plan = _plan(graph, plan_strategy)
-    consts = Constants(graph, placement or {})
+    placement = default_placement(graph) if placement is None else placement
+    layers = tiled_layers(graph, profile.l1_usable, placement, plan.aliases)
+    l3, staging = bytearray(), 8
+    for tl in layers:
+        for p in tl.params:
+            if p.where == "L3":
+                p.l3_addr = len(l3)
+                l3 += p.array.tobytes()
+                l3 += bytes(-len(l3) % 8)
+                chunk = p.nbytes // tl.tiles.c_total * tl.tiles.c_chunk if p.chunked else p.nbytes
+                staging = max(staging, align_up(chunk, 8))
+    inp = graph.tensors[graph.inputs[0]]
+    in_off = plan.offsets[graph.inputs[0]]
+    cam_off = 0 if in_off >= camera_bytes else align_up(in_off + inp.nbytes, 8)
+    arena = max(plan.arena_bytes, cam_off + camera_bytes, 8)
+    l1 = max([tl.tiles.l1_bytes for tl in layers] + [8])
+    return Program(plan, layers, l1, len(l3), staging, cam_off, arena, bytes(l3))
+
+
+def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, str] | None = None,
+                    output: str | None = None, model_name: str = "ddnd", profile=None,
+                    program: Program | None = None) -> dict[str, str]:
+    """{file name: text} of ddnd_network.h, ddnd_network.c, ddnd_weights.h, ddnd_l3_image.c."""
+    from ddnd_deploy.emit.tiled import comment_text, layer_source
+
+    prog = program or build_program(graph, profile, plan_strategy, placement)
+    plan = prog.plan
     out_name = output or graph.outputs[0]
     if out_name not in graph.outputs:
         raise DDNDError(f"output {out_name!r} is not a graph output; choose one of {graph.outputs}")
     out = graph.tensors[out_name]
     inp = graph.tensors[graph.inputs[0]]
-
-    def ptr(name):
-        return f"T({plan.offsets[name]})"
-
-    layers, comments = [], []
-    for i, node in enumerate(graph.nodes):
-        before = len(consts.pointer_blocks)
-        stmt, parallel = node_call(node, graph, ptr, consts)
-        lines = [f"    case {i}: /* {i:03d} {node.op}: {node.name} -> {node.outputs[0]} */\n"]
-        if parallel:
-            lines.append(f"        {stmt}\n")
-        else:
-            lines.append("        if (core == 0) {\n")
-            lines += [f"            {b}\n" for b in consts.pointer_blocks[before:]]
-            lines.append(f"            {stmt}\n        }}\n")
-        lines.append("        break;\n")
-        layers.append("".join(lines))
-    for name in sorted(graph.tensors):
-        t = graph.tensors[name]
-        comments.append(f"/* @{plan.offsets[name]:>8d} {t.dtype:>5s} {str(tuple(t.shape)):<18s} {name} */")
+    extra: dict = {}
+    sources, table, arrays, n_tiles = [], [], [], 0
+    for tl in prog.layers:
+        if tl.tiles.alias:
+            table.append(f"    NULL, /* {tl.tiles.index:03d} reshape: an alias, no work */")
+            continue
+        sources.append(layer_source(tl, graph, plan.offsets, extra))
+        table.append(f"    &L{tl.tiles.index:03d},")
+        n_tiles += tl.tiles.n_tiles
+        for p in tl.params:
+            if p.where == "L2":
+                o = graph.tensors[tl.node.outputs[0]]
+                arrays.append(f"/* {tl.tiles.index:03d} {tl.node.op} {comment_text(tl.node.name, 60)}: {p.key}, "
+                              f"{p.ctype} {tuple(p.array.shape)}; output scale {o.scale!r}, zero point "
+                              f"{o.zero_point} */\n" + c_array(p.name, p.array, p.ctype,
+                                                                                   attributes="DDND_L2"))
+    for name in sorted(extra):
+        arr, dtype = extra[name]
+        arrays.append(c_array(name, arr, dtype, attributes="DDND_L2"))
+    comments = [f"/* @{plan.offsets[n]:>8d} {t.dtype:>5s} {str(tuple(t.shape)):<18s} {comment_text(n, 60)} */"
+                for n, t in sorted(graph.tensors.items())]
     fields = dict(
-        model=model_name, in_h=inp.shape[-2], in_w=inp.shape[-1], out_name=out_name,
+        model=comment_text(model_name, 60), in_h=inp.shape[-2], in_w=inp.shape[-1],
+        out_name=comment_text(out_name, 60),
         out_h=out.shape[-2], out_w=out.shape[-1], out_ctype=CTYPES[out.dtype],
         out_dtype_code=DTYPE_CODES[out.dtype], out_scale=repr(out.scale), out_zp=out.zero_point,
-        arena_bytes=max(plan.arena_bytes, 8), plan_strategy=plan.strategy, alignment=plan.alignment,
+        arena_bytes=prog.arena_bytes, plan_strategy=plan.strategy, alignment=plan.alignment,
         n_tensors=len(graph.tensors), n_outputs=len(graph.outputs), n_nodes=len(graph.nodes),
         macs=graph.macs, param_bytes=graph.param_bytes,
-        tensor_comments="\n".join(comments) + "\n",
+        tensor_comments="\n".join(comments) + "\n", layer_sources="\n".join(sources),
+        layer_table="\n".join(table), n_tiles=n_tiles, l1_bytes=prog.l1_bytes,
+        l3_bytes=prog.l3_bytes, staging_bytes=prog.staging_bytes, camera_offset=prog.camera_offset,
+        camera_bytes=CAMERA_BYTES,
         in_offset=plan.offsets[graph.inputs[0]], in_bytes=inp.nbytes,
-        out_offset=plan.offsets[out_name], out_bytes=out.nbytes, layers="".join(layers).rstrip("\n"),
-        scratch_bytes=max(consts.scratch_bytes, 8),
-        output_names=", ".join(f'"{o}"' for o in graph.outputs),
+        out_offset=plan.offsets[out_name], out_bytes=out.nbytes,
+        output_names=", ".join(c_string(o) for o in graph.outputs),
         output_offsets=", ".join(str(plan.offsets[o]) for o in graph.outputs),
         output_sizes=", ".join(str(graph.tensors[o].nbytes) for o in graph.outputs))
+    image = prog.l3_image or bytes(8)
+    l3_c = ("/* ddnd_l3_image.c: the L3 image (ddnd_l3.bin) for host and qemu builds (generated);\n"
+            " * the GAP8 application loads ddnd_l3.bin into HyperRAM instead. */\n#include <stdint.h>\n\n"
+            f"const uint32_t ddnd_l3_image_bytes = {prog.l3_bytes}u;\n"
+            + c_array("ddnd_l3_image", np.frombuffer(image, dtype=np.uint8), "uint8", qualifiers="const"))
     return {
         "ddnd_network.h": fill("network/ddnd_network.h.tmpl", **fields),
         "ddnd_network.c": fill("network/ddnd_network.c.tmpl", **fields),
-        "ddnd_weights.h": fill("network/ddnd_weights.h.tmpl", model=model_name,
-                               arrays="\n".join(consts.blocks)),
+        "ddnd_weights.h": fill("network/ddnd_weights.h.tmpl", model=comment_text(model_name, 60),
+                               arrays="\n".join(arrays)),
+        "ddnd_l3_image.c": l3_c,
     }
 
 
@@ -158,11 +240,12 @@ def control_source(graph, cfg: ControlConfig, output: str | None = None) -> str:
 
 def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = ControlConfig(),
          plan_strategy: str = "greedy", placement: dict[str, str] | None = None,
-         output: str | None = None, model_name: str = "ddnd") -> list[Path]:
+         output: str | None = None, model_name: str = "ddnd", profile=None) -> list[Path]:
     """Write the whole C application for ``graph`` into out_dir (atomically); the file list."""
     if target != "gap8":
         raise DDNDError(f"unknown emit target {target!r}; the supported target is gap8")
-    generated = network_sources(graph, plan_strategy, placement, output, model_name)
+    prog = build_program(graph, profile, plan_strategy, placement)
+    generated = network_sources(graph, plan_strategy, placement, output, model_name, profile, prog)
     generated["ddnd_control_params.h"] = control_source(graph, cfg, output)
     out_dir = Path(out_dir)
     with atomic_dir(out_dir) as tmp:
@@ -174,4 +257,5 @@ def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = 
             shutil.copyfile(TEMPLATES / "host" / f, tmp / "host" / f)
         for name, text in generated.items():
             (tmp / name).write_text(text)
+        (tmp / "ddnd_l3.bin").write_bytes(prog.l3_image)
     return sorted(p for p in out_dir.rglob("*") if p.is_file())

@@ -31,10 +31,15 @@
 #define DDND_BARRIER() pi_cl_team_barrier()
 #define DDND_TEAM_FORK(f, a) pi_cl_team_fork(DDND_N_CORES, (f), (a))
 #define DDND_SCRATCH_ATTR PI_CL_L1 __attribute__((aligned(8)))
-typedef signed char ddnd_v4s __attribute__((vector_size(4)));
+/* pv.sdotsp.b rd, rs1, rs2 (rd += 4 int8 x int8 products), written with .insn: Debian's
+ * binutils do not know the Xpulp mnemonics (encoding: gvsoc's isa_riscv_gen.py). */
+static inline int32_t ddnd_sdot4(int32_t acc, uint32_t a, uint32_t b)
+{
+    __asm__(".insn r 0x57, 1, 0x5C, %0, %1, %2" : "+r"(acc) : "r"(a), "r"(b));
+    return acc;
+}
 #define DDND_SDOT4(acc, a, b) \
-    __builtin_pulp_sdotsp4(*(const ddnd_v4s *)(const void *)(a), \
-                           *(const ddnd_v4s *)(const void *)(b), (acc))
+    ddnd_sdot4((acc), *(const uint32_t *)(const void *)(a), *(const uint32_t *)(const void *)(b))
 #define DDND_DOT_BY4 1
 #else
 #ifndef DDND_SIM_CORES
@@ -54,6 +59,37 @@ typedef signed char ddnd_v4s __attribute__((vector_size(4)));
 #define DDND_DOT_BY4 1
 #endif
 #endif
+
+/* The memory hierarchy (ddnd_tiles.c moves every tile through it).
+ *   ddnd_port_dma_in / _out  start a 2-D copy L2 -> L1 / L1 -> L2 of `lines` lines of
+ *                            line_bytes bytes, `stride` bytes apart in L2 and packed in L1;
+ *   ddnd_port_dma_wait       waits for one of them;
+ *   ddnd_port_l3_read        copies bytes of the L3 image (HyperRAM) into L2 (blocking);
+ *   ddnd_port_traffic        bytes moved: [0] L3 -> L2, [1] L2 -> L1, [2] L1 -> L2.
+ * The GAP8 uses the cluster DMA and the HyperRAM driver; the host and qemu copy with memcpy
+ * (ddnd_port_mem.c), so the same tiled program runs everywhere. DDND_FOR_MY_CORES runs the
+ * compute step of a tile for the calling core on the GAP8, for every core in turn elsewhere. */
+#if defined(DDND_TARGET_GAP8)
+typedef pi_cl_dma_cmd_t ddnd_dma_t;
+#define DDND_CYCLES() ((uint32_t)pi_perf_read(PI_PERF_CYCLES))
+#define DDND_FOR_MY_CORES(core) for (int32_t ddnd_k_ = (core); ddnd_k_ <= (core); ++ddnd_k_)
+#else
+typedef struct { uint32_t bytes; } ddnd_dma_t;
+#define DDND_CYCLES() 0u
+#define DDND_CORE_ID() 0
+#define DDND_FOR_MY_CORES(core) for (int32_t ddnd_k_ = 0; ddnd_k_ < DDND_N_CORES + 0 * (core); ++ddnd_k_)
+#define DDND_BARRIER() ((void)0)
+#endif
+#define DDND_LOOP_CORE(core) ddnd_k_
+#define DDND_SHARED
+
+void ddnd_port_dma_in(ddnd_dma_t *d, void *l1, const void *l2, uint32_t lines,
+                      uint32_t line_bytes, uint32_t stride);
+void ddnd_port_dma_out(ddnd_dma_t *d, void *l2, const void *l1, uint32_t lines,
+                       uint32_t line_bytes, uint32_t stride);
+void ddnd_port_dma_wait(ddnd_dma_t *d);
+void ddnd_port_l3_read(void *l2, uint32_t l3_addr, uint32_t bytes);
+extern uint32_t ddnd_port_traffic[3];
 
 /* Write a NUL-terminated string to the console (stdout). */
 void ddnd_port_print(const char *text);

@@ -1,80 +1,58 @@
-/* ddnd_port_gap8.c: ddnd_port.h on the GAP8 with PMSIS.
+/* ddnd_port_gap8.c: the memory hierarchy of ddnd_port.h on the GAP8 (PMSIS).
  *
- * Camera: the HM01B0 through pi_camera (324 x 244, 8-bit grey). Link: the UART to the
- * Crazyflie's STM32; each yaw-rate setpoint is one 8-byte frame
- *     0xDD 0x01 <int32 little-endian deg/s Q16> <xor of the previous 5 bytes> 0x0A
- * which the Crazyflie-side app decodes into a yaw-rate setpoint. Files are not available on
- * the target (no host file system): those functions report failure.
- */
+ * L2 <-> L1: the cluster DMA (pi_cl_dma_cmd / _2d, issued by cluster core 0). L3: the L3
+ * image (ddnd_l3.bin) sits in HyperRAM at ddnd_port_l3_base, where main.c copied it at boot;
+ * the cluster reaches it through the FC's HyperRAM driver (pi_cl_ram_read, into an L2
+ * staging buffer: the micro-DMA writes L2 only). Byte counters as on the host. */
 #include "pmsis.h"
-#include "bsp/camera/hm01b0.h"
+#include "bsp/ram.h"
 
 #include "ddnd_port.h"
 
-static struct pi_device g_camera;
-static struct pi_device g_uart;
-static int32_t g_frame_bytes;
+uint32_t ddnd_port_traffic[3];
+struct pi_device *ddnd_port_ram;
+uint32_t ddnd_port_l3_base;
+
+void ddnd_port_dma_in(ddnd_dma_t *d, void *l1, const void *l2, uint32_t lines,
+                      uint32_t line_bytes, uint32_t stride)
+{
+    const uint32_t bytes = lines * line_bytes;
+    if (lines <= 1 || stride == line_bytes) {
+        pi_cl_dma_cmd((uint32_t)l2, (uint32_t)l1, bytes, PI_CL_DMA_DIR_EXT2LOC, d);
+    } else {
+        pi_cl_dma_cmd_2d((uint32_t)l2, (uint32_t)l1, bytes, stride, line_bytes,
+                         PI_CL_DMA_DIR_EXT2LOC, d);
+    }
+    ddnd_port_traffic[1] += bytes;
+}
+
+void ddnd_port_dma_out(ddnd_dma_t *d, void *l2, const void *l1, uint32_t lines,
+                       uint32_t line_bytes, uint32_t stride)
+{
+    const uint32_t bytes = lines * line_bytes;
+    if (lines <= 1 || stride == line_bytes) {
+        pi_cl_dma_cmd((uint32_t)l2, (uint32_t)l1, bytes, PI_CL_DMA_DIR_LOC2EXT, d);
+    } else {
+        pi_cl_dma_cmd_2d((uint32_t)l2, (uint32_t)l1, bytes, stride, line_bytes,
+                         PI_CL_DMA_DIR_LOC2EXT, d);
+    }
+    ddnd_port_traffic[2] += bytes;
+}
+
+void ddnd_port_dma_wait(ddnd_dma_t *d)
+{
+    pi_cl_dma_wait(d);
+}
+
+void ddnd_port_l3_read(void *l2, uint32_t l3_addr, uint32_t bytes)
+{
+    pi_cl_ram_req_t req;
+    pi_cl_ram_read(ddnd_port_ram, ddnd_port_l3_base + l3_addr, l2, bytes, &req);
+    pi_cl_ram_read_wait(&req);
+    ddnd_port_traffic[0] += bytes;
+}
 
 void ddnd_port_print(const char *text)
 {
     printf("%s", text);
-}
-
-int ddnd_port_read_file(const char *path, void *buf, size_t cap, size_t *n_read)
-{
-    (void)path; (void)buf; (void)cap; (void)n_read;
-    return -1;
-}
-
-int ddnd_port_write_file(const char *path, const void *buf, size_t n)
-{
-    (void)path; (void)buf; (void)n;
-    return -1;
-}
-
-int ddnd_port_camera_open(int32_t width, int32_t height)
-{
-    struct pi_hm01b0_conf conf;
-    pi_hm01b0_conf_init(&conf);
-    conf.format = PI_CAMERA_QVGA;
-    pi_open_from_conf(&g_camera, &conf);
-    if (pi_camera_open(&g_camera) != 0) {
-        return -1;
-    }
-    g_frame_bytes = width * height;
-    return 0;
-}
-
-int ddnd_port_camera_capture(uint8_t *frame)
-{
-    pi_camera_control(&g_camera, PI_CAMERA_CMD_START, 0);
-    pi_camera_capture(&g_camera, frame, (uint32_t)g_frame_bytes);
-    pi_camera_control(&g_camera, PI_CAMERA_CMD_STOP, 0);
-    return 0;
-}
-
-int ddnd_port_link_open(void)
-{
-    struct pi_uart_conf conf;
-    pi_uart_conf_init(&conf);
-    conf.baudrate_bps = 115200;
-    conf.enable_tx = 1;
-    conf.enable_rx = 0;
-    pi_open_from_conf(&g_uart, &conf);
-    return pi_uart_open(&g_uart) == 0 ? 0 : -1;
-}
-
-int ddnd_port_send_yaw_rate(int32_t yaw_rate_deg_q16)
-{
-    static PI_L2 uint8_t frame[8];
-    const uint32_t v = (uint32_t)yaw_rate_deg_q16;
-    int i;
-    frame[0] = 0xDD;
-    frame[1] = 0x01;
-    for (i = 0; i < 4; ++i) {
-        frame[2 + i] = (uint8_t)(v >> (8 * i));
-    }
-    frame[6] = (uint8_t)(frame[1] ^ frame[2] ^ frame[3] ^ frame[4] ^ frame[5]);
-    frame[7] = 0x0A;
-    return pi_uart_write(&g_uart, frame, sizeof frame) == 0 ? 0 : -1;
 }

@@ -39,6 +39,14 @@
 #define DDND_INLINE static inline
 #endif
 
+/* The fast kernels' entry points: one copy each (the generated layers call them from many
+ * tile variants; inlining them there would multiply the code in L2). */
+#if defined(__GNUC__)
+#define DDND_KERNEL static __attribute__((noinline, noclone, unused))
+#else
+#define DDND_KERNEL static
+#endif
+
 /* [*begin, *end): core's share of n items split into n_cores nearly equal runs. */
 static inline void ddnd_split(int32_t n, int32_t core, int32_t n_cores, int32_t *begin,
                               int32_t *end)

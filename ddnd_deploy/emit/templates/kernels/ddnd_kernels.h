@@ -94,6 +94,14 @@ void ddnd_upsample2x(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_m
                      int32_t x_dtype, int32_t planes, int32_t h, int32_t w, void *y,
                      int32_t y_dtype);
 
+/* Output rows oy0 .. oy1 of the bilinear x2 of planes x h x w, from a band of band_h input
+ * rows starting at row0 (the rows those outputs read, program.up2_band). */
+void ddnd_upsample2x_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
+                          int32_t exp, int32_t y_zp, int32_t qmin, int32_t qmax,
+                          int32_t x_dtype, int32_t planes, int32_t band_h, int32_t w,
+                          int32_t row0, int32_t h, int32_t oy0, int32_t oy1, void *y,
+                          int32_t y_dtype);
+
 /* Reflection padding of planes x h x w; y has the same type as x. */
 void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
                       int32_t pad_r, int32_t dtype, int32_t planes, int32_t h, int32_t w,

@@ -93,7 +93,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
 
 /* ddnd_conv2d for int8 input, groups = 1, int8 output (arguments as the generic kernel, plus
  * the padded row length, the core's scratch and the split). */
-static inline void ddnd_conv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *weight,
+DDND_KERNEL void ddnd_conv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *weight,
                                      const int32_t *bias_fold, const int32_t *multiplier,
                                      const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                      int32_t stride_w, int32_t dil_h, int32_t dil_w,
@@ -109,7 +109,7 @@ static inline void ddnd_conv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t
 }
 
 /* ddnd_conv2d_s8_y8 with int16 output. */
-static inline void ddnd_conv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t *weight,
+DDND_KERNEL void ddnd_conv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t *weight,
                                       const int32_t *bias_fold, const int32_t *multiplier,
                                       const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                       int32_t stride_w, int32_t dil_h, int32_t dil_w,
@@ -189,7 +189,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
 }
 
 /* ddnd_dwconv2d, int8 input and output (arguments as the generic kernel, plus the split). */
-static inline void ddnd_dwconv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *weight,
+DDND_KERNEL void ddnd_dwconv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *weight,
                                        const int32_t *bias_fold, const int32_t *multiplier,
                                        const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                        int32_t stride_w, int32_t dil_h, int32_t dil_w,
@@ -204,7 +204,7 @@ static inline void ddnd_dwconv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8
 }
 
 /* ddnd_dwconv2d_s8_y8 with int16 output. */
-static inline void ddnd_dwconv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t *weight,
+DDND_KERNEL void ddnd_dwconv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t *weight,
                                         const int32_t *bias_fold, const int32_t *multiplier,
                                         const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                         int32_t stride_w, int32_t dil_h, int32_t dil_w,
@@ -267,7 +267,7 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
 }
 
 /* ddnd_matmul, int8 in and out (the generic arguments but a_zp, which bias_fold holds). */
-static inline void ddnd_matmul_s8_y8(const int8_t *a, const int8_t *weight_t,
+DDND_KERNEL void ddnd_matmul_s8_y8(const int8_t *a, const int8_t *weight_t,
                                      const int32_t *bias_fold, const int32_t *multiplier,
                                      const int32_t *shift, int32_t y_zp, int32_t qmin,
                                      int32_t qmax, int32_t rows, int32_t k, int32_t n,
@@ -279,7 +279,7 @@ static inline void ddnd_matmul_s8_y8(const int8_t *a, const int8_t *weight_t,
 }
 
 /* ddnd_matmul_s8_y8 with int16 output. */
-static inline void ddnd_matmul_s8_y16(const int8_t *a, const int8_t *weight_t,
+DDND_KERNEL void ddnd_matmul_s8_y16(const int8_t *a, const int8_t *weight_t,
                                       const int32_t *bias_fold, const int32_t *multiplier,
                                       const int32_t *shift, int32_t y_zp, int32_t qmin,
                                       int32_t qmax, int32_t rows, int32_t k, int32_t n,
@@ -294,7 +294,7 @@ static inline void ddnd_matmul_s8_y16(const int8_t *a, const int8_t *weight_t,
  * accumulated DDND_JBLOCK columns at a time (b's rows are contiguous). Core's slice: the
  * batch * m rows. Overflow: |(a - a_zp)(b - b_zp)| <= 255^2 < 2^16, so k terms stay below
  * 2^31 for k <= 2^15 (the emitter's condition for this path). */
-static inline void ddnd_matmul_act_s8_y8(const int8_t *a, int32_t a_zp, const int8_t *b,
+DDND_KERNEL void ddnd_matmul_act_s8_y8(const int8_t *a, int32_t a_zp, const int8_t *b,
                                          int32_t b_zp, int32_t multiplier, int32_t shift,
                                          int32_t y_zp, int32_t qmin, int32_t qmax,
                                          int32_t batch, int32_t m, int32_t k, int32_t n,

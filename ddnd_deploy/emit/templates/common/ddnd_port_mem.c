@@ -1,0 +1,48 @@
+/* ddnd_port_mem.c: the memory hierarchy of ddnd_port.h on the host and under qemu.
+ *
+ * L1 is a static array of the target's size (ddnd_network.c), L2 the arena, L3 the image
+ * ddnd_l3_image.c holds; DMA transfers are synchronous copies that count their bytes, and the
+ * L3 image is reached only through ddnd_port_l3_read. */
+#include "ddnd_port.h"
+
+#include <string.h>
+
+extern const uint8_t ddnd_l3_image[];
+extern const uint32_t ddnd_l3_image_bytes;
+
+uint32_t ddnd_port_traffic[3];
+
+void ddnd_port_dma_in(ddnd_dma_t *d, void *l1, const void *l2, uint32_t lines,
+                      uint32_t line_bytes, uint32_t stride)
+{
+    uint32_t i;
+    for (i = 0; i < lines; ++i) {
+        memcpy((uint8_t *)l1 + i * line_bytes, (const uint8_t *)l2 + i * stride, line_bytes);
+    }
+    d->bytes = lines * line_bytes;
+    ddnd_port_traffic[1] += d->bytes;
+}
+
+void ddnd_port_dma_out(ddnd_dma_t *d, void *l2, const void *l1, uint32_t lines,
+                       uint32_t line_bytes, uint32_t stride)
+{
+    uint32_t i;
+    for (i = 0; i < lines; ++i) {
+        memcpy((uint8_t *)l2 + i * stride, (const uint8_t *)l1 + i * line_bytes, line_bytes);
+    }
+    d->bytes = lines * line_bytes;
+    ddnd_port_traffic[2] += d->bytes;
+}
+
+void ddnd_port_dma_wait(ddnd_dma_t *d)
+{
+    d->bytes = 0;
+}
+
+void ddnd_port_l3_read(void *l2, uint32_t l3_addr, uint32_t bytes)
+{
+    if (l3_addr + bytes <= ddnd_l3_image_bytes) {
+        memcpy(l2, ddnd_l3_image + l3_addr, bytes);
+    }
+    ddnd_port_traffic[0] += bytes;
+}

@@ -1,0 +1,195 @@
+/* ddnd_tiles.c: see ddnd_tiles.h. The box arithmetic is program.py's, line for line. */
+#include "ddnd_tiles.h"
+
+#include "ddnd_port.h"
+
+#define DDND_MAX_XFER (DDND_MAX_IN + 1)
+
+void ddnd_band(int32_t r0, int32_t r1, int32_t stride, int32_t pad_t, int32_t keff, int32_t h,
+               int32_t *lo, int32_t *rows, int32_t *pt, int32_t *pb)
+{
+    const int32_t a = r0 * stride - pad_t;
+    const int32_t b = (r1 - 1) * stride - pad_t + keff;
+    const int32_t l = a > 0 ? a : 0;
+    const int32_t e = b < h ? b : h;
+    *lo = l;
+    *rows = e > l ? e - l : 0;
+    *pt = l - a;
+    *pb = b - e;
+}
+
+/* The two input rows output row o of a bilinear x2 reads (program._taps). */
+static void up2_taps(int32_t o, int32_t h, int32_t *i1, int32_t *i2)
+{
+    int32_t in4 = 2 * o - 1;
+    in4 = in4 < 0 ? 0 : (in4 > 4 * (h - 1) ? 4 * (h - 1) : in4);
+    *i1 = in4 / 4;
+    *i2 = *i1 + 1 < h ? *i1 + 1 : h - 1;
+}
+
+/* The geometry of tile number `index` (row bands inside channel chunks). */
+static void tile_geometry(const ddnd_layer_t *L, int32_t index, ddnd_tile_t *t)
+{
+    const int32_t n_r = (L->r_total + L->r_chunk - 1) / L->r_chunk;
+    int32_t i;
+    t->c0 = (index / n_r) * L->c_chunk;
+    t->c1 = t->c0 + L->c_chunk < L->c_total ? t->c0 + L->c_chunk : L->c_total;
+    t->r0 = (index % n_r) * L->r_chunk;
+    t->r1 = t->r0 + L->r_chunk < L->r_total ? t->r0 + L->r_chunk : L->r_total;
+    for (i = 0; i < L->n_in; ++i) {
+        const ddnd_operand_t *op = &L->in[i];
+        int32_t lo = 0, rows = op->h, pt = 0, pb = 0;
+        t->in_c0[i] = op->c_mode == DDND_C_ALL ? 0 : t->c0;
+        t->in_nc[i] = op->c_mode == DDND_C_ALL ? op->c : t->c1 - t->c0;
+        if (op->r_mode == DDND_R_SAME) {
+            lo = t->r0;
+            rows = t->r1 - t->r0;
+        } else if (op->r_mode == DDND_R_UP2) {
+            int32_t i1, i2;
+            up2_taps(t->r0, op->h, &lo, &i2);
+            up2_taps(t->r1 - 1, op->h, &i1, &i2);
+            rows = i2 + 1 - lo;
+        } else if (op->r_mode == DDND_R_CONV) {
+            ddnd_band(t->r0, t->r1, op->stride, op->pad_t, op->keff, op->h, &lo, &rows, &pt, &pb);
+        }
+        t->in_r0[i] = lo;
+        t->in_rows[i] = rows;
+        t->in_pt[i] = pt;
+        t->in_pb[i] = pb;
+    }
+}
+
+/* Start the DMA of a box of `op` (channels c0 .. c0 + nc, rows r0 .. r0 + rows) into L1. */
+static void box_in(ddnd_dma_t *d, const ddnd_operand_t *op, uint8_t *arena, uint8_t *l1,
+                   int32_t c0, int32_t nc, int32_t r0, int32_t rows)
+{
+    const uint32_t line = (uint32_t)(rows * op->wb);
+    const uint8_t *src = arena + op->offset + ((uint32_t)c0 * (uint32_t)op->h + (uint32_t)r0) * (uint32_t)op->wb;
+    ddnd_port_dma_in(d, l1, src, (uint32_t)nc, line, (uint32_t)(op->h * op->wb));
+}
+
+static int32_t params_in(const ddnd_layer_t *L, ddnd_dma_t *d, uint8_t *par, uint8_t *staging,
+                         int32_t c0, int32_t nc)
+{
+    int32_t i, n = 0;
+    for (i = 0; i < L->n_params; ++i) {
+        const ddnd_param_t *p = &L->params[i];
+        const uint32_t skip = p->chunked ? p->bytes * (uint32_t)c0 : 0;
+        const uint32_t bytes = p->chunked ? p->bytes * (uint32_t)nc : p->bytes;
+        if (p->src != NULL) {
+            ddnd_port_dma_in(&d[n++], par + p->l1, (const uint8_t *)p->src + skip, 1, bytes, bytes);
+        } else {
+            /* L3: HyperRAM -> L2 staging (the micro-DMA, blocking), then L2 -> L1 */
+            ddnd_port_l3_read(staging, p->l3_addr + skip, bytes);
+            ddnd_port_dma_in(&d[0], par + p->l1, staging, 1, bytes, bytes);
+            ddnd_port_dma_wait(&d[0]);
+        }
+        if (n == DDND_MAX_XFER) {
+            while (n > 0) {
+                ddnd_port_dma_wait(&d[--n]);
+            }
+        }
+    }
+    return n;
+}
+
+/* The loads of tile `t` into buffer t->buf: its parameters when its chunk starts, its inputs. */
+static int32_t tile_in(const ddnd_layer_t *L, const ddnd_tile_t *t, int32_t index, uint8_t *arena,
+                       uint8_t *l1, uint8_t *staging, ddnd_dma_t *d)
+{
+    const int32_t n_r = (L->r_total + L->r_chunk - 1) / L->r_chunk;
+    int32_t i, n = 0;
+    if (index % n_r == 0 && L->n_params > 0) {
+        const int32_t chunk = index / n_r;
+        n = params_in(L, d, l1 + L->par_l1[chunk & 1], staging, t->c0, t->c1 - t->c0);
+    }
+    for (i = 0; i < L->n_in; ++i) {
+        if (n == DDND_MAX_XFER) {
+            while (n > 0) {
+                ddnd_port_dma_wait(&d[--n]);
+            }
+        }
+        box_in(&d[n++], &L->in[i], arena, l1 + L->in[i].l1[t->buf], t->in_c0[i], t->in_nc[i],
+               t->in_r0[i], t->in_rows[i]);
+    }
+    return n;
+}
+
+static void tile_out(const ddnd_layer_t *L, const ddnd_tile_t *t, uint8_t *arena, uint8_t *l1,
+                     ddnd_dma_t *d)
+{
+    const ddnd_operand_t *op = &L->out;
+    const int32_t c0 = op->c_mode == DDND_C_ALL ? 0 : t->c0;
+    const int32_t nc = op->c_mode == DDND_C_ALL ? op->c : t->c1 - t->c0;
+    const int32_t r0 = op->r_mode == DDND_R_ALL ? 0 : t->r0;
+    const int32_t rows = op->r_mode == DDND_R_ALL ? op->h : t->r1 - t->r0;
+    uint8_t *dst = arena + op->offset + ((uint32_t)c0 * (uint32_t)op->h + (uint32_t)r0) * (uint32_t)op->wb;
+    ddnd_port_dma_out(d, dst, l1 + op->l1[t->buf], (uint32_t)nc, (uint32_t)(rows * op->wb),
+                      (uint32_t)(op->h * op->wb));
+}
+
+static void tile_pointers(const ddnd_layer_t *L, ddnd_tile_t *t, int32_t index, uint8_t *l1)
+{
+    const int32_t n_r = (L->r_total + L->r_chunk - 1) / L->r_chunk;
+    int32_t i;
+    for (i = 0; i < L->n_in; ++i) {
+        t->in[i] = l1 + L->in[i].l1[t->buf];
+    }
+    t->out = l1 + L->out.l1[t->buf];
+    t->par = l1 + L->par_l1[(index / n_r) & 1];
+    t->scratch = l1 + L->scratch_l1;
+}
+
+static DDND_SHARED ddnd_tile_t g_tiles[2];
+static DDND_SHARED ddnd_dma_t g_dma_in[2][DDND_MAX_XFER];
+static DDND_SHARED ddnd_dma_t g_dma_out[2];
+static DDND_SHARED int32_t g_n_in[2];
+
+static void wait_all(ddnd_dma_t *d, int32_t n)
+{
+    while (n > 0) {
+        ddnd_port_dma_wait(&d[--n]);
+    }
+}
+
+void ddnd_run_layer(const ddnd_layer_t *L, uint8_t *arena, uint8_t *l1, uint8_t *staging,
+                    int32_t core)
+{
+    const int32_t n_c = (L->c_total + L->c_chunk - 1) / L->c_chunk;
+    const int32_t n_t = n_c * ((L->r_total + L->r_chunk - 1) / L->r_chunk);
+    int32_t t;
+    if (core == 0) {
+        tile_geometry(L, 0, &g_tiles[0]);
+        g_tiles[0].buf = 0;
+        tile_pointers(L, &g_tiles[0], 0, l1);
+        g_n_in[0] = tile_in(L, &g_tiles[0], 0, arena, l1, staging, g_dma_in[0]);
+    }
+    for (t = 0; t < n_t; ++t) {
+        const int32_t b = t & 1;
+        if (core == 0) {
+            wait_all(g_dma_in[b], g_n_in[b]);
+            if (t + 1 < n_t) {
+                ddnd_tile_t *nx = &g_tiles[b ^ 1];
+                tile_geometry(L, t + 1, nx);
+                nx->buf = n_t > 1 ? b ^ 1 : 0;
+                tile_pointers(L, nx, t + 1, l1);
+                g_n_in[b ^ 1] = tile_in(L, nx, t + 1, arena, l1, staging, g_dma_in[b ^ 1]);
+            }
+        }
+        DDND_BARRIER();
+        DDND_FOR_MY_CORES(core) {
+            L->compute(&g_tiles[b], DDND_LOOP_CORE(core), DDND_N_CORES);
+        }
+        DDND_BARRIER();
+        if (core == 0) {
+            if (t > 0) {
+                ddnd_port_dma_wait(&g_dma_out[b ^ 1]);
+            }
+            tile_out(L, &g_tiles[b], arena, l1, &g_dma_out[b]);
+        }
+    }
+    if (core == 0 && n_t > 0) {
+        ddnd_port_dma_wait(&g_dma_out[(n_t - 1) & 1]);
+    }
+    DDND_BARRIER();
+}

@@ -1,0 +1,80 @@
+"""The emitted GAP8 application on GVSoC: build it with the GAP SDK of ../shared/gvsoc, feed it
+frames from host files, and read back its outputs and the cycles of every layer.
+
+The application (templates/gap8/main.c built with FRAMES_DIR) prints, per frame,
+``ddnd_frame F cycles C cluster_hz H yaw_deg_q16 Y``, one ``ddnd_cycles F LAYER CYCLES L3_L2
+L2_L1 L1_L2`` line per layer, and each graph output as ``ddnd_output F I NBYTES`` followed by
+its bytes in hex. GVSoC is cycle-approximate: its cycles are reported as GVSoC's.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from ddnd_deploy.errors import DDNDError
+
+SDK_ENV = Path(os.environ.get("DDND_GAP_SDK", Path.home() / ".cache" / "ddnd-gap-sdk")) / "env.sh"
+
+
+def gvsoc_missing() -> str | None:
+    """Why GVSoC cannot be used here (None when it can)."""
+    if not SDK_ENV.is_file():
+        return f"GVSoC is not set up ({SDK_ENV} missing; run ../shared/gvsoc/setup)"
+    return None
+
+
+def run_gvsoc(c_dir: str | os.PathLike, frames: list[np.ndarray], work_dir: str | os.PathLike,
+              timeout: float = 1800.0) -> dict:
+    """Build and run the application in c_dir on GVSoC over frames (H x W uint8 each)."""
+    reason = gvsoc_missing()
+    if reason:
+        raise DDNDError(reason)
+    c_dir, work = Path(c_dir).resolve(), Path(work_dir).resolve()
+    fdir = work / "frames"
+    fdir.mkdir(parents=True, exist_ok=True)
+    for i, f in enumerate(frames):
+        (fdir / f"frame_{i:03d}.raw").write_bytes(np.ascontiguousarray(f, np.uint8).tobytes())
+    cmd = (f"source {SDK_ENV} >/dev/null 2>&1 && make -C {c_dir} all run "
+           f"FRAMES_DIR={fdir} N_FRAMES={len(frames)}")
+    try:
+        proc = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired as exc:
+        raise DDNDError(f"GVSoC run of {c_dir} took longer than {timeout:.0f} s") from exc
+    (work / "gvsoc.log").write_text(proc.stdout + proc.stderr)
+    if proc.returncode != 0:
+        tail = [ln for ln in (proc.stdout + proc.stderr).splitlines() if ln.startswith("ddnd")][-1:]
+        raise DDNDError(f"the GAP8 application failed on GVSoC (exit {proc.returncode}"
+                        f"{': ' + tail[0] if tail else ''}; log {work / 'gvsoc.log'})")
+    return parse_log(proc.stdout)
+
+
+def parse_log(text: str) -> dict:
+    """{frames: [{cycles, cluster_hz, yaw_deg_q16, layers: [...], outputs: [bytes]}]}."""
+    frames: dict[int, dict] = {}
+    lines = text.splitlines()
+    i = 0
+    while i < len(lines):
+        ln = lines[i].strip()
+        m = re.match(r"ddnd_frame (\d+) cycles (\d+) cluster_hz (\d+) yaw_deg_q16 (-?\d+)", ln)
+        if m:
+            frames[int(m[1])] = {"cycles": int(m[2]), "cluster_hz": int(m[3]),
+                                 "yaw_deg_q16": int(m[4]), "layers": [], "outputs": {}}
+        m = re.match(r"ddnd_cycles (\d+) (\d+) (\d+) (\d+) (\d+) (\d+)", ln)
+        if m:
+            frames[int(m[1])]["layers"].append(
+                {"layer": int(m[2]), "cycles": int(m[3]), "l3_to_l2": int(m[4]),
+                 "l2_to_l1": int(m[5]), "l1_to_l2": int(m[6])})
+        m = re.match(r"ddnd_output (\d+) (\d+) (\d+)", ln)
+        if m:
+            n, hexdata = int(m[3]), []
+            while sum(len(h) for h in hexdata) < 2 * n:
+                i += 1
+                hexdata.append(lines[i].strip())
+            frames[int(m[1])]["outputs"][int(m[2])] = bytes.fromhex("".join(hexdata))
+        i += 1
+    return {"frames": [frames[k] for k in sorted(frames)]}
