@@ -87,8 +87,11 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
     stage("budget", paths[0], t, f"fits {budget['fits']}, {lat['fps']} FPS estimated")
 
     t = time.perf_counter()
+    from ddnd_deploy.verify.gvsoc import gvsoc_missing
+
+    gvsoc_frames = 2 if gvsoc_missing() is None else 0      # the GAP8 application on GVSoC
     summary = verify_models(onnx_path, qdq_path, frames, reports, calib_src=calib, c_build=c_dir,
-                            rv32_frames=rv32_frames)
+                            rv32_frames=rv32_frames, gvsoc_frames=gvsoc_frames)
     res.verify = summary
     o = summary["executors"]["oracle"]
     stage("verify", reports / "verify.md", t,
@@ -131,6 +134,14 @@ def index_markdown(res: PipelineResult, reports: Path) -> str:
             lines.append(f"- ONNX Runtime quantize_static on the same frames: abs_rel {peer['abs_rel']:.4f}, "
                          f"SQNR {peer['sqnr_db']} dB")
         lines.append(f"- oracle vs ORT QDQ within 1 LSB: {100 * v['oracle_vs_ort_within_1lsb']:.3f}%")
+        gv = v["executors"].get("c_gvsoc")
+        if gv and b:
+            est = b["latency"]["cycles"]
+            lines.append(f"- c_gvsoc (the GAP8 application on GVSoC, 8 cluster cores at {gv['cluster_hz'] / 1e6:.0f} MHz): "
+                         f"bit-exact on {gv['frames']} frame(s): {'yes' if gv['bit_exact'] else 'NO'}; "
+                         f"GVSoC-measured {gv['cycles_per_frame']:,} cycles per frame = {gv['fps']} FPS "
+                         f"(budget estimate {est:,} cycles = {b['latency']['fps']} FPS, "
+                         f"{100 * (est - gv['cycles_per_frame']) / gv['cycles_per_frame']:+.1f}%)")
         for name in ("c_host", "c_rv32"):
             if name in v["executors"]:
                 r = v["executors"][name]

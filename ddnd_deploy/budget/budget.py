@@ -33,6 +33,11 @@ def compute_budget(graph, profile, elf: str | None = None, strategy: str = "gree
     Raises DoesNotFit (exit 3) when a layer's smallest tile exceeds L1, or L2 cannot hold the
     plan even with weights and activations streamed from L3, or L3 overflows.
     """
+    intgraph = graph if hasattr(graph, "nodes") else getattr(graph, "meta", {}).get("intgraph")
+    if intgraph is not None:            # the tiled program emit writes: its own plan
+        from ddnd_deploy.budget.program_budget import program_budget
+
+        return program_budget(intgraph, profile, elf, strategy)
     g = as_layer_graph(graph)
     code = code_size_from_elf(elf) if elf else code_size_estimate(g)
     if not code["estimated"]:

@@ -18,11 +18,17 @@ MAC_CLASSES = ("conv", "pointwise", "depthwise", "matmul")
 
 
 def load_measured(path: str | Path) -> dict[str, int]:
-    """{"layer name": cycles} from a JSON file."""
+    """{"layer name": cycles} from a JSON file: that object itself, or verify's JSON (the
+    c_gvsoc executor's per-layer cycles, ``executors.c_gvsoc.layers``)."""
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise DDNDError(f"cannot read measured cycles {path}: {exc}; expected {{\"layer\": cycles, ...}}") from None
+    if isinstance(data, dict) and isinstance(data.get("executors"), dict):
+        gv = data["executors"].get("c_gvsoc")
+        if not isinstance(gv, dict) or not isinstance(gv.get("layers"), list):
+            raise DDNDError(f"{path}: a verify report without c_gvsoc layers (run verify with --gvsoc-frames N)")
+        data = {str(r["name"]): r["cycles"] for r in gv["layers"] if r.get("cycles", 0) > 0}
     if not isinstance(data, dict) or not all(isinstance(v, (int, float)) and v > 0 for v in data.values()):
         raise DDNDError(f"{path}: expected a JSON object of layer name -> positive cycle count")
     return {str(k): int(v) for k, v in data.items()}
@@ -39,11 +45,13 @@ def calibration_factors(budget: dict, measured: dict[str, int]) -> dict[str, flo
     for name, cycles in measured.items():
         l = known[name]
         c = l["cycles"]
-        if c["bound"] != "compute" or c["compute"] == 0:
+        if c["compute"] == 0 or (c["bound"] != "compute" and "l3" not in c):
             continue
+        # the tiled program's layers (their cycles carry "l3"): every layer with compute, the
+        # measured cycles less the overheads and the L3 reads the model adds to compute
         key = l["kind"] if l["kind"] in MAC_CLASSES else l["op"]
         pred[key] = pred.get(key, 0) + c["compute"]
-        meas[key] = meas.get(key, 0) + max(cycles - c["overhead"], 1)
+        meas[key] = meas.get(key, 0) + max(cycles - c["overhead"] - c.get("l3", 0), 1)
     return {k: round(pred[k] / meas[k], 4) for k in sorted(pred)}
 
 

@@ -3,7 +3,6 @@ shapes, or a re-export of the same model family at another input size."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import onnx
@@ -82,13 +81,11 @@ def load_layers(model_path: str | Path | None, height: int | None = None, width:
     if is_qdq(model):
         from ddnd_deploy.quant.lower import lower_qdq
 
-        try:
-            g = layers_from_intgraph(lower_qdq(model))
-            g.meta.update(source="integer graph (lower_qdq)", model=path.name, input_hw=[h, w])
-            return g
-        except Exception as exc:  # noqa: BLE001 - any lowering failure: the shapes still give a budget
-            print(f"warning: lowering {path.name} failed ({type(exc).__name__}: {str(exc).splitlines()[0][:200]}); "
-                  f"planning from its shapes", file=sys.stderr)
+        ig = lower_qdq(model)           # a lowering failure is the answer: no silent fallback
+        ig.meta["model"] = path.name
+        g = layers_from_intgraph(ig)
+        g.meta.update(source="integer graph (lower_qdq)", model=path.name, input_hw=[h, w], intgraph=ig)
+        return g
     g = layers_from_onnx(model)
     g.meta.update(source=f"{'QDQ' if is_qdq(model) else 'float'} ONNX shapes", model=path.name)
     return g

@@ -23,6 +23,9 @@ REPO = Path(__file__).resolve().parents[2]
               help="An emitted C folder (ddnd-deploy emit): adds c_host (and c_rv32) as executors.")
 @click.option("--rv32-frames", type=int, default=2, show_default=True,
               help="Frames the rv32 build runs under qemu (it is slow: instruction-counted emulation).")
+@click.option("--gvsoc-frames", type=click.IntRange(0, 64), default=0, show_default=True,
+              help="Frames the GAP8 application runs on GVSoC (c_gvsoc; needs ../shared/gvsoc set up, "
+                   "about a minute a frame for the shipped model).")
 @click.option("--limit", type=int, default=None, help="Use at most N frames.")
 @click.option("--max-abs-rel", type=float, default=0.01, show_default=True)
 @click.option("--min-a1", type=float, default=0.995, show_default=True)
@@ -31,14 +34,14 @@ REPO = Path(__file__).resolve().parents[2]
 @click.option("--no-figures", is_flag=True, help="Skip the per-frame PNG figures.")
 @click.option("--no-peer", is_flag=True, help="Skip ONNX Runtime's quantize_static peer.")
 @json_option
-def verify(float_onnx, qdq_onnx, frames_src, calib_src, output, c_build, rv32_frames, limit, max_abs_rel, min_a1, min_sqnr,
+def verify(float_onnx, qdq_onnx, frames_src, calib_src, output, c_build, rv32_frames, gvsoc_frames, limit, max_abs_rel, min_a1, min_sqnr,
            min_within_1lsb, no_figures, no_peer, as_json):
     """Depth, SQNR, LSB and steering agreement of int8 against float; exits 4 when a threshold fails."""
     from ddnd_deploy.verify.run import Thresholds, raise_on_failure, verify_models
 
     summary = verify_models(
         float_onnx, qdq_onnx, frames_src, output, calib_src=None if no_peer else calib_src, c_build=c_build,
-        rv32_frames=rv32_frames, limit=limit, thresholds=Thresholds(max_abs_rel, min_a1, min_sqnr, min_within_1lsb),
+        rv32_frames=rv32_frames, gvsoc_frames=gvsoc_frames, limit=limit, thresholds=Thresholds(max_abs_rel, min_a1, min_sqnr, min_within_1lsb),
         figures=not no_figures, peer=not no_peer, progress=log,
     )
     if as_json:

@@ -10,6 +10,8 @@ the tests call it.
 
 from __future__ import annotations
 
+import re
+
 import tempfile
 from pathlib import Path
 
@@ -67,6 +69,9 @@ def run_emitted(out_dir, graph, frames: list[np.ndarray], target: str = "host",
                 outs[name] = raw.reshape(t.shape)
             outputs.append(outs)
         result = {"outputs": outputs, "stdout": res.stdout}
+        moved = re.findall(r"^dma_bytes \d+ (\d+) (\d+) (\d+)$", res.stdout, re.M)
+        if moved:
+            result["dma_bytes"] = dict(zip(("l3_to_l2", "l2_to_l1", "l1_to_l2"), map(int, moved[-1])))
         if target == "rv32":
             result.update(build.sizes(exe))
             if count_instructions:

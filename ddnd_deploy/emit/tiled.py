@@ -123,12 +123,12 @@ def _operands(node, graph):
                       "conv", a["stride"][0], a["pads"][0], dil * (kh - 1) + 1)
         out = Operand(node.outputs[0], co, ho, wo * iy, "chunk", "same")
         return [inp], out, co, ho, chunkable, True
-    if op == "pointwise":
+    if op == "pointwise":           # row bands, so that the fast kernel splits rows over cores
         x = xs[0]
         _, c, h, w = x.shape
         co = y.shape[1]
-        return ([Operand(node.inputs[0], c, h * w, ITEMSIZE[x.dtype], "all", "same")],
-                Operand(node.outputs[0], co, h * w, iy, "chunk", "same"), co, h * w, True, True)
+        return ([Operand(node.inputs[0], c, h, w * ITEMSIZE[x.dtype], "all", "same")],
+                Operand(node.outputs[0], co, h, w * iy, "chunk", "same"), co, h, True, True)
     if op == "matmul" and "weight" in node.params:
         x = xs[0]
         rows, k, n = _prod(x.shape[:-1]), x.shape[-1], y.shape[-1]
@@ -217,8 +217,8 @@ def _sub_node(node, graph, lt: LayerTiles, tile):
         if op == "dwconv2d":
             sub.attrs["groups"] = nc
     elif op == "pointwise":
-        xs = [replace(xs[0], shape=(1, xs[0].shape[1], 1, nr))]
-        y = replace(y, shape=(1, nc, 1, nr))
+        xs = [replace(xs[0], shape=(1, xs[0].shape[1], nr, xs[0].shape[3]))]
+        y = replace(y, shape=(1, nc, nr, y.shape[3]))
         for k in ("weight", "bias", "multiplier", "shift"):
             v = np.asarray(node.params[k])
             if v.ndim >= 1 and v.shape[0] == lt.c_total and lt.c_total > 1:
@@ -339,9 +339,13 @@ def _upsample_call(tl: TiledLayer, graph) -> str:
     ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
     qmin, qmax = dtype_range(y.dtype)
     from ddnd_deploy.emit.carray import DTYPE_CODES
-    return (f"if (core == 0) {{\n        ddnd_upsample2x_rows(t->in[0], {x.zero_point}, {ups}, {y.zero_point}, "
+    # the tile's output rows split over the cores (each its own run of rows, every plane)
+    return ("{\n        const int32_t n = t->r1 - t->r0;\n"
+            "        const int32_t a = t->r0 + (int32_t)((int64_t)n * core / n_cores);\n"
+            "        const int32_t b = t->r0 + (int32_t)((int64_t)n * (core + 1) / n_cores);\n"
+            f"        ddnd_upsample2x_rows(t->in[0], {x.zero_point}, {ups}, {y.zero_point}, "
             f"{qmin}, {qmax}, {DTYPE_CODES[x.dtype]}, t->c1 - t->c0, t->in_rows[0], {x.shape[-1]}, "
-            f"t->in_r0[0], {x.shape[-2]}, t->r0, t->r1, t->out, {DTYPE_CODES[y.dtype]});\n    }}")
+            f"t->in_r0[0], {x.shape[-2]}, a, b, t->r0, n, t->out, {DTYPE_CODES[y.dtype]});\n    }}")
 
 
 def layer_source(tl: TiledLayer, graph, offsets: dict[str, int], extra: dict) -> str:
@@ -353,7 +357,7 @@ def layer_source(tl: TiledLayer, graph, offsets: dict[str, int], extra: dict) ->
             f"L1 {lt.l1_bytes} B */\n")
     body = [f"static void {tag}_compute(const ddnd_tile_t *t, int32_t core, int32_t n_cores)\n{{\n"]
     if node.op == "upsample2x":
-        body.append(f"    (void)n_cores;\n    {_upsample_call(tl, graph)}\n}}\n")
+        body.append(f"    {_upsample_call(tl, graph)}\n}}\n")
     else:
         variants, seen = [], set()
         for tile in lt.tiles():

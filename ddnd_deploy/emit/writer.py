@@ -244,7 +244,12 @@ def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = 
     """Write the whole C application for ``graph`` into out_dir (atomically); the file list."""
     if target != "gap8":
         raise DDNDError(f"unknown emit target {target!r}; the supported target is gap8")
+    from ddnd_deploy.budget.program_budget import program_budget
+    from ddnd_deploy.targets.profile import load_target
+
+    profile = profile or load_target("gap8")
     prog = build_program(graph, profile, plan_strategy, placement)
+    program_budget(graph, profile, None, plan_strategy, prog)     # exits 3 when L2 cannot hold it
     generated = network_sources(graph, plan_strategy, placement, output, model_name, profile, prog)
     generated["ddnd_control_params.h"] = control_source(graph, cfg, output)
     out_dir = Path(out_dir)

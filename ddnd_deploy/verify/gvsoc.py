@@ -78,3 +78,36 @@ def parse_log(text: str) -> dict:
             frames[int(m[1])]["outputs"][int(m[2])] = bytes.fromhex("".join(hexdata))
         i += 1
     return {"frames": [frames[k] for k in sorted(frames)]}
+
+
+def compare_gvsoc_with_oracle(c_dir, graph, frames: list[np.ndarray], work_dir,
+                              estimated_cycles: dict[str, int] | None = None) -> dict:
+    """The c_gvsoc executor: GVSoC's outputs against the oracle, with its measured cycles."""
+    from ddnd_deploy.quant.intgraph import DTYPES
+    from ddnd_deploy.quant.oracle import run_oracle
+
+    res = run_gvsoc(c_dir, frames, work_dir)
+    if len(res["frames"]) != len(frames):
+        raise DDNDError(f"GVSoC printed {len(res['frames'])} of {len(frames)} frames (log in {work_dir})")
+    mismatched, outputs = 0, []
+    for f, got in zip(frames, res["frames"]):
+        env = run_oracle(graph, f)
+        outs = {}
+        for i, name in enumerate(graph.outputs):
+            t = graph.tensors[name]
+            arr = np.frombuffer(got["outputs"].get(i, b""), dtype=DTYPES[t.dtype])
+            if arr.size != int(np.prod(t.shape)):
+                raise DDNDError(f"GVSoC output {i} has {arr.size} values, {name} has {int(np.prod(t.shape))}")
+            outs[name] = arr.reshape(t.shape)
+            mismatched += int(np.count_nonzero(outs[name] != env[name]))
+        outputs.append(outs)
+    last = res["frames"][-1]
+    hz = last["cluster_hz"]
+    layers = [{"name": graph.nodes[r["layer"]].name, "cycles": r["cycles"],
+               "estimated_cycles": (estimated_cycles or {}).get(graph.nodes[r["layer"]].name),
+               "l3_to_l2": r["l3_to_l2"], "l2_to_l1": r["l2_to_l1"], "l1_to_l2": r["l1_to_l2"]}
+              for r in last["layers"]]
+    cycles = int(np.mean([f["cycles"] for f in res["frames"]]))
+    return {"bit_exact": mismatched == 0, "mismatched_elements": mismatched, "frames": len(frames),
+            "cycles_per_frame": cycles, "cluster_hz": hz, "fps": round(hz / cycles, 4) if cycles else 0.0,
+            "layers": layers, "outputs": outputs, "where": "GVSoC (cycle-approximate)"}

@@ -34,6 +34,7 @@ def verify_models(
     out_dir="reports",
     calib_src=None,
     c_build=None,
+    gvsoc_frames=0,
     rv32_frames: int = 2,
     limit: int | None = None,
     thresholds: Thresholds = Thresholds(),
@@ -74,8 +75,9 @@ def verify_models(
     if c_build is not None:
         from ddnd_deploy.verify.c_exec import run_c_executors
 
-        say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames} frame(s))")
-        results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames))
+        say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames} frame(s))"
+            + (f", the GAP8 application on GVSoC on {gvsoc_frames} frame(s)" if gvsoc_frames else ""))
+        results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames, gvsoc_frames))
 
     executors = {}
     for r in results:

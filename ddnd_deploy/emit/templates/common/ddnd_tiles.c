@@ -5,6 +5,34 @@
 
 #define DDND_MAX_XFER (DDND_MAX_IN + 1)
 
+#if defined(__SANITIZE_ADDRESS__) && !defined(DDND_TARGET_GAP8)
+/* Under ASan the host build poisons all of L1 but the current tile's boxes, parameters and
+ * scratch while the kernels run, so a kernel that reads outside its tile is caught. */
+#include <sanitizer/asan_interface.h>
+#define DDND_L1_GUARD 1
+extern const uint32_t ddnd_l1_bytes;
+
+static void guard_tile(const ddnd_layer_t *L, const ddnd_tile_t *t, uint8_t *l1)
+{
+    int32_t i;
+    uint32_t par_end = 0;
+    const int32_t nc = t->c1 - t->c0;
+    ASAN_POISON_MEMORY_REGION(l1, ddnd_l1_bytes);
+    for (i = 0; i < L->n_in; ++i) {
+        ASAN_UNPOISON_MEMORY_REGION(t->in[i], (size_t)t->in_nc[i] * (size_t)t->in_rows[i] * (size_t)L->in[i].wb);
+    }
+    ASAN_UNPOISON_MEMORY_REGION(t->out, (size_t)(L->out.c_mode == DDND_C_ALL ? L->out.c : nc) *
+                                (size_t)(L->out.r_mode == DDND_R_ALL ? L->out.h : t->r1 - t->r0) * (size_t)L->out.wb);
+    for (i = 0; i < L->n_params; ++i) {
+        const ddnd_param_t *p = &L->params[i];
+        const uint32_t end = p->l1 + (p->chunked ? p->bytes * (uint32_t)nc : p->bytes);
+        par_end = end > par_end ? end : par_end;
+    }
+    ASAN_UNPOISON_MEMORY_REGION(t->par, par_end);
+    ASAN_UNPOISON_MEMORY_REGION(t->scratch, (size_t)L->scratch_bytes * DDND_N_CORES);
+}
+#endif
+
 void ddnd_band(int32_t r0, int32_t r1, int32_t stride, int32_t pad_t, int32_t keff, int32_t h,
                int32_t *lo, int32_t *rows, int32_t *pt, int32_t *pb)
 {
@@ -177,9 +205,15 @@ void ddnd_run_layer(const ddnd_layer_t *L, uint8_t *arena, uint8_t *l1, uint8_t 
             }
         }
         DDND_BARRIER();
+#if defined(DDND_L1_GUARD)
+        guard_tile(L, &g_tiles[b], l1);
+#endif
         DDND_FOR_MY_CORES(core) {
             L->compute(&g_tiles[b], DDND_LOOP_CORE(core), DDND_N_CORES);
         }
+#if defined(DDND_L1_GUARD)
+        ASAN_UNPOISON_MEMORY_REGION(l1, ddnd_l1_bytes);
+#endif
         DDND_BARRIER();
         if (core == 0) {
             if (t > 0) {

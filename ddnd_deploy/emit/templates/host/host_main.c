@@ -67,6 +67,19 @@ int main(int argc, char **argv)
             ddnd_port_print("error: control or output writing failed\n");
             return 1;
         }
+        {
+            /* the bytes this frame moved through the memory hierarchy (ddnd_port.h) */
+            uint32_t moved[3] = {0, 0, 0};
+            int32_t layer, j;
+            for (layer = 0; layer < DDND_N_LAYERS_TOTAL; ++layer) {
+                for (j = 0; j < 3; ++j) {
+                    moved[j] += ddnd_layer_traffic[layer][j];
+                }
+            }
+            snprintf(line, sizeof line, "dma_bytes %d %lu %lu %lu\n", k - 2, (unsigned long)moved[0],
+                     (unsigned long)moved[1], (unsigned long)moved[2]);
+            ddnd_port_print(line);
+        }
     }
     return 0;
 }

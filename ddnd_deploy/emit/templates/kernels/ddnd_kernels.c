@@ -299,25 +299,25 @@ void ddnd_upsample2x(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_m
                      int32_t y_dtype)
 {
     ddnd_upsample2x_rows(x, x_zp, in_mant, out_mant, exp, y_zp, qmin, qmax, x_dtype, planes, h,
-                         w, 0, h, 0, 2 * h, y, y_dtype);
+                         w, 0, h, 0, 2 * h, 0, 2 * h, y, y_dtype);
 }
 
 void ddnd_upsample2x_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
                           int32_t exp, int32_t y_zp, int32_t qmin, int32_t qmax,
                           int32_t x_dtype, int32_t planes, int32_t band_h, int32_t w,
-                          int32_t row0, int32_t h, int32_t oy0, int32_t oy1, void *y,
-                          int32_t y_dtype)
+                          int32_t row0, int32_t h, int32_t oy0, int32_t oy1, int32_t y_row0,
+                          int32_t y_rows, void *y, int32_t y_dtype)
 {
     /* ORT's float32 DQ -> Resize -> Q emulated (kernels.upsample2x): A = round_sig24(d in_mant),
      * v = w11 A11 + w21 A21 + w12 A12 + w22 A22 in that order, each product and sum rounded
      * by round_sig24 (weights k/16), y = f32_div_rint(v, out_mant, exp) + y_zp.
      * Overflow: |d in_mant| < 2^16 2^24 = 2^40, |k A| <= 2^44, sums < 2^46.
-     * x holds input rows row0 .. row0 + band_h of each plane (of h); y output rows oy0 .. oy1. */
-    const int32_t out_rows = oy1 - oy0;
+     * x holds input rows row0 .. row0 + band_h of each plane (of h); y holds output rows
+     * y_row0 .. y_row0 + y_rows of each plane, of which this call writes oy0 .. oy1. */
     int32_t p, oy, ox, y1, y2, wy1, wy2, x1, x2, wx1, wx2;
     for (p = 0; p < planes; ++p) {
         const int64_t base = (int64_t)p * band_h * w;
-        const int64_t obase = (int64_t)p * out_rows * 2 * w;
+        const int64_t obase = (int64_t)p * y_rows * 2 * w;
         for (oy = oy0; oy < oy1; ++oy) {
             bilinear_taps(oy, h, &y1, &y2, &wy1, &wy2);
             y1 -= row0;
@@ -332,7 +332,7 @@ void ddnd_upsample2x_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t 
                 v = ddnd_round_sig24(ddnd_round_sig24(wy1 * wx1 * a11) + ddnd_round_sig24(wy1 * wx2 * a21));
                 v = ddnd_round_sig24(v + ddnd_round_sig24(wy2 * wx1 * a12));
                 v = ddnd_round_sig24(v + ddnd_round_sig24(wy2 * wx2 * a22));
-                st(y, y_dtype, obase + (int64_t)(oy - oy0) * 2 * w + ox,
+                st(y, y_dtype, obase + (int64_t)(oy - y_row0) * 2 * w + ox,
                    ddnd_sat(ddnd_f32_div_rint(v, out_mant, exp) + y_zp, qmin, qmax));
             }
         }

@@ -95,12 +95,13 @@ void ddnd_upsample2x(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_m
                      int32_t y_dtype);
 
 /* Output rows oy0 .. oy1 of the bilinear x2 of planes x h x w, from a band of band_h input
- * rows starting at row0 (the rows those outputs read, program.up2_band). */
+ * rows starting at row0 (the rows those outputs read, program.up2_band), into y, which holds
+ * rows y_row0 .. y_row0 + y_rows of every plane (cores split a tile's rows this way). */
 void ddnd_upsample2x_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
                           int32_t exp, int32_t y_zp, int32_t qmin, int32_t qmax,
                           int32_t x_dtype, int32_t planes, int32_t band_h, int32_t w,
-                          int32_t row0, int32_t h, int32_t oy0, int32_t oy1, void *y,
-                          int32_t y_dtype);
+                          int32_t row0, int32_t h, int32_t oy0, int32_t oy1, int32_t y_row0,
+                          int32_t y_rows, void *y, int32_t y_dtype);
 
 /* Reflection padding of planes x h x w; y has the same type as x. */
 void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,

@@ -1,0 +1,124 @@
+"""The budget of the tiled program ``emit`` writes: its L1 tiles, DMA traffic, placement and the
+latency of its schedule.
+
+Per layer, from the program (``emit.writer.build_program``): the cluster DMA moves the tiles'
+input boxes and parameters L2 -> L1 and the output boxes L1 -> L2, double-buffered, so
+``max(compute, dma)`` plus the per-tile and per-layer overheads; parameters placed in L3 come
+through the L2 staging buffer by blocking HyperRAM reads, whose time adds. compute is the
+layer's MACs (or output elements) at the profile's throughput of its class.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ddnd_deploy.budget.codesize import code_size_estimate, code_size_from_elf
+from ddnd_deploy.budget.latency import compute_cycles, cycles_to_ms, fps, roofline_cycles
+from ddnd_deploy.budget.layers import layers_from_intgraph
+from ddnd_deploy.errors import DoesNotFit
+
+
+def tile_dict(lt) -> dict:
+    """A layer's tile grid as the report shows it."""
+    if lt.alias:
+        return {"dims": {}, "label": "view", "n_tiles": 0, "l1_bytes": 0}
+    return {"dims": {"c": lt.c_chunk, "rows": lt.r_chunk}, "label": f"c{lt.c_chunk}xr{lt.r_chunk}",
+            "n_tiles": lt.n_tiles, "l1_bytes": lt.l1_bytes, "grid": [lt.c_total, lt.r_total]}
+
+
+def layer_latency(layer, g, tl, profile) -> dict:
+    """Cycles of one layer of the program and their parts."""
+    lt = tl.tiles
+    if lt.alias:
+        return {"compute": 0, "dma": 0, "l3": 0, "overhead": 0, "total": 0, "bound": "-"}
+    comp = compute_cycles(layer, g, profile)
+    tr = lt.traffic()
+    dma = math.ceil((tr["l2_to_l1"] + tr["l1_to_l2"] + tr["param_to_l1"]) / profile.l2_l1_bytes_per_cycle)
+    l3_bytes = sum(p.nbytes for p in tl.params if p.where == "L3")
+    l3_reads = sum(lt.n_chunks if p.chunked else 1 for p in tl.params if p.where == "L3")
+    l3 = math.ceil(l3_bytes / profile.l3_bytes_per_cycle) + l3_reads * profile.l3_latency_cycles if l3_bytes else 0
+    overhead = lt.n_tiles * profile.tile_cycles + profile.layer_cycles
+    return {"compute": comp, "dma": dma, "l3": l3, "overhead": overhead,
+            "total": max(comp, dma) + l3 + overhead, "bound": "compute" if comp >= dma else "dma"}
+
+
+def program_budget(graph, profile, elf: str | None = None, strategy: str = "greedy", prog=None) -> dict:
+    """The budget of ``graph`` (an IntGraph) as the tiled program on ``profile`` (``prog``: the
+    program already built for them). Raises DoesNotFit (exit 3) when L2 cannot hold it."""
+    from ddnd_deploy.budget.budget import param_bytes
+    from ddnd_deploy.emit.writer import build_program
+
+    g = layers_from_intgraph(graph)
+    code = code_size_from_elf(elf) if elf else code_size_estimate(g)
+    prog = prog or build_program(graph, profile, strategy)
+    rows, total = [], 0
+    traffic = {"l3_to_l2": 0, "l2_to_l1": 0, "l1_to_l2": 0}
+    for layer, tl in zip(g.layers, prog.layers):
+        lt = tl.tiles
+        cyc = layer_latency(layer, g, tl, profile)
+        total += cyc["total"]
+        tr = lt.traffic()
+        l3b = sum(p.nbytes for p in tl.params if p.where == "L3")
+        traffic["l3_to_l2"] += l3b
+        traffic["l2_to_l1"] += tr["l2_to_l1"] + tr["param_to_l1"]
+        traffic["l1_to_l2"] += tr["l1_to_l2"]
+        out = g.tensors[layer.outputs[0]]
+        w_where = {p.where for p in tl.params}
+        rows.append({
+            "name": layer.name, "op": layer.op, "kind": layer.kind, "output_shape": list(out.shape),
+            "macs": layer.macs, "weight_bytes": layer.int8_bytes, "float32_bytes": layer.float32_bytes,
+            "activation_bytes": sum(g.tensors[x].nbytes for x in (*layer.inputs, *layer.outputs)),
+            "placement": {"weights": "/".join(sorted(w_where)) if w_where else "-", "activations": "L2"},
+            "tile": tile_dict(lt), "l3_bytes": l3b,
+            "traffic": {"l3_to_l2": l3b, "l2_to_l1": tr["l2_to_l1"] + tr["param_to_l1"], "l1_to_l2": tr["l1_to_l2"]},
+            "cycles": cyc,
+        })
+    weights_l2 = sum(p.nbytes for tl in prog.layers for p in tl.params if p.where == "L2")
+    weights_l3 = prog.l3_bytes
+    reserved = dict(sorted(profile.l2_reserved.items()))
+    reserved.pop("camera_frame", None)          # the camera frame lives in the arena
+    if not code["estimated"]:
+        reserved["code"] = code["text"]
+    l2_used = sum(reserved.values()) + weights_l2 + prog.arena_bytes + prog.staging_bytes
+    plan = prog.plan
+    budget = {
+        "target": profile.name,
+        "target_source": profile.name,
+        "model": graph.meta.get("model", ""),
+        "layer_source": "integer graph (lower_qdq), tiled program (emit)",
+        "input": [int(d) for d in graph.tensors[graph.inputs[0]].shape[-2:]],
+        "fits": True,
+        "param_bytes": param_bytes(g),
+        "macs": g.macs,
+        "peak_activation_bytes": plan.lower_bound_bytes,
+        "arena_bytes": prog.arena_bytes,
+        "memory": {"planner": plan.strategy, "alignment": plan.alignment, "arena_bytes": prog.arena_bytes,
+                   "naive_bytes": plan.naive_bytes, "lower_bound_bytes": plan.lower_bound_bytes,
+                   "peak_layer": plan.peak_layer, "peak_step": plan.peak_step,
+                   "inplace_or_view": len(plan.aliases), "camera_offset": prog.camera_offset},
+        "l2_used_bytes": l2_used,
+        "l2": {"size": profile.l2_size, "reserved": reserved, "usable": profile.l2_size - sum(reserved.values()),
+               "weights": weights_l2, "arena": prog.arena_bytes, "staging": prog.staging_bytes,
+               "free": profile.l2_size - l2_used},
+        "l3_bytes": weights_l3,
+        "l3": {"size": profile.l3_size, "weights": weights_l3, "activations": 0,
+               "weights_layers": [tl.node.name for tl in prog.layers if any(p.where == "L3" for p in tl.params)],
+               "activation_tensors": [], "traffic_bytes_per_inference": traffic["l3_to_l2"]},
+        "l1": {"size": profile.l1_size, "usable": profile.l1_usable, "max_tile_bytes": prog.l1_bytes,
+               "tiles": sum(tl.tiles.n_tiles for tl in prog.layers)},
+        "traffic": traffic,
+        "latency": {"cycles": total, "ms": round(cycles_to_ms(total, profile), 3),
+                    "fps": round(fps(total, profile), 3), "roofline_cycles": roofline_cycles(g, profile),
+                    "roofline_fps": round(fps(roofline_cycles(g, profile), profile), 3),
+                    "cluster_hz": profile.cluster_hz, "kind": "estimate"},
+        "code_size": code,
+        "layers": rows,
+        "plan": plan.to_dict(),
+        "l3_plan": None,
+    }
+    if l2_used > profile.l2_size:
+        peak = plan.peak_layer
+        raise DoesNotFit(f"L2: the program needs {l2_used:,} B of {profile.l2_size:,} B "
+                         f"({l2_used - profile.l2_size:,} B over; arena {prog.arena_bytes:,} B peaks at layer "
+                         f"{peak!r}, weights in L2 {weights_l2:,} B, staging {prog.staging_bytes:,} B)")
+    return budget

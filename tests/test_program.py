@@ -1,0 +1,111 @@
+"""The tiled program: the bytes the host build moves per layer are the plan's, every layer runs on
+L1 tiles, tiles of every kind give the oracle's bits, and GVSoC runs the GAP8 application."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ddnd_deploy.budget.program import band, up2_band
+from ddnd_deploy.emit import build
+from ddnd_deploy.emit.writer import build_program, emit
+from ddnd_deploy.verify.gvsoc import compare_gvsoc_with_oracle, gvsoc_missing
+from tests.test_emit import tiny  # noqa: F401  (the module fixture)
+
+DUMP_MAIN = r"""
+#include <stdio.h>
+#include "ddnd_network.h"
+int main(int argc, char **argv) {
+    static uint8_t img[DDND_IN_HEIGHT * DDND_IN_WIDTH];
+    FILE *f = fopen(argv[1], "rb");
+    int32_t i;
+    (void)argc;
+    if (f == NULL || fread(img, 1, sizeof img, f) != sizeof img) return 2;
+    fclose(f);
+    ddnd_network_run(img, NULL);
+    for (i = 0; i < DDND_N_LAYERS_TOTAL; ++i)
+        printf("%d %u %u %u\n", (int)i, (unsigned)ddnd_layer_traffic[i][0],
+               (unsigned)ddnd_layer_traffic[i][1], (unsigned)ddnd_layer_traffic[i][2]);
+    return 0;
+}
+"""
+SOURCES = ["ddnd_kernels.c", "ddnd_network.c", "ddnd_tiles.c", "ddnd_port_mem.c", "ddnd_l3_image.c",
+           "ddnd_port_host.c", "traffic_main.c"]
+
+
+def test_band_matches_a_direct_count():
+    """band() gives exactly the input rows a window reads, and the pads outside the image."""
+    for h, stride, pad_t, keff in [(16, 1, 1, 3), (16, 2, 1, 3), (20, 1, 2, 5), (7, 1, 0, 1)]:
+        ho = (h + 2 * pad_t - keff) // stride + 1
+        for r0 in range(ho):
+            for r1 in range(r0 + 1, ho + 1):
+                rows = {y * stride - pad_t + k for y in range(r0, r1) for k in range(keff)}
+                inside = sorted(r for r in rows if 0 <= r < h)
+                lo, n, pt, pb = band(r0, r1, stride, pad_t, keff, h)
+                assert (lo, n) == (inside[0], len(inside))
+                assert pt == sum(r < 0 for r in rows) and pb == sum(r >= h for r in rows)
+
+
+def test_up2_band_covers_the_taps():
+    for h in (1, 2, 5, 8):
+        for r0 in range(2 * h):
+            for r1 in range(r0 + 1, 2 * h + 1):
+                lo, n = up2_band(r0, r1, h)
+                assert 0 <= lo and lo + n <= h
+                for oy in range(r0, r1):      # kernels' taps: in4 = clamp(2 oy - 1, 0, 4 (h - 1))
+                    i1 = min(max(2 * oy - 1, 0), 4 * (h - 1)) // 4
+                    assert lo <= i1 and min(i1 + 1, h - 1) < lo + n
+
+
+@pytest.fixture(scope="module")
+def tight(tiny, tmp_path_factory):
+    """The tiny network emitted for a 40 KB L1 (28 KB usable), so that most layers take several tiles."""
+    from ddnd_deploy.targets.profile import load_target
+
+    small = dataclasses.replace(load_target("gap8"), l1_size=40 * 1024)
+    out = tmp_path_factory.mktemp("tight") / "gap8"
+    emit(tiny[1], out, profile=small)
+    return out, build_program(tiny[1], small), small
+
+
+def test_host_moves_the_planned_bytes_per_layer(tiny, tight, tmp_path):
+    out, prog, _ = tight
+    (out / "traffic_main.c").write_text(DUMP_MAIN)
+    exe = build.build_host(out, tmp_path / "traffic", SOURCES, sanitize=True)
+    img = tmp_path / "img.raw"
+    img.write_bytes(np.ascontiguousarray(tiny[2][0], np.uint8).tobytes())
+    res = build.run(exe, [img])
+    assert res.returncode == 0, res.stderr
+    measured = {int(a): (int(b), int(c), int(d)) for a, b, c, d in
+                (ln.split() for ln in res.stdout.splitlines())}
+    multi = 0
+    for tl in prog.layers:
+        tr = tl.tiles.traffic()
+        l3 = sum(p.nbytes for p in tl.params if p.where == "L3")
+        l2_params = sum(p.nbytes for p in tl.params if p.where == "L2")
+        # L2 -> L1 carries the activations of every tile and every parameter once
+        assert measured[tl.tiles.index] == (l3, tr["l2_to_l1"] + l2_params + l3, tr["l1_to_l2"]), tl.tiles.name
+        multi += tl.tiles.n_tiles > 1
+    assert multi >= 5       # the small L1 really cuts layers into several tiles (8 here)
+
+
+def test_tiled_program_is_bit_exact_with_small_l1(tiny, tight):
+    from ddnd_deploy.emit.check import compare_with_oracle
+
+    out, _, _ = tight
+    entry = compare_with_oracle(out, tiny[1], tiny[2], "asan")
+    assert entry["bit_exact"], entry["mismatched_elements"]
+
+
+@pytest.mark.skipif(gvsoc_missing() is not None, reason=str(gvsoc_missing()))
+def test_gvsoc_runs_the_gap8_application_bit_exact(tiny, tmp_path):
+    """The GAP8 application (PMSIS/FreeRTOS, 8 cluster cores, cluster DMA, HyperRAM) on GVSoC
+    gives the oracle's outputs on 2 frames and measures cycles per layer."""
+    out = tmp_path / "gap8"
+    emit(tiny[1], out)
+    entry = compare_gvsoc_with_oracle(out, tiny[1], tiny[2], tmp_path / "gvsoc")
+    assert entry["bit_exact"], entry["mismatched_elements"]
+    assert entry["frames"] == 2 and entry["cluster_hz"] == 175_000_000
+    assert len(entry["layers"]) == len(tiny[1].nodes)
+    assert entry["cycles_per_frame"] > sum(1 for _ in tiny[1].nodes)
+    assert sum(r["cycles"] for r in entry["layers"]) <= entry["cycles_per_frame"]
