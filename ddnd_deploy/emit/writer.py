@@ -20,6 +20,7 @@ from ddnd_deploy.control.arbitration import ControlConfig
 from ddnd_deploy.control.fixedpoint import control_params
 from ddnd_deploy.emit.calls import node_call
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_array
+from ddnd_deploy.emit.cnames import c_comment, c_string
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import atomic_dir
 
@@ -70,7 +71,7 @@ class Constants:
         if where not in ("L2", "L3"):
             raise DDNDError(f"placement of {node.name} is {where!r}; use L2 or L3")
         note = f" {note}" if note else ""
-        self.blocks.append(f"/* {node.name} ({node.op}): {key}, {dtype} {tuple(np.shape(arr))}{note}; "
+        self.blocks.append(f"/* {c_comment(node.name)} ({node.op}): {key}, {dtype} {tuple(np.shape(arr))}{note}; "
                            f"output scale {out.scale!r}, zero point {out.zero_point} */\n"
                            + c_array(name, arr, dtype, attributes=f"DDND_{where}"))
         return name
@@ -110,7 +111,7 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
     for i, node in enumerate(graph.nodes):
         before = len(consts.pointer_blocks)
         stmt, parallel = node_call(node, graph, ptr, consts)
-        lines = [f"    case {i}: /* {i:03d} {node.op}: {node.name} -> {node.outputs[0]} */\n"]
+        lines = [f"    case {i}: /* {i:03d} {node.op}: {c_comment(node.name)} -> {c_comment(node.outputs[0])} */\n"]
         if parallel:
             lines.append(f"        {stmt}\n")
         else:
@@ -121,9 +122,9 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         layers.append("".join(lines))
     for name in sorted(graph.tensors):
         t = graph.tensors[name]
-        comments.append(f"/* @{plan.offsets[name]:>8d} {t.dtype:>5s} {str(tuple(t.shape)):<18s} {name} */")
+        comments.append(f"/* @{plan.offsets[name]:>8d} {t.dtype:>5s} {str(tuple(t.shape)):<18s} {c_comment(name)} */")
     fields = dict(
-        model=model_name, in_h=inp.shape[-2], in_w=inp.shape[-1], out_name=out_name,
+        model=c_comment(model_name), in_h=inp.shape[-2], in_w=inp.shape[-1], out_name=c_comment(out_name),
         out_h=out.shape[-2], out_w=out.shape[-1], out_ctype=CTYPES[out.dtype],
         out_dtype_code=DTYPE_CODES[out.dtype], out_scale=repr(out.scale), out_zp=out.zero_point,
         arena_bytes=max(plan.arena_bytes, 8), plan_strategy=plan.strategy, alignment=plan.alignment,
@@ -133,13 +134,13 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         in_offset=plan.offsets[graph.inputs[0]], in_bytes=inp.nbytes,
         out_offset=plan.offsets[out_name], out_bytes=out.nbytes, layers="".join(layers).rstrip("\n"),
         scratch_bytes=max(consts.scratch_bytes, 8),
-        output_names=", ".join(f'"{o}"' for o in graph.outputs),
+        output_names=", ".join(c_string(o) for o in graph.outputs),
         output_offsets=", ".join(str(plan.offsets[o]) for o in graph.outputs),
         output_sizes=", ".join(str(graph.tensors[o].nbytes) for o in graph.outputs))
     return {
         "ddnd_network.h": fill("network/ddnd_network.h.tmpl", **fields),
         "ddnd_network.c": fill("network/ddnd_network.c.tmpl", **fields),
-        "ddnd_weights.h": fill("network/ddnd_weights.h.tmpl", model=model_name,
+        "ddnd_weights.h": fill("network/ddnd_weights.h.tmpl", model=c_comment(model_name),
                                arrays="\n".join(consts.blocks)),
     }
 
@@ -150,7 +151,7 @@ def control_source(graph, cfg: ControlConfig, output: str | None = None) -> str:
     t = graph.tensors[out_name]
     p = control_params(cfg, t.shape[-2], t.shape[-1], t.dtype, t.scale, t.zero_point)
     fields = {k: v for k, v in p.items() if k != "psi_q16"}
-    fields.update(psi_q16=", ".join(str(v) for v in p["psi_q16"]), out_name=out_name,
+    fields.update(psi_q16=", ".join(str(v) for v in p["psi_q16"]), out_name=c_comment(out_name),
                   hfov_deg=cfg.hfov_deg, c_avoid=cfg.c_avoid, lambda_avoid=cfg.lambda_avoid,
                   phi=cfg.phi)
     return fill("control/ddnd_control_params.h.tmpl", **fields)
