@@ -5,7 +5,7 @@ Layout under ROOT::
     ROOT/2011_09_26/2011_09_26_drive_0001_sync/image_02/data/0000000000.png (or .jpg)
     ROOT/splits/eigen_zhou/{train,val}_files.txt    lines: "2011_09_26/..._sync 123 l"
     ROOT/splits/eigen/test_files.txt
-    ROOT/splits/eigen/gt_depths.npz                 key "data": one depth map per test line
+    ROOT/splits/eigen/gt_depths.npz                 one depth map per test line ("data" or arr_N; no pickle)
 
 Side ``l`` is camera 2 (image_02), ``r`` camera 3. Intrinsics are monodepth2's normalised
 KITTI matrix, shared by all drives.
@@ -13,6 +13,7 @@ KITTI matrix, shared by all drives.
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -71,18 +72,41 @@ def kitti_sequences(root: str, split: str, which: str, height: int, width: int) 
 
 
 def read_gt_depths(path: Path) -> list[np.ndarray]:
-    """Ground-truth depth maps from a monodepth2 ``gt_depths.npz`` export.
+    """Ground-truth depth maps from ``gt_depths.npz``, read without pickle.
 
-    That export stores an object array (maps differ in size), which numpy can only read with
-    pickling enabled; only pass a file you made or trust.
+    Accepted layouts: ``data`` as one numeric (N, H, W) array, or one numeric array per map
+    under ``arr_0``, ``arr_1``, ... (what ``np.savez(path, *maps)`` writes). monodepth2's own
+    export stores ``data`` as an object array, which only pickle can read (and pickle runs
+    code); such a file is refused with the one command that converts it.
     """
     if not path.is_file():
         raise DDNDError(f"KITTI ground truth not found: {path} (run monodepth2's export_gt_depth.py)")
-    with np.load(path, allow_pickle=True) as z:
-        if "data" not in z:
-            raise DDNDError(f"{path} has no 'data' array")
-        data = z["data"]
-    return [np.asarray(d, dtype=np.float32) for d in data]
+    convert = (f"convert a file you trust once with: python3 -c \"import numpy as np; "
+               f"d = np.load('{path}', allow_pickle=True)['data']; np.savez_compressed('{path}', *d)\"")
+    if not zipfile.is_zipfile(path):
+        raise DDNDError(f"cannot read {path}: not a numpy .npz file (give the gt_depths.npz that monodepth2 exports)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "data" in z:
+                maps = list(z["data"])
+            else:
+                keys = sorted((k for k in z.files if k.startswith("arr_") and k[4:].isdigit()),
+                              key=lambda k: int(k[4:]))
+                if not keys:
+                    raise DDNDError(f"{path} has neither a 'data' array nor arr_0, arr_1, ... maps")
+                maps = [z[k] for k in keys]
+    except ValueError as exc:
+        if "allow_pickle" in str(exc):
+            raise DDNDError(f"{path} stores its depth maps as a pickled object array, which is "
+                            f"not loaded (pickle can run code); {convert}") from None
+        raise DDNDError(f"cannot read {path}: {exc}") from None
+    except (OSError, EOFError) as exc:  # not a zip / truncated
+        raise DDNDError(f"cannot read {path}: not a numpy .npz file ({type(exc).__name__})") from None
+    for i, d in enumerate(maps):
+        if d.dtype.kind not in "fiu" or d.ndim != 2:
+            raise DDNDError(f"{path}: depth map {i} is {d.dtype} of shape {d.shape}; "
+                            "expected a 2-D numeric array")
+    return [np.asarray(d, dtype=np.float32) for d in maps]
 
 
 def kitti_test_set(root: str, height: int, width: int) -> tuple[np.ndarray, list[np.ndarray]]:
