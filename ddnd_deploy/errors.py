@@ -12,7 +12,7 @@ class DDNDError(Exception):
     exit_code = 2
 
     def __init__(self, message: str, exit_code: int | None = None):
-        super().__init__(message)
+        super().__init__(" ".join(str(message).split("\n")).strip())  # always one line
         if exit_code is not None:
             self.exit_code = exit_code
 

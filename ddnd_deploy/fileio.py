@@ -1,40 +1,118 @@
-"""Atomic file output: write to a temporary file beside the target, then rename."""
+"""Output that never destroys what it did not make, and never leaves half-written files.
+
+- ``atomic_path(path)`` / ``write_bytes`` / ``write_text``: write a temporary file beside the
+  target, then rename it onto the target.
+- ``atomic_dir(path, marker)``: build a folder beside ``path`` and swap it in whole. An existing
+  folder is replaced only if it holds ``marker`` (the file this verb writes into every folder it
+  makes, e.g. ``.ddnd-emit``); any other non-empty folder is refused, untouched.
+- ``output_set(root)``: the files written (through this module) under ``root`` while the block
+  runs appear together when it ends, or not at all: a failure restores every previous file.
+- Temporary names are ``.NAME.ddnd-tmp-PID-N`` and ``.NAME.ddnd-old-PID-N``; those of a
+  process that no longer runs (killed, say) are cleaned the next time something is written in
+  that folder. ``cleanup_on_sigterm()`` turns SIGTERM into an exception so cleanup runs.
+
+- ``check_output(out, inputs)``: before any work, refuse an output that equals an input, or
+  (``replaces_folder``) a folder that holds one, or a path that cannot be created.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import fnmatch
+import itertools
 import os
+import re
 import shutil
-import tempfile
+import signal
 from pathlib import Path
 from typing import Iterator
 
+from ddnd_deploy.errors import DDNDError
 
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path in the target's folder; rename it onto ``path`` on success.
+TEMP_RE = re.compile(r"^\.(?P<name>.+)\.ddnd-(?P<kind>tmp|old)-(?P<pid>\d+)-\d+$")
+_counter = itertools.count()
+_active_sets: list["_OutputSet"] = []
 
-    On any exception the temporary file is removed, so a failed run leaves nothing
-    half-written behind.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
+
+def _temp_name(path: Path, kind: str) -> Path:
+    return path.with_name(f".{path.name}.ddnd-{kind}-{os.getpid()}-{next(_counter)}")
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
     try:
-        yield tmp_path
-        os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; give the file ordinary permissions
-        os.replace(tmp_path, path)
-    finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return pid < 2**31  # another user's process; an impossible pid is dead
+    return True
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+def clean_stale(folder: Path) -> list[Path]:
+    """Remove the temporary files and folders of dead processes in folder; restore a target a
+    killed run had moved aside (``.NAME.ddnd-old-*`` while NAME is missing). The paths cleaned."""
+    cleaned = []
+    if not folder.is_dir():
+        return cleaned
+    for entry in sorted(folder.iterdir()):
+        m = TEMP_RE.match(entry.name)
+        if not m or _alive(int(m["pid"])):
+            continue
+        target = folder / m["name"]
+        if m["kind"] == "old" and not target.exists() and not target.is_symlink():
+            os.replace(entry, target)
+        else:
+            _remove(entry)
+        cleaned.append(entry)
+    return cleaned
 
 
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def _covering_set(path: Path) -> "_OutputSet | None":
+    for s in reversed(_active_sets):
+        if s.covers(path):
+            return s
+    return None
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path in the target's folder; rename it onto ``path`` on success (or,
+    inside an ``output_set`` covering path, when the set ends). On any exception the
+    temporary file is removed, so a failed run leaves nothing half-written behind."""
+    path = Path(path)
+    if path.is_dir():
+        raise DDNDError(f"{path} is a folder; give a file name for this output")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    clean_stale(path.parent)
+    tmp = _temp_name(path, "tmp")
+    tmp.touch(0o600)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())  # give the file ordinary permissions
+        staged = _covering_set(path)
+        if staged is not None:
+            staged.add(tmp, path)
+            tmp = None
+        else:
+            os.replace(tmp, path)
+    finally:
+        if tmp is not None and (tmp.exists() or tmp.is_symlink()):
+            tmp.unlink()
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -48,23 +126,168 @@ def write_text(path: str | os.PathLike, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
 
 
-@contextlib.contextmanager
-def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary folder beside ``path``; on success it replaces ``path`` whole."""
+def check_replaceable(path: Path, marker: str) -> None:
+    """Raise unless ``path`` is absent, an empty folder, or a folder holding ``marker``."""
+    if path.exists() and not path.is_dir():
+        raise DDNDError(f"output {path} is a file, not a folder; choose a folder name")
+    if path.is_dir() and any(path.iterdir()) and not (path / marker).is_file():
+        raise DDNDError(f"refusing to replace {path}: it is not empty and was not made by this verb "
+                        f"(no {marker} file in it); choose a new or empty folder, or remove it yourself")
+
+
+def resolve_output_dir(path: str | os.PathLike) -> Path:
+    """The folder an output path names: a symlink is followed (the link is kept and its
+    target replaced), so later runs through the same link keep working."""
     path = Path(path)
+    return path.resolve() if path.is_symlink() else path
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike, marker: str) -> Iterator[Path]:
+    """Yield a temporary folder beside ``path``; on success it replaces ``path`` whole, with
+    ``marker`` written into it. See ``check_replaceable`` for what may be replaced."""
+    path = resolve_output_dir(path)
+    check_replaceable(path, marker)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    clean_stale(path.parent)
+    tmp = _temp_name(path, "tmp")
+    tmp.mkdir()
     try:
         yield tmp
+        (tmp / marker).write_text("made by ddnd-deploy; the next run of the same verb replaces "
+                                  "this folder whole\n")
+        check_replaceable(path, marker)  # still ours after the work
         if path.exists():
-            old = path.with_name(f".{path.name}.old")
-            if old.exists():
-                shutil.rmtree(old)
+            old = _temp_name(path, "old")
             os.replace(path, old)
-            os.replace(tmp, path)
-            shutil.rmtree(old)
+            try:
+                os.replace(tmp, path)
+            except BaseException:
+                os.replace(old, path)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, path)
     finally:
         if tmp.exists():
-            shutil.rmtree(tmp)
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+class _OutputSet:
+    """Files staged by atomic_path under root, renamed into place together by commit()."""
+
+    def __init__(self, root: Path | None, exclude=()):
+        self.root = root.resolve() if root is not None else None
+        self.exclude = [Path(e).resolve() for e in exclude]
+        self.staged: list[tuple[Path, Path]] = []
+
+    def covers(self, path: Path) -> bool:
+        real = path.resolve()
+        if any(_inside(real, e) for e in self.exclude):
+            return False
+        return self.root is None or self.root in real.parents
+
+    def add(self, tmp: Path, target: Path) -> None:
+        self.staged.append((tmp, target))
+
+    def commit(self) -> None:
+        done: list[tuple[Path, Path | None]] = []  # (target, its previous file moved aside)
+        try:
+            for tmp, target in self.staged:
+                old = None
+                if target.exists():
+                    old = _temp_name(target, "old")
+                    os.replace(target, old)
+                done.append((target, old))
+                os.replace(tmp, target)
+        except BaseException:
+            for target, old in reversed(done):
+                if old is not None:
+                    os.replace(old, target)
+                elif target.exists():
+                    target.unlink()
+            raise
+        finally:
+            self.discard()
+        for _, old in done:
+            if old is not None and old.exists():
+                old.unlink()
+
+    def discard(self) -> None:
+        for tmp, _ in self.staged:
+            if tmp.exists():
+                tmp.unlink()
+        self.staged = []
+
+
+@contextlib.contextmanager
+def output_set(root: str | os.PathLike | None = None, exclude=()) -> Iterator[_OutputSet]:
+    """Files written under ``root`` (any path when None; never under the ``exclude`` folders,
+    whose files later steps read) in the block appear together at its end, or, on any exception
+    (in the block or while renaming), none of them does."""
+    s = _OutputSet(Path(root) if root is not None else None, exclude)
+    _active_sets.append(s)
+    try:
+        yield s
+    except BaseException:
+        s.discard()
+        raise
+    finally:
+        _active_sets.remove(s)
+    s.commit()
+
+
+def planned_files(folder: str | os.PathLike, pattern: str, recursive: bool = False) -> list[Path]:
+    """Files matching pattern in folder (under it, when recursive) as they will be when the
+    open output sets end: those on disk plus those staged. For listings such as an index."""
+    folder = Path(folder)
+    found = set(folder.rglob(pattern) if recursive else folder.glob(pattern))
+    real = folder.resolve()
+    for s in _active_sets:
+        for _, target in s.staged:
+            t = target.resolve()
+            if (t.parent == real or (recursive and real in t.parents)) and fnmatch.fnmatch(t.name, pattern):
+                found.add(folder / t.relative_to(real))
+    return sorted(p for p in found if not TEMP_RE.match(p.name))
+
+
+def _inside(child: Path, parent: Path) -> bool:
+    return child == parent or parent in child.parents
+
+
+def check_output(output: str | os.PathLike, inputs=(), replaces_folder: bool = False) -> Path:
+    """Validate an output path before any work; the path (a symlink resolved). Raises DDNDError
+    when the output is one of ``inputs``, or, for a folder replaced whole, holds one; or when
+    the nearest existing ancestor is a file or cannot be written."""
+    out = Path(output)
+    real = out.resolve()
+    for given in inputs:
+        if given is None:
+            continue
+        src = Path(given).resolve()
+        if real == src:
+            raise DDNDError(f"output {out} is the input {given}; choose another output path")
+        if replaces_folder and _inside(src, real):
+            raise DDNDError(f"output folder {out} holds the input {given}, and the output folder is "
+                            "replaced whole; choose a folder outside the inputs")
+    ancestor = real
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if real != ancestor and not ancestor.is_dir():
+        raise DDNDError(f"cannot create {out}: {ancestor} is a file, not a folder")
+    if not os.access(ancestor if ancestor.is_dir() else ancestor.parent, os.W_OK | os.X_OK):
+        raise DDNDError(f"cannot write {out}: {ancestor} is not writable; choose another output path")
+    return out
+
+
+class Terminated(SystemExit):
+    """Raised in the main thread on SIGTERM, so every ``finally`` cleanup runs."""
+
+
+def cleanup_on_sigterm() -> None:
+    """Make SIGTERM raise Terminated (exit 143) instead of killing the process on the spot."""
+    def handler(signum, frame):
+        raise Terminated(128 + signum)
+
+    with contextlib.suppress(ValueError):  # not the main thread: leave the default
+        signal.signal(signal.SIGTERM, handler)

@@ -11,7 +11,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ddnd_deploy.fileio import write_text
+from ddnd_deploy.fileio import planned_files, write_text
 
 
 @dataclass
@@ -33,6 +33,26 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
                  build_dir="build", reports="reports", rv32_frames: int = 1, method: str | None = None,
                  echo=print) -> PipelineResult:
     """Run every stage; ``echo`` gets one line per finished stage (path and time)."""
+    from ddnd_deploy.emit.writer import MARKER as EMIT_MARKER
+    from ddnd_deploy.fileio import check_output, check_replaceable, output_set, resolve_output_dir
+
+    res = PipelineResult()
+    build_dir, reports = Path(build_dir), Path(reports)
+    inputs = [checkpoint, calib, frames]
+    check_output(build_dir, inputs)
+    check_output(build_dir / target, inputs, replaces_folder=True)
+    check_replaceable(resolve_output_dir(build_dir / target), EMIT_MARKER)
+    check_output(reports, inputs)
+    # the reports appear as one set when every stage has passed; the build folder is written
+    # as it goes (later stages read it)
+    with output_set(reports, exclude=[build_dir]):
+        _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames,
+                    method, echo)
+    return res
+
+
+def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames,
+                method, echo) -> None:
     from ddnd_deploy.budget.budget import compute_budget
     from ddnd_deploy.budget.report import write_reports
     from ddnd_deploy.emit.build import rv32_missing
@@ -44,9 +64,6 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
     from ddnd_deploy.quant.lower import lower_qdq
     from ddnd_deploy.targets import load_target
     from ddnd_deploy.verify.run import verify_models
-
-    res = PipelineResult()
-    build_dir, reports = Path(build_dir), Path(reports)
 
     def stage(name, artifact, t0, detail=""):
         s = Stage(name, str(artifact), round(time.perf_counter() - t0, 2), detail)
@@ -100,7 +117,6 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
     index = reports / "index.md"
     write_text(index, index_markdown(res, reports))
     stage("index", index, t)
-    return res
 
 
 def index_markdown(res: PipelineResult, reports: Path) -> str:
@@ -142,12 +158,12 @@ def index_markdown(res: PipelineResult, reports: Path) -> str:
                 lines.append(f"- {name}: bit-exact against the oracle on {r['frames']} frame(s): "
                              f"{'yes' if r['bit_exact'] else 'NO'}{extra}")
     lines += ["", "## Reports", ""]
-    for p in sorted(reports.glob("*.md")):
+    for p in planned_files(reports, "*.md"):
         if p.name != "index.md":
             lines.append(f"- [{p.name}]({p.name})")
-    for p in sorted(reports.glob("*.json")):
+    for p in planned_files(reports, "*.json"):
         lines.append(f"- [{p.name}]({p.name})")
-    figs = sorted((reports / "figures").rglob("*.png")) if (reports / "figures").is_dir() else []
+    figs = planned_files(reports / "figures", "*.png", recursive=True)
     if figs:
         lines += ["", "## Figures", ""]
         lines += [f"- [{os.path.relpath(f, reports)}]({os.path.relpath(f, reports)})" for f in figs]

@@ -10,11 +10,14 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import sys
+import traceback
 
 import click
 
 from ddnd_deploy import __version__
+from ddnd_deploy.cli.boundary import bug_line, is_verbose, library_error, os_error, quiet_onnxruntime, quiet_third_party
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.fileio import Terminated, cleanup_on_sigterm
 
 # verb -> ("module:function", one-line help shown by --help)
 VERBS: dict[str, tuple[str, str]] = {
@@ -32,8 +35,12 @@ VERBS: dict[str, tuple[str, str]] = {
 }
 
 
+ORT_VERBS = {"export", "quantize", "verify", "budget", "emit", "pipeline", "evaluate"}
+
+
 class LazyGroup(click.Group):
-    """A group whose commands are imported on first use."""
+    """A group whose commands are imported on first use, and the CLI's error boundary: an
+    OSError or a malformed-file error of a library becomes one DDNDError line (exit 2)."""
 
     def list_commands(self, ctx):
         return [name for name, (target, _) in VERBS.items() if _module_exists(target)]
@@ -50,6 +57,49 @@ class LazyGroup(click.Group):
             with formatter.section("Commands"):
                 formatter.write_dl(rows)
 
+    def main(self, args=None, prog_name=None, **extra):
+        """Run the CLI and end the process: exit 0, or one line on stderr and the exit code of
+        the failure (2 bad input or usage, 3 does not fit, 4 check failed, 1 a bug, 130
+        interrupted, 143 SIGTERM). The console script and click's test runner both come here."""
+        extra.pop("standalone_mode", None)
+        code = 0
+        try:  # not standalone, click returns ctx.exit()'s code (verbs themselves return None)
+            code = super().main(args=args, prog_name=prog_name, standalone_mode=False, **extra)
+        except click.exceptions.Exit as exc:
+            sys.exit(exc.exit_code)
+        except click.exceptions.Abort:
+            _fail("aborted", 130)
+        except KeyboardInterrupt:
+            _fail("interrupted", 130)
+        except Terminated as exc:
+            _fail("terminated (SIGTERM); temporary files removed", exc.code)
+        except click.exceptions.UsageError as exc:
+            hint = f" (see {exc.ctx.command_path} --help)" if exc.ctx is not None else ""
+            _fail(f"error: {exc.format_message()}{hint}", exc.exit_code)
+        except click.ClickException as exc:
+            _fail(f"error: {exc.format_message()}", exc.exit_code)
+        except DDNDError as exc:
+            _fail(f"error: {exc}", exc.exit_code)
+        except OSError as exc:
+            _fail(f"error: {os_error(exc)}", 2)
+        except Exception as exc:  # noqa: BLE001 - the boundary: known library errors, else a bug
+            known = library_error(exc)
+            if known is None and is_verbose():
+                raise
+            _fail(f"error: {known if known is not None else bug_line(exc)}", 2 if known is not None else 1)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+def _fail(line: str, code: int) -> None:
+    _traceback_if_verbose()
+    click.echo(line, err=True)
+    sys.exit(code)
+
+
+def _traceback_if_verbose() -> None:
+    if is_verbose():
+        traceback.print_exc(file=sys.stderr)
+
 
 def _module_exists(target: str) -> bool:
     return importlib.util.find_spec(target.split(":")[0]) is not None
@@ -57,23 +107,17 @@ def _module_exists(target: str) -> bool:
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="ddnd-deploy")
-def cli():
+@click.option("-v", "--verbose", is_flag=True,
+              help="Show third-party warnings and, on a failure, the Python traceback.")
+@click.pass_context
+def cli(ctx, verbose):
     """ddnd-deploy: the DDND depth network from PyTorch to integer-only C on the GAP8."""
+    quiet_third_party(verbose)
+    if ctx.invoked_subcommand in ORT_VERBS:
+        quiet_onnxruntime()
 
 
 def main(argv=None):
-    """Console entry point: run the group, turning DDNDError into one line and an exit code."""
-    try:
-        cli.main(args=argv, prog_name="ddnd-deploy", standalone_mode=False)
-    except click.exceptions.Abort:
-        click.echo("aborted", err=True)
-        sys.exit(130)
-    except click.ClickException as exc:
-        exc.show()
-        sys.exit(exc.exit_code)
-    except DDNDError as exc:
-        click.echo(f"error: {exc}", err=True)
-        sys.exit(exc.exit_code)
-    except click.exceptions.Exit as exc:
-        sys.exit(exc.exit_code)
-    sys.exit(0)
+    """Console entry point (``ddnd-deploy``): SIGTERM cleans temporary files, then the group runs."""
+    cleanup_on_sigterm()
+    cli.main(args=argv, prog_name="ddnd-deploy")

@@ -6,12 +6,14 @@ from pathlib import Path
 
 import click
 
+from ddnd_deploy.cli.options import SIZE
+
 
 @click.command()
 @click.argument("model", required=False, type=click.Path(path_type=Path))
 @click.option("--target", default="gap8", show_default=True, help="Shipped profile name (gap8, gap9) or a .toml path.")
-@click.option("--height", type=int, default=None, help="Re-plan the same model family at this input height.")
-@click.option("--width", type=int, default=None, help="Re-plan the same model family at this input width.")
+@click.option("--height", type=SIZE, default=None, help="Re-plan the same model family at this input height.")
+@click.option("--width", type=SIZE, default=None, help="Re-plan the same model family at this input width.")
 @click.option("--preset", default=None, help="Model family when MODEL is absent or lacks ddnd.config metadata (default ddnd).")
 @click.option("--planner", type=click.Choice(["greedy", "naive"]), default="greedy", show_default=True,
               help="Activation offset planner.")
@@ -31,21 +33,23 @@ def budget(model, target, height, width, preset, planner, elf, measured, output_
     from ddnd_deploy.budget.budget import compute_budget
     from ddnd_deploy.budget.report import render_table, to_json, write_reports
     from ddnd_deploy.budget.source import load_layers
-    from ddnd_deploy.fileio import write_text
+    from ddnd_deploy.fileio import check_output, output_set, write_text
     from ddnd_deploy.targets import load_target
 
+    check_output(output_dir, [model, elf, measured])
     profile = load_target(target)
     graph = load_layers(model, height, width, preset)
     result = compute_budget(graph, profile, elf=str(elf) if elf else None, strategy=planner)
-    paths = write_reports(result, output_dir)
-    if measured is not None:
-        from ddnd_deploy.budget.calibrate import calibration_factors, load_measured, recalibrated_toml
+    with output_set(output_dir):  # the reports (and the recalibrated TOML) appear together or not at all
+        paths = write_reports(result, output_dir)
+        if measured is not None:
+            from ddnd_deploy.budget.calibrate import calibration_factors, load_measured, recalibrated_toml
 
-        factors = calibration_factors(result, load_measured(measured))
-        toml_path = output_dir / f"{profile.name}-recalibrated.toml"
-        write_text(toml_path, recalibrated_toml(profile, factors, measured.name))
-        result["calibration"] = {"factors": factors, "toml": str(toml_path)}
-        paths.append(toml_path)
+            factors = calibration_factors(result, load_measured(measured))
+            toml_path = output_dir / f"{profile.name}-recalibrated.toml"
+            write_text(toml_path, recalibrated_toml(profile, factors, measured.name))
+            result["calibration"] = {"factors": factors, "toml": str(toml_path)}
+            paths.append(toml_path)
     if as_json:
         click.echo(to_json(result), nl=False)
     else:

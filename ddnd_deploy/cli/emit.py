@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from ddnd_deploy.cli.options import POSITIVE, FiniteFloat
+
 
 @click.command()
 @click.argument("model", type=click.Path(path_type=Path, exists=True, dir_okay=False))
@@ -16,10 +18,10 @@ import click
 @click.option("--planner", type=click.Choice(["greedy", "naive"]), default="greedy", show_default=True,
               help="Activation arena planner (ddnd_deploy.budget.memory.plan_memory).")
 @click.option("--output", "output_name", default=None, help="Graph output the entry point returns (default: the first, disp_0).")
-@click.option("--hfov", type=float, default=87.0, show_default=True, help="Camera horizontal field of view, degrees (also sigma).")
-@click.option("--c-avoid", type=float, default=0.1, show_default=True, help="Depth gain c_avoid (1/m).")
-@click.option("--lambda-avoid", type=float, default=1.0, show_default=True, help="Yaw-rate gain lambda_avoid (1/s).")
-@click.option("--window", type=int, default=10, show_default=True, help="Obstacle-map pooling window.")
+@click.option("--hfov", type=FiniteFloat(0.0, 180.0, open_low=True), default=87.0, show_default=True, help="Camera horizontal field of view, degrees (also sigma).")
+@click.option("--c-avoid", type=POSITIVE, default=0.1, show_default=True, help="Depth gain c_avoid (1/m).")
+@click.option("--lambda-avoid", type=POSITIVE, default=1.0, show_default=True, help="Yaw-rate gain lambda_avoid (1/s).")
+@click.option("--window", type=click.IntRange(1, 1024), default=10, show_default=True, help="Obstacle-map pooling window.")
 @click.option("--check", type=click.Choice(["none", "host", "asan", "rv32"]), multiple=True,
               help="Build and compare with the oracle on --frames (repeatable).")
 @click.option("--frames", type=click.Path(path_type=Path, exists=True), default=None,
@@ -30,20 +32,23 @@ def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_
     """Write integer-only C for MODEL (a QDQ ONNX) into OUTPUT_DIR: weights, ddnd_network.{c,h},
     ddnd_control, the GAP8 PMSIS application and the host harness (host/)."""
     from ddnd_deploy.control.arbitration import ControlConfig
-    from ddnd_deploy.emit.writer import emit as emit_c
+    from ddnd_deploy.emit.writer import MARKER, emit as emit_c
     from ddnd_deploy.errors import DDNDError
+    from ddnd_deploy.fileio import check_output, check_replaceable, resolve_output_dir
     from ddnd_deploy.quant.lower import lower_qdq
 
+    checks = [c for c in check if c != "none"]
+    if checks and frames is None:  # every option is checked before the folder is touched
+        raise DDNDError("--check needs --frames DIR with images to run the C on")
+    check_output(output_dir, [model, frames], replaces_folder=True)
+    check_replaceable(resolve_output_dir(output_dir), MARKER)
     graph = lower_qdq(model)
     cfg = ControlConfig(hfov_deg=hfov, c_avoid=c_avoid, lambda_avoid=lambda_avoid, window=window)
     files = emit_c(graph, output_dir, target, cfg, planner, output=output_name,
                    model_name=model.name)
     summary = {"output_dir": str(output_dir), "files": [str(f) for f in files],
                "nodes": len(graph.nodes), "macs": graph.macs, "param_bytes": graph.param_bytes}
-    checks = [c for c in check if c != "none"]
     if checks:
-        if frames is None:
-            raise DDNDError("--check needs --frames DIR with images to run the C on")
         import numpy as np
 
         from ddnd_deploy.data.frames import load_frames

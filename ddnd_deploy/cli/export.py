@@ -6,13 +6,13 @@ from pathlib import Path
 
 import click
 
-from ddnd_deploy.cli.options import emit_json, json_option, log, model_source, resolve_source
+from ddnd_deploy.cli.options import FiniteFloat, emit_json, json_option, log, model_source, resolve_source
 
 
 @click.command()
 @model_source
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None, help="Output .onnx (default: models/NAME.onnx).")
-@click.option("--opset", type=int, default=17, show_default=True, help="ONNX opset.")
+@click.option("--opset", type=click.IntRange(13, 22), default=17, show_default=True, help="ONNX opset.")
 @click.option("--disp0-only", is_flag=True, help="Keep disp_0 alone as the output.")
 @click.option(
     "--frames",
@@ -20,17 +20,21 @@ from ddnd_deploy.cli.options import emit_json, json_option, log, model_source, r
     default=None,
     help="Real frames (folder or video) for the parity check, besides random inputs.",
 )
-@click.option("--tolerance", type=float, default=1e-5, show_default=True, help="Max abs parity allowed.")
+@click.option("--tolerance", type=FiniteFloat(0.0), default=1e-5, show_default=True, help="Max abs parity allowed.")
 @json_option
 def export(checkpoint, preset, height, width, output, opset, disp0_only, frames, tolerance, as_json):
     """Write a float ONNX with static shapes, checked against PyTorch in ONNX Runtime."""
     from ddnd_deploy.export.onnx_export import OUTPUTS, export_onnx
     from ddnd_deploy.nn.checkpoint import load_model
 
+    from ddnd_deploy.fileio import check_output
+
     source, preset = resolve_source(checkpoint, preset)
+    if output is not None:
+        check_output(output, [source, frames])
     model, cfg = load_model(source, preset=preset, height=height, width=width)
     if output is None:
-        output = Path("models") / f"{cfg.preset}.onnx"
+        output = check_output(Path("models") / f"{cfg.preset}.onnx", [source, frames])
     parity_frames = None
     if frames is not None:
         from ddnd_deploy.data.frames import frame_to_input, load_frames

@@ -6,19 +6,22 @@ from pathlib import Path
 
 import click
 
-from ddnd_deploy.cli.options import emit_json, json_option
+from ddnd_deploy.cli.options import SIZE, emit_json, json_option
 
 
 @click.command()
 @click.argument("src", type=click.Path(path_type=Path, exists=True))
 @click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="Output folder.")
-@click.option("--height", type=int, default=128, show_default=True)
-@click.option("--width", type=int, default=160, show_default=True)
-@click.option("--holdout-every", type=int, default=3, show_default=True, help="Hold out every K-th scene (0: none).")
-@click.option("--limit", type=int, default=None, help="Read at most N frames.")
+@click.option("--height", type=SIZE, default=128, show_default=True)
+@click.option("--width", type=SIZE, default=160, show_default=True)
+@click.option("--holdout-every", type=click.IntRange(0), default=3, show_default=True, help="Hold out every K-th scene (0: none).")
+@click.option("--limit", type=click.IntRange(1), default=None, help="Read at most N frames.")
 @json_option
 def frames(src, output, height, width, holdout_every, limit, as_json):
-    """Grayscale frames resized to the model input, split into calibration and held-out scenes."""
+    """Grayscale frames resized to the model input, split into calibration and held-out scenes.
+
+    OUTPUT is replaced whole, so it must be new, empty, or a folder this verb made (it holds a
+    .ddnd-frames file); it may not be SRC or hold SRC."""
     from ddnd_deploy.data.prepare import prepare_frames
 
     summary = prepare_frames(src, output, height, width, holdout_every, limit)

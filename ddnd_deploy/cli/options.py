@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -11,10 +12,44 @@ import click
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "ddnd.pt"
 
 
+class FiniteFloat(click.ParamType):
+    """A float that is finite (no NaN, no inf) and, when given, within [low, high]; ``open_low``
+    excludes low itself (for quantities that must be positive)."""
+
+    name = "float"
+
+    def __init__(self, low: float | None = None, high: float | None = None, open_low: bool = False):
+        self.low, self.high, self.open_low = low, high, open_low
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, float) and math.isfinite(value):
+            x = value
+        else:
+            try:
+                x = float(value)
+            except (TypeError, ValueError):
+                self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(x):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        if self.low is not None and (x < self.low or (self.open_low and x == self.low)):
+            self.fail(f"{x:g} is out of range: it must be {'>' if self.open_low else '>='} {self.low:g}", param, ctx)
+        if self.high is not None and x > self.high:
+            self.fail(f"{x:g} is out of range: it must be <= {self.high:g}", param, ctx)
+        return x
+
+    def __repr__(self):
+        return f"FiniteFloat({self.low}, {self.high})"
+
+
+FINITE = FiniteFloat()
+POSITIVE = FiniteFloat(0.0, open_low=True)
+SIZE = click.IntRange(1, 4096)  # an image side in pixels
+
+
 def model_source(func):
     """[CHECKPOINT] --preset --height --width: a checkpoint file, an official folder, or a preset."""
-    func = click.option("--width", type=int, default=None, help="Input width (default: the model's).")(func)
-    func = click.option("--height", type=int, default=None, help="Input height (default: the model's).")(func)
+    func = click.option("--width", type=SIZE, default=None, help="Input width (default: the model's).")(func)
+    func = click.option("--height", type=SIZE, default=None, help="Input height (default: the model's).")(func)
     func = click.option(
         "--preset",
         default=None,

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 
 import click
 
+from ddnd_deploy.cli.options import FiniteFloat, log
 from ddnd_deploy.quant.observers import METHODS
 
 
@@ -16,7 +19,7 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--method", type=click.Choice(list(METHODS)), default="mixed", show_default=True,
               help="How each activation's range is chosen; mixed: minmax on the outputs and Sigmoid inputs, "
                    "percentile elsewhere.")
-@click.option("--percentile", type=float, default=99.99, show_default=True,
+@click.option("--percentile", type=FiniteFloat(50.0, 100.0), default=99.99, show_default=True,
               help="Percentile for --method percentile or mixed.")
 @click.option("--symmetric", is_flag=True, help="Symmetric int8 activations (zero point 0).")
 @click.option("--snap/--no-snap", default=True, show_default=True,
@@ -24,7 +27,7 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--int16-head/--int8-head", "int16_head", default=True, show_default=True,
               help="Keep the input of the Sigmoid that makes the first output (disp_0) in int16.")
 @click.option("--int16", "int16", multiple=True, metavar="NAME", help="Keep this tensor in int16 (repeatable), e.g. disp_0.")
-@click.option("--limit", type=int, default=None, help="Use at most N calibration frames.")
+@click.option("--limit", type=click.IntRange(1), default=None, help="Use at most N calibration frames.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Output QDQ ONNX [default: MODEL.int8.onnx beside MODEL].")
 @click.option("--no-cache", is_flag=True, help="Ignore and do not write the calibration cache.")
@@ -33,8 +36,12 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, limit, output, no_cache, cache_dir, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
-    from ddnd_deploy.quant.api import quantize_model
+    from ddnd_deploy.fileio import check_output
+    from ddnd_deploy.quant.api import default_output, quantize_model
 
+    check_output(output or default_output(model), [model, calib])
+    if not no_cache and not usable_cache(cache_dir):
+        no_cache = True
     summary = quantize_model(model, calib, output, method=method, percentile=percentile, symmetric=symmetric,
                              int16=int16, int16_head=int16_head, limit=limit, cache_dir=cache_dir, use_cache=not no_cache, progress=True,
                              snap=snap)
@@ -51,3 +58,19 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
     click.echo(f"tensors quantized: {summary['tensors_quantized']} ({dts})")
     click.echo(f"QuantizeLinear {q.get('QuantizeLinear', 0)}, DequantizeLinear {q.get('DequantizeLinear', 0)}")
     click.echo("float ops: " + ", ".join(f"{k} {v}" for k, v in summary["float_ops"].items()))
+
+
+def usable_cache(cache_dir) -> bool:
+    """Whether the calibration cache folder can be created and written; if not, say so in one
+    line and calibrate without it (the cache only saves time)."""
+    from ddnd_deploy.quant.calibrate import default_cache_dir
+
+    folder = Path(cache_dir) if cache_dir else default_cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise PermissionError(f"{folder} is not writable")
+    except OSError as exc:
+        log(f"note: calibration cache {folder} is unusable ({exc.strerror or exc}); calibrating without it")
+        return False
+    return True

@@ -34,13 +34,16 @@ REPO = Path(__file__).resolve().parents[2]
 def verify(float_onnx, qdq_onnx, frames_src, calib_src, output, c_build, rv32_frames, limit, max_abs_rel, min_a1, min_sqnr,
            min_within_1lsb, no_figures, no_peer, as_json):
     """Depth, SQNR, LSB and steering agreement of int8 against float; exits 4 when a threshold fails."""
+    from ddnd_deploy.fileio import check_output, output_set
     from ddnd_deploy.verify.run import Thresholds, raise_on_failure, verify_models
 
-    summary = verify_models(
-        float_onnx, qdq_onnx, frames_src, output, calib_src=None if no_peer else calib_src, c_build=c_build,
-        rv32_frames=rv32_frames, limit=limit, thresholds=Thresholds(max_abs_rel, min_a1, min_sqnr, min_within_1lsb),
-        figures=not no_figures, peer=not no_peer, progress=log,
-    )
+    check_output(output, [float_onnx, qdq_onnx, frames_src, calib_src, c_build])
+    with output_set(output):  # verify.md, verify.json and the figures appear together or not at all
+        summary = verify_models(
+            float_onnx, qdq_onnx, frames_src, output, calib_src=None if no_peer else calib_src, c_build=c_build,
+            rv32_frames=rv32_frames, limit=limit, thresholds=Thresholds(max_abs_rel, min_a1, min_sqnr, min_within_1lsb),
+            figures=not no_figures, peer=not no_peer, progress=log,
+        )
     if as_json:
         emit_json({k: v for k, v in summary.items() if k not in ("per_layer_sqnr_db", "steering_oracle")})
     else:

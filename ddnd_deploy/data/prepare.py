@@ -16,9 +16,10 @@ import numpy as np
 
 from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.fileio import atomic_dir
+from ddnd_deploy.fileio import atomic_dir, check_output, check_replaceable, resolve_output_dir
 
 GROUP_SUFFIX = re.compile(r"([_-](left|right|l|r|\d+))+$", re.IGNORECASE)
+MARKER = ".ddnd-frames"  # written into every frames folder; only such a folder is replaced
 LICENCE_FILES = ("LICENSE", "LICENSE.txt", "LICENCE", "COPYING")
 
 
@@ -42,6 +43,8 @@ def split_groups(names: list[str], holdout_every: int) -> tuple[list[int], list[
 def prepare_frames(src, out, height: int = 128, width: int = 160, holdout_every: int = 3, limit: int | None = None):
     """Write ``out/*.png`` (calibration) and ``out/holdout/*.png``; copy the source's licence beside them."""
     src, out = Path(src), Path(out)
+    check_output(out, [src], replaces_folder=True)
+    check_replaceable(resolve_output_dir(out), MARKER)
     frames, names = load_frames(src, height, width, limit=limit)
     if "#" in names[0]:  # video frames: consecutive frames are one scene; split by blocks of 30
         keys = [f"clip{int(n.split('#')[1]) // 30:04d}" for n in names]
@@ -50,7 +53,7 @@ def prepare_frames(src, out, height: int = 128, width: int = 160, holdout_every:
     calib, hold = split_groups(keys, holdout_every)
     if not calib:
         raise DDNDError(f"{src}: every frame fell in the held-out split; lower --holdout-every or add frames")
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, MARKER) as tmp:
         for part, idx in (("", calib), ("holdout", hold)):
             folder = tmp / part if part else tmp
             folder.mkdir(parents=True, exist_ok=True)

@@ -22,7 +22,7 @@ from ddnd_deploy.emit.calls import node_call
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_array
 from ddnd_deploy.emit.cnames import c_comment, c_string
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.fileio import atomic_dir
+from ddnd_deploy.fileio import atomic_dir, check_replaceable, resolve_output_dir
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 STATIC_SOURCES = {  # template folder -> files copied as they are
@@ -34,6 +34,7 @@ STATIC_SOURCES = {  # template folder -> files copied as they are
     "gap8": ["main.c", "ddnd_port_gap8.c", "Makefile"],
 }
 HOST_SOURCES = ["Makefile", "host_main.c"]
+MARKER = ".ddnd-emit"  # written into every emitted folder; only such a folder is replaced
 
 
 def fill(template: str, **fields) -> str:
@@ -163,10 +164,11 @@ def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = 
     """Write the whole C application for ``graph`` into out_dir (atomically); the file list."""
     if target != "gap8":
         raise DDNDError(f"unknown emit target {target!r}; the supported target is gap8")
+    out_dir = resolve_output_dir(out_dir)
+    check_replaceable(out_dir, MARKER)
     generated = network_sources(graph, plan_strategy, placement, output, model_name)
     generated["ddnd_control_params.h"] = control_source(graph, cfg, output)
-    out_dir = Path(out_dir)
-    with atomic_dir(out_dir) as tmp:
+    with atomic_dir(out_dir, MARKER) as tmp:
         for folder, files in STATIC_SOURCES.items():
             for f in files:
                 shutil.copyfile(TEMPLATES / folder / f, tmp / f)
@@ -175,4 +177,4 @@ def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = 
             shutil.copyfile(TEMPLATES / "host" / f, tmp / "host" / f)
         for name, text in generated.items():
             (tmp / name).write_text(text)
-    return sorted(p for p in out_dir.rglob("*") if p.is_file())
+    return sorted(p for p in out_dir.rglob("*") if p.is_file() and p.name != MARKER)
