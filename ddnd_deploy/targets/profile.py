@@ -110,48 +110,130 @@ def load_target(name_or_path: str | Path) -> TargetProfile:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise DDNDError(f"target profile {path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise DDNDError(f"target profile {path} is not UTF-8 text; give a TOML file") from None
     return profile_from_dict(data, source=str(path))
 
 
+# The profile schema: dotted key -> (kind, low, required). kind "int" takes TOML integers only,
+# "num" integers or floats, "str" strings; low is the smallest value allowed ("pos": > 0).
+# Tables of named numbers ("table") take the kind and bound of their values after the colon.
+MAX_CORES = 64
+SCHEMA: dict[str, tuple[str, object, bool]] = {
+    "name": ("str", None, True),
+    "description": ("str", None, False),
+    "clocks.fc_hz": ("num", "pos", True),
+    "clocks.cluster_hz": ("num", "pos", True),
+    "clocks.cores": ("int", 1, True),
+    "memory.l1.size": ("int", 1, True),
+    "memory.l1.reserved": ("table:int", 0, False),
+    "memory.l2.size": ("int", 1, True),
+    "memory.l2.reserved": ("table:int", 0, False),
+    "memory.l3.size": ("int", 0, True),
+    "memory.l3.flash_size": ("int", 0, False),
+    "bandwidth.l2_l1_bytes_per_cycle": ("num", "pos", True),
+    "bandwidth.l3_l2_bytes_per_s": ("num", "pos", True),
+    "bandwidth.l3_latency_cycles": ("int", 0, False),
+    "compute.peak_mac_per_cycle": ("num", "pos", True),
+    "compute.mac_per_cycle": ("table:num", "pos", True),
+    "compute.elements_per_cycle": ("table:num", "pos", True),
+    "overhead.tile_cycles": ("int", 1, True),
+    "overhead.layer_cycles": ("int", 1, True),
+    "calibration.compute_scale": ("num", "pos", False),
+}
+
+
+def _lookup(data: dict, key: str):
+    """The value at a dotted key, or KeyError naming the first missing table or entry."""
+    node = data
+    for i, part in enumerate(key.split(".")):
+        if not isinstance(node, dict):
+            raise DDNDError(f"'{'.'.join(key.split('.')[:i])}' must be a table")
+        if part not in node:
+            raise KeyError(key)
+        node = node[part]
+    return node
+
+
+def _check_value(where: str, key: str, value, kind: str, low) -> None:
+    """Raise a DDNDError naming the key unless value has the kind and lies in range."""
+    if kind == "str":
+        if not isinstance(value, str):
+            raise DDNDError(f"target profile {where}: '{key}' must be a string, not {type(value).__name__}")
+        return
+    is_int = isinstance(value, int) and not isinstance(value, bool)
+    if kind == "int" and not is_int:
+        raise DDNDError(f"target profile {where}: '{key}' must be an integer, not {value!r}")
+    if kind == "num" and not (is_int or isinstance(value, float)):
+        raise DDNDError(f"target profile {where}: '{key}' must be a number, not {value!r}")
+    if not math.isfinite(value):
+        raise DDNDError(f"target profile {where}: '{key}' = {value} is not a finite number")
+    if low == "pos" and not value > 0:
+        raise DDNDError(f"target profile {where}: '{key}' = {value} must be positive")
+    if isinstance(low, int) and value < low:
+        raise DDNDError(f"target profile {where}: '{key}' = {value} must be at least {low}")
+
+
+def validate_profile(data: dict, where: str = "<dict>") -> None:
+    """Check parsed TOML tables against SCHEMA (types, ranges, required entries), naming the
+    first bad key in one DDNDError line."""
+    if not isinstance(data, dict):
+        raise DDNDError(f"target profile {where} is not a table of entries")
+    for key, (kind, low, required) in SCHEMA.items():
+        try:
+            value = _lookup(data, key)
+        except KeyError:
+            if required:
+                raise DDNDError(f"target profile {where} lacks the entry '{key}': copy targets/gap8.toml "
+                                "and edit it") from None
+            continue
+        except DDNDError as exc:
+            raise DDNDError(f"target profile {where}: {exc}") from None
+        if kind.startswith("table:"):
+            if not isinstance(value, dict):
+                raise DDNDError(f"target profile {where}: '{key}' must be a table of numbers")
+            for name, v in value.items():
+                _check_value(where, f"{key}.{name}", v, kind[len("table:"):], low)
+        else:
+            _check_value(where, key, value, kind, low)
+    cores = data["clocks"]["cores"]
+    if cores > MAX_CORES:
+        raise DDNDError(f"target profile {where}: 'clocks.cores' = {cores} must be at most {MAX_CORES}")
+    macs, elems = data["compute"]["mac_per_cycle"], data["compute"]["elements_per_cycle"]
+    missing = [k for k in KERNEL_CLASSES if k not in macs]
+    if missing or "default" not in elems:
+        raise DDNDError(f"target profile {where}: [compute.mac_per_cycle] needs {', '.join(KERNEL_CLASSES)} "
+                        "and [compute.elements_per_cycle] needs 'default'")
+
+
 def profile_from_dict(data: dict, source: str = "") -> TargetProfile:
-    """Build and validate a profile from the parsed TOML tables."""
-    try:
-        mem, bw, comp, ovh = data["memory"], data["bandwidth"], data["compute"], data["overhead"]
-        elems = {k: float(v) for k, v in comp["elements_per_cycle"].items()}
-        macs = {k: float(v) for k, v in comp["mac_per_cycle"].items()}
-        prof = TargetProfile(
-            name=str(data["name"]),
-            description=str(data.get("description", "")),
-            fc_hz=float(data["clocks"]["fc_hz"]),
-            cluster_hz=float(data["clocks"]["cluster_hz"]),
-            cores=int(data["clocks"]["cores"]),
-            l1_size=int(mem["l1"]["size"]),
-            l1_reserved={k: int(v) for k, v in mem["l1"].get("reserved", {}).items()},
-            l2_size=int(mem["l2"]["size"]),
-            l2_reserved={k: int(v) for k, v in mem["l2"].get("reserved", {}).items()},
-            l3_size=int(mem["l3"]["size"]),
-            flash_size=int(mem["l3"].get("flash_size", 0)),
-            l2_l1_bytes_per_cycle=float(bw["l2_l1_bytes_per_cycle"]),
-            l3_l2_bytes_per_s=float(bw["l3_l2_bytes_per_s"]),
-            l3_latency_cycles=int(bw.get("l3_latency_cycles", 0)),
-            peak_mac_per_cycle=float(comp["peak_mac_per_cycle"]),
-            mac_per_cycle=macs,
-            elements_per_cycle=elems,
-            tile_cycles=int(ovh["tile_cycles"]),
-            layer_cycles=int(ovh["layer_cycles"]),
-            compute_scale=float(data.get("calibration", {}).get("compute_scale", 1.0)),
-            source=source,
-            raw=data,
-        )
-    except KeyError as exc:
-        raise DDNDError(f"target profile {source or '<dict>'} lacks the entry {exc}: copy targets/gap8.toml and edit it") from None
-    missing = [k for k in KERNEL_CLASSES if k not in prof.mac_per_cycle]
-    if missing or "default" not in prof.elements_per_cycle:
-        raise DDNDError(f"target profile {source}: [compute.mac_per_cycle] needs {', '.join(KERNEL_CLASSES)} and [compute.elements_per_cycle] needs 'default'")
-    positives = [prof.cluster_hz, prof.l2_l1_bytes_per_cycle, prof.l3_l2_bytes_per_s, prof.compute_scale,
-                 *prof.mac_per_cycle.values(), *prof.elements_per_cycle.values()]
-    if not all(math.isfinite(v) and v > 0 for v in positives):
-        raise DDNDError(f"target profile {source}: clocks, bandwidths and throughputs must be positive numbers")
+    """Build a profile from the parsed TOML tables, validated against SCHEMA first."""
+    validate_profile(data, source or "<dict>")
+    mem, bw, comp, ovh = data["memory"], data["bandwidth"], data["compute"], data["overhead"]
+    prof = TargetProfile(
+        name=data["name"],
+        description=str(data.get("description", "")),
+        fc_hz=float(data["clocks"]["fc_hz"]),
+        cluster_hz=float(data["clocks"]["cluster_hz"]),
+        cores=int(data["clocks"]["cores"]),
+        l1_size=int(mem["l1"]["size"]),
+        l1_reserved={k: int(v) for k, v in mem["l1"].get("reserved", {}).items()},
+        l2_size=int(mem["l2"]["size"]),
+        l2_reserved={k: int(v) for k, v in mem["l2"].get("reserved", {}).items()},
+        l3_size=int(mem["l3"]["size"]),
+        flash_size=int(mem["l3"].get("flash_size", 0)),
+        l2_l1_bytes_per_cycle=float(bw["l2_l1_bytes_per_cycle"]),
+        l3_l2_bytes_per_s=float(bw["l3_l2_bytes_per_s"]),
+        l3_latency_cycles=int(bw.get("l3_latency_cycles", 0)),
+        peak_mac_per_cycle=float(comp["peak_mac_per_cycle"]),
+        mac_per_cycle={k: float(v) for k, v in comp["mac_per_cycle"].items()},
+        elements_per_cycle={k: float(v) for k, v in comp["elements_per_cycle"].items()},
+        tile_cycles=int(ovh["tile_cycles"]),
+        layer_cycles=int(ovh["layer_cycles"]),
+        compute_scale=float(data.get("calibration", {}).get("compute_scale", 1.0)),
+        source=source,
+        raw=data,
+    )
     if prof.l1_usable <= 0 or prof.l2_usable <= 0:
         raise DDNDError(f"target profile {source}: reserved entries exceed L1 or L2 size")
     return prof
