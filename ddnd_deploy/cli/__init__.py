@@ -81,17 +81,20 @@ class LazyGroup(click.Group):
         except DDNDError as exc:
             _fail(f"error: {exc}", exc.exit_code)
         except OSError as exc:
-            _fail(f"error: {os_error(exc)}", 2)
+            _fail(f"error: {os_error(exc)}", 2, trace=True)
         except Exception as exc:  # noqa: BLE001 - the boundary: known library errors, else a bug
             known = library_error(exc)
             if known is None and is_verbose():
                 raise
-            _fail(f"error: {known if known is not None else bug_line(exc)}", 2 if known is not None else 1)
+            _fail(f"error: {known if known is not None else bug_line(exc)}", 2 if known is not None else 1,
+                  trace=True)
         sys.exit(code if isinstance(code, int) else 0)
 
 
-def _fail(line: str, code: int) -> None:
-    _traceback_if_verbose()
+def _fail(line: str, code: int, trace: bool = False) -> None:
+    """One line on stderr and the exit code; with --verbose and ``trace``, the traceback first."""
+    if trace:
+        _traceback_if_verbose()
     click.echo(line, err=True)
     sys.exit(code)
 

@@ -58,6 +58,12 @@ def load_checkpoint(path) -> tuple[ModelConfig, dict, dict]:
             f"{path} is not a ddnd-deploy checkpoint (no '{FORMAT}' header); "
             "for official Lite-Mono weights pass the folder holding encoder.pth and depth.pth with --preset"
         )
+    for key, kind in (("config", dict), ("state_dict", dict), ("meta", dict)):
+        if key not in blob and key != "meta":
+            raise DDNDError(f"{path} is a damaged ddnd-deploy checkpoint: it has no '{key}' entry")
+        if key in blob and not isinstance(blob[key], kind):
+            raise DDNDError(f"{path} is a damaged ddnd-deploy checkpoint: '{key}' is a "
+                            f"{type(blob[key]).__name__}, not a table")
     cfg = ModelConfig.from_dict(blob["config"])
     state = blob["state_dict"]
     check_finite(state, path)
