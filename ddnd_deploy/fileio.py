@@ -202,10 +202,13 @@ class _OutputSet:
                 os.replace(tmp, target)
         except BaseException:
             for target, old in reversed(done):
-                if old is not None:
-                    os.replace(old, target)
-                elif target.exists():
-                    target.unlink()
+                try:
+                    if old is not None:
+                        os.replace(old, target)
+                    elif target.exists():
+                        target.unlink()
+                except OSError:  # left as .NAME.ddnd-old-*: clean_stale restores it next time
+                    continue
             raise
         finally:
             self.discard()

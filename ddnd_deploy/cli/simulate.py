@@ -58,12 +58,15 @@ def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blo
             estimators.append(OracleEstimator(_int8_graph(model, cfg, qdq, calib)))
         else:
             estimators.append(TruthEstimator())
-    summary = run_simulation(
-        estimators, scenes, seed, cfg.height, cfg.width,
-        FlightConfig(speed=speed, dt=dt, steps=steps, blockers=blockers),
-        ControlConfig(hfov_deg=hfov, c_avoid=c_avoid, lambda_avoid=lambda_avoid),
-        output, figures=not no_figures, progress=log,
-    )
+    from ddnd_deploy.fileio import output_set
+
+    with output_set(output):  # simulate.{md,json} and the figures appear together or not at all
+        summary = run_simulation(
+            estimators, scenes, seed, cfg.height, cfg.width,
+            FlightConfig(speed=speed, dt=dt, steps=steps, blockers=blockers),
+            ControlConfig(hfov_deg=hfov, c_avoid=c_avoid, lambda_avoid=lambda_avoid),
+            output, figures=not no_figures, progress=log,
+        )
     if as_json:
         emit_json({k: v for k, v in summary.items() if k != "per_scene"})
         return
