@@ -258,12 +258,15 @@ def _inside(child: Path, parent: Path) -> bool:
     return child == parent or parent in child.parents
 
 
-def check_output(output: str | os.PathLike, inputs=(), replaces_folder: bool = False) -> Path:
-    """Validate an output path before any work; the path (a symlink resolved). Raises DDNDError
-    when the output is one of ``inputs``, or, for a folder replaced whole, holds one; or when
-    the nearest existing ancestor is a file or cannot be written."""
+def check_output(output: str | os.PathLike, inputs=(), replaces_folder: bool = False,
+                 file: bool = False) -> Path:
+    """Validate an output path before any work; the path. Raises DDNDError when the output is
+    one of ``inputs``, or, for a folder replaced whole, holds one; when a ``file`` output is an
+    existing folder; or when the nearest existing ancestor is a file or cannot be written."""
     out = Path(output)
     real = out.resolve()
+    if file and real.is_dir():
+        raise DDNDError(f"output {out} is a folder; give a file name")
     for given in inputs:
         if given is None:
             continue

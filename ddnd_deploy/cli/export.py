@@ -31,7 +31,7 @@ def export(checkpoint, preset, height, width, output, opset, disp0_only, frames,
 
     source, preset = resolve_source(checkpoint, preset)
     if output is not None:
-        check_output(output, [source, frames])
+        check_output(output, [source, frames], file=True)
     model, cfg = load_model(source, preset=preset, height=height, width=width)
     if output is None:
         output = check_output(Path("models") / f"{cfg.preset}.onnx", [source, frames])

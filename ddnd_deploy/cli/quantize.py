@@ -39,7 +39,7 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
     from ddnd_deploy.fileio import check_output
     from ddnd_deploy.quant.api import default_output, quantize_model
 
-    check_output(output or default_output(model), [model, calib])
+    check_output(output or default_output(model), [model, calib], file=True)
     if not no_cache and not usable_cache(cache_dir):
         no_cache = True
     summary = quantize_model(model, calib, output, method=method, percentile=percentile, symmetric=symmetric,

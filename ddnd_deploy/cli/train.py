@@ -100,7 +100,7 @@ def checkpoint_output(out, preset: str, replace: bool, inputs) -> str:
 
     if out is None:
         out = str(Path("runs") / f"{preset}-{time.strftime('%Y%m%d-%H%M%S')}.pt")
-    check_output(out, inputs)
+    check_output(out, inputs, file=True)
     check_output(resume_path(out), inputs)
     if not replace:
         for p in (Path(out), resume_path(out)):
