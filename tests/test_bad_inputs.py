@@ -559,6 +559,8 @@ def test_an_index_written_inside_an_output_set_lists_the_staged_reports(tmp_path
 
 def test_a_file_output_that_is_a_folder_fails_before_work(models, tmp_path, oakd_dir):
     (tmp_path / "dir").mkdir()
-    assert "is a folder" in one_line(run_cli("export", "--preset", "ddnd", "-o", tmp_path / "dir"), 2)
-    assert "is a folder" in one_line(run_cli("quantize", models[0], "--calib", oakd_dir, "-o", tmp_path / "dir"), 2)
-    assert "is a folder" in one_line(run_cli("train", "-o", tmp_path / "dir", "--steps", 1), 2)
+    for args in (("export", "--preset", "ddnd"), ("quantize", models[0], "--calib", oakd_dir),
+                 ("train", "--steps", 1)):
+        line = one_line(run_cli(*args, "-o", tmp_path / "dir"), 2)
+        assert "is a folder" in line or "is a directory" in line  # ours, or click's dir_okay=False
+    assert snapshot(tmp_path) == {}
