@@ -19,6 +19,7 @@ import numpy as np
 from ddnd_deploy.budget.program import ITEMSIZE, LayerTiles, Operand, align, choose_tiles
 from ddnd_deploy.emit.calls import node_call
 from ddnd_deploy.emit.carray import CTYPES, c_int
+from ddnd_deploy.emit.cnames import c_comment
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.intgraph import dtype_range
 
@@ -312,15 +313,6 @@ def _place_params(tl: TiledLayer) -> None:
 
 
 
-_SAFE = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_./:-+=()[], ")
-
-
-def comment_text(text: str, limit: int = 80) -> str:
-    """Text safe inside a C block comment: printable ASCII of a small set, no '*/'."""
-    out = "".join(ch if ch in _SAFE else "?" for ch in str(text))
-    return out[:limit]
-
-
 C_MODE = {"all": "DDND_C_ALL", "chunk": "DDND_C_CHUNK"}
 R_MODE = {"all": "DDND_R_ALL", "same": "DDND_R_SAME", "conv": "DDND_R_CONV", "up2": "DDND_R_UP2"}
 
@@ -352,7 +344,7 @@ def layer_source(tl: TiledLayer, graph, offsets: dict[str, int], extra: dict) ->
     """The C of one tiled layer: compute function, parameter table, layer descriptor."""
     lt, node = tl.tiles, tl.node
     tag = f"L{lt.index:03d}"
-    head = (f"/* {lt.index:03d} {node.op}: {comment_text(node.name)}; {lt.n_tiles} tiles "
+    head = (f"/* {lt.index:03d} {node.op}: {c_comment(node.name)}; {lt.n_tiles} tiles "
             f"(channels by {lt.c_chunk} of {lt.c_total}, rows by {lt.r_chunk} of {lt.r_total}), "
             f"L1 {lt.l1_bytes} B */\n")
     body = [f"static void {tag}_compute(const ddnd_tile_t *t, int32_t core, int32_t n_cores)\n{{\n"]

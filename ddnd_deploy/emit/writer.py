@@ -21,9 +21,10 @@ from ddnd_deploy.control.arbitration import ControlConfig
 from ddnd_deploy.control.fixedpoint import control_params
 from ddnd_deploy.emit.calls import node_call
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_array
+from ddnd_deploy.emit.cnames import c_comment, c_string
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.fileio import atomic_dir
 from ddnd_deploy.budget.memory import align_up
+from ddnd_deploy.fileio import atomic_dir, check_replaceable, resolve_output_dir
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 STATIC_SOURCES = {  # template folder -> files copied as they are
@@ -36,6 +37,7 @@ STATIC_SOURCES = {  # template folder -> files copied as they are
     "gap8": ["main.c", "ddnd_port_gap8.c", "Makefile"],
 }
 HOST_SOURCES = ["Makefile", "host_main.c"]
+MARKER = ".ddnd-emit"  # written into every emitted folder; only such a folder is replaced
 
 
 def fill(template: str, **fields) -> str:
@@ -73,7 +75,7 @@ class Constants:
         if where not in ("L2", "L3"):
             raise DDNDError(f"placement of {node.name} is {where!r}; use L2 or L3")
         note = f" {note}" if note else ""
-        self.blocks.append(f"/* {node.name} ({node.op}): {key}, {dtype} {tuple(np.shape(arr))}{note}; "
+        self.blocks.append(f"/* {c_comment(node.name)} ({node.op}): {key}, {dtype} {tuple(np.shape(arr))}{note}; "
                            f"output scale {out.scale!r}, zero point {out.zero_point} */\n"
                            + c_array(name, arr, dtype, attributes=f"DDND_{where}"))
         return name
@@ -96,15 +98,6 @@ def _plan(graph, strategy: str):
 
 
 CAMERA_BYTES = 324 * 244     # the HM01B0 frame the GAP8 application grabs (AI deck)
-
-
-def c_string(text: str) -> str:
-    """A C string literal of text: printable ASCII kept, everything else an octal escape."""
-    out = []
-    for b in str(text).encode("utf-8"):
-        ch = chr(b)
-        out.append(ch if 32 <= b < 127 and ch not in '"\\?' else f"\\{b:03o}")
-    return '"' + "".join(out) + '"'
 
 
 @dataclass
@@ -165,7 +158,7 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
                     output: str | None = None, model_name: str = "ddnd", profile=None,
                     program: Program | None = None) -> dict[str, str]:
     """{file name: text} of ddnd_network.h, ddnd_network.c, ddnd_weights.h, ddnd_l3_image.c."""
-    from ddnd_deploy.emit.tiled import comment_text, layer_source
+    from ddnd_deploy.emit.tiled import layer_source
 
     prog = program or build_program(graph, profile, plan_strategy, placement)
     plan = prog.plan
@@ -186,18 +179,18 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         for p in tl.params:
             if p.where == "L2":
                 o = graph.tensors[tl.node.outputs[0]]
-                arrays.append(f"/* {tl.tiles.index:03d} {tl.node.op} {comment_text(tl.node.name, 60)}: {p.key}, "
+                arrays.append(f"/* {tl.tiles.index:03d} {tl.node.op} {c_comment(tl.node.name, 60)}: {p.key}, "
                               f"{p.ctype} {tuple(p.array.shape)}; output scale {o.scale!r}, zero point "
                               f"{o.zero_point} */\n" + c_array(p.name, p.array, p.ctype,
                                                                                    attributes="DDND_L2"))
     for name in sorted(extra):
         arr, dtype = extra[name]
         arrays.append(c_array(name, arr, dtype, attributes="DDND_L2"))
-    comments = [f"/* @{plan.offsets[n]:>8d} {t.dtype:>5s} {str(tuple(t.shape)):<18s} {comment_text(n, 60)} */"
+    comments = [f"/* @{plan.offsets[n]:>8d} {t.dtype:>5s} {str(tuple(t.shape)):<18s} {c_comment(n, 60)} */"
                 for n, t in sorted(graph.tensors.items())]
     fields = dict(
-        model=comment_text(model_name, 60), in_h=inp.shape[-2], in_w=inp.shape[-1],
-        out_name=comment_text(out_name, 60),
+        model=c_comment(model_name, 60), in_h=inp.shape[-2], in_w=inp.shape[-1],
+        out_name=c_comment(out_name, 60),
         out_h=out.shape[-2], out_w=out.shape[-1], out_ctype=CTYPES[out.dtype],
         out_dtype_code=DTYPE_CODES[out.dtype], out_scale=repr(out.scale), out_zp=out.zero_point,
         arena_bytes=prog.arena_bytes, plan_strategy=plan.strategy, alignment=plan.alignment,
@@ -220,7 +213,7 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
     return {
         "ddnd_network.h": fill("network/ddnd_network.h.tmpl", **fields),
         "ddnd_network.c": fill("network/ddnd_network.c.tmpl", **fields),
-        "ddnd_weights.h": fill("network/ddnd_weights.h.tmpl", model=comment_text(model_name, 60),
+        "ddnd_weights.h": fill("network/ddnd_weights.h.tmpl", model=c_comment(model_name, 60),
                                arrays="\n".join(arrays)),
         "ddnd_l3_image.c": l3_c,
     }
@@ -232,7 +225,7 @@ def control_source(graph, cfg: ControlConfig, output: str | None = None) -> str:
     t = graph.tensors[out_name]
     p = control_params(cfg, t.shape[-2], t.shape[-1], t.dtype, t.scale, t.zero_point)
     fields = {k: v for k, v in p.items() if k != "psi_q16"}
-    fields.update(psi_q16=", ".join(str(v) for v in p["psi_q16"]), out_name=out_name,
+    fields.update(psi_q16=", ".join(str(v) for v in p["psi_q16"]), out_name=c_comment(out_name),
                   hfov_deg=cfg.hfov_deg, c_avoid=cfg.c_avoid, lambda_avoid=cfg.lambda_avoid,
                   phi=cfg.phi)
     return fill("control/ddnd_control_params.h.tmpl", **fields)
@@ -244,6 +237,8 @@ def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = 
     """Write the whole C application for ``graph`` into out_dir (atomically); the file list."""
     if target != "gap8":
         raise DDNDError(f"unknown emit target {target!r}; the supported target is gap8")
+    out_dir = resolve_output_dir(out_dir)
+    check_replaceable(out_dir, MARKER)
     from ddnd_deploy.budget.program_budget import program_budget
     from ddnd_deploy.targets.profile import load_target
 
@@ -252,8 +247,7 @@ def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = 
     program_budget(graph, profile, None, plan_strategy, prog)     # exits 3 when L2 cannot hold it
     generated = network_sources(graph, plan_strategy, placement, output, model_name, profile, prog)
     generated["ddnd_control_params.h"] = control_source(graph, cfg, output)
-    out_dir = Path(out_dir)
-    with atomic_dir(out_dir) as tmp:
+    with atomic_dir(out_dir, MARKER) as tmp:
         for folder, files in STATIC_SOURCES.items():
             for f in files:
                 shutil.copyfile(TEMPLATES / folder / f, tmp / f)
@@ -263,4 +257,4 @@ def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = 
         for name, text in generated.items():
             (tmp / name).write_text(text)
         (tmp / "ddnd_l3.bin").write_bytes(prog.l3_image)
-    return sorted(p for p in out_dir.rglob("*") if p.is_file())
+    return sorted(p for p in out_dir.rglob("*") if p.is_file() and p.name != MARKER)
