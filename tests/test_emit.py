@@ -11,7 +11,7 @@ import pytest
 
 from ddnd_deploy.emit import build
 from ddnd_deploy.emit.check import compare_with_oracle
-from ddnd_deploy.emit.writer import emit
+from ddnd_deploy.emit.writer import build_program, emit
 
 H, W = 32, 48
 
@@ -68,7 +68,14 @@ def test_inference_path_has_no_float_and_no_malloc(emitted):
 def test_weights_are_static_const_with_comments(emitted, tiny):
     text = (emitted / "ddnd_weights.h").read_text()
     n_conv = sum(1 for n in tiny[1].nodes if "weight" in n.params)
-    assert len(re.findall(r"static const int8_t n\d{3}_weight\[\d+\] DDND_L2", text)) == n_conv
+    in_l2 = re.findall(r"static const int8_t n\d{3}_weight\[\d+\] DDND_L2", text)
+    # the rest live in the L3 image, each at the address its layer reads it from
+    image = (emitted / "ddnd_l3.bin").read_bytes()
+    in_l3 = [p for tl in build_program(tiny[1]).layers for p in tl.params
+             if p.where == "L3" and p.key == "weight"]
+    assert in_l3 and len(in_l2) + len(in_l3) == n_conv
+    for p in in_l3:
+        assert image[p.l3_addr:p.l3_addr + p.nbytes] == p.array.tobytes()
     assert "output scale" in text
 
 
