@@ -30,7 +30,7 @@ def test_every_figure_in_gap8_cites_a_source():
     number = re.compile(r"^\s*[a-z0-9_]+\s*=\s*[0-9]")
     for line in (TARGETS_DIR / "gap8.toml").read_text().splitlines():
         if number.match(line) and not line.strip().startswith("compute_scale"):
-            assert re.search(r"#.*\[(DS|AIDECK|PULPNN|DORY|PAPER|EST)\]", line), line
+            assert re.search(r"#.*\[(DS|AIDECK|PULPNN|DORY|PAPER|EST|GVSOC)\]", line), line
 
 
 def test_profile_by_path_and_compute_scale(tmp_path):
@@ -38,8 +38,9 @@ def test_profile_by_path_and_compute_scale(tmp_path):
     path = tmp_path / "mine.toml"
     path.write_text(text)
     p = load_target(path)
-    assert p.macs_per_cycle("conv") == pytest.approx(15.5 * 0.5)
-    assert p.elems_per_cycle("not-an-op") == pytest.approx(2.0 * 0.5)
+    base = load_target("gap8")
+    assert p.macs_per_cycle("conv") == pytest.approx(base.macs_per_cycle("conv") * 0.5)
+    assert p.elems_per_cycle("not-an-op") == pytest.approx(base.elems_per_cycle("not-an-op") * 0.5)
 
 
 def test_bad_profiles(tmp_path):
@@ -50,6 +51,6 @@ def test_bad_profiles(tmp_path):
     with pytest.raises(DDNDError, match="lacks the entry"):
         load_target(bad)
     broken = tmp_path / "broken.toml"
-    broken.write_text((TARGETS_DIR / "gap8.toml").read_text().replace("conv = 15.5", "conv = -1.0"))
+    broken.write_text((TARGETS_DIR / "gap8.toml").read_text().replace("conv = 2.218", "conv = -1.0"))
     with pytest.raises(DDNDError, match="positive"):
         load_target(broken)

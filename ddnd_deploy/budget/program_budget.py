@@ -119,6 +119,6 @@ def program_budget(graph, profile, elf: str | None = None, strategy: str = "gree
     if l2_used > profile.l2_size:
         peak = plan.peak_layer
         raise DoesNotFit(f"L2: the program needs {l2_used:,} B of {profile.l2_size:,} B "
-                         f"({l2_used - profile.l2_size:,} B over; arena {prog.arena_bytes:,} B peaks at layer "
+                         f"({l2_used - profile.l2_size:,} bytes over; arena {prog.arena_bytes:,} B peaks at layer "
                          f"{peak!r}, weights in L2 {weights_l2:,} B, staging {prog.staging_bytes:,} B)")
     return budget
