@@ -94,10 +94,9 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     stage("emit", c_dir, t, f"{len(graph.nodes)} kernels, {len(placement)} layers' weights in L3")
 
     t = time.perf_counter()
-    elf = None
     if rv32_missing() is None:
-        elf = build_emitted(c_dir, "rv32", build_dir / "rv32")
-    budget = compute_budget(graph, profile, elf=str(elf) if elf else None)
+        build_emitted(c_dir, "rv32", build_dir / "rv32")     # the rv32 build verify runs
+    budget = compute_budget(graph, profile)
     paths = write_reports(budget, reports)
     res.budget = budget
     lat = budget["latency"]
@@ -110,6 +109,12 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     summary = verify_models(onnx_path, qdq_path, frames, reports, calib_src=calib, c_build=c_dir,
                             rv32_frames=rv32_frames, gvsoc_frames=gvsoc_frames)
     res.verify = summary
+    gap8_elf = c_dir / "BUILD" / "GAP8_V3" / "GCC_RISCV_FREERTOS" / "ddnd"
+    if "c_gvsoc" in summary["executors"] and gap8_elf.is_file():
+        # the application GVSoC ran, as linked: its real L2 and L1 use go into the budget
+        budget = compute_budget(graph, profile, gap8_elf=str(gap8_elf))
+        write_reports(budget, reports)
+        res.budget = budget
     o = summary["executors"]["oracle"]
     stage("verify", reports / "verify.md", t,
           f"oracle abs_rel {o['abs_rel']:.4f}, SQNR {o['sqnr_db']} dB, "

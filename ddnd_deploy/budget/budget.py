@@ -27,7 +27,8 @@ def param_bytes(g: LayerGraph) -> dict:
                       "ratio": round(PAPER_FLOAT32_BYTES / PAPER_INT8_BYTES, 2)}}
 
 
-def compute_budget(graph, profile, elf: str | None = None, strategy: str = "greedy", alignment: int = 8) -> dict:
+def compute_budget(graph, profile, elf: str | None = None, strategy: str = "greedy", alignment: int = 8,
+                   gap8_elf: str | None = None) -> dict:
     """Plan ``graph`` (IntGraph or LayerGraph) on ``profile``; a JSON-ready dict.
 
     Raises DoesNotFit (exit 3) when a layer's smallest tile exceeds L1, or L2 cannot hold the
@@ -37,7 +38,7 @@ def compute_budget(graph, profile, elf: str | None = None, strategy: str = "gree
     if intgraph is not None:            # the tiled program emit writes: its own plan
         from ddnd_deploy.budget.program_budget import program_budget
 
-        return program_budget(intgraph, profile, elf, strategy)
+        return program_budget(intgraph, profile, elf, strategy, gap8_elf=gap8_elf)
     g = as_layer_graph(graph)
     code = code_size_from_elf(elf) if elf else code_size_estimate(g)
     if not code["estimated"]:

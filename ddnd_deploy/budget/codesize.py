@@ -14,8 +14,8 @@ KERNEL_BYTES = 2_048          # one integer kernel with its parallel split and t
 CALL_BYTES = 96               # one layer's call site: pointers into the arena, params, tile dims
 
 
-def elf_sections(path: str | Path) -> dict[str, int]:
-    """Section name -> size of a little-endian ELF32 or ELF64 file."""
+def elf_section_table(path: str | Path) -> list[tuple[str, int, int, int]]:
+    """(name, address, size, flags) of every named section of a little-endian ELF32/ELF64 file."""
     data = Path(path).read_bytes()
     if data[:4] != b"\x7fELF":
         raise DDNDError(f"{path} is not an ELF file: give the rv32 build of the emitted C (--elf)")
@@ -30,20 +30,32 @@ def elf_sections(path: str | Path) -> dict[str, int]:
     def header(i):
         base = shoff + i * shentsize
         if is64:
-            name, _, _, _, off, size = struct.unpack_from("<IIQQQQ", data, base)
+            name, _, flags, addr, off, size = struct.unpack_from("<IIQQQQ", data, base)
         else:
-            name, _, _, _, off, size = struct.unpack_from("<IIIIII", data, base)
-        return name, off, size
+            name, _, flags, addr, off, size = struct.unpack_from("<IIIIII", data, base)
+        return name, flags, addr, off, size
 
-    _, str_off, _ = header(shstrndx)
-    sections = {}
+    str_off = header(shstrndx)[3]
+    table = []
     for i in range(shnum):
-        name_off, _, size = header(i)
+        name_off, flags, addr, _, size = header(i)
         end = data.index(b"\0", str_off + name_off)
         name = data[str_off + name_off:end].decode("ascii", "replace")
         if name:
-            sections[name] = size
-    return sections
+            table.append((name, addr, size, flags))
+    return table
+
+
+def elf_sections(path: str | Path) -> dict[str, int]:
+    """Section name -> size of a little-endian ELF32 or ELF64 file."""
+    return {name: size for name, _, size, _ in elf_section_table(path)}
+
+
+def memory_use(path: str | Path, base: int, size: int, exclude: tuple[str, ...] = ()) -> int:
+    """Bytes the ELF's allocated sections take in [base, base + size) (e.g. the GAP8's L2)."""
+    shf_alloc = 0x2
+    return sum(sz for name, addr, sz, flags in elf_section_table(path)
+               if flags & shf_alloc and base <= addr < base + size and name not in exclude)
 
 
 def code_size_from_elf(path: str | Path) -> dict:

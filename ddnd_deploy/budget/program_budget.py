@@ -11,6 +11,7 @@ layer's MACs (or output elements) at the profile's throughput of its class.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 from ddnd_deploy.budget.codesize import code_size_estimate, code_size_from_elf
 from ddnd_deploy.budget.latency import compute_cycles, cycles_to_ms, fps, roofline_cycles
@@ -42,7 +43,21 @@ def layer_latency(layer, g, tl, profile) -> dict:
             "total": max(comp, dma) + l3 + overhead, "bound": "compute" if comp >= dma else "dma"}
 
 
-def program_budget(graph, profile, elf: str | None = None, strategy: str = "greedy", prog=None) -> dict:
+GAP8_L2 = (0x1C000000, 0x80000)     # the GAP8's L2 in the SDK's linker script (GAP8.ld)
+GAP8_L1 = (0x10000000, 0x10000)
+
+
+def gap8_elf_use(elf: str) -> dict:
+    """L2 and L1 the linked GAP8 application takes (its allocated sections, heaps excluded)."""
+    from ddnd_deploy.budget.codesize import memory_use
+
+    l2 = memory_use(elf, *GAP8_L2, exclude=(".heapl2ram",))
+    return {"elf": Path(elf).name, "l2_static_bytes": l2, "l2_heap_free_bytes": GAP8_L2[1] - l2,
+            "l1_static_bytes": memory_use(elf, *GAP8_L1, exclude=(".heapsram",))}
+
+
+def program_budget(graph, profile, elf: str | None = None, strategy: str = "greedy", prog=None,
+                   gap8_elf: str | None = None) -> dict:
     """The budget of ``graph`` (an IntGraph) as the tiled program on ``profile`` (``prog``: the
     program already built for them). Raises DoesNotFit (exit 3) when L2 cannot hold it."""
     from ddnd_deploy.budget.budget import param_bytes
@@ -116,6 +131,12 @@ def program_budget(graph, profile, elf: str | None = None, strategy: str = "gree
         "plan": plan.to_dict(),
         "l3_plan": None,
     }
+    if gap8_elf:                          # what the linked application really takes
+        use = gap8_elf_use(gap8_elf)
+        use["l1_block_bytes"] = prog.l1_bytes
+        budget["l2"]["elf"] = use
+        budget["l1"]["elf"] = {"static_bytes": use["l1_static_bytes"], "block_bytes": prog.l1_bytes,
+                               "stacks_bytes": profile.l1_reserved.get("cluster_stacks", 0)}
     if l2_used > profile.l2_size:
         peak = plan.peak_layer
         raise DoesNotFit(f"L2: the program needs {l2_used:,} B of {profile.l2_size:,} B "

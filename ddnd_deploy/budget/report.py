@@ -48,6 +48,15 @@ def summary_lines(b: dict) -> list[str]:
         f"({b['macs']:,} MACs at peak)",
         f"code {b['code_size']['text']:,} B .text ({b['code_size']['source']})",
     ]
+    if "traffic" in b:
+        t = b["traffic"]
+        lines.append(f"DMA per frame: L3->L2 {t['l3_to_l2']:,} B, L2->L1 {t['l2_to_l1']:,} B, L1->L2 "
+                     f"{t['l1_to_l2']:,} B in {b['l1']['tiles']:,} L1 tiles of at most {b['l1']['max_tile_bytes']:,} B")
+    if "elf" in b["l2"]:
+        e = b["l2"]["elf"]
+        lines.append(f"GAP8 application as linked: L2 {e['l2_static_bytes']:,} B static ({e['l2_heap_free_bytes']:,} B "
+                     f"left for the runtime heap), L1 {e['l1_block_bytes']:,} B tile block + "
+                     f"{b['l1']['elf']['stacks_bytes']:,} B cluster stacks")
     return lines
 
 

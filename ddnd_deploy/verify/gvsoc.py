@@ -39,7 +39,7 @@ def run_gvsoc(c_dir: str | os.PathLike, frames: list[np.ndarray], work_dir: str 
     fdir.mkdir(parents=True, exist_ok=True)
     for i, f in enumerate(frames):
         (fdir / f"frame_{i:03d}.raw").write_bytes(np.ascontiguousarray(f, np.uint8).tobytes())
-    cmd = (f"source {SDK_ENV} >/dev/null 2>&1 && make -C {c_dir} all run "
+    cmd = (f"source {SDK_ENV} >/dev/null 2>&1 && make -C {c_dir} clean all run "
            f"FRAMES_DIR={fdir} N_FRAMES={len(frames)}")
     try:
         proc = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=timeout)
