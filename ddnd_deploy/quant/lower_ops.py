@@ -149,11 +149,12 @@ class Builder(OtherHandlers):
 
     def _prefix_lut(self, qnode, pre, act, out):
         """An elementwise prefix of a region (Elu before Resize, where ORT put no Q between)
-        becomes a LUT to an int16 tensor at 1/256 of the region's output scale."""
+        becomes a LUT to an int16 tensor: ``_wide_qparams`` picks its scale and zero point from
+        the real values the table takes, so none of them clips (the rest of the region, which
+        ORT runs in float32, sees them all)."""
         qm = self.qm
         y = self.t(out)
         tmp = pre[-1].output[0]
-        self.tensors[tmp] = TensorInfo(tmp, qm.shapes[tmp], "int16", y.scale / 256.0, 0)
         root = self.chains[act][0] if act in self.chains else act
         chain = list(self.chains[act][1]) if act in self.chains else []
         chain += [qm.producer[i] for n in pre for i in n.input
@@ -162,7 +163,12 @@ class Builder(OtherHandlers):
         lo, hi = dtype_range(rt.dtype)
         feed = root if root in qm.inputs else self.onnx_name[root]
         real = _run_chain(qm, chain, feed, rt, np.arange(lo, hi + 1), tmp, float_out=True)
-        table = quantize_real(real, y.scale / 256.0, 0, -32768, 32767).astype(np.int16)
+        if not np.all(np.isfinite(real)):
+            raise DDNDError(f"node {pre[-1].name!r} ({pre[-1].op_type}): the elementwise ops "
+                            "before the region's last op give non-finite values")
+        scale, zp = _wide_qparams(float(real.min()), float(real.max()), rt.scale)
+        self.tensors[tmp] = TensorInfo(tmp, qm.shapes[tmp], "int16", scale, zp)
+        table = quantize_real(real, scale, zp, -32768, 32767).astype(np.int16)
         self.emit(pre[-1].name, "lut", [root], [tmp], {"in_min": lo}, {"lut": table}, 0)
         return tmp
 
@@ -298,6 +304,49 @@ class Builder(OtherHandlers):
                   int(np.prod(y.shape)) * k)
 
 
+def _wide_qparams(lo: float, hi: float, s_in: float) -> tuple[float, int]:
+    """(scale, zero point) of an int16 tensor that holds every real value in [lo, hi] unclipped.
+
+    The scale is s_in / 2^k, s_in the scale of the 8-bit tensor the table reads, with the
+    largest k <= 16 for which hi - lo spans at most 65,534 steps: where the elementwise prefix
+    is the identity (ELU above 0) the code is (x - z_in) 2^k exactly, so the float32 value
+    that ORT hands to the rest of the region is reproduced bit for bit; elsewhere the error is
+    at most s_in / 2^(k+1). A range wider than 65,534 input steps gets (hi - lo) / 65530
+    (rounded to float32). The zero point centres [lo, hi] on the int16 codes, so
+    round(lo / s) + zp >= -32767 and round(hi / s) + zp <= 32767.
+    """
+    lo, hi = min(lo, 0.0), max(hi, 0.0)
+    span = hi - lo
+    k = 16
+    while k > 0 and span / (s_in / 2.0**k) > 65534:
+        k -= 1
+    scale = s_in / 2.0**k
+    if span / scale > 65534:
+        scale = span / 65530
+    scale = float(np.float32(scale))
+    zp = int(np.clip(np.round(-(lo + hi) / (2.0 * scale)), -32768, 32767))
+    return float(scale), zp
+
+
+def _with_const_dq(qm, chain):
+    """``chain`` with the DequantizeLinear of every quantized constant it reads put back.
+
+    ``QDQModel`` folds DQ(int8 constant) to a float initializer; ORT instead fuses
+    DQ(activation), DQ(constant) -> Add/Mul -> Q into QLinearAdd / QLinearMul, whose rounding
+    differs from the float op (ORT's quantize_static quantizes GELU's 1.0 and 0.5 this way).
+    Keeping the DQ nodes lets ORT tabulate the chain with the kernels it runs in the model.
+    """
+    out = []
+    for n in chain:
+        for i in n.input:
+            p = qm.producer.get(i)
+            if p is not None and p.op_type == "DequantizeLinear" and p.input[0] in qm.const \
+                    and p not in out and p not in chain:
+                out.append(p)
+        out.append(n)
+    return out
+
+
 def _run_chain(qm, chain, feed_name, rt, codes, q_out, float_out=False):
     """Run the ONNX nodes ``chain`` in ONNX Runtime on every code of the root tensor: the LUT.
 
@@ -311,10 +360,12 @@ def _run_chain(qm, chain, feed_name, rt, codes, q_out, float_out=False):
     else:
         elem = onnx.helper.np_dtype_to_tensor_dtype(np.dtype(rt.dtype))
         feed = codes.astype(np.dtype(rt.dtype))
+    chain = _with_const_dq(qm, chain)
+    made = {o for n in chain for o in n.output}
     consts, seen = [], set()
     for n in chain:
         for i in n.input:
-            if i and i in qm.const and i not in seen and i != feed_name:
+            if i and i in qm.const and i not in seen and i != feed_name and i not in made:
                 seen.add(i)
                 consts.append(numpy_helper.from_array(np.asarray(qm.const[i]), i))
     graph = onnx.helper.make_graph(
@@ -325,7 +376,8 @@ def _run_chain(qm, chain, feed_name, rt, codes, q_out, float_out=False):
                                                 qm.q_info[q_out][3])), [len(codes)])], consts)
     model = onnx.helper.make_model(graph, opset_imports=list(qm.model.opset_import))
     model.ir_version = qm.model.ir_version
-    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    from ddnd_deploy.ortsession import ort_session
+    sess = ort_session(model.SerializeToString(), int8_kernels=True)
     out = sess.run(None, {feed_name: feed})[0]
     return out if float_out else out.astype(np.int64)
 

@@ -173,7 +173,11 @@ class OtherHandlers:
         lo, hi = dtype_range(x.dtype)
         k = np.arange(hi - lo + 1, dtype=np.float64)
         exp_lut = np.round(2.0**20 * np.exp(-x.scale * k)).astype(np.int32)
-        m, s = _mq(1.0 / (2.0**30 * y.scale))
+        # ONNX Runtime runs DQ -> Softmax -> Q as QLinearSoftmax, which scales the probability
+        # by floor(1.0f / s_y) (float32), not by 1 / s_y: 254 for ORT's usual s_y = 1/255
+        # (float32(1/255) is a little above 1/255). The requantization uses the same factor.
+        inv_y = float(np.floor(np.float32(1.0) / np.float32(y.scale)))
+        m, s = _mq(inv_y / 2.0**30 if inv_y >= 1.0 else 1.0 / (2.0**30 * y.scale))
         self.emit(node.name, "softmax", acts, [out], {"axis": axis},
                   {"exp_lut": exp_lut, "multiplier": m, "shift": s}, 2 * int(np.prod(x.shape)))
 
