@@ -65,4 +65,11 @@ def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_
         for k, v in summary.items():
             if k.startswith("c_"):
                 click.echo(f"{k}: {json.dumps(v, sort_keys=True)}")
+    failed = [c for c in checks if summary[f"c_{c}"]["bit_exact"] is not True]
+    if failed:
+        from ddnd_deploy.errors import CheckFailed
+
+        bad = ", ".join(f"{c} ({summary[f'c_{c}']['mismatched_elements']} elements)" for c in failed)
+        raise CheckFailed(f"emit --check: the C in {output_dir} differs from the oracle on {bad}; "
+                          "the sources are kept for debugging")
 

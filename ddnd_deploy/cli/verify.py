@@ -21,9 +21,9 @@ REPO = Path(__file__).resolve().parents[2]
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("reports"), show_default=True)
 @click.option("--c", "c_build", type=click.Path(path_type=Path, exists=True, file_okay=False), default=None,
               help="An emitted C folder (ddnd-deploy emit): adds c_host (and c_rv32) as executors.")
-@click.option("--rv32-frames", type=int, default=2, show_default=True,
+@click.option("--rv32-frames", type=click.IntRange(min=1), default=2, show_default=True,
               help="Frames the rv32 build runs under qemu (it is slow: instruction-counted emulation).")
-@click.option("--limit", type=int, default=None, help="Use at most N frames.")
+@click.option("--limit", type=click.IntRange(min=1), default=None, help="Use at most N frames.")
 @click.option("--max-abs-rel", type=float, default=0.01, show_default=True)
 @click.option("--min-a1", type=float, default=0.995, show_default=True)
 @click.option("--min-sqnr", type=float, default=35.0, show_default=True, help="dB")

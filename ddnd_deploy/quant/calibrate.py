@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +29,8 @@ from ddnd_deploy.ir import Graph, to_onnx
 from ddnd_deploy.ortsession import ort_session
 from ddnd_deploy.quant.observers import make_observer
 
-CACHE_VERSION = "calib-v1"
+CACHE_VERSION = "calib-v2"  # v2: content checksum inside the file
+MAX_ABS = 1e9  # a float activation range beyond this is a damaged cache, not a depth network
 # ops whose output shares its input's scale and zero point in the QDQ file (see qdq.py)
 SCALE_SHARING = {"Transpose", "Reshape", "Resize", "Pad"}
 
@@ -92,13 +95,12 @@ def calibrate(
     cache_file = Path(cache_dir or default_cache_dir()) / f"{key[:32]}.json"
     info = {"cached": False, "key": key, "tensors": len(names), "frames": int(len(frames))}
     if use_cache and cache_file.is_file():
-        try:
-            data = json.loads(cache_file.read_text())
-            if data.get("key") == key and set(data["ranges"]) == set(names):
-                info["cached"] = True
-                return {k: (float(v[0]), float(v[1])) for k, v in data["ranges"].items()}, info
-        except (ValueError, KeyError, TypeError):
-            pass  # a damaged cache entry is recomputed and overwritten
+        cached, problem = read_cache(cache_file, key, names)
+        if cached is not None:
+            info["cached"] = True
+            return cached, info
+        print(f"warning: calibration cache {cache_file} is damaged ({problem}); recomputing it",
+              file=sys.stderr)
     sess = ort_session(model_bytes, threads)
     feed_name = graph.inputs[0]
     critical = range_critical_tensors(graph)
@@ -115,5 +117,44 @@ def calibrate(
     if use_cache:
         payload = {"key": key, "version": CACHE_VERSION, "options": options,
                    "ranges": {k: [v[0], v[1]] for k, v in ranges.items()}}
+        payload["sha256"] = _content_sha256(payload)
         write_text(cache_file, json.dumps(payload, indent=1, sort_keys=True) + "\n")
     return ranges, info
+
+
+def _content_sha256(payload: dict) -> str:
+    """sha256 of the cache entry without its ``sha256`` field, as canonical JSON."""
+    body = {k: v for k, v in payload.items() if k != "sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+def read_cache(path: Path, key: str, names: list[str]):
+    """(ranges, None) from a valid cache entry for ``key`` and ``names``, else (None, why)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        return None, f"unreadable: {type(exc).__name__}"
+    if not isinstance(data, dict) or not isinstance(data.get("ranges"), dict):
+        return None, "no ranges"
+    if data.get("version") != CACHE_VERSION or data.get("key") != key:
+        return None, "made by another version or for another model, frames or method"
+    if data.get("sha256") != _content_sha256(data):
+        return None, "checksum mismatch: the file was edited or truncated"
+    ranges = data["ranges"]
+    if set(ranges) != set(names):
+        return None, "its tensors are not the model's"
+    out = {}
+    for name in names:
+        v = ranges[name]
+        if not (isinstance(v, list) and len(v) == 2 and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+            return None, f"range of {name!r} is not two numbers"
+        lo, hi = float(v[0]), float(v[1])
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            return None, f"range of {name!r} is not finite"
+        if lo > hi:
+            return None, f"range of {name!r} is inverted ({lo:g} > {hi:g})"
+        if max(abs(lo), abs(hi)) > MAX_ABS:
+            return None, f"range of {name!r} exceeds {MAX_ABS:g}"
+        out[name] = (lo, hi)
+    return out, None

@@ -26,6 +26,18 @@ class Thresholds:
     min_sqnr_db: float = 35.0
     min_within_1lsb: float = 0.995
 
+    def __post_init__(self):
+        """Every limit a finite number in its range: a NaN would turn its check off."""
+        limits = {"max_abs_rel": (0.0, math.inf), "min_a1": (0.0, 1.0),
+                  "min_sqnr_db": (-math.inf, math.inf), "min_within_1lsb": (0.0, 1.0)}
+        for name, (lo, hi) in limits.items():
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+                opt = "--" + name.replace("_", "-").replace("-db", "")
+                raise DDNDError(f"verify threshold {opt} = {v!r}: needs a finite number"
+                                + (f" in [{lo:g}, {hi:g}]" if math.isfinite(hi) else
+                                   f" >= {lo:g}" if math.isfinite(lo) else ""))
+
 
 def verify_models(
     float_onnx,
@@ -166,21 +178,36 @@ def per_layer_sqnr(float_onnx, graph, frames, envs) -> list[dict]:
 
 
 def check(summary: dict, t: Thresholds) -> list[str]:
-    """Threshold failures of the oracle (the executor the C must equal)."""
+    """Threshold failures of the oracle (the executor the C must equal).
+
+    Fail-closed: each test is written as ``not (metric passes)``, so a NaN or missing metric
+    fails its check instead of passing it (an SQNR of None means identical: infinite dB).
+    """
     o = summary["executors"]["oracle"]
     fails = []
-    if o["abs_rel"] > t.max_abs_rel:
-        fails.append(f"oracle abs_rel {o['abs_rel']:.4f} > {t.max_abs_rel}")
-    if o["a1"] < t.min_a1:
-        fails.append(f"oracle delta<1.25 {o['a1']:.4f} < {t.min_a1}")
-    if o["sqnr_db"] is not None and o["sqnr_db"] < t.min_sqnr_db:
-        fails.append(f"oracle disparity SQNR {o['sqnr_db']:.2f} dB < {t.min_sqnr_db} dB")
-    if summary["oracle_vs_ort_within_1lsb"] < t.min_within_1lsb:
-        fails.append(f"oracle vs ORT within 1 LSB {summary['oracle_vs_ort_within_1lsb']:.4f} < {t.min_within_1lsb}")
+    abs_rel, a1 = _num(o.get("abs_rel")), _num(o.get("a1"))
+    sqnr = math.inf if o.get("sqnr_db") is None else _num(o["sqnr_db"])
+    within = _num(summary.get("oracle_vs_ort_within_1lsb"))
+    if not abs_rel <= t.max_abs_rel:
+        fails.append(f"oracle abs_rel {abs_rel:.4f} > {t.max_abs_rel}")
+    if not a1 >= t.min_a1:
+        fails.append(f"oracle delta<1.25 {a1:.4f} < {t.min_a1}")
+    if not sqnr >= t.min_sqnr_db:
+        fails.append(f"oracle disparity SQNR {sqnr:.2f} dB < {t.min_sqnr_db} dB")
+    if not within >= t.min_within_1lsb:
+        fails.append(f"oracle vs ORT within 1 LSB {within:.4f} < {t.min_within_1lsb}")
     for name, row in summary["executors"].items():
-        if row.get("bit_exact") is False:
+        if "bit_exact" in row and row["bit_exact"] is not True:
             fails.append(f"{name} is not bit-exact against the oracle")
     return fails
+
+
+def _num(x) -> float:
+    """A metric as a float; anything that is not a number becomes NaN (and fails its check)."""
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
 
 
 def _finite(x: float):
