@@ -14,35 +14,44 @@ KERNEL_BYTES = 2_048          # one integer kernel with its parallel split and t
 CALL_BYTES = 96               # one layer's call site: pointers into the arena, params, tile dims
 
 
+EM_RISCV = 243
+MACHINES = {3: "x86", 40: "ARM", 62: "x86-64", 183: "AArch64", EM_RISCV: "RISC-V"}
+
+
 def elf_sections(path: str | Path) -> dict[str, int]:
-    """Section name -> size of a little-endian ELF32 or ELF64 file."""
+    """Section name -> size of a little-endian 32-bit RISC-V ELF (the GAP8's rv32 build).
+
+    The header is checked first (ELF magic, EI_CLASS 1 = 32-bit, EI_DATA 1 = little endian,
+    e_machine 243 = RISC-V): a host or 64-bit build says nothing about GAP8 code size.
+    """
     data = Path(path).read_bytes()
     if data[:4] != b"\x7fELF":
         raise DDNDError(f"{path} is not an ELF file: give the rv32 build of the emitted C (--elf)")
-    is64 = data[4] == 2
-    if is64:
-        shoff, = struct.unpack_from("<Q", data, 0x28)
-        shentsize, shnum, shstrndx = struct.unpack_from("<HHH", data, 0x3A)
-    else:
+    if len(data) < 52:
+        raise DDNDError(f"{path} is a truncated ELF file ({len(data)} bytes): rebuild it")
+    machine, = struct.unpack_from("<H", data, 18)
+    if data[4] != 1 or data[5] != 1 or machine != EM_RISCV:
+        what = f"{MACHINES.get(machine, f'machine {machine}')} {64 if data[4] == 2 else 32}-bit"
+        raise DDNDError(f"{path} is an ELF for {what}, not 32-bit RISC-V: give the rv32 build of "
+                        "the emitted C (--elf), not a host build")
+    try:
         shoff, = struct.unpack_from("<I", data, 0x20)
         shentsize, shnum, shstrndx = struct.unpack_from("<HHH", data, 0x2E)
 
-    def header(i):
-        base = shoff + i * shentsize
-        if is64:
-            name, _, _, _, off, size = struct.unpack_from("<IIQQQQ", data, base)
-        else:
-            name, _, _, _, off, size = struct.unpack_from("<IIIIII", data, base)
-        return name, off, size
+        def header(i):
+            name, _, _, _, off, size = struct.unpack_from("<IIIIII", data, shoff + i * shentsize)
+            return name, off, size
 
-    _, str_off, _ = header(shstrndx)
-    sections = {}
-    for i in range(shnum):
-        name_off, _, size = header(i)
-        end = data.index(b"\0", str_off + name_off)
-        name = data[str_off + name_off:end].decode("ascii", "replace")
-        if name:
-            sections[name] = size
+        _, str_off, _ = header(shstrndx)
+        sections = {}
+        for i in range(shnum):
+            name_off, _, size = header(i)
+            end = data.index(b"\0", str_off + name_off)
+            name = data[str_off + name_off:end].decode("ascii", "replace")
+            if name:
+                sections[name] = size
+    except (struct.error, ValueError):
+        raise DDNDError(f"{path}: damaged ELF section table; rebuild it") from None
     return sections
 
 

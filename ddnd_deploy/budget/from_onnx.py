@@ -18,6 +18,9 @@ from onnx import numpy_helper, shape_inference
 
 from ddnd_deploy.budget.layers import Layer, LayerGraph, Tensor, conv_geometry, float32_bytes_of, kind_of, matmul_geometry
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.quant.lower_ops import ELEMENTWISE, L2NORM, SUPPORTED
+
+QUANTIZABLE = set(SUPPORTED) | ELEMENTWISE | L2NORM   # ops lower_qdq has a handler for
 
 UNARY = {"Erf", "Sigmoid", "Tanh", "Elu", "Relu", "Exp", "Sqrt", "Neg", "Abs", "Clip", "LeakyRelu",
          "HardSigmoid", "Softplus", "Pow", "Gelu"}
@@ -178,6 +181,10 @@ def layers_from_onnx(model_or_path) -> LayerGraph:
                 params["const"] = int(sum(c.size for c in cs))
             add_layer(n, "add" if op in ("Add", "Sub") else "mul", acts, out, params=params)
         else:
+            if acts and op not in QUANTIZABLE:
+                raise DDNDError(f"node {n.name or out!r} (op {op}) cannot be quantized by ddnd-deploy: "
+                                f"the lowering supports {', '.join(sorted(QUANTIZABLE))}; "
+                                "replace it in the model before budgeting")
             add_layer(n, "requant" if not acts else op.lower(), acts, out, params=dict(REQUANT))
     # a tensor renamed after a layer read it (QDQ chains) -> its final name
     layers = [Layer(l.name, l.op, l.kind, tuple(real(t) for t in l.inputs), l.outputs, l.macs, l.param_bytes,
@@ -186,6 +193,10 @@ def layers_from_onnx(model_or_path) -> LayerGraph:
     missing = [t for t in names if t not in shapes]
     if missing:
         raise DDNDError(f"no static shape for tensor '{missing[0]}': export the model with fixed input size")
+    dynamic = sorted(t for t in names if not shapes[t] or min(shapes[t]) < 1)
+    if dynamic:
+        raise DDNDError(f"tensor '{dynamic[0]}' has a dynamic or zero dimension {shapes[dynamic[0]]}: "
+                        "export the model with a fixed input size (ddnd-deploy export --height/--width)")
     tensors = {t: Tensor(t, shapes[t], 1) for t in sorted(names)}
     outs = [real(o) for o in graph_outputs]
     meta = {p.key: p.value for p in model.metadata_props}

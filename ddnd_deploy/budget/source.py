@@ -3,7 +3,6 @@ shapes, or a re-export of the same model family at another input size."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import onnx
@@ -18,7 +17,15 @@ def is_qdq(model: onnx.ModelProto) -> bool:
 
 
 def input_hw(model: onnx.ModelProto) -> tuple[int, int]:
-    dims = model.graph.input[0].type.tensor_type.shape.dim
+    """(H, W) of the model's first input; a dynamic (named) or zero H or W is refused."""
+    if not model.graph.input:
+        raise DDNDError("the model has no input")
+    vi = model.graph.input[0]
+    dims = vi.type.tensor_type.shape.dim
+    if len(dims) < 2 or any(not d.HasField("dim_value") or d.dim_value < 1 for d in dims):
+        shown = "x".join(d.dim_param or str(d.dim_value) for d in dims) or "no shape"
+        raise DDNDError(f"input {vi.name!r} has a dynamic or zero shape ({shown}): budget plans "
+                        "static shapes; export with a fixed size (ddnd-deploy export --height/--width)")
     return int(dims[-2].dim_value), int(dims[-1].dim_value)
 
 
@@ -82,13 +89,11 @@ def load_layers(model_path: str | Path | None, height: int | None = None, width:
     if is_qdq(model):
         from ddnd_deploy.quant.lower import lower_qdq
 
-        try:
-            g = layers_from_intgraph(lower_qdq(model))
-            g.meta.update(source="integer graph (lower_qdq)", model=path.name, input_hw=[h, w])
-            return g
-        except Exception as exc:  # noqa: BLE001 - any lowering failure: the shapes still give a budget
-            print(f"warning: lowering {path.name} failed ({type(exc).__name__}: {str(exc).splitlines()[0][:200]}); "
-                  f"planning from its shapes", file=sys.stderr)
+        # a lowering failure (an op or pattern the integer graph cannot express) is the answer:
+        # the C could not be emitted, so no budget says the model fits
+        g = layers_from_intgraph(lower_qdq(model))
+        g.meta.update(source="integer graph (lower_qdq)", model=path.name, input_hw=[h, w])
+        return g
     g = layers_from_onnx(model)
     g.meta.update(source=f"{'QDQ' if is_qdq(model) else 'float'} ONNX shapes", model=path.name)
     return g

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 
 from ddnd_deploy.budget.layers import Layer, LayerGraph
-from ddnd_deploy.errors import DoesNotFit
+from ddnd_deploy.errors import DDNDError, DoesNotFit
 
 RESIDENT_PARAM_LIMIT = 4096   # params up to this size stay in L1 whole (LUTs, per-channel vectors)
 
@@ -45,7 +45,9 @@ class Tile:
 
 
 def halvings(n: int) -> list[int]:
-    """n, ceil(n/2), ceil(n/4), ..., 1 (distinct, descending)."""
+    """n, ceil(n/2), ceil(n/4), ..., 1 (distinct, descending); n must be >= 1."""
+    if n < 1:
+        raise DDNDError(f"cannot tile a dimension of size {n}: the model needs static, non-zero shapes")
     out, v = [], n
     while True:
         if v not in out:
