@@ -30,13 +30,11 @@ class PipelineResult:
 
 
 def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/holdout", target="gap8",
-                 build_dir="build", reports="reports", rv32_frames: int = 1, method: str | None = None,
+                 build_dir="build", reports="reports", rv32_frames: int | None = None, method: str | None = None,
                  echo=print) -> PipelineResult:
     """Run every stage; ``echo`` gets one line per finished stage (path and time)."""
     from ddnd_deploy.budget.budget import compute_budget
     from ddnd_deploy.budget.report import write_reports
-    from ddnd_deploy.emit.build import rv32_missing
-    from ddnd_deploy.emit.check import build_emitted
     from ddnd_deploy.emit.writer import emit
     from ddnd_deploy.export.onnx_export import export_onnx
     from ddnd_deploy.nn.checkpoint import load_model
@@ -78,10 +76,10 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
     stage("emit", c_dir, t, f"{len(graph.nodes)} kernels, {len(placement)} layers' weights in L3")
 
     t = time.perf_counter()
-    elf = None
-    if rv32_missing() is None:
-        elf = build_emitted(c_dir, "rv32", build_dir / "rv32")
-    budget = compute_budget(graph, profile, elf=str(elf) if elf else None)
+    # the shipped budget is the plan the C was emitted with (``first``: the code-size estimate,
+    # the same on every machine); the rv32 build's measured .text, which depends on the
+    # toolchain and its presence, is in the verify report's c_rv32 row instead
+    budget = first
     paths = write_reports(budget, reports)
     res.budget = budget
     lat = budget["latency"]

@@ -50,12 +50,15 @@ def test_verify_reports_every_executor(cli_run, models):
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     assert d["frames"] == 2
-    assert set(d["executors"]) == {"ort_qdq", "ort_qdq_default", "oracle", "ort_quantize_static"}
-    for row in d["executors"].values():
-        for key in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "sqnr_db", "max_lsb"):
+    assert set(d["executors"]) == {"ort_qdq", "oracle", "ort_quantize_static"}
+    assert set(d["cpu_dependent"]["executors"]) == {"ort_qdq_default"}  # stdout only, by default
+    for row in [*d["executors"].values(), *d["cpu_dependent"]["executors"].values()]:
+        for key in ("frames", "abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "sqnr_db", "max_lsb"):
             assert key in row
+        assert row["frames"] == 2
     assert 0.995 <= d["oracle_vs_ort_within_1lsb"] <= 1.0
     saved = json.loads((out / "verify.json").read_text())
+    assert "cpu_dependent" not in saved and "ort_qdq_default" not in (out / "verify.md").read_text()
     assert saved["per_layer_sqnr_db"] and saved["per_layer_sqnr_db"][0]["sqnr_db"] <= saved["per_layer_sqnr_db"][-1]["sqnr_db"]
     assert (out / "verify.md").read_text().startswith("# Verification")
     assert (out / "figures" / "verify" / "lsb_histogram.png").stat().st_size > 1000

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from ddnd_deploy.budget.codesize import code_size_estimate, code_size_from_elf
 from ddnd_deploy.budget.latency import compute_cycles, cycles_to_ms, fps, layer_cycles, roofline_cycles
 from ddnd_deploy.budget.layers import LayerGraph, as_layer_graph
@@ -36,6 +38,8 @@ def compute_budget(graph, profile, elf: str | None = None, strategy: str = "gree
     g = as_layer_graph(graph)
     code = code_size_from_elf(elf) if elf else code_size_estimate(g)
     if not code["estimated"]:
+        code["source"] = portable_path(code["source"])
+    if not code["estimated"]:
         profile = profile.with_code_bytes(code["text"])
     comp = {l.name: compute_cycles(l, g, profile) for l in g.layers}
     tiles = {l.name: tile_layer(l, g, profile, comp[l.name]) for l in g.layers}
@@ -63,7 +67,7 @@ def compute_budget(graph, profile, elf: str | None = None, strategy: str = "gree
     plan, full = pl.plan, pl.full_plan
     return {
         "target": profile.name,
-        "target_source": profile.source,
+        "target_source": portable_path(profile.source),
         "model": g.meta.get("model", ""),
         "layer_source": g.meta.get("source", ""),
         "input": list(g.meta.get("input_hw") or _input_hw(g)),
@@ -94,6 +98,21 @@ def compute_budget(graph, profile, elf: str | None = None, strategy: str = "gree
         "plan": plan.to_dict(),
         "l3_plan": pl.l3_plan.to_dict() if pl.l3_plan else None,
     }
+
+
+def portable_path(path: str) -> str:
+    """A path for a report that is the same on every machine: relative ones as given, a file in
+    the package as ``ddnd_deploy/...``, any other absolute path as its file name."""
+    if not path:
+        return path
+    p = Path(path)
+    if not p.is_absolute():
+        return p.as_posix()
+    package = Path(__file__).resolve().parents[1]
+    try:
+        return (Path(package.name) / p.resolve().relative_to(package)).as_posix()
+    except ValueError:
+        return p.name
 
 
 def _input_hw(g: LayerGraph) -> tuple[int, int]:

@@ -19,7 +19,8 @@ from ddnd_deploy.cli.options import emit_json, json_option, resolve_source
 @click.option("--target", default="gap8", show_default=True, help="Target profile name or TOML path.")
 @click.option("--build", "build_dir", type=click.Path(path_type=Path), default=Path("build"), show_default=True)
 @click.option("-o", "--reports", type=click.Path(path_type=Path), default=Path("reports"), show_default=True)
-@click.option("--rv32-frames", type=int, default=1, show_default=True, help="Frames run on rv32 under qemu.")
+@click.option("--rv32-frames", type=click.IntRange(min=1), default=None, show_default="all",
+              help="Frames run on rv32 under qemu.")
 @click.option("--method", default=None, help="Calibration method (default: quantize's).")
 @json_option
 def pipeline(checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames, method, as_json):

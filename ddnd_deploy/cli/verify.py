@@ -21,8 +21,8 @@ REPO = Path(__file__).resolve().parents[2]
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("reports"), show_default=True)
 @click.option("--c", "c_build", type=click.Path(path_type=Path, exists=True, file_okay=False), default=None,
               help="An emitted C folder (ddnd-deploy emit): adds c_host (and c_rv32) as executors.")
-@click.option("--rv32-frames", type=click.IntRange(min=1), default=2, show_default=True,
-              help="Frames the rv32 build runs under qemu (it is slow: instruction-counted emulation).")
+@click.option("--rv32-frames", type=click.IntRange(min=1), default=None, show_default="all",
+              help="Frames the rv32 build runs under qemu (instruction-counted emulation, ~0.5 s a frame).")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Use at most N frames.")
 @click.option("--max-abs-rel", type=float, default=0.01, show_default=True)
 @click.option("--min-a1", type=float, default=0.995, show_default=True)
@@ -30,24 +30,29 @@ REPO = Path(__file__).resolve().parents[2]
 @click.option("--min-within-1lsb", type=float, default=0.995, show_default=True)
 @click.option("--no-figures", is_flag=True, help="Skip the per-frame PNG figures.")
 @click.option("--no-peer", is_flag=True, help="Skip ONNX Runtime's quantize_static peer.")
+@click.option("--cpu-dependent", is_flag=True,
+              help="Also write ort_qdq_default (ORT default options: depends on the CPU) into the reports.")
 @json_option
 def verify(float_onnx, qdq_onnx, frames_src, calib_src, output, c_build, rv32_frames, limit, max_abs_rel, min_a1, min_sqnr,
-           min_within_1lsb, no_figures, no_peer, as_json):
+           min_within_1lsb, no_figures, no_peer, cpu_dependent, as_json):
     """Depth, SQNR, LSB and steering agreement of int8 against float; exits 4 when a threshold fails."""
     from ddnd_deploy.verify.run import Thresholds, raise_on_failure, verify_models
 
     summary = verify_models(
         float_onnx, qdq_onnx, frames_src, output, calib_src=None if no_peer else calib_src, c_build=c_build,
         rv32_frames=rv32_frames, limit=limit, thresholds=Thresholds(max_abs_rel, min_a1, min_sqnr, min_within_1lsb),
-        figures=not no_figures, peer=not no_peer, progress=log,
+        figures=not no_figures, peer=not no_peer, progress=log, cpu_dependent=cpu_dependent,
     )
     if as_json:
         emit_json({k: v for k, v in summary.items() if k not in ("per_layer_sqnr_db", "steering_oracle")})
     else:
-        click.echo(f"{'executor':22s} {'abs_rel':>8s} {'a1':>7s} {'SQNR dB':>8s} {'max LSB':>8s}")
-        for name, row in summary["executors"].items():
+        click.echo(f"{'executor':22s} {'frames':>6s} {'abs_rel':>8s} {'a1':>7s} {'SQNR dB':>8s} {'max LSB':>8s}")
+        cpu = summary["cpu_dependent"]["executors"]
+        for name, row in [*summary["executors"].items(), *cpu.items()]:
             sq = "exact" if row["sqnr_db"] is None else f"{row['sqnr_db']:.2f}"
-            click.echo(f"{name:22s} {row['abs_rel']:8.5f} {row['a1']:7.4f} {sq:>8s} {row['max_lsb']:8.2f}")
+            note = "  (CPU-dependent" + (")" if cpu_dependent else "; not in the reports)") if name in cpu else ""
+            click.echo(f"{name:22s} {row['frames']:6d} {row['abs_rel']:8.5f} {row['a1']:7.4f} {sq:>8s} "
+                       f"{row['max_lsb']:8.2f}{note}")
         click.echo(f"oracle vs ORT QDQ within 1 LSB: {100 * summary['oracle_vs_ort_within_1lsb']:.3f}%")
         click.echo(f"wrote {output / 'verify.md'} and {output / 'verify.json'}")
     raise_on_failure(summary)

@@ -7,11 +7,12 @@ import numpy as np
 from ddnd_deploy.verify.executors import OUTPUT, ExecutorResult
 
 
-def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv32_frames: int = 2) -> list:
+def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv32_frames: int | None = None) -> list:
     """Build and run the emitted C; each result carries ``bit_exact`` against the oracle.
 
-    rv32 runs under instruction-counting emulation, so it sees only the first ``rv32_frames``
-    frames (its metrics are over those); the host build sees them all.
+    rv32 runs under instruction-counting emulation (about 0.5 s a frame here: 7.6 s for the 8
+    held-out frames against 4.0 s for one), so it sees the first ``rv32_frames`` frames (None:
+    all of them, the default); the host build sees them all.
     """
     from ddnd_deploy.emit.build import rv32_missing
     from ddnd_deploy.emit.check import run_emitted
@@ -19,8 +20,9 @@ def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv
 
     targets = [("c_host", "host", len(frames))]
     missing = rv32_missing()
-    if missing is None and rv32_frames > 0:
-        targets.append(("c_rv32", "rv32", min(rv32_frames, len(frames))))
+    n_rv32 = len(frames) if rv32_frames is None else min(rv32_frames, len(frames))
+    if missing is None and n_rv32 > 0:
+        targets.append(("c_rv32", "rv32", n_rv32))
     results = []
     for name, target, n in targets:
         res = run_emitted(c_build, graph, list(frames[:n]), target, count_instructions=target == "rv32")

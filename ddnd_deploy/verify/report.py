@@ -31,14 +31,19 @@ def markdown(s: dict, out_dir: Path) -> str:
         "",
         "## Depth against the float model (depth = 1 / disparity, 0.1 to 100 m)",
         "",
-        "| executor | " + " | ".join(METRICS) + " | yaw max diff (rad/s) | same turn direction |",
-        "|---|" + "---|" * (len(METRICS) + 2),
+        "Each row is measured on its `frames` first held-out frames; an executor run on fewer "
+        "frames (c_rv32, slow under qemu) is followed by the oracle on the same frames.",
+        "",
+        "| executor | frames | " + " | ".join(METRICS) + " | yaw max diff (rad/s) | same turn direction |",
+        "|---|" + "---|" * (len(METRICS) + 3),
     ]
-    for name, row in s["executors"].items():
+    cpu = s.get("cpu_dependent", {}).get("executors", {})
+    rows = list(s["executors"].items()) + [(f"{n} (CPU-dependent)", r) for n, r in cpu.items()]
+    for name, row in rows:
         st = row["steering"]
         cells = [_fmt(row.get(m)) for m in METRICS]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {st['max_yaw_abs_diff']:.4g} | "
-                     f"{100 * st['same_direction_fraction']:.0f}% |")
+        lines.append(f"| {name} | {row.get('frames', s['frames'])} | " + " | ".join(cells) +
+                     f" | {st['max_yaw_abs_diff']:.4g} | {100 * st['same_direction_fraction']:.0f}% |")
     extra = [(n, r) for n, r in s["executors"].items() if "bit_exact" in r]
     if extra:
         lines += ["", "| executor | bit-exact vs oracle | details |", "|---|---|---|"]
@@ -52,9 +57,11 @@ def markdown(s: dict, out_dir: Path) -> str:
         "",
         f"{100 * s['oracle_vs_ort_within_1lsb']:.3f}% of elements within 1 LSB "
         f"({100 * s['oracle_vs_ort_exact']:.3f}% equal), against ONNX Runtime running every int8 "
-        "DQ -> op -> Q unit as its integer kernel (`session.qdqisint8allowed`). With ORT's default "
-        "options, which leave some convolutions in float32 between DQ and Q: "
-        f"{100 * s['oracle_vs_ort_default_within_1lsb']:.3f}% within 1 LSB (row `ort_qdq_default`).",
+        "DQ -> op -> Q unit as its integer kernel (`session.qdqisint8allowed`)."
+        + (" With ORT's default options, which leave some convolutions in float32 between DQ and Q "
+           "with CPU-specific kernels (so this figure depends on the CPU): "
+           f"{100 * s['cpu_dependent']['oracle_vs_ort_default_within_1lsb']:.3f}% within 1 LSB "
+           "(row `ort_qdq_default`)." if "cpu_dependent" in s else ""),
         "",
         "| oracle - ORT | elements |",
         "|---:|---:|",

@@ -46,15 +46,23 @@ def verify_models(
     out_dir="reports",
     calib_src=None,
     c_build=None,
-    rv32_frames: int = 2,
+    rv32_frames: int | None = None,
     limit: int | None = None,
     thresholds: Thresholds = Thresholds(),
     control: ControlConfig = ControlConfig(),
     figures: bool = True,
     peer: bool = True,
     progress=None,
+    cpu_dependent: bool = False,
 ) -> dict:
-    """Run every executor, compare each with float, write verify.{md,json} and figures; return the summary."""
+    """Run every executor, compare each with float, write verify.{md,json} and figures; return the summary.
+
+    ``ort_qdq_default`` (ORT's default options, which keep some int8 units in float32 with
+    CPU-specific kernels) depends on the CPU: it is always run and returned under
+    ``summary["cpu_dependent"]`` (the CLI prints it), but enters the report files only with
+    ``cpu_dependent=True``, labelled as such, so that the shipped reports are the same on
+    every machine.
+    """
     from ddnd_deploy.quant.lower import lower_qdq
 
     say = progress or (lambda msg: None)
@@ -86,19 +94,26 @@ def verify_models(
     if c_build is not None:
         from ddnd_deploy.verify.c_exec import run_c_executors
 
-        say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames} frame(s))")
+        say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames or 'all'} frame(s))")
         results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames))
 
     executors = {}
     for r in results:
         n = len(r.disp)  # c_rv32 runs on the first frames only
-        row = compare.depth_metrics(ref[:n], r.disp)
+        row = {"frames": n, **compare.depth_metrics(ref[:n], r.disp)}
         row["sqnr_db"] = _finite(compare.sqnr_db(ref[:n], r.disp))
         q = r.q if r.q is not None else np.rint(r.disp / grid[0]) + grid[1]
         row["max_lsb"] = float(np.max(np.abs(compare.lsb_errors(ref[:n], q, *grid))))
         row["steering"] = {k: v for k, v in compare.steering(ref[:n], r.disp, control).items() if k != "frames"}
         row.update(r.extra)
         executors[r.name] = row
+        if n < len(frames):  # like with like: the oracle (which the C equals) on the same frames
+            same = {"frames": n, **compare.depth_metrics(ref[:n], oracle.disp[:n])}
+            same["sqnr_db"] = _finite(compare.sqnr_db(ref[:n], oracle.disp[:n]))
+            same["max_lsb"] = float(np.max(np.abs(compare.lsb_errors(ref[:n], oracle.q[:n], *grid))))
+            same["steering"] = {k: v for k, v in compare.steering(ref[:n], oracle.disp[:n], control).items()
+                                if k != "frames"}
+            executors[f"oracle_first{n}"] = same
 
     diffs = (oracle.q - results[0].q).ravel()
     within = float(np.mean(np.abs(diffs) <= 1))
@@ -130,7 +145,8 @@ def verify_models(
         "executors": executors,
         "oracle_vs_ort_within_1lsb": within,
         "oracle_vs_ort_exact": float(np.mean(diffs == 0)),
-        "oracle_vs_ort_default_within_1lsb": within_default,
+        "cpu_dependent": {"executors": {"ort_qdq_default": executors.pop("ort_qdq_default")},
+                          "oracle_vs_ort_default_within_1lsb": within_default},
         "oracle_vs_ort_lsb_histogram": hist,
         "per_layer_sqnr_db": layers,
         "steering_oracle": steer,
@@ -140,10 +156,11 @@ def verify_models(
     failures = check(summary, thresholds)
     summary["passed"] = not failures
     summary["failures"] = failures
-    write_text(out_dir / "verify.json", json.dumps(summary, indent=2, sort_keys=False) + "\n")
+    shipped = dict(summary) if cpu_dependent else {k: v for k, v in summary.items() if k != "cpu_dependent"}
+    write_text(out_dir / "verify.json", json.dumps(shipped, indent=2, sort_keys=False) + "\n")
     from ddnd_deploy.verify.report import markdown
 
-    write_text(out_dir / "verify.md", markdown(summary, out_dir))
+    write_text(out_dir / "verify.md", markdown(shipped, out_dir))
     return summary
 
 
