@@ -94,7 +94,7 @@ def test_bad_inputs_fail_with_one_line_and_no_file(setup, cli_run):
 
 def test_default_student_on_real_frames(tmp_path, oakd_dir, cli_run, monkeypatch):
     """The lead's exported ddnd preset quantizes on two real frames and ORT runs the result."""
-    export = pytest.importorskip("ddnd_deploy.export.onnx_export", reason="needs the lead's ONNX export")
+    from ddnd_deploy.export import onnx_export as export
     from ddnd_deploy.nn.depthnet import build_model
     from ddnd_deploy.nn.presets import get_preset
 

@@ -57,8 +57,20 @@ def test_simulate_float_int8_truth_side_by_side(cli_run, tiny, monkeypatch):
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     assert set(d["totals"]) == {"float", "int8", "truth"} and d["scenes"] == 2
-    for t in d["totals"].values():
-        assert t["distance_m"] > 0 and t["collisions"] <= 2
+    saved = json.loads((tiny / "sim" / "simulate.json").read_text())
+    for name, t in d["totals"].items():
+        per_scene = [sc["flights"][name] for sc in saved["per_scene"]]
+        assert t["distance_m"] > 0
+        assert t["collisions"] == sum(bool(f["collided"]) for f in per_scene)
+        assert t["distance_m"] == pytest.approx(sum(f["distance_m"] for f in per_scene), abs=1e-2)
+    # the int8 oracle steers like the float network it quantizes (the exact-depth 'truth' pilot,
+    # another estimator, turns 0.2 rad/s more here): per scene, yaw rates within 0.05 rad/s and
+    # closest approaches within 2 cm
+    for sc in saved["per_scene"]:
+        fl, i8 = sc["flights"]["float"], sc["flights"]["int8"]
+        assert i8["steps"] == fl["steps"] and i8["collided"] == fl["collided"], sc
+        assert abs(i8["mean_abs_yaw_rate"] - fl["mean_abs_yaw_rate"]) <= 0.05, sc
+        assert abs(i8["min_clearance_m"] - fl["min_clearance_m"]) <= 0.02, sc
     figs = sorted((tiny / "sim" / "figures" / "simulate").glob("*.png"))
     assert len(figs) == 2
     first = (tiny / "sim" / "simulate.json").read_bytes()
