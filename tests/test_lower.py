@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import onnx
-import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
                                       quantize_static)
 
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.ortsession import ort_session
 from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.quant.oracle import dequantize, run_oracle
 
@@ -67,7 +67,9 @@ def _compare(q8, exact_ops=("lut",), end_to_end=0.99):
     names = [t for t in g.tensors if t in q_of]
     for t in names:
         model.graph.output.append(helper.make_empty_tensor_value_info(q_of[t]))
-    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    # the QDQ formula op by op in float32 (no fused int8 kernels, whose arithmetic depends on
+    # the CPU: the suite must pass on any x86-64); the per-node tolerance absorbs float ties
+    sess = ort_session(model.SerializeToString(), optimize=False)
     img = np.random.default_rng(9).integers(0, 256, (H, W)).astype(np.uint8)
     res = sess.run([q_of[t] for t in names], {"image": (img.astype(np.float32) / 255)[None, None]})
     ref = dict(zip(names, res))

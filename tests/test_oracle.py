@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import onnx
-import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.intgraph import DTYPES
+from ddnd_deploy.ortsession import ort_session
 from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.quant.oracle import dequantize, run_oracle
 
@@ -54,7 +54,9 @@ def test_returns_every_tensor_with_its_dtype_deterministically(tmp_path):
         assert arr.dtype == DTYPES[g.tensors[name].dtype] and arr.shape == g.tensors[name].shape
     again = run_oracle(g, img.copy())
     assert all(np.array_equal(env[k], again[k]) for k in env)
-    sess = ort.InferenceSession(str(tmp_path / "q.onnx"), providers=["CPUExecutionProvider"])
+    # ORT running the QDQ formula op by op in float32: its default and int8 kernels differ by CPU
+    # (this test failed on AVX-512F without VNNI against the default kernels)
+    sess = ort_session(tmp_path / "q.onnx", optimize=False)
     ref = sess.run(None, {"image": (img.astype(np.float32) / 255)[None, None]})[0]
     assert np.max(np.abs(dequantize(g, "y", env["y"]) - ref)) <= 1.01 * g.tensors["y"].scale
 
@@ -74,7 +76,7 @@ def test_int16_activations_lower_and_agree(tmp_path):
     assert lut.params["lut"].shape == (65536,)
     img = np.random.default_rng(2).integers(0, 256, (H, W)).astype(np.uint8)
     env = run_oracle(g, img)
-    sess = ort.InferenceSession(str(q), providers=["CPUExecutionProvider"])
+    sess = ort_session(q, optimize=False)
     ref = sess.run(None, {"image": (img.astype(np.float32) / 255)[None, None]})[0]
     got = dequantize(g, "y", env["y"])
     assert np.mean(np.abs(got - ref) <= 1.01 * g.tensors["y"].scale) >= 0.99

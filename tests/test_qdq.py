@@ -55,8 +55,11 @@ def frames(n=4, height=16, width=20, seed=1):
 
 
 def session(model):
+    """ORT on the float or QDQ model with graph optimizations off: the QDQ formula op by op in
+    float32, not the fused int8 kernels, whose arithmetic depends on the CPU."""
     opts = ort.SessionOptions()
     opts.log_severity_level = 3
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
     return ort.InferenceSession(model.SerializeToString(), opts, providers=["CPUExecutionProvider"])
 
 

@@ -245,6 +245,11 @@ def generic_call(node, graph, ptr, consts) -> str:
                 f"{c('multiplier', _per(p['multiplier'], len(ins)))}, {c('shift', _per(p['shift'], len(ins)))}, "
                 f"{zy}, {sat}, {len(ins)}, {c('x_dtypes', np.array([list(DTYPE_CODES).index(i.dtype) for i in ins]))}, "
                 f"{_prod(yi.shape[:axis])}, {c('inner', np.array([_prod(i.shape[axis:]) for i in ins]))}, {y}, {yd});")
+    if op == "upsample2x" and "in_table" in p:
+        ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("out_mant", "exp"))
+        return (f"ddnd_upsample2x_table({x}, {c('in_table', np.asarray(p['in_table']), 'int64')}, "
+                f"{a['in_min']}, {ups}, {zy}, {sat}, {xd}, {_prod(xi.shape[:-2])}, "
+                f"{xi.shape[-2]}, {xi.shape[-1]}, {y}, {yd});")
     if op == "upsample2x":
         ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
         return (f"ddnd_upsample2x({x}, {zx}, {ups}, {zy}, {sat}, {xd}, {_prod(xi.shape[:-2])}, "

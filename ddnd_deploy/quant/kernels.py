@@ -194,7 +194,7 @@ def _bilinear_taps(n):
     return i1, i2, np.where(same, 2, 4 - frac), np.where(same, 2, frac)
 
 
-def upsample2x(x, x_zp, in_mant, out_mant, exp, y_zp, qmin, qmax):
+def upsample2x(x, x_zp, in_mant, out_mant, exp, y_zp, qmin, qmax, table=None, in_min=0):
     """Bilinear x2 upsampling, half-pixel, as ONNX Runtime's float32 DQ -> Resize -> Q, exactly.
 
     ORT dequantizes (float32(d s_x), d = x - x_zp), interpolates in float32 as
@@ -206,12 +206,18 @@ def upsample2x(x, x_zp, in_mant, out_mant, exp, y_zp, qmin, qmax):
     exp = ex - 4 - ey (s_y = out_mant 2^ey) is the quantized value. Integer-only, bit-exact.
     C loop nest: for plane; for oy; for ox: four taps, four round_sig24, one f32_div_rint.
     Overflow: |d in_mant| < 2^16 2^24 = 2^40; |k A| <= 16 2^40 = 2^44; sums < 2^46.
+
+    ``table`` (int64, indexed by x - in_min; C: ddnd_upsample2x_table) gives A directly: the
+    float32 values, on the grid 2^ex, of elementwise ops that ORT runs before the Resize with no
+    Q between them (ELU in ORT's quantize_static files); the lowering keeps |A| < 2^40.
     """
-    d = x.astype(I64) - x_zp
-    h, w = d.shape[-2:]
+    h, w = x.shape[-2:]
     y1, y2, wy1, wy2 = _bilinear_taps(h)
     x1, x2, wx1, wx2 = _bilinear_taps(w)
-    a = round_sig24(d * I64(in_mant))
+    if table is None:
+        a = round_sig24((x.astype(I64) - x_zp) * I64(in_mant))
+    else:
+        a = np.asarray(table, dtype=I64)[x.astype(I64) - in_min]
 
     def tap(rows, cols, wy, wx):
         k = (wy[:, None] * wx[None, :]).astype(I64)

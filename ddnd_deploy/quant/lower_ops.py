@@ -122,6 +122,11 @@ class Builder(OtherHandlers):
             return self.lut(qnode, nodes, inputs, acts, out, name)
         pre = self._elementwise_prefix(body)
         if pre and len(body) - len(pre) == 1 and ops[-1] in HANDLERS and len(acts) == 1:
+            if ops[-1] == "Resize":  # ORT: DQ -> ELU -> Resize -> Q, all float32: exactly that
+                root, lo, real = self._prefix_values(pre, acts[0])
+                grid = _float32_grid(real)
+                if grid is not None:
+                    return self.resize(body[-1], [root], out, table=(grid[0], lo, grid[1]))
             acts = [self._prefix_lut(qnode, pre, acts[0], out)]
             return getattr(self, HANDLERS[ops[-1]])(body[-1], acts, out)
         if len(body) == 1 and ops[0] in HANDLERS:
@@ -147,14 +152,10 @@ class Builder(OtherHandlers):
             pre.append(n)
         return pre
 
-    def _prefix_lut(self, qnode, pre, act, out):
-        """An elementwise prefix of a region (Elu before Resize, where ORT put no Q between)
-        becomes a LUT to an int16 tensor: ``_wide_qparams`` picks its scale and zero point from
-        the real values the table takes, so none of them clips (the rest of the region, which
-        ORT runs in float32, sees them all)."""
+    def _prefix_values(self, pre, act):
+        """(root tensor, its lowest code, the float32 real value of ``pre`` on every root code)
+        for an elementwise prefix of a region, run in ORT with the LUT chain it extends."""
         qm = self.qm
-        y = self.t(out)
-        tmp = pre[-1].output[0]
         root = self.chains[act][0] if act in self.chains else act
         chain = list(self.chains[act][1]) if act in self.chains else []
         chain += [qm.producer[i] for n in pre for i in n.input
@@ -162,11 +163,22 @@ class Builder(OtherHandlers):
         rt = self.t(root)
         lo, hi = dtype_range(rt.dtype)
         feed = root if root in qm.inputs else self.onnx_name[root]
-        real = _run_chain(qm, chain, feed, rt, np.arange(lo, hi + 1), tmp, float_out=True)
+        real = _run_chain(qm, chain, feed, rt, np.arange(lo, hi + 1), pre[-1].output[0],
+                          float_out=True)
         if not np.all(np.isfinite(real)):
             raise DDNDError(f"node {pre[-1].name!r} ({pre[-1].op_type}): the elementwise ops "
                             "before the region's last op give non-finite values")
-        scale, zp = _wide_qparams(float(real.min()), float(real.max()), rt.scale)
+        return root, lo, real
+
+    def _prefix_lut(self, qnode, pre, act, out):
+        """An elementwise prefix of a region (where ORT put no Q between it and the region's
+        last op) becomes a LUT to an int16 tensor: ``_wide_qparams`` picks its scale and zero
+        point from the real values the table takes, so none of them clips (the rest of the
+        region, which ORT runs in float32, sees them all)."""
+        qm = self.qm
+        tmp = pre[-1].output[0]
+        root, lo, real = self._prefix_values(pre, act)
+        scale, zp = _wide_qparams(float(real.min()), float(real.max()), self.t(root).scale)
         self.tensors[tmp] = TensorInfo(tmp, qm.shapes[tmp], "int16", scale, zp)
         table = quantize_real(real, scale, zp, -32768, 32767).astype(np.int16)
         self.emit(pre[-1].name, "lut", [root], [tmp], {"in_min": lo}, {"lut": table}, 0)
@@ -302,6 +314,22 @@ class Builder(OtherHandlers):
         self.emit(node.name, "matmul", acts, [out], {},
                   {"weight": np.ascontiguousarray(w), "bias": bias, "multiplier": m, "shift": s},
                   int(np.prod(y.shape)) * k)
+
+
+def _float32_grid(real, max_bits: int = 40):
+    """(A, ex): float32 values ``real`` as integers A on one grid, real = A 2^ex exactly, or
+    None when some |A| would reach 2^max_bits (values too far apart in magnitude).
+
+    Each nonzero float32 is M 2^(e - 24) with an integer mantissa M < 2^24 (frexp); ex is the
+    smallest such e - 24, so every A = real / 2^ex is an integer and |A| < 2^(24 + e_max - ex).
+    """
+    v = np.asarray(real, dtype=np.float32).astype(np.float64)
+    nz = v[v != 0]
+    ex = int((np.frexp(nz)[1] - 24).min()) if nz.size else 0
+    a = np.ldexp(v, -ex)
+    if nz.size and np.abs(a).max() >= 2.0**max_bits:
+        return None
+    return a.astype(np.int64), ex
 
 
 def _wide_qparams(lo: float, hi: float, s_in: float) -> tuple[float, int]:

@@ -91,7 +91,9 @@ class OtherHandlers:
         self.emit(node.name, "concat", names, [out], {"axis": axis},
                   {"multiplier": m, "shift": s}, 0)
 
-    def resize(self, node, acts, out):
+    def resize(self, node, acts, out, table=None):
+        """Bilinear x2 of DQ(x), or with ``table`` = (A, in_min, ex) of the float32 values that
+        elementwise ops before the Resize make of each code (``lower_ops._float32_grid``)."""
         qm = self.qm
         x, y = self.t(acts[0]), self.t(out)
         mode = _s(qm.attr(node, "mode", "nearest"))
@@ -102,12 +104,16 @@ class OtherHandlers:
                             f"coordinates is supported, got mode={mode} {ctm} "
                             f"{x.shape}->{y.shape}")
         # ORT runs DQ -> float32 Resize -> Q; the kernel emulates that float32 exactly
-        in_mant, ex = float32_parts(x.scale)
+        in_mant, ex = float32_parts(x.scale) if table is None else (0, table[2])
         out_mant, ey = float32_parts(y.scale)
-        self.emit(node.name, "upsample2x", acts, [out], {"scale": 2},
-                  {"in_mant": np.array([in_mant], np.int32),
-                   "out_mant": np.array([out_mant], np.int32),
-                   "exp": np.array([ex - 4 - ey], np.int32)}, 4 * int(np.prod(y.shape)))
+        params = {"in_mant": np.array([in_mant], np.int32),
+                  "out_mant": np.array([out_mant], np.int32),
+                  "exp": np.array([ex - 4 - ey], np.int32)}
+        attrs = {"scale": 2}
+        if table is not None:
+            params["in_table"] = table[0]
+            attrs["in_min"] = int(table[1])
+        self.emit(node.name, "upsample2x", acts, [out], attrs, params, 4 * int(np.prod(y.shape)))
 
     def pad(self, node, acts, out):
         qm = self.qm

@@ -60,7 +60,7 @@ def _call(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> np.ndar
         return K.concat(xs, zps, p["multiplier"], p["shift"], zy, a["axis"], qmin, qmax)
     if op == "upsample2x":
         return K.upsample2x(x, zx, p["in_mant"][0], p["out_mant"][0], p["exp"][0], zy, qmin,
-                            qmax)
+                            qmax, p.get("in_table"), a.get("in_min", 0))
     if op == "pad_reflect":
         return K.pad_reflect(x, a["pads"])
     if op == "avgpool":

@@ -324,6 +324,36 @@ void ddnd_upsample2x(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_m
     }
 }
 
+void ddnd_upsample2x_table(const void *x, const int64_t *table, int32_t in_min,
+                           int32_t out_mant, int32_t exp, int32_t y_zp, int32_t qmin,
+                           int32_t qmax, int32_t x_dtype, int32_t planes, int32_t h, int32_t w,
+                           void *y, int32_t y_dtype)
+{
+    /* ddnd_upsample2x with A = table[x - in_min]: the float32 values (on one 2^ex grid) of the
+     * elementwise ops ORT runs before the Resize in float32 (kernels.upsample2x, ``table``).
+     * Overflow: |A| < 2^40 (the lowering checks), |k A| <= 2^44, sums < 2^46. */
+    int32_t p, oy, ox, y1, y2, wy1, wy2, x1, x2, wx1, wx2;
+    for (p = 0; p < planes; ++p) {
+        const int64_t base = (int64_t)p * h * w;
+        for (oy = 0; oy < 2 * h; ++oy) {
+            bilinear_taps(oy, h, &y1, &y2, &wy1, &wy2);
+            for (ox = 0; ox < 2 * w; ++ox) {
+                int64_t a11, a21, a12, a22, v;
+                bilinear_taps(ox, w, &x1, &x2, &wx1, &wx2);
+                a11 = table[ld(x, x_dtype, base + (int64_t)y1 * w + x1) - in_min];
+                a21 = table[ld(x, x_dtype, base + (int64_t)y1 * w + x2) - in_min];
+                a12 = table[ld(x, x_dtype, base + (int64_t)y2 * w + x1) - in_min];
+                a22 = table[ld(x, x_dtype, base + (int64_t)y2 * w + x2) - in_min];
+                v = ddnd_round_sig24(ddnd_round_sig24(wy1 * wx1 * a11) + ddnd_round_sig24(wy1 * wx2 * a21));
+                v = ddnd_round_sig24(v + ddnd_round_sig24(wy2 * wx1 * a12));
+                v = ddnd_round_sig24(v + ddnd_round_sig24(wy2 * wx2 * a22));
+                st(y, y_dtype, base * 4 + (int64_t)oy * 2 * w + ox,
+                   ddnd_sat(ddnd_f32_div_rint(v, out_mant, exp) + y_zp, qmin, qmax));
+            }
+        }
+    }
+}
+
 void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
                       int32_t pad_r, int32_t dtype, int32_t planes, int32_t h, int32_t w,
                       void *y)

@@ -93,6 +93,11 @@ void ddnd_upsample2x(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_m
                      int32_t exp, int32_t y_zp, int32_t qmin, int32_t qmax,
                      int32_t x_dtype, int32_t planes, int32_t h, int32_t w, void *y,
                      int32_t y_dtype);
+/* The same with each input's float32 value (as an integer on one 2^exp grid) from a table. */
+void ddnd_upsample2x_table(const void *x, const int64_t *table, int32_t in_min,
+                           int32_t out_mant, int32_t exp, int32_t y_zp, int32_t qmin,
+                           int32_t qmax, int32_t x_dtype, int32_t planes, int32_t h, int32_t w,
+                           void *y, int32_t y_dtype);
 
 /* Reflection padding of planes x h x w; y has the same type as x. */
 void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
