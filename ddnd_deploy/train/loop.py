@@ -72,6 +72,11 @@ class TrainOptions:
     resume: str | None = None
     max_minutes: float | None = None
 
+    def __post_init__(self):
+        from ddnd_deploy.train.validate import check_options
+
+        check_options(self)
+
 
 class SelfSupervisedModel(nn.Module):
     """DepthNet + PoseNet (+ distillation adapters): one forward returns the step's losses."""
