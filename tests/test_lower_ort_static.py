@@ -1,0 +1,122 @@
+"""ONNX Runtime's own quantize_static files of the shipped model lower to ORT's network.
+
+The shipped student (models/ddnd.pt) exported to ONNX, quantized by ORT's quantize_static
+(QDQ, MinMax, per tensor and per channel) on calib/, lowered, and run by the oracle on the
+held-out frames, against ORT running the same file with its int8 kernels.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import onnx
+import pytest
+from onnx import helper
+
+from ddnd_deploy.data.frames import frame_to_input, load_frames
+from ddnd_deploy.ortsession import ort_session
+from ddnd_deploy.quant.intgraph import DTYPES
+from ddnd_deploy.quant.lower import lower_qdq
+from ddnd_deploy.quant.oracle import _call, run_oracle
+from ddnd_deploy.verify import compare
+from ddnd_deploy.verify.executors import OUTPUT, run_oracle_all, run_ort
+from tests.conftest import REPO
+from tests.ort_cpu import needs_exact_int8_kernels
+
+pytestmark = needs_exact_int8_kernels
+
+
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory):
+    """float ONNX of models/ddnd.pt, ORT's per-tensor and per-channel QDQ files, the frames."""
+    from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod, QuantFormat, quantize_static
+
+    from ddnd_deploy.export.onnx_export import export_onnx
+    from ddnd_deploy.nn.checkpoint import load_model
+
+    tmp = tmp_path_factory.mktemp("ortstatic")
+    model, cfg = load_model(str(REPO / "models" / "ddnd.pt"))
+    f32 = tmp / "ddnd.onnx"
+    export_onnx(model, cfg, f32)
+    calib, _ = load_frames(REPO / "calib", cfg.height, cfg.width)
+    hold, _ = load_frames(REPO / "calib" / "holdout", cfg.height, cfg.width)
+    name = ort_session(f32).get_inputs()[0].name
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.it = iter([{name: frame_to_input(f)} for f in calib])
+
+        def get_next(self):
+            return next(self.it, None)
+
+    files = {}
+    logging.getLogger().setLevel(logging.ERROR)  # the quantizer's advice
+    for pc in (False, True):
+        files[pc] = tmp / f"ort-pc{int(pc)}.onnx"
+        quantize_static(str(f32), str(files[pc]), Reader(), quant_format=QuantFormat.QDQ,
+                        per_channel=pc, calibrate_method=CalibrationMethod.MinMax)
+    return f32, files, hold
+
+
+_RUNS: dict = {}
+
+
+def _agreement(path, hold):
+    """(integer graph, ORT int8 result, oracle result, fraction of disp_0 within 1 LSB), once."""
+    if path not in _RUNS:
+        g = lower_qdq(path)
+        o = g.tensors[OUTPUT]
+        ort = run_ort("ort", path, hold, (o.scale, o.zero_point), int8_kernels=True)
+        oracle, _ = run_oracle_all(g, hold)
+        _RUNS[path] = g, ort, oracle, float(np.mean(np.abs(oracle.q - ort.q) <= 1))
+    return _RUNS[path]
+
+
+@pytest.mark.parametrize("per_channel", [False, True], ids=["per-tensor", "per-channel"])
+def test_oracle_is_the_network_ort_runs(shipped, per_channel):
+    """Same depth quality as ORT (before the fix: abs_rel 0.0194 against ORT's 0.0103, 60.6%
+    within 1 LSB, ELU values above 2.54 clipped), and almost every output within 1 LSB."""
+    f32, files, hold = shipped
+    ref = run_ort("float", f32, hold).disp
+    _, ort, oracle, within = _agreement(files[per_channel], hold)
+    a, b = compare.depth_metrics(ref, ort.disp), compare.depth_metrics(ref, oracle.disp)
+    assert abs(b["abs_rel"] - a["abs_rel"]) <= 0.03 * a["abs_rel"], (a, b)
+    assert abs(compare.sqnr_db(ref, oracle.disp) - compare.sqnr_db(ref, ort.disp)) <= 0.3
+    assert within >= 0.96, within
+
+
+@pytest.mark.parametrize("per_channel", [False, True], ids=["per-tensor", "per-channel"])
+def test_every_node_fed_orts_inputs_gives_orts_output(shipped, per_channel):
+    """Node by node (each fed ORT's own int8 inputs) the integer graph is ORT's: bit-exact
+    everywhere except LayerNormalization, which ORT runs in float32 (rare rounding ties)."""
+    _, files, hold = shipped
+    path = files[per_channel]
+    g = _agreement(path, hold)[0]
+    model = onnx.load(str(path))
+    q_of = {n.input[0]: n.output[0] for n in model.graph.node if n.op_type == "QuantizeLinear"}
+    q_of[OUTPUT] = next(n.input[0] for n in model.graph.node if n.output[0] == OUTPUT)
+    names = [t for t in g.tensors if t in q_of and t not in g.inputs]
+    for t in names:
+        model.graph.output.append(helper.make_empty_tensor_value_info(q_of[t]))
+    sess = ort_session(model.SerializeToString(), int8_kernels=True)
+    x = frame_to_input(hold[-1])
+    ref = dict(zip(names, sess.run([q_of[t] for t in names], {sess.get_inputs()[0].name: x})))
+    ref[g.inputs[0]] = run_oracle(g, hold[-1])[g.inputs[0]]
+    checked = {}
+    for n in g.nodes:
+        if n.outputs[0] in ref and all(i in ref for i in n.inputs):
+            got = _call(n, g, ref).astype(DTYPES[g.tensors[n.outputs[0]].dtype])
+            exact = float(np.mean(got.reshape(-1) == ref[n.outputs[0]].reshape(-1)))
+            checked[n.name] = (n.op, exact)
+    assert len(checked) >= 100
+    for name, (op, exact) in checked.items():
+        assert exact >= (0.998 if op == "layernorm" else 1.0), (name, op, exact)
+
+
+@pytest.mark.xfail(strict=True, reason="ORT's float32 LayerNormalization is not emulated yet: "
+                   "its rounding-tie flips (0.12% of its outputs) grow to ~3% of disp_0 off by >1 LSB")
+@pytest.mark.parametrize("per_channel", [False, True], ids=["per-tensor", "per-channel"])
+def test_within_one_lsb_of_ort_on_999_per_mille(shipped, per_channel):
+    _, files, hold = shipped
+    assert _agreement(files[per_channel], hold)[3] >= 0.999
