@@ -228,3 +228,24 @@ def test_train_numbers_are_checked_before_any_work(cli_run, tmp_path, args, word
     _one_line(r.stderr, *words)
     assert out.read_bytes() == b"an earlier checkpoint"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.pt"]   # no .resume, no temp file
+
+
+# ---- item 1's audit: per-channel weights on the wrong axis ---------------------------------
+def test_weight_scales_along_the_input_channel_axis_are_refused(cli_run, tmp_path):
+    """A square conv weight quantized per input channel would requantize the wrong channels."""
+    from tests.test_lower import H, W, _conv, _quantized
+
+    n0, i0 = _conv("c0", "image", "a", 1, 4)
+    n1, i1 = _conv("c1", "a", "y", 4, 4, k=1, pad=0)
+    q8 = _quantized(tmp_path, n0 + n1, i0 + i1, [1, 4, H, W])
+    m = onnx.load(str(q8))
+    dq = next(n for n in m.graph.node if n.op_type == "DequantizeLinear" and n.input[0].startswith("c1_w"))
+    for a in dq.attribute:
+        if a.name == "axis":
+            a.i = 1
+    onnx.save(m, tmp_path / "axis1.onnx")
+    before = _digest(tmp_path)
+    r = cli_run("emit", tmp_path / "axis1.onnx", "-o", tmp_path / "c")
+    assert r.exit_code == 2, r.output
+    _one_line(r.stderr, "'c1'", "axis 1", "output-channel axis 0")
+    assert _digest(tmp_path) == before   # no C folder, nothing else touched

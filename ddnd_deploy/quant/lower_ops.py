@@ -226,10 +226,16 @@ class Builder(OtherHandlers):
         if w is None:
             raise DDNDError(f"node {node.name!r} ({node.op_type}): weight {name!r} is not a "
                             "DequantizeLinear of an int8 initializer; quantize weights in QDQ")
-        q, s, zp, _ = w
+        q, s, zp, axis = w
         if np.any(zp != 0):
             raise DDNDError(f"node {node.name!r}: weight {name!r} has a non-zero zero point; "
                             "sq8 needs symmetric weights")
+        if s.size > 1 and (axis % q.ndim != axis_expected or s.size != q.shape[axis_expected]):
+            # a scale per input channel (or row of a MatMul) cannot fold into the per-output
+            # requantization; with square weights it would silently scale the wrong channels
+            raise DDNDError(f"node {node.name!r} ({node.op_type}): weight {name!r} is quantized "
+                            f"along axis {axis}, not its output-channel axis {axis_expected}; "
+                            "quantize weights per output channel")
         return q.astype(np.int8), s.reshape(-1)
 
     def _bias(self, name, scale, n):
@@ -304,7 +310,7 @@ class Builder(OtherHandlers):
 
     def _matmul_weight(self, node, acts, out, wname, trans, bias_name):
         a, y = self.t(acts[0]), self.t(out)
-        w, sw = self._weight(node, wname, 1)
+        w, sw = self._weight(node, wname, 0 if trans else 1)  # output channels: B's columns
         if trans:
             w = w.T
         k, n = w.shape
