@@ -12,17 +12,15 @@ from __future__ import annotations
 
 
 import numpy as np
-import onnx
-from onnx import numpy_helper
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.fixedpoint import quantize_multiplier_array, quantize_real
 from ddnd_deploy.quant import kernels as K
 from ddnd_deploy.quant.intgraph import IntNode, TensorInfo, dtype_range
 from ddnd_deploy.quant.lower_other import OtherHandlers
+from ddnd_deploy.quant.lower_tables import SHAPE_OPS, float32_grid, run_chain, wide_qparams
 
 MOVEMENT = {"Transpose", "Reshape", "Gather", "Squeeze", "Unsqueeze", "Flatten"}
-SHAPE_OPS = {"Shape", "Constant", "ConstantOfShape"}
 ELEMENTWISE = {"Add", "Sub", "Mul", "Div", "Erf", "Sigmoid", "Elu", "Gelu", "Tanh", "Relu",
                "Clip", "Exp", "Neg", "Sqrt", "Pow", "LeakyRelu", "HardSigmoid", "Identity",
                "Softplus", "HardSwish"}
@@ -124,7 +122,7 @@ class Builder(OtherHandlers):
         if pre and len(body) - len(pre) == 1 and ops[-1] in HANDLERS and len(acts) == 1:
             if ops[-1] == "Resize":  # ORT: DQ -> ELU -> Resize -> Q, all float32: exactly that
                 root, lo, real = self._prefix_values(pre, acts[0])
-                grid = _float32_grid(real)
+                grid = float32_grid(real)
                 if grid is not None:
                     return self.resize(body[-1], [root], out, table=(grid[0], lo, grid[1]))
             acts = [self._prefix_lut(qnode, pre, acts[0], out)]
@@ -163,7 +161,7 @@ class Builder(OtherHandlers):
         rt = self.t(root)
         lo, hi = dtype_range(rt.dtype)
         feed = root if root in qm.inputs else self.onnx_name[root]
-        real = _run_chain(qm, chain, feed, rt, np.arange(lo, hi + 1), pre[-1].output[0],
+        real = run_chain(qm, chain, feed, rt, np.arange(lo, hi + 1), pre[-1].output[0],
                           float_out=True)
         if not np.all(np.isfinite(real)):
             raise DDNDError(f"node {pre[-1].name!r} ({pre[-1].op_type}): the elementwise ops "
@@ -172,13 +170,13 @@ class Builder(OtherHandlers):
 
     def _prefix_lut(self, qnode, pre, act, out):
         """An elementwise prefix of a region (where ORT put no Q between it and the region's
-        last op) becomes a LUT to an int16 tensor: ``_wide_qparams`` picks its scale and zero
+        last op) becomes a LUT to an int16 tensor: ``wide_qparams`` picks its scale and zero
         point from the real values the table takes, so none of them clips (the rest of the
         region, which ORT runs in float32, sees them all)."""
         qm = self.qm
         tmp = pre[-1].output[0]
         root, lo, real = self._prefix_values(pre, act)
-        scale, zp = _wide_qparams(float(real.min()), float(real.max()), self.t(root).scale)
+        scale, zp = wide_qparams(float(real.min()), float(real.max()), self.t(root).scale)
         self.tensors[tmp] = TensorInfo(tmp, qm.shapes[tmp], "int16", scale, zp)
         table = quantize_real(real, scale, zp, -32768, 32767).astype(np.int16)
         self.emit(pre[-1].name, "lut", [root], [tmp], {"in_min": lo}, {"lut": table}, 0)
@@ -214,7 +212,7 @@ class Builder(OtherHandlers):
         lo, hi = dtype_range(rt.dtype)
         codes = np.arange(lo, hi + 1)
         feed = root if root in qm.inputs else self.onnx_name[root]
-        table = _run_chain(qm, chain, feed, rt, codes, qnode.output[0])
+        table = run_chain(qm, chain, feed, rt, codes, qnode.output[0])
         o = self.t(out)
         table = table.astype(np.int16 if o.dtype == "int16" else np.int8 if o.dtype == "int8"
                              else np.uint8)
@@ -320,98 +318,3 @@ class Builder(OtherHandlers):
         self.emit(node.name, "matmul", acts, [out], {},
                   {"weight": np.ascontiguousarray(w), "bias": bias, "multiplier": m, "shift": s},
                   int(np.prod(y.shape)) * k)
-
-
-def _float32_grid(real, max_bits: int = 40):
-    """(A, ex): float32 values ``real`` as integers A on one grid, real = A 2^ex exactly, or
-    None when some |A| would reach 2^max_bits (values too far apart in magnitude).
-
-    Each nonzero float32 is M 2^(e - 24) with an integer mantissa M < 2^24 (frexp); ex is the
-    smallest such e - 24, so every A = real / 2^ex is an integer and |A| < 2^(24 + e_max - ex).
-    """
-    v = np.asarray(real, dtype=np.float32).astype(np.float64)
-    nz = v[v != 0]
-    ex = int((np.frexp(nz)[1] - 24).min()) if nz.size else 0
-    a = np.ldexp(v, -ex)
-    if nz.size and np.abs(a).max() >= 2.0**max_bits:
-        return None
-    return a.astype(np.int64), ex
-
-
-def _wide_qparams(lo: float, hi: float, s_in: float) -> tuple[float, int]:
-    """(scale, zero point) of an int16 tensor that holds every real value in [lo, hi] unclipped.
-
-    The scale is s_in / 2^k, s_in the scale of the 8-bit tensor the table reads, with the
-    largest k <= 16 for which hi - lo spans at most 65,534 steps: where the elementwise prefix
-    is the identity (ELU above 0) the code is (x - z_in) 2^k exactly, so the float32 value
-    that ORT hands to the rest of the region is reproduced bit for bit; elsewhere the error is
-    at most s_in / 2^(k+1). A range wider than 65,534 input steps gets (hi - lo) / 65530
-    (rounded to float32). The zero point centres [lo, hi] on the int16 codes, so
-    round(lo / s) + zp >= -32767 and round(hi / s) + zp <= 32767.
-    """
-    lo, hi = min(lo, 0.0), max(hi, 0.0)
-    span = hi - lo
-    k = 16
-    while k > 0 and span / (s_in / 2.0**k) > 65534:
-        k -= 1
-    scale = s_in / 2.0**k
-    if span / scale > 65534:
-        scale = span / 65530
-    scale = float(np.float32(scale))
-    zp = int(np.clip(np.round(-(lo + hi) / (2.0 * scale)), -32768, 32767))
-    return float(scale), zp
-
-
-def _with_const_dq(qm, chain):
-    """``chain`` with the DequantizeLinear of every quantized constant it reads put back.
-
-    ``QDQModel`` folds DQ(int8 constant) to a float initializer; ORT instead fuses
-    DQ(activation), DQ(constant) -> Add/Mul -> Q into QLinearAdd / QLinearMul, whose rounding
-    differs from the float op (ORT's quantize_static quantizes GELU's 1.0 and 0.5 this way).
-    Keeping the DQ nodes lets ORT tabulate the chain with the kernels it runs in the model.
-    """
-    out = []
-    for n in chain:
-        for i in n.input:
-            p = qm.producer.get(i)
-            if p is not None and p.op_type == "DequantizeLinear" and p.input[0] in qm.const \
-                    and p not in out and p not in chain:
-                out.append(p)
-        out.append(n)
-    return out
-
-
-def _run_chain(qm, chain, feed_name, rt, codes, q_out, float_out=False):
-    """Run the ONNX nodes ``chain`` in ONNX Runtime on every code of the root tensor: the LUT.
-
-    ``feed_name`` is the root's ONNX Q output (or the float image input, fed pixel / 255).
-    """
-    import onnxruntime as ort
-
-    if feed_name in qm.inputs:
-        feed = (codes.astype(np.float32) / np.float32(255.0))
-        elem = onnx.TensorProto.FLOAT
-    else:
-        elem = onnx.helper.np_dtype_to_tensor_dtype(np.dtype(rt.dtype))
-        feed = codes.astype(np.dtype(rt.dtype))
-    chain = _with_const_dq(qm, chain)
-    made = {o for n in chain for o in n.output}
-    consts, seen = [], set()
-    for n in chain:
-        for i in n.input:
-            if i and i in qm.const and i not in seen and i != feed_name and i not in made:
-                seen.add(i)
-                consts.append(numpy_helper.from_array(np.asarray(qm.const[i]), i))
-    graph = onnx.helper.make_graph(
-        [n for n in chain if n.op_type not in SHAPE_OPS], "lut",
-        [onnx.helper.make_tensor_value_info(feed_name, elem, [len(codes)])],
-        [onnx.helper.make_tensor_value_info(q_out, onnx.TensorProto.FLOAT if float_out else
-                                            onnx.helper.np_dtype_to_tensor_dtype(np.dtype(
-                                                qm.q_info[q_out][3])), [len(codes)])], consts)
-    model = onnx.helper.make_model(graph, opset_imports=list(qm.model.opset_import))
-    model.ir_version = qm.model.ir_version
-    from ddnd_deploy.ortsession import ort_session
-    sess = ort_session(model.SerializeToString(), int8_kernels=True)
-    out = sess.run(None, {feed_name: feed})[0]
-    return out if float_out else out.astype(np.int64)
-

@@ -93,7 +93,7 @@ class OtherHandlers:
 
     def resize(self, node, acts, out, table=None):
         """Bilinear x2 of DQ(x), or with ``table`` = (A, in_min, ex) of the float32 values that
-        elementwise ops before the Resize make of each code (``lower_ops._float32_grid``)."""
+        elementwise ops before the Resize make of each code (``lower_tables.float32_grid``)."""
         qm = self.qm
         x, y = self.t(acts[0]), self.t(out)
         mode = _s(qm.attr(node, "mode", "nearest"))
