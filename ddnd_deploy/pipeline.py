@@ -30,7 +30,7 @@ class PipelineResult:
 
 
 def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/holdout", target="gap8",
-                 build_dir="build", reports="reports", rv32_frames: int = 1, method: str | None = None,
+                 build_dir="build", reports="reports", rv32_frames: int | None = None, method: str | None = None,
                  echo=print) -> PipelineResult:
     """Run every stage; ``echo`` gets one line per finished stage (path and time)."""
     from ddnd_deploy.emit.writer import MARKER as EMIT_MARKER
@@ -55,8 +55,6 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
                 method, echo) -> None:
     from ddnd_deploy.budget.budget import compute_budget
     from ddnd_deploy.budget.report import write_reports
-    from ddnd_deploy.emit.build import rv32_missing
-    from ddnd_deploy.emit.check import build_emitted
     from ddnd_deploy.emit.writer import default_placement, emit
     from ddnd_deploy.export.onnx_export import export_onnx
     from ddnd_deploy.nn.checkpoint import load_model
@@ -94,9 +92,7 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     stage("emit", c_dir, t, f"{len(graph.nodes)} kernels, {len(placement)} layers' weights in L3")
 
     t = time.perf_counter()
-    if rv32_missing() is None:
-        build_emitted(c_dir, "rv32", build_dir / "rv32")     # the rv32 build verify runs
-    budget = compute_budget(graph, profile)
+    budget = compute_budget(graph, profile)     # the plan the C was emitted with (an estimate)
     paths = write_reports(budget, reports)
     res.budget = budget
     lat = budget["latency"]

@@ -12,17 +12,15 @@ from __future__ import annotations
 
 
 import numpy as np
-import onnx
-from onnx import numpy_helper
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.fixedpoint import quantize_multiplier_array, quantize_real
 from ddnd_deploy.quant import kernels as K
 from ddnd_deploy.quant.intgraph import IntNode, TensorInfo, dtype_range
 from ddnd_deploy.quant.lower_other import OtherHandlers
+from ddnd_deploy.quant.lower_tables import SHAPE_OPS, float32_grid, run_chain, wide_qparams
 
 MOVEMENT = {"Transpose", "Reshape", "Gather", "Squeeze", "Unsqueeze", "Flatten"}
-SHAPE_OPS = {"Shape", "Constant", "ConstantOfShape"}
 ELEMENTWISE = {"Add", "Sub", "Mul", "Div", "Erf", "Sigmoid", "Elu", "Gelu", "Tanh", "Relu",
                "Clip", "Exp", "Neg", "Sqrt", "Pow", "LeakyRelu", "HardSigmoid", "Identity",
                "Softplus", "HardSwish"}
@@ -122,6 +120,11 @@ class Builder(OtherHandlers):
             return self.lut(qnode, nodes, inputs, acts, out, name)
         pre = self._elementwise_prefix(body)
         if pre and len(body) - len(pre) == 1 and ops[-1] in HANDLERS and len(acts) == 1:
+            if ops[-1] == "Resize":  # ORT: DQ -> ELU -> Resize -> Q, all float32: exactly that
+                root, lo, real = self._prefix_values(pre, acts[0])
+                grid = float32_grid(real)
+                if grid is not None:
+                    return self.resize(body[-1], [root], out, table=(grid[0], lo, grid[1]))
             acts = [self._prefix_lut(qnode, pre, acts[0], out)]
             return getattr(self, HANDLERS[ops[-1]])(body[-1], acts, out)
         if len(body) == 1 and ops[0] in HANDLERS:
@@ -147,13 +150,10 @@ class Builder(OtherHandlers):
             pre.append(n)
         return pre
 
-    def _prefix_lut(self, qnode, pre, act, out):
-        """An elementwise prefix of a region (Elu before Resize, where ORT put no Q between)
-        becomes a LUT to an int16 tensor at 1/256 of the region's output scale."""
+    def _prefix_values(self, pre, act):
+        """(root tensor, its lowest code, the float32 real value of ``pre`` on every root code)
+        for an elementwise prefix of a region, run in ORT with the LUT chain it extends."""
         qm = self.qm
-        y = self.t(out)
-        tmp = pre[-1].output[0]
-        self.tensors[tmp] = TensorInfo(tmp, qm.shapes[tmp], "int16", y.scale / 256.0, 0)
         root = self.chains[act][0] if act in self.chains else act
         chain = list(self.chains[act][1]) if act in self.chains else []
         chain += [qm.producer[i] for n in pre for i in n.input
@@ -161,8 +161,24 @@ class Builder(OtherHandlers):
         rt = self.t(root)
         lo, hi = dtype_range(rt.dtype)
         feed = root if root in qm.inputs else self.onnx_name[root]
-        real = _run_chain(qm, chain, feed, rt, np.arange(lo, hi + 1), tmp, float_out=True)
-        table = quantize_real(real, y.scale / 256.0, 0, -32768, 32767).astype(np.int16)
+        real = run_chain(qm, chain, feed, rt, np.arange(lo, hi + 1), pre[-1].output[0],
+                          float_out=True)
+        if not np.all(np.isfinite(real)):
+            raise DDNDError(f"node {pre[-1].name!r} ({pre[-1].op_type}): the elementwise ops "
+                            "before the region's last op give non-finite values")
+        return root, lo, real
+
+    def _prefix_lut(self, qnode, pre, act, out):
+        """An elementwise prefix of a region (where ORT put no Q between it and the region's
+        last op) becomes a LUT to an int16 tensor: ``wide_qparams`` picks its scale and zero
+        point from the real values the table takes, so none of them clips (the rest of the
+        region, which ORT runs in float32, sees them all)."""
+        qm = self.qm
+        tmp = pre[-1].output[0]
+        root, lo, real = self._prefix_values(pre, act)
+        scale, zp = wide_qparams(float(real.min()), float(real.max()), self.t(root).scale)
+        self.tensors[tmp] = TensorInfo(tmp, qm.shapes[tmp], "int16", scale, zp)
+        table = quantize_real(real, scale, zp, -32768, 32767).astype(np.int16)
         self.emit(pre[-1].name, "lut", [root], [tmp], {"in_min": lo}, {"lut": table}, 0)
         return tmp
 
@@ -196,7 +212,7 @@ class Builder(OtherHandlers):
         lo, hi = dtype_range(rt.dtype)
         codes = np.arange(lo, hi + 1)
         feed = root if root in qm.inputs else self.onnx_name[root]
-        table = _run_chain(qm, chain, feed, rt, codes, qnode.output[0])
+        table = run_chain(qm, chain, feed, rt, codes, qnode.output[0])
         o = self.t(out)
         table = table.astype(np.int16 if o.dtype == "int16" else np.int8 if o.dtype == "int8"
                              else np.uint8)
@@ -208,10 +224,16 @@ class Builder(OtherHandlers):
         if w is None:
             raise DDNDError(f"node {node.name!r} ({node.op_type}): weight {name!r} is not a "
                             "DequantizeLinear of an int8 initializer; quantize weights in QDQ")
-        q, s, zp, _ = w
+        q, s, zp, axis = w
         if np.any(zp != 0):
             raise DDNDError(f"node {node.name!r}: weight {name!r} has a non-zero zero point; "
                             "sq8 needs symmetric weights")
+        if s.size > 1 and (axis % q.ndim != axis_expected or s.size != q.shape[axis_expected]):
+            # a scale per input channel (or row of a MatMul) cannot fold into the per-output
+            # requantization; with square weights it would silently scale the wrong channels
+            raise DDNDError(f"node {node.name!r} ({node.op_type}): weight {name!r} is quantized "
+                            f"along axis {axis}, not its output-channel axis {axis_expected}; "
+                            "quantize weights per output channel")
         return q.astype(np.int8), s.reshape(-1)
 
     def _bias(self, name, scale, n):
@@ -286,7 +308,7 @@ class Builder(OtherHandlers):
 
     def _matmul_weight(self, node, acts, out, wname, trans, bias_name):
         a, y = self.t(acts[0]), self.t(out)
-        w, sw = self._weight(node, wname, 1)
+        w, sw = self._weight(node, wname, 0 if trans else 1)  # output channels: B's columns
         if trans:
             w = w.T
         k, n = w.shape
@@ -296,36 +318,3 @@ class Builder(OtherHandlers):
         self.emit(node.name, "matmul", acts, [out], {},
                   {"weight": np.ascontiguousarray(w), "bias": bias, "multiplier": m, "shift": s},
                   int(np.prod(y.shape)) * k)
-
-
-def _run_chain(qm, chain, feed_name, rt, codes, q_out, float_out=False):
-    """Run the ONNX nodes ``chain`` in ONNX Runtime on every code of the root tensor: the LUT.
-
-    ``feed_name`` is the root's ONNX Q output (or the float image input, fed pixel / 255).
-    """
-    import onnxruntime as ort
-
-    if feed_name in qm.inputs:
-        feed = (codes.astype(np.float32) / np.float32(255.0))
-        elem = onnx.TensorProto.FLOAT
-    else:
-        elem = onnx.helper.np_dtype_to_tensor_dtype(np.dtype(rt.dtype))
-        feed = codes.astype(np.dtype(rt.dtype))
-    consts, seen = [], set()
-    for n in chain:
-        for i in n.input:
-            if i and i in qm.const and i not in seen and i != feed_name:
-                seen.add(i)
-                consts.append(numpy_helper.from_array(np.asarray(qm.const[i]), i))
-    graph = onnx.helper.make_graph(
-        [n for n in chain if n.op_type not in SHAPE_OPS], "lut",
-        [onnx.helper.make_tensor_value_info(feed_name, elem, [len(codes)])],
-        [onnx.helper.make_tensor_value_info(q_out, onnx.TensorProto.FLOAT if float_out else
-                                            onnx.helper.np_dtype_to_tensor_dtype(np.dtype(
-                                                qm.q_info[q_out][3])), [len(codes)])], consts)
-    model = onnx.helper.make_model(graph, opset_imports=list(qm.model.opset_import))
-    model.ir_version = qm.model.ir_version
-    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    out = sess.run(None, {feed_name: feed})[0]
-    return out if float_out else out.astype(np.int64)
-

@@ -26,6 +26,18 @@ class Thresholds:
     min_sqnr_db: float = 35.0
     min_within_1lsb: float = 0.995
 
+    def __post_init__(self):
+        """Every limit a finite number in its range: a NaN would turn its check off."""
+        limits = {"max_abs_rel": (0.0, math.inf), "min_a1": (0.0, 1.0),
+                  "min_sqnr_db": (-math.inf, math.inf), "min_within_1lsb": (0.0, 1.0)}
+        for name, (lo, hi) in limits.items():
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+                opt = "--" + name.replace("_", "-").replace("-db", "")
+                raise DDNDError(f"verify threshold {opt} = {v!r}: needs a finite number"
+                                + (f" in [{lo:g}, {hi:g}]" if math.isfinite(hi) else
+                                   f" >= {lo:g}" if math.isfinite(lo) else ""))
+
 
 def verify_models(
     float_onnx,
@@ -35,15 +47,23 @@ def verify_models(
     calib_src=None,
     c_build=None,
     gvsoc_frames=0,
-    rv32_frames: int = 2,
+    rv32_frames: int | None = None,
     limit: int | None = None,
     thresholds: Thresholds = Thresholds(),
     control: ControlConfig = ControlConfig(),
     figures: bool = True,
     peer: bool = True,
     progress=None,
+    cpu_dependent: bool = False,
 ) -> dict:
-    """Run every executor, compare each with float, write verify.{md,json} and figures; return the summary."""
+    """Run every executor, compare each with float, write verify.{md,json} and figures; return the summary.
+
+    ``ort_qdq_default`` (ORT's default options, which keep some int8 units in float32 with
+    CPU-specific kernels) depends on the CPU: it is always run and returned under
+    ``summary["cpu_dependent"]`` (the CLI prints it), but enters the report files only with
+    ``cpu_dependent=True``, labelled as such, so that the shipped reports are the same on
+    every machine.
+    """
     from ddnd_deploy.quant.lower import lower_qdq
 
     say = progress or (lambda msg: None)
@@ -75,20 +95,27 @@ def verify_models(
     if c_build is not None:
         from ddnd_deploy.verify.c_exec import run_c_executors
 
-        say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames} frame(s))"
+        say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames or 'all'} frame(s))"
             + (f", the GAP8 application on GVSoC on {gvsoc_frames} frame(s)" if gvsoc_frames else ""))
         results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames, gvsoc_frames))
 
     executors = {}
     for r in results:
         n = len(r.disp)  # c_rv32 runs on the first frames only
-        row = compare.depth_metrics(ref[:n], r.disp)
+        row = {"frames": n, **compare.depth_metrics(ref[:n], r.disp)}
         row["sqnr_db"] = _finite(compare.sqnr_db(ref[:n], r.disp))
         q = r.q if r.q is not None else np.rint(r.disp / grid[0]) + grid[1]
         row["max_lsb"] = float(np.max(np.abs(compare.lsb_errors(ref[:n], q, *grid))))
         row["steering"] = {k: v for k, v in compare.steering(ref[:n], r.disp, control).items() if k != "frames"}
         row.update(r.extra)
         executors[r.name] = row
+        if n < len(frames):  # like with like: the oracle (which the C equals) on the same frames
+            same = {"frames": n, **compare.depth_metrics(ref[:n], oracle.disp[:n])}
+            same["sqnr_db"] = _finite(compare.sqnr_db(ref[:n], oracle.disp[:n]))
+            same["max_lsb"] = float(np.max(np.abs(compare.lsb_errors(ref[:n], oracle.q[:n], *grid))))
+            same["steering"] = {k: v for k, v in compare.steering(ref[:n], oracle.disp[:n], control).items()
+                                if k != "frames"}
+            executors[f"oracle_first{n}"] = same
 
     diffs = (oracle.q - results[0].q).ravel()
     within = float(np.mean(np.abs(diffs) <= 1))
@@ -120,7 +147,8 @@ def verify_models(
         "executors": executors,
         "oracle_vs_ort_within_1lsb": within,
         "oracle_vs_ort_exact": float(np.mean(diffs == 0)),
-        "oracle_vs_ort_default_within_1lsb": within_default,
+        "cpu_dependent": {"executors": {"ort_qdq_default": executors.pop("ort_qdq_default")},
+                          "oracle_vs_ort_default_within_1lsb": within_default},
         "oracle_vs_ort_lsb_histogram": hist,
         "per_layer_sqnr_db": layers,
         "steering_oracle": steer,
@@ -130,10 +158,11 @@ def verify_models(
     failures = check(summary, thresholds)
     summary["passed"] = not failures
     summary["failures"] = failures
-    write_text(out_dir / "verify.json", json.dumps(summary, indent=2, sort_keys=False) + "\n")
+    shipped = dict(summary) if cpu_dependent else {k: v for k, v in summary.items() if k != "cpu_dependent"}
+    write_text(out_dir / "verify.json", json.dumps(shipped, indent=2, sort_keys=False) + "\n")
     from ddnd_deploy.verify.report import markdown
 
-    write_text(out_dir / "verify.md", markdown(summary, out_dir))
+    write_text(out_dir / "verify.md", markdown(shipped, out_dir))
     return summary
 
 
@@ -168,21 +197,36 @@ def per_layer_sqnr(float_onnx, graph, frames, envs) -> list[dict]:
 
 
 def check(summary: dict, t: Thresholds) -> list[str]:
-    """Threshold failures of the oracle (the executor the C must equal)."""
+    """Threshold failures of the oracle (the executor the C must equal).
+
+    Fail-closed: each test is written as ``not (metric passes)``, so a NaN or missing metric
+    fails its check instead of passing it (an SQNR of None means identical: infinite dB).
+    """
     o = summary["executors"]["oracle"]
     fails = []
-    if o["abs_rel"] > t.max_abs_rel:
-        fails.append(f"oracle abs_rel {o['abs_rel']:.4f} > {t.max_abs_rel}")
-    if o["a1"] < t.min_a1:
-        fails.append(f"oracle delta<1.25 {o['a1']:.4f} < {t.min_a1}")
-    if o["sqnr_db"] is not None and o["sqnr_db"] < t.min_sqnr_db:
-        fails.append(f"oracle disparity SQNR {o['sqnr_db']:.2f} dB < {t.min_sqnr_db} dB")
-    if summary["oracle_vs_ort_within_1lsb"] < t.min_within_1lsb:
-        fails.append(f"oracle vs ORT within 1 LSB {summary['oracle_vs_ort_within_1lsb']:.4f} < {t.min_within_1lsb}")
+    abs_rel, a1 = _num(o.get("abs_rel")), _num(o.get("a1"))
+    sqnr = math.inf if o.get("sqnr_db") is None else _num(o["sqnr_db"])
+    within = _num(summary.get("oracle_vs_ort_within_1lsb"))
+    if not abs_rel <= t.max_abs_rel:
+        fails.append(f"oracle abs_rel {abs_rel:.4f} > {t.max_abs_rel}")
+    if not a1 >= t.min_a1:
+        fails.append(f"oracle delta<1.25 {a1:.4f} < {t.min_a1}")
+    if not sqnr >= t.min_sqnr_db:
+        fails.append(f"oracle disparity SQNR {sqnr:.2f} dB < {t.min_sqnr_db} dB")
+    if not within >= t.min_within_1lsb:
+        fails.append(f"oracle vs ORT within 1 LSB {within:.4f} < {t.min_within_1lsb}")
     for name, row in summary["executors"].items():
-        if row.get("bit_exact") is False:
+        if "bit_exact" in row and row["bit_exact"] is not True:
             fails.append(f"{name} is not bit-exact against the oracle")
     return fails
+
+
+def _num(x) -> float:
+    """A metric as a float; anything that is not a number becomes NaN (and fails its check)."""
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
 
 
 def _finite(x: float):
