@@ -223,7 +223,7 @@ def test_tiling_a_zero_dimension_is_an_error_not_a_hang():
 def test_train_numbers_are_checked_before_any_work(cli_run, tmp_path, args, words):
     out = tmp_path / "m.pt"
     out.write_bytes(b"an earlier checkpoint")
-    r = cli_run("train", "-o", out, "--steps", 1, *args)
+    r = cli_run("train", "-o", out, "--force", "--steps", 1, *args)   # replacing is allowed: the numbers must stop it
     assert r.exit_code == 2, r.output
     _one_line(r.stderr, *words)
     assert out.read_bytes() == b"an earlier checkpoint"

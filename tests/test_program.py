@@ -109,3 +109,10 @@ def test_gvsoc_runs_the_gap8_application_bit_exact(tiny, tmp_path):
     assert len(entry["layers"]) == len(tiny[1].nodes)
     assert entry["cycles_per_frame"] > sum(1 for _ in tiny[1].nodes)
     assert sum(r["cycles"] for r in entry["layers"]) <= entry["cycles_per_frame"]
+    # the cluster DMA and the HyperRAM reads moved exactly the plan's bytes, layer by layer
+    for tl, row in zip(build_program(tiny[1]).layers, entry["layers"]):
+        tr = tl.tiles.traffic()
+        l3 = sum(p.nbytes for p in tl.params if p.where == "L3")
+        params = sum(p.nbytes for p in tl.params)
+        assert (row["l3_to_l2"], row["l2_to_l1"], row["l1_to_l2"]) == \
+            (l3, tr["l2_to_l1"] + params, tr["l1_to_l2"]), tl.tiles.name

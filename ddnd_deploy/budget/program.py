@@ -29,9 +29,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
 
-from ddnd_deploy.errors import DDNDError, DoesNotFit
+from ddnd_deploy.errors import DoesNotFit
 
 ALIGN = 8
 ITEMSIZE = {"int8": 1, "uint8": 1, "int16": 2, "int32": 4}

@@ -19,7 +19,6 @@ import numpy as np
 
 from ddnd_deploy.control.arbitration import ControlConfig
 from ddnd_deploy.control.fixedpoint import control_params
-from ddnd_deploy.emit.calls import node_call
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_array
 from ddnd_deploy.emit.cnames import c_comment, c_string
 from ddnd_deploy.errors import DDNDError
