@@ -80,14 +80,17 @@ def control_exes(tmp_path_factory):
     return d, exes
 
 
-def run_c_control(exe, workdir, maps: np.ndarray, params: dict, rv32: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(obstacle maps N x B in metres, phi_dot N in rad/s) of the C control on N maps."""
+def run_c_control(exe, workdir, maps: np.ndarray, params: dict, rv32: bool, speed: bool = False):
+    """(obstacle maps N x B in metres, phi_dot N in rad/s[, speed factors N]) of the C control
+    flying N maps as consecutive steps."""
     batch = workdir / f"batch_{exe.name}.bin"
     batch.write_bytes(np.ascontiguousarray(maps).tobytes())
     res = build.run(exe, [batch, len(maps), *params_argv(params)], rv32=rv32)
     assert res.returncode == 0, res.stdout + res.stderr
     rows = np.array([[int(v) for v in line.split()] for line in res.stdout.splitlines()])
-    return from_q16(rows[:, :-1]), from_q16(rows[:, -1])
+    if speed:
+        return from_q16(rows[:, :-2]), from_q16(rows[:, -2]), from_q16(rows[:, -1])
+    return from_q16(rows[:, :-2]), from_q16(rows[:, -2])
 
 
 def _random_maps(rng, n, dtype, h, w):
@@ -154,3 +157,137 @@ def test_control_params_refuse_bad_input():
         control_params(ControlConfig(window=1), 128, 160, "int8", 0.01, 0)   # 160 bins > 64
     with pytest.raises(DDNDError):
         ControlConfig(hfov_deg=0.0)
+
+
+# ---- the flying law: the paper's arbitration plus the speed law, tie-break and low-pass ----
+
+LAW_CASES = [  # dtype, scale, zero point, config (every option on, then each alone)
+    (np.int8, 1.0 / 255.0, -128, ControlConfig(speed_law=True, tie_break=True, lowpass=True, c_avoid=1.0,
+                                               lambda_avoid=3.0, stop_depth=0.5, slow_depth=3.0, tie_depth=4.0)),
+    (np.int16, 1.0 / 65535.0, -32768, ControlConfig(hfov_deg=80.0, tie_break=True, tie_rate=1.2,
+                                                    tie_sharpness=8.0, stop_depth=1.0, tie_depth=30.0)),
+    (np.uint8, 1.0 / 250.0, 3, ControlConfig(lowpass=True, alpha=0.3, lambda_avoid=2.0)),
+    (np.int8, 1.0 / 255.0, -128, ControlConfig(speed_law=True, center_deg=1.0, stop_depth=2.0, slow_depth=40.0,
+                                               tie_depth=3.0)),
+]
+
+
+def _depth_maps(rng, n, h, w, dtype, scale, zp):
+    """Quantized disparity maps: a random distance per map (0.2..30 m) times random column profiles."""
+    depth = np.exp(rng.uniform(np.log(0.2), np.log(30.0), size=(n, 1, 1))) * rng.uniform(0.6, 1.8, size=(n, 1, w))
+    depth = np.repeat(depth, h, axis=1) * rng.uniform(0.9, 1.1, size=(n, h, w))
+    disp = (1.0 / depth - 0.01) / (10.0 - 0.01)
+    info = np.iinfo(dtype)
+    return np.clip(np.rint(disp / scale) + zp, info.min, info.max).astype(dtype)
+
+
+@pytest.mark.parametrize("target", ["host", "asan", "rv32"])
+def test_c_law_agrees_with_reference_with_options(control_exes, target):
+    from ddnd_deploy.control.law import command_sequence
+
+    workdir, exes = control_exes
+    if target not in exes:
+        pytest.skip(f"rv32 toolchain missing: {build.rv32_missing()}")
+    rng = np.random.default_rng(11)
+    h, w = 20, 64
+    worst_phi = worst_speed = 0.0
+    for dtype, scale, zp, cfg in LAW_CASES:
+        params = control_params(cfg, h, w, np.dtype(dtype).name, scale, zp)
+        maps = _depth_maps(rng, 60, h, w, dtype, scale, zp)
+        c_omap, c_phi, c_speed = run_c_control(exes[target], workdir, maps, params, target == "rv32", speed=True)
+        omaps = [steer_from_quantized(m, scale, zp, cfg)[0] for m in maps]
+        ref = command_sequence(omaps, w, cfg)
+        worst_phi = max(worst_phi, max(abs(c_phi[i] - r.phi_dot) / max(cfg.lambda_avoid, 1.0) for i, r in enumerate(ref)))
+        worst_speed = max(worst_speed, max(abs(c_speed[i] - r.speed) for i, r in enumerate(ref)))
+        if cfg.speed_law:   # the maps span the ramp: stopped, slowed and full speed all occur
+            assert min(c_speed) == 0.0 and max(c_speed) == 1.0 and np.any((c_speed > 0.05) & (c_speed < 0.95))
+        else:
+            assert np.all(c_speed == 1.0)
+    print(f"{target}: worst phi_dot err {worst_phi:.2e} rad/s, worst speed err {worst_speed:.2e}")
+    assert worst_phi < PHI_DOT_ABS_TOL
+    assert worst_speed < 1e-4
+
+
+def test_options_off_is_the_papers_law_exactly(control_exes):
+    """With every option off the C command is ddnd_arbitrate's integer, the Python one arbitrate's float."""
+    from ddnd_deploy.control.law import command
+
+    workdir, exes = control_exes
+    rng = np.random.default_rng(5)
+    h, w = 20, 64
+    cfg = ControlConfig(c_avoid=0.7, lambda_avoid=2.0, tie_rate=2.0, alpha=0.2)   # option settings unused
+    paper = ControlConfig(c_avoid=0.7, lambda_avoid=2.0)
+    maps = _depth_maps(rng, 30, h, w, np.int16, 1.0 / 65535.0, -32768)
+    c_law = run_c_control(exes["host"], workdir, maps, control_params(cfg, h, w, "int16", 1.0 / 65535.0, -32768),
+                          False, speed=True)
+    c_paper = run_c_control(exes["host"], workdir, maps, control_params(paper, h, w, "int16", 1.0 / 65535.0, -32768),
+                            False, speed=True)
+    assert np.array_equal(c_law[1], c_paper[1]) and np.all(c_law[2] == 1.0)
+    for m in c_law[0]:
+        assert command(m, w, cfg, prev=0.37).phi_dot == arbitrate(m, w, paper)
+        assert command(m, w, cfg).speed == 1.0
+
+
+def _corridor_map(n=16, wall=3.0, ahead=None, left_wall=None, right_wall=None):
+    omap = np.full(n, wall)
+    if left_wall is not None:
+        omap[:3] = left_wall
+    if right_wall is not None:
+        omap[-3:] = right_wall
+    if ahead is not None:
+        omap[n // 2 - 2:n // 2 + 2] = ahead
+    return omap
+
+
+def test_speed_law_falls_with_the_nearest_central_depth():
+    from ddnd_deploy.control.law import command
+
+    cfg = ControlConfig(hfov_deg=80.0, speed_law=True, stop_depth=0.5, slow_depth=2.5)
+    speeds = [command(_corridor_map(ahead=d), 160, cfg).speed for d in (0.3, 0.5, 1.0, 1.5, 2.0, 2.5, 6.0)]
+    assert speeds[0] == 0.0 and speeds[1] == 0.0             # stop below stop_depth
+    assert speeds[2] == pytest.approx(0.25) and speeds[3] == pytest.approx(0.5)
+    assert speeds[-2] == 1.0 and speeds[-1] == 1.0
+    assert all(a <= b for a, b in zip(speeds, speeds[1:]))
+    # a near wall at the side of the image does not slow the drone
+    assert command(_corridor_map(wall=6.0, left_wall=0.3), 160, cfg).speed == 1.0
+
+
+def test_tie_break_turns_away_from_the_nearer_wall_when_the_repulsion_cancels():
+    from ddnd_deploy.control.law import command
+
+    paper = ControlConfig(hfov_deg=80.0, c_avoid=1.0, lambda_avoid=3.0)
+    tie = ControlConfig(hfov_deg=80.0, c_avoid=1.0, lambda_avoid=3.0, tie_break=True, tie_rate=0.8,
+                        tie_sharpness=40.0, stop_depth=0.5, tie_depth=2.0)
+    dead_ahead = _corridor_map(ahead=0.6)
+    assert abs(arbitrate(dead_ahead, 160, paper)) < 1e-12          # the paper's law: no turn at all
+    assert command(dead_ahead, 160, tie).phi_dot > 0.5              # symmetric: turns left by convention
+    # left wall a little nearer: the paper's law turns right only weakly, the tie-break firmly
+    near_left = _corridor_map(ahead=0.6, left_wall=2.0, right_wall=2.2)
+    assert abs(arbitrate(near_left, 160, paper)) < 0.15
+    assert command(near_left, 160, tie).phi_dot < -0.5
+    assert command(near_left[::-1], 160, tie).phi_dot == pytest.approx(-command(near_left, 160, tie).phi_dot)
+    # far from any obstacle it does nothing
+    open_room = _corridor_map(wall=6.0, left_wall=5.0)
+    assert command(open_room, 160, tie).phi_dot == arbitrate(open_room, 160, paper)
+    # a strong repulsion already above tie_rate is left as it is
+    strong = _corridor_map(wall=6.0, right_wall=0.3)
+    assert arbitrate(strong, 160, paper) > tie.tie_rate
+    assert command(strong, 160, tie).phi_dot == arbitrate(strong, 160, paper)
+
+
+def test_lowpass_filters_the_yaw_command():
+    from ddnd_deploy.control.law import command_sequence
+
+    cfg = ControlConfig(hfov_deg=80.0, c_avoid=1.0, lambda_avoid=3.0, lowpass=True, alpha=0.25)
+    step = [_corridor_map(wall=6.0, right_wall=0.4)] * 12
+    target = arbitrate(step[0], 160, cfg)
+    out = [c.phi_dot for c in command_sequence(step, 160, cfg)]
+    assert out[0] == pytest.approx(0.25 * target) and out[1] == pytest.approx(0.4375 * target)
+    assert all(a < b for a, b in zip(out, out[1:])) and out[-1] == pytest.approx(target, rel=0.04)
+
+
+@pytest.mark.parametrize("field,value", [("alpha", 0.0), ("alpha", float("nan")), ("c_avoid", float("nan")),
+                                         ("stop_depth", 3.0), ("tie_rate", -1.0), ("center_deg", 0.0)])
+def test_law_settings_refuse_bad_values(field, value):
+    with pytest.raises(DDNDError):
+        ControlConfig(**{field: value})

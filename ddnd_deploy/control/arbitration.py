@@ -27,6 +27,13 @@ class ControlConfig:
     hfov_deg: horizontal field of view of the camera (also sigma); 87 is an estimate for the
     AI deck's HM01B0 lens, set it for the camera at hand. lambda_avoid in 1/s gives phi_dot
     in rad/s. min_depth/max_depth map the sigmoid disparity to depth (monodepth2).
+
+    The options of ``ddnd_deploy.control.law`` (all off by default: the paper's law exactly):
+    speed_law: forward speed factor ramps from 0 at stop_depth to 1 at slow_depth (metres) of
+    d_near, the smallest bin of the central bins (|psi| <= center_deg); tie_break: near an
+    obstacle (d_near < tie_depth) the yaw rate is raised towards tie_rate (rad/s) on the side
+    away from the nearer wall (tie_sharpness sets how little asymmetry decides the side);
+    lowpass: first-order filter phi_dot += alpha * (raw - phi_dot) per control step.
     """
 
     hfov_deg: float = 87.0
@@ -36,8 +43,35 @@ class ControlConfig:
     phi: float = 0.0
     min_depth: float = 0.1
     max_depth: float = 100.0
+    speed_law: bool = False
+    tie_break: bool = False
+    lowpass: bool = False
+    center_deg: float = 15.0
+    stop_depth: float = 0.6
+    slow_depth: float = 2.0
+    tie_depth: float = 1.5
+    tie_rate: float = 0.8
+    tie_sharpness: float = 8.0
+    alpha: float = 0.5
 
     def __post_init__(self):
+        for name in ("hfov_deg", "c_avoid", "lambda_avoid", "phi", "min_depth", "max_depth", "center_deg",
+                     "stop_depth", "slow_depth", "tie_depth", "tie_rate", "tie_sharpness", "alpha"):
+            if not math.isfinite(getattr(self, name)):
+                raise DDNDError(f"control setting {name} must be a finite number, got {getattr(self, name)}")
+        if not 0.0 < self.stop_depth < self.slow_depth:
+            raise DDNDError(f"need 0 < stop_depth < slow_depth, got {self.stop_depth}, {self.slow_depth}")
+        if not self.stop_depth < self.tie_depth:
+            raise DDNDError(f"need stop_depth < tie_depth, got {self.stop_depth}, {self.tie_depth}")
+        if self.slow_depth > 1000.0 or self.tie_depth > 1000.0:
+            raise DDNDError("slow_depth and tie_depth must be at most 1000 m")
+        if not 0.0 <= self.tie_rate <= 10.0 or not 0.0 <= self.tie_sharpness <= 64.0:
+            raise DDNDError(f"need tie_rate in [0, 10] rad/s and tie_sharpness in [0, 64], "
+                            f"got {self.tie_rate}, {self.tie_sharpness}")
+        if not 0.0 < self.alpha <= 1.0:
+            raise DDNDError(f"low-pass alpha must be in (0, 1], got {self.alpha}")
+        if self.center_deg <= 0.0:
+            raise DDNDError(f"center_deg must be positive, got {self.center_deg}")
         if not 0.0 < self.hfov_deg < 180.0:
             raise DDNDError(f"hfov_deg must be in (0, 180), got {self.hfov_deg}")
         if self.c_avoid < 0.0:

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from ddnd_deploy.control.arbitration import ControlConfig
+from ddnd_deploy.control.law import center_bins
 from ddnd_deploy.control.obstacle_map import band_layout, bin_bearings
 from ddnd_deploy.errors import DDNDError
 
@@ -24,7 +25,11 @@ SCALAR_FIELDS = (
     "height", "width", "window", "n_bins", "row0", "col0", "dtype", "zero_point",
     "disp_mult", "disp_shift", "min_disp_q24", "max_disp_q24", "c_avoid_q16", "lambda_q16",
     "phi_q16", "inv_two_sigma2_q16",
+    # the options of ddnd_deploy.control.law (DDND_CONTROL_* bits; 0: the paper's law)
+    "options", "center_lo", "center_hi", "stop_depth_q16", "slow_depth_q16", "tie_depth_q16",
+    "tie_rate_q16", "tie_sharpness_q16", "alpha_q16",
 )
+OPTION_BITS = {"speed_law": 1, "tie_break": 2, "lowpass": 4}  # DDND_CONTROL_SPEED, _TIE, _LOWPASS
 
 
 def _q(value: float, bits: int) -> int:
@@ -65,6 +70,8 @@ def control_params(cfg: ControlConfig, height: int, width: int, disp_dtype: str,
     if not 25 <= disp_shift <= 62:
         raise DDNDError(f"disparity scale {disp_scale} is out of the C control's range")
     psi = bin_bearings(n_bins, width, cfg.hfov_rad, cfg.window)
+    center_lo, center_hi = center_bins(n_bins, width, cfg)
+    options = sum(bit for name, bit in OPTION_BITS.items() if getattr(cfg, name))
     return {
         "height": int(height), "width": int(width), "window": int(cfg.window),
         "n_bins": int(n_bins), "row0": int(row0), "col0": int(col0),
@@ -73,6 +80,10 @@ def control_params(cfg: ControlConfig, height: int, width: int, disp_dtype: str,
         "min_disp_q24": _q(min_disp, 24), "max_disp_q24": _q(max_disp, 24),
         "c_avoid_q16": _q(cfg.c_avoid, 16), "lambda_q16": _q(cfg.lambda_avoid, 16),
         "phi_q16": _q(cfg.phi, 16), "inv_two_sigma2_q16": _q(1.0 / (2.0 * cfg.sigma**2), 16),
+        "options": options, "center_lo": center_lo, "center_hi": center_hi,
+        "stop_depth_q16": _q(cfg.stop_depth, 16), "slow_depth_q16": _q(cfg.slow_depth, 16),
+        "tie_depth_q16": _q(cfg.tie_depth, 16), "tie_rate_q16": _q(cfg.tie_rate, 16),
+        "tie_sharpness_q16": _q(cfg.tie_sharpness, 16), "alpha_q16": _q(cfg.alpha, 16),
         "psi_q16": [_q(float(p), 16) for p in psi],
     }
 

@@ -1,4 +1,4 @@
-/* ddnd_control.c: obstacle map and behaviour arbitration in fixed point. See ddnd_control.h. */
+/* ddnd_control.c: obstacle map, behaviour arbitration and the flying law in fixed point. See ddnd_control.h. */
 #include "ddnd_control.h"
 
 #include <stddef.h>
@@ -98,14 +98,97 @@ int32_t ddnd_arbitrate(const int32_t *omap_q16, const ddnd_control_params *p)
                              INT32_MIN, INT32_MAX);
 }
 
-int ddnd_control_step(const void *disp, const ddnd_control_params *p, int32_t *omap_q16,
-                      int32_t *phi_dot_q16)
+/* Rounded quotient of num / den for den > 0. */
+static int64_t div_round(int64_t num, int64_t den)
+{
+    return ddnd_floordiv(num + den / 2, den);
+}
+
+/* clip((num_q16 << 16) / den_q16, 0, 1) in Q16 (den > 0): the speed ramp and tie weight.
+ * |num| < 2^32 (two Q16 depths below 2^31 apart) so num << 16 < 2^48 fits int64. */
+static int64_t ramp_q16(int64_t num_q16, int64_t den_q16)
+{
+    return ddnd_sat(div_round(num_q16 * 65536, den_q16), 0, 65536);
+}
+
+void ddnd_control_command(const int32_t *omap_q16, const ddnd_control_params *p,
+                          ddnd_control_state *s, int32_t *phi_dot_q16, int32_t *speed_q16,
+                          int32_t *d_near_q16)
+{
+    int64_t raw = ddnd_arbitrate(omap_q16, p);
+    int64_t d_near = INT32_MAX;
+    int64_t speed = 65536;
+    int32_t b;
+    for (b = p->center_lo; b < p->center_hi; ++b) {
+        d_near = omap_q16[b] < d_near ? omap_q16[b] : d_near;
+    }
+    if (p->options & DDND_CONTROL_TIE) {
+        /* L, R: sums of at most 32 Q16 depths each < 2^31: below 2^36. sharpness (Q16, <= 2^22)
+         * times L - R < 2^58 fits int64; divided by L + R (Q16) that leaves s in Q16. */
+        const int32_t half = p->n_bins / 2;
+        int64_t left = 0, right = 0, side, w, gap;
+        for (b = 0; b < half; ++b) {
+            left += omap_q16[b];
+            right += omap_q16[p->n_bins - 1 - b];
+        }
+        side = left == right ? 65536
+                             : ddnd_sat(div_round((int64_t)p->tie_sharpness_q16 * (left - right),
+                                                  left + right), -65536, 65536);
+        w = ramp_q16((int64_t)p->tie_depth_q16 - d_near, (int64_t)p->tie_depth_q16 - p->stop_depth_q16);
+        gap = (int64_t)p->tie_rate_q16 - (raw < 0 ? -raw : raw);
+        if (gap > 0) {
+            /* side * w <= 2^32 (Q32) -> Q16; times gap (< 2^20 for tie_rate <= 10) < 2^37 */
+            raw += ddnd_round_shift(ddnd_round_shift(side * w, 16) * gap, 16);
+        }
+    }
+    if (p->options & DDND_CONTROL_LOWPASS) {
+        /* |raw - prev| < 2^32, times alpha <= 2^16: below 2^48 */
+        raw = s->phi_dot_q16 + ddnd_round_shift(((int64_t)raw - s->phi_dot_q16) * p->alpha_q16, 16);
+    }
+    raw = ddnd_sat(raw, INT32_MIN, INT32_MAX);
+    if (p->options & DDND_CONTROL_SPEED) {
+        speed = ramp_q16(d_near - p->stop_depth_q16, (int64_t)p->slow_depth_q16 - p->stop_depth_q16);
+    }
+    s->phi_dot_q16 = (int32_t)raw;
+    *phi_dot_q16 = (int32_t)raw;
+    if (speed_q16 != NULL) {
+        *speed_q16 = (int32_t)speed;
+    }
+    if (d_near_q16 != NULL) {
+        *d_near_q16 = (int32_t)d_near;
+    }
+}
+
+static int law_params_valid(const ddnd_control_params *p)
+{
+    return p->center_lo >= 0 && p->center_lo < p->center_hi && p->center_hi <= p->n_bins &&
+           p->stop_depth_q16 > 0 && p->slow_depth_q16 > p->stop_depth_q16 &&
+           p->tie_depth_q16 > p->stop_depth_q16 && p->tie_rate_q16 >= 0 &&
+           p->tie_rate_q16 <= (10 << 16) && p->tie_sharpness_q16 >= 0 &&
+           p->tie_sharpness_q16 <= (64 << 16) && p->alpha_q16 > 0 && p->alpha_q16 <= 65536;
+}
+
+int ddnd_control_run(const void *disp, const ddnd_control_params *p, ddnd_control_state *s,
+                     int32_t *omap_q16, int32_t *phi_dot_q16, int32_t *speed_q16)
 {
     int32_t local[DDND_CONTROL_MAX_BINS];
     int32_t *omap = omap_q16 != NULL ? omap_q16 : local;
-    if (ddnd_obstacle_map(disp, p, omap) != 0) {
+    if (!law_params_valid(p) || ddnd_obstacle_map(disp, p, omap) != 0) {
         return -1;
     }
-    *phi_dot_q16 = ddnd_arbitrate(omap, p);
+    ddnd_control_command(omap, p, s, phi_dot_q16, speed_q16, NULL);
     return 0;
+}
+
+static ddnd_control_state g_control_state;
+
+int ddnd_control_step(const void *disp, const ddnd_control_params *p, int32_t *omap_q16,
+                      int32_t *phi_dot_q16)
+{
+    return ddnd_control_run(disp, p, &g_control_state, omap_q16, phi_dot_q16, NULL);
+}
+
+void ddnd_control_reset(void)
+{
+    g_control_state.phi_dot_q16 = 0;
 }

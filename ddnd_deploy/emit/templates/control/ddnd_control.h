@@ -1,6 +1,6 @@
-/* ddnd_control.h: obstacle map and behaviour arbitration in fixed point (no floats).
+/* ddnd_control.h: obstacle map, behaviour arbitration and the flying law in fixed point (no floats).
  *
- * The C twin of ddnd_deploy/control/{obstacle_map,arbitration}.py. Every real number is an
+ * The C twin of ddnd_deploy/control/{obstacle_map,arbitration,law}.py. Every real number is an
  * integer with a stated binary point: Qn means value * 2^n. The parameters (bearings, gains,
  * the disparity's quantization) are computed once on the host by
  * ddnd_deploy.control.fixedpoint.control_params and written into ddnd_control_params.h.
@@ -13,6 +13,9 @@
 #define DDND_CONTROL_MAX_BINS 64
 
 enum { DDND_DISP_INT8 = 0, DDND_DISP_UINT8 = 1, DDND_DISP_INT16 = 2 };
+
+/* Option bits of ddnd_control_params.options (0: the paper's arbitration exactly). */
+enum { DDND_CONTROL_SPEED = 1, DDND_CONTROL_TIE = 2, DDND_CONTROL_LOWPASS = 4 };
 
 typedef struct {
     int32_t height, width;      /* disparity map size */
@@ -28,8 +31,21 @@ typedef struct {
     int32_t lambda_q16;         /* lambda_avoid (1/s), Q16 */
     int32_t phi_q16;            /* current bearing (rad), Q16 */
     int32_t inv_two_sigma2_q16; /* 1 / (2 sigma^2) (1/rad^2), Q16 */
+    int32_t options;            /* DDND_CONTROL_* bits */
+    int32_t center_lo, center_hi; /* central bins [lo, hi): d_near is their minimum */
+    int32_t stop_depth_q16;     /* speed 0 at or below this d_near (m), Q16 */
+    int32_t slow_depth_q16;     /* full speed at or above this d_near (m), Q16; > stop */
+    int32_t tie_depth_q16;      /* tie-break weight 0 at this d_near (m), 1 at stop; > stop */
+    int32_t tie_rate_q16;       /* turn rate the tie-break raises |phi_dot| towards (rad/s), Q16, <= 10 */
+    int32_t tie_sharpness_q16;  /* gain on (L - R) / (L + R) of the side choice, Q16, <= 64 */
+    int32_t alpha_q16;          /* low-pass weight of the new command, Q16 in (0, 2^16] */
     int32_t psi_q16[DDND_CONTROL_MAX_BINS]; /* bearing of each bin (rad, + left), Q16 */
 } ddnd_control_params;
+
+/* State carried between control steps (the low-pass); zero it before the first step. */
+typedef struct {
+    int32_t phi_dot_q16; /* the last command */
+} ddnd_control_state;
 
 /* exp(-x) for x >= 0 given in Q16, result in Q30 (relative error below 2e-6). */
 int32_t ddnd_exp_neg_q30(int64_t x_q16);
@@ -44,8 +60,23 @@ int ddnd_obstacle_map(const void *disp, const ddnd_control_params *p, int32_t *o
 /* Yaw rate phi_dot (rad/s, Q16) of the avoid behaviour from the obstacle map. */
 int32_t ddnd_arbitrate(const int32_t *omap_q16, const ddnd_control_params *p);
 
-/* Obstacle map then arbitration; omap_q16 may be NULL when only phi_dot is wanted. */
+/* The flying law (ddnd_deploy/control/law.py): arbitration, then the tie-break, low-pass and
+ * speed law that p->options enables. phi_dot (rad/s, Q16), speed factor of the cruise speed
+ * (Q16 in [0, 2^16]), d_near (m, Q16); updates *s. With options 0, *phi_dot_q16 is
+ * ddnd_arbitrate's result exactly and *speed_q16 is 2^16. */
+void ddnd_control_command(const int32_t *omap_q16, const ddnd_control_params *p,
+                          ddnd_control_state *s, int32_t *phi_dot_q16, int32_t *speed_q16,
+                          int32_t *d_near_q16);
+
+/* Obstacle map then the flying law with the caller's state; omap_q16, speed_q16 may be NULL.
+ * Returns 0, or -1 for invalid parameters. */
+int ddnd_control_run(const void *disp, const ddnd_control_params *p, ddnd_control_state *s,
+                     int32_t *omap_q16, int32_t *phi_dot_q16, int32_t *speed_q16);
+
+/* ddnd_control_run with one static state (the single control loop of the application);
+ * omap_q16 may be NULL when only phi_dot is wanted. ddnd_control_reset zeroes that state. */
 int ddnd_control_step(const void *disp, const ddnd_control_params *p, int32_t *omap_q16,
                       int32_t *phi_dot_q16);
+void ddnd_control_reset(void);
 
 #endif /* DDND_CONTROL_H */

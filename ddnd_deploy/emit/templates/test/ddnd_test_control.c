@@ -2,10 +2,13 @@
  *
  * usage: ddnd_test_control BATCH_FILE COUNT HEIGHT WIDTH WINDOW N_BINS ROW0 COL0 DTYPE ZP
  *            DISP_MULT DISP_SHIFT MIN_DISP_Q24 MAX_DISP_Q24 C_AVOID_Q16 LAMBDA_Q16 PHI_Q16
- *            INV_TWO_SIGMA2_Q16 PSI_Q16...
+ *            INV_TWO_SIGMA2_Q16 OPTIONS CENTER_LO CENTER_HI STOP_DEPTH_Q16 SLOW_DEPTH_Q16
+ *            TIE_DEPTH_Q16 TIE_RATE_Q16 TIE_SHARPNESS_Q16 ALPHA_Q16 PSI_Q16...
  * (the order of ddnd_deploy.control.fixedpoint.SCALAR_FIELDS). BATCH_FILE holds COUNT maps
- * of HEIGHT x WIDTH elements of DTYPE back to back. For each map one line is printed:
- * the obstacle map (Q16) then phi_dot (Q16). Exit status: 0, or 1 on bad arguments/input.
+ * of HEIGHT x WIDTH elements of DTYPE back to back, flown as consecutive control steps (one
+ * ddnd_control_state, zeroed at the start, carries the low-pass from map to map). For each
+ * map one line is printed: the obstacle map (Q16), phi_dot (Q16), then the speed factor
+ * (Q16). Exit status: 0, or 1 on bad arguments/input.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -14,15 +17,17 @@
 #include "ddnd_port.h"
 
 #define BATCH_CAP (4 * 1024 * 1024)
+#define N_FIELDS 25
 
 static uint32_t g_batch_words[BATCH_CAP / 4]; /* word-aligned for int16 maps */
 
 int main(int argc, char **argv)
 {
     ddnd_control_params p;
-    int32_t *fields[16];
-    int32_t omap[DDND_CONTROL_MAX_BINS], phi_dot = 0;
-    char line[24 * (DDND_CONTROL_MAX_BINS + 2)];
+    ddnd_control_state state = {0};
+    int32_t *fields[N_FIELDS];
+    int32_t omap[DDND_CONTROL_MAX_BINS], phi_dot = 0, speed = 0;
+    char line[24 * (DDND_CONTROL_MAX_BINS + 3)];
     size_t n = 0, map_bytes, pos;
     long count, i;
     int k, b;
@@ -31,21 +36,24 @@ int main(int argc, char **argv)
     fields[4] = &p.row0; fields[5] = &p.col0; fields[6] = &p.dtype; fields[7] = &p.zero_point;
     fields[8] = &p.disp_mult; fields[9] = &p.disp_shift; fields[10] = &p.min_disp_q24;
     fields[11] = &p.max_disp_q24; fields[12] = &p.c_avoid_q16; fields[13] = &p.lambda_q16;
-    fields[14] = &p.phi_q16; fields[15] = &p.inv_two_sigma2_q16;
-    if (argc < 3 + 16) {
+    fields[14] = &p.phi_q16; fields[15] = &p.inv_two_sigma2_q16; fields[16] = &p.options;
+    fields[17] = &p.center_lo; fields[18] = &p.center_hi; fields[19] = &p.stop_depth_q16;
+    fields[20] = &p.slow_depth_q16; fields[21] = &p.tie_depth_q16; fields[22] = &p.tie_rate_q16;
+    fields[23] = &p.tie_sharpness_q16; fields[24] = &p.alpha_q16;
+    if (argc < 3 + N_FIELDS) {
         ddnd_port_print("error: too few arguments\n");
         return 1;
     }
     count = strtol(argv[2], NULL, 10);
-    for (k = 0; k < 16; ++k) {
+    for (k = 0; k < N_FIELDS; ++k) {
         *fields[k] = (int32_t)strtol(argv[3 + k], NULL, 10);
     }
-    if (p.n_bins < 1 || p.n_bins > DDND_CONTROL_MAX_BINS || argc != 3 + 16 + p.n_bins) {
+    if (p.n_bins < 1 || p.n_bins > DDND_CONTROL_MAX_BINS || argc != 3 + N_FIELDS + p.n_bins) {
         ddnd_port_print("error: bearing count does not match n_bins\n");
         return 1;
     }
     for (b = 0; b < p.n_bins; ++b) {
-        p.psi_q16[b] = (int32_t)strtol(argv[3 + 16 + b], NULL, 10);
+        p.psi_q16[b] = (int32_t)strtol(argv[3 + N_FIELDS + b], NULL, 10);
     }
     map_bytes = (size_t)p.height * (size_t)p.width * (p.dtype == DDND_DISP_INT16 ? 2u : 1u);
     if (ddnd_port_read_file(argv[1], g_batch, sizeof g_batch_words, &n) != 0 ||
@@ -54,7 +62,8 @@ int main(int argc, char **argv)
         return 1;
     }
     for (i = 0; i < count; ++i) {
-        if (ddnd_control_step(g_batch + (size_t)i * map_bytes, &p, omap, &phi_dot) != 0) {
+        if (ddnd_control_run(g_batch + (size_t)i * map_bytes, &p, &state, omap, &phi_dot,
+                             &speed) != 0) {
             ddnd_port_print("error: invalid control parameters\n");
             return 1;
         }
@@ -62,7 +71,7 @@ int main(int argc, char **argv)
         for (b = 0; b < p.n_bins; ++b) {
             pos += (size_t)snprintf(line + pos, sizeof line - pos, "%ld ", (long)omap[b]);
         }
-        snprintf(line + pos, sizeof line - pos, "%ld\n", (long)phi_dot);
+        snprintf(line + pos, sizeof line - pos, "%ld %ld\n", (long)phi_dot, (long)speed);
         ddnd_port_print(line);
     }
     return 0;
