@@ -12,66 +12,129 @@ from ddnd_deploy.cli.options import emit_json, json_option, log, resolve_source
 REPO = Path(__file__).resolve().parents[2]
 
 
+# The shipped law: the paper's arbitration plus the speed law, tie-break and low-pass, with the
+# gains that ``simulate --tune`` chose on training scenes (reports/simulate-tune.md).
+DEFAULTS = dict(lambda_avoid=3.0, c_avoid=1.0, speed_law=True, tie_break=True, lowpass=True, stop_depth=0.5,
+                slow_depth=1.5, tie_depth=1.5, tie_rate=1.4, tie_sharpness=8.0, alpha=0.6, center_deg=15.0)
+
+
 @click.command()
 @click.argument("checkpoint", required=False, type=click.Path(path_type=Path))
 @click.option("--preset", default=None, help="A preset instead of a checkpoint (untrained weights).")
 @click.option("--qdq", type=click.Path(path_type=Path, exists=True, dir_okay=False), default=None,
               help="The int8 QDQ model (default: export + quantize the checkpoint on calib/).")
 @click.option("--calib", type=click.Path(path_type=Path, exists=True), default=REPO / "calib", show_default="calib")
-@click.option("--scenes", type=int, default=10, show_default=True)
+@click.option("--scenes", type=int, default=20, show_default=True, help="Held-out scenes (with --tune: training scenes).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Picks the block of held-out scenes.")
 @click.option("--steps", type=int, default=60, show_default=True)
-@click.option("--speed", type=float, default=0.3, show_default=True, help="m/s")
+@click.option("--speed", type=float, default=0.3, show_default=True, help="Cruise speed, m/s.")
 @click.option("--dt", type=float, default=0.5, show_default=True, help="Control period, s.")
-@click.option("--blockers", type=int, default=2, show_default=True, help="Pillars put in the way of each start.")
-@click.option("--lambda-avoid", type=float, default=3.0, show_default=True)
-@click.option("--c-avoid", type=float, default=1.0, show_default=True,
-              help="The paper flies with 0.1; in these scenes 0.1 collides 4 times in 10 even with exact depth.")
+@click.option("--blockers", type=int, default=2, show_default=True, help="Pillars put in the way in the pillar scenes.")
+@click.option("--lambda-avoid", type=float, default=DEFAULTS["lambda_avoid"], show_default=True)
+@click.option("--c-avoid", type=float, default=DEFAULTS["c_avoid"], show_default=True,
+              help="The paper flies with 0.1; these scenes want a nearer reaction.")
 @click.option("--hfov", type=float, default=80.0, show_default=True, help="Camera horizontal FOV (deg), also sigma.")
-@click.option("--executors", default="float,int8", show_default=True, help="Comma list of float, int8, truth (the renderer's exact depth).")
+@click.option("--speed-law/--no-speed-law", default=DEFAULTS["speed_law"], show_default=True,
+              help="Forward speed falls with the nearest central depth; stops below --stop-depth.")
+@click.option("--tie-break/--no-tie-break", default=DEFAULTS["tie_break"], show_default=True,
+              help="Near an obstacle, turn at --tie-rate at least, away from the nearer wall.")
+@click.option("--lowpass/--no-lowpass", default=DEFAULTS["lowpass"], show_default=True,
+              help="First-order low-pass (--alpha) on the yaw command.")
+@click.option("--paper", is_flag=True, help="The paper's arbitration alone (all three options off).")
+@click.option("--stop-depth", type=float, default=DEFAULTS["stop_depth"], show_default=True, help="m")
+@click.option("--slow-depth", type=float, default=DEFAULTS["slow_depth"], show_default=True, help="m")
+@click.option("--tie-depth", type=float, default=DEFAULTS["tie_depth"], show_default=True, help="m")
+@click.option("--tie-rate", type=float, default=DEFAULTS["tie_rate"], show_default=True, help="rad/s")
+@click.option("--tie-sharpness", type=float, default=DEFAULTS["tie_sharpness"], show_default=True)
+@click.option("--alpha", type=float, default=DEFAULTS["alpha"], show_default=True, help="Low-pass weight in (0, 1].")
+@click.option("--center-deg", type=float, default=DEFAULTS["center_deg"], show_default=True,
+              help="Half-angle of the central bins of the speed law.")
+@click.option("--executors", default="float,int8,truth", show_default=True,
+              help="Comma list of float, int8, truth (the renderer's exact depth).")
+@click.option("--oracle", is_flag=True, help="Fly int8 on the numpy oracle instead of the compiled host C.")
+@click.option("--tune", is_flag=True, help="Search the gains on --scenes training scenes instead (simulate-tune.md).")
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("reports"), show_default=True)
 @click.option("--no-figures", is_flag=True)
 @json_option
 def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blockers, lambda_avoid, c_avoid, hfov,
-             executors, output, no_figures, as_json):
-    """Fly float and int8 depth through seeded scenes; report collisions, clearance and distance."""
+             speed_law, tie_break, lowpass, paper, stop_depth, slow_depth, tie_depth, tie_rate, tie_sharpness, alpha,
+             center_deg, executors, oracle, tune, output, no_figures, as_json):
+    """Fly float, int8 and exact depth through seeded held-out scenes; collisions, clearance, distance, stalls."""
+    import math
+
     from ddnd_deploy.control.arbitration import ControlConfig
     from ddnd_deploy.errors import DDNDError
     from ddnd_deploy.nn.checkpoint import load_model
-    from ddnd_deploy.sim.estimators import FloatEstimator, OracleEstimator, TruthEstimator
-    from ddnd_deploy.sim.run import simulate as run_simulation
+    from ddnd_deploy.sim.estimators import FloatEstimator, TruthEstimator, int8_estimator
     from ddnd_deploy.sim.world import FlightConfig
 
     if scenes < 1:
         raise DDNDError("--scenes must be at least 1")
+    if steps < 1 or blockers < 0:
+        raise DDNDError("--steps must be at least 1 and --blockers at least 0")
+    for name, v in (("--speed", speed), ("--dt", dt)):
+        if not (math.isfinite(v) and v > 0):
+            raise DDNDError(f"{name} must be a positive finite number, got {v}")
     names = [n.strip() for n in executors.split(",") if n.strip()]
     unknown = set(names) - {"float", "int8", "truth"}
-    if unknown or not names:
+    if unknown or not names or len(set(names)) != len(names):
         raise DDNDError(f"--executors takes a comma list of float, int8, truth (got {executors!r})")
-    source, preset = resolve_source(checkpoint, preset)
-    model, cfg = load_model(source, preset=preset)
+    if paper:
+        speed_law = tie_break = lowpass = False
+    control = ControlConfig(hfov_deg=hfov, c_avoid=c_avoid, lambda_avoid=lambda_avoid, speed_law=speed_law,
+                            tie_break=tie_break, lowpass=lowpass, stop_depth=stop_depth, slow_depth=slow_depth,
+                            tie_depth=tie_depth, tie_rate=tie_rate, tie_sharpness=tie_sharpness, alpha=alpha,
+                            center_deg=center_deg)
+    flight = FlightConfig(speed=speed, dt=dt, steps=steps, blockers=blockers)
     estimators = []
+    model = cfg = None
+    if set(names) - {"truth"}:
+        source, preset = resolve_source(checkpoint, preset)
+        model, cfg = load_model(source, preset=preset)
+    height, width = (cfg.height, cfg.width) if cfg is not None else (128, 160)
     for name in names:
         if name == "float":
             estimators.append(FloatEstimator(model))
         elif name == "int8":
-            estimators.append(OracleEstimator(_int8_graph(model, cfg, qdq, calib)))
+            estimators.append(int8_estimator(_int8_graph(model, cfg, qdq, calib), use_c=not oracle))
         else:
             estimators.append(TruthEstimator())
-    summary = run_simulation(
-        estimators, scenes, seed, cfg.height, cfg.width,
-        FlightConfig(speed=speed, dt=dt, steps=steps, blockers=blockers),
-        ControlConfig(hfov_deg=hfov, c_avoid=c_avoid, lambda_avoid=lambda_avoid),
-        output, figures=not no_figures, progress=log,
-    )
+    for e in estimators:
+        if getattr(e, "reason", "") and not oracle:
+            log(f"int8 flies on the numpy oracle: {e.reason}")
+    scale_from = FloatEstimator(model) if model is not None else None  # the metric scale: always the float model
+    if tune:
+        _tune(estimators, scenes, height, width, flight, control, output, as_json, scale_from)
+        return
+    from ddnd_deploy.sim.run import simulate as run_simulation
+
+    summary = run_simulation(estimators, scenes, seed, height, width, flight, control, output,
+                             figures=not no_figures, progress=log, scale_estimator=scale_from)
     if as_json:
         emit_json({k: v for k, v in summary.items() if k != "per_scene"})
         return
-    click.echo(f"{'executor':10s} {'collisions':>11s} {'min clear (m)':>14s} {'distance (m)':>13s}")
+    click.echo(f"{'executor':10s} {'backend':8s} {'collisions':>11s} {'min clear (m)':>14s} {'distance (m)':>13s} "
+               f"{'stalled (s)':>12s}")
     for name, t in summary["totals"].items():
-        click.echo(f"{name:10s} {t['collisions']:>5d} / {summary['scenes']:<3d} {t['min_clearance_m']:14.3f} "
-                   f"{t['distance_m']:13.1f}")
+        click.echo(f"{name:10s} {summary['backends'][name]:8s} {t['collisions']:>5d} / {summary['scenes']:<3d} "
+                   f"{t['min_clearance_m']:14.3f} {t['distance_m']:13.1f} {t['stalled_s']:12.1f}")
     click.echo(f"wrote {output / 'simulate.md'}")
+
+
+def _tune(estimators, scenes, height, width, flight, control, output, as_json, scale_from):
+    from ddnd_deploy.sim.report import law_line
+    from ddnd_deploy.sim.tune import tune
+
+    t = tune(estimators, scenes, height, width, flight, control, output, progress=log, scale_estimator=scale_from)
+    if as_json:
+        emit_json({k: v for k, v in t.items() if k != "results"})
+        return
+    for i, r in enumerate(t["results"]):
+        click.echo(f"{i:2d}{'*' if i == t['best'] else ' '} collisions {r['collisions']:3d}  min clear "
+                   f"{r['min_clearance_m']:.3f}  distance {r['distance_m']:7.1f}  stalled {r['stalled_s']:6.1f}  "
+                   + " ".join(f"{k}={v}" for k, v in r["settings"].items()))
+    click.echo(f"best: {law_line(t['best_control'])}")
+    click.echo(f"wrote {output / 'simulate-tune.md'}")
 
 
 def _int8_graph(model, cfg, qdq, calib):

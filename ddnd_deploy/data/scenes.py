@@ -262,6 +262,7 @@ def render(scene: Scene, pose: np.ndarray, height: int, width: int, hfov_deg: fl
     rays_cam = np.stack([(uu - k[0, 2]) / k[0, 0], (vv - k[1, 2]) / k[1, 1], np.ones_like(uu)], axis=1)
     rot, origin = pose[:3, :3], pose[:3, 3]
     dirs = rays_cam @ rot.T
+    scene = _in_view(scene, pose, rays_cam)
     t, axis, texture, sign = _cast(scene, origin, dirs)
     points = origin + dirs * t[:, None]
     # surface coordinates: the two world axes other than the hit axis
@@ -283,6 +284,40 @@ def render(scene: Scene, pose: np.ndarray, height: int, width: int, hfov_deg: fl
         t, *_ = _cast(scene, origin, pixel_rays_world(k, rot, height, width))
     depth = t.reshape(height, width).astype(np.float32)  # rays have z_cam = 1, so t is depth
     return image, depth
+
+
+def render_depth(scene: Scene, pose: np.ndarray, height: int, width: int,
+                 hfov_deg: float = DEFAULT_HFOV_DEG) -> np.ndarray:
+    """The depth of ``render`` alone (H x W float32 metres, the same values): no shading."""
+    k = pixel_intrinsics(normalised_intrinsics(height, width, hfov_deg), height, width)
+    dirs = pixel_rays_world(k, pose[:3, :3], height, width)
+    t, *_ = _cast(_in_view(scene, pose, dirs @ pose[:3, :3]), pose[:3, 3], dirs)
+    return t.reshape(height, width).astype(np.float32)
+
+
+def _in_view(scene: Scene, pose: np.ndarray, rays_cam: np.ndarray) -> Scene:
+    """The scene without the obstacles no ray can hit (a speed-up; the render is unchanged).
+
+    A ray's points are t * (x, y, 1) in the camera frame with t > 0 and x, y within the rays'
+    ranges, so they lie in z > 0, x <= x_max z, x >= x_min z, y <= y_max z, y >= y_min z. A
+    box (convex) whose 8 corners all lie outside one of those half-spaces cannot be hit; its
+    slab test would give no hit, so dropping it changes no pixel.
+    """
+    if not scene.obstacles:
+        return scene
+    lo = np.array([b.lo for b in scene.obstacles])
+    hi = np.array([b.hi for b in scene.obstacles])
+    corners = np.stack([np.where(np.array([i & 1, i & 2, i & 4]) > 0, hi, lo) for i in range(8)], axis=1)
+    cam = (corners - pose[:3, 3]) @ pose[:3, :3]  # B x 8 x 3, camera frame
+    x, y, z = cam[..., 0], cam[..., 1], cam[..., 2]
+    (x_min, y_min), (x_max, y_max) = rays_cam[:, :2].min(axis=0), rays_cam[:, :2].max(axis=0)
+    eps = 1e-6
+    outside = [z < -eps, x > x_max * z + eps, x < x_min * z - eps, y > y_max * z + eps, y < y_min * z - eps]
+    hidden = np.any(np.stack([o.all(axis=1) for o in outside]), axis=0)
+    if not hidden.any():
+        return scene
+    kept = tuple(b for b, h in zip(scene.obstacles, hidden) if not h)
+    return Scene(scene.kind, scene.bounds, kept, scene.lights, scene.textures, scene.seed)
 
 
 def pixel_rays_world(k: np.ndarray, rot: np.ndarray, height: int, width: int) -> np.ndarray:

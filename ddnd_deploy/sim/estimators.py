@@ -1,6 +1,16 @@
-"""Depth estimators for the simulator: float PyTorch, the int8 oracle, the compiled C."""
+"""Depth estimators for the simulator: float PyTorch, the int8 oracle, the compiled C.
+
+Each has ``name`` (the executor row of the report), ``backend`` (what computes it) and
+``disparity_batch(frames N x H x W uint8) -> N x H x W float64`` sigmoid disparities; the
+int8 ones dequantize the integer output exactly as the oracle's ``dequantize`` does.
+"""
 
 from __future__ import annotations
+
+import ctypes
+import shutil
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -12,35 +22,119 @@ class FloatEstimator:
     """The float PyTorch model: uint8 frame -> sigmoid disparity H x W."""
 
     name = "float"
+    backend = "pytorch"
 
     def __init__(self, model):
         self.model = model.eval()
 
     def disparity(self, frame_u8: np.ndarray) -> np.ndarray:
-        x = torch.from_numpy(frame_u8.astype(np.float32) / 255.0)[None, None]
+        return self.disparity_batch(frame_u8[None])[0]
+
+    def disparity_batch(self, frames_u8: np.ndarray) -> np.ndarray:
+        x = torch.from_numpy(np.asarray(frames_u8).astype(np.float32) / 255.0)[:, None]
         with torch.no_grad():
-            return self.model(x)[0][0, 0].numpy().astype(np.float64)
+            return self.model(x)[0][:, 0].numpy().astype(np.float64)
 
 
 class OracleEstimator:
     """The integer graph run by the numpy oracle (bit-identical to the emitted C)."""
 
     name = "int8"
+    backend = "oracle"
 
-    def __init__(self, graph):
+    def __init__(self, graph, reason: str = ""):
         self.graph = graph
+        self.reason = reason  # why the compiled C is not used, when it is not
 
     def disparity(self, frame_u8: np.ndarray) -> np.ndarray:
-        from ddnd_deploy.quant.oracle import dequantize, run_oracle
+        return self.disparity_batch(frame_u8[None])[0]
 
-        q = run_oracle(self.graph, frame_u8)["disp_0"]
-        return np.clip(dequantize(self.graph, "disp_0", q)[0, 0].astype(np.float64), 0.0, 1.0)
+    def quantized(self, frame_u8: np.ndarray) -> np.ndarray:
+        from ddnd_deploy.quant.oracle import run_oracle
+
+        return run_oracle(self.graph, frame_u8)[self.graph.outputs[0]].reshape(frame_u8.shape)
+
+    def disparity_batch(self, frames_u8: np.ndarray) -> np.ndarray:
+        return np.stack([_dequantized(self.graph, self.quantized(f)) for f in frames_u8])
+
+
+class CHostEstimator(OracleEstimator):
+    """The emitted network compiled by the host C compiler into a shared library (ctypes).
+
+    Bit-identical to the oracle (the emitted C's contract, checked by ``verify`` and the
+    tests), about ten times faster. ``ddnd_network_run`` keeps one static arena: one frame
+    at a time, one estimator per process.
+    """
+
+    backend = "c_host"
+
+    def __init__(self, graph, build_dir: Path):
+        from ddnd_deploy.emit.writer import emit
+        from ddnd_deploy.quant.intgraph import DTYPES
+
+        super().__init__(graph)
+        emit(graph, build_dir / "gap8")
+        self._lib = ctypes.CDLL(str(_build_so(build_dir / "gap8", build_dir / "libddnd_network.so")))
+        self._lib.ddnd_network_run.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+        self._lib.ddnd_network_run.restype = None
+        out = graph.tensors[graph.outputs[0]]
+        self._out_dtype = DTYPES[out.dtype]
+        self._out_shape = tuple(out.shape[-2:])
+
+    def quantized(self, frame_u8: np.ndarray) -> np.ndarray:
+        image = np.ascontiguousarray(frame_u8, dtype=np.uint8)
+        q = np.zeros(self._out_shape, dtype=self._out_dtype)
+        self._lib.ddnd_network_run(image.ctypes.data, q.ctypes.data)
+        return q
+
+
+def _build_so(src: Path, out: Path) -> Path:
+    """The network as a shared library: -O3 -march=native first (integer code only, so the
+    result is the same bit for bit; about twice as fast here), the plain host build if that fails."""
+    import subprocess
+
+    from ddnd_deploy.emit import build
+
+    sources = [str(src / "ddnd_kernels.c"), str(src / "ddnd_network.c")]
+    cmd = [build.HOST_CC, *build.HOST_FLAGS, "-O3", "-march=native", "-shared", "-fPIC", f"-I{src}", *sources,
+           "-o", str(out)]
+    if subprocess.run(cmd, capture_output=True).returncode == 0:
+        return out
+    return build.build_host(src, out, ["ddnd_kernels.c", "ddnd_network.c"], shared=True)
+
+
+def int8_estimator(graph, build_dir=None, use_c: bool = True):
+    """The compiled host C when a C compiler is there, else the numpy oracle (its ``reason`` says why)."""
+    from ddnd_deploy.emit import build
+    from ddnd_deploy.errors import DDNDError
+
+    if not use_c:
+        return OracleEstimator(graph, "the compiled C was not asked for")
+    if shutil.which(build.HOST_CC) is None:
+        return OracleEstimator(graph, f"no host C compiler ({build.HOST_CC} not found)")
+    tmp = None
+    if build_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="ddnd_sim_c_")  # removed with the estimator
+        build_dir = tmp.name
+    try:
+        est = CHostEstimator(graph, Path(build_dir))
+    except (DDNDError, OSError) as exc:
+        return OracleEstimator(graph, f"the host C build failed: {exc}")
+    est._tmp = tmp
+    return est
+
+
+def _dequantized(graph, q: np.ndarray) -> np.ndarray:
+    from ddnd_deploy.quant.oracle import dequantize
+
+    return np.clip(dequantize(graph, graph.outputs[0], q).astype(np.float64), 0.0, 1.0)
 
 
 class TruthEstimator:
     """The renderer's exact depth: the flight perfect depth would give (a reference row)."""
 
     name = "truth"
+    backend = "renderer"
     uses_truth = True
 
     def depth(self, true_depth: np.ndarray) -> np.ndarray:

@@ -1,0 +1,74 @@
+"""A small gain search for the control law on training flight scenes only (``simulate --tune``).
+
+The candidates are a fixed list (below): the paper's law with the repo's gains, then the law
+with every option on over a few values of the gains that matter most. Each is flown by the
+given executors through ``train_seeds(n)``; the score orders collisions (summed over the
+executors), then the smallest minimum clearance, then distance flown. Held-out scenes are
+never flown here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from ddnd_deploy.control.arbitration import ControlConfig
+from ddnd_deploy.fileio import write_text
+from ddnd_deploy.sim.run import calibrate_scale, fly_scenes, totals, train_seeds
+from ddnd_deploy.sim.world import FlightConfig
+
+KEYS = ("speed_law", "tie_break", "lowpass", "lambda_avoid", "c_avoid", "stop_depth", "slow_depth", "tie_rate",
+        "alpha")
+
+
+def candidates(base: ControlConfig) -> list[ControlConfig]:
+    """The search: the paper's law, then every option on over lambda, c_avoid, stop depth and tie rate."""
+    out = [dataclasses.replace(base, speed_law=False, tie_break=False, lowpass=False)]
+    on = dict(speed_law=True, tie_break=True, lowpass=True)
+    for lam, c in ((3.0, 1.0), (5.0, 1.0)):
+        for stop, slow in ((0.5, 1.5), (0.8, 2.0)):
+            for tie_rate in (0.8, 1.4):
+                out.append(dataclasses.replace(base, **on, lambda_avoid=lam, c_avoid=c, stop_depth=stop,
+                                               slow_depth=slow, tie_depth=slow, tie_rate=tie_rate, alpha=0.6))
+    return out
+
+
+def _score(t: dict) -> tuple:
+    return (sum(v["collisions"] for v in t.values()), -min(v["min_clearance_m"] for v in t.values()),
+            -sum(v["distance_m"] for v in t.values()))
+
+
+def tune(estimators, n_scenes: int, height: int, width: int, flight: FlightConfig, base: ControlConfig,
+         out_dir, progress=None, scale_estimator=None) -> dict:
+    """Fly every candidate; write simulate-tune.{md,json}; the summary with ``best_control``."""
+    from ddnd_deploy.sim.report import tune_markdown
+
+    say = progress or (lambda msg: None)
+    seeds = train_seeds(n_scenes)
+    scale = calibrate_scale(estimators, height, width, base.hfov_deg, scale_estimator)
+    results = []
+    cands = candidates(base)
+    for i, cfg in enumerate(cands):
+        say(f"candidate {i + 1}/{len(cands)}")
+        _, flights = fly_scenes(estimators, seeds, scale, height, width, flight, cfg, progress)
+        t = totals(flights, flight.dt)
+        results.append({
+            "settings": {k: getattr(cfg, k) for k in KEYS},
+            "collisions": sum(v["collisions"] for v in t.values()),
+            "min_clearance_m": min(v["min_clearance_m"] for v in t.values()),
+            "distance_m": round(sum(v["distance_m"] for v in t.values()), 3),
+            "stalled_s": round(sum(v["stalled_s"] for v in t.values()), 3),
+            "per_executor": t,
+            "_score": _score(t),
+        })
+    best = min(range(len(results)), key=lambda i: results[i]["_score"])
+    for r in results:
+        del r["_score"]
+    summary = {"scenes": n_scenes, "seeds": seeds, "executors": [e.name for e in estimators],
+               "metric_scale": round(scale, 6), "keys": list(KEYS), "results": results, "best": best,
+               "best_control": dict(cands[best].__dict__)}
+    out_dir = Path(out_dir)
+    write_text(out_dir / "simulate-tune.json", json.dumps(summary, indent=2) + "\n")
+    write_text(out_dir / "simulate-tune.md", tune_markdown(summary))
+    return summary
