@@ -3,6 +3,7 @@
 import hashlib
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -51,19 +52,93 @@ def test_pipeline_runs_every_stage_and_regenerates_reports_byte_for_byte(cli_run
 
 def test_simulate_float_int8_truth_side_by_side(cli_run, tiny, monkeypatch):
     monkeypatch.chdir(tiny)
-    args = ["simulate", "tiny.pt", "--calib", "frames", "--scenes", 2, "--steps", 3, "--executors",
+    steps = 3
+    args = ["simulate", "tiny.pt", "--calib", "frames", "--scenes", 2, "--steps", steps, "--executors",
             "float,int8,truth", "-o", "sim", "--json"]
     r = cli_run(*args)
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     assert set(d["totals"]) == {"float", "int8", "truth"} and d["scenes"] == 2
-    for t in d["totals"].values():
-        assert t["distance_m"] > 0 and t["collisions"] <= 2
+    assert d["backends"] == {"float": "pytorch", "int8": "c_host", "truth": "renderer"}
+    per_scene = json.loads((tiny / "sim" / "simulate.json").read_text())["per_scene"]
+    longest = steps * d["flight"]["dt"] * d["flight"]["speed"]   # no flight outruns the cruise speed
+    for name, t in d["totals"].items():
+        rows = [sc["flights"][name] for sc in per_scene]
+        assert t["collisions"] == sum(r_["collided"] for r_ in rows)
+        assert t["distance_m"] == pytest.approx(sum(r_["distance_m"] for r_ in rows), abs=1e-3)
+        assert t["stalled_s"] == pytest.approx(sum(r_["stalled_s"] for r_ in rows), abs=1e-3)
+        assert t["min_clearance_m"] == min(r_["min_clearance_m"] for r_ in rows)
+        for r_ in rows:
+            assert 0 < r_["distance_m"] <= longest + 1e-9 and r_["steps"] <= steps
+            assert 0 <= r_["stalled_s"] <= r_["steps"] * d["flight"]["dt"]
+            assert r_["collided"] == (r_["min_clearance_m"] < d["flight"]["radius"])
     figs = sorted((tiny / "sim" / "figures" / "simulate").glob("*.png"))
     assert len(figs) == 2
-    first = (tiny / "sim" / "simulate.json").read_bytes()
+    first = {p.name: p.read_bytes() for p in (tiny / "sim").glob("simulate.*")}
     assert cli_run(*args).exit_code == 0
-    assert (tiny / "sim" / "simulate.json").read_bytes() == first
+    assert {p.name: p.read_bytes() for p in (tiny / "sim").glob("simulate.*")} == first
+
+
+@pytest.fixture(scope="module")
+def tiny_qdq(tiny):
+    """The tiny model exported and quantized once (tiny.int8.onnx)."""
+    from ddnd_deploy.export.onnx_export import export_onnx
+    from ddnd_deploy.nn.checkpoint import load_model
+    from ddnd_deploy.quant.api import quantize_model
+
+    model, cfg = load_model(tiny / "tiny.pt")
+    export_onnx(model, cfg, tiny / "tiny.onnx")
+    quantize_model(tiny / "tiny.onnx", tiny / "frames", tiny / "tiny.int8.onnx", progress=False)
+    return tiny / "tiny.int8.onnx"
+
+
+def test_c_host_estimator_is_the_oracle_bit_for_bit(tiny, tiny_qdq):
+    from ddnd_deploy.data.scenes import render
+    from ddnd_deploy.quant.lower import lower_qdq
+    from ddnd_deploy.sim.estimators import OracleEstimator, int8_estimator
+    from ddnd_deploy.sim.world import FlightConfig, camera_pose, flight_scene
+
+    graph = lower_qdq(tiny_qdq)
+    c, oracle = int8_estimator(graph), OracleEstimator(graph)
+    assert c.backend == "c_host", getattr(c, "reason", "")
+    frames = []
+    for seed in (1_005_000, 1_005_001, 1_005_002):
+        scene, start, heading = flight_scene(seed, FlightConfig())
+        frames.append(render(scene, camera_pose(*start, heading), 32, 48, 80.0)[0])
+    qs = [c.quantized(f) for f in frames]
+    assert len({q.tobytes() for q in qs}) == 3 and len(np.unique(qs[0])) > 1   # not a constant output
+    for f, q in zip(frames, qs):
+        assert np.array_equal(q, oracle.quantized(f))
+    assert np.array_equal(c.disparity_batch(np.stack(frames)), oracle.disparity_batch(np.stack(frames)))
+
+
+def test_simulate_int8_through_the_c_equals_the_oracle(cli_run, tiny, tiny_qdq, monkeypatch):
+    """The compiled host C flies int8 exactly as the numpy oracle does; without a compiler the oracle is named."""
+    monkeypatch.chdir(tiny)
+    base = ["simulate", "tiny.pt", "--qdq", tiny_qdq, "--scenes", 2, "--steps", 4, "--executors", "int8",
+            "--no-figures", "--json"]
+    runs = {}
+    for name, extra in (("c", []), ("oracle", ["--oracle"])):
+        r = cli_run(*base, "-o", name, *extra)
+        assert r.exit_code == 0, r.output
+        runs[name] = json.loads((tiny / name / "simulate.json").read_text())
+    assert runs["c"]["backends"]["int8"] == "c_host" and runs["oracle"]["backends"]["int8"] == "oracle"
+    assert runs["c"]["per_scene"] == runs["oracle"]["per_scene"]
+
+    from ddnd_deploy.emit import build
+
+    monkeypatch.setattr(build, "HOST_CC", "no-such-cc")
+    r = cli_run(*base, "-o", "nocc")
+    assert r.exit_code == 0, r.output
+    assert "numpy oracle" in r.stderr and "no-such-cc" in r.stderr
+    assert "numpy oracle, not the compiled C" in (tiny / "nocc" / "simulate.md").read_text()
+    assert json.loads((tiny / "nocc" / "simulate.json").read_text())["per_scene"] == runs["c"]["per_scene"]
+
+
+@pytest.mark.parametrize("bad", [["--alpha", "nan"], ["--tie-rate", "nan"], ["--stop-depth", "5"], ["--speed", "nan"]])
+def test_simulate_rejects_bad_gains(cli_run, tiny, bad):
+    r = cli_run("simulate", tiny / "tiny.pt", "--executors", "truth", *bad)
+    assert r.exit_code == 2 and len(r.stderr.strip().splitlines()) == 1, r.output
 
 
 def test_simulate_rejects_unknown_executor(cli_run, tiny):

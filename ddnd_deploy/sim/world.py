@@ -75,6 +75,10 @@ def _add_pillars(scene, pos, heading, n, rng, boxes, textures) -> None:
         side = rng.uniform(-0.35, 0.35)
         cx, cz = np.array([pos[0], pos[2]]) + dist * d + side * right
         half = rng.uniform(0.25, 0.45)
+        # keep it 0.05 m inside the enclosure (moved sideways in a narrow corridor, not dropped)
+        lo, hi = scene.bounds.lo, scene.bounds.hi
+        cx = float(np.clip(cx, lo[0] + half + 0.05, hi[0] - half - 0.05))
+        cz = float(np.clip(cz, lo[2] + half + 0.05, hi[2] - half - 0.05))
         textures.append(textures[-1] if len(textures) > 3 else textures[0])
         box = Box((cx - half, top, cz - half), (cx + half, floor_y, cz + half), len(textures) - 1)
         if _inside(scene.bounds, box):
