@@ -23,14 +23,18 @@ KEYS = ("speed_law", "tie_break", "lowpass", "lambda_avoid", "c_avoid", "stop_de
 
 
 def candidates(base: ControlConfig) -> list[ControlConfig]:
-    """The search: the paper's law, then every option on over lambda, c_avoid, stop depth and tie rate."""
-    out = [dataclasses.replace(base, speed_law=False, tie_break=False, lowpass=False)]
+    """The search: the paper's law with the gains simulate flew before (lambda 3, c_avoid 1), then
+    every option on over lambda and the stop and slow depths (tie rate 1.4 rad/s, alpha 0.6:
+    the best of a first search on the same scenes, with stops at 0.5 and 0.8 m and tie rates
+    0.8 and 1.4)."""
+    out = [dataclasses.replace(base, speed_law=False, tie_break=False, lowpass=False, lambda_avoid=3.0, c_avoid=1.0)]
     on = dict(speed_law=True, tie_break=True, lowpass=True)
-    for lam, c in ((3.0, 1.0), (5.0, 1.0)):
-        for stop, slow in ((0.5, 1.5), (0.8, 2.0)):
-            for tie_rate in (0.8, 1.4):
-                out.append(dataclasses.replace(base, **on, lambda_avoid=lam, c_avoid=c, stop_depth=stop,
-                                               slow_depth=slow, tie_depth=slow, tie_rate=tie_rate, alpha=0.6))
+    # stop depths up to 1.6 m: the shipped network's depth of a near wall bottoms out at about
+    # 1.3 m (a wall 0.5 m ahead reads 1.3 to 1.5 m), so a stop below that never happens with it
+    for lam in (3.0, 5.0):
+        for stop, slow in ((0.8, 2.0), (1.3, 2.5), (1.6, 3.0)):
+            out.append(dataclasses.replace(base, **on, lambda_avoid=lam, c_avoid=1.0, stop_depth=stop,
+                                           slow_depth=slow, tie_depth=slow, tie_rate=1.4, alpha=0.6))
     return out
 
 
@@ -53,6 +57,8 @@ def tune(estimators, n_scenes: int, height: int, width: int, flight: FlightConfi
         say(f"candidate {i + 1}/{len(cands)}")
         _, flights = fly_scenes(estimators, seeds, scale, height, width, flight, cfg, progress)
         t = totals(flights, flight.dt)
+        say(f"candidate {i + 1}: " + ", ".join(f"{n} {v['collisions']} collisions, {v['distance_m']:.1f} m"
+                                               for n, v in t.items()))
         results.append({
             "settings": {k: getattr(cfg, k) for k in KEYS},
             "collisions": sum(v["collisions"] for v in t.values()),
