@@ -14,8 +14,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 # The shipped law: the paper's arbitration plus the speed law, tie-break and low-pass, with the
 # gains that ``simulate --tune`` chose on training scenes (reports/simulate-tune.md).
-DEFAULTS = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, lowpass=True, stop_depth=0.8,
-                slow_depth=2.0, tie_depth=2.0, tie_rate=1.4, tie_sharpness=8.0, alpha=0.6, center_deg=15.0)
+DEFAULTS = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, lowpass=True, stop_depth=1.6,
+                slow_depth=3.0, tie_depth=3.0, tie_rate=1.4, tie_sharpness=8.0, alpha=0.6, center_deg=15.0)
 
 
 @click.command()
