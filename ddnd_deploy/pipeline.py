@@ -85,6 +85,7 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
 
     t = time.perf_counter()
     graph = lower_qdq(qdq_path)
+    graph.meta["model"] = qdq_path.name
     profile = load_target(target)
     placement = default_placement(graph)        # what `ddnd-deploy emit` uses too
     c_dir = build_dir / target

@@ -137,6 +137,9 @@ def program_budget(graph, profile, elf: str | None = None, strategy: str = "gree
         budget["l2"]["elf"] = use
         budget["l1"]["elf"] = {"static_bytes": use["l1_static_bytes"], "block_bytes": prog.l1_bytes,
                                "stacks_bytes": profile.l1_reserved.get("cluster_stacks", 0)}
+        # the linked image is the truth: its static L2 is what is used, the rest is heap
+        budget["l2_used_bytes"] = use["l2_static_bytes"]
+        budget["l2"]["free"] = use["l2_heap_free_bytes"]
     if l2_used > profile.l2_size:
         peak = plan.peak_layer
         raise DoesNotFit(f"L2: the program needs {l2_used:,} B of {profile.l2_size:,} B "

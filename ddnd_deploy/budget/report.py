@@ -38,8 +38,11 @@ def summary_lines(b: dict) -> list[str]:
         f"paper {kb(p['paper']['float32'])} -> {kb(p['paper']['int8'])} B (x{p['paper']['ratio']:.2f})",
         f"activations peak {m['lower_bound_bytes']:,} B at '{m['peak_layer']}' (step {m['peak_step']}); "
         f"{m['planner']} arena {m['arena_bytes']:,} B; naive sum {m['naive_bytes']:,} B",
-        f"L2 {b['l2_used_bytes']:,} / {l2['size']:,} B used: reserved {sum(l2['reserved'].values()):,} "
-        f"+ weights {l2['weights']:,} + arena {l2['arena']:,} + L3 staging {l2['staging']:,} (free {l2['free']:,})",
+        (f"L2 {b['l2_used_bytes']:,} / {l2['size']:,} B used by the linked application (free {l2['free']:,} "
+         f"for the runtime heap): arena {l2['arena']:,} + weights {l2['weights']:,} + L3 staging "
+         f"{l2['staging']:,} + code, runtime and stacks" if "elf" in l2 else
+         f"L2 {b['l2_used_bytes']:,} / {l2['size']:,} B used: reserved {sum(l2['reserved'].values()):,} "
+         f"+ weights {l2['weights']:,} + arena {l2['arena']:,} + L3 staging {l2['staging']:,} (free {l2['free']:,})"),
         f"L3 {b['l3_bytes']:,} B: {len(l3['weights_layers'])} layers' weights ({l3['weights']:,} B), "
         f"{len(l3['activation_tensors'])} activation tensors ({l3['activations']:,} B); "
         f"{l3['traffic_bytes_per_inference']:,} B of L3 traffic per frame",

@@ -105,12 +105,14 @@ def _build_so(src: Path, out: Path) -> Path:
 
     from ddnd_deploy.emit import build
 
-    sources = [str(src / "ddnd_kernels.c"), str(src / "ddnd_network.c")]
+    from ddnd_deploy.emit.check import NETWORK_SOURCES
+
+    sources = [str(src / f) for f in NETWORK_SOURCES]
     cmd = [build.HOST_CC, *build.HOST_FLAGS, "-O3", "-march=native", "-shared", "-fPIC", f"-I{src}", *sources,
            "-o", str(out)]
     if subprocess.run(cmd, capture_output=True).returncode == 0:
         return out
-    return build.build_host(src, out, ["ddnd_kernels.c", "ddnd_network.c"], shared=True)
+    return build.build_host(src, out, NETWORK_SOURCES, shared=True)
 
 
 def int8_estimator(graph, build_dir=None, use_c: bool = True):
