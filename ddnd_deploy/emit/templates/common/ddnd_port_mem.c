@@ -12,25 +12,28 @@ extern const uint32_t ddnd_l3_image_bytes;
 
 uint32_t ddnd_port_traffic[3];
 
-void ddnd_port_dma_in(ddnd_dma_t *d, void *l1, const void *l2, uint32_t lines,
-                      uint32_t line_bytes, uint32_t stride)
+/* lines x line_bytes bytes from src (lines src_stride apart) to dst (dst_stride apart) */
+static uint32_t copy_2d(uint8_t *dst, uint32_t dst_stride, const uint8_t *src, uint32_t src_stride,
+                        uint32_t lines, uint32_t line_bytes)
 {
     uint32_t i;
     for (i = 0; i < lines; ++i) {
-        memcpy((uint8_t *)l1 + i * line_bytes, (const uint8_t *)l2 + i * stride, line_bytes);
+        memcpy(dst + i * dst_stride, src + i * src_stride, line_bytes);
     }
-    d->bytes = lines * line_bytes;
+    return lines * line_bytes;
+}
+
+void ddnd_port_dma_in(ddnd_dma_t *d, void *l1, const void *l2, uint32_t lines,
+                      uint32_t line_bytes, uint32_t stride)
+{
+    d->bytes = copy_2d((uint8_t *)l1, line_bytes, (const uint8_t *)l2, stride, lines, line_bytes);
     ddnd_port_traffic[1] += d->bytes;
 }
 
 void ddnd_port_dma_out(ddnd_dma_t *d, void *l2, const void *l1, uint32_t lines,
                        uint32_t line_bytes, uint32_t stride)
 {
-    uint32_t i;
-    for (i = 0; i < lines; ++i) {
-        memcpy((uint8_t *)l2 + i * stride, (const uint8_t *)l1 + i * line_bytes, line_bytes);
-    }
-    d->bytes = lines * line_bytes;
+    d->bytes = copy_2d((uint8_t *)l2, stride, (const uint8_t *)l1, line_bytes, lines, line_bytes);
     ddnd_port_traffic[2] += d->bytes;
 }
 

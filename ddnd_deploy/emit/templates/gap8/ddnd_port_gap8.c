@@ -13,30 +13,31 @@ uint32_t ddnd_port_traffic[3];
 struct pi_device *ddnd_port_ram;
 uint32_t ddnd_port_l3_base;
 
-void ddnd_port_dma_in(ddnd_dma_t *d, void *l1, const void *l2, uint32_t lines,
-                      uint32_t line_bytes, uint32_t stride)
+/* One cluster-DMA command: 1-D when the L2 lines are contiguous, 2-D otherwise. */
+static uint32_t dma(ddnd_dma_t *d, uint32_t l2, uint32_t l1, uint32_t lines, uint32_t line_bytes,
+                    uint32_t stride, pi_cl_dma_dir_e dir)
 {
     const uint32_t bytes = lines * line_bytes;
     if (lines <= 1 || stride == line_bytes) {
-        pi_cl_dma_cmd((uint32_t)l2, (uint32_t)l1, bytes, PI_CL_DMA_DIR_EXT2LOC, d);
+        pi_cl_dma_cmd(l2, l1, bytes, dir, d);
     } else {
-        pi_cl_dma_cmd_2d((uint32_t)l2, (uint32_t)l1, bytes, stride, line_bytes,
-                         PI_CL_DMA_DIR_EXT2LOC, d);
+        pi_cl_dma_cmd_2d(l2, l1, bytes, stride, line_bytes, dir, d);
     }
-    ddnd_port_traffic[1] += bytes;
+    return bytes;
+}
+
+void ddnd_port_dma_in(ddnd_dma_t *d, void *l1, const void *l2, uint32_t lines,
+                      uint32_t line_bytes, uint32_t stride)
+{
+    ddnd_port_traffic[1] += dma(d, (uint32_t)l2, (uint32_t)l1, lines, line_bytes, stride,
+                                PI_CL_DMA_DIR_EXT2LOC);
 }
 
 void ddnd_port_dma_out(ddnd_dma_t *d, void *l2, const void *l1, uint32_t lines,
                        uint32_t line_bytes, uint32_t stride)
 {
-    const uint32_t bytes = lines * line_bytes;
-    if (lines <= 1 || stride == line_bytes) {
-        pi_cl_dma_cmd((uint32_t)l2, (uint32_t)l1, bytes, PI_CL_DMA_DIR_LOC2EXT, d);
-    } else {
-        pi_cl_dma_cmd_2d((uint32_t)l2, (uint32_t)l1, bytes, stride, line_bytes,
-                         PI_CL_DMA_DIR_LOC2EXT, d);
-    }
-    ddnd_port_traffic[2] += bytes;
+    ddnd_port_traffic[2] += dma(d, (uint32_t)l2, (uint32_t)l1, lines, line_bytes, stride,
+                                PI_CL_DMA_DIR_LOC2EXT);
 }
 
 void ddnd_port_dma_wait(ddnd_dma_t *d)
