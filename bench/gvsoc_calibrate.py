@@ -66,11 +66,9 @@ def main() -> None:
     print(f"model {model.name if args.model else f'random ddnd {h}x{w}'}: bit_exact {entry['bit_exact']}")
     print(f"GVSoC {entry['cycles_per_frame']:,} cycles/frame; budget estimate {budget['latency']['cycles']:,} "
           f"(ratio estimate/GVSoC {budget['latency']['cycles'] / entry['cycles_per_frame']:.3f})")
-    mac = set(profile.mac_per_cycle) if hasattr(profile, "mac_per_cycle") else set()
     for k, f in factors.items():
         cur = profile.macs_per_cycle(k) if k in ("conv", "pointwise", "depthwise", "matmul") else profile.elems_per_cycle(k)
         print(f"  {k:12s} profile {cur:8.4f}  measured {cur * f:8.4f}  (x{f})")
-    del mac
 
 
 if __name__ == "__main__":

@@ -54,22 +54,10 @@ def fail_replace(monkeypatch, code: int, when=lambda dst: True):
 @pytest.fixture(scope="module")
 def models(tmp_path_factory, oakd_dir):
     """(float ONNX, QDQ ONNX) of a seeded random DDND student at 32 x 48."""
-    import torch
+    from tests.conftest import tiny_student
 
-    from ddnd_deploy.data.frames import load_frames
-    from ddnd_deploy.export.onnx_export import export_onnx
-    from ddnd_deploy.nn.depthnet import build_model
-    from ddnd_deploy.nn.presets import get_preset
-    from ddnd_deploy.quant.api import qdq_bytes
-
-    d = tmp_path_factory.mktemp("bad_inputs_model")
-    torch.manual_seed(0)
-    cfg = get_preset("ddnd", height=H, width=W)
-    export_onnx(build_model(cfg).eval(), cfg, d / "tiny.onnx")
-    frames, _ = load_frames(oakd_dir, H, W, limit=4)
-    data, _ = qdq_bytes(d / "tiny.onnx", frames, use_cache=False)
-    (d / "tiny.int8.onnx").write_bytes(data)
-    return d / "tiny.onnx", d / "tiny.int8.onnx"
+    onnx_path, qdq, _ = tiny_student(tmp_path_factory.mktemp("bad_inputs_model"), oakd_dir, H, W)
+    return onnx_path, qdq
 
 
 @pytest.fixture

@@ -49,6 +49,26 @@ def cli_run():
     return run_cli
 
 
+def tiny_student(d: Path, frames_dir: Path, h: int = 32, w: int = 48, n_frames: int = 4):
+    """(float ONNX, QDQ ONNX, frames) of a seeded random DDND student at h x w in folder d,
+    calibrated on the first 4 of n_frames real frames (all of them returned)."""
+    import torch
+
+    from ddnd_deploy.data.frames import load_frames
+    from ddnd_deploy.export.onnx_export import export_onnx
+    from ddnd_deploy.nn.depthnet import build_model
+    from ddnd_deploy.nn.presets import get_preset
+    from ddnd_deploy.quant.api import qdq_bytes
+
+    torch.manual_seed(0)
+    cfg = get_preset("ddnd", height=h, width=w)
+    export_onnx(build_model(cfg).eval(), cfg, d / "tiny.onnx")
+    frames, _ = load_frames(frames_dir, h, w, limit=n_frames)
+    data, _ = qdq_bytes(d / "tiny.onnx", frames[:4], use_cache=False)
+    (d / "tiny.int8.onnx").write_bytes(data)
+    return d / "tiny.onnx", d / "tiny.int8.onnx", frames
+
+
 @pytest.fixture(scope="session")
 def oakd_dir() -> Path:
     """Real OAK-D indoor frames: the shared originals, else the copies shipped in calib/."""

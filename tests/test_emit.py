@@ -19,24 +19,11 @@ H, W = 32, 48
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory, oakd_dir):
     """(QDQ path, IntGraph, 2 real frames) of a seeded random DDND student at 32 x 48."""
-    import torch
-
-    from ddnd_deploy.data.frames import load_frames
-    from ddnd_deploy.export.onnx_export import export_onnx
-    from ddnd_deploy.nn.depthnet import build_model
-    from ddnd_deploy.nn.presets import get_preset
-    from ddnd_deploy.quant.api import qdq_bytes
     from ddnd_deploy.quant.lower import lower_qdq
+    from tests.conftest import tiny_student
 
-    d = tmp_path_factory.mktemp("emit_model")
-    torch.manual_seed(0)
-    cfg = get_preset("ddnd", height=H, width=W)
-    export_onnx(build_model(cfg).eval(), cfg, d / "tiny.onnx")
-    frames, _ = load_frames(oakd_dir, H, W, limit=6)
-    data, _ = qdq_bytes(d / "tiny.onnx", frames[:4], use_cache=False)
-    (d / "tiny.int8.onnx").write_bytes(data)
-    graph = lower_qdq(d / "tiny.int8.onnx")
-    return d / "tiny.int8.onnx", graph, [np.squeeze(f) for f in frames[4:6]]
+    _, qdq, frames = tiny_student(tmp_path_factory.mktemp("emit_model"), oakd_dir, H, W, n_frames=6)
+    return qdq, lower_qdq(qdq), [np.squeeze(f) for f in frames[4:6]]
 
 
 @pytest.fixture(scope="module")

@@ -178,7 +178,7 @@ class LayerTiles:
         return top, layout
 
 
-def choose_tiles(lt: LayerTiles, l1_usable: int, min_rows: int = 1) -> None:
+def choose_tiles(lt: LayerTiles, l1_usable: int) -> None:
     """The fitting (c_chunk, r_chunk) with the fewest tiles, then the least traffic."""
     if lt.alias:
         return

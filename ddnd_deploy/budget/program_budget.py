@@ -27,13 +27,12 @@ def tile_dict(lt) -> dict:
             "n_tiles": lt.n_tiles, "l1_bytes": lt.l1_bytes, "grid": [lt.c_total, lt.r_total]}
 
 
-def layer_latency(layer, g, tl, profile) -> dict:
-    """Cycles of one layer of the program and their parts."""
+def layer_latency(layer, g, tl, tr: dict, profile) -> dict:
+    """Cycles of one layer of the program (``tr``: its traffic) and their parts."""
     lt = tl.tiles
     if lt.alias:
         return {"compute": 0, "dma": 0, "l3": 0, "overhead": 0, "total": 0, "bound": "-"}
     comp = compute_cycles(layer, g, profile)
-    tr = lt.traffic()
     dma = math.ceil((tr["l2_to_l1"] + tr["l1_to_l2"] + tr["param_to_l1"]) / profile.l2_l1_bytes_per_cycle)
     l3_bytes = sum(p.nbytes for p in tl.params if p.where == "L3")
     l3_reads = sum(lt.n_chunks if p.chunked else 1 for p in tl.params if p.where == "L3")
@@ -70,9 +69,9 @@ def program_budget(graph, profile, elf: str | None = None, strategy: str = "gree
     traffic = {"l3_to_l2": 0, "l2_to_l1": 0, "l1_to_l2": 0}
     for layer, tl in zip(g.layers, prog.layers):
         lt = tl.tiles
-        cyc = layer_latency(layer, g, tl, profile)
-        total += cyc["total"]
         tr = lt.traffic()
+        cyc = layer_latency(layer, g, tl, tr, profile)
+        total += cyc["total"]
         l3b = sum(p.nbytes for p in tl.params if p.where == "L3")
         traffic["l3_to_l2"] += l3b
         traffic["l2_to_l1"] += tr["l2_to_l1"] + tr["param_to_l1"]

@@ -48,44 +48,6 @@ def fill(template: str, **fields) -> str:
         raise DDNDError(f"template {template} needs field {exc}") from None
 
 
-class Constants:
-    """The constant arrays of the weights header, in node order, each with its comment; and
-    the per-core scratch the fast kernels need."""
-
-    def __init__(self, graph, placement: dict[str, str]):
-        self.graph, self.placement = graph, placement
-        self.index = {n.name: i for i, n in enumerate(graph.nodes)}
-        self.blocks: list[str] = []
-        self.pointer_blocks: list[str] = []
-        self.names: set[str] = set()
-        self.scratch_bytes = 0
-
-    def need_scratch(self, nbytes: int) -> None:
-        """Make every core's scratch buffer (ddnd_scratch[core]) at least nbytes long."""
-        self.scratch_bytes = max(self.scratch_bytes, int(nbytes))
-
-    def add(self, node, key: str, arr, dtype: str, note: str = "") -> str:
-        name = f"n{self.index[node.name]:03d}_{key}"
-        if name in self.names:
-            return name
-        self.names.add(name)
-        out = self.graph.tensors[node.outputs[0]]
-        where = self.placement.get(node.name, "L2")
-        if where not in ("L2", "L3"):
-            raise DDNDError(f"placement of {node.name} is {where!r}; use L2 or L3")
-        note = f" {note}" if note else ""
-        self.blocks.append(f"/* {c_comment(node.name)} ({node.op}): {key}, {dtype} {tuple(np.shape(arr))}{note}; "
-                           f"output scale {out.scale!r}, zero point {out.zero_point} */\n"
-                           + c_array(name, arr, dtype, attributes=f"DDND_{where}"))
-        return name
-
-    def add_pointers(self, node, pointers: list[str]) -> str:
-        name = f"n{self.index[node.name]:03d}_inputs"
-        self.pointer_blocks.append(f"const void *const {name}[{len(pointers)}] = "
-                                   f"{{{', '.join(pointers)}}};")
-        return name
-
-
 def _plan(graph, strategy: str):
     from ddnd_deploy.budget.memory import plan_memory
 

@@ -46,13 +46,13 @@ def run_gvsoc_executor(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray,
     import tempfile
 
     from ddnd_deploy.quant.oracle import dequantize
-    from ddnd_deploy.verify.gvsoc import compare_gvsoc_with_oracle
+    from ddnd_deploy.verify.gvsoc import gvsoc_outputs
 
     with tempfile.TemporaryDirectory(prefix="ddnd-gvsoc-") as tmp:
-        entry = compare_gvsoc_with_oracle(c_build, graph, list(frames), tmp, estimated_cycles)
+        entry = gvsoc_outputs(c_build, graph, list(frames), tmp, estimated_cycles)
     outs = entry.pop("outputs")
     q = np.stack([o[OUTPUT].reshape(frames.shape[1:]) for o in outs]).astype(np.int64)
-    entry["mismatched_elements"] = int(np.count_nonzero(q != oracle_q[:len(frames)]))
-    entry["bit_exact"] = entry["mismatched_elements"] == 0 and entry["bit_exact"]
+    mismatched = int(np.count_nonzero(q != oracle_q[:len(frames)]))
+    entry = {"bit_exact": mismatched == 0, "mismatched_elements": mismatched, **entry}
     disp = np.stack([dequantize(graph, OUTPUT, qi) for qi in q])
     return ExecutorResult("c_gvsoc", disp, q, entry)

@@ -80,18 +80,17 @@ def parse_log(text: str) -> dict:
     return {"frames": [frames[k] for k in sorted(frames)]}
 
 
-def compare_gvsoc_with_oracle(c_dir, graph, frames: list[np.ndarray], work_dir,
-                              estimated_cycles: dict[str, int] | None = None) -> dict:
-    """The c_gvsoc executor: GVSoC's outputs against the oracle, with its measured cycles."""
+def gvsoc_outputs(c_dir, graph, frames: list[np.ndarray], work_dir,
+                  estimated_cycles: dict[str, int] | None = None) -> dict:
+    """Run the application on GVSoC: its outputs per frame (arrays by graph output name) and
+    its measured cycles (per frame and, for the last frame, per layer with bytes moved)."""
     from ddnd_deploy.quant.intgraph import DTYPES
-    from ddnd_deploy.quant.oracle import run_oracle
 
     res = run_gvsoc(c_dir, frames, work_dir)
     if len(res["frames"]) != len(frames):
         raise DDNDError(f"GVSoC printed {len(res['frames'])} of {len(frames)} frames (log in {work_dir})")
-    mismatched, outputs = 0, []
-    for f, got in zip(frames, res["frames"]):
-        env = run_oracle(graph, f)
+    outputs = []
+    for got in res["frames"]:
         outs = {}
         for i, name in enumerate(graph.outputs):
             t = graph.tensors[name]
@@ -99,7 +98,6 @@ def compare_gvsoc_with_oracle(c_dir, graph, frames: list[np.ndarray], work_dir,
             if arr.size != int(np.prod(t.shape)):
                 raise DDNDError(f"GVSoC output {i} has {arr.size} values, {name} has {int(np.prod(t.shape))}")
             outs[name] = arr.reshape(t.shape)
-            mismatched += int(np.count_nonzero(outs[name] != env[name]))
         outputs.append(outs)
     last = res["frames"][-1]
     hz = last["cluster_hz"]
@@ -108,6 +106,19 @@ def compare_gvsoc_with_oracle(c_dir, graph, frames: list[np.ndarray], work_dir,
                "l3_to_l2": r["l3_to_l2"], "l2_to_l1": r["l2_to_l1"], "l1_to_l2": r["l1_to_l2"]}
               for r in last["layers"]]
     cycles = int(np.mean([f["cycles"] for f in res["frames"]]))
-    return {"bit_exact": mismatched == 0, "mismatched_elements": mismatched, "frames": len(frames),
-            "cycles_per_frame": cycles, "cluster_hz": hz, "fps": round(hz / cycles, 4) if cycles else 0.0,
-            "layers": layers, "outputs": outputs, "where": "GVSoC (cycle-approximate)"}
+    return {"frames": len(frames), "cycles_per_frame": cycles, "cluster_hz": hz,
+            "fps": round(hz / cycles, 4) if cycles else 0.0, "layers": layers, "outputs": outputs,
+            "where": "GVSoC (cycle-approximate)"}
+
+
+def compare_gvsoc_with_oracle(c_dir, graph, frames: list[np.ndarray], work_dir,
+                              estimated_cycles: dict[str, int] | None = None) -> dict:
+    """The application's outputs on GVSoC against the oracle, with its measured cycles."""
+    from ddnd_deploy.quant.oracle import run_oracle
+
+    entry = gvsoc_outputs(c_dir, graph, frames, work_dir, estimated_cycles)
+    mismatched = 0
+    for f, outs in zip(frames, entry["outputs"]):
+        env = run_oracle(graph, f)
+        mismatched += sum(int(np.count_nonzero(outs[n] != env[n])) for n in graph.outputs)
+    return {"bit_exact": mismatched == 0, "mismatched_elements": mismatched, **entry}

@@ -13,4 +13,9 @@
 int ddnd_app_step(const uint8_t *camera, int32_t cam_w, int32_t cam_h, ddnd_disp_t *disp,
                   int32_t *omap_q16, int32_t *yaw_deg_q16);
 
+/* The control half of a step: obstacle map and arbitration of the disparity disp, the yaw
+ * rate in deg/s (Q16). 0 or negative. (The GAP8 main runs the network on the cluster, then
+ * this on the FC.) */
+int ddnd_app_yaw(const ddnd_disp_t *disp, int32_t *omap_q16, int32_t *yaw_deg_q16);
+
 #endif /* DDND_APP_H */

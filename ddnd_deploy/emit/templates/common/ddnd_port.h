@@ -16,7 +16,6 @@
  *   DDND_N_CORES        cores that share each layer (the kernels take core, n_cores);
  *   DDND_CORE_ID()      this core's index, DDND_BARRIER() waits for the whole team;
  *   DDND_TEAM_FORK(f, a) runs void f(void *a) on every core;
- *   DDND_SCRATCH_ATTR   placement of the per-core im2col buffers (the cluster's L1);
  *   DDND_SDOT4(acc, a, b) acc + the dot product of 4 int8 at a and b (4-byte aligned);
  *   DDND_DOT_BY4        defined where the dot products should go 4 bytes a step (by
  *                       DDND_SDOT4) rather than by a loop left to the compiler's vectoriser.
@@ -30,7 +29,6 @@
 #define DDND_CORE_ID() ((int32_t)pi_core_id())
 #define DDND_BARRIER() pi_cl_team_barrier()
 #define DDND_TEAM_FORK(f, a) pi_cl_team_fork(DDND_N_CORES, (f), (a))
-#define DDND_SCRATCH_ATTR PI_CL_L1 __attribute__((aligned(8)))
 /* pv.sdotsp.b rd, rs1, rs2 (rd += 4 int8 x int8 products), written with .insn: Debian's
  * binutils do not know the Xpulp mnemonics (encoding: gvsoc's isa_riscv_gen.py). */
 static inline int32_t ddnd_sdot4(int32_t acc, uint32_t a, uint32_t b)
@@ -46,11 +44,6 @@ static inline int32_t ddnd_sdot4(int32_t acc, uint32_t a, uint32_t b)
 #define DDND_SIM_CORES 1
 #endif
 #define DDND_N_CORES DDND_SIM_CORES
-#if defined(__GNUC__)
-#define DDND_SCRATCH_ATTR __attribute__((aligned(8)))
-#else
-#define DDND_SCRATCH_ATTR
-#endif
 /* The portable DDND_SDOT4. Scalar RISC-V cores (rv32imc) take the dot products 4 bytes a
  * step through it (an unrolled loop); vector hosts take a plain loop that gcc vectorises. */
 #define DDND_SDOT4(acc, a, b) \

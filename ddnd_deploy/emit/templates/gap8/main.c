@@ -28,8 +28,8 @@
 #include "bsp/flash/hyperflash.h"
 #endif
 
+#include "ddnd_app.h"
 #include "ddnd_control.h"
-#include "ddnd_control_params.h"
 #include "ddnd_network.h"
 #include "ddnd_pgm.h"
 #include "ddnd_port.h"
@@ -45,7 +45,6 @@
 #define DDND_CL_STACK_BYTES 2048
 #define DDND_CL_SLAVE_STACK_BYTES 1024
 #define DDND_CHUNK 4096
-#define DDND_RAD_TO_DEG_Q16 INT64_C(3754936) /* round(180 / pi * 2^16) */
 #define HIMAX_IMAGE_ORIENTATION 0x0101       /* HM01B0 register: mirror / flip */
 
 extern struct pi_device *ddnd_port_ram;
@@ -79,14 +78,8 @@ static int yaw_from_disparity(int32_t *yaw_deg_q16)
 {
     static int32_t omap[DDND_CONTROL_MAX_BINS];
     const char *name;
-    int32_t nbytes, phi_dot_q16 = 0;
-    const ddnd_disp_t *disp = (const ddnd_disp_t *)ddnd_network_output(0, &name, &nbytes);
-    if (ddnd_control_step(disp, &ddnd_control_config, omap, &phi_dot_q16) != 0) {
-        return -1;
-    }
-    /* rad/s to deg/s: |phi_dot| < 2^31 (Q16) times 2^22 fits int64 */
-    *yaw_deg_q16 = (int32_t)((phi_dot_q16 * DDND_RAD_TO_DEG_Q16 + 32768) >> 16);
-    return 0;
+    int32_t nbytes;
+    return ddnd_app_yaw((const ddnd_disp_t *)ddnd_network_output(0, &name, &nbytes), omap, yaw_deg_q16);
 }
 
 #if defined(DDND_FILES)
@@ -122,6 +115,12 @@ static int load_l3(void)
     }
     pi_fs_close(f);
     return done == DDND_L3_BYTES ? 0 : -2;
+}
+
+int ddnd_port_send_yaw_rate(int32_t yaw_deg_q16)
+{
+    (void)yaw_deg_q16;      /* under GVSoC the setpoint is in the ddnd_frame line */
+    return 0;
 }
 
 static void print_outputs(int32_t frame)
@@ -229,7 +228,7 @@ static int load_l3(void)
 }
 
 /* One 8-byte frame per setpoint: 0xDD 0x01 <int32 LE deg/s Q16> <xor of bytes 1..5> 0x0A. */
-static int send_yaw(int32_t yaw_deg_q16)
+int ddnd_port_send_yaw_rate(int32_t yaw_deg_q16)
 {
     static PI_L2 uint8_t frame[8];
     const uint32_t v = (uint32_t)yaw_deg_q16;
@@ -258,7 +257,7 @@ static int frames_loop(void)
         pi_camera_control(&g_camera, PI_CAMERA_CMD_STOP, 0);
         ddnd_crop_resize(camera, CAM_WIDTH, CAM_HEIGHT, ddnd_network_input(), DDND_IN_WIDTH,
                          DDND_IN_HEIGHT);
-        if (run_cluster() != 0 || yaw_from_disparity(&yaw) != 0 || send_yaw(yaw) != 0) {
+        if (run_cluster() != 0 || yaw_from_disparity(&yaw) != 0 || ddnd_port_send_yaw_rate(yaw) != 0) {
             printf("ddnd: step failed\n");
         }
     }
