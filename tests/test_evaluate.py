@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddnd_deploy.train import metrics
+from ddnd_deploy import depth_metrics as metrics
 from ddnd_deploy.train.loop import TrainOptions, train
 
 sys.path.insert(0, str(Path(__file__).parent))

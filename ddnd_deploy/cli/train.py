@@ -59,7 +59,7 @@ def train(as_json, no_augment, force, **kwargs):
     Without -o the checkpoint is a new file under runs/; the shipped models/ are never
     replaced unless named with -o and --force."""
     from ddnd_deploy.train.loop import TrainOptions, train as run_training
-    from ddnd_deploy.train.metrics import format_table
+    from ddnd_deploy.depth_metrics import format_table
 
     kwargs["out"] = checkpoint_output(kwargs["out"], kwargs["preset"], force or kwargs["resume"] is not None,
                                       [kwargs["teacher"], kwargs["resume"], kwargs["imagenet"]])

@@ -14,7 +14,7 @@ import numpy as np
 from ddnd_deploy.data import scenes
 from ddnd_deploy.data.triplets import Sequence, scene_sequences
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.train.metrics import INDOOR_RANGE, KITTI_RANGE
+from ddnd_deploy.depth_metrics import INDOOR_RANGE, KITTI_RANGE
 
 
 @dataclass

@@ -10,28 +10,18 @@ from __future__ import annotations
 import numpy as np
 import onnx
 from onnx import numpy_helper
-from onnx.reference import ReferenceEvaluator
+
+from ddnd_deploy.onnx_static import evaluate_node, infer_shapes, shape_slice, static_shapes
 
 
 def _constant_value(node) -> np.ndarray:
     return numpy_helper.to_array(node.attribute[0].t) if node.attribute[0].name == "value" else None
 
 
-def _static_shapes(model: onnx.ModelProto) -> dict[str, tuple[int, ...]]:
-    """Every tensor whose shape inference gives a fully static shape."""
-    inferred = onnx.shape_inference.infer_shapes(model)
-    shapes = {}
-    for vi in list(inferred.graph.value_info) + list(inferred.graph.input) + list(inferred.graph.output):
-        dims = vi.type.tensor_type.shape.dim
-        if vi.type.tensor_type.HasField("shape") and all(d.HasField("dim_value") for d in dims):
-            shapes[vi.name] = tuple(d.dim_value for d in dims)
-    return shapes
-
-
 def simplify(model: onnx.ModelProto) -> onnx.ModelProto:
     """Return ``model`` with constant nodes folded into initializers and identities removed."""
     g = model.graph
-    static_shapes = _static_shapes(model)
+    shapes = static_shapes(infer_shapes(model).graph)
     consts: dict[str, np.ndarray] = {i.name: numpy_helper.to_array(i) for i in g.initializer}
     graph_outputs = {o.name for o in g.output}
     rename: dict[str, str] = {}
@@ -46,21 +36,12 @@ def simplify(model: onnx.ModelProto) -> onnx.ModelProto:
         if node.op_type == "Identity" and node.output[0] not in graph_outputs:
             rename[node.output[0]] = node.input[0]
             continue
-        if node.op_type == "Shape" and node.input[0] in static_shapes and len(node.attribute) == 0:
-            consts[node.output[0]] = np.array(static_shapes[node.input[0]], dtype=np.int64)
+        if node.op_type == "Shape" and node.input[0] in shapes and len(node.attribute) == 0:
+            consts[node.output[0]] = shape_slice(shapes[node.input[0]])
             continue
         if all(i == "" or i in consts for i in node.input) and node.op_type not in ("RandomNormal", "RandomUniform"):
-            sub = onnx.helper.make_graph(
-                [node],
-                "fold",
-                [],
-                [onnx.helper.make_tensor_value_info(o, onnx.TensorProto.UNDEFINED, None) for o in node.output],
-                [numpy_helper.from_array(consts[i], i) for i in node.input if i],
-            )
-            sub_model = onnx.helper.make_model(sub, opset_imports=model.opset_import)
-            values = ReferenceEvaluator(sub_model).run(None, {})
-            for name, value in zip(node.output, values):
-                consts[name] = np.asarray(value)
+            for name, value in zip(node.output, evaluate_node(node, consts, model.opset_import)):
+                consts[name] = value
             continue
         kept.append(node)
     # Dead-code elimination from the graph outputs backwards.

@@ -9,7 +9,6 @@ writes the result back as standard float ONNX (opset 21).
 from __future__ import annotations
 
 import onnx
-from onnx import shape_inference
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ir import fusions, layout, passes
@@ -17,6 +16,7 @@ from ddnd_deploy.ir.graph import Graph, Node, Tensor
 from ddnd_deploy.ir.ops import SUPPORTED, SUPPORTED_NAMES, check_readable, check_supported
 from ddnd_deploy.ir.reader import load_onnx, to_graph
 from ddnd_deploy.ir.writer import OPSET, emit_node, to_onnx
+from ddnd_deploy.onnx_static import dims, dtype_name, infer_shapes
 
 __all__ = [
     "Graph", "Node", "Tensor", "PASSES", "SUPPORTED", "SUPPORTED_NAMES", "OPSET",
@@ -27,15 +27,9 @@ __all__ = [
 def refresh_shapes(graph: Graph) -> int:
     """Re-run ONNX shape inference on the graph as it stands; every activation gets a static shape."""
     model = to_onnx(graph, with_shapes=False)
-    try:
-        inferred = shape_inference.infer_shapes(model, strict_mode=True, data_prop=True)
-    except Exception as exc:
-        raise DDNDError(f"shape inference failed after the IR passes ({str(exc).splitlines()[0]})") from None
+    inferred = infer_shapes(model, "shape inference failed after the IR passes", strict=True, data_prop=True)
     for vi in list(inferred.graph.value_info) + list(inferred.graph.output):
-        tt = vi.type.tensor_type
-        dims = tuple(d.dim_value if d.HasField("dim_value") else -1 for d in tt.shape.dim)
-        dtype = onnx.helper.tensor_dtype_to_np_dtype(tt.elem_type).name
-        graph.tensors[vi.name] = Tensor(vi.name, dims, dtype)
+        graph.tensors[vi.name] = Tensor(vi.name, dims(vi), dtype_name(vi))
     return 0
 
 

@@ -9,12 +9,11 @@ and padding folds that need those fusions done.
 from __future__ import annotations
 
 import numpy as np
-import onnx
 from onnx import helper, numpy_helper
-from onnx.reference import ReferenceEvaluator
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ir.graph import Graph, Node
+from ddnd_deploy.onnx_static import evaluate_node, shape_slice
 
 
 def _const(graph: Graph, name: str) -> np.ndarray | None:
@@ -45,11 +44,7 @@ def _evaluate(node: Node, graph: Graph, opset: int) -> list[np.ndarray]:
     proto = helper.make_node(node.op, node.inputs, node.outputs, name=node.name,
                              **{k: (numpy_helper.from_array(v) if isinstance(v, np.ndarray) else
                                     list(v) if isinstance(v, tuple) else v) for k, v in node.attrs.items()})
-    inits = [numpy_helper.from_array(np.asarray(graph.params[i]), i) for i in dict.fromkeys(node.inputs) if i]
-    outs = [helper.make_empty_tensor_value_info(o) for o in node.outputs]
-    g = helper.make_graph([proto], "fold", [], outs, inits)
-    model = helper.make_model(g, opset_imports=[helper.make_opsetid("", opset)])
-    return ReferenceEvaluator(model).run(None, {})
+    return evaluate_node(proto, graph.params, [helper.make_opsetid("", opset)])
 
 
 def fold_constants(graph: Graph) -> int:
@@ -61,9 +56,8 @@ def fold_constants(graph: Graph) -> int:
             value = next(iter(node.attrs.values()))
             graph.params[node.outputs[0]] = np.asarray(value)
         elif node.op == "Shape" and node.inputs[0] in graph.tensors and not graph.is_param(node.inputs[0]):
-            shape = np.array(graph.tensors[node.inputs[0]].shape, np.int64)
-            start, end = node.attrs.get("start", 0), node.attrs.get("end", None)
-            graph.params[node.outputs[0]] = shape[start:end]
+            graph.params[node.outputs[0]] = shape_slice(graph.tensors[node.inputs[0]].shape,
+                                                        node.attrs.get("start", 0), node.attrs.get("end", None))
         elif node.op in ("Identity", "Dropout") and not graph.is_param(node.inputs[0]):
             graph.bypass(node, node.inputs[0])
             count += 1

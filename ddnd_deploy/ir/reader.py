@@ -7,11 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import onnx
-from onnx import numpy_helper, shape_inference
+from onnx import numpy_helper
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ir.graph import Graph, Node, Tensor
 from ddnd_deploy.ir.ops import check_readable
+from ddnd_deploy.onnx_static import dims, dtype_name, infer_shapes
 
 
 def load_onnx(src) -> onnx.ModelProto:
@@ -89,10 +90,6 @@ def _attr_value(attr: onnx.AttributeProto):
     return value
 
 
-def _dtype(elem_type: int) -> str:
-    return np.dtype(onnx.helper.tensor_dtype_to_np_dtype(elem_type)).name
-
-
 def to_graph(model: onnx.ModelProto, where: str = "model") -> Graph:
     """The raw graph of ``model`` (no passes): static shapes from ONNX shape inference."""
     domains = {op.domain or "ai.onnx" for op in model.opset_import}
@@ -104,18 +101,12 @@ def to_graph(model: onnx.ModelProto, where: str = "model") -> Graph:
             )
     for node in model.graph.node:
         check_readable(Node(node.name or node.op_type, node.op_type, [], []))
-    try:
-        inferred = shape_inference.infer_shapes(model, strict_mode=True, data_prop=True)
-    except Exception as exc:
-        raise DDNDError(f"{where}: ONNX shape inference failed ({str(exc).splitlines()[0]})") from None
+    inferred = infer_shapes(model, f"{where}: ONNX shape inference failed", strict=True, data_prop=True)
     params = {i.name: numpy_helper.to_array(i) for i in inferred.graph.initializer}
     tensors: dict[str, Tensor] = {}
     for vi in list(inferred.graph.input) + list(inferred.graph.value_info) + list(inferred.graph.output):
-        if vi.name in params:
-            continue
-        tt = vi.type.tensor_type
-        dims = tuple(d.dim_value if d.HasField("dim_value") else -1 for d in tt.shape.dim)
-        tensors[vi.name] = Tensor(vi.name, dims, _dtype(tt.elem_type))
+        if vi.name not in params:
+            tensors[vi.name] = Tensor(vi.name, dims(vi), dtype_name(vi))
     inputs = [i.name for i in inferred.graph.input if i.name not in params]
     for name in inputs:
         if name not in tensors or any(d <= 0 for d in tensors[name].shape):

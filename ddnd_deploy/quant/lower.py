@@ -23,6 +23,7 @@ import onnx
 from onnx import numpy_helper
 
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.onnx_static import evaluate_node, infer_shapes, shape_slice, static_shapes
 from ddnd_deploy.quant.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant import lower_ops
 
@@ -34,7 +35,7 @@ class QDQModel:
     """Indexes of a QDQ model: producers, folded constants, shapes, quantized tensors."""
 
     def __init__(self, model: onnx.ModelProto):
-        self.model = onnx.shape_inference.infer_shapes(model, data_prop=True)
+        self.model = infer_shapes(model, "ONNX shape inference failed on the QDQ model", data_prop=True)
         g = self.model.graph
         self.graph = g
         self.nodes = list(g.node)
@@ -69,11 +70,7 @@ class QDQModel:
                 self.dq_source[n.output[0]] = n.input[0]
 
     def _read_shapes(self, graph) -> None:
-        for vi in list(graph.value_info) + list(graph.input) + list(graph.output):
-            dims = vi.type.tensor_type.shape.dim
-            if dims and all(d.HasField("dim_value") for d in dims) or (
-                    not dims and vi.type.tensor_type.HasField("shape")):
-                self.shapes[vi.name] = tuple(int(d.dim_value) for d in dims)
+        self.shapes.update(static_shapes(graph))
 
     def _infer_shapes_with_constants(self) -> None:
         """Shape inference again with every folded constant as an initializer (torch's
@@ -88,17 +85,13 @@ class QDQModel:
                                        list(g.initializer) + inits)
         m = onnx.helper.make_model(graph, opset_imports=list(self.model.opset_import))
         m.ir_version = self.model.ir_version
-        self._read_shapes(onnx.shape_inference.infer_shapes(m, data_prop=True).graph)
+        self._read_shapes(infer_shapes(m, data_prop=True).graph)
 
     def _fold_constants(self) -> None:
-        from onnx.reference import ReferenceEvaluator
-
         for n in self.nodes:
             if n.op_type == "Shape" and n.input[0] in self.shapes:
-                shape = np.array(self.shapes[n.input[0]], dtype=np.int64)
-                start = next((a.i for a in n.attribute if a.name == "start"), 0)
-                end = next((a.i for a in n.attribute if a.name == "end"), len(shape))
-                self.const[n.output[0]] = shape[start:end]
+                self.const[n.output[0]] = shape_slice(self.shapes[n.input[0]], self.attr(n, "start", 0),
+                                                      self.attr(n, "end", None))
                 continue
             ins = [i for i in n.input if i]
             if n.op_type == "QuantizeLinear" and ins[0] not in self.const:
@@ -113,14 +106,8 @@ class QDQModel:
                     scale, zp = scale.reshape(shape), np.reshape(zp, shape) if np.size(zp) > 1 else zp
                 self.const[n.output[0]] = ((q - zp) * scale).astype(np.float32)
             elif all(i in self.const for i in ins):
-                graph = onnx.helper.make_graph(
-                    [n], "fold", [], [onnx.helper.make_tensor_value_info(o, 0, None) for o in n.output],
-                    [numpy_helper.from_array(np.asarray(self.const[i]), i) for i in ins])
-                opset = [o for o in self.model.opset_import]
-                sub = onnx.helper.make_model(graph, opset_imports=opset)
-                outs = ReferenceEvaluator(sub).run(None, {})
-                for name, val in zip(n.output, outs):
-                    self.const[name] = np.asarray(val)
+                for name, val in zip(n.output, evaluate_node(n, self.const, self.model.opset_import)):
+                    self.const[name] = val
 
     def attr(self, node, name, default=None):
         for a in node.attribute:

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from ddnd_deploy.verify.figures import _plt, _save
+from ddnd_deploy.plotting import pyplot, save_png
 
 COLOURS = {"float": "#1f77b4", "int8": "#d62728", "truth": "#2ca02c"}
 
 
 def trajectory_figure(path, scene, flights, radius: float, title: str) -> None:
-    plt = _plt()
-    from matplotlib.patches import Rectangle
+    plt = pyplot()
+    from matplotlib.patches import Rectangle  # after pyplot(): matplotlib is imported lazily
 
     lo, hi = scene.bounds.lo, scene.bounds.hi
     w, d = hi[0] - lo[0], hi[2] - lo[2]
@@ -32,4 +32,4 @@ def trajectory_figure(path, scene, flights, radius: float, title: str) -> None:
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
-    _save(fig, path)
+    save_png(fig, path)

@@ -177,7 +177,7 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
     from ddnd_deploy.nn.depthnet import build_model
     from ddnd_deploy.nn.posenet import PoseNet, load_imagenet_resnet18
     from ddnd_deploy.nn.presets import get_preset
-    from ddnd_deploy.train.metrics import evaluate_depths
+    from ddnd_deploy.train.evaluation import evaluate_depths
 
     if opts.threads:
         torch.set_num_threads(opts.threads)

@@ -6,7 +6,7 @@ import numpy as np
 
 from ddnd_deploy.control.arbitration import ControlConfig, steer_from_disparity
 from ddnd_deploy.control.obstacle_map import disp_to_depth
-from ddnd_deploy.train.metrics import depth_errors
+from ddnd_deploy.depth_metrics import depth_errors
 
 MIN_DEPTH, MAX_DEPTH = 0.1, 100.0
 

@@ -16,6 +16,8 @@ import onnx
 
 from ddnd_deploy.data.frames import frame_to_input
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.ir import load_graph, to_onnx
+from ddnd_deploy.onnx_static import infer_shapes
 from ddnd_deploy.ortsession import ort_session as session
 
 OUTPUT = "disp_0"
@@ -78,15 +80,13 @@ class FloatProbe:
 
     def __init__(self, float_onnx, names: list[str], as_ir: bool = False):
         if as_ir:
-            from ddnd_deploy.ir import load_graph, to_onnx
-
             graph = load_graph(float_onnx)
             known = {n for n in graph.tensors if n not in graph.inputs}
             self.names = [n for n in names if n in known]
             model = to_onnx(graph, extra_outputs=self.names, with_shapes=False).SerializeToString()
         else:
             proto = onnx.load(str(float_onnx))
-            known = {vi.name for vi in onnx.shape_inference.infer_shapes(proto).graph.value_info}
+            known = {vi.name for vi in infer_shapes(proto).graph.value_info}
             known |= {o.name for o in proto.graph.output}
             self.names = [n for n in names if n in known]
             model = with_all_outputs(proto, self.names)

@@ -7,23 +7,12 @@ from pathlib import Path
 import numpy as np
 
 from ddnd_deploy.control.obstacle_map import disp_to_depth
-from ddnd_deploy.fileio import atomic_path
-
-PNG_META = {"Software": None}  # no version string: identical inputs give identical files
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from ddnd_deploy.plotting import pyplot, save_png
 
 
 def frame_figure(path: Path, frame: np.ndarray, ref_disp: np.ndarray, test_disp: np.ndarray, title: str) -> None:
     """Input, float depth, int8 depth and the relative depth error of one frame."""
-    plt = _plt()
+    plt = pyplot()
     ref = disp_to_depth(ref_disp)
     test = disp_to_depth(np.clip(test_disp, 1e-6, 1.0))
     err = np.abs(test - ref) / ref
@@ -42,12 +31,12 @@ def frame_figure(path: Path, frame: np.ndarray, ref_disp: np.ndarray, test_disp:
         fig.colorbar(im, ax=ax, fraction=0.035)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def histogram_figure(path: Path, diffs: np.ndarray, title: str) -> None:
     """Bar chart of integer LSB differences (oracle minus ORT QDQ)."""
-    plt = _plt()
+    plt = pyplot()
     values, counts = np.unique(diffs.astype(np.int64), return_counts=True)
     fig, ax = plt.subplots(figsize=(5, 3), dpi=80)
     ax.bar(values, counts / counts.sum(), color="#3b6ea8")
@@ -56,11 +45,5 @@ def histogram_figure(path: Path, diffs: np.ndarray, title: str) -> None:
     ax.set_ylabel("fraction of elements")
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    _save(fig, path)
+    save_png(fig, path)
 
-
-def _save(fig, path: Path) -> None:
-    plt = _plt()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", metadata=PNG_META)
-    plt.close(fig)
