@@ -18,7 +18,7 @@ import numpy as np
 
 from ddnd_deploy.budget.budget import compute_budget
 from ddnd_deploy.budget.calibrate import calibration_factors
-from ddnd_deploy.emit.writer import emit
+from ddnd_deploy.emit.writer import build_program, emit
 from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.targets.profile import load_target
 from ddnd_deploy.verify.gvsoc import compare_gvsoc_with_oracle
@@ -60,7 +60,7 @@ def main() -> None:
         emit(graph, tmp / "gap8", profile=profile)
         frame = np.random.default_rng(0).integers(0, 256, (h, w), dtype=np.uint8)
         entry = compare_gvsoc_with_oracle(tmp / "gap8", graph, [frame], tmp / "gvsoc")
-    budget = compute_budget(graph, profile)
+    budget = compute_budget(graph, profile, program=build_program(graph, profile))
     measured = {r["name"]: r["cycles"] for r in entry["layers"] if r["cycles"] > 0}
     factors = calibration_factors(budget, measured)
     print(f"model {model.name if args.model else f'random ddnd {h}x{w}'}: bit_exact {entry['bit_exact']}")

@@ -55,7 +55,7 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
                 method, echo) -> None:
     from ddnd_deploy.budget.budget import compute_budget
     from ddnd_deploy.budget.report import write_reports
-    from ddnd_deploy.emit.writer import default_placement, emit
+    from ddnd_deploy.emit.writer import build_program, default_placement, emit
     from ddnd_deploy.export.onnx_export import export_onnx
     from ddnd_deploy.nn.checkpoint import load_model
     from ddnd_deploy.quant.api import quantize_model
@@ -93,7 +93,8 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     stage("emit", c_dir, t, f"{len(graph.nodes)} kernels, {len(placement)} layers' weights in L3")
 
     t = time.perf_counter()
-    budget = compute_budget(graph, profile)     # the plan the C was emitted with (an estimate)
+    program = build_program(graph, profile)     # the plan the C was emitted with
+    budget = compute_budget(graph, profile, program=program)     # (an estimate)
     paths = write_reports(budget, reports)
     res.budget = budget
     lat = budget["latency"]
@@ -109,7 +110,7 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     gap8_elf = c_dir / "BUILD" / "GAP8_V3" / "GCC_RISCV_FREERTOS" / "ddnd"
     if "c_gvsoc" in summary["executors"] and gap8_elf.is_file():
         # the application GVSoC ran, as linked: its real L2 and L1 use go into the budget
-        budget = compute_budget(graph, profile, gap8_elf=str(gap8_elf))
+        budget = compute_budget(graph, profile, gap8_elf=str(gap8_elf), program=program)
         write_reports(budget, reports)
         res.budget = budget
     o = summary["executors"]["oracle"]

@@ -23,11 +23,8 @@ from tests.test_qdq import tiny_depth_model as _tiny_qdq_model
 
 
 def tiny_depth_model() -> onnx.ModelProto:
-    """test_qdq's tiny model with a pooling the lowering takes (count_include_pad=1)."""
-    m = _tiny_qdq_model()
-    pool = next(n for n in m.graph.node if n.op_type == "AveragePool")
-    pool.attribute.append(h.make_attribute("count_include_pad", 1))
-    return m
+    """test_qdq's tiny model (its pooling counts the padding, as the lowering needs)."""
+    return _tiny_qdq_model()
 
 
 def _one_line(stderr: str, *words: str) -> str:

@@ -1,4 +1,5 @@
-"""Budget: tiles, cycles and placement on hand-built graphs; the CLI's JSON, reports and exit 3."""
+"""Budget: tiles, cycles and placement on hand-built graphs; the CLI's JSON, reports and exit 3;
+budgets of float models and at other sizes through the real lowering."""
 
 import json
 import math
@@ -9,7 +10,6 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from ddnd_deploy.budget.budget import compute_budget
-from ddnd_deploy.budget.from_onnx import layers_from_onnx
 from ddnd_deploy.budget.layers import ConvGeometry, Layer, LayerGraph, Tensor
 from ddnd_deploy.budget.latency import compute_cycles, layer_cycles
 from ddnd_deploy.budget.tiling import tile_layer
@@ -74,15 +74,13 @@ def tiny_onnx(path, h=32, w=32, c=16):
     return path
 
 
-def test_layers_from_onnx_fuses_unary_chains(tmp_path):
-    g = layers_from_onnx(tiny_onnx(tmp_path / "t.onnx"))
-    assert [l.op for l in g.layers] == ["conv2d", "lut", "conv2d", "add"]
-    assert g.layers[1].inputs == ("a",) and g.layers[1].outputs == ("m",)
-    assert g.macs == 16 * 9 * 32 * 32 + 16 * 16 * 32 * 32
-    assert g.layers[0].param_bytes == {"bias": 64, "multiplier": 64, "shift": 64, "weight": 144}
-    assert g.layers[0].float32_bytes == 4 * (144 + 16)
-
-
+def test_a_float_model_is_budgeted_as_its_quantized_integer_graph(tmp_path, cli_run):
+    b = json.loads(cli_run("budget", tiny_onnx(tmp_path / "t.onnx"), "--json", "-o", tmp_path / "rep").stdout)
+    assert "lower_qdq" in b["layer_source"] and "t.onnx quantized on 16 frames of calib" in b["layer_source"]
+    # the input pixel's LUT, conv1, the Sigmoid's LUT, the Mul by 0.5 (a 1x1 depthwise conv in the
+    # IR), conv2 (1x1) and the residual Add: what the C runs, not a shape-level guess
+    assert [l["op"] for l in b["layers"]] == ["lut", "conv2d", "lut", "dwconv2d", "pointwise", "add"]
+    assert b["macs"] == 32 * 32 * (16 * 9 + 16 + 16 * 16 + 16)
 def test_cli_json_reports_and_determinism(tmp_path, cli_run):
     model = tiny_onnx(tmp_path / "t.onnx")
     r = cli_run("budget", model, "--target", "gap8", "--json", "-o", tmp_path / "rep")
@@ -91,7 +89,7 @@ def test_cli_json_reports_and_determinism(tmp_path, cli_run):
     for key in ("target", "input", "fits", "param_bytes", "peak_activation_bytes", "l2_used_bytes", "l3_bytes",
                 "latency", "layers"):
         assert key in b
-    assert b["input"] == [32, 32] and b["fits"] is True and b["l3_bytes"] == 0
+    assert b["input"] == [32, 32] and b["fits"] is True and b["l3_bytes"] == b["l3"]["weights"]
     assert set(b["param_bytes"]) >= {"float32", "int8"} and set(b["latency"]) >= {"cycles", "ms", "fps", "roofline_fps"}
     assert b["latency"]["cycles"] == sum(l["cycles"]["total"] for l in b["layers"])
     assert b["latency"]["fps"] < b["latency"]["roofline_fps"]
@@ -101,20 +99,16 @@ def test_cli_json_reports_and_determinism(tmp_path, cli_run):
     assert "| layer | op |" in (tmp_path / "rep" / "budget-gap8-32x32.md").read_text()
 
 
-def test_spills_to_l3_then_exits_3_when_l3_is_full(tmp_path, cli_run):
+def test_exits_3_when_l3_cannot_hold_the_streamed_weights(tmp_path, cli_run):
     model = tiny_onnx(tmp_path / "t.onnx", 64, 64, 32)
-    base = (TARGETS_DIR / "gap8.toml").read_text()
-    small_l2 = base.replace("size = 524_288", "size = 300_000")
-    (tmp_path / "l2.toml").write_text(small_l2)
-    r = cli_run("budget", model, "--target", tmp_path / "l2.toml", "--json", "-o", tmp_path / "rep")
-    assert r.exit_code == 0, r.output
-    b = json.loads(r.stdout)
-    assert b["l3"]["activation_tensors"] and b["l2_used_bytes"] <= 300_000
-    assert any(l["placement"]["activations"] == "L3" and l["l3_bytes"] > 0 for l in b["layers"])
-    (tmp_path / "full.toml").write_text(small_l2.replace("size = 8_388_608", "size = 100_000"))
-    r = cli_run("budget", model, "--target", tmp_path / "full.toml", "-o", tmp_path / "rep")
+    b = json.loads(cli_run("budget", model, "--json", "-o", tmp_path / "rep").stdout)
+    assert b["l3"]["weights_layers"] and b["l3_bytes"] > 1000
+    text = (TARGETS_DIR / "gap8.toml").read_text().replace("size = 8_388_608", "size = 1_000")
+    (tmp_path / "full.toml").write_text(text)
+    r = cli_run("budget", model, "--target", tmp_path / "full.toml", "-o", tmp_path / "rep2")
     assert r.exit_code == 3
     assert "error: L3:" in r.stderr and "bytes over" in r.stderr and "layer" in r.stderr
+    assert not (tmp_path / "rep2").exists()
 
 
 def test_recalibration_scales_the_measured_class(tmp_path, cli_run):
@@ -140,3 +134,70 @@ def test_l2_too_small_even_streaming_exits_3(tmp_path, cli_run):
     r = cli_run("budget", model, "--target", tmp_path / "l2.toml", "-o", tmp_path / "rep")
     assert r.exit_code == 3
     assert "error: L2:" in r.stderr and "at layer '" in r.stderr and "bytes over" in r.stderr
+
+
+@pytest.fixture(scope="module")
+def tiny_with_checkpoint(tmp_path_factory, oakd_dir):
+    """(checkpoint, float ONNX, QDQ ONNX) of a seeded random DDND student at 32x48."""
+    import torch
+
+    from ddnd_deploy.nn.checkpoint import save_checkpoint
+    from ddnd_deploy.nn.depthnet import build_model
+    from ddnd_deploy.nn.presets import get_preset
+    from tests.conftest import tiny_student
+
+    d = tmp_path_factory.mktemp("resized")
+    float_onnx, qdq, _ = tiny_student(d, oakd_dir, 32, 48)
+    torch.manual_seed(0)                     # the weights tiny_student exported
+    cfg = get_preset("ddnd", height=32, width=48)
+    save_checkpoint(d / "tiny.pt", cfg, build_model(cfg).state_dict())
+    torch.manual_seed(1)
+    save_checkpoint(d / "other.pt", cfg, build_model(cfg).state_dict())
+    return d / "tiny.pt", float_onnx, qdq
+
+
+def test_the_qdq_model_at_its_own_size_is_rebuilt_byte_for_byte(tiny_with_checkpoint):
+    from ddnd_deploy.budget.source import export_at
+    from ddnd_deploy.quant.api import qdq_like
+
+    ckpt, _, qdq = tiny_with_checkpoint
+    float_bytes, _ = export_at(ckpt, None, 32, 48)
+    assert qdq_like(float_bytes, onnx.load(str(qdq))) == qdq.read_bytes()
+
+
+def test_budget_at_another_size_lowers_the_checkpoint_with_the_models_scales(tiny_with_checkpoint, cli_run, tmp_path):
+    from ddnd_deploy.budget.source import load_intgraph
+    from ddnd_deploy.quant.lower import lower_qdq
+
+    ckpt, _, qdq = tiny_with_checkpoint
+    r = cli_run("budget", qdq, "--height", 64, "--width", 96, "--checkpoint", ckpt, "--json", "-o", tmp_path / "r")
+    assert r.exit_code == 0, r.output
+    b = json.loads(r.stdout)
+    assert b["input"] == [64, 96] and "tiny.int8.onnx's scales on tiny.pt exported at 64x96" in b["layer_source"]
+    assert (tmp_path / "r" / "budget-gap8-64x96.json").is_file()
+    own, big = lower_qdq(qdq), load_intgraph(qdq, 64, 96, ckpt)
+    assert [n.op for n in big.nodes] == [n.op for n in own.nodes]
+    for name, t in own.tensors.items():       # every activation keeps its dtype, scale and zero point
+        u = big.tensors[name]
+        assert (u.dtype, u.scale, u.zero_point) == (t.dtype, t.scale, t.zero_point), name
+    assert big.tensors[big.inputs[0]].shape == (1, 1, 64, 96)
+
+
+@pytest.mark.parametrize("which", ["other", "shipped"])
+def test_budget_at_another_size_refuses_a_checkpoint_that_is_not_the_models(tiny_with_checkpoint, cli_run, tmp_path,
+                                                                            which):
+    ckpt, _, qdq = tiny_with_checkpoint
+    args = ("--checkpoint", ckpt.with_name("other.pt")) if which == "other" else ()  # else models/ddnd.pt
+    r = cli_run("budget", qdq, "--height", 64, "--width", 96, *args, "-o", tmp_path / "r")
+    assert r.exit_code == 2, r.output
+    line = r.stderr.strip().splitlines()[-1]
+    assert "is not the source of the model" in line and "--checkpoint" in line
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_float_model_at_another_size_is_reexported_and_quantized(tiny_with_checkpoint, cli_run, tmp_path):
+    ckpt, float_onnx, _ = tiny_with_checkpoint
+    r = cli_run("budget", float_onnx, "--height", 64, "--width", 64, "--checkpoint", ckpt, "--json", "-o", tmp_path)
+    assert r.exit_code == 0, r.output
+    b = json.loads(r.stdout)
+    assert b["input"] == [64, 64] and "tiny.pt exported at 64x64, quantized on 16 frames" in b["layer_source"]

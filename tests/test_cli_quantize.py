@@ -109,3 +109,26 @@ def test_default_student_on_real_frames(tmp_path, oakd_dir, cli_run, monkeypatch
     s = json.loads(res.stdout)
     assert s["frames"] == 2 and s["method"] == "mixed" and s["snap"] and s["float_ops"]["Gelu"] >= 1
     assert s["float_ops"]["L2Norm"] == 2 and "Erf" not in s["qdq_ops"]
+
+
+def test_a_nearest_resize_is_refused_by_quantize_as_the_lowering_would(setup, cli_run):
+    """What quantize accepts is what the integer lowering runs: a nearest-mode Resize, which the
+    lowering has no kernel for, fails at load with one line naming the node, the op and the mode."""
+    tmp, _, calib = setup
+    rng = np.random.default_rng(0)
+    inits = [nh.from_array(rng.standard_normal((4, 1, 3, 3)).astype(np.float32), "w0"),
+             nh.from_array(rng.standard_normal((1, 4, 3, 3)).astype(np.float32), "w1"),
+             nh.from_array(np.array([1, 1, 2, 2], np.float32), "scales")]
+    nodes = [h.make_node("Conv", ["image", "w0"], ["c0"], pads=[1, 1, 1, 1], name="conv0"),
+             h.make_node("Resize", ["c0", "", "scales"], ["up"], mode="nearest", name="up_nearest"),
+             h.make_node("Conv", ["up", "w1"], ["c1"], pads=[1, 1, 1, 1], name="conv1"),
+             h.make_node("Sigmoid", ["c1"], ["disp_0"], name="head")]
+    g = h.make_graph(nodes, "nearest", [h.make_tensor_value_info("image", onnx.TensorProto.FLOAT, [1, 1, 16, 20])],
+                     [h.make_tensor_value_info("disp_0", onnx.TensorProto.FLOAT, None)], inits)
+    path = tmp / "nearest.onnx"
+    onnx.save(h.make_model(g, opset_imports=[h.make_opsetid("", 17)]), path)
+    res = cli_run("quantize", path, "--calib", calib)
+    _assert_clean_failure(res, tmp, "node 'up_nearest' (Resize): mode 'nearest' is not supported")
+    assert "bilinear x2" in res.stderr and res.exit_code == 2
+    assert not (tmp / "nearest.int8.onnx").exists()
+

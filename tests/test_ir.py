@@ -1,5 +1,7 @@
 """The float IR: each supported op from a tiny onnx.helper graph, the passes, and bad inputs."""
 
+import re
+
 import numpy as np
 import onnx
 import onnxruntime as ort
@@ -118,7 +120,8 @@ def test_nhwc_pointwise_mlp_becomes_1x1_convs_and_layer_scale_folds():
 
 def test_input_normalisation_becomes_a_depthwise_conv():
     m = model([h.make_node("Sub", ["x", "mean"], ["s"]), h.make_node("Div", ["s", "std"], ["n"]),
-               h.make_node("AveragePool", ["n"], ["y"], kernel_shape=[3, 3], strides=[2, 2], pads=[1, 1, 1, 1])],
+               h.make_node("AveragePool", ["n"], ["y"], kernel_shape=[3, 3], strides=[2, 2], pads=[1, 1, 1, 1],
+                           count_include_pad=1)],
               [P("mean", value=0.45), P("std", value=0.225)])
     g = roundtrip(m)
     assert g.op_counts() == {"AveragePool": 1, "Conv": 1}
@@ -130,7 +133,7 @@ def test_pads_zero_fused_reflect_kept_and_resize_concat_reshape_transpose():
     m = model([h.make_node("Pad", ["x", "pads"], ["p0"], mode="constant"), conv("p0", "c0", "w"),
                h.make_node("Pad", ["c0", "pads"], ["p1"], mode="reflect"), conv("p1", "c1", "w"),
                h.make_node("Resize", ["c1", "", "sc"], ["r"], mode="linear"),
-               h.make_node("Resize", ["c1", "", "sc"], ["rn"], mode="nearest"),
+               h.make_node("Resize", ["c1", "", "sc"], ["rn"], mode="linear", coordinate_transformation_mode="pytorch_half_pixel"),
                h.make_node("Concat", ["r", "rn"], ["cat"], axis=1),
                h.make_node("Reshape", ["cat", "shape"], ["rs"]),
                h.make_node("Transpose", ["rs"], ["y"], perm=[0, 2, 1])],
@@ -158,6 +161,27 @@ def test_unsupported_op_names_node_op_and_supported_list():
     left = model([h.make_node("Erf", ["x"], ["y"], name="lonely")], [])
     with pytest.raises(DDNDError, match="'lonely': op Erf is left over outside a supported pattern"):
         load_graph(left)
+
+
+def test_what_the_lowering_refuses_is_refused_on_reading():
+    """ir.load_graph applies the lowering's check: nothing it accepts fails to lower later."""
+    sc = P("sc", value=[1, 1, 2, 2])
+    cases = [
+        (h.make_node("Resize", ["x", "", "sc"], ["y"], mode="nearest", name="up"), [sc], "(Resize): mode 'nearest'"),
+        (h.make_node("Resize", ["x", "", "sc"], ["y"], mode="linear", coordinate_transformation_mode="align_corners",
+                     name="up"), [sc], "coordinate_transformation_mode 'align_corners'"),
+        (h.make_node("Resize", ["x", "", "s3"], ["y"], mode="linear", name="up"), [P("s3", value=[1, 1, 3, 3])],
+         "not x2"),
+        (h.make_node("AveragePool", ["x"], ["y"], kernel_shape=[3, 3], pads=[1, 1, 1, 1], name="pool"), [],
+         "count_include_pad=1"),
+        (h.make_node("Softmax", ["x"], ["y"], axis=1, name="sm"), [], "not the last axis"),
+        (h.make_node("Pad", ["x", "p"], ["y"], mode="edge", name="pad"),
+         [P("p", value=[0, 0, 1, 1, 0, 0, 1, 1], dtype=np.int64)], "mode 'edge'"),
+    ]
+    for node, inits, words in cases:
+        with pytest.raises(DDNDError, match=re.escape(words)) as err:
+            load_graph(model([node], inits))
+        assert f"node '{node.name}' ({node.op_type})" in str(err.value) and "the integer lowering supports" in str(err.value)
 
 
 def test_bad_files_are_one_clear_line(tmp_path):

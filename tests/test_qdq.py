@@ -30,7 +30,8 @@ def tiny_depth_model(height=16, width=20, in_chans=1, seed=0) -> onnx.ModelProto
         h.make_node("Conv", ["xn", "w0", "b0"], ["c0"], kernel_shape=[3, 3], strides=[2, 2], pads=[1, 1, 1, 1]),
         h.make_node("Div", ["c0", "s2"], ["gd"]), h.make_node("Erf", ["gd"], ["ge"]), h.make_node("Add", ["ge", "one"], ["ga"]),
         h.make_node("Mul", ["c0", "ga"], ["gm"]), h.make_node("Mul", ["gm", "half"], ["g0"]),
-        h.make_node("AveragePool", ["xn"], ["pool"], kernel_shape=[3, 3], strides=[2, 2], pads=[1, 1, 1, 1]),
+        h.make_node("AveragePool", ["xn"], ["pool"], kernel_shape=[3, 3], strides=[2, 2], pads=[1, 1, 1, 1],
+                    count_include_pad=1),  # the only padded pooling the lowering runs
         h.make_node("Concat", ["g0", "pool"], ["cat"], axis=1),
         h.make_node("Conv", ["cat", "w1", "b1"], ["c1"], kernel_shape=[3, 3], pads=[1, 1, 1, 1]),
         h.make_node("Add", ["c1", "g0"], ["res"]),

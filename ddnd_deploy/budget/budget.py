@@ -6,41 +6,25 @@ from pathlib import Path
 
 from ddnd_deploy.budget.codesize import code_size_estimate, code_size_from_elf
 from ddnd_deploy.budget.latency import compute_cycles, cycles_to_ms, fps, layer_cycles, roofline_cycles
-from ddnd_deploy.budget.layers import LayerGraph, as_layer_graph
+from ddnd_deploy.budget.layers import LayerGraph, as_layer_graph, param_bytes
 from ddnd_deploy.budget.placement import place
+from ddnd_deploy.budget.program_budget import program_budget
 from ddnd_deploy.budget.tiling import tile_layer
 
-# the DDND paper's reported weight sizes (shared/reference/ddnd-paper.tex, "Model Quantization")
-PAPER_FLOAT32_BYTES = 747_600
-PAPER_INT8_BYTES = 201_300
-
-
-def param_bytes(g: LayerGraph) -> dict:
-    """Float32 against the deployed integer form, total and split by param kind."""
-    by_kind: dict[str, int] = {}
-    for layer in g.layers:
-        for k, v in layer.param_bytes.items():
-            by_kind[k] = by_kind.get(k, 0) + v
-    f32 = sum(l.float32_bytes for l in g.layers)
-    i8 = sum(l.int8_bytes for l in g.layers)
-    return {"float32": f32, "int8": i8, "ratio": round(f32 / i8, 3) if i8 else 0.0,
-            "int8_by_kind": dict(sorted(by_kind.items())),
-            "paper": {"float32": PAPER_FLOAT32_BYTES, "int8": PAPER_INT8_BYTES,
-                      "ratio": round(PAPER_FLOAT32_BYTES / PAPER_INT8_BYTES, 2)}}
-
-
 def compute_budget(graph, profile, elf: str | None = None, strategy: str = "greedy", alignment: int = 8,
-                   gap8_elf: str | None = None) -> dict:
+                   gap8_elf: str | None = None, program=None) -> dict:
     """Plan ``graph`` (IntGraph or LayerGraph) on ``profile``; a JSON-ready dict.
 
-    Raises DoesNotFit (exit 3) when a layer's smallest tile exceeds L1, or L2 cannot hold the
-    plan even with weights and activations streamed from L3, or L3 overflows.
+    An IntGraph is budgeted as ``program``, the tiled program that ``emit`` writes for it
+    (``ddnd_deploy.emit.writer.build_program``; the caller builds it, so that budget never
+    imports emit). Raises DoesNotFit (exit 3) when a layer's smallest tile exceeds L1, or L2
+    cannot hold the plan even with weights and activations streamed from L3, or L3 overflows.
     """
     intgraph = graph if hasattr(graph, "nodes") else getattr(graph, "meta", {}).get("intgraph")
     if intgraph is not None:            # the tiled program emit writes: its own plan
-        from ddnd_deploy.budget.program_budget import program_budget
-
-        return program_budget(intgraph, profile, elf, strategy, gap8_elf=gap8_elf)
+        if program is None:
+            raise TypeError("compute_budget of an integer graph needs its program (emit.writer.build_program)")
+        return program_budget(intgraph, profile, program, elf, gap8_elf)
     g = as_layer_graph(graph)
     code = code_size_from_elf(elf) if elf else code_size_estimate(g)
     if not code["estimated"]:

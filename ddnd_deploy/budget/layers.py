@@ -24,6 +24,9 @@ KIND_OF_OP = {
 # params the float model also has (4 bytes each there); the rest (multipliers, shifts, LUTs)
 # exist only in the integer form
 FLOAT_PARAMS = ("weight", "bias", "gamma", "beta", "const")
+# the DDND paper's reported weight sizes (shared/reference/ddnd-paper.tex, "Model Quantization")
+PAPER_FLOAT32_BYTES = 747_600
+PAPER_INT8_BYTES = 201_300
 
 
 @dataclass(frozen=True)
@@ -190,3 +193,17 @@ def layers_from_intgraph(graph) -> LayerGraph:
 def as_layer_graph(graph) -> LayerGraph:
     """Accept a LayerGraph or an IntGraph."""
     return graph if isinstance(graph, LayerGraph) else layers_from_intgraph(graph)
+
+
+def param_bytes(g: LayerGraph) -> dict:
+    """Float32 against the deployed integer form, total and split by param kind."""
+    by_kind: dict[str, int] = {}
+    for layer in g.layers:
+        for k, v in layer.param_bytes.items():
+            by_kind[k] = by_kind.get(k, 0) + v
+    f32 = sum(l.float32_bytes for l in g.layers)
+    i8 = sum(l.int8_bytes for l in g.layers)
+    return {"float32": f32, "int8": i8, "ratio": round(f32 / i8, 3) if i8 else 0.0,
+            "int8_by_kind": dict(sorted(by_kind.items())),
+            "paper": {"float32": PAPER_FLOAT32_BYTES, "int8": PAPER_INT8_BYTES,
+                      "ratio": round(PAPER_FLOAT32_BYTES / PAPER_INT8_BYTES, 2)}}

@@ -13,9 +13,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ddnd_deploy.budget.codesize import code_size_estimate, code_size_from_elf
+from ddnd_deploy.budget.codesize import code_size_estimate, code_size_from_elf, memory_use
 from ddnd_deploy.budget.latency import compute_cycles, cycles_to_ms, fps, roofline_cycles
-from ddnd_deploy.budget.layers import layers_from_intgraph
+from ddnd_deploy.budget.layers import layers_from_intgraph, param_bytes
 from ddnd_deploy.errors import DoesNotFit
 
 
@@ -48,23 +48,17 @@ GAP8_L1 = (0x10000000, 0x10000)
 
 def gap8_elf_use(elf: str) -> dict:
     """L2 and L1 the linked GAP8 application takes (its allocated sections, heaps excluded)."""
-    from ddnd_deploy.budget.codesize import memory_use
-
     l2 = memory_use(elf, *GAP8_L2, exclude=(".heapl2ram",))
     return {"elf": Path(elf).name, "l2_static_bytes": l2, "l2_heap_free_bytes": GAP8_L2[1] - l2,
             "l1_static_bytes": memory_use(elf, *GAP8_L1, exclude=(".heapsram",))}
 
 
-def program_budget(graph, profile, elf: str | None = None, strategy: str = "greedy", prog=None,
-                   gap8_elf: str | None = None) -> dict:
-    """The budget of ``graph`` (an IntGraph) as the tiled program on ``profile`` (``prog``: the
-    program already built for them). Raises DoesNotFit (exit 3) when L2 cannot hold it."""
-    from ddnd_deploy.budget.budget import param_bytes
-    from ddnd_deploy.emit.writer import build_program
-
+def program_budget(graph, profile, prog, elf: str | None = None, gap8_elf: str | None = None) -> dict:
+    """The budget of ``graph`` (an IntGraph) as the tiled program ``prog`` on ``profile`` (the
+    program ``emit.writer.build_program`` built for them). Raises DoesNotFit (exit 3) when L2
+    cannot hold it."""
     g = layers_from_intgraph(graph)
     code = code_size_from_elf(elf) if elf else code_size_estimate(g)
-    prog = prog or build_program(graph, profile, strategy)
     rows, total = [], 0
     traffic = {"l3_to_l2": 0, "l2_to_l1": 0, "l1_to_l2": 0}
     for layer, tl in zip(g.layers, prog.layers):
@@ -99,7 +93,8 @@ def program_budget(graph, profile, elf: str | None = None, strategy: str = "gree
         "target": profile.name,
         "target_source": profile.name,
         "model": graph.meta.get("model", ""),
-        "layer_source": "integer graph (lower_qdq), tiled program (emit)",
+        "layer_source": "integer graph (lower_qdq), tiled program (emit)"
+                        + (f"; QDQ model: {graph.meta['derived_from']}" if graph.meta.get("derived_from") else ""),
         "input": [int(d) for d in graph.tensors[graph.inputs[0]].shape[-2:]],
         "fits": True,
         "param_bytes": param_bytes(g),
@@ -139,6 +134,10 @@ def program_budget(graph, profile, elf: str | None = None, strategy: str = "gree
         # the linked image is the truth: its static L2 is what is used, the rest is heap
         budget["l2_used_bytes"] = use["l2_static_bytes"]
         budget["l2"]["free"] = use["l2_heap_free_bytes"]
+    if weights_l3 > profile.l3_size:
+        biggest = max(prog.layers, key=lambda tl: sum(p.nbytes for p in tl.params if p.where == "L3"))
+        raise DoesNotFit(f"L3: the weights placed in L3 take {weights_l3:,} B of {profile.l3_size:,} B "
+                         f"({weights_l3 - profile.l3_size:,} bytes over; the largest is layer {biggest.node.name!r})")
     if l2_used > profile.l2_size:
         peak = plan.peak_layer
         raise DoesNotFit(f"L2: the program needs {l2_used:,} B of {profile.l2_size:,} B "

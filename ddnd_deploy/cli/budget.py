@@ -12,9 +12,15 @@ from ddnd_deploy.cli.options import SIZE
 @click.command()
 @click.argument("model", required=False, type=click.Path(path_type=Path))
 @click.option("--target", default="gap8", show_default=True, help="Shipped profile name (gap8, gap9) or a .toml path.")
-@click.option("--height", type=SIZE, default=None, help="Re-plan the same model family at this input height.")
-@click.option("--width", type=SIZE, default=None, help="Re-plan the same model family at this input width.")
-@click.option("--preset", default=None, help="Model family when MODEL is absent or lacks ddnd.config metadata (default ddnd).")
+@click.option("--height", type=SIZE, default=None, help="Plan the same model at this input height.")
+@click.option("--width", type=SIZE, default=None, help="Plan the same model at this input width.")
+@click.option("--checkpoint", type=click.Path(path_type=Path, exists=True, dir_okay=False), default=None,
+              help="The checkpoint MODEL was exported from, re-exported for another --height/--width "
+                   "[default: models/ddnd.pt].")
+@click.option("--preset", default=None,
+              help="Without MODEL and --checkpoint: plan this preset (seeded untrained weights).")
+@click.option("--calib", type=click.Path(path_type=Path, exists=True), default=None,
+              help="Calibration frames for a float MODEL or none [default: the shipped calib/].")
 @click.option("--planner", type=click.Choice(["greedy", "naive"]), default="greedy", show_default=True,
               help="Activation offset planner.")
 @click.option("--elf", type=click.Path(path_type=Path, exists=True, dir_okay=False), default=None,
@@ -24,22 +30,32 @@ from ddnd_deploy.cli.options import SIZE
 @click.option("-o", "--output-dir", type=click.Path(path_type=Path, file_okay=False), default=Path("reports"),
               show_default=True, help="Folder for the Markdown and JSON reports.")
 @click.option("--json", "as_json", is_flag=True, help="Print the budget as JSON to stdout.")
-def budget(model, target, height, width, preset, planner, elf, measured, output_dir, as_json):
+def budget(model, target, height, width, checkpoint, preset, calib, planner, elf, measured, output_dir, as_json):
     """Memory plan, parameter bytes, L1 tiles, placement and latency of MODEL on a target.
 
-    MODEL is a QDQ ONNX (planned from its integer graph) or a float ONNX (from its shapes);
-    without it the preset is exported and planned. Exits 3 when the model does not fit.
+    Every budget is the tiled program emit writes for the integer graph of a QDQ model: MODEL
+    as it is (a QDQ ONNX), quantized on --calib (a float ONNX), or at another --height/--width
+    the checkpoint re-exported and quantized with MODEL's scales. Without MODEL the checkpoint
+    (or --preset) is exported and quantized. Exits 3 when the model does not fit.
     """
+    # the library is imported when the verb runs, so that --help does not load onnx and numpy
     from ddnd_deploy.budget.budget import compute_budget
     from ddnd_deploy.budget.report import render_table, to_json, write_reports
-    from ddnd_deploy.budget.source import load_layers
+    from ddnd_deploy.budget.source import load_intgraph
+    from ddnd_deploy.cli.options import DEFAULT_CALIB, resolve_source
+    from ddnd_deploy.emit.writer import build_program
     from ddnd_deploy.fileio import check_output, output_set, write_text
     from ddnd_deploy.targets import load_target
 
-    check_output(output_dir, [model, elf, measured])
+    check_output(output_dir, [model, checkpoint, calib, elf, measured])
     profile = load_target(target)
-    graph = load_layers(model, height, width, preset)
-    result = compute_budget(graph, profile, elf=str(elf) if elf else None, strategy=planner)
+    if model is None and checkpoint is None:
+        checkpoint, preset = resolve_source(None, preset)
+    elif checkpoint is None and (height or width):
+        checkpoint, _ = resolve_source(None, None)
+    graph = load_intgraph(model, height, width, checkpoint, preset, calib or DEFAULT_CALIB)
+    program = build_program(graph, profile, planner)
+    result = compute_budget(graph, profile, elf=str(elf) if elf else None, program=program)
     with output_set(output_dir):  # the reports (and the recalibrated TOML) appear together or not at all
         paths = write_reports(result, output_dir)
         if measured is not None:

@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "ddnd.pt"
+DEFAULT_CALIB = Path(__file__).resolve().parents[2] / "calib"    # the shipped calibration frames
 
 
 class FiniteFloat(click.ParamType):

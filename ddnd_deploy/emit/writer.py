@@ -21,9 +21,12 @@ from ddnd_deploy.control.arbitration import ControlConfig
 from ddnd_deploy.control.fixedpoint import control_params
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_array
 from ddnd_deploy.emit.cnames import c_comment, c_string
+from ddnd_deploy.emit.tiled import layer_source, tiled_layers
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.budget.memory import align_up
+from ddnd_deploy.budget.memory import align_up, plan_memory
+from ddnd_deploy.budget.program_budget import program_budget
 from ddnd_deploy.fileio import atomic_dir, check_replaceable, resolve_output_dir
+from ddnd_deploy.targets.profile import load_target
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 STATIC_SOURCES = {  # template folder -> files copied as they are
@@ -49,8 +52,6 @@ def fill(template: str, **fields) -> str:
 
 
 def _plan(graph, strategy: str):
-    from ddnd_deploy.budget.memory import plan_memory
-
     plan = plan_memory(graph, strategy=strategy, alignment=8)
     missing = [t for t in graph.tensors if t not in plan.offsets]
     if missing or plan.conflicts():
@@ -91,9 +92,6 @@ def default_placement(graph) -> dict[str, str]:
 def build_program(graph, profile=None, plan_strategy: str = "greedy",
                   placement: dict[str, str] | None = None, camera_bytes: int = CAMERA_BYTES) -> Program:
     """Plan the arena, tile every layer for the profile's L1 and lay out the L3 image."""
-    from ddnd_deploy.emit.tiled import tiled_layers
-    from ddnd_deploy.targets.profile import load_target
-
     profile = profile or load_target("gap8")
     plan = _plan(graph, plan_strategy)
     placement = default_placement(graph) if placement is None else placement
@@ -119,8 +117,6 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
                     output: str | None = None, model_name: str = "ddnd", profile=None,
                     program: Program | None = None) -> dict[str, str]:
     """{file name: text} of ddnd_network.h, ddnd_network.c, ddnd_weights.h, ddnd_l3_image.c."""
-    from ddnd_deploy.emit.tiled import layer_source
-
     prog = program or build_program(graph, profile, plan_strategy, placement)
     plan = prog.plan
     out_name = output or graph.outputs[0]
@@ -200,12 +196,9 @@ def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = 
         raise DDNDError(f"unknown emit target {target!r}; the supported target is gap8")
     out_dir = resolve_output_dir(out_dir)
     check_replaceable(out_dir, MARKER)
-    from ddnd_deploy.budget.program_budget import program_budget
-    from ddnd_deploy.targets.profile import load_target
-
     profile = profile or load_target("gap8")
     prog = build_program(graph, profile, plan_strategy, placement)
-    program_budget(graph, profile, None, plan_strategy, prog)     # exits 3 when L2 cannot hold it
+    program_budget(graph, profile, prog)     # exits 3 when L2 cannot hold it
     generated = network_sources(graph, plan_strategy, placement, output, model_name, profile, prog)
     generated["ddnd_control_params.h"] = control_source(graph, cfg, output)
     with atomic_dir(out_dir, MARKER) as tmp:

@@ -1,9 +1,10 @@
 """The op registry: which ops the IR accepts, and the checks each one's attributes must pass.
 
-``SUPPORTED`` maps an op type to a check ``f(node, graph)`` that raises DDNDError (naming the
-node) when the node is outside what the quantizer and integer kernels handle. ``TRANSIENT`` are
-the ops a file may contain only as part of a pattern that a pass folds or fuses away (BN, the
-Erf form of GELU, F.normalize's ReduceL2/Clip/Expand/Div, constant subgraphs, Gemm).
+``SUPPORTED`` maps an op type to a check ``f(node, graph)`` of what the IR itself needs (weights
+and shapes as constants); ``check_supported`` adds the integer lowering's own check of the op
+(``ir.lowerable``), so the IR accepts nothing that the lowering refuses. ``TRANSIENT`` are the ops a
+file may contain only as part of a pattern that a pass folds or fuses away (BN, the Erf form of
+GELU, F.normalize's ReduceL2/Clip/Expand/Div, constant subgraphs, Gemm).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ir.graph import Graph, Node
+from ddnd_deploy.ir.lowerable import OpView, check_op
 
 
 def _fail(node: Node, what: str) -> None:
@@ -26,18 +28,12 @@ def _need_param(node: Node, graph: Graph, index: int, what: str) -> np.ndarray:
     return graph.params[node.inputs[index]]
 
 
-def _rank(graph: Graph, name: str) -> int:
-    return len(graph.tensors[name].shape) if name in graph.tensors else len(graph.params[name].shape)
-
-
 def _check_conv(node: Node, graph: Graph) -> None:
     w = _need_param(node, graph, 1, "the weight")
     if w.ndim != 4:
         _fail(node, f"only 2-D convolutions are supported (weight has rank {w.ndim})")
     if len(node.inputs) > 2 and node.inputs[2]:
         _need_param(node, graph, 2, "the bias")
-    if node.attrs.get("auto_pad", "NOTSET") not in ("NOTSET", "VALID"):
-        _fail(node, "auto_pad SAME_* is not supported; export with explicit pads")
 
 
 def _check_matmul(node: Node, graph: Graph) -> None:
@@ -52,47 +48,11 @@ def _check_gelu(node: Node, graph: Graph) -> None:
         _fail(node, f"approximate={node.attrs['approximate']!r} is not a GELU form")
 
 
-def _check_resize(node: Node, graph: Graph) -> None:
-    mode = node.attrs.get("mode", "nearest")
-    if mode not in ("nearest", "linear"):
-        _fail(node, f"mode {mode!r} is not supported (nearest, linear)")
-    shape_in = graph.tensors[node.inputs[0]].shape
-    shape_out = graph.tensors[node.outputs[0]].shape
-    if len(shape_in) != 4 or shape_in[:2] != shape_out[:2]:
-        _fail(node, "only spatial resizing of N x C x H x W tensors is supported")
-    ratios = {shape_out[2] / shape_in[2], shape_out[3] / shape_in[3]}
-    if mode == "linear":
-        if ratios != {2.0}:
-            _fail(node, f"linear resize must be x2 (got x{sorted(ratios)})")
-        ctm = node.attrs.get("coordinate_transformation_mode", "half_pixel")
-        if ctm not in ("half_pixel", "pytorch_half_pixel"):
-            _fail(node, f"linear resize needs half_pixel coordinates (align_corners=False), got {ctm!r}")
-    elif any(r != int(r) or r < 1 for r in ratios):
-        _fail(node, f"nearest resize needs integer upscaling factors (got {sorted(ratios)})")
-
-
 def _check_pad(node: Node, graph: Graph) -> None:
-    mode = node.attrs.get("mode", "constant")
-    if mode not in ("constant", "reflect"):
-        _fail(node, f"pad mode {mode!r} is not supported (constant, reflect)")
-    pads = _need_param(node, graph, 1, "the pads")
-    if np.any(pads < 0):
-        _fail(node, "negative pads (cropping) are not supported")
-    if len(node.inputs) > 3 and node.inputs[3]:
-        _fail(node, "the axes input of Pad is not supported")
-
-
-def _check_avgpool(node: Node, graph: Graph) -> None:
-    if len(node.attrs.get("kernel_shape", ())) != 2:
-        _fail(node, "only 2-D average pooling is supported")
-    if node.attrs.get("ceil_mode", 0) or node.attrs.get("auto_pad", "NOTSET") not in ("NOTSET", "VALID"):
-        _fail(node, "ceil_mode and auto_pad are not supported")
+    _need_param(node, graph, 1, "the pads")
 
 
 def _check_layernorm(node: Node, graph: Graph) -> None:
-    axis = node.attrs.get("axis", -1)
-    if axis not in (-1, _rank(graph, node.inputs[0]) - 1):
-        _fail(node, f"only normalisation over the last axis is supported (axis={axis})")
     _need_param(node, graph, 1, "the scale (gamma)")
     if len(node.inputs) > 2 and node.inputs[2]:
         _need_param(node, graph, 2, "the bias (beta)")
@@ -122,9 +82,9 @@ SUPPORTED: dict[str, Callable[[Node, Graph], None]] = {
     "Add": _check_binary,
     "Mul": _check_binary,
     "Concat": _no_check,
-    "Resize": _check_resize,
+    "Resize": _no_check,
     "Pad": _check_pad,
-    "AveragePool": _check_avgpool,
+    "AveragePool": _no_check,
     "LayerNormalization": _check_layernorm,
     "L2Norm": _no_check,
     "Softmax": _no_check,
@@ -142,9 +102,9 @@ TRANSIENT = {
 # Ops that the IR reports under their supported name (what a user reads in the error message).
 SUPPORTED_NAMES = (
     "Conv (regular, depthwise, dilated, strided), MatMul/Gemm (+Add), BatchNormalization (folded), "
-    "GELU (Gelu or its Erf form), Elu, Sigmoid, Add, Mul, Concat, Resize (nearest, linear x2), "
-    "Pad (reflect, constant), AveragePool, LayerNormalization, L2 normalisation (ReduceL2 + Div), "
-    "Softmax, Transpose, Reshape"
+    "GELU (Gelu or its Erf form), Elu, Sigmoid, Add, Mul, Concat, Resize (bilinear x2, half_pixel), "
+    "Pad (reflect; zero pads fold into the next Conv), AveragePool, LayerNormalization, "
+    "L2 normalisation (ReduceL2 + Div), Softmax, Transpose, Reshape"
 )
 
 
@@ -157,10 +117,25 @@ def check_readable(node: Node) -> None:
 
 
 def check_supported(node: Node, graph: Graph) -> None:
-    """After the passes: every node must be a supported op whose attributes pass its check."""
+    """After the passes: every node must be a supported op that the IR and the integer lowering
+    (``ir.lowerable``) both accept as it stands."""
     if node.op not in SUPPORTED:
         raise DDNDError(
             f"node {node.name!r}: op {node.op} is left over outside a supported pattern "
-            f"(GELU, L2 normalisation, BN, constants); supported ops: {SUPPORTED_NAMES}"
+            f"(GELU, L2 normalisation, BN, constants), so it cannot be quantized; supported ops: {SUPPORTED_NAMES}"
         )
     SUPPORTED[node.op](node, graph)
+    check_op(_view(node, graph))
+
+
+def _shape(graph: Graph, name: str):
+    if name in graph.tensors:
+        return graph.tensors[name].shape
+    return graph.params[name].shape if name in graph.params else None
+
+
+def _view(node: Node, graph: Graph) -> OpView:
+    return OpView(node.name, node.op, dict(node.attrs), tuple(node.inputs),
+                  tuple(_shape(graph, i) if i else None for i in node.inputs),
+                  tuple(_shape(graph, o) for o in node.outputs),
+                  tuple(graph.params.get(i) if i else None for i in node.inputs))

@@ -14,9 +14,9 @@ from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import write_bytes
 from ddnd_deploy.ir import load_graph
-from ddnd_deploy.quant.calibrate import calibrate, ort_session
+from ddnd_deploy.quant.calibrate import calibrate, ort_session, quantized_tensors
 from ddnd_deploy.quant.observers import METHODS
-from ddnd_deploy.quant.qdq import choose_qparams, write_qdq
+from ddnd_deploy.quant.qdq import choose_qparams, read_qparams, write_qdq
 
 # The default: minmax on the outputs and Sigmoid inputs, percentile 99.99 elsewhere, int8 scales
 # snapped to 1/n. On held-out real frames it beat ONNX Runtime's quantize_static (MinMax) on
@@ -102,6 +102,33 @@ def qdq_bytes(
         "passes": graph.meta.get("ddnd.passes", ""),
     })
     return data, info
+
+
+def qdq_like(float_onnx, qdq: onnx.ModelProto) -> bytes:
+    """``float_onnx`` quantized with the scales and zero points of ``qdq``, a QDQ file this writer
+    made of the same network (at another input size, say): every activation gets the QParams
+    of its namesake, weights and biases are quantized as ``write_qdq`` always does them.
+
+    Given the float model ``qdq`` was made from, this reproduces ``qdq`` byte for byte.
+    """
+    meta = {p.key: p.value for p in qdq.metadata_props}
+    if meta.get("ddnd.quant.scheme") != "sq8":
+        raise DDNDError("the QDQ model was not written by ddnd-deploy's quantizer (no ddnd.quant.scheme sq8 "
+                        "metadata): quantize the float model at the size you want instead")
+    known = read_qparams(qdq)
+    graph = load_graph(float_onnx)
+    names = quantized_tensors(graph)
+    missing = [n for n in names if n not in known]
+    if missing:
+        raise DDNDError(f"the QDQ model has no scale for activation {missing[0]!r} of the float model "
+                        f"({len(missing)} missing): they are not the same network")
+    quant_meta = {k: v for k, v in meta.items() if k.startswith("ddnd.quant.")}
+    if not isinstance(float_onnx, (bytes, onnx.ModelProto)):
+        float_onnx = Path(float_onnx).read_bytes()
+    if isinstance(float_onnx, bytes):
+        quant_meta["ddnd.quant.source_sha256"] = hashlib.sha256(float_onnx).hexdigest()
+    model = write_qdq(graph, {n: known[n] for n in names}, quant_meta)
+    return model.SerializeToString(deterministic=True)
 
 
 def quantize_model(

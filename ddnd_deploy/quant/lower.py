@@ -23,9 +23,11 @@ import onnx
 from onnx import numpy_helper
 
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.ir.lowerable import OpView, check_op
 from ddnd_deploy.onnx_static import evaluate_node, infer_shapes, shape_slice, static_shapes
 from ddnd_deploy.quant.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant import lower_ops
+from ddnd_deploy.quant.lower_tables import SHAPE_OPS
 
 ONNX_DTYPES = {onnx.TensorProto.INT8: "int8", onnx.TensorProto.UINT8: "uint8",
                onnx.TensorProto.INT16: "int16"}
@@ -165,6 +167,7 @@ def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
     else:
         source = model.graph.name
     qm = QDQModel(model)
+    check_lowerable(qm)
     if len(qm.inputs) != 1:
         raise DDNDError(f"the QDQ model must have one image input, it has {qm.inputs}")
     image = qm.inputs[0]
@@ -205,3 +208,20 @@ def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
         meta={"scheme": "sq8", "source": source, "input_size": list(shape[2:]),
               "input_dtype": "uint8", "input_scale": 1.0 / 255.0,
               "producer": model.producer_name})
+
+
+def check_lowerable(qm: QDQModel) -> None:
+    """The lowering's supported-op check on every float op of the QDQ model, before any is lowered:
+    an op no handler takes, or one whose attributes ``ir.lowerable`` refuses, is one line naming
+    the node, the op and what is supported."""
+    known = (set(lower_ops.SUPPORTED) | lower_ops.ELEMENTWISE | lower_ops.L2NORM | SHAPE_OPS
+             | {"QuantizeLinear", "DequantizeLinear"})
+    for n in qm.nodes:
+        if n.output and all(o in qm.const for o in n.output):
+            continue                                  # folded into a constant
+        if n.op_type not in known:
+            raise DDNDError(f"node {n.name!r} ({n.op_type}): op {n.op_type} cannot be lowered to the integer "
+                            f"graph; supported ops: {', '.join(lower_ops.SUPPORTED)}")
+        check_op(OpView(n.name, n.op_type, {a.name: onnx.helper.get_attribute_value(a) for a in n.attribute},
+                        tuple(n.input), tuple(qm.shapes.get(i) for i in n.input),
+                        tuple(qm.shapes.get(o) for o in n.output), tuple(qm.const.get(i) for i in n.input)))

@@ -209,3 +209,22 @@ def _input(graph: Graph, node, index: int, read_as: dict, qparams: dict, b: _Bui
         return b.dq(f"{node.name}/const_q", q, scale, np.int8(0), f"{node.name}/const_dq")
     b.init(name, value)
     return name
+
+
+def read_qparams(model: onnx.ModelProto) -> dict[str, QParams]:
+    """The activation QParams a QDQ file of this writer holds, by float tensor name (the inverse of
+    ``write_qdq``'s ``T -> QuantizeLinear -> T_q`` naming); weights and constants are not included."""
+    inits = {i.name: i for i in model.graph.initializer}
+    names = {np.dtype(v[0]).name: k for k, v in DTYPES.items()}
+    out: dict[str, QParams] = {}
+    for n in model.graph.node:
+        if n.op_type != "QuantizeLinear" or n.input[0] in inits or not n.output[0].endswith("_q"):
+            continue
+        if len(n.input) < 3 or n.input[1] not in inits or n.input[2] not in inits:
+            raise DDNDError(f"node {n.name!r} (QuantizeLinear): its scale and zero point must be initializers")
+        scale, zp = numpy_helper.to_array(inits[n.input[1]]), numpy_helper.to_array(inits[n.input[2]])
+        if scale.size != 1 or zp.dtype.name not in names:
+            raise DDNDError(f"node {n.name!r} (QuantizeLinear): activation quantization must be per tensor, "
+                            f"int8, uint8 or int16 (got {scale.size} scales of {zp.dtype})")
+        out[n.output[0][:-2]] = QParams(names[zp.dtype.name], float(scale.reshape(())), int(zp.reshape(())))
+    return out
