@@ -139,3 +139,19 @@ def test_split_over_cores_is_bit_exact(emitted, tiny, tmp_path, n_cores):
     for i, name in enumerate(graph.outputs):
         got = np.fromfile(tmp_path / f"frame0_out{i}.raw", dtype=DTYPES[graph.tensors[name].dtype])
         assert np.array_equal(got.reshape(env[name].shape), env[name]), name
+
+
+def test_a_weights_header_symbol_names_one_array():
+    from ddnd_deploy.emit.writer import Constants
+    from ddnd_deploy.errors import DDNDError
+
+    consts = Constants()
+    a = np.array([1, 2, 3], np.int8)
+    assert consts.add("n000_dims_0", a, "int8") == "n000_dims_0"
+    assert consts.add("n000_dims_0", a.copy(), "int8") == "n000_dims_0" and len(consts) == 1
+    for other, dtype in ((np.array([1, 2, 4], np.int8), "int8"), (a, "uint8"), (a.reshape(3, 1), "int8")):
+        with pytest.raises(DDNDError, match="'n000_dims_0' is given two different contents"):
+            consts.add("n000_dims_0", other, dtype)
+    with pytest.raises(DDNDError, match="two different contents"):   # the tile constants' way in
+        consts["n000_dims_0"] = (np.zeros(3, np.int8), "int8")
+    assert np.array_equal(consts["n000_dims_0"][0], a)

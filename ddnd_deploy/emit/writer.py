@@ -62,6 +62,28 @@ def _plan(graph, strategy: str):
 CAMERA_BYTES = 324 * 244     # the HM01B0 frame the GAP8 application grabs (AI deck)
 
 
+class Constants(dict):
+    """The arrays of the weights header, {C symbol: (array, dtype)}: a symbol names one content.
+
+    Adding a symbol again with the same dtype, shape and values returns it; with other contents
+    it is refused, so that no layer silently reads another one's array (``extra[name] = ...`` of
+    the tile constants goes through the same check).
+    """
+
+    def add(self, name: str, arr, dtype: str) -> str:
+        arr = np.ascontiguousarray(arr)
+        old = self.get(name)
+        if old is None:
+            super().__setitem__(name, (arr, dtype))
+        elif old[1] != dtype or old[0].shape != arr.shape or not np.array_equal(old[0], arr):
+            raise DDNDError(f"weights header: constant {name!r} is given two different contents "
+                            f"({old[1]} {old[0].shape} and {dtype} {arr.shape}); each C symbol must name one array")
+        return name
+
+    def __setitem__(self, name: str, value) -> None:
+        self.add(name, *value)
+
+
 @dataclass
 class Program:
     """The tiled program of a graph: arena plan, layers, L1 and L3 sizes (what emit writes)."""
@@ -124,7 +146,7 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         raise DDNDError(f"output {out_name!r} is not a graph output; choose one of {graph.outputs}")
     out = graph.tensors[out_name]
     inp = graph.tensors[graph.inputs[0]]
-    extra: dict = {}
+    extra = Constants()
     sources, table, arrays, n_tiles = [], [], [], 0
     for tl in prog.layers:
         if tl.tiles.alias:
@@ -135,12 +157,14 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         n_tiles += tl.tiles.n_tiles
         for p in tl.params:
             if p.where == "L2":
+                extra.add(p.name, p.array, p.ctype)     # a parameter's symbol is taken, too
                 o = graph.tensors[tl.node.outputs[0]]
                 arrays.append(f"/* {tl.tiles.index:03d} {tl.node.op} {c_comment(tl.node.name, 60)}: {p.key}, "
                               f"{p.ctype} {tuple(p.array.shape)}; output scale {o.scale!r}, zero point "
                               f"{o.zero_point} */\n" + c_array(p.name, p.array, p.ctype,
                                                                                    attributes="DDND_L2"))
-    for name in sorted(extra):
+    params_l2 = {p.name for tl in prog.layers for p in tl.params if p.where == "L2"}
+    for name in sorted(set(extra) - params_l2):
         arr, dtype = extra[name]
         arrays.append(c_array(name, arr, dtype, attributes="DDND_L2"))
     comments = [f"/* @{plan.offsets[n]:>8d} {t.dtype:>5s} {str(tuple(t.shape)):<18s} {c_comment(n, 60)} */"
