@@ -96,3 +96,33 @@ def test_training_on_an_image_folder_without_ground_truth(tmp_path, cli_run):
     assert r.exit_code == 0, r.output
     assert "no evaluation during training" in r.stderr
     assert json.loads(r.stdout)["steps"] == 2 and load_checkpoint(tmp_path / "f.pt")[2]["data"].startswith("folder:")
+
+
+def test_bad_options_fail_before_any_network_or_dataset_is_built(tmp_path, monkeypatch, cli_run):
+    import re
+
+    from ddnd_deploy.errors import DDNDError
+    from ddnd_deploy.train import loop
+
+    def built(*args, **kwargs):
+        raise AssertionError("work began before the options were checked")
+
+    monkeypatch.setattr(loop, "training_sequences", built)
+    monkeypatch.setattr(loop, "build_model", built)
+    cases = [({"pose_source": "gt", "data": f"folder:{tmp_path}"}, "--pose-source gt needs a source with known poses"),
+             ({"pose_source": "odometry"}, "--pose-source 'odometry'"),
+             ({"kd_encoder": "cadit"}, "need --teacher"),
+             ({"data": "hdf5:x"}, "unknown data 'hdf5:x'"),
+             ({"steps": None}, "give --steps N or --epochs N"),
+             ({"resume": str(tmp_path / "gone.resume")}, "no such file")]
+    if not torch.cuda.is_available():
+        cases.append(({"device": "cuda"}, "no CUDA device"))
+    for kwargs, words in cases:
+        with pytest.raises(DDNDError, match=re.escape(words)):
+            train(TrainOptions(out=str(tmp_path / "m.pt"), **{**TINY, "steps": 1, **kwargs}), progress=False)
+    monkeypatch.setenv("WORLD_SIZE", "2")       # checked before the process group is joined
+    with pytest.raises(DDNDError, match="--max-minutes is not supported with several processes"):
+        train(TrainOptions(out=str(tmp_path / "m.pt"), **{**TINY, "steps": 1, "max_minutes": 1.0}), progress=False)
+    monkeypatch.delenv("WORLD_SIZE")
+    r = cli_run("train", "-o", tmp_path / "c.pt", "--steps", 1, "--pose-source", "gt", "--data", f"folder:{tmp_path}")
+    assert r.exit_code == 2 and "--pose-source gt needs" in r.stderr and not (tmp_path / "c.pt").exists()

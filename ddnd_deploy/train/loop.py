@@ -25,10 +25,21 @@ import torch.distributed as dist
 from torch import nn
 from tqdm import tqdm
 
+from ddnd_deploy.data import scenes
+from ddnd_deploy.data.sources import evaluation_set, training_sequences
+from ddnd_deploy.data.triplets import TripletDataset, scene_sequences
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.fileio import atomic_path
+from ddnd_deploy.nn.checkpoint import load_model, safe_torch_load, save_checkpoint
+from ddnd_deploy.nn.depthnet import build_model, disp_to_depth
+from ddnd_deploy.nn.posenet import PoseNet, load_imagenet_resnet18
+from ddnd_deploy.nn.presets import get_preset
 from ddnd_deploy.train.distill import DecoderTap, Distiller, run_with_features
+from ddnd_deploy.train.evaluation import evaluate_depths
 from ddnd_deploy.train.geometry import intrinsics_to_pixels
 from ddnd_deploy.train.losses import SMOOTHNESS_WEIGHT, self_supervised_loss
+from ddnd_deploy.train.posepretrain import pose_agreement, predict_relative_poses, pretrain_posenet
+from ddnd_deploy.train.validate import check_options
 
 
 @dataclass
@@ -73,8 +84,6 @@ class TrainOptions:
     max_minutes: float | None = None
 
     def __post_init__(self):
-        from ddnd_deploy.train.validate import check_options
-
         check_options(self)
 
 
@@ -95,13 +104,9 @@ class SelfSupervisedModel(nn.Module):
         if rel_poses is not None:
             t_prev, t_next = rel_poses[:, 0], rel_poses[:, 1]
         else:
-            from ddnd_deploy.train.posepretrain import predict_relative_poses
-
             rel = predict_relative_poses(self.posenet, frames_aug)  # one PoseNet pass for both pairs
             t_prev, t_next = rel[:, 0], rel[:, 1]
         k = intrinsics_to_pixels(k_norm, *target.shape[-2:])
-        from ddnd_deploy.nn.depthnet import disp_to_depth
-
         to_depth = partial(disp_to_depth, min_depth=self.opts.min_depth, max_depth=self.opts.max_depth)
         losses = self_supervised_loss(disps, target, [prev, nxt], [t_prev, t_next], k, to_depth, self.opts.smoothness)
         if self.distiller is not None and teacher_out is not None:
@@ -127,8 +132,6 @@ def _lr_at(step: int, total: int, opts: TrainOptions) -> float:
 
 
 def _load_teacher(opts: TrainOptions, device):
-    from ddnd_deploy.nn.checkpoint import load_model
-
     teacher, tcfg = load_model(opts.teacher, preset=opts.teacher_preset, height=opts.height, width=opts.width)
     for p in teacher.parameters():
         p.requires_grad_(False)
@@ -137,9 +140,6 @@ def _load_teacher(opts: TrainOptions, device):
 
 def _pose_eval_batch(opts: TrainOptions) -> dict:
     """Triplets with exact poses from held-out procedural scenes, to follow PoseNet's learning."""
-    from ddnd_deploy.data import scenes
-    from ddnd_deploy.data.triplets import TripletDataset, scene_sequences
-
     seeds = range(scenes.EVAL_SEEDS.start, scenes.EVAL_SEEDS.start + 4)
     data = TripletDataset(scene_sequences(seeds, 16, opts.height, opts.width, progress=False,
                                           cache_dir=opts.scene_cache))
@@ -148,8 +148,6 @@ def _pose_eval_batch(opts: TrainOptions) -> dict:
 
 def _pose_metrics(posenet, batch: dict, device) -> dict:
     """PoseNet against the exact poses: translation cosine, relative length error, rotation error."""
-    from ddnd_deploy.train.posepretrain import pose_agreement, predict_relative_poses
-
     was_training = posenet.training
     posenet.eval()
     with torch.no_grad():
@@ -169,31 +167,32 @@ def resume_path(out: str) -> Path:
     return Path(str(out) + ".resume")
 
 
-def train(opts: TrainOptions, progress: bool = True) -> dict:
-    """Run the training described by ``opts``; returns the final metadata (metrics, timings)."""
-    from ddnd_deploy.data.sources import evaluation_set, training_sequences
-    from ddnd_deploy.data.triplets import TripletDataset
-    from ddnd_deploy.nn.checkpoint import save_checkpoint
-    from ddnd_deploy.nn.depthnet import build_model
-    from ddnd_deploy.nn.posenet import PoseNet, load_imagenet_resnet18
-    from ddnd_deploy.nn.presets import get_preset
-    from ddnd_deploy.train.evaluation import evaluate_depths
-
-    if opts.threads:
-        torch.set_num_threads(opts.threads)
-    if opts.device == "cuda" and not torch.cuda.is_available():
-        raise DDNDError("--device cuda given but no CUDA device is available: use --device cpu")
+def _check_environment(opts: TrainOptions, world: int) -> None:
+    """What the options ask of this machine and launch, checked before any work (the options'
+    own ranges and combinations were checked when ``TrainOptions`` was made)."""
     if opts.steps is None and opts.epochs is None:
         raise DDNDError("give --steps N or --epochs N")
-    rank, world = _dist_info()
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if opts.device == "cuda" else "gloo")
-    device = torch.device(opts.device if opts.device == "cpu" else f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}")
-    main = rank == 0
-    torch.manual_seed(opts.seed)
-    np.random.seed(opts.seed)
-    t_start = time.time()
+    if opts.device == "cuda" and not torch.cuda.is_available():
+        raise DDNDError("--device cuda given but no CUDA device is available: use --device cpu")
+    if opts.max_minutes and world > 1:
+        raise DDNDError("--max-minutes is not supported with several processes")
+    if opts.resume and not Path(opts.resume).is_file():
+        raise DDNDError(f"--resume {opts.resume}: no such file (the .resume written beside a checkpoint)")
 
+
+@dataclass
+class _Networks:
+    cfg: object
+    depthnet: nn.Module
+    posenet: nn.Module
+    teacher: nn.Module | None
+    distiller: Distiller | None
+    model: SelfSupervisedModel
+    teacher_tap: DecoderTap | None
+
+
+def _networks(opts: TrainOptions, device) -> _Networks:
+    """The student, PoseNet, the teacher and distiller when asked for, and their training module."""
     cfg = get_preset(opts.preset, in_chans=opts.in_chans, height=opts.height, width=opts.width)
     depthnet = build_model(cfg).to(device)
     posenet = PoseNet(opts.in_chans, opts.pose_scale)
@@ -202,15 +201,27 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
     posenet = posenet.to(device)
     teacher, distiller = None, None
     if opts.kd_encoder != "none" or opts.kd_decoder != "none":
-        if not opts.teacher:
-            raise DDNDError("--kd-encoder/--kd-decoder need --teacher CHECKPOINT (or an official folder with --teacher-preset)")
         teacher, _ = _load_teacher(opts, device)
         distiller = Distiller(depthnet, teacher, opts.kd_encoder, opts.kd_decoder, opts.kd_alpha).to(device)
     model = SelfSupervisedModel(depthnet, posenet, distiller, opts)
-    teacher_tap = DecoderTap(teacher) if distiller is not None and distiller.needs_decoder_features else None
+    tap = DecoderTap(teacher) if distiller is not None and distiller.needs_decoder_features else None
+    return _Networks(cfg, depthnet, posenet, teacher, distiller, model, tap)
 
+
+@dataclass
+class _Data:
+    dataset: TripletDataset
+    sampler: object
+    generator: torch.Generator
+    loader: torch.utils.data.DataLoader
+    per_epoch: int
+    total: int
+
+
+def _training_data(opts: TrainOptions, rank: int, world: int, progress: bool) -> _Data:
+    """Triplets of the data spec, their (distributed) loader and the number of steps to run."""
     sequences = training_sequences(opts.data, opts.height, opts.width, opts.train_scenes, opts.frames_per_scene,
-                                   progress=progress and main, cache_dir=opts.scene_cache)
+                                   progress=progress, cache_dir=opts.scene_cache)
     dataset = TripletDataset(sequences, augment=opts.augment, seed=opts.seed)
     if len(dataset) == 0:
         raise DDNDError(f"data '{opts.data}' gives no triplets: need at least 3 ordered frames per sequence")
@@ -220,58 +231,152 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
                                          drop_last=len(dataset) >= opts.batch_size * world, generator=generator)
     per_epoch = max(len(loader), 1)
     total = opts.steps if opts.steps is not None else opts.epochs * per_epoch
+    return _Data(dataset, sampler, generator, loader, per_epoch, total)
 
-    if opts.pose_source not in ("posenet", "gt"):
-        raise DDNDError(f"pose source must be posenet or gt, got {opts.pose_source}")
-    pose_pretrained = None
-    if opts.pose_pretrain_steps and opts.pose_source == "posenet" and not opts.resume:
-        from ddnd_deploy.train.posepretrain import pretrain_posenet
 
-        pose_data = dataset
-        if opts.data != "synthetic":  # poses are known only for procedural scenes
-            pose_data = TripletDataset(training_sequences("synthetic", opts.height, opts.width, opts.train_scenes,
-                                                          opts.frames_per_scene, progress=progress and main,
-                                                          cache_dir=opts.scene_cache), augment=opts.augment,
-                                       seed=opts.seed)
-        # every process runs the same seeded pretraining; DDP then broadcasts rank 0's weights
-        pose_pretrained = pretrain_posenet(posenet, pose_data, opts.pose_pretrain_steps, opts.batch_size,
-                                           opts.pose_pretrain_lr, opts.seed, device, progress=progress and main)
-        if main:
-            print("PoseNet pretrained: " + ", ".join(f"{k} {v:.4f}" for k, v in pose_pretrained.items()),
-                  file=sys.stderr)
-    params = [p for n, p in model.named_parameters() if p.requires_grad
+def _pretrain_pose(opts: TrainOptions, posenet, dataset, device, main: bool, progress: bool) -> dict | None:
+    """Supervised PoseNet steps on procedural scenes' exact poses, when asked for (not on resume)."""
+    if not (opts.pose_pretrain_steps and opts.pose_source == "posenet" and not opts.resume):
+        return None
+    pose_data = dataset
+    if opts.data != "synthetic":  # poses are known only for procedural scenes
+        pose_data = TripletDataset(training_sequences("synthetic", opts.height, opts.width, opts.train_scenes,
+                                                      opts.frames_per_scene, progress=progress,
+                                                      cache_dir=opts.scene_cache), augment=opts.augment,
+                                   seed=opts.seed)
+    # every process runs the same seeded pretraining; DDP then broadcasts rank 0's weights
+    done = pretrain_posenet(posenet, pose_data, opts.pose_pretrain_steps, opts.batch_size,
+                            opts.pose_pretrain_lr, opts.seed, device, progress=progress)
+    if main:
+        print("PoseNet pretrained: " + ", ".join(f"{k} {v:.4f}" for k, v in done.items()), file=sys.stderr)
+    return done
+
+
+def _step_batch(opts: TrainOptions, nets: _Networks, ddp_model, optimizer, batch, step: int, total: int, device):
+    """One optimizer step on ``batch``; its losses."""
+    frames, frames_aug = batch["frames"].to(device), batch["frames_aug"].to(device)
+    teacher_out = None
+    if nets.teacher is not None:
+        with torch.no_grad():
+            x = frames_aug[:, 1]
+            x = x.repeat(1, 3, 1, 1) if nets.teacher.cfg.in_chans == 3 else x
+            teacher_out = run_with_features(nets.teacher, x, nets.teacher_tap)
+    for group in optimizer.param_groups:
+        group["lr"] = _lr_at(step, total, opts)
+    rel = batch["rel_poses"].to(device) if opts.pose_source == "gt" else None
+    losses = ddp_model(frames, frames_aug, batch["K"].to(device), teacher_out, rel)
+    if not torch.isfinite(losses["loss"]):
+        raise DDNDError(f"loss became {losses['loss'].item()} at step {step}: lower --lr")
+    optimizer.zero_grad(set_to_none=True)
+    losses["loss"].backward()
+    optimizer.step()
+    return losses
+
+
+def _optimizer(opts: TrainOptions, nets: _Networks) -> torch.optim.Optimizer:
+    """AdamW over every trained parameter (PoseNet's stay out with exact poses)."""
+    params = [p for n, p in nets.model.named_parameters() if p.requires_grad
               and not (opts.pose_source == "gt" and n.startswith("posenet."))]
-    optimizer = torch.optim.AdamW(params, lr=opts.lr, weight_decay=opts.weight_decay)
-    step, history, elapsed_before = 0, [], 0.0
-    if opts.resume:
-        from ddnd_deploy.nn.checkpoint import safe_torch_load
+    return torch.optim.AdamW(params, lr=opts.lr, weight_decay=opts.weight_decay)
 
-        state = safe_torch_load(opts.resume)
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        step, history, elapsed_before = int(state["step"]), list(state.get("history", [])), float(state.get("elapsed_s", 0))
-    ddp_model = model
+
+def _restore(opts: TrainOptions, nets: _Networks, optimizer) -> tuple[int, list, float]:
+    """(step, history, seconds already spent) of the --resume file, loaded into the model and
+    optimizer; a fresh run starts at (0, [], 0)."""
+    if not opts.resume:
+        return 0, [], 0.0
+    state = safe_torch_load(opts.resume)
+    nets.model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    return int(state["step"]), list(state.get("history", [])), float(state.get("elapsed_s", 0))
+
+
+def _evaluation_data(opts: TrainOptions):
+    """(evaluation set or None for a source without ground truth, PoseNet's exact-pose batch or None)."""
+    eval_set = None
+    try:
+        eval_set = evaluation_set(opts.data, opts.height, opts.width, opts.eval_scenes)
+    except DDNDError as exc:  # a source without ground truth trains without evaluation
+        print(f"note: no evaluation during training ({exc})", file=sys.stderr)
+    pose_batch = _pose_eval_batch(opts) if opts.pose_source == "posenet" and opts.data == "synthetic" else None
+    return eval_set, pose_batch
+
+
+def _save(opts: TrainOptions, nets: _Networks, optimizer, meta: dict) -> None:
+    """The checkpoint (config, DepthNet weights, ``meta``) and its .resume, each atomically."""
+    save_checkpoint(opts.out, nets.cfg, nets.depthnet.state_dict(), meta)
+    resume = {"model": nets.model.state_dict(), "optimizer": optimizer.state_dict(), "step": meta["step"],
+              "history": meta["history"], "elapsed_s": meta["elapsed_s"]}
+    with atomic_path(resume_path(opts.out)) as tmp:
+        torch.save(resume, tmp)
+
+
+def _train_steps(opts: TrainOptions, nets: _Networks, ddp_model, optimizer, data: _Data, device, step: int,
+                 t_start: float, show: bool, checkpoint) -> tuple[int, list[float]]:
+    """Steps from ``step`` to the total (or until --max-minutes), epoch by epoch; ``checkpoint(step,
+    losses)`` runs every --eval-every steps. Returns the step reached and each step's loss."""
+    total = data.total
+    bar = tqdm(total=total, initial=step, desc=f"train {opts.preset}", disable=not show,
+               file=sys.stderr, dynamic_ncols=True)
+    epoch = step // data.per_epoch
+    stopped_early = False
+    step_losses = []
+    while step < total and not stopped_early:
+        if data.sampler is not None:
+            data.sampler.set_epoch(epoch)
+        data.dataset.set_epoch(epoch)
+        data.generator.manual_seed(opts.seed * 100003 + epoch)
+        for batch in data.loader:
+            if step >= total:
+                break
+            losses = _step_batch(opts, nets, ddp_model, optimizer, batch, step, total, device)
+            step += 1
+            step_losses.append(float(losses["loss"].detach()))
+            bar.update(1)
+            bar.set_postfix({k: f"{v.item():.4f}" for k, v in losses.items() if k in ("loss", "photometric", "kd")})
+            if checkpoint is not None and opts.eval_every and step % opts.eval_every == 0 and step < total:
+                checkpoint(step, losses)
+            if opts.max_minutes and (time.time() - t_start) > 60 * opts.max_minutes:
+                stopped_early = True
+                break
+        epoch += 1
+    bar.close()
+    return step, step_losses
+
+
+def train(opts: TrainOptions, progress: bool = True) -> dict:
+    """Run the training described by ``opts``; returns the final metadata (metrics, timings)."""
+    rank, world = _dist_info()
+    _check_environment(opts, world)      # before any work: a bad option costs no dataset
+    if opts.threads:
+        torch.set_num_threads(opts.threads)
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if opts.device == "cuda" else "gloo")
+    device = torch.device(opts.device if opts.device == "cpu" else f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}")
+    main = rank == 0
+    torch.manual_seed(opts.seed)
+    np.random.seed(opts.seed)
+    t_start = time.time()
+
+    nets = _networks(opts, device)
+    data = _training_data(opts, rank, world, progress and main)
+    total = data.total
+    pose_pretrained = _pretrain_pose(opts, nets.posenet, data.dataset, device, main, progress and main)
+    optimizer = _optimizer(opts, nets)
+    step, history, elapsed_before = _restore(opts, nets, optimizer)
+    ddp_model = nets.model
     if world > 1:
-        ddp_model = nn.parallel.DistributedDataParallel(model, device_ids=None if opts.device == "cpu" else [device],
+        ddp_model = nn.parallel.DistributedDataParallel(nets.model, device_ids=None if opts.device == "cpu" else [device],
                                                         find_unused_parameters=True)
 
-    eval_set = None
-    if main:
-        try:
-            eval_set = evaluation_set(opts.data, opts.height, opts.width, opts.eval_scenes)
-        except DDNDError as exc:  # a source without ground truth trains without evaluation
-            print(f"note: no evaluation during training ({exc})", file=sys.stderr)
-
-    pose_batch = None
-    if main and opts.pose_source == "posenet" and opts.data == "synthetic":
-        pose_batch = _pose_eval_batch(opts)
+    eval_set, pose_batch = _evaluation_data(opts) if main else (None, None)
 
     def evaluate() -> dict:
-        m = evaluate_depths(depthnet, eval_set.images, eval_set.depths, eval_set.depth_range, opts.min_depth,
+        m = evaluate_depths(nets.depthnet, eval_set.images, eval_set.depths, eval_set.depth_range, opts.min_depth,
                             opts.max_depth, eval_set.kitti_crop, device=str(device))
-        depthnet.train()
+        nets.depthnet.train()
         if pose_batch is not None:
-            m.update(_pose_metrics(posenet, pose_batch, device))
+            m.update(_pose_metrics(nets.posenet, pose_batch, device))
         return m
 
     untrained = None
@@ -285,66 +390,19 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
                 "elapsed_s": elapsed_before + time.time() - t_start, "world_size": world,
                 "min_depth": opts.min_depth, "max_depth": opts.max_depth, "final": final,
                 "data": opts.data, "pose_pretrain": pose_pretrained, "depth_range": list(eval_set.depth_range) if eval_set is not None else None}
-        save_checkpoint(opts.out, cfg, depthnet.state_dict(), meta)
-        resume = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
-                  "history": history, "elapsed_s": meta["elapsed_s"]}
-        from ddnd_deploy.fileio import atomic_path
+        _save(opts, nets, optimizer, meta)
 
-        with atomic_path(resume_path(opts.out)) as tmp:
-            torch.save(resume, tmp)
+    def checkpoint(at: int, losses) -> None:      # a mid-run evaluation, shown and saved
+        nonlocal step
+        step = at
+        m = evaluate()
+        history.append({"step": at, **m})
+        tqdm.write(f"step {at}: {_describe(m)} loss {losses['loss'].item():.4f}", file=sys.stderr)
+        save(final=False)
 
-    model.train()
-    bar = tqdm(total=total, initial=step, desc=f"train {opts.preset}", disable=not (progress and main),
-               file=sys.stderr, dynamic_ncols=True)
-    epoch = step // per_epoch
-    stopped_early = False
-    step_losses = []
-    while step < total:
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-        dataset.set_epoch(epoch)
-        generator.manual_seed(opts.seed * 100003 + epoch)
-        for batch in loader:
-            if step >= total:
-                break
-            frames, frames_aug = batch["frames"].to(device), batch["frames_aug"].to(device)
-            teacher_out = None
-            if teacher is not None:
-                with torch.no_grad():
-                    x = frames_aug[:, 1]
-                    x = x.repeat(1, 3, 1, 1) if teacher.cfg.in_chans == 3 else x
-                    teacher_out = run_with_features(teacher, x, teacher_tap)
-            for group in optimizer.param_groups:
-                group["lr"] = _lr_at(step, total, opts)
-            rel = None
-            if opts.pose_source == "gt":
-                if "rel_poses" not in batch:
-                    raise DDNDError(f"--pose-source gt needs a source with known poses (synthetic), not {opts.data}")
-                rel = batch["rel_poses"].to(device)
-            losses = ddp_model(frames, frames_aug, batch["K"].to(device), teacher_out, rel)
-            if not torch.isfinite(losses["loss"]):
-                raise DDNDError(f"loss became {losses['loss'].item()} at step {step}: lower --lr")
-            optimizer.zero_grad(set_to_none=True)
-            losses["loss"].backward()
-            optimizer.step()
-            step += 1
-            step_losses.append(float(losses["loss"].detach()))
-            bar.update(1)
-            bar.set_postfix({k: f"{v.item():.4f}" for k, v in losses.items() if k in ("loss", "photometric", "kd")})
-            if main and eval_set is not None and opts.eval_every and step % opts.eval_every == 0 and step < total:
-                m = evaluate()
-                history.append({"step": step, **m})
-                bar.write(f"step {step}: {_describe(m)} loss {losses['loss'].item():.4f}", file=sys.stderr)
-                save(final=False)
-            if opts.max_minutes and (time.time() - t_start) > 60 * opts.max_minutes:
-                stopped_early = True
-                break
-        epoch += 1
-        if stopped_early:
-            if world > 1:
-                raise DDNDError("--max-minutes is not supported with several processes")
-            break
-    bar.close()
+    nets.model.train()
+    step, step_losses = _train_steps(opts, nets, ddp_model, optimizer, data, device, step, t_start,
+                                     progress and main, checkpoint if main and eval_set is not None else None)
     result = {"steps": step, "total_steps": total, "losses": step_losses}
     if main:
         final = evaluate() if eval_set is not None and len(eval_set.images) else None

@@ -9,8 +9,11 @@ from __future__ import annotations
 import math
 import os
 
+from ddnd_deploy.data.sources import parse_spec
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.train.distill import DECODER_CHOICES, ENCODER_CHOICES
 
+POSE_SOURCES = ("posenet", "gt")
 MAX_THREADS_PER_CPU = 4  # more threads than 4 per CPU only oversubscribes (and libgomp aborts)
 
 # option -> (lowest, highest, lowest allowed itself); None: unbounded on that side
@@ -63,3 +66,18 @@ def check_options(opts) -> None:
         if isinstance(opts.threads, bool) or not isinstance(opts.threads, int) or not 1 <= opts.threads <= top:
             raise DDNDError(f"train --threads {opts.threads!r}: needs an integer in 1..{top} "
                             f"({MAX_THREADS_PER_CPU} per CPU of the {os.cpu_count() or 1} here)")
+    _check_choices(opts)
+
+
+def _check_choices(opts) -> None:
+    """The options that only make sense together, and the names that must be known."""
+    kind, _ = parse_spec(str(opts.data))
+    if opts.pose_source not in POSE_SOURCES:
+        raise DDNDError(f"train --pose-source {opts.pose_source!r}: use one of {', '.join(POSE_SOURCES)}")
+    if opts.pose_source == "gt" and kind != "synthetic":
+        raise DDNDError(f"train --pose-source gt needs a source with known poses (synthetic), not {opts.data}")
+    if opts.kd_encoder not in ENCODER_CHOICES or opts.kd_decoder not in DECODER_CHOICES:
+        raise DDNDError(f"train --kd-encoder {opts.kd_encoder!r} / --kd-decoder {opts.kd_decoder!r}: use "
+                        f"{', '.join(ENCODER_CHOICES)} / {', '.join(DECODER_CHOICES)}")
+    if (opts.kd_encoder != "none" or opts.kd_decoder != "none") and not opts.teacher:
+        raise DDNDError("--kd-encoder/--kd-decoder need --teacher CHECKPOINT (or an official folder with --teacher-preset)")
