@@ -14,7 +14,7 @@ def ort_session(model, threads: int = 1, optimize: bool = True, int8_kernels: bo
     ORT on x86 keeps some of them (here: convs whose input has another reader) in float between
     DQ and Q; ``session.qdqisint8allowed`` makes it fuse them into QLinearConv.
     """
-    import onnxruntime as ort
+    import onnxruntime as ort  # here, not at the top: about a second to load, and only sessions need it
 
     opts = ort.SessionOptions()
     if int8_kernels:

@@ -7,11 +7,24 @@ Stage times go to stdout only.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ddnd_deploy.fileio import planned_files, write_text
+from ddnd_deploy.budget.budget import compute_budget
+from ddnd_deploy.budget.report import write_reports
+from ddnd_deploy.data.frames import frame_to_input, load_frames
+from ddnd_deploy.emit.writer import MARKER as EMIT_MARKER
+from ddnd_deploy.emit.writer import build_program, default_placement, emit
+from ddnd_deploy.export.onnx_export import export_onnx
+from ddnd_deploy.fileio import check_output, check_replaceable, output_set, planned_files, resolve_output_dir, write_text
+from ddnd_deploy.nn.checkpoint import load_model
+from ddnd_deploy.quant.api import quantize_model
+from ddnd_deploy.quant.lower import lower_qdq
+from ddnd_deploy.targets import load_target
+from ddnd_deploy.verify.gvsoc import gvsoc_missing
+from ddnd_deploy.verify.run import verify_models
 
 
 @dataclass
@@ -33,9 +46,6 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
                  build_dir="build", reports="reports", rv32_frames: int | None = None, method: str | None = None,
                  echo=print) -> PipelineResult:
     """Run every stage; ``echo`` gets one line per finished stage (path and time)."""
-    from ddnd_deploy.emit.writer import MARKER as EMIT_MARKER
-    from ddnd_deploy.fileio import check_output, check_replaceable, output_set, resolve_output_dir
-
     res = PipelineResult()
     build_dir, reports = Path(build_dir), Path(reports)
     inputs = [checkpoint, calib, frames]
@@ -53,16 +63,6 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
 
 def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames,
                 method, echo) -> None:
-    from ddnd_deploy.budget.budget import compute_budget
-    from ddnd_deploy.budget.report import write_reports
-    from ddnd_deploy.emit.writer import build_program, default_placement, emit
-    from ddnd_deploy.export.onnx_export import export_onnx
-    from ddnd_deploy.nn.checkpoint import load_model
-    from ddnd_deploy.quant.api import quantize_model
-    from ddnd_deploy.quant.lower import lower_qdq
-    from ddnd_deploy.targets import load_target
-    from ddnd_deploy.verify.run import verify_models
-
     def stage(name, artifact, t0, detail=""):
         s = Stage(name, str(artifact), round(time.perf_counter() - t0, 2), detail)
         res.stages.append(s)
@@ -71,8 +71,6 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     t = time.perf_counter()
     model, cfg = load_model(checkpoint, preset=preset)
     onnx_path = build_dir / f"{cfg.preset}.onnx"
-    from ddnd_deploy.data.frames import frame_to_input, load_frames
-
     parity_frames = [frame_to_input(f) for f in load_frames(frames, cfg.height, cfg.width, limit=2)[0]]
     exp = export_onnx(model, cfg, onnx_path, parity_frames=parity_frames)
     stage("export", onnx_path, t, f"parity {max(exp['parity'].values()):.2g}")
@@ -101,8 +99,6 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     stage("budget", paths[0], t, f"fits {budget['fits']}, {lat['fps']} FPS estimated")
 
     t = time.perf_counter()
-    from ddnd_deploy.verify.gvsoc import gvsoc_missing
-
     gvsoc_frames = 2 if gvsoc_missing() is None else 0      # the GAP8 application on GVSoC
     summary = verify_models(onnx_path, qdq_path, frames, reports, calib_src=calib, c_build=c_dir,
                             rv32_frames=rv32_frames, gvsoc_frames=gvsoc_frames)
@@ -126,8 +122,6 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
 
 def index_markdown(res: PipelineResult, reports: Path) -> str:
     """reports/index.md: what each stage made, the headline figures, and links to every report."""
-    import os
-
     v, b = res.verify, res.budget
     lines = ["# ddnd-deploy reports", "", "Made by `ddnd-deploy pipeline` on the shipped defaults.", "",
              "| stage | artifact |", "|---|---|"]
@@ -181,4 +175,3 @@ def index_markdown(res: PipelineResult, reports: Path) -> str:
         lines += ["", "## Figures", ""]
         lines += [f"- [{os.path.relpath(f, reports)}]({os.path.relpath(f, reports)})" for f in figs]
     return "\n".join(lines) + "\n"
-

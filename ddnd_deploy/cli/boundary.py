@@ -102,7 +102,7 @@ def quiet_onnxruntime() -> None:
     if is_verbose():
         return
     try:
-        import onnxruntime as ort
+        import onnxruntime as ort  # only the verbs that run ORT pay for loading it
     except ImportError:
         return
     ort.set_default_logger_severity(3)

@@ -6,7 +6,11 @@ from pathlib import Path
 
 import click
 
-from ddnd_deploy.cli.options import SIZE
+from ddnd_deploy.budget.calibrate import calibration_factors, load_measured, recalibrated_toml
+from ddnd_deploy.budget.report import render_table, to_json, write_reports
+from ddnd_deploy.cli.options import DEFAULT_CALIB, SIZE, resolve_source
+from ddnd_deploy.fileio import check_output, output_set, write_text
+from ddnd_deploy.targets import load_target
 
 
 @click.command()
@@ -40,12 +44,8 @@ def budget(model, target, height, width, checkpoint, preset, calib, planner, elf
     """
     # the library is imported when the verb runs, so that --help does not load onnx and numpy
     from ddnd_deploy.budget.budget import compute_budget
-    from ddnd_deploy.budget.report import render_table, to_json, write_reports
     from ddnd_deploy.budget.source import load_intgraph
-    from ddnd_deploy.cli.options import DEFAULT_CALIB, resolve_source
     from ddnd_deploy.emit.writer import build_program
-    from ddnd_deploy.fileio import check_output, output_set, write_text
-    from ddnd_deploy.targets import load_target
 
     check_output(output_dir, [model, checkpoint, calib, elf, measured])
     profile = load_target(target)
@@ -59,8 +59,6 @@ def budget(model, target, height, width, checkpoint, preset, calib, planner, elf
     with output_set(output_dir):  # the reports (and the recalibrated TOML) appear together or not at all
         paths = write_reports(result, output_dir)
         if measured is not None:
-            from ddnd_deploy.budget.calibrate import calibration_factors, load_measured, recalibrated_toml
-
             factors = calibration_factors(result, load_measured(measured))
             toml_path = output_dir / f"{profile.name}-recalibrated.toml"
             write_text(toml_path, recalibrated_toml(profile, factors, measured.name))

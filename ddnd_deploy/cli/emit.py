@@ -8,6 +8,8 @@ from pathlib import Path
 import click
 
 from ddnd_deploy.cli.options import POSITIVE, FiniteFloat
+from ddnd_deploy.errors import CheckFailed, DDNDError
+from ddnd_deploy.fileio import check_output, check_replaceable, resolve_output_dir
 
 
 @click.command()
@@ -31,10 +33,9 @@ def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_
          check, frames, as_json):
     """Write integer-only C for MODEL (a QDQ ONNX) into OUTPUT_DIR: weights, ddnd_network.{c,h},
     ddnd_control, the GAP8 PMSIS application and the host harness (host/)."""
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.control.arbitration import ControlConfig
     from ddnd_deploy.emit.writer import MARKER, emit as emit_c
-    from ddnd_deploy.errors import DDNDError
-    from ddnd_deploy.fileio import check_output, check_replaceable, resolve_output_dir
     from ddnd_deploy.quant.lower import lower_qdq
 
     checks = [c for c in check if c != "none"]
@@ -72,9 +73,6 @@ def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_
                 click.echo(f"{k}: {json.dumps(v, sort_keys=True)}")
     failed = [c for c in checks if summary[f"c_{c}"]["bit_exact"] is not True]
     if failed:
-        from ddnd_deploy.errors import CheckFailed
-
         bad = ", ".join(f"{c} ({summary[f'c_{c}']['mismatched_elements']} elements)" for c in failed)
         raise CheckFailed(f"emit --check: the C in {output_dir} differs from the oracle on {bad}; "
                           "the sources are kept for debugging")
-

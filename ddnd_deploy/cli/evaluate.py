@@ -24,6 +24,7 @@ def evaluate(checkpoint, data, preset, height, width, eval_scenes, untrained, as
     Depth is capped to the dataset's range: 1e-3..80 m with the Garg/Eigen crop for KITTI,
     0.1..20 m for procedural indoor scenes and folders.
     """
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.depth_metrics import format_table
     from ddnd_deploy.train.evaluation import evaluate_checkpoint
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from ddnd_deploy.cli.options import FiniteFloat, emit_json, json_option, log, model_source, resolve_source
+from ddnd_deploy.fileio import check_output
 
 
 @click.command()
@@ -24,10 +25,9 @@ from ddnd_deploy.cli.options import FiniteFloat, emit_json, json_option, log, mo
 @json_option
 def export(checkpoint, preset, height, width, output, opset, disp0_only, frames, tolerance, as_json):
     """Write a float ONNX with static shapes, checked against PyTorch in ONNX Runtime."""
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.export.onnx_export import OUTPUTS, export_onnx
     from ddnd_deploy.nn.checkpoint import load_model
-
-    from ddnd_deploy.fileio import check_output
 
     source, preset = resolve_source(checkpoint, preset)
     if output is not None:
@@ -54,6 +54,7 @@ def export(checkpoint, preset, height, width, output, opset, disp0_only, frames,
 
 
 def _to_channels(x, in_chans):
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     import numpy as np
 
     return np.repeat(x, in_chans, axis=1) if in_chans != x.shape[1] else x

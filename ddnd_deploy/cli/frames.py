@@ -22,6 +22,7 @@ def frames(src, output, height, width, holdout_every, limit, as_json):
 
     OUTPUT is replaced whole, so it must be new, empty, or a folder this verb made (it holds a
     .ddnd-frames file); it may not be SRC or hold SRC."""
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.data.prepare import prepare_frames
 
     summary = prepare_frames(src, output, height, width, holdout_every, limit)

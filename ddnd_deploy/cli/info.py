@@ -12,6 +12,7 @@ from ddnd_deploy.cli.options import emit_json, json_option, model_source, resolv
 @json_option
 def info(checkpoint, preset, height, width, as_json):
     """Parameters (encoder, decoder, total), float32 bytes, MACs per layer and activation sizes."""
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.nn.checkpoint import load_model
     from ddnd_deploy.nn.profile import model_summary
 

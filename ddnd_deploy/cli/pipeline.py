@@ -25,7 +25,9 @@ from ddnd_deploy.cli.options import emit_json, json_option, resolve_source
 @json_option
 def pipeline(checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames, method, as_json):
     """Export, quantize, emit, budget, build and run the C, verify, and write reports/index.md."""
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.pipeline import run_pipeline
+    from ddnd_deploy.verify.run import raise_on_failure
 
     source, preset = resolve_source(checkpoint, preset)
     start = time.perf_counter()
@@ -38,6 +40,4 @@ def pipeline(checkpoint, preset, calib, frames, target, build_dir, reports, rv32
     else:
         click.echo(f"{'total':10s} {total:7.2f} s  {reports / 'index.md'}")
     if res.verify and not res.verify["passed"]:
-        from ddnd_deploy.verify.run import raise_on_failure
-
         raise_on_failure(res.verify)

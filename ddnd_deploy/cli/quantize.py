@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from ddnd_deploy.cli.options import FiniteFloat, log
+from ddnd_deploy.fileio import check_output
 from ddnd_deploy.quant.observers import METHODS
 
 
@@ -36,7 +37,7 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, limit, output, no_cache, cache_dir, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
-    from ddnd_deploy.fileio import check_output
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.quant.api import default_output, quantize_model
 
     check_output(output or default_output(model), [model, calib], file=True)
@@ -63,6 +64,7 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
 def usable_cache(cache_dir) -> bool:
     """Whether the calibration cache folder can be created and written; if not, say so in one
     line and calibrate without it (the cache only saves time)."""
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.quant.calibrate import default_cache_dir
 
     folder = Path(cache_dir) if cache_dir else default_cache_dir()

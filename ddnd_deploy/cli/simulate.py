@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import math
 import tempfile
 from pathlib import Path
 
 import click
 
 from ddnd_deploy.cli.options import emit_json, json_option, log, resolve_source
+from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.fileio import output_set
+from ddnd_deploy.sim.report import law_line
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -60,10 +64,8 @@ def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blo
              speed_law, tie_break, lowpass, paper, stop_depth, slow_depth, tie_depth, tie_rate, tie_sharpness, alpha,
              center_deg, executors, oracle, tune, output, no_figures, as_json):
     """Fly float, int8 and exact depth through seeded held-out scenes; collisions, clearance, distance, stalls."""
-    import math
-
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.control.arbitration import ControlConfig
-    from ddnd_deploy.errors import DDNDError
     from ddnd_deploy.nn.checkpoint import load_model
     from ddnd_deploy.sim.estimators import FloatEstimator, TruthEstimator, int8_estimator
     from ddnd_deploy.sim.world import FlightConfig
@@ -103,7 +105,6 @@ def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blo
         if getattr(e, "reason", "") and not oracle:
             log(f"int8 flies on the numpy oracle: {e.reason}")
     scale_from = FloatEstimator(model) if model is not None else None  # the metric scale: always the float model
-    from ddnd_deploy.fileio import output_set
 
     if tune:
         with output_set(output):  # the tuning report and its figures appear together or not at all
@@ -126,7 +127,7 @@ def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blo
 
 
 def _tune(estimators, scenes, height, width, flight, control, output, as_json, scale_from):
-    from ddnd_deploy.sim.report import law_line
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.sim.tune import tune
 
     t = tune(estimators, scenes, height, width, flight, control, output, progress=log, scale_estimator=scale_from)
@@ -142,6 +143,7 @@ def _tune(estimators, scenes, height, width, flight, control, output, as_json, s
 
 
 def _int8_graph(model, cfg, qdq, calib):
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.quant.lower import lower_qdq
 
     if qdq is not None:

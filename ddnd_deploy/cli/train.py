@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import json
+import time
+from pathlib import Path
 
 import click
 
 from ddnd_deploy.cli.options import POSITIVE, SIZE, FiniteFloat
+from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.fileio import check_output
 from ddnd_deploy.train.distill import DECODER_CHOICES, ENCODER_CHOICES
 
 
@@ -58,6 +62,7 @@ def train(as_json, no_augment, force, **kwargs):
 
     Without -o the checkpoint is a new file under runs/; the shipped models/ are never
     replaced unless named with -o and --force."""
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.train.loop import TrainOptions, train as run_training
     from ddnd_deploy.depth_metrics import format_table
 
@@ -91,11 +96,7 @@ def checkpoint_output(out, preset: str, replace: bool, inputs) -> str:
     """The checkpoint path to write, checked before any work: the default is a new file
     runs/PRESET-YYYYmmdd-HHMMSS.pt; an existing file (or its .resume) is replaced only when
     ``replace``; an input (teacher, resume, ImageNet weights) is never an output."""
-    import time
-    from pathlib import Path
-
-    from ddnd_deploy.errors import DDNDError
-    from ddnd_deploy.fileio import check_output
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.train.loop import resume_path
 
     if out is None:

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from ddnd_deploy.cli.options import emit_json, json_option, log
+from ddnd_deploy.fileio import check_output, output_set
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -39,7 +40,7 @@ REPO = Path(__file__).resolve().parents[2]
 def verify(float_onnx, qdq_onnx, frames_src, calib_src, output, c_build, rv32_frames, gvsoc_frames, limit, max_abs_rel,
            min_a1, min_sqnr, min_within_1lsb, no_figures, no_peer, cpu_dependent, as_json):
     """Depth, SQNR, LSB and steering agreement of int8 against float; exits 4 when a threshold fails."""
-    from ddnd_deploy.fileio import check_output, output_set
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.verify.run import Thresholds, raise_on_failure, verify_models
 
     check_output(output, [float_onnx, qdq_onnx, frames_src, calib_src, c_build])

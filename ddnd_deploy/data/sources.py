@@ -12,9 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ddnd_deploy.data import scenes
+from ddnd_deploy.data.folders import folder_eval_set, folder_sequence, video_sequence
+from ddnd_deploy.data.kitti import kitti_sequences, kitti_test_set
 from ddnd_deploy.data.triplets import Sequence, scene_sequences
-from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.depth_metrics import INDOOR_RANGE, KITTI_RANGE
+from ddnd_deploy.errors import DDNDError
 
 
 @dataclass
@@ -63,10 +65,7 @@ def training_sequences(spec: str, height: int, width: int, n_scenes: int = 64, n
         return scene_sequences(range(first_seed, first_seed + n_scenes), n_frames, height, width, progress=progress,
                                cache_dir=cache_dir)
     if kind == "kitti":
-        from ddnd_deploy.data.kitti import kitti_sequences
-
         return kitti_sequences(path, "eigen_zhou", "train", height, width)
-    from ddnd_deploy.data.folders import folder_sequence, video_sequence
 
     return [folder_sequence(path, height, width) if kind == "folder" else video_sequence(path, height, width)]
 
@@ -77,12 +76,8 @@ def evaluation_set(spec: str, height: int, width: int, n_scenes: int = 16) -> Ev
     if kind == "synthetic":
         return synthetic_eval_set(height, width, n_scenes=n_scenes)
     if kind == "kitti":
-        from ddnd_deploy.data.kitti import kitti_test_set
-
         images, depths = kitti_test_set(path, height, width)
         return EvalSet(images, depths, KITTI_RANGE, True, "kitti-eigen")
-    from ddnd_deploy.data.folders import folder_eval_set
 
     images, depths = folder_eval_set(path, height, width)
     return EvalSet(images, depths, INDOOR_RANGE, False, f"folder:{path}")
-

@@ -20,6 +20,7 @@ import numpy as np
 from ddnd_deploy.emit import build
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.intgraph import DTYPES
+from ddnd_deploy.quant import oracle
 
 # the network alone (kernels, layers, tile executor, host memory hierarchy, L3 image)
 NETWORK_SOURCES = ["ddnd_kernels.c", "ddnd_network.c", "ddnd_tiles.c", "ddnd_port_mem.c", "ddnd_l3_image.c"]
@@ -85,12 +86,10 @@ def run_emitted(out_dir, graph, frames: list[np.ndarray], target: str = "host",
 def compare_with_oracle(out_dir, graph, frames: list[np.ndarray], target: str = "host",
                         count_instructions: bool = False) -> dict:
     """Run the C on frames and compare every graph output with the oracle: the executor entry."""
-    from ddnd_deploy.quant.oracle import run_oracle
-
     res = run_emitted(out_dir, graph, frames, target, count_instructions)
     mismatched = 0
     for f, outs in zip(frames, res["outputs"]):
-        env = run_oracle(graph, f)
+        env = oracle.run_oracle(graph, f)
         mismatched += sum(int(np.count_nonzero(outs[o] != env[o])) for o in graph.outputs)
     entry = {"bit_exact": mismatched == 0, "mismatched_elements": mismatched, "frames": len(frames)}
     for key in ("instructions_per_frame", "text_bytes", "data_bytes", "bss_bytes"):

@@ -18,7 +18,7 @@ import numpy as np
 
 from ddnd_deploy.budget.program import ITEMSIZE, LayerTiles, Operand, align, choose_tiles
 from ddnd_deploy.emit.calls import node_call
-from ddnd_deploy.emit.carray import CTYPES, c_int
+from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_int
 from ddnd_deploy.emit.cnames import c_comment
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.intgraph import dtype_range
@@ -330,7 +330,6 @@ def _upsample_call(tl: TiledLayer, graph) -> str:
     p = node.params
     ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
     qmin, qmax = dtype_range(y.dtype)
-    from ddnd_deploy.emit.carray import DTYPE_CODES
     # the tile's output rows split over the cores (each its own run of rows, every plane)
     return ("{\n        const int32_t n = t->r1 - t->r0;\n"
             "        const int32_t a = t->r0 + (int32_t)((int64_t)n * core / n_cores);\n"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import warnings
 
 import numpy as np
@@ -11,7 +12,7 @@ import torch
 from torch import nn
 
 from ddnd_deploy.config import ModelConfig
-from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.errors import CheckFailed, DDNDError
 from ddnd_deploy.export.fold import fold_batchnorm
 from ddnd_deploy.export.simplify import simplify
 from ddnd_deploy.fileio import write_bytes
@@ -76,8 +77,6 @@ def onnx_bytes(model: nn.Module, cfg: ModelConfig, opset: int = 17, outputs=OUTP
 
 
 def _config_json(cfg: ModelConfig) -> str:
-    import json
-
     return json.dumps(cfg.to_dict(), sort_keys=True, separators=(",", ":"))
 
 
@@ -111,8 +110,6 @@ def export_onnx(
     ``parity_frames`` are float32 1 x C x H x W arrays in [0, 1]. Returns a summary dict;
     raises CheckFailed (nothing written) when parity exceeds ``tolerance``.
     """
-    from ddnd_deploy.errors import CheckFailed
-
     data = onnx_bytes(model, cfg, opset, outputs)
     rng = np.random.default_rng(seed)
     randoms = [rng.random((1, cfg.in_chans, cfg.height, cfg.width), dtype=np.float32) for _ in range(2)]

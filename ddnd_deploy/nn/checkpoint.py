@@ -7,16 +7,17 @@ build any other object is refused before anything runs.
 
 from __future__ import annotations
 
-import pickle
-import re
 from pathlib import Path
-from typing import Any
 
 import torch
 
 from ddnd_deploy.config import ModelConfig
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import atomic_path
+from ddnd_deploy.nn.depthnet import build_model
+from ddnd_deploy.nn.official import load_official_folder
+from ddnd_deploy.nn.presets import get_preset
+from ddnd_deploy.nn.state import check_finite, load_state_strict, safe_torch_load
 
 FORMAT = "ddnd-deploy/checkpoint-1"
 
@@ -31,23 +32,6 @@ def save_checkpoint(path, cfg: ModelConfig, state_dict: dict, meta: dict | None 
     }
     with atomic_path(path) as tmp:
         torch.save(blob, tmp)
-
-
-def safe_torch_load(path) -> Any:
-    """``torch.load`` with weights_only=True; any failure becomes one DDNDError line."""
-    path = Path(path)
-    if not path.is_file():
-        raise DDNDError(f"checkpoint not found: {path}")
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        text = str(exc)
-        blocked = re.search(r"(unsupported GLOBAL [^\n]*|Unsupported global[^\n]*)", text)
-        if blocked:
-            raise DDNDError(f"refused to load {path}: it holds more than tensors and plain data ({blocked.group(1)[:160]})") from None
-        raise DDNDError(f"cannot read checkpoint {path}: not a torch checkpoint (corrupt or truncated)") from None
-    except Exception as exc:  # corrupt zip, truncated file, not a torch file
-        raise DDNDError(f"cannot read checkpoint {path}: {type(exc).__name__}: {str(exc)[:160]}") from None
 
 
 def load_checkpoint(path) -> tuple[ModelConfig, dict, dict]:
@@ -70,45 +54,12 @@ def load_checkpoint(path) -> tuple[ModelConfig, dict, dict]:
     return cfg, state, blob.get("meta", {})
 
 
-def check_finite(state: dict, where) -> None:
-    """Refuse NaN or infinite weights, naming the first bad tensor."""
-    for name, t in state.items():
-        if torch.is_tensor(t) and t.is_floating_point() and not bool(torch.isfinite(t).all()):
-            raise DDNDError(f"{where}: weight '{name}' contains NaN or Inf values")
-
-
-def load_state_strict(model: torch.nn.Module, state: dict, where) -> None:
-    """Load a state_dict requiring every key and shape to match; report mismatches by name."""
-    own = model.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    wrong = [
-        f"{k} {tuple(state[k].shape)} vs {tuple(own[k].shape)}"
-        for k in own
-        if k in state and tuple(state[k].shape) != tuple(own[k].shape)
-    ]
-    if missing or unexpected or wrong:
-        parts = []
-        if wrong:
-            parts.append(f"{len(wrong)} shape mismatches (file vs model), first: {wrong[0]}")
-        if missing:
-            parts.append(f"{len(missing)} keys missing, first: {missing[0]}")
-        if unexpected:
-            parts.append(f"{len(unexpected)} unexpected keys, first: {unexpected[0]}")
-        raise DDNDError(f"{where} does not match the model config: " + "; ".join(parts))
-    model.load_state_dict(state, strict=True)
-
-
 def load_model(source, preset: str | None = None, height: int | None = None, width: int | None = None):
     """A model in eval mode from a checkpoint file, an official weights folder, or a preset alone.
 
     Returns (model, config). ``height``/``width`` override the input size (the weights
     do not depend on it).
     """
-    from ddnd_deploy.nn.depthnet import build_model
-    from ddnd_deploy.nn.official import load_official_folder
-    from ddnd_deploy.nn.presets import get_preset
-
     if source is None:
         if preset is None:
             raise DDNDError("give a CHECKPOINT, an official weights folder, or --preset NAME")
@@ -129,4 +80,3 @@ def load_model(source, preset: str | None = None, height: int | None = None, wid
         load_state_strict(model, state, source)
     model.eval()
     return model, cfg
-

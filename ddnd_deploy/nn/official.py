@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.nn.checkpoint import check_finite, load_state_strict, safe_torch_load
+from ddnd_deploy.nn.state import check_finite, load_state_strict, safe_torch_load
 
 EXTRA_ENCODER_KEYS = ("height", "width", "use_stereo")
 

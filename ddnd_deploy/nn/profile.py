@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from ddnd_deploy.config import ModelConfig
-from ddnd_deploy.nn.blocks import XCA
+from ddnd_deploy.nn.blocks import XCA, LayerNorm
 
 
 @dataclass
@@ -42,8 +42,6 @@ LEAVES = (nn.Conv2d, nn.Linear, nn.BatchNorm2d, nn.AvgPool2d, nn.GELU, nn.ELU, n
 
 def profile_model(model: nn.Module, cfg: ModelConfig) -> list[LayerProfile]:
     """Run one zero frame through ``model`` at ``cfg``'s size and record each compute layer."""
-    from ddnd_deploy.nn.blocks import LayerNorm
-
     rows: list[LayerProfile] = []
     hooks = []
 

@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from ddnd_deploy.data.frames import frame_to_input
 from ddnd_deploy.errors import DDNDError
@@ -105,7 +106,6 @@ def calibrate(
     feed_name = graph.inputs[0]
     critical = range_critical_tensors(graph)
     observers = {n: make_observer(method, percentile, symmetric, n in critical) for n in names}
-    from tqdm import tqdm
 
     for frame in tqdm(frames, desc=f"calibrate ({method})", unit="frame", disable=not progress, leave=False):
         outs = sess.run(names, {feed_name: frame_to_input(frame)})

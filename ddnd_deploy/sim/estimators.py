@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes
 import shutil
+import subprocess
 import tempfile
 from pathlib import Path
 
@@ -16,6 +17,12 @@ import numpy as np
 import torch
 
 from ddnd_deploy.control.obstacle_map import disp_to_depth
+from ddnd_deploy.emit import build
+from ddnd_deploy.emit.check import NETWORK_SOURCES
+from ddnd_deploy.emit.writer import emit
+from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.quant.intgraph import DTYPES
+from ddnd_deploy.quant.oracle import dequantize, run_oracle
 
 
 class FloatEstimator:
@@ -60,8 +67,6 @@ class OracleEstimator:
         return self.disparity_batch(frame_u8[None])[0]
 
     def quantized(self, frame_u8: np.ndarray) -> np.ndarray:
-        from ddnd_deploy.quant.oracle import run_oracle
-
         return run_oracle(self.graph, frame_u8)[self.graph.outputs[0]].reshape(frame_u8.shape)
 
     def disparity_batch(self, frames_u8: np.ndarray) -> np.ndarray:
@@ -79,9 +84,6 @@ class CHostEstimator(OracleEstimator):
     backend = "c_host"
 
     def __init__(self, graph, build_dir: Path):
-        from ddnd_deploy.emit.writer import emit
-        from ddnd_deploy.quant.intgraph import DTYPES
-
         super().__init__(graph)
         emit(graph, build_dir / "gap8")
         self._lib = ctypes.CDLL(str(_build_so(build_dir / "gap8", build_dir / "libddnd_network.so")))
@@ -101,12 +103,6 @@ class CHostEstimator(OracleEstimator):
 def _build_so(src: Path, out: Path) -> Path:
     """The network as a shared library: -O3 -march=native first (integer code only, so the
     result is the same bit for bit; about twice as fast here), the plain host build if that fails."""
-    import subprocess
-
-    from ddnd_deploy.emit import build
-
-    from ddnd_deploy.emit.check import NETWORK_SOURCES
-
     sources = [str(src / f) for f in NETWORK_SOURCES]
     cmd = [build.HOST_CC, *build.HOST_FLAGS, "-O3", "-march=native", "-shared", "-fPIC", f"-I{src}", *sources,
            "-o", str(out)]
@@ -117,9 +113,6 @@ def _build_so(src: Path, out: Path) -> Path:
 
 def int8_estimator(graph, build_dir=None, use_c: bool = True):
     """The compiled host C when a C compiler is there, else the numpy oracle (its ``reason`` says why)."""
-    from ddnd_deploy.emit import build
-    from ddnd_deploy.errors import DDNDError
-
     if not use_c:
         return OracleEstimator(graph, "the compiled C was not asked for")
     if shutil.which(build.HOST_CC) is None:
@@ -137,8 +130,6 @@ def int8_estimator(graph, build_dir=None, use_c: bool = True):
 
 
 def _dequantized(graph, q: np.ndarray) -> np.ndarray:
-    from ddnd_deploy.quant.oracle import dequantize
-
     return np.clip(dequantize(graph, graph.outputs[0], q).astype(np.float64), 0.0, 1.0)
 
 

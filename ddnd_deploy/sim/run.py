@@ -9,6 +9,7 @@ nothing about the held-out scenes enters the flights but their pixels.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,9 @@ from ddnd_deploy.data.scenes import EVAL_SEEDS, TRAIN_SEEDS, make_path, make_sce
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import write_text
 from ddnd_deploy.sim.estimators import metric_scale
+from ddnd_deploy.sim.figures import trajectory_figure
 from ddnd_deploy.sim.flight import fly_batch
+from ddnd_deploy.sim.report import markdown
 from ddnd_deploy.sim.world import FlightConfig, flight_scene
 
 SIM_SEED_OFFSET = 5_000  # simulator scenes: EVAL_SEEDS[5000:], apart from the evaluation scenes
@@ -58,8 +61,6 @@ def calibrate_scale(estimators, height: int, width: int, hfov_deg: float, scale_
 def fly_scenes(estimators, seeds, scale, height, width, flight: FlightConfig, control: ControlConfig,
                progress=None) -> tuple[list, dict]:
     """(scenes, flights by executor): every estimator through every seed's flight scene."""
-    import time
-
     say = progress or (lambda msg: None)
     scenes = [flight_scene(s, flight) for s in seeds]
     flights = {}
@@ -97,8 +98,6 @@ def simulate(estimators, n_scenes=20, seed=0, height=128, width=160, flight=Flig
         these = [flights[e.name][i] for e in estimators]
         per_scene.append({"seed": s, "kind": scene.kind, "flights": {f.executor: f.summary() for f in these}})
         if figures:
-            from ddnd_deploy.sim.figures import trajectory_figure
-
             p = out_dir / "figures" / "simulate" / f"scene_{s}.png"
             trajectory_figure(p, scene, these, flight.radius, f"scene {s} ({scene.kind})")
             fig_paths.append(p)
@@ -116,7 +115,6 @@ def simulate(estimators, n_scenes=20, seed=0, height=128, width=160, flight=Flig
         "figures": [str(p) for p in fig_paths],
     }
     write_text(out_dir / "simulate.json", json.dumps(summary, indent=2) + "\n")
-    from ddnd_deploy.sim.report import markdown
 
     write_text(out_dir / "simulate.md", markdown(summary, out_dir))
     return summary

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ddnd_deploy.control.arbitration import ControlConfig
 from ddnd_deploy.fileio import write_text
+from ddnd_deploy.sim.report import tune_markdown
 from ddnd_deploy.sim.run import calibrate_scale, fly_scenes, totals, train_seeds
 from ddnd_deploy.sim.world import FlightConfig
 
@@ -46,8 +47,6 @@ def _score(t: dict) -> tuple:
 def tune(estimators, n_scenes: int, height: int, width: int, flight: FlightConfig, base: ControlConfig,
          out_dir, progress=None, scale_estimator=None) -> dict:
     """Fly every candidate; write simulate-tune.{md,json}; the summary with ``best_control``."""
-    from ddnd_deploy.sim.report import tune_markdown
-
     say = progress or (lambda msg: None)
     seeds = train_seeds(n_scenes)
     scale = calibrate_scale(estimators, height, width, base.hfov_deg, scale_estimator)

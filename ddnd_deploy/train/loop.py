@@ -30,10 +30,11 @@ from ddnd_deploy.data.sources import evaluation_set, training_sequences
 from ddnd_deploy.data.triplets import TripletDataset, scene_sequences
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import atomic_path
-from ddnd_deploy.nn.checkpoint import load_model, safe_torch_load, save_checkpoint
+from ddnd_deploy.nn.checkpoint import load_model, save_checkpoint
 from ddnd_deploy.nn.depthnet import build_model, disp_to_depth
 from ddnd_deploy.nn.posenet import PoseNet, load_imagenet_resnet18
 from ddnd_deploy.nn.presets import get_preset
+from ddnd_deploy.nn.state import safe_torch_load
 from ddnd_deploy.train.distill import DecoderTap, Distiller, run_with_features
 from ddnd_deploy.train.evaluation import evaluate_depths
 from ddnd_deploy.train.geometry import intrinsics_to_pixels

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import tempfile
+
 import numpy as np
 
+from ddnd_deploy.emit.build import rv32_missing
+from ddnd_deploy.emit.check import run_emitted
+from ddnd_deploy.quant.oracle import dequantize
 from ddnd_deploy.verify.executors import OUTPUT, ExecutorResult
+from ddnd_deploy.verify.gvsoc import gvsoc_outputs
 
 
 def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv32_frames: int | None = None,
@@ -15,10 +21,6 @@ def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv
     held-out frames against 4.0 s for one), so it sees the first ``rv32_frames`` frames (None:
     all of them, the default); the host build sees them all.
     """
-    from ddnd_deploy.emit.build import rv32_missing
-    from ddnd_deploy.emit.check import run_emitted
-    from ddnd_deploy.quant.oracle import dequantize
-
     targets = [("c_host", "host", len(frames))]
     missing = rv32_missing()
     n_rv32 = len(frames) if rv32_frames is None else min(rv32_frames, len(frames))
@@ -43,11 +45,6 @@ def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv
 def run_gvsoc_executor(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray,
                        estimated_cycles: dict | None = None) -> ExecutorResult:
     """c_gvsoc: the GAP8 application on GVSoC (8 cluster cores), frames from host files."""
-    import tempfile
-
-    from ddnd_deploy.quant.oracle import dequantize
-    from ddnd_deploy.verify.gvsoc import gvsoc_outputs
-
     with tempfile.TemporaryDirectory(prefix="ddnd-gvsoc-") as tmp:
         entry = gvsoc_outputs(c_build, graph, list(frames), tmp, estimated_cycles)
     outs = entry.pop("outputs")

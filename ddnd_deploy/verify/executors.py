@@ -19,6 +19,7 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ir import load_graph, to_onnx
 from ddnd_deploy.onnx_static import infer_shapes
 from ddnd_deploy.ortsession import ort_session as session
+from ddnd_deploy.quant.oracle import dequantize, run_oracle
 
 OUTPUT = "disp_0"
 
@@ -98,8 +99,6 @@ class FloatProbe:
 
 def run_oracle_all(graph, frames: np.ndarray) -> tuple[ExecutorResult, list[dict]]:
     """The numpy oracle on every frame: the result, and every frame's integer tensors."""
-    from ddnd_deploy.quant.oracle import dequantize, run_oracle
-
     out = graph.outputs[graph.outputs.index(OUTPUT)] if OUTPUT in graph.outputs else graph.outputs[0]
     envs = [run_oracle(graph, f) for f in frames]
     q = np.stack([e[out].reshape(frames.shape[1:]) for e in envs]).astype(np.int64)
@@ -109,6 +108,7 @@ def run_oracle_all(graph, frames: np.ndarray) -> tuple[ExecutorResult, list[dict
 
 def ort_quantize_static(float_onnx, calib_frames: np.ndarray) -> bytes:
     """ONNX Runtime's own static quantizer: QDQ, per-channel, MinMax, otherwise default options."""
+    # ORT's quantizer loads slowly and only the peer executor needs it
     from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod, QuantFormat, quantize_static
 
     first = session(float_onnx).get_inputs()[0].name

@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.quant.intgraph import DTYPES
+from ddnd_deploy.quant.oracle import run_oracle
 
 SDK_ENV = Path(os.environ.get("DDND_GAP_SDK", Path.home() / ".cache" / "ddnd-gap-sdk")) / "env.sh"
 
@@ -84,8 +86,6 @@ def gvsoc_outputs(c_dir, graph, frames: list[np.ndarray], work_dir,
                   estimated_cycles: dict[str, int] | None = None) -> dict:
     """Run the application on GVSoC: its outputs per frame (arrays by graph output name) and
     its measured cycles (per frame and, for the last frame, per layer with bytes moved)."""
-    from ddnd_deploy.quant.intgraph import DTYPES
-
     res = run_gvsoc(c_dir, frames, work_dir)
     if len(res["frames"]) != len(frames):
         raise DDNDError(f"GVSoC printed {len(res['frames'])} of {len(frames)} frames (log in {work_dir})")
@@ -114,8 +114,6 @@ def gvsoc_outputs(c_dir, graph, frames: list[np.ndarray], work_dir,
 def compare_gvsoc_with_oracle(c_dir, graph, frames: list[np.ndarray], work_dir,
                               estimated_cycles: dict[str, int] | None = None) -> dict:
     """The application's outputs on GVSoC against the oracle, with its measured cycles."""
-    from ddnd_deploy.quant.oracle import run_oracle
-
     entry = gvsoc_outputs(c_dir, graph, frames, work_dir, estimated_cycles)
     mismatched = 0
     for f, outs in zip(frames, entry["outputs"]):

@@ -13,8 +13,13 @@ from ddnd_deploy.control.arbitration import ControlConfig
 from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import CheckFailed, DDNDError
 from ddnd_deploy.fileio import write_text
+from ddnd_deploy.quant.lower import lower_qdq
+from ddnd_deploy.quant.oracle import dequantize
 from ddnd_deploy.verify import compare
+from ddnd_deploy.verify.c_exec import run_c_executors
 from ddnd_deploy.verify.executors import OUTPUT, FloatProbe, run_oracle_all, run_ort, ort_quantize_static
+from ddnd_deploy.verify.figures import frame_figure, histogram_figure
+from ddnd_deploy.verify.report import markdown
 
 
 @dataclass(frozen=True)
@@ -64,80 +69,28 @@ def verify_models(
     ``cpu_dependent=True``, labelled as such, so that the shipped reports are the same on
     every machine.
     """
-    from ddnd_deploy.quant.lower import lower_qdq
-
     say = progress or (lambda msg: None)
     graph = lower_qdq(qdq_onnx)
     inp = graph.tensors[graph.inputs[0]]
-    height, width = inp.shape[2], inp.shape[3]
-    frames, names = load_frames(frames_src, height, width, limit=limit)
+    frames, names = load_frames(frames_src, inp.shape[2], inp.shape[3], limit=limit)
     if OUTPUT not in graph.outputs:
         raise DDNDError(f"{qdq_onnx}: the quantized model has no output '{OUTPUT}'")
+    if peer and calib_src is None:
+        raise DDNDError("the ort_quantize_static peer needs calibration frames: pass --calib DIR (or --no-peer)")
     out_info = graph.tensors[OUTPUT]
     grid = (out_info.scale, out_info.zero_point)
 
     say(f"float ONNX on {len(frames)} frames")
     ref = run_ort("float", float_onnx, frames).disp
-    results = []
-    say("ONNX Runtime on the QDQ model (int8 kernels, and default options)")
-    results.append(run_ort("ort_qdq", qdq_onnx, frames, grid, int8_kernels=True))
-    results.append(run_ort("ort_qdq_default", qdq_onnx, frames, grid))
-    say("numpy integer oracle")
-    oracle, envs = run_oracle_all(graph, frames)
-    results.append(oracle)
-    if peer:
-        if calib_src is None:
-            raise DDNDError("the ort_quantize_static peer needs calibration frames: pass --calib DIR (or --no-peer)")
-        say("ONNX Runtime quantize_static peer (QDQ, per-channel, MinMax)")
-        calib, _ = load_frames(calib_src, height, width)
-        peer_bytes = ort_quantize_static(float_onnx, calib)
-        results.append(run_ort("ort_quantize_static", peer_bytes, frames, int8_kernels=True))
-    if c_build is not None:
-        from ddnd_deploy.verify.c_exec import run_c_executors
-
-        say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames or 'all'} frame(s))"
-            + (f", the GAP8 application on GVSoC on {gvsoc_frames} frame(s)" if gvsoc_frames else ""))
-        results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames, gvsoc_frames))
-
-    executors = {}
-    for r in results:
-        n = len(r.disp)  # c_rv32 runs on the first frames only
-        row = {"frames": n, **compare.depth_metrics(ref[:n], r.disp)}
-        row["sqnr_db"] = _finite(compare.sqnr_db(ref[:n], r.disp))
-        q = r.q if r.q is not None else np.rint(r.disp / grid[0]) + grid[1]
-        row["max_lsb"] = float(np.max(np.abs(compare.lsb_errors(ref[:n], q, *grid))))
-        row["steering"] = {k: v for k, v in compare.steering(ref[:n], r.disp, control).items() if k != "frames"}
-        row.update(r.extra)
-        executors[r.name] = row
-        if n < len(frames):  # like with like: the oracle (which the C equals) on the same frames
-            same = {"frames": n, **compare.depth_metrics(ref[:n], oracle.disp[:n])}
-            same["sqnr_db"] = _finite(compare.sqnr_db(ref[:n], oracle.disp[:n]))
-            same["max_lsb"] = float(np.max(np.abs(compare.lsb_errors(ref[:n], oracle.q[:n], *grid))))
-            same["steering"] = {k: v for k, v in compare.steering(ref[:n], oracle.disp[:n], control).items()
-                                if k != "frames"}
-            executors[f"oracle_first{n}"] = same
-
-    diffs = (oracle.q - results[0].q).ravel()
+    results, envs = run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src if peer else None,
+                                  c_build, rv32_frames, gvsoc_frames, say)
+    ort_qdq, ort_default, oracle = results[0], results[1], results[2]
+    executors = executor_rows(results, ref, oracle, grid, control)
+    diffs = (oracle.q - ort_qdq.q).ravel()
     within = float(np.mean(np.abs(diffs) <= 1))
-    within_default = float(np.mean(np.abs(oracle.q - results[1].q) <= 1))
-    hist = {str(int(v)): int(c) for v, c in zip(*np.unique(diffs, return_counts=True))}
-    layers = per_layer_sqnr(float_onnx, graph, frames, envs)
-    steer = compare.steering(ref, oracle.disp, control)
-
     out_dir = Path(out_dir)
-    fig_paths = []
-    if figures:
-        from ddnd_deploy.verify.figures import frame_figure, histogram_figure
-
-        fig_dir = out_dir / "figures" / "verify"
-        for i, n in enumerate(names):
-            p = fig_dir / f"{Path(n).stem}.png"
-            frame_figure(p, frames[i], ref[i], oracle.disp[i], f"{n}: float vs int8 (oracle)")
-            fig_paths.append(p)
-        hp = fig_dir / "lsb_histogram.png"
-        histogram_figure(hp, diffs, f"disp_0, {len(frames)} frames: {100 * within:.2f}% within 1 LSB")
-        fig_paths.append(hp)
-
+    fig_paths = write_figures(out_dir / "figures" / "verify", names, frames, ref, oracle.disp, diffs,
+                              within) if figures else []
     summary = {
         "frames": len(frames),
         "frame_names": names,
@@ -148,10 +101,10 @@ def verify_models(
         "oracle_vs_ort_within_1lsb": within,
         "oracle_vs_ort_exact": float(np.mean(diffs == 0)),
         "cpu_dependent": {"executors": {"ort_qdq_default": executors.pop("ort_qdq_default")},
-                          "oracle_vs_ort_default_within_1lsb": within_default},
-        "oracle_vs_ort_lsb_histogram": hist,
-        "per_layer_sqnr_db": layers,
-        "steering_oracle": steer,
+                          "oracle_vs_ort_default_within_1lsb": float(np.mean(np.abs(oracle.q - ort_default.q) <= 1))},
+        "oracle_vs_ort_lsb_histogram": {str(int(v)): int(c) for v, c in zip(*np.unique(diffs, return_counts=True))},
+        "per_layer_sqnr_db": per_layer_sqnr(float_onnx, graph, frames, envs),
+        "steering_oracle": compare.steering(ref, oracle.disp, control),
         "thresholds": thresholds.__dict__,
         "figures": [str(p) for p in fig_paths],
     }
@@ -160,16 +113,69 @@ def verify_models(
     summary["failures"] = failures
     shipped = dict(summary) if cpu_dependent else {k: v for k, v in summary.items() if k != "cpu_dependent"}
     write_text(out_dir / "verify.json", json.dumps(shipped, indent=2, sort_keys=False) + "\n")
-    from ddnd_deploy.verify.report import markdown
-
     write_text(out_dir / "verify.md", markdown(shipped, out_dir))
     return summary
 
 
+def run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src, c_build, rv32_frames, gvsoc_frames,
+                  say) -> tuple[list, list]:
+    """(results of ort_qdq, ort_qdq_default, the oracle, the ort_quantize_static peer when
+    ``calib_src`` is given, and the compiled C when ``c_build`` is; every frame's oracle tensors)."""
+    height, width = graph.tensors[graph.inputs[0]].shape[2:]
+    say("ONNX Runtime on the QDQ model (int8 kernels, and default options)")
+    results = [run_ort("ort_qdq", qdq_onnx, frames, grid, int8_kernels=True),
+               run_ort("ort_qdq_default", qdq_onnx, frames, grid)]
+    say("numpy integer oracle")
+    oracle, envs = run_oracle_all(graph, frames)
+    results.append(oracle)
+    if calib_src is not None:
+        say("ONNX Runtime quantize_static peer (QDQ, per-channel, MinMax)")
+        calib, _ = load_frames(calib_src, height, width)
+        peer_bytes = ort_quantize_static(float_onnx, calib)
+        results.append(run_ort("ort_quantize_static", peer_bytes, frames, int8_kernels=True))
+    if c_build is not None:
+        say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames or 'all'} frame(s))"
+            + (f", the GAP8 application on GVSoC on {gvsoc_frames} frame(s)" if gvsoc_frames else ""))
+        results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames, gvsoc_frames))
+    return results, envs
+
+
+def compare_row(ref: np.ndarray, disp: np.ndarray, q: np.ndarray, grid, control: ControlConfig) -> dict:
+    """Depth metrics, SQNR, the largest LSB error and the steering of one executor against float."""
+    row = {"frames": len(disp), **compare.depth_metrics(ref, disp)}
+    row["sqnr_db"] = _finite(compare.sqnr_db(ref, disp))
+    row["max_lsb"] = float(np.max(np.abs(compare.lsb_errors(ref, q, *grid))))
+    row["steering"] = {k: v for k, v in compare.steering(ref, disp, control).items() if k != "frames"}
+    return row
+
+
+def executor_rows(results, ref, oracle, grid, control: ControlConfig) -> dict:
+    """{executor: its comparison with float}; an executor run on the first n frames only (c_rv32,
+    c_gvsoc) gets the oracle on the same frames beside it, as ``oracle_first{n}``."""
+    executors = {}
+    for r in results:
+        n = len(r.disp)
+        q = r.q if r.q is not None else np.rint(r.disp / grid[0]) + grid[1]
+        executors[r.name] = {**compare_row(ref[:n], r.disp, q, grid, control), **r.extra}
+        if n < len(ref):  # like with like: the oracle (which the C equals) on the same frames
+            executors[f"oracle_first{n}"] = compare_row(ref[:n], oracle.disp[:n], oracle.q[:n], grid, control)
+    return executors
+
+
+def write_figures(fig_dir: Path, names, frames, ref, oracle_disp, diffs, within: float) -> list[Path]:
+    """One figure per frame (input, float and int8 depth, error) and the LSB histogram; their paths."""
+    paths = []
+    for i, n in enumerate(names):
+        p = fig_dir / f"{Path(n).stem}.png"
+        frame_figure(p, frames[i], ref[i], oracle_disp[i], f"{n}: float vs int8 (oracle)")
+        paths.append(p)
+    hp = fig_dir / "lsb_histogram.png"
+    histogram_figure(hp, diffs, f"disp_0, {len(frames)} frames: {100 * within:.2f}% within 1 LSB")
+    return paths + [hp]
+
+
 def per_layer_sqnr(float_onnx, graph, frames, envs) -> list[dict]:
     """SQNR (dB) of every oracle tensor that has a float twin, worst first."""
-    from ddnd_deploy.quant.oracle import dequantize
-
     names = [t for t in graph.tensors if t not in graph.inputs]
     probe = FloatProbe(float_onnx, names, as_ir=graph.meta.get("producer") == "ddnd-deploy")
     compared = set()
