@@ -127,3 +127,22 @@ def test_the_cli_group_loads_no_heavy_dependency():
 
 def test_the_graph_is_read_from_every_module():
     assert len(MODULES) > 80 and "ddnd_deploy.depth_metrics" in MODULES and sys.version_info >= (3, 9)
+
+
+def test_arrows_the_design_names():
+    """Nothing imports cli; nn and train know nothing of ONNX; budget does not import emit (emit
+    writes the program whose budget budget computes; the caller hands it over)."""
+    every = defaultdict(set)
+    for mod, targets in TOP.items():
+        every[mod] |= targets
+    for mod, _, t in LOCAL:
+        every[mod].add(t)
+    for mod, targets in every.items():
+        pkg = _package(mod)
+        if pkg not in ("cli", "__main__"):
+            assert not any(t.startswith("ddnd_deploy.cli") for t in targets), mod
+        if pkg in ("nn", "train"):
+            onnx_side = {"ext:onnx", "ext:onnxruntime"} | {m for m in MODULES if _package(m) in ("export", "ir", "quant")}
+            assert not targets & onnx_side, (mod, targets & onnx_side)
+        if pkg == "budget":
+            assert not any(_package(t) == "emit" for t in targets if not t.startswith("ext:")), mod
