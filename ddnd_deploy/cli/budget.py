@@ -47,6 +47,8 @@ def budget(model, target, height, width, checkpoint, preset, calib, planner, elf
     from ddnd_deploy.budget.source import load_intgraph
     from ddnd_deploy.emit.writer import build_program
 
+    if model is not None and preset is not None:
+        raise click.UsageError("--preset plans a preset without MODEL; MODEL's own network is planned")
     check_output(output_dir, [model, checkpoint, calib, elf, measured])
     profile = load_target(target)
     if model is None and checkpoint is None:
