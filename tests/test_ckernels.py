@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ddnd_deploy.emit import build
-from ddnd_deploy.emit.calls import fold_bias, padded_rows
+from ddnd_deploy.emit.calls import fold_bias, interleave4, padded_rows
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_array
 from ddnd_deploy.quant import kernels as K
 from ddnd_deploy.quant.fixedpoint import (float32_parts, quantize_multiplier,
@@ -127,7 +127,7 @@ def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=
             want = K.conv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, 1, lo, hi)
         rows, k_pad = padded_rows(wt.reshape(cout, -1))
         scratch = d.scratch(name, 2 * k_pad)
-        call = (f"ddnd_conv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', rows)}, "
+        call = (f"ddnd_conv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', interleave4(rows))}, "
                 f"{d.arr(name + '_bf', fold_bias(bias, rows, zx))}, {d.arr(name + '_m', m)}, "
                 f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, {cin}, {h}, {w}, {cout}, {kh}, "
                 f"{kw}, {k_pad}, {scratch}, {{y}}, {{core}}, {{n}})")
@@ -144,10 +144,15 @@ def fast_cases(d):
                    x=np.full((1, 64, 4, 4), -128, np.int8), wt=np.full((3, 64, 3, 3), -128, np.int8),
                    zx=127)
     fast_conv_case(d, "f_pw", "pw", "int8", 20, 3, 5, 9, 1, 1)
+    # groups of 4 output channels with tails of 0..3 rows, one output row (split by pixels)
+    fast_conv_case(d, "f_conv_g8", "conv", "int8", 8, 3, 9, 8, 3, 3, pads=(1, 1, 1, 1))
+    fast_conv_case(d, "f_conv_g6", "conv", "int16", 4, 1, 13, 6, 1, 3, pads=(0, 1, 0, 1))
+    fast_conv_case(d, "f_pw_g11", "pw", "int8", 12, 1, 17, 11, 1, 1)
     fast_conv_case(d, "f_dw_dil", "dw", "int8", 5, 7, 9, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2))
     fast_conv_case(d, "f_dw_s2", "dw", "int16", 6, 8, 7, 6, 3, 3, (2, 2), (1, 1), (1, 1, 0, 1))
 
-    for name, rows, k, n, yd in (("f_mm_pad", 11, 24, 5, "int8"), ("f_mm", 6, 32, 4, "int16")):
+    for name, rows, k, n, yd in (("f_mm_pad", 11, 24, 5, "int8"), ("f_mm", 6, 32, 4, "int16"),
+                                 ("f_mm_g", 7, 40, 15, "int8")):
         a = rand((1, rows, k), "int8"); wt = rand((k, n), "int8"); za = int(RNG.integers(-9, 9))
         b = RNG.integers(-900, 900, n).astype(np.int32); m, s = mults(n, 1.0 / 2000)
         lo, hi = dtype_range(yd)
@@ -155,7 +160,7 @@ def fast_cases(d):
         scratch = d.scratch(name, 2 * k_pad)
         d.split_case(name, K.matmul(a, za, wt, b, m, s, 3, lo, hi), yd,
                      f"ddnd_matmul_s8_{'y16' if yd == 'int16' else 'y8'}({d.arr(name + '_a', a)}, "
-                     f"{d.arr(name + '_w', wrows)}, {d.arr(name + '_bf', fold_bias(b, wrows, za))}, "
+                     f"{d.arr(name + '_w', interleave4(wrows))}, {d.arr(name + '_bf', fold_bias(b, wrows, za))}, "
                      f"{d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, 3, {lo}, {hi}, {rows}, {k}, {n}, "
                      f"{k_pad}, {scratch}, {{y}}, {{core}}, {{n}})")
 

@@ -116,6 +116,7 @@ class LayerTiles:
     r_chunk: int = 0
     param_sizes: list = field(default_factory=list)   # (bytes, chunked): bytes per channel if chunked
     chunkable: bool = False         # output channels may be split into chunks
+    c_align: int = 1                # channel chunks are multiples of this (or all channels)
     bandable: bool = False          # output rows may be split into bands
     scratch_per_core: int = 0
     alias: bool = False             # a reshape over the same buffer: no work
@@ -183,8 +184,11 @@ def choose_tiles(lt: LayerTiles, l1_usable: int) -> None:
     if lt.alias:
         return
     best = None
-    c_cands = sorted({-(-lt.c_total // k) for k in range(1, lt.c_total + 1)}, reverse=True) \
+    c_cands = sorted({-(-lt.c_total // k) for k in range(1, lt.c_total + 1)}
+                     | set(range(lt.c_align, lt.c_total, lt.c_align) if lt.c_align > 1 else ()),
+                     reverse=True) \
         if lt.chunkable else [lt.c_total]
+    c_cands = [cc for cc in c_cands if cc % lt.c_align == 0 or cc == lt.c_total]
     r_cands = sorted({-(-lt.r_total // k) for k in range(1, lt.r_total + 1)}, reverse=True) \
         if lt.bandable else [lt.r_total]
     for cc in c_cands:

@@ -74,6 +74,21 @@ def padded_rows(rows: np.ndarray) -> tuple[np.ndarray, int]:
     return out, k_pad
 
 
+def interleave4(rows: np.ndarray) -> np.ndarray:
+    """The fast kernels' weight layout (ddnd_dot4x2): each whole group of 4 rows of (n, k_pad)
+    stored as 4 bytes of each row in turn, the n % 4 last rows plain. The same shape, and the
+    first m rows of the result are the layout of the first m rows when m % 4 == 0 (a channel
+    chunk of a multiple of 4 moves as a plain run of bytes)."""
+    n, k = rows.shape
+    g = n // 4 * 4
+    out = rows.copy()
+    out[:g] = rows[:g].reshape(n // 4, 4, k // 4, 4).transpose(0, 2, 1, 3).reshape(g, k)
+    return out
+
+
+CHANNEL_ALIGN = 4      # channel chunks of the fast kernels' layers: whole groups of 4 rows
+
+
 def fold_bias(bias, rows: np.ndarray, x_zp: int) -> np.ndarray | None:
     """bias - x_zp * sum(row) per row (int64), or None when it does not fit int32."""
     folded = np.asarray(bias).reshape(-1).astype(np.int64) - int(x_zp) * rows.astype(np.int64).sum(axis=1)
@@ -122,7 +137,9 @@ def fast_call(node, graph, ptr, consts) -> str | None:
         folded = fold_bias(bias, rows, zx)
         if folded is None or k_pad > MAX_K_PAD:
             return None
-        wn = consts.add(node, "weight", rows, "int8", f"(cout, cin*kh*kw) rows zero-padded to {k_pad}")
+        wn = consts.add(node, "weight", interleave4(rows), "int8",
+                        f"(cout, cin*kh*kw) rows zero-padded to {k_pad}, interleaved by 4")
+        getattr(consts, "align_channels", lambda n: None)(CHANNEL_ALIGN)
         bn = consts.add(node, "bias_fold", folded, "int32", "bias - x_zp * sum(w)")
         consts.need_scratch(2 * k_pad)
         return (f"ddnd_conv2d_s8_{suffix}({x}, {zx}, {wn}, {bn}, {requant(cout)}, {zy}, {geo}, "
@@ -135,7 +152,8 @@ def fast_call(node, graph, ptr, consts) -> str | None:
         folded = fold_bias(_per(p["bias"], n), rows, zx)
         if folded is None or k_pad > MAX_K_PAD:
             return None
-        wn = consts.add(node, "weight", rows, "int8", f"transposed (n, k) rows zero-padded to {k_pad}")
+        wn = consts.add(node, "weight", interleave4(rows), "int8",
+                        f"transposed (n, k) rows zero-padded to {k_pad}, interleaved by 4")
         bn = consts.add(node, "bias_fold", folded, "int32", "bias - a_zp * sum(w)")
         consts.need_scratch(2 * k_pad)
         return (f"ddnd_matmul_s8_{suffix}({x}, {wn}, {bn}, {requant(n)}, {zy}, {qmin}, {qmax}, "

@@ -64,7 +64,7 @@ class _Recorder:
     """The consts interface of calls.node_call, recording the full-size parameter arrays."""
 
     def __init__(self, node):
-        self.node, self.arrays, self.scratch = node, {}, 0
+        self.node, self.arrays, self.scratch, self.c_align = node, {}, 0, 1
 
     def add(self, node, key, arr, dtype, note=""):
         self.arrays[key] = (np.ascontiguousarray(np.asarray(arr).astype(dtype)), dtype)
@@ -72,6 +72,9 @@ class _Recorder:
 
     def need_scratch(self, nbytes):
         self.scratch = max(self.scratch, int(nbytes))
+
+    def align_channels(self, n):
+        self.c_align = max(self.c_align, int(n))
 
     def add_pointers(self, node, pointers):
         return "P_inputs"
@@ -298,6 +301,7 @@ def tiled_layers(graph, l1_usable: int, placement: dict[str, str] | None = None,
             tl.params.sort(key=lambda p: p.chunked)
             lt.param_sizes = [(p.nbytes // c_total if p.chunked else p.nbytes, p.chunked) for p in tl.params]
             lt.scratch_per_core = align(rec.scratch)
+            lt.c_align = rec.c_align
             choose_tiles(lt, l1_usable)
             _place_params(tl)
         layers.append(tl)

@@ -135,9 +135,68 @@ DDND_INLINE void ddnd_dot2x1(const int8_t *c0, const int8_t *c1, const int8_t *w
     s[1] = s1;
 }
 
+/* s[4 * p + r] = column p . weight row r, for columns c0, c1 and four weight rows stored
+ * interleaved (ddnd_interleave4: 4 bytes of row 0, of row 1, of row 2, of row 3, then the next
+ * 4 bytes of each), over k int8 (a multiple of DDND_KALIGN). Eight accumulators: each 4-byte
+ * load of a column feeds four dot products and each weight word two, so a step of 8 bytes
+ * takes 12 loads for 16 four-way dot products. Overflow as ddnd_dot2x2. */
+DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k,
+                             int32_t s[8])
+{
+    int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0, s4 = 0, s5 = 0, s6 = 0, s7 = 0;
+#if defined(DDND_DOT_BY4)
+    const int8_t *const end = c0 + k;
+    for (; c0 < end; c0 += 8, c1 += 8, w += 32) {
+        s0 = DDND_SDOT4(s0, c0, w);
+        s1 = DDND_SDOT4(s1, c0, w + 4);
+        s2 = DDND_SDOT4(s2, c0, w + 8);
+        s3 = DDND_SDOT4(s3, c0, w + 12);
+        s4 = DDND_SDOT4(s4, c1, w);
+        s5 = DDND_SDOT4(s5, c1, w + 4);
+        s6 = DDND_SDOT4(s6, c1, w + 8);
+        s7 = DDND_SDOT4(s7, c1, w + 12);
+        s0 = DDND_SDOT4(s0, c0 + 4, w + 16);
+        s1 = DDND_SDOT4(s1, c0 + 4, w + 20);
+        s2 = DDND_SDOT4(s2, c0 + 4, w + 24);
+        s3 = DDND_SDOT4(s3, c0 + 4, w + 28);
+        s4 = DDND_SDOT4(s4, c1 + 4, w + 16);
+        s5 = DDND_SDOT4(s5, c1 + 4, w + 20);
+        s6 = DDND_SDOT4(s6, c1 + 4, w + 24);
+        s7 = DDND_SDOT4(s7, c1 + 4, w + 28);
+    }
+#else
+    const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
+    uint32_t q, b;
+    for (q = 0; q < n; q += 4) {
+        const int8_t *wq = w + 4 * q;
+        for (b = 0; b < 4; ++b) {
+            const int32_t a0 = c0[q + b], a1 = c1[q + b];
+            s0 += a0 * wq[b];
+            s1 += a0 * wq[4 + b];
+            s2 += a0 * wq[8 + b];
+            s3 += a0 * wq[12 + b];
+            s4 += a1 * wq[b];
+            s5 += a1 * wq[4 + b];
+            s6 += a1 * wq[8 + b];
+            s7 += a1 * wq[12 + b];
+        }
+    }
+#endif
+    s[0] = s0;
+    s[1] = s1;
+    s[2] = s2;
+    s[3] = s3;
+    s[4] = s4;
+    s[5] = s5;
+    s[6] = s6;
+    s[7] = s7;
+}
+
 /* The weight rows of one layer and their requantization. */
 typedef struct {
-    const int8_t *weight;  /* (n_out, k) int8 rows, k a multiple of DDND_KALIGN */
+    const int8_t *weight;  /* (n_out, k) int8 rows, k a multiple of DDND_KALIGN: each whole
+                            * group of 4 rows interleaved (ddnd_dot4x2), the n_out % 4 last
+                            * rows plain */
     const int32_t *bias;   /* bias_fold: the input zero point folded in */
     const int32_t *multiplier, *shift;
     int32_t n_out, k, y_zp, qmin, qmax;
@@ -149,8 +208,23 @@ typedef struct {
 DDND_INLINE void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
                                  void *y, int64_t i0, int64_t i1, int32_t out16)
 {
-    int32_t o, s[4];
-    for (o = 0; o + 1 < r->n_out; o += 2) {
+    int32_t o, j, s[8];
+    for (o = 0; o + 3 < r->n_out; o += 4) {
+        const int64_t y0 = (int64_t)o * r->out_stride;
+        ddnd_dot4x2(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
+        for (j = 0; j < 4; ++j) {
+            ddnd_store(y, y0 + j * r->out_stride + i0, out16, (int64_t)r->bias[o + j] + s[j],
+                       r->multiplier[o + j], r->shift[o + j], r->y_zp, r->qmin, r->qmax);
+        }
+        if (i1 >= 0) {
+            for (j = 0; j < 4; ++j) {
+                ddnd_store(y, y0 + j * r->out_stride + i1, out16,
+                           (int64_t)r->bias[o + j] + s[4 + j], r->multiplier[o + j],
+                           r->shift[o + j], r->y_zp, r->qmin, r->qmax);
+            }
+        }
+    }
+    for (; o + 1 < r->n_out; o += 2) {
         const int8_t *w0 = r->weight + (int64_t)o * r->k;
         const int64_t y0 = (int64_t)o * r->out_stride;
         ddnd_dot2x2(c0, c1, w0, w0 + r->k, r->k, s);

@@ -46,7 +46,7 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
 }
 
 /* conv2d (groups = 1; pointwise is the 1x1 case) by im2col over pairs of output pixels.
- * Core's slice: output rows. weight is (cout, k_pad). Overflow: ddnd_dot2x2; the int64 sum
+ * Core's slice: a run of output pixels. weight is (cout, k_pad). Overflow: ddnd_dot2x2; the int64 sum
  * bias_fold + dot is what ddnd_requantize takes (|.| < 2^32). */
 DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t *weight,
                                      const int32_t *bias_fold, const int32_t *multiplier,
@@ -62,7 +62,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     const int32_t wo = (w + pad_l + pad_r - dil_w * (kw - 1) - 1) / stride_w + 1;
     int8_t *c0 = scratch, *c1 = scratch + k_pad;
     ddnd_rows_t r;
-    int32_t oy, ox, oy_begin, oy_end;
+    int32_t oy, ox, i, p_begin, p_end;
     r.weight = weight;
     r.bias = bias_fold;
     r.multiplier = multiplier;
@@ -73,20 +73,30 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     r.qmin = qmin;
     r.qmax = qmax;
     r.out_stride = (int64_t)ho * wo;
-    ddnd_split(ho, core, n_cores, &oy_begin, &oy_end);
-    for (oy = oy_begin; oy < oy_end; ++oy) {
-        const int32_t iy0 = oy * stride_h - pad_t;
-        for (ox = 0; ox < wo; ox += 2) {
-            const int64_t i0 = (int64_t)oy * wo + ox;
-            ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0,
-                        ox * stride_w - pad_l, k_pad, c0);
-            if (ox + 1 < wo) {
-                ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0,
-                            (ox + 1) * stride_w - pad_l, k_pad, c1);
-                ddnd_rows_apply(&r, c0, c1, y, i0, i0 + 1, out16);
-            } else {
-                ddnd_rows_apply(&r, c0, c0, y, i0, -1, out16);
+    /* the core's share: a run of output pixel pairs in raster order (pairs may straddle two
+     * rows), so that every core has work even when a tile holds a single output row */
+    ddnd_split((int32_t)((r.out_stride + 1) / 2), core, n_cores, &p_begin, &p_end);
+    p_begin *= 2;
+    p_end = 2 * p_end < r.out_stride ? 2 * p_end : (int32_t)r.out_stride;
+    oy = p_begin / wo;
+    ox = p_begin % wo;
+    for (i = p_begin; i < p_end; i += 2) {
+        ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
+                    ox * stride_w - pad_l, k_pad, c0);
+        if (++ox == wo) {
+            ox = 0;
+            ++oy;
+        }
+        if (i + 1 < p_end) {
+            ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
+                        ox * stride_w - pad_l, k_pad, c1);
+            ddnd_rows_apply(&r, c0, c1, y, i, i + 1, out16);
+            if (++ox == wo) {
+                ox = 0;
+                ++oy;
             }
+        } else {
+            ddnd_rows_apply(&r, c0, c0, y, i, -1, out16);
         }
     }
 }
