@@ -102,8 +102,9 @@ def conv_case(d, name, xd, yd, cin, h, w, cout, kh, kw, stride, dil, pads, group
 
 
 def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=(1, 1),
-                   pads=(0, 0, 0, 0), x=None, wt=None, zx=None):
-    """conv2d / pointwise / dwconv2d through its fast kernel, as the emitter lays it out."""
+                   pads=(0, 0, 0, 0), x=None, wt=None, zx=None, grouped=True):
+    """conv2d / pointwise / dwconv2d through its fast kernel, as the emitter lays it out
+    (weights in interleaved groups of 4 rows, or plain rows where grouped is False)."""
     x = rand((1, cin, h, w), "int8") if x is None else x
     wt = rand((cout, 1 if op == "dw" else cin, kh, kw), "int8") if wt is None else wt
     bias = RNG.integers(-5000, 5000, cout).astype(np.int32)
@@ -127,10 +128,11 @@ def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=
             want = K.conv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, 1, lo, hi)
         rows, k_pad = padded_rows(wt.reshape(cout, -1))
         scratch = d.scratch(name, 2 * k_pad)
-        call = (f"ddnd_conv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', interleave4(rows))}, "
+        call = (f"ddnd_conv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, "
+                f"{d.arr(name + '_w', interleave4(rows) if grouped else rows)}, "
                 f"{d.arr(name + '_bf', fold_bias(bias, rows, zx))}, {d.arr(name + '_m', m)}, "
                 f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, {cin}, {h}, {w}, {cout}, {kh}, "
-                f"{kw}, {k_pad}, {scratch}, {{y}}, {{core}}, {{n}})")
+                f"{kw}, {k_pad}, {int(grouped)}, {scratch}, {{y}}, {{core}}, {{n}})")
     d.split_case(name, want, yd, call)
 
 
@@ -148,6 +150,7 @@ def fast_cases(d):
     fast_conv_case(d, "f_conv_g8", "conv", "int8", 8, 3, 9, 8, 3, 3, pads=(1, 1, 1, 1))
     fast_conv_case(d, "f_conv_g6", "conv", "int16", 4, 1, 13, 6, 1, 3, pads=(0, 1, 0, 1))
     fast_conv_case(d, "f_pw_g11", "pw", "int8", 12, 1, 17, 11, 1, 1)
+    fast_conv_case(d, "f_conv_plain", "conv", "int8", 8, 3, 9, 7, 3, 3, pads=(1, 1, 1, 1), grouped=False)
     fast_conv_case(d, "f_dw_dil", "dw", "int8", 5, 7, 9, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2))
     fast_conv_case(d, "f_dw_s2", "dw", "int16", 6, 8, 7, 6, 3, 3, (2, 2), (1, 1), (1, 1, 0, 1))
 

@@ -205,7 +205,7 @@ def choose_tiles(lt: LayerTiles, l1_usable: int) -> None:
                     best = (n, traffic, cc, rr, need, layout)
                 break
     if best is None:
-        need, _ = lt.footprint(1 if lt.chunkable else lt.c_total, 1 if lt.bandable else lt.r_total)
+        need, _ = lt.footprint(c_cands[-1], 1 if lt.bandable else lt.r_total)
         raise DoesNotFit(f"L1: layer {lt.name!r} ({lt.op}) needs {need} B for its smallest tile, "
                          f"{need - l1_usable} B over the {l1_usable} B usable")
     _, _, lt.c_chunk, lt.r_chunk, lt.l1_bytes, lt.l1 = best

@@ -137,13 +137,18 @@ def fast_call(node, graph, ptr, consts) -> str | None:
         folded = fold_bias(bias, rows, zx)
         if folded is None or k_pad > MAX_K_PAD:
             return None
-        wn = consts.add(node, "weight", interleave4(rows), "int8",
-                        f"(cout, cin*kh*kw) rows zero-padded to {k_pad}, interleaved by 4")
-        getattr(consts, "align_channels", lambda n: None)(CHANNEL_ALIGN)
+        # groups of 4 interleaved, so channel chunks are multiples of 4, unless the layer's
+        # tiles asked for plain rows (an L1 too small for aligned chunks)
+        grouped = not getattr(consts, "plain_rows", False)
+        if grouped:
+            getattr(consts, "align_channels", lambda n: None)(CHANNEL_ALIGN)
+        wn = consts.add(node, "weight", interleave4(rows) if grouped else rows, "int8",
+                        f"(cout, cin*kh*kw) rows zero-padded to {k_pad}"
+                        + (", interleaved by 4" if grouped else ""))
         bn = consts.add(node, "bias_fold", folded, "int32", "bias - x_zp * sum(w)")
         consts.need_scratch(2 * k_pad)
         return (f"ddnd_conv2d_s8_{suffix}({x}, {zx}, {wn}, {bn}, {requant(cout)}, {zy}, {geo}, "
-                f"{qmin}, {qmax}, {cin}, {h}, {wd}, {cout}, {kh}, {kw}, {k_pad}, ddnd_scratch[core], "
+                f"{qmin}, {qmax}, {cin}, {h}, {wd}, {cout}, {kh}, {kw}, {k_pad}, {int(grouped)}, ddnd_scratch[core], "
                 f"{y}, {tail});")
     if op == "matmul" and "weight" in p:
         w = np.asarray(p["weight"])

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ddnd_deploy.budget.program import ITEMSIZE, LayerTiles, Operand, align, choose_tiles
+from ddnd_deploy.budget.program import ITEMSIZE, DoesNotFit, LayerTiles, Operand, align, choose_tiles
 from ddnd_deploy.emit.calls import node_call
 from ddnd_deploy.emit.carray import CTYPES, c_int
 from ddnd_deploy.emit.cnames import c_comment
@@ -58,13 +58,15 @@ class TiledLayer:
     node: object
     tiles: LayerTiles
     params: list[Param] = field(default_factory=list)
+    plain_rows: bool = False    # fast-kernel weights in plain rows (chunks of any size)
 
 
 class _Recorder:
     """The consts interface of calls.node_call, recording the full-size parameter arrays."""
 
-    def __init__(self, node):
+    def __init__(self, node, plain_rows: bool = False):
         self.node, self.arrays, self.scratch, self.c_align = node, {}, 0, 1
+        self.plain_rows = plain_rows
 
     def add(self, node, key, arr, dtype, note=""):
         self.arrays[key] = (np.ascontiguousarray(np.asarray(arr).astype(dtype)), dtype)
@@ -85,6 +87,7 @@ class _TileConsts:
 
     def __init__(self, layer: TiledLayer, extra: dict):
         self.layer, self.extra, self.blocks = layer, extra, []
+        self.plain_rows = layer.plain_rows
         self.by_key = {p.key: p for p in layer.params}
         self.layer_prefix = f"n{layer.tiles.index:03d}"
 
@@ -292,20 +295,33 @@ def tiled_layers(graph, l1_usable: int, placement: dict[str, str] | None = None,
         lt.alias = node.op == "reshape" and aliases.get(node.outputs[0]) == aliases.get(node.inputs[0], node.inputs[0])
         tl = TiledLayer(node, lt)
         if not lt.alias:
-            rec = _Recorder(node)
-            node_call(node, graph, lambda n: n, rec)
-            where = placement.get(node.name, "L2")
-            for key, (arr, dtype) in rec.arrays.items():
-                chunked = bool(chunkable and c_total > 1 and arr.ndim >= 1 and arr.shape[0] == c_total)
-                tl.params.append(Param(key, f"n{i:03d}_{key}", arr, dtype, chunked, where=where))
-            tl.params.sort(key=lambda p: p.chunked)
-            lt.param_sizes = [(p.nbytes // c_total if p.chunked else p.nbytes, p.chunked) for p in tl.params]
-            lt.scratch_per_core = align(rec.scratch)
-            lt.c_align = rec.c_align
-            choose_tiles(lt, l1_usable)
+            try:
+                _record_params(tl, graph, placement, l1_usable)
+            except DoesNotFit:
+                if lt.c_align == 1:
+                    raise
+                tl.plain_rows = True     # chunks of whole groups of 4 channels do not fit
+                _record_params(tl, graph, placement, l1_usable)
             _place_params(tl)
         layers.append(tl)
     return layers
+
+
+def _record_params(tl: TiledLayer, graph, placement: dict[str, str], l1_usable: int) -> None:
+    """The layer's parameter arrays (by a recording call of its kernel) and its tile grid."""
+    node, lt = tl.node, tl.tiles
+    rec = _Recorder(node, tl.plain_rows)
+    node_call(node, graph, lambda n: n, rec)
+    where = placement.get(node.name, "L2")
+    tl.params = []
+    for key, (arr, dtype) in rec.arrays.items():
+        chunked = bool(lt.chunkable and lt.c_total > 1 and arr.ndim >= 1 and arr.shape[0] == lt.c_total)
+        tl.params.append(Param(key, f"n{lt.index:03d}_{key}", arr, dtype, chunked, where=where))
+    tl.params.sort(key=lambda p: p.chunked)
+    lt.param_sizes = [(p.nbytes // lt.c_total if p.chunked else p.nbytes, p.chunked) for p in tl.params]
+    lt.scratch_per_core = align(rec.scratch)
+    lt.c_align = rec.c_align
+    choose_tiles(lt, l1_usable)
 
 
 def _place_params(tl: TiledLayer) -> None:

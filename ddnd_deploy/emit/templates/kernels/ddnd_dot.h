@@ -194,12 +194,12 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
 
 /* The weight rows of one layer and their requantization. */
 typedef struct {
-    const int8_t *weight;  /* (n_out, k) int8 rows, k a multiple of DDND_KALIGN: each whole
-                            * group of 4 rows interleaved (ddnd_dot4x2), the n_out % 4 last
-                            * rows plain */
+    const int8_t *weight;  /* (n_out, k) int8 rows, k a multiple of DDND_KALIGN; grouped:
+                            * each whole group of 4 rows interleaved (ddnd_dot4x2), the
+                            * n_out % 4 last rows plain; else every row plain */
     const int32_t *bias;   /* bias_fold: the input zero point folded in */
     const int32_t *multiplier, *shift;
-    int32_t n_out, k, y_zp, qmin, qmax;
+    int32_t n_out, k, grouped, y_zp, qmin, qmax;
     int64_t out_stride;    /* distance in y between consecutive output rows (channels) */
 } ddnd_rows_t;
 
@@ -209,7 +209,7 @@ DDND_INLINE void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const i
                                  void *y, int64_t i0, int64_t i1, int32_t out16)
 {
     int32_t o, j, s[8];
-    for (o = 0; o + 3 < r->n_out; o += 4) {
+    for (o = 0; r->grouped && o + 3 < r->n_out; o += 4) {
         const int64_t y0 = (int64_t)o * r->out_stride;
         ddnd_dot4x2(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
         for (j = 0; j < 4; ++j) {

@@ -46,7 +46,8 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
 }
 
 /* conv2d (groups = 1; pointwise is the 1x1 case) by im2col over pairs of output pixels.
- * Core's slice: a run of output pixels. weight is (cout, k_pad). Overflow: ddnd_dot2x2; the int64 sum
+ * Core's slice: a run of output pixels. weight is (cout, k_pad) rows, in groups of 4
+ * interleaved when grouped (ddnd_rows_t). Overflow: ddnd_dot2x2; the int64 sum
  * bias_fold + dot is what ddnd_requantize takes (|.| < 2^32). */
 DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t *weight,
                                      const int32_t *bias_fold, const int32_t *multiplier,
@@ -55,8 +56,8 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
                                      int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
                                      int32_t qmin, int32_t qmax, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
-                                     int32_t k_pad, int8_t *scratch, void *y, int32_t out16,
-                                     int32_t core, int32_t n_cores)
+                                     int32_t k_pad, int32_t grouped, int8_t *scratch, void *y,
+                                     int32_t out16, int32_t core, int32_t n_cores)
 {
     const int32_t ho = (h + pad_t + pad_b - dil_h * (kh - 1) - 1) / stride_h + 1;
     const int32_t wo = (w + pad_l + pad_r - dil_w * (kw - 1) - 1) / stride_w + 1;
@@ -69,6 +70,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     r.shift = shift;
     r.n_out = cout;
     r.k = k_pad;
+    r.grouped = grouped;
     r.y_zp = y_zp;
     r.qmin = qmin;
     r.qmax = qmax;
@@ -110,12 +112,12 @@ DDND_KERNEL void ddnd_conv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *
                                      int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
                                      int32_t qmin, int32_t qmax, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
-                                     int32_t k_pad, int8_t *scratch, int8_t *y, int32_t core,
-                                     int32_t n_cores)
+                                     int32_t k_pad, int32_t grouped, int8_t *scratch, int8_t *y,
+                                     int32_t core, int32_t n_cores)
 {
     ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
                         dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, cin, h, w, cout,
-                        kh, kw, k_pad, scratch, y, 0, core, n_cores);
+                        kh, kw, k_pad, grouped, scratch, y, 0, core, n_cores);
 }
 
 /* ddnd_conv2d_s8_y8 with int16 output. */
@@ -126,12 +128,12 @@ DDND_KERNEL void ddnd_conv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t 
                                       int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
                                       int32_t qmin, int32_t qmax, int32_t cin, int32_t h,
                                       int32_t w, int32_t cout, int32_t kh, int32_t kw,
-                                      int32_t k_pad, int8_t *scratch, int16_t *y, int32_t core,
-                                      int32_t n_cores)
+                                      int32_t k_pad, int32_t grouped, int8_t *scratch,
+                                      int16_t *y, int32_t core, int32_t n_cores)
 {
     ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
                         dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, cin, h, w, cout,
-                        kh, kw, k_pad, scratch, y, 1, core, n_cores);
+                        kh, kw, k_pad, grouped, scratch, y, 1, core, n_cores);
 }
 
 /* One border output of a depthwise window at (iy0, ix0): x inside, x_zp on padded taps. */
@@ -260,6 +262,7 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
     r.shift = shift;
     r.n_out = n;
     r.k = k_pad;
+    r.grouped = 1;
     r.y_zp = y_zp;
     r.qmin = qmin;
     r.qmax = qmax;
