@@ -299,15 +299,18 @@ def kernel_dir(tmp_path_factory):
 SOURCES = ["ddnd_kernels.c", "ddnd_test_kernels.c"]
 
 
-@pytest.mark.parametrize("target", ["host", "asan", "rv32"])
+@pytest.mark.parametrize("target", ["host", "asan", "plain", "rv32"])
 def test_c_kernels_equal_numpy(kernel_dir, target):
+    """host: the x86 SSE2 dot products; plain: the portable loops (DDND_NO_SIMD); rv32: the
+    4-bytes-a-step path the GAP8 takes with its dot-product instruction."""
     if target == "rv32":
         if build.rv32_missing():
             pytest.skip(f"rv32 toolchain missing: {build.rv32_missing()}")
         exe = build.build_rv32(kernel_dir, kernel_dir / "k_rv32", SOURCES + ["ddnd_port_rv32.c"])
     else:
         exe = build.build_host(kernel_dir, kernel_dir / f"k_{target}", SOURCES + ["ddnd_port_host.c"],
-                               sanitize=target == "asan")
+                               sanitize=target == "asan",
+                               defines=["DDND_NO_SIMD"] if target == "plain" else ())
     res = build.run(exe, rv32=target == "rv32")
     assert res.returncode == 0 and res.stdout.strip().endswith("OK"), res.stdout + res.stderr
 

@@ -30,6 +30,12 @@
 #include "ddnd_arith.h"
 #include "ddnd_port.h"
 
+#if !defined(DDND_DOT_BY4) && defined(__SSE2__) && !defined(DDND_NO_SIMD)
+#include <emmintrin.h>
+#include <string.h>
+#define DDND_DOT_SSE2 1 /* x86 hosts: ddnd_dot4x2 by SSE2 intrinsics (exact integer sums) */
+#endif
+
 #define DDND_KALIGN 16 /* weight rows and im2col columns are padded to a multiple of this */
 #define DDND_JBLOCK 32 /* output columns accumulated together in matmul_act */
 
@@ -164,6 +170,43 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
         s6 = DDND_SDOT4(s6, c1 + 4, w + 24);
         s7 = DDND_SDOT4(s7, c1 + 4, w + 28);
     }
+#elif defined(DDND_DOT_SSE2)
+    /* x86 hosts: per 4-byte step the 16 weight bytes (4 rows x 4) widened to int16 and
+     * multiplied by the step's 4 column bytes broadcast (pmaddwd: pairs summed into int32) */
+    const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
+    const __m128i zero = _mm_setzero_si128();
+    __m128i p01 = zero, p23 = zero, q01 = zero, q23 = zero;
+    uint32_t q;
+    int32_t t[4];
+    for (q = 0; q < n; q += 4) {
+        const __m128i wv = _mm_loadu_si128((const __m128i *)(const void *)(w + 4 * q));
+        const __m128i w01 = _mm_srai_epi16(_mm_unpacklo_epi8(wv, wv), 8);
+        const __m128i w23 = _mm_srai_epi16(_mm_unpackhi_epi8(wv, wv), 8);
+        int32_t u0, u1;
+        __m128i a0, a1;
+        memcpy(&u0, c0 + q, 4);
+        memcpy(&u1, c1 + q, 4);
+        a0 = _mm_set1_epi32(u0);
+        a1 = _mm_set1_epi32(u1);
+        a0 = _mm_srai_epi16(_mm_unpacklo_epi8(a0, a0), 8);
+        a1 = _mm_srai_epi16(_mm_unpacklo_epi8(a1, a1), 8);
+        p01 = _mm_add_epi32(p01, _mm_madd_epi16(w01, a0));
+        p23 = _mm_add_epi32(p23, _mm_madd_epi16(w23, a0));
+        q01 = _mm_add_epi32(q01, _mm_madd_epi16(w01, a1));
+        q23 = _mm_add_epi32(q23, _mm_madd_epi16(w23, a1));
+    }
+    _mm_storeu_si128((__m128i *)(void *)t, p01);
+    s0 = t[0] + t[1];
+    s1 = t[2] + t[3];
+    _mm_storeu_si128((__m128i *)(void *)t, p23);
+    s2 = t[0] + t[1];
+    s3 = t[2] + t[3];
+    _mm_storeu_si128((__m128i *)(void *)t, q01);
+    s4 = t[0] + t[1];
+    s5 = t[2] + t[3];
+    _mm_storeu_si128((__m128i *)(void *)t, q23);
+    s6 = t[0] + t[1];
+    s7 = t[2] + t[3];
 #else
     const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
     uint32_t q, b;
