@@ -20,11 +20,27 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
     int32_t ci, ky, kx;
     if (iy0 >= 0 && iy0 + (kh - 1) * dil_h < h && ix0 >= 0 && ix0 + (kw - 1) * dil_w < w) {
         const int8_t *win = x + (int64_t)iy0 * w + ix0; /* interior: no checks */
-        for (ci = 0; ci < cin; ++ci, win += plane) {
-            const int8_t *row = win;
-            for (ky = 0; ky < kh; ++ky, row += (int64_t)dil_h * w) {
-                for (kx = 0; kx < kw; ++kx) {
-                    *p++ = row[kx * dil_w];
+        const int64_t step = (int64_t)dil_h * w;
+        if (kw == 3 && dil_w == 1) {  /* the common 3-wide window: one unrolled run per row */
+            for (ci = 0; ci < cin; ++ci, win += plane) {
+                const int8_t *row = win;
+                for (ky = 0; ky < kh; ++ky, row += step, p += 3) {
+                    p[0] = row[0];
+                    p[1] = row[1];
+                    p[2] = row[2];
+                }
+            }
+        } else if (kw == 1 && kh == 1) {  /* pointwise: one byte per channel plane */
+            for (ci = 0; ci < cin; ++ci, win += plane) {
+                *p++ = *win;
+            }
+        } else {
+            for (ci = 0; ci < cin; ++ci, win += plane) {
+                const int8_t *row = win;
+                for (ky = 0; ky < kh; ++ky, row += step) {
+                    for (kx = 0; kx < kw; ++kx) {
+                        *p++ = row[kx * dil_w];
+                    }
                 }
             }
         }
