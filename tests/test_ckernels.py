@@ -153,6 +153,7 @@ def fast_cases(d):
     fast_conv_case(d, "f_conv_plain", "conv", "int8", 8, 3, 9, 7, 3, 3, pads=(1, 1, 1, 1), grouped=False)
     fast_conv_case(d, "f_dw_dil", "dw", "int8", 5, 7, 9, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2))
     fast_conv_case(d, "f_dw_s2", "dw", "int16", 6, 8, 7, 6, 3, 3, (2, 2), (1, 1), (1, 1, 0, 1))
+    fast_conv_case(d, "f_dw_k5", "dw", "int8", 4, 9, 10, 4, 5, 5, pads=(2, 2, 2, 2))  # not 3x3
 
     for name, rows, k, n, yd in (("f_mm_pad", 11, 24, 5, "int8"), ("f_mm", 6, 32, 4, "int16"),
                                  ("f_mm_g", 7, 40, 15, "int8")):

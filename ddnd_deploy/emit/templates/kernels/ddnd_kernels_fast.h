@@ -191,11 +191,39 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
         const int8_t *xp = x + (int64_t)ch * h * w;
         const int8_t *wk = weight + (int64_t)ch * kh * kw;
         const int64_t bias = bias_fold[ch];
+        const int32_t k3 = kh == 3 && kw == 3;
+        const int32_t w0 = wk[0], w1 = k3 ? wk[1] : 0, w2 = k3 ? wk[2] : 0, w3 = k3 ? wk[3] : 0;
+        const int32_t w4 = k3 ? wk[4] : 0, w5 = k3 ? wk[5] : 0, w6 = k3 ? wk[6] : 0;
+        const int32_t w7 = k3 ? wk[7] : 0, w8 = k3 ? wk[8] : 0;
         for (oy = 0; oy < ho; ++oy) {
             const int32_t iy0 = oy * stride_h - pad_t;
             const int32_t lo = (oy >= oy_lo && oy < oy_hi) ? ox_lo : wo;
             const int32_t hi = (oy >= oy_lo && oy < oy_hi) ? ox_hi : wo;
             const int64_t yrow = ((int64_t)ch * ho + oy) * wo;
+            if (k3) {  /* 3x3: the nine weights in registers */
+                for (ox = 0; ox < lo; ++ox) {
+                    ddnd_store(y, yrow + ox, out16,
+                               bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w,
+                                                     iy0, ox * stride_w - pad_l),
+                               multiplier[ch], shift[ch], y_zp, qmin, qmax);
+                }
+                for (; ox < hi; ++ox) {
+                    const int8_t *r0 = xp + (int64_t)iy0 * w + ox * stride_w - pad_l;
+                    const int8_t *r1 = r0 + (int64_t)dil_h * w, *r2 = r1 + (int64_t)dil_h * w;
+                    const int32_t acc = w0 * r0[0] + w1 * r0[dil_w] + w2 * r0[2 * dil_w]
+                                        + w3 * r1[0] + w4 * r1[dil_w] + w5 * r1[2 * dil_w]
+                                        + w6 * r2[0] + w7 * r2[dil_w] + w8 * r2[2 * dil_w];
+                    ddnd_store(y, yrow + ox, out16, bias + acc, multiplier[ch], shift[ch], y_zp,
+                               qmin, qmax);
+                }
+                for (; ox < wo; ++ox) {
+                    ddnd_store(y, yrow + ox, out16,
+                               bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w,
+                                                     iy0, ox * stride_w - pad_l),
+                               multiplier[ch], shift[ch], y_zp, qmin, qmax);
+                }
+                continue;
+            }
             for (ox = 0; ox < wo; ++ox) {
                 int32_t acc = 0;
                 if (ox >= lo && ox < hi) {
