@@ -25,6 +25,7 @@ from onnx import numpy_helper
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant import lower_ops
+from ddnd_deploy.quant.fold_tables import fold_tables
 
 ONNX_DTYPES = {onnx.TensorProto.INT8: "int8", onnx.TensorProto.UINT8: "uint8",
                onnx.TensorProto.INT16: "int16"}
@@ -212,9 +213,9 @@ def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
         b.lower_region(n, nodes, inputs, name)
 
     b.eliminate_dead([b.int_name[qm.dq_source[o]] for o in graph_outputs])
-    return IntGraph(
+    return fold_tables(IntGraph(
         nodes=b.nodes, tensors={k: v for k, v in b.tensors.items() if k in b.live_tensors()},
         inputs=[image], outputs=graph_outputs,
         meta={"scheme": "sq8", "source": source, "input_size": list(shape[2:]),
               "input_dtype": "uint8", "input_scale": 1.0 / 255.0,
-              "producer": model.producer_name})
+              "producer": model.producer_name}))

@@ -1,0 +1,95 @@
+"""Fold per-element chains of 8-bit integer nodes into one table lookup.
+
+A node whose every output element is a function of the same-position element of one 8-bit
+input (a 1x1 convolution with one input and one output channel, a requantization, an add or
+multiply with a scalar constant, a table) is a map of at most 256 input values. This pass
+tabulates such a node by running its own oracle kernel on every input value, so the table is
+the node's exact result by construction (in the graph's rounding, whatever it is), and then
+composes consecutive tables (t2[t1[q] - in_min2]) when the first one's output feeds nothing
+else. On the shipped model it turns the camera-pixel quantization and the encoder's input
+normalisation (a 1x1 convolution, ``(x - 0.45) / 0.225``) into one pass over the frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ddnd_deploy.quant.intgraph import DTYPES, IntGraph, IntNode, dtype_range
+
+BYTE_TYPES = ("int8", "uint8")
+
+
+def _is_elementwise(node: IntNode, graph: IntGraph) -> bool:
+    """True where each output element depends on the same-position element of input 0 only."""
+    t = graph.tensors
+    if len(node.inputs) != 1 or len(node.outputs) != 1:
+        return False
+    x, y = t[node.inputs[0]], t[node.outputs[0]]
+    if tuple(x.shape) != tuple(y.shape):
+        return False
+    if node.op in ("lut", "requant"):
+        return True
+    if node.op == "pointwise":
+        return np.asarray(node.params["weight"]).shape[:2] == (1, 1)
+    if node.op in ("add", "mul"):
+        return "const" in node.params and np.asarray(node.params["const"]).size == 1
+    return False
+
+
+def _table(node: IntNode, graph: IntGraph) -> tuple[np.ndarray, int]:
+    """(table over every input value in order, the smallest input value) from the oracle."""
+    from ddnd_deploy.quant.oracle import _call
+
+    x = graph.tensors[node.inputs[0]]
+    lo, hi = dtype_range(x.dtype)
+    values = np.arange(lo, hi + 1, dtype=DTYPES[x.dtype])
+    shape = (1, 1, 1, values.size) if len(x.shape) == 4 else (values.size,)
+    view = IntGraph(nodes=[node], tensors={
+        node.inputs[0]: replace(x, shape=shape),
+        node.outputs[0]: replace(graph.tensors[node.outputs[0]], shape=shape)},
+        inputs=[node.inputs[0]], outputs=[node.outputs[0]], meta=graph.meta)
+    out = _call(node, view, {node.inputs[0]: values.reshape(shape)})
+    return np.asarray(out).reshape(-1), lo
+
+
+def _consumers(graph: IntGraph, tensor: str) -> list[IntNode]:
+    return [n for n in graph.nodes if tensor in n.inputs]
+
+
+def fold_tables(graph: IntGraph) -> IntGraph:
+    """The graph with per-element 8-bit nodes as tables and chains of tables composed."""
+    nodes = []
+    for node in graph.nodes:
+        x = graph.tensors[node.inputs[0]] if node.inputs else None
+        if (node.op != "lut" and x is not None and x.dtype in BYTE_TYPES
+                and _is_elementwise(node, graph)):
+            table, lo = _table(node, graph)
+            y = graph.tensors[node.outputs[0]]
+            node = IntNode(node.name, "lut", list(node.inputs), list(node.outputs),
+                           {"in_min": lo}, {"lut": table.astype(DTYPES[y.dtype])})
+        nodes.append(node)
+    graph = replace(graph, nodes=nodes)
+    changed = True
+    while changed:
+        changed = False
+        for i, first in enumerate(graph.nodes):
+            if first.op != "lut" or first.outputs[0] in graph.outputs:
+                continue
+            users = _consumers(graph, first.outputs[0])
+            if len(users) != 1 or users[0].op != "lut" or len(users[0].inputs) != 1:
+                continue
+            second = users[0]
+            t1 = np.asarray(first.params["lut"]).astype(np.int64)
+            t2 = np.asarray(second.params["lut"])
+            composed = IntNode(second.name, "lut", list(first.inputs), list(second.outputs),
+                               {"in_min": first.attrs["in_min"]},
+                               {"lut": t2[t1 - second.attrs["in_min"]]})
+            nodes = [n for n in graph.nodes if n is not first]
+            nodes[nodes.index(second)] = composed
+            tensors = {k: v for k, v in graph.tensors.items() if k != first.outputs[0]}
+            graph = replace(graph, nodes=nodes, tensors=tensors)
+            changed = True
+            break
+    return graph
