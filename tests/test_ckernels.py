@@ -102,7 +102,7 @@ def conv_case(d, name, xd, yd, cin, h, w, cout, kh, kw, stride, dil, pads, group
 
 
 def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=(1, 1),
-                   pads=(0, 0, 0, 0), x=None, wt=None, zx=None, grouped=True):
+                   pads=(0, 0, 0, 0), x=None, wt=None, zx=None, grouped=True, table=None):
     """conv2d / pointwise / dwconv2d through its fast kernel, as the emitter lays it out
     (weights in interleaved groups of 4 rows, or plain rows where grouped is False)."""
     x = rand((1, cin, h, w), "int8") if x is None else x
@@ -119,7 +119,7 @@ def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=
         rows = wt.reshape(cout, kh * kw)
         call = (f"ddnd_dwconv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', rows)}, "
                 f"{d.arr(name + '_bf', fold_bias(bias, rows, zx))}, {d.arr(name + '_m', m)}, "
-                f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, {cin}, {h}, {w}, {kh}, {kw}, "
+                f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, NULL, {cin}, {h}, {w}, {kh}, {kw}, "
                 "{y}, {core}, {n})")
     else:
         if op == "pw":
@@ -128,10 +128,14 @@ def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=
             want = K.conv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, 1, lo, hi)
         rows, k_pad = padded_rows(wt.reshape(cout, -1))
         scratch = d.scratch(name, 2 * k_pad)
+        lut = "NULL"
+        if table is not None:      # a fused output table: y = table[v + 128]
+            want = table[want.astype(np.int64) + 128]
+            lut = d.arr(name + "_lut", table)
         call = (f"ddnd_conv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, "
                 f"{d.arr(name + '_w', interleave4(rows) if grouped else rows)}, "
                 f"{d.arr(name + '_bf', fold_bias(bias, rows, zx))}, {d.arr(name + '_m', m)}, "
-                f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, {cin}, {h}, {w}, {cout}, {kh}, "
+                f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, {lut}, {cin}, {h}, {w}, {cout}, {kh}, "
                 f"{kw}, {k_pad}, {int(grouped)}, {scratch}, {{y}}, {{core}}, {{n}})")
     d.split_case(name, want, yd, call)
 
@@ -151,6 +155,8 @@ def fast_cases(d):
     fast_conv_case(d, "f_conv_g6", "conv", "int16", 4, 1, 13, 6, 1, 3, pads=(0, 1, 0, 1))
     fast_conv_case(d, "f_pw_g11", "pw", "int8", 12, 1, 17, 11, 1, 1)
     fast_conv_case(d, "f_conv_plain", "conv", "int8", 8, 3, 9, 7, 3, 3, pads=(1, 1, 1, 1), grouped=False)
+    fast_conv_case(d, "f_conv_lut", "conv", "int8", 6, 4, 7, 9, 3, 3, pads=(1, 1, 1, 1),
+                   table=RNG.integers(-128, 128, 256).astype(np.int8))
     fast_conv_case(d, "f_dw_dil", "dw", "int8", 5, 7, 9, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2))
     fast_conv_case(d, "f_dw_s2", "dw", "int16", 6, 8, 7, 6, 3, 3, (2, 2), (1, 1), (1, 1, 0, 1))
     fast_conv_case(d, "f_dw_k5", "dw", "int8", 4, 9, 10, 4, 5, 5, pads=(2, 2, 2, 2))  # not 3x3
@@ -165,7 +171,7 @@ def fast_cases(d):
         d.split_case(name, K.matmul(a, za, wt, b, m, s, 3, lo, hi), yd,
                      f"ddnd_matmul_s8_{'y16' if yd == 'int16' else 'y8'}({d.arr(name + '_a', a)}, "
                      f"{d.arr(name + '_w', interleave4(wrows))}, {d.arr(name + '_bf', fold_bias(b, wrows, za))}, "
-                     f"{d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, 3, {lo}, {hi}, {rows}, {k}, {n}, "
+                     f"{d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, 3, {lo}, {hi}, NULL, {rows}, {k}, {n}, "
                      f"{k_pad}, {scratch}, {{y}}, {{core}}, {{n}})")
 
     for name, (bt, mm_, kk, nn) in (("f_ma_wide", (2, 5, 7, 37)), ("f_ma_narrow", (1, 3, 40, 8))):

@@ -60,7 +60,7 @@ def _compare(q8, exact_ops=("lut",), end_to_end=0.99):
     """Oracle vs ORT on every int tensor, each node fed ORT's own inputs (>= 99% within 1 LSB,
     LUTs exact); the whole chain run by the oracle alone must agree on ``end_to_end`` of y
     (one-LSB differences propagate through a chain of several requantizing ops)."""
-    g = lower_qdq(q8)
+    g = lower_qdq(q8, fuse=False)
     model = onnx.load(str(q8))
     q_of = {n.input[0]: n.output[0] for n in model.graph.node if n.op_type == "QuantizeLinear"}
     q_of["y"] = next(n.input[0] for n in model.graph.node if n.output[0] == "y")
@@ -88,6 +88,10 @@ def _compare(q8, exact_ops=("lut",), end_to_end=0.99):
     assert np.mean(d <= 1) >= end_to_end and d.max() <= 3
     assert np.allclose(dequantize(g, "y", env["y"]),
                        (env["y"].astype(np.float32) - g.tensors["y"].zero_point) * g.tensors["y"].scale)
+    # the fused lowering (tables folded and moved into their producers) gives the same bits
+    fused = lower_qdq(q8)
+    assert len(fused.nodes) <= len(g.nodes)
+    assert all(np.array_equal(run_oracle(fused, img)[o], env[o]) for o in g.outputs)
     return g
 
 

@@ -81,8 +81,7 @@ def test_host_moves_the_planned_bytes_per_layer(tiny, tight, tmp_path):
     multi = 0
     for tl in prog.layers:
         tr = tl.tiles.traffic()
-        l3 = sum(p.nbytes for p in tl.params if p.where == "L3")
-        l2_params = sum(p.nbytes for p in tl.params if p.where == "L2")
+        l3, l2_params = tl.param_frame_bytes("L3"), tl.param_frame_bytes("L2")
         # L2 -> L1 carries the activations of every tile and every parameter once
         assert measured[tl.tiles.index] == (l3, tr["l2_to_l1"] + l2_params + l3, tr["l1_to_l2"]), tl.tiles.name
         multi += tl.tiles.n_tiles > 1
@@ -112,7 +111,7 @@ def test_gvsoc_runs_the_gap8_application_bit_exact(tiny, tmp_path):
     # the cluster DMA and the HyperRAM reads moved exactly the plan's bytes, layer by layer
     for tl, row in zip(build_program(tiny[1]).layers, entry["layers"]):
         tr = tl.tiles.traffic()
-        l3 = sum(p.nbytes for p in tl.params if p.where == "L3")
-        params = sum(p.nbytes for p in tl.params)
+        l3 = tl.param_frame_bytes("L3")
+        params = l3 + tl.param_frame_bytes("L2")
         assert (row["l3_to_l2"], row["l2_to_l1"], row["l1_to_l2"]) == \
             (l3, tr["l2_to_l1"] + params, tr["l1_to_l2"]), tl.tiles.name

@@ -146,7 +146,8 @@ class LayerTiles:
         for c0, c1, r0, r1 in self.tiles():
             act_in += sum(op.box_bytes(c0, c1, r0, r1) for op in self.inputs)
             out += self.output.box_bytes(c0, c1, r0, r1)
-        params = sum(b * self.c_total if ch else b for b, ch in self.param_sizes)
+        # chunked arrays move one chunk at a time; whole ones once into each parameter buffer
+        params = sum(b * self.c_total if ch else b * min(self.n_chunks, 2) for b, ch in self.param_sizes)
         return {"l2_to_l1": act_in, "l1_to_l2": out, "param_to_l1": params}
 
     def param_buffer_bytes(self, cc: int) -> int:

@@ -34,8 +34,8 @@ def layer_latency(layer, g, tl, tr: dict, profile) -> dict:
         return {"compute": 0, "dma": 0, "l3": 0, "overhead": 0, "total": 0, "bound": "-"}
     comp = compute_cycles(layer, g, profile)
     dma = math.ceil((tr["l2_to_l1"] + tr["l1_to_l2"] + tr["param_to_l1"]) / profile.l2_l1_bytes_per_cycle)
-    l3_bytes = sum(p.nbytes for p in tl.params if p.where == "L3")
-    l3_reads = sum(lt.n_chunks if p.chunked else 1 for p in tl.params if p.where == "L3")
+    l3_bytes = tl.param_frame_bytes("L3")
+    l3_reads = sum(lt.n_chunks if p.chunked else min(lt.n_chunks, 2) for p in tl.params if p.where == "L3")
     l3 = math.ceil(l3_bytes / profile.l3_bytes_per_cycle) + l3_reads * profile.l3_latency_cycles if l3_bytes else 0
     overhead = lt.n_tiles * profile.tile_cycles + profile.layer_cycles
     return {"compute": comp, "dma": dma, "l3": l3, "overhead": overhead,
@@ -72,7 +72,7 @@ def program_budget(graph, profile, elf: str | None = None, strategy: str = "gree
         tr = lt.traffic()
         cyc = layer_latency(layer, g, tl, tr, profile)
         total += cyc["total"]
-        l3b = sum(p.nbytes for p in tl.params if p.where == "L3")
+        l3b = tl.param_frame_bytes("L3")
         traffic["l3_to_l2"] += l3b
         traffic["l2_to_l1"] += tr["l2_to_l1"] + tr["param_to_l1"]
         traffic["l1_to_l2"] += tr["l1_to_l2"]

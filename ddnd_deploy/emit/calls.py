@@ -23,6 +23,7 @@ import numpy as np
 
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_int
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.quant.fold_tables import FUSABLE, int8_fast_kernel
 from ddnd_deploy.quant.intgraph import dtype_range
 
 
@@ -60,7 +61,6 @@ def _broadcast_strides(b_shape, y_shape) -> list[int]:
 
 
 KALIGN = 16            # DDND_KALIGN of ddnd_dot.h
-MAX_K_PAD = 1 << 16    # int32 dot products: k_pad * 2^14 < 2^31 (ddnd_dot.h)
 MAX_K_ACT = 1 << 15    # matmul_act: k * 255^2 < 2^31
 FAST_OUT = {"int8": "y8", "int16": "y16"}
 
@@ -101,10 +101,19 @@ def fast_call(node, graph, ptr, consts) -> str | None:
     """The fast kernel call of node (it takes core, n_cores), or None where none applies."""
     t, a, p, op = graph.tensors, node.attrs, node.params, node.op
     xi, yi = t[node.inputs[0]], t[node.outputs[0]]
-    if xi.dtype != "int8" or yi.dtype not in FAST_OUT:
+    if op in FUSABLE and not (op == "matmul" and "weight" not in p):
+        if not int8_fast_kernel(node, graph):
+            return None
+        # a fused output table: the kernel requantizes to the layer's own (mid) quantization
+        zy, ydt = a.get("mid_zero_point", yi.zero_point), a.get("mid_dtype", yi.dtype)
+        lut = (consts.add(node, "out_lut", np.asarray(p["out_lut"]).reshape(1, -1), "int8",
+                          "fused output table, indexed by v + 128") if "out_lut" in p else "NULL")
+    elif xi.dtype != "int8" or yi.dtype not in FAST_OUT:
         return None
-    x, y, zx, zy, suffix = ptr(node.inputs[0]), ptr(node.outputs[0]), xi.zero_point, yi.zero_point, FAST_OUT[yi.dtype]
-    qmin, qmax = dtype_range(yi.dtype)
+    else:
+        zy, ydt, lut = yi.zero_point, yi.dtype, "NULL"
+    x, y, zx, suffix = ptr(node.inputs[0]), ptr(node.outputs[0]), xi.zero_point, FAST_OUT[ydt]
+    qmin, qmax = dtype_range(ydt)
     tail = "core, n_cores"
 
     def requant(n):
@@ -121,22 +130,14 @@ def fast_call(node, graph, ptr, consts) -> str | None:
         geo = f"{sh}, {sw}, {dh}, {dw}, {pads[0]}, {pads[1]}, {pads[2]}, {pads[3]}"
         bias = _per(p["bias"], cout)
         if op == "dwconv2d":
-            if cin_g != 1 or cout != cin:
-                return None
             rows = w.reshape(cout, kh * kw)
             folded = fold_bias(bias, rows, zx)
-            if folded is None:
-                return None
             wn = consts.add(node, "weight", rows, "int8", "(c, kh*kw)")
             bn = consts.add(node, "bias_fold", folded, "int32", "bias - x_zp * sum(w)")
             return (f"ddnd_dwconv2d_s8_{suffix}({x}, {zx}, {wn}, {bn}, {requant(cout)}, {zy}, {geo}, "
-                    f"{qmin}, {qmax}, {cin}, {h}, {wd}, {kh}, {kw}, {y}, {tail});")
-        if op == "conv2d" and a.get("groups", 1) != 1:
-            return None
+                    f"{qmin}, {qmax}, {lut}, {cin}, {h}, {wd}, {kh}, {kw}, {y}, {tail});")
         rows, k_pad = padded_rows(w.reshape(cout, cin_g * kh * kw))
         folded = fold_bias(bias, rows, zx)
-        if folded is None or k_pad > MAX_K_PAD:
-            return None
         # groups of 4 interleaved, so channel chunks are multiples of 4, unless the layer's
         # tiles asked for plain rows (an L1 too small for aligned chunks)
         grouped = not getattr(consts, "plain_rows", False)
@@ -148,20 +149,18 @@ def fast_call(node, graph, ptr, consts) -> str | None:
         bn = consts.add(node, "bias_fold", folded, "int32", "bias - x_zp * sum(w)")
         consts.need_scratch(2 * k_pad)
         return (f"ddnd_conv2d_s8_{suffix}({x}, {zx}, {wn}, {bn}, {requant(cout)}, {zy}, {geo}, "
-                f"{qmin}, {qmax}, {cin}, {h}, {wd}, {cout}, {kh}, {kw}, {k_pad}, {int(grouped)}, ddnd_scratch[core], "
+                f"{qmin}, {qmax}, {lut}, {cin}, {h}, {wd}, {cout}, {kh}, {kw}, {k_pad}, {int(grouped)}, ddnd_scratch[core], "
                 f"{y}, {tail});")
     if op == "matmul" and "weight" in p:
         w = np.asarray(p["weight"])
         k, n = w.shape
         rows, k_pad = padded_rows(w.T)
         folded = fold_bias(_per(p["bias"], n), rows, zx)
-        if folded is None or k_pad > MAX_K_PAD:
-            return None
         wn = consts.add(node, "weight", interleave4(rows), "int8",
                         f"transposed (n, k) rows zero-padded to {k_pad}, interleaved by 4")
         bn = consts.add(node, "bias_fold", folded, "int32", "bias - a_zp * sum(w)")
         consts.need_scratch(2 * k_pad)
-        return (f"ddnd_matmul_s8_{suffix}({x}, {wn}, {bn}, {requant(n)}, {zy}, {qmin}, {qmax}, "
+        return (f"ddnd_matmul_s8_{suffix}({x}, {wn}, {bn}, {requant(n)}, {zy}, {qmin}, {qmax}, {lut}, "
                 f"{_prod(xi.shape[:-1])}, {k}, {n}, {k_pad}, ddnd_scratch[core], {y}, {tail});")
     if op == "matmul":
         bi = t[node.inputs[1]]
@@ -187,6 +186,8 @@ def node_call(node, graph, ptr, consts) -> tuple[str, bool]:
 def generic_call(node, graph, ptr, consts) -> str:
     """The generic (single-core, any element type) kernel call of one node."""
     t, a, p, op = graph.tensors, node.attrs, node.params, node.op
+    if "out_lut" in p:
+        raise DDNDError(f"emit: node {node.name!r} ({op}) has a fused output table but no fast kernel")
     xi, yi = t[node.inputs[0]], t[node.outputs[0]]
     x, y = ptr(node.inputs[0]), ptr(node.outputs[0])
     xd, yd = DTYPE_CODES[xi.dtype], DTYPE_CODES[yi.dtype]

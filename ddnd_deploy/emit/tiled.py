@@ -50,6 +50,11 @@ class Param:
     def nbytes(self) -> int:
         return int(self.array.nbytes)
 
+    def frame_bytes(self, n_chunks: int) -> int:
+        """Bytes it moves per frame: a chunked array once (a chunk at a time), a whole one
+        into each of the (at most two) parameter buffers its layer's chunks use."""
+        return self.nbytes if self.chunked else self.nbytes * min(max(n_chunks, 1), 2)
+
 
 @dataclass
 class TiledLayer:
@@ -59,6 +64,10 @@ class TiledLayer:
     tiles: LayerTiles
     params: list[Param] = field(default_factory=list)
     plain_rows: bool = False    # fast-kernel weights in plain rows (chunks of any size)
+
+    def param_frame_bytes(self, where: str) -> int:
+        """Parameter bytes per frame read from L2 or L3 (Param.frame_bytes)."""
+        return sum(p.frame_bytes(self.tiles.n_chunks) for p in self.params if p.where == where)
 
 
 class _Recorder:

@@ -93,3 +93,74 @@ def fold_tables(graph: IntGraph) -> IntGraph:
             changed = True
             break
     return graph
+
+
+# ---- activation tables fused into the producing layer's output stage ---------------------
+
+FUSABLE = ("conv2d", "pointwise", "dwconv2d", "matmul")
+MAX_K_PAD = 1 << 16     # the fast kernels' int32 dot products: k_pad 2^14 < 2^31
+KALIGN = 16             # their weight rows are padded to a multiple of this
+
+
+def _fits_int32(v: np.ndarray) -> bool:
+    return bool(v.min(initial=0) >= -(1 << 31) and v.max(initial=0) < (1 << 31))
+
+
+def int8_fast_kernel(node: IntNode, graph: IntGraph) -> bool:
+    """Whether the C takes the int8 fast kernel (ddnd_kernels_fast.h) for a conv2d, pointwise,
+    dwconv2d or weight matmul: int8 input, int8/int16 output, the input zero point foldable
+    into an int32 bias (bias - x_zp sum(w)), padded rows within MAX_K_PAD. emit/calls.py asks
+    this, so the layers fuse_output_tables fuses are exactly those whose kernel can apply a table."""
+    t, p = graph.tensors, node.params
+    if node.op not in FUSABLE or (node.op == "matmul" and "weight" not in p):
+        return False
+    xi, yi = t[node.inputs[0]], t[node.outputs[0]]
+    if xi.dtype != "int8" or node.attrs.get("mid_dtype", yi.dtype) not in ("int8", "int16"):
+        return False
+    w = np.asarray(p["weight"]).astype(np.int64)
+    if node.op == "matmul":
+        rows = w.T
+    else:
+        cout, cin_g = w.shape[:2]
+        if node.op == "dwconv2d" and (cin_g != 1 or cout != xi.shape[1]):
+            return False
+        if node.op == "conv2d" and node.attrs.get("groups", 1) != 1:
+            return False
+        rows = w.reshape(cout, -1)
+    bias = np.broadcast_to(np.asarray(p["bias"]).reshape(-1).astype(np.int64), (rows.shape[0],))
+    k_pad = -(-rows.shape[1] // KALIGN) * KALIGN
+    return _fits_int32(bias - int(xi.zero_point) * rows.sum(axis=1)) and (
+        node.op == "dwconv2d" or k_pad <= MAX_K_PAD)
+
+
+def fuse_output_tables(graph: IntGraph) -> IntGraph:
+    """Each int8 table (an activation, or a requantization into a concat's scale) that is the
+    only reader of a fast-kernel layer's int8 output moves into that layer: the layer keeps its
+    own output quantization as ``mid_zero_point`` / ``mid_dtype`` and stores
+    ``out_lut[v + 128]`` of each requantized v (the oracle and ddnd_store do the same), and the
+    table's output becomes the layer's. One pass over memory and one activation buffer fewer."""
+    t = graph.tensors
+    nodes, dropped, fused = list(graph.nodes), set(), {}
+    for node in graph.nodes:
+        if node.op not in FUSABLE or "out_lut" in node.params:
+            continue
+        mid = t[node.outputs[0]]
+        users = _consumers(graph, mid.name)
+        if (mid.dtype != "int8" or mid.name in graph.outputs or len(users) != 1
+                or users[0].op != "lut" or t[users[0].outputs[0]].dtype != "int8"
+                or not int8_fast_kernel(node, graph)):
+            continue
+        table_node = users[0]
+        table = np.asarray(table_node.params["lut"]).reshape(-1)
+        lo = int(table_node.attrs["in_min"])
+        full = table[np.arange(-128, 128) - lo].astype(np.int8)     # indexed by v + 128
+        new = IntNode(node.name, node.op, list(node.inputs), list(table_node.outputs),
+                      {**node.attrs, "mid_zero_point": mid.zero_point, "mid_dtype": mid.dtype},
+                      {**node.params, "out_lut": full}, node.macs)
+        fused[id(node)] = new
+        dropped.add(id(table_node))
+    if not fused:
+        return graph
+    nodes = [fused.get(id(n), n) for n in nodes if id(n) not in dropped]
+    live = {x for n in nodes for x in (*n.inputs, *n.outputs)} | set(graph.inputs) | set(graph.outputs)
+    return replace(graph, nodes=nodes, tensors={k: v for k, v in t.items() if k in live})

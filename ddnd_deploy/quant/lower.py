@@ -25,7 +25,7 @@ from onnx import numpy_helper
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant import lower_ops
-from ddnd_deploy.quant.fold_tables import fold_tables
+from ddnd_deploy.quant.fold_tables import fold_tables, fuse_output_tables
 
 ONNX_DTYPES = {onnx.TensorProto.INT8: "int8", onnx.TensorProto.UINT8: "uint8",
                onnx.TensorProto.INT16: "int16"}
@@ -167,8 +167,12 @@ def _region(qm: QDQModel, start: str):
     return nodes, inputs
 
 
-def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
-    """QDQ ONNX (path or ModelProto) -> IntGraph (nodes in execution order, every tensor)."""
+def lower_qdq(model: str | Path | onnx.ModelProto, fuse: bool = True) -> IntGraph:
+    """QDQ ONNX (path or ModelProto) -> IntGraph (nodes in execution order, every tensor).
+
+    ``fuse`` (the default) folds per-element 8-bit chains into tables and moves activation
+    tables into their producers' output stage (fold_tables): the outputs are the same bits,
+    fewer intermediate tensors exist. ``fuse=False`` keeps one node per quantized ONNX op."""
     if not isinstance(model, onnx.ModelProto):
         path = Path(model)
         try:
@@ -213,9 +217,10 @@ def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
         b.lower_region(n, nodes, inputs, name)
 
     b.eliminate_dead([b.int_name[qm.dq_source[o]] for o in graph_outputs])
-    return fold_tables(IntGraph(
+    graph = IntGraph(
         nodes=b.nodes, tensors={k: v for k, v in b.tensors.items() if k in b.live_tensors()},
         inputs=[image], outputs=graph_outputs,
         meta={"scheme": "sq8", "source": source, "input_size": list(shape[2:]),
               "input_dtype": "uint8", "input_scale": 1.0 / 255.0,
-              "producer": model.producer_name}))
+              "producer": model.producer_name})
+    return fuse_output_tables(fold_tables(graph)) if fuse else graph

@@ -6,6 +6,8 @@ array of its TensorInfo dtype; the C code must reproduce each of them bit for bi
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ddnd_deploy.errors import DDNDError
@@ -14,6 +16,17 @@ from ddnd_deploy.quant.intgraph import DTYPES, IntGraph, IntNode, dtype_range
 
 
 def _call(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> np.ndarray:
+    """One node's output: its kernel, then the fused output table if it has one."""
+    if "out_lut" not in node.params:
+        return _kernel_call(node, graph, env)
+    out = node.outputs[0]
+    mid = replace(graph.tensors[out], zero_point=node.attrs["mid_zero_point"],
+                  dtype=node.attrs["mid_dtype"])
+    y = _kernel_call(node, replace(graph, tensors={**graph.tensors, out: mid}), env)
+    return np.asarray(node.params["out_lut"]).reshape(-1)[np.asarray(y, np.int64) + 128]
+
+
+def _kernel_call(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> np.ndarray:
     """Dispatch one node to its kernel with the C argument order."""
     t = graph.tensors
     x = env[node.inputs[0]]

@@ -96,12 +96,17 @@ static void box_in(ddnd_dma_t *d, const ddnd_operand_t *op, uint8_t *arena, uint
     ddnd_port_dma_in(d, l1, src, (uint32_t)nc, line, (uint32_t)(op->h * op->wb));
 }
 
+/* The parameters of channel chunk `chunk` into its buffer: the chunked ones' rows, and the
+ * whole ones for the first two chunks only (each of the two buffers keeps its copy). */
 static int32_t params_in(const ddnd_layer_t *L, ddnd_dma_t *d, uint8_t *par, uint8_t *staging,
-                         int32_t c0, int32_t nc)
+                         int32_t chunk, int32_t c0, int32_t nc)
 {
     int32_t i, n = 0;
     for (i = 0; i < L->n_params; ++i) {
         const ddnd_param_t *p = &L->params[i];
+        if (!p->chunked && chunk >= 2) {
+            continue;
+        }
         const uint32_t skip = p->chunked ? p->bytes * (uint32_t)c0 : 0;
         const uint32_t bytes = p->chunked ? p->bytes * (uint32_t)nc : p->bytes;
         if (p->src != NULL) {
@@ -129,7 +134,7 @@ static int32_t tile_in(const ddnd_layer_t *L, const ddnd_tile_t *t, int32_t inde
     int32_t i, n = 0;
     if (index % n_r == 0 && L->n_params > 0) {
         const int32_t chunk = index / n_r;
-        n = params_in(L, d, l1 + L->par_l1[chunk & 1], staging, t->c0, t->c1 - t->c0);
+        n = params_in(L, d, l1 + L->par_l1[chunk & 1], staging, chunk, t->c0, t->c1 - t->c0);
     }
     for (i = 0; i < L->n_in; ++i) {
         if (n == DDND_MAX_XFER) {

@@ -25,6 +25,7 @@
 #ifndef DDND_DOT_H
 #define DDND_DOT_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #include "ddnd_arith.h"
@@ -73,11 +74,17 @@ static inline void ddnd_interior(int32_t n_out, int32_t n_in, int32_t stride, in
     *lo = *lo > *hi ? *hi : *lo;
 }
 
-/* Requantize and store y[i] as int8 or int16 (out16 is a constant once inlined). */
+/* Requantize and store y[i] as int8 or int16 (out16 is a constant once inlined); with a
+ * table (an activation fused into this layer, fold_tables.fuse_output_tables), the stored
+ * value is lut[v + 128] of the int8 requantized v. */
 DDND_INLINE void ddnd_store(void *y, int64_t i, int32_t out16, int64_t acc, int32_t m,
-                            int32_t s, int32_t zp, int32_t qmin, int32_t qmax)
+                            int32_t s, int32_t zp, int32_t qmin, int32_t qmax,
+                            const int8_t *lut)
 {
-    const int32_t v = ddnd_requantize(acc, m, s, zp, qmin, qmax);
+    int32_t v = ddnd_requantize(acc, m, s, zp, qmin, qmax);
+    if (lut != NULL) {
+        v = lut[v + 128];
+    }
     if (out16) {
         ((int16_t *)y)[i] = (int16_t)v;
     } else {
@@ -242,6 +249,7 @@ typedef struct {
                             * n_out % 4 last rows plain; else every row plain */
     const int32_t *bias;   /* bias_fold: the input zero point folded in */
     const int32_t *multiplier, *shift;
+    const int8_t *lut;     /* NULL, or the fused activation's table (ddnd_store) */
     int32_t n_out, k, grouped, y_zp, qmin, qmax;
     int64_t out_stride;    /* distance in y between consecutive output rows (channels) */
 } ddnd_rows_t;
@@ -257,13 +265,13 @@ DDND_INLINE void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const i
         ddnd_dot4x2(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
         for (j = 0; j < 4; ++j) {
             ddnd_store(y, y0 + j * r->out_stride + i0, out16, (int64_t)r->bias[o + j] + s[j],
-                       r->multiplier[o + j], r->shift[o + j], r->y_zp, r->qmin, r->qmax);
+                       r->multiplier[o + j], r->shift[o + j], r->y_zp, r->qmin, r->qmax, r->lut);
         }
         if (i1 >= 0) {
             for (j = 0; j < 4; ++j) {
                 ddnd_store(y, y0 + j * r->out_stride + i1, out16,
                            (int64_t)r->bias[o + j] + s[4 + j], r->multiplier[o + j],
-                           r->shift[o + j], r->y_zp, r->qmin, r->qmax);
+                           r->shift[o + j], r->y_zp, r->qmin, r->qmax, r->lut);
             }
         }
     }
@@ -272,24 +280,24 @@ DDND_INLINE void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const i
         const int64_t y0 = (int64_t)o * r->out_stride;
         ddnd_dot2x2(c0, c1, w0, w0 + r->k, r->k, s);
         ddnd_store(y, y0 + i0, out16, (int64_t)r->bias[o] + s[0], r->multiplier[o],
-                   r->shift[o], r->y_zp, r->qmin, r->qmax);
+                   r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
         ddnd_store(y, y0 + r->out_stride + i0, out16, (int64_t)r->bias[o + 1] + s[1],
-                   r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax);
+                   r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax, r->lut);
         if (i1 >= 0) {
             ddnd_store(y, y0 + i1, out16, (int64_t)r->bias[o] + s[2], r->multiplier[o],
-                       r->shift[o], r->y_zp, r->qmin, r->qmax);
+                       r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
             ddnd_store(y, y0 + r->out_stride + i1, out16, (int64_t)r->bias[o + 1] + s[3],
-                       r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax);
+                       r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax, r->lut);
         }
     }
     if (o < r->n_out) {
         const int64_t y0 = (int64_t)o * r->out_stride;
         ddnd_dot2x1(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
         ddnd_store(y, y0 + i0, out16, (int64_t)r->bias[o] + s[0], r->multiplier[o],
-                   r->shift[o], r->y_zp, r->qmin, r->qmax);
+                   r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
         if (i1 >= 0) {
             ddnd_store(y, y0 + i1, out16, (int64_t)r->bias[o] + s[1], r->multiplier[o],
-                       r->shift[o], r->y_zp, r->qmin, r->qmax);
+                       r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
         }
     }
 }

@@ -70,7 +70,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
                                      const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                      int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                      int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
-                                     int32_t qmin, int32_t qmax, int32_t cin, int32_t h,
+                                     int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
                                      int32_t k_pad, int32_t grouped, int8_t *scratch, void *y,
                                      int32_t out16, int32_t core, int32_t n_cores)
@@ -90,6 +90,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     r.y_zp = y_zp;
     r.qmin = qmin;
     r.qmax = qmax;
+    r.lut = lut;
     r.out_stride = (int64_t)ho * wo;
     /* the core's share: a run of output pixel pairs in raster order (pairs may straddle two
      * rows), so that every core has work even when a tile holds a single output row */
@@ -126,13 +127,13 @@ DDND_KERNEL void ddnd_conv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *
                                      const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                      int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                      int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
-                                     int32_t qmin, int32_t qmax, int32_t cin, int32_t h,
+                                     int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
                                      int32_t k_pad, int32_t grouped, int8_t *scratch, int8_t *y,
                                      int32_t core, int32_t n_cores)
 {
     ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
-                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, cin, h, w, cout,
+                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
                         kh, kw, k_pad, grouped, scratch, y, 0, core, n_cores);
 }
 
@@ -142,13 +143,13 @@ DDND_KERNEL void ddnd_conv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t 
                                       const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                       int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                       int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
-                                      int32_t qmin, int32_t qmax, int32_t cin, int32_t h,
+                                      int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                       int32_t w, int32_t cout, int32_t kh, int32_t kw,
                                       int32_t k_pad, int32_t grouped, int8_t *scratch,
                                       int16_t *y, int32_t core, int32_t n_cores)
 {
     ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
-                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, cin, h, w, cout,
+                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
                         kh, kw, k_pad, grouped, scratch, y, 1, core, n_cores);
 }
 
@@ -177,7 +178,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                                        const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                        int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                        int32_t pad_t, int32_t pad_l, int32_t pad_b,
-                                       int32_t pad_r, int32_t qmin, int32_t qmax, int32_t c,
+                                       int32_t pad_r, int32_t qmin, int32_t qmax, const int8_t *lut, int32_t c,
                                        int32_t h, int32_t w, int32_t kh, int32_t kw, void *y,
                                        int32_t out16, int32_t core, int32_t n_cores)
 {
@@ -205,7 +206,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                     ddnd_store(y, yrow + ox, out16,
                                bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w,
                                                      iy0, ox * stride_w - pad_l),
-                               multiplier[ch], shift[ch], y_zp, qmin, qmax);
+                               multiplier[ch], shift[ch], y_zp, qmin, qmax, lut);
                 }
                 for (; ox < hi; ++ox) {
                     const int8_t *r0 = xp + (int64_t)iy0 * w + ox * stride_w - pad_l;
@@ -214,13 +215,13 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                                         + w3 * r1[0] + w4 * r1[dil_w] + w5 * r1[2 * dil_w]
                                         + w6 * r2[0] + w7 * r2[dil_w] + w8 * r2[2 * dil_w];
                     ddnd_store(y, yrow + ox, out16, bias + acc, multiplier[ch], shift[ch], y_zp,
-                               qmin, qmax);
+                               qmin, qmax, lut);
                 }
                 for (; ox < wo; ++ox) {
                     ddnd_store(y, yrow + ox, out16,
                                bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w,
                                                      iy0, ox * stride_w - pad_l),
-                               multiplier[ch], shift[ch], y_zp, qmin, qmax);
+                               multiplier[ch], shift[ch], y_zp, qmin, qmax, lut);
                 }
                 continue;
             }
@@ -238,7 +239,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                                          ox * stride_w - pad_l);
                 }
                 ddnd_store(y, yrow + ox, out16, bias + acc, multiplier[ch], shift[ch], y_zp,
-                           qmin, qmax);
+                           qmin, qmax, lut);
             }
         }
     }
@@ -250,12 +251,12 @@ DDND_KERNEL void ddnd_dwconv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t
                                        const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                        int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                        int32_t pad_t, int32_t pad_l, int32_t pad_b,
-                                       int32_t pad_r, int32_t qmin, int32_t qmax, int32_t c,
+                                       int32_t pad_r, int32_t qmin, int32_t qmax, const int8_t *lut, int32_t c,
                                        int32_t h, int32_t w, int32_t kh, int32_t kw, int8_t *y,
                                        int32_t core, int32_t n_cores)
 {
     ddnd_dwconv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
-                          stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, c, h,
+                          stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, c, h,
                           w, kh, kw, y, 0, core, n_cores);
 }
 
@@ -265,12 +266,12 @@ DDND_KERNEL void ddnd_dwconv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_
                                         const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                         int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                         int32_t pad_t, int32_t pad_l, int32_t pad_b,
-                                        int32_t pad_r, int32_t qmin, int32_t qmax, int32_t c,
+                                        int32_t pad_r, int32_t qmin, int32_t qmax, const int8_t *lut, int32_t c,
                                         int32_t h, int32_t w, int32_t kh, int32_t kw, int16_t *y,
                                         int32_t core, int32_t n_cores)
 {
     ddnd_dwconv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
-                          stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, c, h,
+                          stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, c, h,
                           w, kh, kw, y, 1, core, n_cores);
 }
 
@@ -294,7 +295,7 @@ static inline const int8_t *ddnd_padded_row(const int8_t *a, int32_t r, int32_t 
 DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
                                      const int32_t *bias_fold, const int32_t *multiplier,
                                      const int32_t *shift, int32_t y_zp, int32_t qmin,
-                                     int32_t qmax, int32_t rows, int32_t k, int32_t n,
+                                     int32_t qmax, const int8_t *lut, int32_t rows, int32_t k, int32_t n,
                                      int32_t k_pad, int8_t *scratch, void *y, int32_t out16,
                                      int32_t core, int32_t n_cores)
 {
@@ -310,6 +311,7 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
     r.y_zp = y_zp;
     r.qmin = qmin;
     r.qmax = qmax;
+    r.lut = lut;
     r.out_stride = 1;
     ddnd_split(rows, core, n_cores, &begin, &end);
     for (row = begin; row < end; row += 2) {
@@ -327,11 +329,11 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
 DDND_KERNEL void ddnd_matmul_s8_y8(const int8_t *a, const int8_t *weight_t,
                                      const int32_t *bias_fold, const int32_t *multiplier,
                                      const int32_t *shift, int32_t y_zp, int32_t qmin,
-                                     int32_t qmax, int32_t rows, int32_t k, int32_t n,
+                                     int32_t qmax, const int8_t *lut, int32_t rows, int32_t k, int32_t n,
                                      int32_t k_pad, int8_t *scratch, int8_t *y, int32_t core,
                                      int32_t n_cores)
 {
-    ddnd_matmul_s8_body(a, weight_t, bias_fold, multiplier, shift, y_zp, qmin, qmax, rows, k,
+    ddnd_matmul_s8_body(a, weight_t, bias_fold, multiplier, shift, y_zp, qmin, qmax, lut, rows, k,
                         n, k_pad, scratch, y, 0, core, n_cores);
 }
 
@@ -339,11 +341,11 @@ DDND_KERNEL void ddnd_matmul_s8_y8(const int8_t *a, const int8_t *weight_t,
 DDND_KERNEL void ddnd_matmul_s8_y16(const int8_t *a, const int8_t *weight_t,
                                       const int32_t *bias_fold, const int32_t *multiplier,
                                       const int32_t *shift, int32_t y_zp, int32_t qmin,
-                                      int32_t qmax, int32_t rows, int32_t k, int32_t n,
+                                      int32_t qmax, const int8_t *lut, int32_t rows, int32_t k, int32_t n,
                                       int32_t k_pad, int8_t *scratch, int16_t *y, int32_t core,
                                       int32_t n_cores)
 {
-    ddnd_matmul_s8_body(a, weight_t, bias_fold, multiplier, shift, y_zp, qmin, qmax, rows, k,
+    ddnd_matmul_s8_body(a, weight_t, bias_fold, multiplier, shift, y_zp, qmin, qmax, lut, rows, k,
                         n, k_pad, scratch, y, 1, core, n_cores);
 }
 
