@@ -115,3 +115,31 @@ def test_gvsoc_runs_the_gap8_application_bit_exact(tiny, tmp_path):
         params = l3 + tl.param_frame_bytes("L2")
         assert (row["l3_to_l2"], row["l2_to_l1"], row["l1_to_l2"]) == \
             (l3, tr["l2_to_l1"] + params, tr["l1_to_l2"]), tl.tiles.name
+
+
+def test_concat_inputs_are_written_in_place(tiny):
+    """A channel concat that copies its inputs unchanged, each read by it alone, does no work:
+    their producers write straight into their part of its output, and no buffers collide. One
+    of the student's concats has an input another layer reads too: it stays a copy."""
+    from ddnd_deploy.emit.writer import concat_slots
+
+    graph = tiny[1]
+    prog = build_program(graph)
+    slots = concat_slots(graph)
+    readers = {}
+    for n in graph.nodes:
+        for i in n.inputs:
+            readers[i] = readers.get(i, 0) + 1
+    concats = {n.name: n for n in graph.nodes if n.op == "concat"}
+    alone = [n for n in concats.values() if all(readers[i] == 1 for i in n.inputs)]
+    shared = [n for n in concats.values() if n not in alone]
+    assert len(alone) >= 3 and shared
+    for n in alone:
+        out, off = n.outputs[0], 0
+        for i in n.inputs:
+            assert slots[i] == (out, off) and prog.plan.offsets[i] == prog.plan.offsets[out] + off
+            off += graph.tensors[i].nbytes
+    assert not any(i in slots for n in shared for i in n.inputs)
+    assert {tl.node.name for tl in prog.layers if tl.node.op == "concat" and tl.tiles.alias} == \
+        {n.name for n in alone}
+    assert prog.plan.conflicts() == []

@@ -183,16 +183,34 @@ def alias_map(g: LayerGraph, inplace: bool = True) -> dict[str, str]:
     return aliases
 
 
+def resolve_slots(slots: dict[str, tuple[str, int]]) -> dict[str, tuple[str, int]]:
+    """Slots of slots followed to the last buffer: tensor -> (root, byte offset in it)."""
+    out = {}
+    for t, (root, off) in slots.items():
+        seen = {t}
+        while root in slots and root not in seen:
+            seen.add(root)
+            root, extra = slots[root]
+            off += extra
+        out[t] = (root, off)
+    return out
+
+
 def tensor_buffers(graph, exclude: set[str] = frozenset(), include: set[str] | None = None,
-                   inplace: bool = True) -> tuple[list[Buffer], dict[str, str]]:
+                   inplace: bool = True, slots: dict[str, tuple[str, int]] | None = None,
+                   ) -> tuple[list[Buffer], dict[str, str]]:
     """Lifetimes of the graph's activation buffers (aliases folded into their roots).
 
     ``exclude`` names root tensors placed elsewhere (e.g. spilled to L3); ``include``, when
-    given, keeps only those roots. Returns the buffers and the alias map (tensor -> root).
+    given, keeps only those roots; ``slots`` places tensors inside another tensor's buffer at
+    a byte offset (a concat's inputs written straight into their part of its output), so they
+    share its lifetime. Returns the buffers and the alias map (tensor -> root).
     """
     g: LayerGraph = as_layer_graph(graph)
     last_step = max(len(g.layers) - 1, 0)
     aliases = alias_map(g, inplace)
+    for t, (root, _) in resolve_slots(slots or {}).items():
+        aliases[t] = aliases.get(root, root)
     first: dict[str, int] = {n: 0 for n in g.inputs}
     last: dict[str, int] = {}
     for step, layer in enumerate(g.layers):
@@ -221,7 +239,8 @@ def live_bytes_per_step(buffers: list[Buffer], steps: int, alignment: int = 1) -
 
 
 def plan_memory(graph, strategy: str = "greedy", alignment: int = 8, exclude: set[str] = frozenset(),
-                include: set[str] | None = None, inplace: bool = True) -> MemoryPlan:
+                include: set[str] | None = None, inplace: bool = True,
+                slots: dict[str, tuple[str, int]] | None = None) -> MemoryPlan:
     """Plan the activation arena of ``graph`` (IntGraph or LayerGraph).
 
     Returns a MemoryPlan with per-tensor offsets and the arena size, beside the naive sum, the
@@ -232,7 +251,8 @@ def plan_memory(graph, strategy: str = "greedy", alignment: int = 8, exclude: se
     g = as_layer_graph(graph)
     if strategy not in PLANNERS:
         raise ValueError(f"unknown planner '{strategy}': choose one of {sorted(PLANNERS)}")
-    buffers, aliases = tensor_buffers(g, exclude, include, inplace)
+    buffers, aliases = tensor_buffers(g, exclude, include, inplace, slots)
+    slot_at = resolve_slots(slots or {})
     offsets = PLANNERS[strategy]().place(buffers, alignment)
     sizes = {b.name: b.size for b in buffers}
     lifetimes = {b.name: (b.first, b.last) for b in buffers}
@@ -242,6 +262,9 @@ def plan_memory(graph, strategy: str = "greedy", alignment: int = 8, exclude: se
     for alias, root in aliases.items():
         if root in offsets:
             offsets[alias], sizes[alias], lifetimes[alias] = offsets[root], sizes[root], lifetimes[root]
+            if alias in slot_at:        # a part of its root's buffer
+                offsets[alias] += slot_at[alias][1]
+                sizes[alias] = g.tensors[alias].nbytes
     return MemoryPlan(
         strategy=strategy, alignment=alignment, arena_bytes=arena,
         offsets=dict(sorted(offsets.items())), sizes=dict(sorted(sizes.items())),

@@ -301,7 +301,9 @@ def tiled_layers(graph, l1_usable: int, placement: dict[str, str] | None = None,
             raise DDNDError(f"node {node.name!r} ({node.op}) has {len(ins)} inputs; the tiled C takes at most {MAX_IN}")
         lt = LayerTiles(i, node.name, node.op, ins, out, c_total, r_total)
         lt.chunkable, lt.bandable = chunkable, bandable
-        lt.alias = node.op == "reshape" and aliases.get(node.outputs[0]) == aliases.get(node.inputs[0], node.inputs[0])
+        out_root = aliases.get(node.outputs[0], node.outputs[0])
+        lt.alias = (node.op == "reshape" and aliases.get(node.outputs[0]) == aliases.get(node.inputs[0], node.inputs[0])) \
+            or (node.op == "concat" and all(aliases.get(i) == out_root for i in node.inputs))
         tl = TiledLayer(node, lt)
         if not lt.alias:
             try:

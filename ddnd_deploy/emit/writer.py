@@ -48,10 +48,51 @@ def fill(template: str, **fields) -> str:
         raise DDNDError(f"template {template} needs field {exc}") from None
 
 
+IDENTITY_MULTIPLIER = (1 << 30, 1)     # fixedpoint.quantize_multiplier(1.0)
+
+
+def concat_slots(graph) -> dict[str, tuple[str, int]]:
+    """Channel concats whose every input can be written straight into its part of the output:
+    input tensor -> (concat output, byte offset). An input qualifies when the concat copies it
+    unchanged (multiplier 1, same zero point and type), a node writes it, and nothing else reads
+    it (not a graph output, not viewed by a reshape). Such a concat does no work at all."""
+    from ddnd_deploy.budget.memory import alias_map
+    from ddnd_deploy.budget.layers import as_layer_graph
+
+    t = graph.tensors
+    # a buffer others view (a reshape's input, a table run in place over it) stays where it is;
+    # a table that would have run in place writes into the slot instead
+    viewed = set(alias_map(as_layer_graph(graph)).values())
+    producer = {o: n.op for n in graph.nodes for o in n.outputs}
+    readers: dict[str, int] = {}
+    for n in graph.nodes:
+        for i in n.inputs:
+            readers[i] = readers.get(i, 0) + 1
+    slots = {}
+    for n in graph.nodes:
+        if n.op != "concat" or len(t[n.outputs[0]].shape) != 4 or n.attrs["axis"] % 4 != 1:
+            continue
+        y = t[n.outputs[0]]
+        m, s = np.asarray(n.params["multiplier"]).reshape(-1), np.asarray(n.params["shift"]).reshape(-1)
+        ok = y.shape[0] == 1 and len(set(n.inputs)) == len(n.inputs) and all(
+            (int(m[k % m.size]), int(s[k % s.size])) == IDENTITY_MULTIPLIER
+            and t[i].zero_point == y.zero_point and t[i].dtype == y.dtype
+            and producer.get(i, "reshape") != "reshape"
+            and readers.get(i) == 1 and i not in graph.outputs and i not in viewed
+            for k, i in enumerate(n.inputs))
+        if not ok:
+            continue
+        off = 0
+        for i in n.inputs:
+            slots[i] = (n.outputs[0], off)
+            off += t[i].nbytes
+    return slots
+
+
 def _plan(graph, strategy: str):
     from ddnd_deploy.budget.memory import plan_memory
 
-    plan = plan_memory(graph, strategy=strategy, alignment=8)
+    plan = plan_memory(graph, strategy=strategy, alignment=8, slots=concat_slots(graph))
     missing = [t for t in graph.tensors if t not in plan.offsets]
     if missing or plan.conflicts():
         raise DDNDError(f"memory plan is unusable: missing {missing[:3]}, conflicts {plan.conflicts()[:3]}")
@@ -132,7 +173,7 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
     sources, table, arrays, n_tiles = [], [], [], 0
     for tl in prog.layers:
         if tl.tiles.alias:
-            table.append(f"    NULL, /* {tl.tiles.index:03d} reshape: an alias, no work */")
+            table.append(f"    NULL, /* {tl.tiles.index:03d} {tl.node.op}: written in place, no work */")
             continue
         sources.append(layer_source(tl, graph, plan.offsets, extra))
         table.append(f"    &L{tl.tiles.index:03d},")
