@@ -102,7 +102,8 @@ def conv_case(d, name, xd, yd, cin, h, w, cout, kh, kw, stride, dil, pads, group
 
 
 def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=(1, 1),
-                   pads=(0, 0, 0, 0), x=None, wt=None, zx=None, grouped=True, table=None):
+                   pads=(0, 0, 0, 0), x=None, wt=None, zx=None, grouped=True, table=None,
+                   reflect=False):
     """conv2d / pointwise / dwconv2d through its fast kernel, as the emitter lays it out
     (weights in interleaved groups of 4 rows, or plain rows where grouped is False)."""
     x = rand((1, cin, h, w), "int8") if x is None else x
@@ -124,6 +125,9 @@ def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=
     else:
         if op == "pw":
             want = K.pointwise(x, zx, wt, bias, m, s, zy, lo, hi)
+        elif reflect:         # the reflection pad fused into the convolution
+            want = K.conv2d(K.pad_reflect(x, pads).astype(np.int8), zx, wt, bias, m, s, zy, stride,
+                            dil, (0, 0, 0, 0), 1, lo, hi)
         else:
             want = K.conv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, 1, lo, hi)
         rows, k_pad = padded_rows(wt.reshape(cout, -1))
@@ -136,7 +140,7 @@ def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=
                 f"{d.arr(name + '_w', interleave4(rows) if grouped else rows)}, "
                 f"{d.arr(name + '_bf', fold_bias(bias, rows, zx))}, {d.arr(name + '_m', m)}, "
                 f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, {lut}, {cin}, {h}, {w}, {cout}, {kh}, "
-                f"{kw}, {k_pad}, {int(grouped)}, {scratch}, {{y}}, {{core}}, {{n}})")
+                f"{kw}, {k_pad}, {int(grouped)}, {int(reflect)}, {scratch}, {{y}}, {{core}}, {{n}})")
     d.split_case(name, want, yd, call)
 
 
@@ -155,6 +159,9 @@ def fast_cases(d):
     fast_conv_case(d, "f_conv_g6", "conv", "int16", 4, 1, 13, 6, 1, 3, pads=(0, 1, 0, 1))
     fast_conv_case(d, "f_pw_g11", "pw", "int8", 12, 1, 17, 11, 1, 1)
     fast_conv_case(d, "f_conv_plain", "conv", "int8", 8, 3, 9, 7, 3, 3, pads=(1, 1, 1, 1), grouped=False)
+    fast_conv_case(d, "f_conv_reflect", "conv", "int8", 5, 6, 7, 8, 3, 3, pads=(1, 1, 1, 1), reflect=True)
+    fast_conv_case(d, "f_conv_reflect2", "conv", "int16", 3, 7, 9, 5, 3, 3, (2, 2), (1, 1), (2, 1, 1, 2),
+                   reflect=True)
     fast_conv_case(d, "f_conv_lut", "conv", "int8", 6, 4, 7, 9, 3, 3, pads=(1, 1, 1, 1),
                    table=RNG.integers(-128, 128, 256).astype(np.int8))
     fast_conv_case(d, "f_dw_dil", "dw", "int8", 5, 7, 9, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2))

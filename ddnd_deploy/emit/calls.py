@@ -149,7 +149,8 @@ def fast_call(node, graph, ptr, consts) -> str | None:
         bn = consts.add(node, "bias_fold", folded, "int32", "bias - x_zp * sum(w)")
         consts.need_scratch(2 * k_pad)
         return (f"ddnd_conv2d_s8_{suffix}({x}, {zx}, {wn}, {bn}, {requant(cout)}, {zy}, {geo}, "
-                f"{qmin}, {qmax}, {lut}, {cin}, {h}, {wd}, {cout}, {kh}, {kw}, {k_pad}, {int(grouped)}, ddnd_scratch[core], "
+                f"{qmin}, {qmax}, {lut}, {cin}, {h}, {wd}, {cout}, {kh}, {kw}, {k_pad}, {int(grouped)}, "
+                f"{int(a.get('pad_mode') == 'reflect')}, ddnd_scratch[core], "
                 f"{y}, {tail});")
     if op == "matmul" and "weight" in p:
         w = np.asarray(p["weight"])
@@ -186,8 +187,8 @@ def node_call(node, graph, ptr, consts) -> tuple[str, bool]:
 def generic_call(node, graph, ptr, consts) -> str:
     """The generic (single-core, any element type) kernel call of one node."""
     t, a, p, op = graph.tensors, node.attrs, node.params, node.op
-    if "out_lut" in p:
-        raise DDNDError(f"emit: node {node.name!r} ({op}) has a fused output table but no fast kernel")
+    if "out_lut" in p or a.get("pad_mode") == "reflect":
+        raise DDNDError(f"emit: node {node.name!r} ({op}) has a fused table or reflection pad but no fast kernel")
     xi, yi = t[node.inputs[0]], t[node.outputs[0]]
     x, y = ptr(node.inputs[0]), ptr(node.outputs[0])
     xd, yd = DTYPE_CODES[xi.dtype], DTYPE_CODES[yi.dtype]

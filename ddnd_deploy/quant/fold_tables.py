@@ -164,3 +164,35 @@ def fuse_output_tables(graph: IntGraph) -> IntGraph:
     nodes = [fused.get(id(n), n) for n in nodes if id(n) not in dropped]
     live = {x for n in nodes for x in (*n.inputs, *n.outputs)} | set(graph.inputs) | set(graph.outputs)
     return replace(graph, nodes=nodes, tensors={k: v for k, v in t.items() if k in live})
+
+
+def fuse_reflect_pads(graph: IntGraph) -> IntGraph:
+    """A reflection pad read only by an unpadded convolution on the int8 fast kernel becomes
+    that convolution's own padding (``pad_mode`` reflect): its im2col reads the mirrored rows
+    and columns instead of a padded copy (the oracle pads, then convolves, as before)."""
+    t = graph.tensors
+    fused, dropped = {}, set()
+    for pad in graph.nodes:
+        if pad.op != "pad_reflect" or pad.outputs[0] in graph.outputs:
+            continue
+        users = _consumers(graph, pad.outputs[0])
+        if len(users) != 1 or users[0].op != "conv2d" or any(users[0].attrs["pads"]):
+            continue
+        conv = users[0]
+        x = t[pad.inputs[0]]
+        pt, pl, pb, pr = pad.attrs["pads"]
+        if max(pt, pb) >= x.shape[-2] or max(pl, pr) >= x.shape[-1]:
+            continue
+        new = IntNode(conv.name, conv.op, [pad.inputs[0], *conv.inputs[1:]], list(conv.outputs),
+                      {**conv.attrs, "pads": (pt, pl, pb, pr), "pad_mode": "reflect"},
+                      dict(conv.params), conv.macs)
+        view = replace(graph, tensors={**t, pad.outputs[0]: replace(t[pad.outputs[0]], zero_point=x.zero_point)})
+        if not int8_fast_kernel(new, view) or x.dtype != t[pad.outputs[0]].dtype:
+            continue
+        fused[id(conv)] = new
+        dropped.add(id(pad))
+    if not fused:
+        return graph
+    nodes = [fused.get(id(n), n) for n in graph.nodes if id(n) not in dropped]
+    live = {x for n in nodes for x in (*n.inputs, *n.outputs)} | set(graph.inputs) | set(graph.outputs)
+    return replace(graph, nodes=nodes, tensors={k: v for k, v in t.items() if k in live})

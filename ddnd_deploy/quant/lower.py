@@ -25,7 +25,7 @@ from onnx import numpy_helper
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant import lower_ops
-from ddnd_deploy.quant.fold_tables import fold_tables, fuse_output_tables
+from ddnd_deploy.quant.fold_tables import fold_tables, fuse_output_tables, fuse_reflect_pads
 
 ONNX_DTYPES = {onnx.TensorProto.INT8: "int8", onnx.TensorProto.UINT8: "uint8",
                onnx.TensorProto.INT16: "int16"}
@@ -223,4 +223,4 @@ def lower_qdq(model: str | Path | onnx.ModelProto, fuse: bool = True) -> IntGrap
         meta={"scheme": "sq8", "source": source, "input_size": list(shape[2:]),
               "input_dtype": "uint8", "input_scale": 1.0 / 255.0,
               "producer": model.producer_name})
-    return fuse_output_tables(fold_tables(graph)) if fuse else graph
+    return fuse_output_tables(fuse_reflect_pads(fold_tables(graph))) if fuse else graph

@@ -16,7 +16,16 @@ from ddnd_deploy.quant.intgraph import DTYPES, IntGraph, IntNode, dtype_range
 
 
 def _call(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> np.ndarray:
-    """One node's output: its kernel, then the fused output table if it has one."""
+    """One node's output: its kernel (after its reflection padding, if it pads by reflection),
+    then the fused output table if it has one."""
+    if node.attrs.get("pad_mode") == "reflect":
+        src = node.inputs[0]
+        padded = K.pad_reflect(env[src], node.attrs["pads"])
+        node = replace(node, inputs=["_reflected", *node.inputs[1:]],
+                       attrs={**node.attrs, "pads": (0, 0, 0, 0), "pad_mode": "zeros"})
+        graph = replace(graph, tensors={**graph.tensors, "_reflected": replace(
+            graph.tensors[src], name="_reflected", shape=padded.shape)})
+        env = {**env, "_reflected": padded}
     if "out_lut" not in node.params:
         return _kernel_call(node, graph, env)
     out = node.outputs[0]

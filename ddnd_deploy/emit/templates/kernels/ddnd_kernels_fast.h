@@ -10,10 +10,13 @@
 #include "ddnd_dot.h"
 
 /* The im2col column of output pixel (iy0, ix0) = its window's top-left input position, in
- * weight order (ci, ky, kx): x inside the image, x_zp on padded taps, 0 from k to k_pad. */
+ * weight order (ci, ky, kx): x inside the image, on padded taps x_zp or, when reflect, the
+ * mirrored tap (row -1 reads row 1, row h reads row h - 2: kernels.pad_reflect's mapping), 0
+ * from k to k_pad. In a tile, the rows past the image's top or bottom edge are the band's. */
 static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_t h, int32_t w,
                                int32_t kh, int32_t kw, int32_t dil_h, int32_t dil_w,
-                               int32_t iy0, int32_t ix0, int32_t k_pad, int8_t *col)
+                               int32_t iy0, int32_t ix0, int32_t k_pad, int32_t reflect,
+                               int8_t *col)
 {
     const int64_t plane = (int64_t)h * w;
     int8_t *p = col;
@@ -41,6 +44,18 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
                     for (kx = 0; kx < kw; ++kx) {
                         *p++ = row[kx * dil_w];
                     }
+                }
+            }
+        }
+    } else if (reflect) {
+        for (ci = 0; ci < cin; ++ci) {
+            for (ky = 0; ky < kh; ++ky) {
+                int32_t iy = iy0 + ky * dil_h;
+                iy = iy < 0 ? -iy : (iy >= h ? 2 * h - 2 - iy : iy);
+                for (kx = 0; kx < kw; ++kx) {
+                    int32_t ix = ix0 + kx * dil_w;
+                    ix = ix < 0 ? -ix : (ix >= w ? 2 * w - 2 - ix : ix);
+                    *p++ = x[ci * plane + (int64_t)iy * w + ix];
                 }
             }
         }
@@ -72,7 +87,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
                                      int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
                                      int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
-                                     int32_t k_pad, int32_t grouped, int8_t *scratch, void *y,
+                                     int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch, void *y,
                                      int32_t out16, int32_t core, int32_t n_cores)
 {
     const int32_t ho = (h + pad_t + pad_b - dil_h * (kh - 1) - 1) / stride_h + 1;
@@ -101,14 +116,14 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     ox = p_begin % wo;
     for (i = p_begin; i < p_end; i += 2) {
         ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
-                    ox * stride_w - pad_l, k_pad, c0);
+                    ox * stride_w - pad_l, k_pad, reflect, c0);
         if (++ox == wo) {
             ox = 0;
             ++oy;
         }
         if (i + 1 < p_end) {
             ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
-                        ox * stride_w - pad_l, k_pad, c1);
+                        ox * stride_w - pad_l, k_pad, reflect, c1);
             ddnd_rows_apply(&r, c0, c1, y, i, i + 1, out16);
             if (++ox == wo) {
                 ox = 0;
@@ -129,12 +144,12 @@ DDND_KERNEL void ddnd_conv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *
                                      int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
                                      int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
-                                     int32_t k_pad, int32_t grouped, int8_t *scratch, int8_t *y,
+                                     int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch, int8_t *y,
                                      int32_t core, int32_t n_cores)
 {
     ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
                         dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
-                        kh, kw, k_pad, grouped, scratch, y, 0, core, n_cores);
+                        kh, kw, k_pad, grouped, reflect, scratch, y, 0, core, n_cores);
 }
 
 /* ddnd_conv2d_s8_y8 with int16 output. */
@@ -145,12 +160,12 @@ DDND_KERNEL void ddnd_conv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t 
                                       int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
                                       int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                       int32_t w, int32_t cout, int32_t kh, int32_t kw,
-                                      int32_t k_pad, int32_t grouped, int8_t *scratch,
+                                      int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch,
                                       int16_t *y, int32_t core, int32_t n_cores)
 {
     ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
                         dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
-                        kh, kw, k_pad, grouped, scratch, y, 1, core, n_cores);
+                        kh, kw, k_pad, grouped, reflect, scratch, y, 1, core, n_cores);
 }
 
 /* One border output of a depthwise window at (iy0, ix0): x inside, x_zp on padded taps. */
