@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ddnd_deploy.emit import build
-from ddnd_deploy.emit.calls import fold_bias, padded_rows
+from ddnd_deploy.emit.calls import fold_bias, interleave4, padded_rows
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_array
 from ddnd_deploy.quant import kernels as K
 from ddnd_deploy.quant.fixedpoint import (float32_parts, quantize_multiplier,
@@ -102,8 +102,10 @@ def conv_case(d, name, xd, yd, cin, h, w, cout, kh, kw, stride, dil, pads, group
 
 
 def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=(1, 1),
-                   pads=(0, 0, 0, 0), x=None, wt=None, zx=None):
-    """conv2d / pointwise / dwconv2d through its fast kernel, as the emitter lays it out."""
+                   pads=(0, 0, 0, 0), x=None, wt=None, zx=None, grouped=True, table=None,
+                   reflect=False):
+    """conv2d / pointwise / dwconv2d through its fast kernel, as the emitter lays it out
+    (weights in interleaved groups of 4 rows, or plain rows where grouped is False)."""
     x = rand((1, cin, h, w), "int8") if x is None else x
     wt = rand((cout, 1 if op == "dw" else cin, kh, kw), "int8") if wt is None else wt
     bias = RNG.integers(-5000, 5000, cout).astype(np.int32)
@@ -118,19 +120,27 @@ def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=
         rows = wt.reshape(cout, kh * kw)
         call = (f"ddnd_dwconv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', rows)}, "
                 f"{d.arr(name + '_bf', fold_bias(bias, rows, zx))}, {d.arr(name + '_m', m)}, "
-                f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, {cin}, {h}, {w}, {kh}, {kw}, "
+                f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, NULL, {cin}, {h}, {w}, {kh}, {kw}, "
                 "{y}, {core}, {n})")
     else:
         if op == "pw":
             want = K.pointwise(x, zx, wt, bias, m, s, zy, lo, hi)
+        elif reflect:         # the reflection pad fused into the convolution
+            want = K.conv2d(K.pad_reflect(x, pads).astype(np.int8), zx, wt, bias, m, s, zy, stride,
+                            dil, (0, 0, 0, 0), 1, lo, hi)
         else:
             want = K.conv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, 1, lo, hi)
         rows, k_pad = padded_rows(wt.reshape(cout, -1))
         scratch = d.scratch(name, 2 * k_pad)
-        call = (f"ddnd_conv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', rows)}, "
+        lut = "NULL"
+        if table is not None:      # a fused output table: y = table[v + 128]
+            want = table[want.astype(np.int64) + 128]
+            lut = d.arr(name + "_lut", table)
+        call = (f"ddnd_conv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, "
+                f"{d.arr(name + '_w', interleave4(rows) if grouped else rows)}, "
                 f"{d.arr(name + '_bf', fold_bias(bias, rows, zx))}, {d.arr(name + '_m', m)}, "
-                f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, {cin}, {h}, {w}, {cout}, {kh}, "
-                f"{kw}, {k_pad}, {scratch}, {{y}}, {{core}}, {{n}})")
+                f"{d.arr(name + '_s', s)}, {zy}, {geo}, {lo}, {hi}, {lut}, {cin}, {h}, {w}, {cout}, {kh}, "
+                f"{kw}, {k_pad}, {int(grouped)}, {int(reflect)}, {scratch}, {{y}}, {{core}}, {{n}})")
     d.split_case(name, want, yd, call)
 
 
@@ -144,10 +154,22 @@ def fast_cases(d):
                    x=np.full((1, 64, 4, 4), -128, np.int8), wt=np.full((3, 64, 3, 3), -128, np.int8),
                    zx=127)
     fast_conv_case(d, "f_pw", "pw", "int8", 20, 3, 5, 9, 1, 1)
+    # groups of 4 output channels with tails of 0..3 rows, one output row (split by pixels)
+    fast_conv_case(d, "f_conv_g8", "conv", "int8", 8, 3, 9, 8, 3, 3, pads=(1, 1, 1, 1))
+    fast_conv_case(d, "f_conv_g6", "conv", "int16", 4, 1, 13, 6, 1, 3, pads=(0, 1, 0, 1))
+    fast_conv_case(d, "f_pw_g11", "pw", "int8", 12, 1, 17, 11, 1, 1)
+    fast_conv_case(d, "f_conv_plain", "conv", "int8", 8, 3, 9, 7, 3, 3, pads=(1, 1, 1, 1), grouped=False)
+    fast_conv_case(d, "f_conv_reflect", "conv", "int8", 5, 6, 7, 8, 3, 3, pads=(1, 1, 1, 1), reflect=True)
+    fast_conv_case(d, "f_conv_reflect2", "conv", "int16", 3, 7, 9, 5, 3, 3, (2, 2), (1, 1), (2, 1, 1, 2),
+                   reflect=True)
+    fast_conv_case(d, "f_conv_lut", "conv", "int8", 6, 4, 7, 9, 3, 3, pads=(1, 1, 1, 1),
+                   table=RNG.integers(-128, 128, 256).astype(np.int8))
     fast_conv_case(d, "f_dw_dil", "dw", "int8", 5, 7, 9, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2))
     fast_conv_case(d, "f_dw_s2", "dw", "int16", 6, 8, 7, 6, 3, 3, (2, 2), (1, 1), (1, 1, 0, 1))
+    fast_conv_case(d, "f_dw_k5", "dw", "int8", 4, 9, 10, 4, 5, 5, pads=(2, 2, 2, 2))  # not 3x3
 
-    for name, rows, k, n, yd in (("f_mm_pad", 11, 24, 5, "int8"), ("f_mm", 6, 32, 4, "int16")):
+    for name, rows, k, n, yd in (("f_mm_pad", 11, 24, 5, "int8"), ("f_mm", 6, 32, 4, "int16"),
+                                 ("f_mm_g", 7, 40, 15, "int8")):
         a = rand((1, rows, k), "int8"); wt = rand((k, n), "int8"); za = int(RNG.integers(-9, 9))
         b = RNG.integers(-900, 900, n).astype(np.int32); m, s = mults(n, 1.0 / 2000)
         lo, hi = dtype_range(yd)
@@ -155,8 +177,8 @@ def fast_cases(d):
         scratch = d.scratch(name, 2 * k_pad)
         d.split_case(name, K.matmul(a, za, wt, b, m, s, 3, lo, hi), yd,
                      f"ddnd_matmul_s8_{'y16' if yd == 'int16' else 'y8'}({d.arr(name + '_a', a)}, "
-                     f"{d.arr(name + '_w', wrows)}, {d.arr(name + '_bf', fold_bias(b, wrows, za))}, "
-                     f"{d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, 3, {lo}, {hi}, {rows}, {k}, {n}, "
+                     f"{d.arr(name + '_w', interleave4(wrows))}, {d.arr(name + '_bf', fold_bias(b, wrows, za))}, "
+                     f"{d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, 3, {lo}, {hi}, NULL, {rows}, {k}, {n}, "
                      f"{k_pad}, {scratch}, {{y}}, {{core}}, {{n}})")
 
     for name, (bt, mm_, kk, nn) in (("f_ma_wide", (2, 5, 7, 37)), ("f_ma_narrow", (1, 3, 40, 8))):
@@ -291,15 +313,18 @@ def kernel_dir(tmp_path_factory):
 SOURCES = ["ddnd_kernels.c", "ddnd_test_kernels.c"]
 
 
-@pytest.mark.parametrize("target", ["host", "asan", "rv32"])
+@pytest.mark.parametrize("target", ["host", "asan", "plain", "rv32"])
 def test_c_kernels_equal_numpy(kernel_dir, target):
+    """host: the x86 SSE2 dot products; plain: the portable loops (DDND_NO_SIMD); rv32: the
+    4-bytes-a-step path the GAP8 takes with its dot-product instruction."""
     if target == "rv32":
         if build.rv32_missing():
             pytest.skip(f"rv32 toolchain missing: {build.rv32_missing()}")
         exe = build.build_rv32(kernel_dir, kernel_dir / "k_rv32", SOURCES + ["ddnd_port_rv32.c"])
     else:
         exe = build.build_host(kernel_dir, kernel_dir / f"k_{target}", SOURCES + ["ddnd_port_host.c"],
-                               sanitize=target == "asan")
+                               sanitize=target == "asan",
+                               defines=["DDND_NO_SIMD"] if target == "plain" else ())
     res = build.run(exe, rv32=target == "rv32")
     assert res.returncode == 0 and res.stdout.strip().endswith("OK"), res.stdout + res.stderr
 

@@ -81,8 +81,7 @@ def test_host_moves_the_planned_bytes_per_layer(tiny, tight, tmp_path):
     multi = 0
     for tl in prog.layers:
         tr = tl.tiles.traffic()
-        l3 = sum(p.nbytes for p in tl.params if p.where == "L3")
-        l2_params = sum(p.nbytes for p in tl.params if p.where == "L2")
+        l3, l2_params = tl.param_frame_bytes("L3"), tl.param_frame_bytes("L2")
         # L2 -> L1 carries the activations of every tile and every parameter once
         assert measured[tl.tiles.index] == (l3, tr["l2_to_l1"] + l2_params + l3, tr["l1_to_l2"]), tl.tiles.name
         multi += tl.tiles.n_tiles > 1
@@ -112,7 +111,35 @@ def test_gvsoc_runs_the_gap8_application_bit_exact(tiny, tmp_path):
     # the cluster DMA and the HyperRAM reads moved exactly the plan's bytes, layer by layer
     for tl, row in zip(build_program(tiny[1]).layers, entry["layers"]):
         tr = tl.tiles.traffic()
-        l3 = sum(p.nbytes for p in tl.params if p.where == "L3")
-        params = sum(p.nbytes for p in tl.params)
+        l3 = tl.param_frame_bytes("L3")
+        params = l3 + tl.param_frame_bytes("L2")
         assert (row["l3_to_l2"], row["l2_to_l1"], row["l1_to_l2"]) == \
             (l3, tr["l2_to_l1"] + params, tr["l1_to_l2"]), tl.tiles.name
+
+
+def test_concat_inputs_are_written_in_place(tiny):
+    """A channel concat that copies its inputs unchanged, each read by it alone, does no work:
+    their producers write straight into their part of its output, and no buffers collide. One
+    of the student's concats has an input another layer reads too: it stays a copy."""
+    from ddnd_deploy.emit.writer import concat_slots
+
+    graph = tiny[1]
+    prog = build_program(graph)
+    slots = concat_slots(graph)
+    readers = {}
+    for n in graph.nodes:
+        for i in n.inputs:
+            readers[i] = readers.get(i, 0) + 1
+    concats = {n.name: n for n in graph.nodes if n.op == "concat"}
+    alone = [n for n in concats.values() if all(readers[i] == 1 for i in n.inputs)]
+    shared = [n for n in concats.values() if n not in alone]
+    assert len(alone) >= 3 and shared
+    for n in alone:
+        out, off = n.outputs[0], 0
+        for i in n.inputs:
+            assert slots[i] == (out, off) and prog.plan.offsets[i] == prog.plan.offsets[out] + off
+            off += graph.tensors[i].nbytes
+    assert not any(i in slots for n in shared for i in n.inputs)
+    assert {tl.node.name for tl in prog.layers if tl.node.op == "concat" and tl.tiles.alias} == \
+        {n.name for n in alone}
+    assert prog.plan.conflicts() == []

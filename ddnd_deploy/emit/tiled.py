@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ddnd_deploy.budget.program import ITEMSIZE, LayerTiles, Operand, align, choose_tiles
+from ddnd_deploy.budget.program import ITEMSIZE, DoesNotFit, LayerTiles, Operand, align, choose_tiles
 from ddnd_deploy.emit.calls import node_call
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_int
 from ddnd_deploy.emit.cnames import c_comment
@@ -50,6 +50,11 @@ class Param:
     def nbytes(self) -> int:
         return int(self.array.nbytes)
 
+    def frame_bytes(self, n_chunks: int) -> int:
+        """Bytes it moves per frame: a chunked array once (a chunk at a time), a whole one
+        into each of the (at most two) parameter buffers its layer's chunks use."""
+        return self.nbytes if self.chunked else self.nbytes * min(max(n_chunks, 1), 2)
+
 
 @dataclass
 class TiledLayer:
@@ -58,13 +63,19 @@ class TiledLayer:
     node: object
     tiles: LayerTiles
     params: list[Param] = field(default_factory=list)
+    plain_rows: bool = False    # fast-kernel weights in plain rows (chunks of any size)
+
+    def param_frame_bytes(self, where: str) -> int:
+        """Parameter bytes per frame read from L2 or L3 (Param.frame_bytes)."""
+        return sum(p.frame_bytes(self.tiles.n_chunks) for p in self.params if p.where == where)
 
 
 class _Recorder:
     """The consts interface of calls.node_call, recording the full-size parameter arrays."""
 
-    def __init__(self, node):
-        self.node, self.arrays, self.scratch = node, {}, 0
+    def __init__(self, node, plain_rows: bool = False):
+        self.node, self.arrays, self.scratch, self.c_align = node, {}, 0, 1
+        self.plain_rows = plain_rows
 
     def add(self, node, key, arr, dtype, note=""):
         self.arrays[key] = (np.ascontiguousarray(np.asarray(arr).astype(dtype)), dtype)
@@ -72,6 +83,9 @@ class _Recorder:
 
     def need_scratch(self, nbytes):
         self.scratch = max(self.scratch, int(nbytes))
+
+    def align_channels(self, n):
+        self.c_align = max(self.c_align, int(n))
 
     def add_pointers(self, node, pointers):
         return "P_inputs"
@@ -82,6 +96,7 @@ class _TileConsts:
 
     def __init__(self, layer: TiledLayer, extra: dict):
         self.layer, self.extra, self.blocks = layer, extra, []
+        self.plain_rows = layer.plain_rows
         self.by_key = {p.key: p for p in layer.params}
         self.layer_prefix = f"n{layer.tiles.index:03d}"
 
@@ -286,22 +301,38 @@ def tiled_layers(graph, l1_usable: int, placement: dict[str, str] | None = None,
             raise DDNDError(f"node {node.name!r} ({node.op}) has {len(ins)} inputs; the tiled C takes at most {MAX_IN}")
         lt = LayerTiles(i, node.name, node.op, ins, out, c_total, r_total)
         lt.chunkable, lt.bandable = chunkable, bandable
-        lt.alias = node.op == "reshape" and aliases.get(node.outputs[0]) == aliases.get(node.inputs[0], node.inputs[0])
+        out_root = aliases.get(node.outputs[0], node.outputs[0])
+        lt.alias = (node.op == "reshape" and aliases.get(node.outputs[0]) == aliases.get(node.inputs[0], node.inputs[0])) \
+            or (node.op == "concat" and all(aliases.get(i) == out_root for i in node.inputs))
         tl = TiledLayer(node, lt)
         if not lt.alias:
-            rec = _Recorder(node)
-            node_call(node, graph, lambda n: n, rec)
-            where = placement.get(node.name, "L2")
-            for key, (arr, dtype) in rec.arrays.items():
-                chunked = bool(chunkable and c_total > 1 and arr.ndim >= 1 and arr.shape[0] == c_total)
-                tl.params.append(Param(key, f"n{i:03d}_{key}", arr, dtype, chunked, where=where))
-            tl.params.sort(key=lambda p: p.chunked)
-            lt.param_sizes = [(p.nbytes // c_total if p.chunked else p.nbytes, p.chunked) for p in tl.params]
-            lt.scratch_per_core = align(rec.scratch)
-            choose_tiles(lt, l1_usable)
+            try:
+                _record_params(tl, graph, placement, l1_usable)
+            except DoesNotFit:
+                if lt.c_align == 1:
+                    raise
+                tl.plain_rows = True     # chunks of whole groups of 4 channels do not fit
+                _record_params(tl, graph, placement, l1_usable)
             _place_params(tl)
         layers.append(tl)
     return layers
+
+
+def _record_params(tl: TiledLayer, graph, placement: dict[str, str], l1_usable: int) -> None:
+    """The layer's parameter arrays (by a recording call of its kernel) and its tile grid."""
+    node, lt = tl.node, tl.tiles
+    rec = _Recorder(node, tl.plain_rows)
+    node_call(node, graph, lambda n: n, rec)
+    where = placement.get(node.name, "L2")
+    tl.params = []
+    for key, (arr, dtype) in rec.arrays.items():
+        chunked = bool(lt.chunkable and lt.c_total > 1 and arr.ndim >= 1 and arr.shape[0] == lt.c_total)
+        tl.params.append(Param(key, f"n{lt.index:03d}_{key}", arr, dtype, chunked, where=where))
+    tl.params.sort(key=lambda p: p.chunked)
+    lt.param_sizes = [(p.nbytes // lt.c_total if p.chunked else p.nbytes, p.chunked) for p in tl.params]
+    lt.scratch_per_core = align(rec.scratch)
+    lt.c_align = rec.c_align
+    choose_tiles(lt, l1_usable)
 
 
 def _place_params(tl: TiledLayer) -> None:
