@@ -2,9 +2,10 @@
 
 One generated C driver holds every case's inputs and the numpy outputs as static arrays; its
 main() runs each kernel, compares, prints the mismatching cases and returns the error count.
-The fast kernels (ddnd_kernels_fast.h) get the emitter's re-laid-out weights and folded
-biases (emit/calls.py) and run as 1, 3 and 8 sequential "cores": every split must give the
-numpy output.
+Every kernel runs as several sequential "cores" (1, 3 and 8; the generic ones also 13, more
+cores than some outputs have rows): every split must give the numpy output. The fast kernels
+(ddnd_kernels_fast.h) get the emitter's re-laid-out weights and folded biases (emit/calls.py);
+the typed entry points of ddnd_kernels.c (_s8_y8, ...) run the same cases as the generic ones.
 """
 
 from __future__ import annotations
@@ -45,11 +46,9 @@ class Driver:
         self.decls.append(c_array(name, a, dtype or a.dtype.name))
         return name
 
-    def case(self, name, expected, out_dtype, call):
-        want = self.arr(f"{name}_want", np.asarray(expected).astype(out_dtype), out_dtype)
-        self.decls.append(c_array(f"{name}_got", np.zeros(np.size(expected)), out_dtype, "static"))
-        self.calls.append(f"    {call.format(y=name + '_got', yd=DTYPE_CODES[out_dtype])};\n"
-                          f"    errors += check(\"{name}\", {name}_got, {want}, sizeof {want});\n")
+    def case(self, name, expected, out_dtype, call, splits=(1, 3, 8, 13)):
+        """A generic kernel (call has {y}, {yd}, {core}, {n}) run as n sequential cores."""
+        self.split_case(name, expected, out_dtype, call, splits)
 
     def scratch(self, name, nbytes):
         """A writable int8 buffer (a fast kernel's per-core scratch)."""
@@ -57,14 +56,15 @@ class Driver:
         return f"{name}_scratch"
 
     def split_case(self, name, expected, out_dtype, call, splits=(1, 3, 8)):
-        """A fast kernel run as n sequential cores (call has {core}, {n}), for each n."""
+        """A kernel run as n sequential cores (call has {core}, {n}), for each n: every split
+        must write every output element (the buffer starts as 0x5a) with the numpy value."""
         want = self.arr(f"{name}_want", np.asarray(expected).astype(out_dtype), out_dtype)
         got = f"{name}_got"
         self.decls.append(c_array(got, np.zeros(np.size(expected)), out_dtype, "static"))
         for n in splits:
             self.calls.append(f"    memset({got}, 0x5a, sizeof {got});\n"
                               f"    for (core = 0; core < {n}; ++core) {{\n"
-                              f"        {call.format(y=got, core='core', n=n)};\n    }}\n"
+                              f"        {call.format(y=got, yd=DTYPE_CODES[out_dtype], core='core', n=n)};\n    }}\n"
                               f"    errors += check(\"{name}_cores{n}\", {got}, {want}, sizeof {want});\n")
 
     def source(self) -> str:
@@ -91,13 +91,13 @@ def conv_case(d, name, xd, yd, cin, h, w, cout, kh, kw, stride, dil, pads, group
         call = (f"ddnd_dwconv2d({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', wt)}, "
                 f"{d.arr(name + '_b', bias)}, {d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, {zy}, "
                 f"{stride[0]}, {stride[1]}, {dil[0]}, {dil[1]}, {pads[0]}, {pads[1]}, {pads[2]}, {pads[3]}, "
-                f"{lo}, {hi}, {DTYPE_CODES[xd]}, {cin}, {h}, {w}, {kh}, {kw}, {{y}}, {{yd}})")
+                f"{lo}, {hi}, {DTYPE_CODES[xd]}, {cin}, {h}, {w}, {kh}, {kw}, {{y}}, {{yd}}, {{core}}, {{n}})")
     else:
         want = K.conv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, groups, lo, hi)
         call = (f"ddnd_conv2d({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', wt)}, "
                 f"{d.arr(name + '_b', bias)}, {d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, {zy}, "
                 f"{stride[0]}, {stride[1]}, {dil[0]}, {dil[1]}, {pads[0]}, {pads[1]}, {pads[2]}, {pads[3]}, "
-                f"{groups}, {lo}, {hi}, {DTYPE_CODES[xd]}, {cin}, {h}, {w}, {cout}, {kh}, {kw}, {{y}}, {{yd}})")
+                f"{groups}, {lo}, {hi}, {DTYPE_CODES[xd]}, {cin}, {h}, {w}, {cout}, {kh}, {kw}, {{y}}, {{yd}}, {{core}}, {{n}})")
     d.case(name, want, yd, call)
 
 
@@ -178,56 +178,56 @@ def build_driver() -> str:
     b = RNG.integers(-900, 900, 6).astype(np.int32); m, s = mults(6, 1.0 / 2000)
     d.case("pointwise", K.pointwise(x, -3, wt, b, m, s, 5, -128, 127), "int8",
            f"ddnd_pointwise({d.arr('pw_x', x)}, -3, {d.arr('pw_w', wt)}, {d.arr('pw_b', b)}, "
-           f"{d.arr('pw_m', m)}, {d.arr('pw_s', s)}, 5, -128, 127, DDND_INT8, 8, 20, 6, {{y}}, {{yd}})")
+           f"{d.arr('pw_m', m)}, {d.arr('pw_s', s)}, 5, -128, 127, DDND_INT8, 8, 20, 6, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     a = rand((1, 10, 12), "int8"); wt = rand((12, 7), "int8")
     b = RNG.integers(-900, 900, 7).astype(np.int32); m, s = mults(7, 1.0 / 2000)
     d.case("matmul", K.matmul(a, 4, wt, b, m, s, -2, -128, 127), "int8",
            f"ddnd_matmul({d.arr('mm_a', a)}, 4, {d.arr('mm_w', wt)}, {d.arr('mm_b', b)}, "
-           f"{d.arr('mm_m', m)}, {d.arr('mm_s', s)}, -2, -128, 127, DDND_INT8, 10, 12, 7, {{y}}, {{yd}})")
+           f"{d.arr('mm_m', m)}, {d.arr('mm_s', s)}, -2, -128, 127, DDND_INT8, 10, 12, 7, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     a, bb = rand((2, 5, 6), "int8"), rand((2, 6, 4), "int8")
     mm, ss = quantize_multiplier(1.0 / 3000)
     d.case("matmul_act", K.matmul_act(a, 2, bb, -1, mm, ss, 0, -128, 127), "int8",
            f"ddnd_matmul_act({d.arr('ma_a', a)}, 2, {d.arr('ma_b', bb)}, -1, {mm}, {ss}, 0, -128, 127, "
-           f"DDND_INT8, DDND_INT8, 2, 5, 6, 4, {{y}}, {{yd}})")
+           f"DDND_INT8, DDND_INT8, 2, 5, 6, 4, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x = rand((1, 3, 4, 5), "uint8"); table = rand((256,), "int16")
     d.case("lut", K.lut(x, table, 0), "int16",
-           f"ddnd_lut({d.arr('lut_x', x)}, {d.arr('lut_t', table)}, 0, DDND_UINT8, 60, {{y}}, {{yd}})")
+           f"ddnd_lut({d.arr('lut_x', x)}, {d.arr('lut_t', table)}, 0, DDND_UINT8, 60, {{y}}, {{yd}}, {{core}}, {{n}})")
     x = rand((1, 3, 4, 5), "int8"); table = rand((256,), "int8")
     d.case("lut_i8", K.lut(x, table, -128), "int8",
-           f"ddnd_lut({d.arr('lut8_x', x)}, {d.arr('lut8_t', table)}, -128, DDND_INT8, 60, {{y}}, {{yd}})")
+           f"ddnd_lut({d.arr('lut8_x', x)}, {d.arr('lut8_t', table)}, -128, DDND_INT8, 60, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x = rand((1, 3, 4, 50), "int16")
     table = np.clip(np.cumsum(np.random.default_rng(5).integers(0, 3, 65536)) // 300 - 128, -128, 127)
     th, y0 = K.table_steps(table, -32768)
     d.case("lut_steps", K.lut_steps(x, th, y0), "int8",
            f"ddnd_lut_steps({d.arr('ls_x', x)}, {d.arr('ls_t', th.astype(np.int16), 'int16')}, {len(th)}, {y0}, "
-           f"DDND_INT16, 600, {{y}}, {{yd}})")
+           f"DDND_INT16, 600, {{y}}, {{yd}}, {{core}}, {{n}})")
     a = rand((1, 4, 3, 5), "int8"); bc = rand((1, 4, 1, 1), "int8"); b2 = rand((1, 4, 3, 5), "int8")
     ma, mb, sa, sb, fx, rr = float32_add_params("t", 1 / 70, 3, 1 / 192, -2, 1 / 68, 1)
     d.case("add_bcast", K.add(a, bc, ma, mb, sa, sb, fx, rr, -128, 127, True), "int8",
            f"ddnd_add({d.arr('add_a', a)}, {d.arr('add_c', bc)}, {ma}, {mb}, {sa}, {sb}, {fx}, {rr}, "
            f"-128, 127, 1, "
            f"DDND_INT8, DDND_INT8, {d.arr('add_dims', [1, 4, 3, 5], 'int32')}, "
-           f"{d.arr('add_bs', [0, 1, 0, 0], 'int32')}, {{y}}, {{yd}})")
+           f"{d.arr('add_bs', [0, 1, 0, 0], 'int32')}, {{y}}, {{yd}}, {{core}}, {{n}})")
     ma, mb, sa, sb, fx, rr = float32_add_params("t", 0.013, 3, 2.1e-4, -2, 0.017, 1)
     d.case("add_act", K.add(a, b2, ma, mb, sa, sb, fx, rr, -128, 127), "int8",
            f"ddnd_add(add_a, {d.arr('add_b2', b2)}, {ma}, {mb}, {sa}, {sb}, {fx}, {rr}, -128, 127, 0, "
-           f"DDND_INT8, DDND_INT8, add_dims, {d.arr('add_bs2', [60, 15, 5, 1], 'int32')}, {{y}}, {{yd}})")
+           f"DDND_INT8, DDND_INT8, add_dims, {d.arr('add_bs2', [60, 15, 5, 1], 'int32')}, {{y}}, {{yd}}, {{core}}, {{n}})")
     mm, ss = quantize_multiplier(1.0 / 150)
     d.case("mul_bcast", K.mul(a, 3, bc, -2, mm, ss, 1, -128, 127), "int8",
            f"ddnd_mul(add_a, 3, add_c, -2, {mm}, {ss}, 1, -128, 127, DDND_INT8, DDND_INT8, "
-           f"add_dims, add_bs, {{y}}, {{yd}})")
+           f"add_dims, add_bs, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x = rand((1, 2, 3, 4), "int16"); mm, ss = quantize_multiplier(1.0 / 300)
     d.case("requant", K.requant(x, -7, mm, ss, 4, -128, 127), "int8",
-           f"ddnd_requant({d.arr('rq_x', x)}, -7, {mm}, {ss}, 4, -128, 127, DDND_INT16, 24, {{y}}, {{yd}})")
+           f"ddnd_requant({d.arr('rq_x', x)}, -7, {mm}, {ss}, 4, -128, 127, DDND_INT16, 24, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x = rand((1, 2, 3, 4), "int8"); mm, ss = quantize_multiplier(0.5)  # every odd value a tie
     d.case("requant_ties", K.requant(x, 0, mm, ss, 0, -128, 127), "int8",
-           f"ddnd_requant({d.arr('rqt_x', x)}, 0, {mm}, {ss}, 0, -128, 127, DDND_INT8, 24, {{y}}, {{yd}})")
+           f"ddnd_requant({d.arr('rqt_x', x)}, 0, {mm}, {ss}, 0, -128, 127, DDND_INT8, 24, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x0, x1 = rand((1, 2, 3, 4), "int8"), rand((1, 3, 3, 4), "int8")
     m, s = quantize_multiplier_array([0.7, 1.3])
@@ -235,50 +235,161 @@ def build_driver() -> str:
     d.decls.append("static const void *const cc_xs[2] = {cc_x0, cc_x1};\n")
     d.case("concat", K.concat([x0, x1], [1, -4], m, s, 2, 1, -128, 127), "int8",
            f"ddnd_concat(cc_xs, "
-           f"{d.arr('cc_zp', [1, -4], 'int32')}, {d.arr('cc_m', m)}, {d.arr('cc_s', s)}, 2, -128, 127, 2, "
-           f"{d.arr('cc_dt', [0, 0], 'int32')}, 1, {d.arr('cc_in', [24, 36], 'int32')}, {{y}}, {{yd}})")
+           f"{d.arr('cc_zp', [1, -4], 'int32')}, {d.arr('cc_m', m)}, {d.arr('cc_s', s)}, "
+           f"{d.arr('cc_copy', [0, 0], 'int32')}, 2, -128, 127, 2, "
+           f"{d.arr('cc_dt', [0, 0], 'int32')}, 1, {d.arr('cc_in', [24, 36], 'int32')}, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x = rand((1, 3, 4, 5), "int8"); (im, ex), (om, ey) = float32_parts(1 / 68), float32_parts(1 / 69)
     d.case("upsample2x", K.upsample2x(x, 5, im, om, ex - 4 - ey, -1, -128, 127), "int8",
            f"ddnd_upsample2x({d.arr('up_x', x)}, 5, {im}, {om}, {ex - 4 - ey}, -1, -128, 127, DDND_INT8, "
-           f"3, 4, 5, {{y}}, {{yd}})")
+           f"3, 4, 5, {{y}}, {{yd}})", splits=(1,))
+    # the tiled program's split: each core its run of output rows of every plane
+    d.case("upsample2x_rows", K.upsample2x(x, 5, im, om, ex - 4 - ey, -1, -128, 127), "int8",
+           f"ddnd_upsample2x_rows(up_x, 5, {im}, {om}, {ex - 4 - ey}, -1, -128, 127, DDND_INT8, "
+           f"3, 4, 5, 0, 4, 8 * {{core}} / {{n}}, 8 * ({{core}} + 1) / {{n}}, 0, 8, {{y}}, {{yd}})")
     x1 = rand((1, 2, 1, 3), "int16")
     d.case("upsample2x_i16", K.upsample2x(x1, 0, im, om, ex - 4 - ey + 8, 0, -32768, 32767), "int16",
            f"ddnd_upsample2x({d.arr('up_x16', x1)}, 0, {im}, {om}, {ex - 4 - ey + 8}, 0, -32768, 32767, "
-           f"DDND_INT16, 2, 1, 3, {{y}}, {{yd}})")
+           f"DDND_INT16, 2, 1, 3, {{y}}, {{yd}})", splits=(1,))
     d.case("pad_reflect", K.pad_reflect(x, (1, 2, 2, 1)), "int8",
-           f"ddnd_pad_reflect(up_x, 1, 2, 2, 1, DDND_INT8, 3, 4, 5, {{y}})")
+           f"ddnd_pad_reflect(up_x, 1, 2, 2, 1, DDND_INT8, 3, 4, 5, {{y}}, {{core}}, {{n}})")
 
     x = rand((1, 3, 7, 8), "uint8"); mm, ss = quantize_multiplier(1.0 / 9)
     d.case("avgpool", K.avgpool(x, 0, (3, 3), (2, 2), (1, 1, 1, 1), mm, ss, -128, -128, 127), "int8",
            f"ddnd_avgpool({d.arr('ap_x', x)}, 0, 3, 3, 2, 2, 1, 1, 1, 1, {mm}, {ss}, -128, -128, 127, "
-           f"DDND_UINT8, 3, 7, 8, {{y}}, {{yd}})")
+           f"DDND_UINT8, 3, 7, 8, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x = rand((1, 6, 16), "int8"); g = RNG.integers(-(1 << 24), 1 << 24, 16).astype(np.int32)
     be = RNG.integers(-(1 << 20), 1 << 20, 16).astype(np.int32)
     eps = int(RNG.integers(0, 1 << 20))
     d.case("layernorm", K.layernorm(x, 2, g, be, eps, 22, 0, -128, 127), "int8",
            f"ddnd_layernorm({d.arr('ln_x', x)}, 2, {d.arr('ln_g', g)}, {d.arr('ln_b', be)}, {eps}, "
-           f"22, 0, -128, 127, DDND_INT8, 6, 16, {{y}}, {{yd}})")
+           f"22, 0, -128, 127, DDND_INT8, 6, 16, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x = rand((1, 4, 9), "int8")
     lut = np.round(2**20 * np.exp(-0.05 * np.arange(256))).astype(np.int32); mm, ss = quantize_multiplier(255.0 / 2**30)
     d.case("softmax", K.softmax(x, lut, mm, ss, -128, -128, 127), "int8",
            f"ddnd_softmax({d.arr('sm_x', x)}, {d.arr('sm_lut', lut)}, {mm}, {ss}, -128, -128, 127, "
-           f"DDND_INT8, 4, 9, {{y}}, {{yd}})")
+           f"DDND_INT8, 4, 9, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x = rand((1, 5, 12), "int8"); mm, ss = quantize_multiplier(127.0 / 2**30)
     d.case("l2norm", K.l2norm(x, 1, 300, mm, ss, 0, -128, 127), "int8",
-           f"ddnd_l2norm({d.arr('l2_x', x)}, 1, 300, {mm}, {ss}, 0, -128, 127, DDND_INT8, 5, 12, {{y}}, {{yd}})")
+           f"ddnd_l2norm({d.arr('l2_x', x)}, 1, 300, {mm}, {ss}, 0, -128, 127, DDND_INT8, 5, 12, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x = rand((1, 3, 4, 5), "int8")
     d.case("transpose", K.transpose(x, (0, 2, 3, 1)), "int8",
            f"ddnd_transpose({d.arr('tr_x', x)}, {d.arr('tr_p', [0, 2, 3, 1], 'int32')}, DDND_INT8, 4, "
-           f"{d.arr('tr_d', [1, 3, 4, 5], 'int32')}, {{y}})")
+           f"{d.arr('tr_d', [1, 3, 4, 5], 'int32')}, {{y}}, {{core}}, {{n}})")
     x = rand((3, 6, 5), "int8")
     d.case("gather", K.gather(x, 1, (4, 0, -1), 1), "int8",
-           f"ddnd_gather({d.arr('ga_x', x)}, {d.arr('ga_i', [4, 0, -1], 'int32')}, 3, DDND_INT8, 3, 6, 5, {{y}})")
+           f"ddnd_gather({d.arr('ga_x', x)}, {d.arr('ga_i', [4, 0, -1], 'int32')}, 3, DDND_INT8, 3, 6, 5, {{y}}, {{core}}, {{n}})")
+    typed_cases(d)
     return d.source()
+
+
+def typed_cases(d):
+    """The typed entry points (no element-type arguments) on the generic cases' shapes and on
+    shapes that cross the cores' shares in awkward places: word copies that start and end
+    unaligned, concat segments cut by a share, rows fewer than cores."""
+    x = rand((1, 3, 7, 11), "int8"); table = rand((256,), "int8")
+    d.case("lut_s8", K.lut(x, table, -128), "int8",
+           f"ddnd_lut_s8_y8({d.arr('lts_x', x)}, {d.arr('lts_t', table)}, -128, 231, {{y}}, {{core}}, {{n}})")
+    x = rand((1, 2, 5, 31), "int16")
+    table = np.clip(np.cumsum(np.random.default_rng(6).integers(0, 3, 65536)) // 300 - 128, -128, 127)
+    th, y0 = K.table_steps(table, -32768)
+    d.case("lut_steps_s16", K.lut_steps(x, th, y0), "int8",
+           f"ddnd_lut_steps_s16_y8({d.arr('lss_x', x)}, {d.arr('lss_t', th.astype(np.int16), 'int16')}, "
+           f"{len(th)}, {y0}, 310, {{y}}, {{core}}, {{n}})")
+
+    a = rand((1, 6, 5, 7), "int8"); bc = rand((1, 6, 1, 1), "int8"); b2 = rand((1, 6, 5, 7), "int8")
+    brow = rand((1, 1, 5, 7), "int8")
+    dims = d.arr("ad8_dims", [1, 6, 5, 7], "int32")
+    ma, mb, sa, sb, fx, rr = float32_add_params("t", 1 / 70, 3, 1 / 192, -2, 1 / 68, 1)
+    d.case("add_s8_bcast", K.add(a, bc, ma, mb, sa, sb, fx, rr, -128, 127, True), "int8",
+           f"ddnd_add_s8_y8({d.arr('ad8_a', a)}, {d.arr('ad8_c', bc)}, {ma}, {mb}, {sa}, {sb}, {fx}, {rr}, "
+           f"-128, 127, 1, {dims}, {d.arr('ad8_bs', [0, 1, 0, 0], 'int32')}, {{y}}, {{core}}, {{n}})")
+    ma, mb, sa, sb, fx, rr = float32_add_params("t", 0.013, 3, 2.1e-4, -2, 0.017, 1)
+    d.case("add_s8_act", K.add(a, b2, ma, mb, sa, sb, fx, rr, -128, 127), "int8",
+           f"ddnd_add_s8_y8(ad8_a, {d.arr('ad8_b2', b2)}, {ma}, {mb}, {sa}, {sb}, {fx}, {rr}, -128, 127, 0, "
+           f"{dims}, {d.arr('ad8_bs2', [210, 35, 7, 1], 'int32')}, {{y}}, {{core}}, {{n}})")
+    d.case("add_s8_rows", K.add(a, brow, ma, mb, sa, sb, fx, rr, -128, 127), "int8",
+           f"ddnd_add_s8_y8(ad8_a, {d.arr('ad8_br', brow)}, {ma}, {mb}, {sa}, {sb}, {fx}, {rr}, -128, 127, 0, "
+           f"{dims}, {d.arr('ad8_bs3', [0, 0, 7, 1], 'int32')}, {{y}}, {{core}}, {{n}})")
+    mm, ss = quantize_multiplier(1.0 / 150)
+    d.case("mul_s8_bcast", K.mul(a, 3, bc, -2, mm, ss, 1, -128, 127), "int8",
+           f"ddnd_mul_s8_y8(ad8_a, 3, ad8_c, -2, {mm}, {ss}, 1, -128, 127, {dims}, ad8_bs, {{y}}, {{core}}, {{n}})")
+
+    # concat: input 0 an identity (copied), input 1 requantized, input 2 copied; along
+    # channels (outer 1) and along the last axis (outer 3 * 5: segments of 1, 7 and 9 elements)
+    x0, x1, x2 = rand((3, 5, 1), "int8"), rand((3, 5, 7), "int8"), rand((3, 5, 9), "int8")
+    m, s = quantize_multiplier_array([1.0, 0.7, 1.0])
+    from ddnd_deploy.emit.calls import concat_copies
+    from ddnd_deploy.quant.intgraph import TensorInfo
+    infos = [TensorInfo(f"x{i}", v.shape, "int8", 1.0, zp) for i, (v, zp) in enumerate(((x0, 5), (x1, -3), (x2, 5)))]
+    copies = concat_copies(infos, m, s, TensorInfo("y", (3, 5, 17), "int8", 1.0, 5))
+    assert copies == [1, 0, 1]
+    for nm, v in (("cc8_x0", x0), ("cc8_x1", x1), ("cc8_x2", x2)):
+        d.arr(nm, v)
+    d.decls.append("static const void *const cc8_xs[3] = {cc8_x0, cc8_x1, cc8_x2};\n")
+    zps, mn, sn, cp = d.arr("cc8_zp", [5, -3, 5], "int32"), d.arr("cc8_m", m), d.arr("cc8_s", s), \
+        d.arr("cc8_copy", copies, "int32")
+    d.case("concat_s8_last", K.concat([x0, x1, x2], [5, -3, 5], m, s, 5, 2, -128, 127), "int8",
+           f"ddnd_concat_s8_y8(cc8_xs, {zps}, {mn}, {sn}, {cp}, 5, -128, 127, 3, 15, "
+           f"{d.arr('cc8_in', [1, 7, 9], 'int32')}, {{y}}, {{core}}, {{n}})")
+    flat = [v.reshape(-1) for v in (x0, x1, x2)]
+    d.case("concat_s8_chan", K.concat(flat, [5, -3, 5], m, s, 5, 0, -128, 127), "int8",
+           f"ddnd_concat_s8_y8(cc8_xs, {zps}, {mn}, {sn}, {cp}, 5, -128, 127, 3, 1, "
+           f"{d.arr('cc8_in1', [15, 105, 135], 'int32')}, {{y}}, {{core}}, {{n}})")
+    d.case("concat_generic_copy", K.concat(flat, [5, -3, 5], m, s, 5, 0, -128, 127), "int8",
+           f"ddnd_concat(cc8_xs, {zps}, {mn}, {sn}, {cp}, 5, -128, 127, 3, "
+           f"{d.arr('cc8_dt', [0, 0, 0], 'int32')}, 1, cc8_in1, {{y}}, {{yd}}, {{core}}, {{n}})")
+
+    for name, dt, shape, pads in (("pad_b8", "int8", (2, 5, 37), (2, 3, 1, 2)),
+                                  ("pad_b8_u8", "uint8", (3, 4, 6), (1, 1, 1, 1)),
+                                  ("pad_i16", "int16", (2, 6, 9), (2, 2, 3, 1))):
+        x = rand((1, *shape), dt)
+        fn = "ddnd_pad_reflect_b8" if name.startswith("pad_b8") else "ddnd_pad_reflect"
+        tcode = "" if fn.endswith("b8") else f"{DTYPE_CODES[dt]}, "
+        d.case(name, K.pad_reflect(x, pads), dt,
+               f"{fn}({d.arr(name + '_x', x)}, {pads[0]}, {pads[1]}, {pads[2]}, {pads[3]}, {tcode}"
+               f"{shape[0]}, {shape[1]}, {shape[2]}, {{y}}, {{core}}, {{n}})")
+
+    x = rand((1, 3, 7, 8), "int8"); mm, ss = quantize_multiplier(1.0 / 9)
+    d.case("avgpool_s8", K.avgpool(x, -4, (3, 3), (2, 2), (1, 1, 1, 1), mm, ss, 2, -128, 127), "int8",
+           f"ddnd_avgpool_s8_y8({d.arr('aps_x', x)}, -4, 3, 3, 2, 2, 1, 1, 1, 1, {mm}, {ss}, 2, -128, 127, "
+           f"3, 7, 8, {{y}}, {{core}}, {{n}})")
+    x = rand((1, 1, 5, 6), "int8")
+    d.case("avgpool_s8_small", K.avgpool(x, 0, (2, 2), (2, 2), (0, 0, 0, 0), mm, ss, 0, -128, 127), "int8",
+           f"ddnd_avgpool_s8_y8({d.arr('ap1_x', x)}, 0, 2, 2, 2, 2, 0, 0, 0, 0, {mm}, {ss}, 0, -128, 127, "
+           f"1, 5, 6, {{y}}, {{core}}, {{n}})")
+
+    for rows in (2, 11):
+        x = rand((1, rows, 24), "int8"); g = RNG.integers(-(1 << 24), 1 << 24, 24).astype(np.int32)
+        be = RNG.integers(-(1 << 20), 1 << 20, 24).astype(np.int32)
+        d.case(f"layernorm_s8_r{rows}", K.layernorm(x, -1, g, be, 77, 22, 3, -128, 127), "int8",
+               f"ddnd_layernorm_s8_y8({d.arr(f'lns{rows}_x', x)}, -1, {d.arr(f'lns{rows}_g', g)}, "
+               f"{d.arr(f'lns{rows}_b', be)}, 77, 22, 3, -128, 127, {rows}, 24, {{y}}, {{core}}, {{n}})")
+        lut = np.round(2**20 * np.exp(-0.05 * np.arange(256))).astype(np.int32)
+        mm, ss = quantize_multiplier(255.0 / 2**30)
+        d.case(f"softmax_s8_r{rows}", K.softmax(x, lut, mm, ss, -128, -128, 127), "int8",
+               f"ddnd_softmax_s8_y8(lns{rows}_x, {d.arr(f'sms{rows}_lut', lut)}, {mm}, {ss}, -128, -128, 127, "
+               f"{rows}, 24, {{y}}, {{core}}, {{n}})")
+        mm, ss = quantize_multiplier(127.0 / 2**30)
+        d.case(f"l2norm_s8_r{rows}", K.l2norm(x, 2, 300, mm, ss, 0, -128, 127), "int8",
+               f"ddnd_l2norm_s8_y8(lns{rows}_x, 2, 300, {mm}, {ss}, 0, -128, 127, {rows}, 24, "
+               f"{{y}}, {{core}}, {{n}})")
+
+    x = rand((1, 13, 4, 8), "int8")
+    d.case("transpose_b8", K.transpose(x, (0, 2, 3, 1)), "int8",
+           f"ddnd_transpose_b8({d.arr('trb_x', x)}, {d.arr('trb_p', [0, 2, 3, 1], 'int32')}, 4, "
+           f"{d.arr('trb_d', [1, 13, 4, 8], 'int32')}, {{y}}, {{core}}, {{n}})")
+    x = rand((5, 3, 7), "int16")
+    d.case("transpose_i16_r3", K.transpose(x, (2, 0, 1)), "int16",
+           f"ddnd_transpose({d.arr('tr3_x', x)}, {d.arr('tr3_p', [2, 0, 1, 0], 'int32')}, DDND_INT16, 3, "
+           f"{d.arr('tr3_d', [5, 3, 7, 1], 'int32')}, {{y}}, {{core}}, {{n}})")
+    x = rand((1, 37), "int8")
+    d.case("reshape_copy", x.reshape(37), "int8",
+           f"ddnd_reshape({d.arr('rs_x', x)}, DDND_INT8, 37, {{y}}, {{core}}, {{n}})")
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,8 @@
 """One C kernel call per IntGraph node, with the argument order of the oracle's dispatch.
 
-``node_call(node, graph, ptr, consts)`` returns ``(statement, parallel)``: the C statement for
-``node`` and whether it is a fast kernel that takes ``core, n_cores`` (and computes only that
-core's slice) rather than a generic one that core 0 runs alone. ``ptr(name)`` spells a
+``node_call(node, graph, ptr, consts)`` returns the C statement for ``node``: a kernel call
+that ends in ``core, n_cores`` and computes only that core's share of the output (every
+kernel, fast or generic, splits its work; ddnd_kernels.h). ``ptr(name)`` spells a
 tensor's arena pointer, ``consts.add(node, key, array, dtype, note)`` declares a constant
 array in the weights header and returns its C name, ``consts.need_scratch(nbytes)`` asks for
 a per-core scratch buffer ``ddnd_scratch[core]`` of at least nbytes.
@@ -12,7 +12,10 @@ generation time, for int8 inputs and int8/int16 outputs of conv2d (groups 1), po
 dwconv2d, matmul and matmul_act; they get their weights re-laid out (rows zero-padded to a
 multiple of KALIGN, matmul weights transposed) and the input zero point folded into the bias
 (``bias - x_zp * sum(w)``, exact in int64, used only when it fits int32). Everything else
-takes the generic kernels of ddnd_kernels.c.
+takes the kernels of ddnd_kernels.c, through the entry point of its type signature where it
+has one (``TYPED``: int8 element-wise, row-wise and movement ops) and the generic entry point,
+which takes the element types as arguments, for the rest. A concat input whose requantization
+maps every value of its type to itself (checked on the oracle's own concat) is copied.
 """
 
 from __future__ import annotations
@@ -23,7 +26,8 @@ import numpy as np
 
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_int
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.intgraph import dtype_range
+from ddnd_deploy.quant import kernels as K
+from ddnd_deploy.quant.intgraph import DTYPES, dtype_range
 
 
 def _prod(shape) -> int:
@@ -153,29 +157,84 @@ def fast_call(node, graph, ptr, consts) -> str | None:
     return None
 
 
-def node_call(node, graph, ptr, consts) -> tuple[str, bool]:
-    """(C call of one node, whether it is a parallel fast kernel)."""
+def node_call(node, graph, ptr, consts) -> str:
+    """The C call of one node (fast where one applies, else typed or generic)."""
     stmt = fast_call(node, graph, ptr, consts)
-    if stmt is not None:
-        return stmt, True
-    return generic_call(node, graph, ptr, consts), False
+    return stmt if stmt is not None else generic_call(node, graph, ptr, consts)
+
+
+# The typed entry points of ddnd_kernels.c: (op, input types, output type) -> name suffix.
+# They take the generic kernel's arguments less the element types (_T below).
+TYPED = {
+    ("lut", ("int8",), "int8"): "s8_y8",
+    ("lut_steps", ("int16",), "int8"): "s16_y8",
+    ("add", ("int8", "int8"), "int8"): "s8_y8",
+    ("mul", ("int8", "int8"), "int8"): "s8_y8",
+    ("avgpool", ("int8",), "int8"): "s8_y8",
+    ("layernorm", ("int8",), "int8"): "s8_y8",
+    ("softmax", ("int8",), "int8"): "s8_y8",
+    ("l2norm", ("int8",), "int8"): "s8_y8",
+}
+BYTE_TYPES = ("int8", "uint8")
+
+
+class _T(str):
+    """An element-type argument of a generic kernel (a typed entry point has none)."""
+
+
+def typed_suffix(op: str, in_types: tuple, out_type: str) -> str | None:
+    """The suffix of the typed entry point for these types, or None (the generic one)."""
+    if op == "concat":
+        return "s8_y8" if out_type == "int8" and all(d == "int8" for d in in_types) else None
+    if op in ("pad_reflect", "transpose"):
+        return "b8" if out_type in BYTE_TYPES else None
+    return TYPED.get((op, tuple(in_types), out_type))
+
+
+def _kernel(base: str, suffix: str | None, *args) -> str:
+    """``base[_suffix](args..., core, n_cores);``, the type arguments dropped when typed."""
+    if suffix:
+        args = tuple(a for a in args if not isinstance(a, _T))
+    name = f"{base}_{suffix}" if suffix else base
+    return f"{name}({', '.join(str(a) for a in args)}, core, n_cores);"
+
+
+def concat_copies(xs, multipliers, shifts, y) -> list[int]:
+    """1 for each concat input that the oracle's concat maps to itself on every value of its
+    type (same type, identity requantization), else 0: those inputs are copied."""
+    qmin, qmax = dtype_range(y.dtype)
+    flags = []
+    for x, m, s in zip(xs, multipliers, shifts):
+        if x.dtype != y.dtype:
+            flags.append(0)
+            continue
+        lo, hi = dtype_range(x.dtype)
+        domain = np.arange(lo, hi + 1, dtype=np.int64).astype(DTYPES[x.dtype])
+        got = K.concat([domain], [x.zero_point], np.array([m]), np.array([s]), y.zero_point, 0,
+                       qmin, qmax)
+        flags.append(int(np.array_equal(np.asarray(got, np.int64), domain.astype(np.int64))))
+    return flags
 
 
 def generic_call(node, graph, ptr, consts) -> str:
-    """The generic (single-core, any element type) kernel call of one node."""
+    """The ddnd_kernels.c call of one node: its typed entry point, else the generic one."""
     t, a, p, op = graph.tensors, node.attrs, node.params, node.op
     xi, yi = t[node.inputs[0]], t[node.outputs[0]]
     x, y = ptr(node.inputs[0]), ptr(node.outputs[0])
-    xd, yd = DTYPE_CODES[xi.dtype], DTYPE_CODES[yi.dtype]
+    xd, yd = _T(DTYPE_CODES[xi.dtype]), _T(DTYPE_CODES[yi.dtype])
     zx, zy = xi.zero_point, yi.zero_point
     qmin, qmax = dtype_range(yi.dtype)
     sat = f"{qmin}, {qmax}"
+    typed = typed_suffix(op, tuple(t[n].dtype for n in node.inputs), yi.dtype)
 
     def c(key, arr=None, dtype="int32"):
         return consts.add(node, key, p[key] if arr is None else arr, dtype)
 
     def m0():
         return f"{c_int(np.asarray(p['multiplier']).reshape(-1)[0])}, {c_int(np.asarray(p['shift']).reshape(-1)[0])}"
+
+    def k(base, *args):
+        return _kernel(base, typed, *args)
 
     if op in ("conv2d", "dwconv2d", "pointwise"):
         w = p["weight"]
@@ -184,28 +243,26 @@ def generic_call(node, graph, ptr, consts) -> str:
         wts = f"{c('weight', w, 'int8')}, {c('bias')}, {c('multiplier', _per(p['multiplier'], cout))}, " \
               f"{c('shift', _per(p['shift'], cout))}"
         if op == "pointwise":
-            return (f"ddnd_pointwise({x}, {zx}, {wts}, {zy}, {sat}, {xd}, {cin}, {h * wd}, {cout}, "
-                    f"{y}, {yd});")
+            return k("ddnd_pointwise", x, zx, wts, zy, sat, xd, cin, h * wd, cout, y, yd)
         (sh, sw), (dh, dw), pads = a["stride"], a["dilation"], a["pads"]
         geo = f"{sh}, {sw}, {dh}, {dw}, {pads[0]}, {pads[1]}, {pads[2]}, {pads[3]}"
         if op == "dwconv2d":
-            return (f"ddnd_dwconv2d({x}, {zx}, {wts}, {zy}, {geo}, {sat}, {xd}, {cin}, {h}, {wd}, "
-                    f"{kh}, {kw}, {y}, {yd});")
-        return (f"ddnd_conv2d({x}, {zx}, {wts}, {zy}, {geo}, {a['groups']}, {sat}, {xd}, {cin}, {h}, "
-                f"{wd}, {cout}, {kh}, {kw}, {y}, {yd});")
+            return k("ddnd_dwconv2d", x, zx, wts, zy, geo, sat, xd, cin, h, wd, kh, kw, y, yd)
+        return k("ddnd_conv2d", x, zx, wts, zy, geo, a["groups"], sat, xd, cin, h, wd, cout, kh, kw,
+                 y, yd)
     if op == "matmul" and "weight" in p:
-        k, n = p["weight"].shape
+        kk, n = p["weight"].shape
         rows = _prod(xi.shape[:-1])
-        return (f"ddnd_matmul({x}, {zx}, {c('weight', p['weight'], 'int8')}, {c('bias', _per(p['bias'], n))}, "
-                f"{c('multiplier', _per(p['multiplier'], n))}, {c('shift', _per(p['shift'], n))}, {zy}, "
-                f"{sat}, {xd}, {rows}, {k}, {n}, {y}, {yd});")
+        return k("ddnd_matmul", x, zx, c("weight", p["weight"], "int8"), c("bias", _per(p["bias"], n)),
+                 c("multiplier", _per(p["multiplier"], n)), c("shift", _per(p["shift"], n)), zy, sat,
+                 xd, rows, kk, n, y, yd)
     if op == "matmul":
         bi = t[node.inputs[1]]
         mm, kk, nn = xi.shape[-2], xi.shape[-1], bi.shape[-1]
         if _prod(xi.shape[:-2]) != _prod(bi.shape[:-2]):
             raise DDNDError(f"node {node.name}: batched matmul with broadcast batch is not supported in C")
-        return (f"ddnd_matmul_act({x}, {zx}, {ptr(node.inputs[1])}, {bi.zero_point}, {m0()}, {zy}, "
-                f"{sat}, {xd}, {DTYPE_CODES[bi.dtype]}, {_prod(xi.shape[:-2])}, {mm}, {kk}, {nn}, {y}, {yd});")
+        return k("ddnd_matmul_act", x, zx, ptr(node.inputs[1]), bi.zero_point, m0(), zy, sat, xd,
+                 _T(DTYPE_CODES[bi.dtype]), _prod(xi.shape[:-2]), mm, kk, nn, y, yd)
     if op in ("add", "mul"):
         if tuple(xi.shape) != tuple(yi.shape):
             raise DDNDError(f"node {node.name}: the first operand of {op} must have the output shape")
@@ -215,79 +272,82 @@ def generic_call(node, graph, ptr, consts) -> str:
         else:
             bi = t[node.inputs[1]]
             b, bzp, bdt, bshape = ptr(node.inputs[1]), bi.zero_point, bi.dtype, bi.shape
+        typed = typed_suffix(op, (xi.dtype, bdt), yi.dtype)
         dims = c("dims", np.array(_pad4(yi.shape)))
         strides = c("b_strides", np.array(_broadcast_strides(bshape, yi.shape)))
         mult = np.asarray(p["multiplier"]).reshape(-1)
         shs = [int(v) for v in np.asarray(p["shift"]).reshape(-1)]
-        sh = shs[0]
+        bd = _T(DTYPE_CODES[bdt])
         if op == "add":
             fixed = int(np.asarray(p["fixed"]).reshape(-1)[0])
-            return (f"ddnd_add({x}, {b}, {c_int(mult[0])}, {c_int(mult[1])}, "
-                    f"{shs[0]}, {shs[1]}, {c_int(fixed)}, {shs[2]}, {sat}, {int(a.get('b_scalar', 0))}, "
-                    f"{xd}, {DTYPE_CODES[bdt]}, {dims}, {strides}, {y}, {yd});")
-        return (f"ddnd_mul({x}, {zx}, {b}, {bzp}, {c_int(mult[0])}, {sh}, {zy}, {sat}, {xd}, "
-                f"{DTYPE_CODES[bdt]}, {dims}, {strides}, {y}, {yd});")
+            return _kernel("ddnd_add", typed, x, b, c_int(mult[0]), c_int(mult[1]), shs[0], shs[1],
+                           c_int(fixed), shs[2], sat, int(a.get("b_scalar", 0)), xd, bd, dims, strides,
+                           y, yd)
+        return _kernel("ddnd_mul", typed, x, zx, b, bzp, c_int(mult[0]), shs[0], zy, sat, xd, bd,
+                       dims, strides, y, yd)
     if op == "lut_steps":
         th = np.asarray(p["thresholds"]).astype(np.int16)
-        return (f"ddnd_lut_steps({x}, {c('thresholds', th, 'int16')}, {len(th)}, {a['y0']}, {xd}, "
-                f"{_prod(xi.shape)}, {y}, {yd});")
+        return k("ddnd_lut_steps", x, c("thresholds", th, "int16"), len(th), a["y0"], xd,
+                 _prod(xi.shape), y, yd)
     if op == "lut":
         table = np.asarray(p["lut"]).astype(np.int64).astype(yi.dtype)   # the oracle's astype
-        return (f"ddnd_lut({x}, {c('lut', table, yi.dtype)}, {a['in_min']}, {xd}, {_prod(xi.shape)}, "
-                f"{y}, {yd});")
+        return k("ddnd_lut", x, c("lut", table, yi.dtype), a["in_min"], xd, _prod(xi.shape), y, yd)
     if op == "requant":
-        return f"ddnd_requant({x}, {zx}, {m0()}, {zy}, {sat}, {xd}, {_prod(xi.shape)}, {y}, {yd});"
+        return k("ddnd_requant", x, zx, m0(), zy, sat, xd, _prod(xi.shape), y, yd)
     if op == "concat":
         axis = a["axis"] % len(yi.shape)
         ins = [t[n] for n in node.inputs]
+        mult, shift = _per(p["multiplier"], len(ins)), _per(p["shift"], len(ins))
         xs = consts.add_pointers(node, [ptr(n) for n in node.inputs])
-        return (f"ddnd_concat({xs}, {c('x_zps', np.array([i.zero_point for i in ins]))}, "
-                f"{c('multiplier', _per(p['multiplier'], len(ins)))}, {c('shift', _per(p['shift'], len(ins)))}, "
-                f"{zy}, {sat}, {len(ins)}, {c('x_dtypes', np.array([list(DTYPE_CODES).index(i.dtype) for i in ins]))}, "
-                f"{_prod(yi.shape[:axis])}, {c('inner', np.array([_prod(i.shape[axis:]) for i in ins]))}, {y}, {yd});")
+        x_dtypes = _T(c("x_dtypes", np.array([list(DTYPE_CODES).index(i.dtype) for i in ins]))
+                      if typed is None else "")
+        return k("ddnd_concat", xs, c("x_zps", np.array([i.zero_point for i in ins])),
+                 c("multiplier", mult), c("shift", shift),
+                 c("copy", np.array(concat_copies(ins, mult, shift, yi))), zy, sat, len(ins),
+                 x_dtypes, _prod(yi.shape[:axis]),
+                 c("inner", np.array([_prod(i.shape[axis:]) for i in ins])), y, yd)
     if op == "upsample2x" and "in_table" in p:
         ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("out_mant", "exp"))
         return (f"ddnd_upsample2x_table({x}, {c('in_table', np.asarray(p['in_table']), 'int64')}, "
                 f"{a['in_min']}, {ups}, {zy}, {sat}, {xd}, {_prod(xi.shape[:-2])}, "
                 f"{xi.shape[-2]}, {xi.shape[-1]}, {y}, {yd});")
     if op == "upsample2x":
+        # one core (the tiled program calls ddnd_upsample2x_rows, split by rows: tiled.py)
         ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
         return (f"ddnd_upsample2x({x}, {zx}, {ups}, {zy}, {sat}, {xd}, {_prod(xi.shape[:-2])}, "
                 f"{xi.shape[-2]}, {xi.shape[-1]}, {y}, {yd});")
     if op == "pad_reflect":
         pt, pl, pb, pr = a["pads"]
-        return (f"ddnd_pad_reflect({x}, {pt}, {pl}, {pb}, {pr}, {xd}, {_prod(xi.shape[:-2])}, "
-                f"{xi.shape[-2]}, {xi.shape[-1]}, {y});")
+        return k("ddnd_pad_reflect", x, pt, pl, pb, pr, xd, _prod(xi.shape[:-2]), xi.shape[-2],
+                 xi.shape[-1], y)
     if op == "avgpool":
         (kh, kw), (sh, sw), pads = a["kernel_shape"], a["stride"], a["pads"]
         _, ch, h, w = xi.shape
-        return (f"ddnd_avgpool({x}, {zx}, {kh}, {kw}, {sh}, {sw}, {pads[0]}, {pads[1]}, {pads[2]}, "
-                f"{pads[3]}, {m0()}, {zy}, {sat}, {xd}, {ch}, {h}, {w}, {y}, {yd});")
+        return k("ddnd_avgpool", x, zx, kh, kw, sh, sw, pads[0], pads[1], pads[2], pads[3], m0(), zy,
+                 sat, xd, ch, h, w, y, yd)
     if op in ("layernorm", "softmax", "l2norm"):
         cdim = int(xi.shape[-1])
         rows = _prod(xi.shape) // cdim
         if op == "layernorm":
-            return (f"ddnd_layernorm({x}, {zx}, {c('gamma', _per(p['gamma'], cdim))}, "
-                    f"{c('beta', _per(p['beta'], cdim))}, {c_int(a['eps_q'])}, "
-                    f"{c_int(np.asarray(p['shift']).reshape(-1)[0])}, {zy}, {sat}, "
-                    f"{xd}, {rows}, {cdim}, {y}, {yd});")
+            return k("ddnd_layernorm", x, zx, c("gamma", _per(p["gamma"], cdim)),
+                     c("beta", _per(p["beta"], cdim)), c_int(a["eps_q"]),
+                     c_int(np.asarray(p["shift"]).reshape(-1)[0]), zy, sat, xd, rows, cdim, y, yd)
         if op == "softmax":
-            return (f"ddnd_softmax({x}, {c('exp_lut', np.asarray(p['exp_lut']).astype(np.int32))}, {m0()}, "
-                    f"{zy}, {sat}, {xd}, {rows}, {cdim}, {y}, {yd});")
-        return (f"ddnd_l2norm({x}, {zx}, {c_int(a['eps_q'])}, {m0()}, {zy}, {sat}, {xd}, {rows}, "
-                f"{cdim}, {y}, {yd});")
+            return k("ddnd_softmax", x, c("exp_lut", np.asarray(p["exp_lut"]).astype(np.int32)), m0(),
+                     zy, sat, xd, rows, cdim, y, yd)
+        return k("ddnd_l2norm", x, zx, c_int(a["eps_q"]), m0(), zy, sat, xd, rows, cdim, y, yd)
     if op == "transpose":
         shape = list(xi.shape)
         perm = list(a["perm"])
         while len(shape) > 4 and shape[0] == 1 and perm[0] == 0:
             shape, perm = shape[1:], [q - 1 for q in perm[1:]]
-        return (f"ddnd_transpose({x}, {c('perm', np.array(perm + [0] * (4 - len(perm))))}, {xd}, "
-                f"{len(shape)}, {c('dims', np.array(shape + [1] * (4 - len(shape))))}, {y});")
+        return k("ddnd_transpose", x, c("perm", np.array(perm + [0] * (4 - len(perm)))), xd,
+                 len(shape), c("dims", np.array(shape + [1] * (4 - len(shape)))), y)
     if op == "reshape":
-        return f"ddnd_reshape({x}, {xd}, {_prod(xi.shape)}, {y});"
+        return k("ddnd_reshape", x, xd, _prod(xi.shape), y)
     if op == "gather":
         axis = a["axis"] % len(xi.shape)
         idx = np.array(a["indices"]).reshape(-1)
-        return (f"ddnd_gather({x}, {c('indices', idx)}, {idx.size}, {xd}, {_prod(xi.shape[:axis])}, "
-                f"{xi.shape[axis]}, {_prod(xi.shape[axis + 1:])}, {y});")
+        return k("ddnd_gather", x, c("indices", idx), idx.size, xd, _prod(xi.shape[:axis]),
+                 xi.shape[axis], _prod(xi.shape[axis + 1:]), y)
     raise DDNDError(f"emit: node {node.name!r} has op {op!r}, which has no C kernel")

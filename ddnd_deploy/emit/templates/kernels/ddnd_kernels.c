@@ -4,14 +4,29 @@
  * (|w| <= 127); int16 activations widen each bound by 2^8, still inside int64 wherever an
  * int64 accumulator is used. Accumulators are int64 throughout, so a bound below 2^32 is
  * what ddnd_mul_q31 needs (ddnd_arith.h).
+ *
+ * Each kernel is one body (static, always inlined) that takes the element types as
+ * arguments; the generic entry point passes them through, a typed entry point (_s8_y8, ...)
+ * passes constants, so that ld and st fold into plain loads and stores there. A body computes
+ * core's share of the output (ddnd_share) and walks it with running indices.
  */
 #include "ddnd_kernels.h"
 
+#include <stddef.h>
 #include <string.h>
 
 #include "ddnd_arith.h"
 
-static inline int32_t ld(const void *p, int32_t dtype, int64_t i)
+#if defined(__GNUC__)
+#define DDND_BODY static inline __attribute__((always_inline))
+/* A word that may alias any object (the copies move int8 tensors by 32-bit words). */
+typedef uint32_t __attribute__((__may_alias__)) ddnd_word_t;
+#define DDND_WORDS 1
+#else
+#define DDND_BODY static inline
+#endif
+
+DDND_BODY int32_t ld(const void *p, int32_t dtype, int64_t i)
 {
     switch (dtype) {
     case DDND_UINT8: return ((const uint8_t *)p)[i];
@@ -21,7 +36,7 @@ static inline int32_t ld(const void *p, int32_t dtype, int64_t i)
     }
 }
 
-static inline void st(void *p, int32_t dtype, int64_t i, int64_t v)
+DDND_BODY void st(void *p, int32_t dtype, int64_t i, int64_t v)
 {
     switch (dtype) {
     case DDND_UINT8: ((uint8_t *)p)[i] = (uint8_t)v; break;
@@ -31,10 +46,80 @@ static inline void st(void *p, int32_t dtype, int64_t i, int64_t v)
     }
 }
 
-static int32_t dtype_bytes(int32_t dtype)
+DDND_BODY int32_t dtype_bytes(int32_t dtype)
 {
     return dtype == DDND_INT32 ? 4 : (dtype == DDND_INT16 ? 2 : 1);
 }
+
+/* Copy n bytes (dst and src do not overlap): by 32-bit words where both are equally
+ * aligned, else byte by byte. The GAP8's libc memcpy moves one byte a step. */
+static void copy_bytes(void *dst, const void *src, int32_t n)
+{
+    uint8_t *d = (uint8_t *)dst;
+    const uint8_t *s = (const uint8_t *)src;
+#if defined(DDND_WORDS)
+    if ((((uintptr_t)d ^ (uintptr_t)s) & 3u) == 0) {
+        for (; n > 0 && ((uintptr_t)d & 3u) != 0; --n) {
+            *d++ = *s++;
+        }
+        for (; n >= 16; n -= 16, d += 16, s += 16) {
+            const ddnd_word_t w0 = ((const ddnd_word_t *)(const void *)s)[0];
+            const ddnd_word_t w1 = ((const ddnd_word_t *)(const void *)s)[1];
+            const ddnd_word_t w2 = ((const ddnd_word_t *)(const void *)s)[2];
+            const ddnd_word_t w3 = ((const ddnd_word_t *)(const void *)s)[3];
+            ((ddnd_word_t *)(void *)d)[0] = w0;
+            ((ddnd_word_t *)(void *)d)[1] = w1;
+            ((ddnd_word_t *)(void *)d)[2] = w2;
+            ((ddnd_word_t *)(void *)d)[3] = w3;
+        }
+        for (; n >= 4; n -= 4, d += 4, s += 4) {
+            *(ddnd_word_t *)(void *)d = *(const ddnd_word_t *)(const void *)s;
+        }
+    }
+#endif
+    for (; n > 0; --n) {
+        *d++ = *s++;
+    }
+}
+
+/* A running position in a row-major 4-D index space dims, with the flat index of a second
+ * operand read with strides (0 on broadcast axes): pos_at seeks, pos_next steps by one. */
+typedef struct {
+    int32_t d[4];
+    int64_t si;
+} ddnd_pos_t;
+
+static void pos_at(ddnd_pos_t *p, int64_t i, const int32_t dims[4], const int32_t strides[4])
+{
+    int32_t k;
+    p->si = 0;
+    for (k = 3; k >= 0; --k) {
+        p->d[k] = (int32_t)(i % dims[k]);
+        i /= dims[k];
+        p->si += (int64_t)p->d[k] * strides[k];
+    }
+}
+
+DDND_BODY void pos_next(ddnd_pos_t *p, const int32_t dims[4], const int32_t strides[4])
+{
+    int32_t k = 3;
+    p->si += strides[3];
+    while (++p->d[k] == dims[k] && k > 0) {
+        p->si -= (int64_t)dims[k] * strides[k];
+        p->d[k] = 0;
+        --k;
+        p->si += strides[k];
+    }
+}
+
+/* Whether strides are dims' own row-major strides (the second operand is not broadcast). */
+static int32_t is_dense(const int32_t dims[4], const int32_t strides[4])
+{
+    return strides[3] == 1 && strides[2] == dims[3] && strides[1] == dims[2] * dims[3]
+           && strides[0] == dims[1] * dims[2] * dims[3];
+}
+
+/* ---- convolutions and matmuls (the generic types; ddnd_kernels_fast.h has the hot ones) --- */
 
 void ddnd_conv2d(const void *x, int32_t x_zp, const int8_t *weight, const int32_t *bias,
                  const int32_t *multiplier, const int32_t *shift, int32_t y_zp,
@@ -42,40 +127,46 @@ void ddnd_conv2d(const void *x, int32_t x_zp, const int8_t *weight, const int32_
                  int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r, int32_t groups,
                  int32_t qmin, int32_t qmax,
                  int32_t x_dtype, int32_t cin, int32_t h, int32_t w, int32_t cout, int32_t kh,
-                 int32_t kw, void *y, int32_t y_dtype)
+                 int32_t kw, void *y, int32_t y_dtype, int32_t core, int32_t n_cores)
 {
     /* Overflow: each product |(x - x_zp) w| <= 255 * 127 < 2^15; K = cin/g kh kw terms give
      * |acc| <= K 2^15 + |bias| < 2^32 for K <= 2^16 and |bias| < 2^31. Padded taps are the
-     * input zero point, i.e. they add 0, so they are skipped. */
+     * input zero point, i.e. they add 0, so they are skipped. Core's share: output elements. */
     const int32_t ho = (h + pad_t + pad_b - dil_h * (kh - 1) - 1) / stride_h + 1;
     const int32_t wo = (w + pad_l + pad_r - dil_w * (kw - 1) - 1) / stride_w + 1;
     const int32_t cin_g = cin / groups, cout_g = cout / groups;
-    int32_t co, oy, ox, ci, ky, kx;
-    for (co = 0; co < cout; ++co) {
+    int32_t begin, end, i, co, oy, ox, ci, ky, kx;
+    ddnd_share(cout * ho * wo, 1, core, n_cores, &begin, &end);
+    co = begin / (ho * wo);
+    oy = begin / wo - co * ho;
+    ox = begin % wo;
+    for (i = begin; i < end; ++i) {
         const int32_t ci0 = (co / cout_g) * cin_g;
         const int8_t *wc = weight + (int64_t)co * cin_g * kh * kw;
-        for (oy = 0; oy < ho; ++oy) {
-            for (ox = 0; ox < wo; ++ox) {
-                int64_t acc = bias[co];
-                for (ci = 0; ci < cin_g; ++ci) {
-                    const int64_t plane = (int64_t)(ci0 + ci) * h * w;
-                    const int8_t *wk = wc + (int64_t)ci * kh * kw;
-                    for (ky = 0; ky < kh; ++ky) {
-                        const int32_t iy = oy * stride_h - pad_t + ky * dil_h;
-                        if (iy < 0 || iy >= h) {
-                            continue;
-                        }
-                        for (kx = 0; kx < kw; ++kx) {
-                            const int32_t ix = ox * stride_w - pad_l + kx * dil_w;
-                            if (ix >= 0 && ix < w) {
-                                acc += (int64_t)(ld(x, x_dtype, plane + (int64_t)iy * w + ix) - x_zp)
-                                       * wk[ky * kw + kx];
-                            }
-                        }
+        int64_t acc = bias[co];
+        for (ci = 0; ci < cin_g; ++ci) {
+            const int64_t plane = (int64_t)(ci0 + ci) * h * w;
+            const int8_t *wk = wc + (int64_t)ci * kh * kw;
+            for (ky = 0; ky < kh; ++ky) {
+                const int32_t iy = oy * stride_h - pad_t + ky * dil_h;
+                if (iy < 0 || iy >= h) {
+                    continue;
+                }
+                for (kx = 0; kx < kw; ++kx) {
+                    const int32_t ix = ox * stride_w - pad_l + kx * dil_w;
+                    if (ix >= 0 && ix < w) {
+                        acc += (int64_t)(ld(x, x_dtype, plane + (int64_t)iy * w + ix) - x_zp)
+                               * wk[ky * kw + kx];
                     }
                 }
-                st(y, y_dtype, ((int64_t)co * ho + oy) * wo + ox,
-                   ddnd_requantize(acc, multiplier[co], shift[co], y_zp, qmin, qmax));
+            }
+        }
+        st(y, y_dtype, i, ddnd_requantize(acc, multiplier[co], shift[co], y_zp, qmin, qmax));
+        if (++ox == wo) {
+            ox = 0;
+            if (++oy == ho) {
+                oy = 0;
+                ++co;
             }
         }
     }
@@ -87,31 +178,35 @@ void ddnd_dwconv2d(const void *x, int32_t x_zp, const int8_t *weight, const int3
                    int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
                    int32_t qmin, int32_t qmax,
                    int32_t x_dtype, int32_t c, int32_t h, int32_t w, int32_t kh, int32_t kw,
-                   void *y, int32_t y_dtype)
+                   void *y, int32_t y_dtype, int32_t core, int32_t n_cores)
 {
     /* Overflow: |acc| <= kh kw 2^15 + |bias| (2^18.2 for 3x3). */
     ddnd_conv2d(x, x_zp, weight, bias, multiplier, shift, y_zp, stride_h, stride_w, dil_h,
                 dil_w, pad_t, pad_l, pad_b, pad_r, c, qmin, qmax, x_dtype, c, h, w, c, kh, kw,
-                y, y_dtype);
+                y, y_dtype, core, n_cores);
 }
 
 void ddnd_pointwise(const void *x, int32_t x_zp, const int8_t *weight, const int32_t *bias,
                     const int32_t *multiplier, const int32_t *shift, int32_t y_zp,
                     int32_t qmin, int32_t qmax,
                     int32_t x_dtype, int32_t cin, int32_t hw, int32_t cout, void *y,
-                    int32_t y_dtype)
+                    int32_t y_dtype, int32_t core, int32_t n_cores)
 {
-    /* Overflow: |acc| <= cin 2^15 + |bias| < 2^32 for cin <= 2^16. */
-    int32_t co, p, ci;
-    for (co = 0; co < cout; ++co) {
+    /* Overflow: |acc| <= cin 2^15 + |bias| < 2^32 for cin <= 2^16. Share: output elements. */
+    int32_t begin, end, i, co, p, ci;
+    ddnd_share(cout * hw, 1, core, n_cores, &begin, &end);
+    co = begin / hw;
+    p = begin % hw;
+    for (i = begin; i < end; ++i) {
         const int8_t *wc = weight + (int64_t)co * cin;
-        for (p = 0; p < hw; ++p) {
-            int64_t acc = bias[co];
-            for (ci = 0; ci < cin; ++ci) {
-                acc += (int64_t)(ld(x, x_dtype, (int64_t)ci * hw + p) - x_zp) * wc[ci];
-            }
-            st(y, y_dtype, (int64_t)co * hw + p,
-               ddnd_requantize(acc, multiplier[co], shift[co], y_zp, qmin, qmax));
+        int64_t acc = bias[co];
+        for (ci = 0; ci < cin; ++ci) {
+            acc += (int64_t)(ld(x, x_dtype, (int64_t)ci * hw + p) - x_zp) * wc[ci];
+        }
+        st(y, y_dtype, i, ddnd_requantize(acc, multiplier[co], shift[co], y_zp, qmin, qmax));
+        if (++p == hw) {
+            p = 0;
+            ++co;
         }
     }
 }
@@ -119,18 +214,23 @@ void ddnd_pointwise(const void *x, int32_t x_zp, const int8_t *weight, const int
 void ddnd_matmul(const void *a, int32_t a_zp, const int8_t *weight, const int32_t *bias,
                  const int32_t *multiplier, const int32_t *shift, int32_t y_zp,
                  int32_t qmin, int32_t qmax,
-                 int32_t a_dtype, int32_t rows, int32_t k, int32_t n, void *y, int32_t y_dtype)
+                 int32_t a_dtype, int32_t rows, int32_t k, int32_t n, void *y, int32_t y_dtype,
+                 int32_t core, int32_t n_cores)
 {
-    /* Overflow: |acc| <= k 2^15 + |bias| < 2^32 for k <= 2^16. */
-    int32_t r, j, i;
-    for (r = 0; r < rows; ++r) {
-        for (j = 0; j < n; ++j) {
-            int64_t acc = bias[j];
-            for (i = 0; i < k; ++i) {
-                acc += (int64_t)(ld(a, a_dtype, (int64_t)r * k + i) - a_zp) * weight[(int64_t)i * n + j];
-            }
-            st(y, y_dtype, (int64_t)r * n + j,
-               ddnd_requantize(acc, multiplier[j], shift[j], y_zp, qmin, qmax));
+    /* Overflow: |acc| <= k 2^15 + |bias| < 2^32 for k <= 2^16. Share: output elements. */
+    int32_t begin, end, e, r, j, i;
+    ddnd_share(rows * n, 1, core, n_cores, &begin, &end);
+    r = begin / n;
+    j = begin % n;
+    for (e = begin; e < end; ++e) {
+        int64_t acc = bias[j];
+        for (i = 0; i < k; ++i) {
+            acc += (int64_t)(ld(a, a_dtype, (int64_t)r * k + i) - a_zp) * weight[(int64_t)i * n + j];
+        }
+        st(y, y_dtype, e, ddnd_requantize(acc, multiplier[j], shift[j], y_zp, qmin, qmax));
+        if (++j == n) {
+            j = 0;
+            ++r;
         }
     }
 }
@@ -138,41 +238,65 @@ void ddnd_matmul(const void *a, int32_t a_zp, const int8_t *weight, const int32_
 void ddnd_matmul_act(const void *a, int32_t a_zp, const void *b, int32_t b_zp,
                      int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
                      int32_t a_dtype, int32_t b_dtype, int32_t batch, int32_t m, int32_t k,
-                     int32_t n, void *y, int32_t y_dtype)
+                     int32_t n, void *y, int32_t y_dtype, int32_t core, int32_t n_cores)
 {
-    /* Overflow: each product <= 255 * 255 < 2^16; |acc| <= k 2^16 < 2^32 for k <= 2^16. */
-    int32_t s, i, j, t;
-    for (s = 0; s < batch; ++s) {
-        const int64_t ao = (int64_t)s * m * k, bo = (int64_t)s * k * n, yo = (int64_t)s * m * n;
-        for (i = 0; i < m; ++i) {
-            for (j = 0; j < n; ++j) {
-                int64_t acc = 0;
-                for (t = 0; t < k; ++t) {
-                    acc += (int64_t)(ld(a, a_dtype, ao + (int64_t)i * k + t) - a_zp)
-                           * (ld(b, b_dtype, bo + (int64_t)t * n + j) - b_zp);
-                }
-                st(y, y_dtype, yo + (int64_t)i * n + j,
-                   ddnd_requantize(acc, multiplier, shift, y_zp, qmin, qmax));
+    /* Overflow: each product <= 255 * 255 < 2^16; |acc| <= k 2^16 < 2^32 for k <= 2^16.
+     * Share: output elements. */
+    int32_t begin, end, e, s, i, j, t;
+    ddnd_share(batch * m * n, 1, core, n_cores, &begin, &end);
+    s = begin / (m * n);
+    i = begin / n - s * m;
+    j = begin % n;
+    for (e = begin; e < end; ++e) {
+        const int64_t ao = (int64_t)s * m * k + (int64_t)i * k, bo = (int64_t)s * k * n + j;
+        int64_t acc = 0;
+        for (t = 0; t < k; ++t) {
+            acc += (int64_t)(ld(a, a_dtype, ao + t) - a_zp) * (ld(b, b_dtype, bo + (int64_t)t * n) - b_zp);
+        }
+        st(y, y_dtype, e, ddnd_requantize(acc, multiplier, shift, y_zp, qmin, qmax));
+        if (++j == n) {
+            j = 0;
+            if (++i == m) {
+                i = 0;
+                ++s;
             }
         }
     }
 }
 
-void ddnd_lut(const void *x, const void *table, int32_t in_min,
-              int32_t x_dtype, int32_t n, void *y, int32_t y_dtype)
+/* ---- element-wise ----------------------------------------------------------------------- */
+
+DDND_BODY void lut_body(const void *x, const void *table, int32_t in_min, int32_t x_dtype,
+                        int32_t n, void *y, int32_t y_dtype, int32_t core, int32_t n_cores)
 {
-    int32_t i;
-    for (i = 0; i < n; ++i) {
+    int32_t i, begin, end;
+    ddnd_share(n, 4, core, n_cores, &begin, &end);
+    for (i = begin; i < end; ++i) {
         st(y, y_dtype, i, ld(table, y_dtype, ld(x, x_dtype, i) - in_min));
     }
 }
 
-void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, int32_t y0,
-                    int32_t x_dtype, int32_t n, void *y, int32_t y_dtype)
+void ddnd_lut(const void *x, const void *table, int32_t in_min,
+              int32_t x_dtype, int32_t n, void *y, int32_t y_dtype, int32_t core,
+              int32_t n_cores)
+{
+    lut_body(x, table, in_min, x_dtype, n, y, y_dtype, core, n_cores);
+}
+
+void ddnd_lut_s8_y8(const int8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y,
+                    int32_t core, int32_t n_cores)
+{
+    lut_body(x, table, in_min, DDND_INT8, n, y, DDND_INT8, core, n_cores);
+}
+
+DDND_BODY void lut_steps_body(const void *x, const int16_t *thresholds, int32_t n_steps,
+                              int32_t y0, int32_t x_dtype, int32_t n, void *y, int32_t y_dtype,
+                              int32_t core, int32_t n_cores)
 {
     /* y = y0 + (number of thresholds <= x): binary search in the sorted thresholds. */
-    int32_t i;
-    for (i = 0; i < n; ++i) {
+    int32_t i, begin, end;
+    ddnd_share(n, 4, core, n_cores, &begin, &end);
+    for (i = begin; i < end; ++i) {
         const int32_t v = ld(x, x_dtype, i);
         int32_t lo = 0, hi = n_steps;   /* invariant: thresholds[0..lo) <= v < thresholds[hi..) */
         while (lo < hi) {
@@ -187,33 +311,88 @@ void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, i
     }
 }
 
-void ddnd_add(const void *a, const void *b, int32_t a_mant, int32_t b_mant, int32_t a_shift,
-              int32_t b_shift, int64_t fixed, int32_t right, int32_t qmin, int32_t qmax,
-              int32_t b_scalar, int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
-              const int32_t b_strides[4], void *y, int32_t y_dtype)
+void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, int32_t y0,
+                    int32_t x_dtype, int32_t n, void *y, int32_t y_dtype, int32_t core,
+                    int32_t n_cores)
+{
+    lut_steps_body(x, thresholds, n_steps, y0, x_dtype, n, y, y_dtype, core, n_cores);
+}
+
+void ddnd_lut_steps_s16_y8(const int16_t *x, const int16_t *thresholds, int32_t n_steps,
+                           int32_t y0, int32_t n, int8_t *y, int32_t core, int32_t n_cores)
+{
+    lut_steps_body(x, thresholds, n_steps, y0, DDND_INT16, n, y, DDND_INT8, core, n_cores);
+}
+
+DDND_BODY void add_body(const void *a, const void *b, int32_t a_mant, int32_t b_mant,
+                        int32_t a_shift, int32_t b_shift, int64_t fixed, int32_t right,
+                        int32_t qmin, int32_t qmax, int32_t b_scalar, int32_t a_dtype,
+                        int32_t b_dtype, const int32_t dims[4], const int32_t b_strides[4],
+                        void *y, int32_t y_dtype, int32_t core, int32_t n_cores)
 {
     /* ORT's x86 QLinearAdd emulated: y = rint(fma(a, r_a, fma(b, r_b, F))) on the raw operands,
      * every value an integer multiple of 2^-right and each float32 rounding a round_sig24:
      * u = round_sig24(b b_mant 2^b_shift + fixed) (b_scalar: fixed + round_sig24(b ...)),
      * y = round_shift_even(round_sig24(a a_mant 2^a_shift + u), right).
-     * Overflow: |a|, |b| <= 2^16, mantissas < 2^24, shifts <= 22: terms < 2^62; |fixed| < 2^61. */
-    int64_t i = 0;
-    int32_t d0, d1, d2, d3;
-    for (d0 = 0; d0 < dims[0]; ++d0) {
-        for (d1 = 0; d1 < dims[1]; ++d1) {
-            for (d2 = 0; d2 < dims[2]; ++d2) {
-                for (d3 = 0; d3 < dims[3]; ++d3, ++i) {
-                    const int64_t bi = (int64_t)d0 * b_strides[0] + (int64_t)d1 * b_strides[1]
-                                       + (int64_t)d2 * b_strides[2] + (int64_t)d3 * b_strides[3];
-                    const int64_t tb = (int64_t)ld(b, b_dtype, bi) * b_mant
-                                       * ((int64_t)1 << b_shift);   /* no << of negatives */
-                    const int64_t u = b_scalar ? ddnd_round_sig24(fixed + ddnd_round_sig24(tb))
-                                               : ddnd_round_sig24(tb + fixed);
-                    const int64_t ta = (int64_t)ld(a, a_dtype, i) * a_mant * ((int64_t)1 << a_shift);
-                    const int64_t v = ddnd_round_shift_even(ddnd_round_sig24(ta + u), right);
-                    st(y, y_dtype, i, ddnd_sat(v, qmin, qmax));
-                }
-            }
+     * Overflow: |a|, |b| <= 2^16, mantissas < 2^24, shifts <= 22: terms < 2^62; |fixed| < 2^61.
+     * Core's share: output elements i, b's element bi = i (dense) or by its strides. */
+    const int32_t dense = is_dense(dims, b_strides);
+    int32_t begin, end, i;
+    ddnd_pos_t pos;
+    ddnd_share(dims[0] * dims[1] * dims[2] * dims[3], 4, core, n_cores, &begin, &end);
+    pos_at(&pos, begin, dims, b_strides);
+    for (i = begin; i < end; ++i) {
+        const int64_t bi = dense ? i : pos.si;
+        const int64_t tb = (int64_t)ld(b, b_dtype, bi) * b_mant
+                           * ((int64_t)1 << b_shift);   /* no << of negatives */
+        const int64_t u = b_scalar ? ddnd_round_sig24(fixed + ddnd_round_sig24(tb))
+                                   : ddnd_round_sig24(tb + fixed);
+        const int64_t ta = (int64_t)ld(a, a_dtype, i) * a_mant * ((int64_t)1 << a_shift);
+        const int64_t v = ddnd_round_shift_even(ddnd_round_sig24(ta + u), right);
+        st(y, y_dtype, i, ddnd_sat(v, qmin, qmax));
+        if (!dense) {
+            pos_next(&pos, dims, b_strides);
+        }
+    }
+}
+
+void ddnd_add(const void *a, const void *b, int32_t a_mant, int32_t b_mant, int32_t a_shift,
+              int32_t b_shift, int64_t fixed, int32_t right, int32_t qmin, int32_t qmax,
+              int32_t b_scalar, int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
+              const int32_t b_strides[4], void *y, int32_t y_dtype, int32_t core,
+              int32_t n_cores)
+{
+    add_body(a, b, a_mant, b_mant, a_shift, b_shift, fixed, right, qmin, qmax, b_scalar, a_dtype,
+             b_dtype, dims, b_strides, y, y_dtype, core, n_cores);
+}
+
+void ddnd_add_s8_y8(const int8_t *a, const int8_t *b, int32_t a_mant, int32_t b_mant,
+                    int32_t a_shift, int32_t b_shift, int64_t fixed, int32_t right,
+                    int32_t qmin, int32_t qmax, int32_t b_scalar, const int32_t dims[4],
+                    const int32_t b_strides[4], int8_t *y, int32_t core, int32_t n_cores)
+{
+    add_body(a, b, a_mant, b_mant, a_shift, b_shift, fixed, right, qmin, qmax, b_scalar,
+             DDND_INT8, DDND_INT8, dims, b_strides, y, DDND_INT8, core, n_cores);
+}
+
+DDND_BODY void mul_body(const void *a, int32_t a_zp, const void *b, int32_t b_zp,
+                        int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin,
+                        int32_t qmax, int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
+                        const int32_t b_strides[4], void *y, int32_t y_dtype, int32_t core,
+                        int32_t n_cores)
+{
+    /* Overflow: |acc| <= 255 * 255 < 2^16 (int16 x int8: < 2^24). Share: as ddnd_add. */
+    const int32_t dense = is_dense(dims, b_strides);
+    int32_t begin, end, i;
+    ddnd_pos_t pos;
+    ddnd_share(dims[0] * dims[1] * dims[2] * dims[3], 4, core, n_cores, &begin, &end);
+    pos_at(&pos, begin, dims, b_strides);
+    for (i = begin; i < end; ++i) {
+        const int64_t bi = dense ? i : pos.si;
+        const int64_t acc = (int64_t)(ld(a, a_dtype, i) - a_zp) * (ld(b, b_dtype, bi) - b_zp);
+        st(y, y_dtype, i, ddnd_requantize(acc, multiplier, shift, y_zp, qmin, qmax));
+        if (!dense) {
+            pos_next(&pos, dims, b_strides);
         }
     }
 }
@@ -221,57 +400,100 @@ void ddnd_add(const void *a, const void *b, int32_t a_mant, int32_t b_mant, int3
 void ddnd_mul(const void *a, int32_t a_zp, const void *b, int32_t b_zp, int32_t multiplier,
               int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
               int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
-              const int32_t b_strides[4], void *y, int32_t y_dtype)
+              const int32_t b_strides[4], void *y, int32_t y_dtype, int32_t core,
+              int32_t n_cores)
 {
-    /* Overflow: |acc| <= 255 * 255 < 2^16 (int16 x int8: < 2^24). */
-    int64_t i = 0;
-    int32_t d0, d1, d2, d3;
-    for (d0 = 0; d0 < dims[0]; ++d0) {
-        for (d1 = 0; d1 < dims[1]; ++d1) {
-            for (d2 = 0; d2 < dims[2]; ++d2) {
-                for (d3 = 0; d3 < dims[3]; ++d3, ++i) {
-                    const int64_t bi = (int64_t)d0 * b_strides[0] + (int64_t)d1 * b_strides[1]
-                                       + (int64_t)d2 * b_strides[2] + (int64_t)d3 * b_strides[3];
-                    const int64_t acc = (int64_t)(ld(a, a_dtype, i) - a_zp) * (ld(b, b_dtype, bi) - b_zp);
-                    st(y, y_dtype, i, ddnd_requantize(acc, multiplier, shift, y_zp, qmin, qmax));
-                }
-            }
-        }
-    }
+    mul_body(a, a_zp, b, b_zp, multiplier, shift, y_zp, qmin, qmax, a_dtype, b_dtype, dims,
+             b_strides, y, y_dtype, core, n_cores);
+}
+
+void ddnd_mul_s8_y8(const int8_t *a, int32_t a_zp, const int8_t *b, int32_t b_zp,
+                    int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
+                    const int32_t dims[4], const int32_t b_strides[4], int8_t *y, int32_t core,
+                    int32_t n_cores)
+{
+    mul_body(a, a_zp, b, b_zp, multiplier, shift, y_zp, qmin, qmax, DDND_INT8, DDND_INT8, dims,
+             b_strides, y, DDND_INT8, core, n_cores);
 }
 
 void ddnd_requant(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift, int32_t y_zp,
                   int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t n, void *y,
-                  int32_t y_dtype)
+                  int32_t y_dtype, int32_t core, int32_t n_cores)
 {
     /* Overflow: |acc| <= 2^16 (int16 input). */
-    int32_t i;
-    for (i = 0; i < n; ++i) {
+    int32_t i, begin, end;
+    ddnd_share(n, 4, core, n_cores, &begin, &end);
+    for (i = begin; i < end; ++i) {
         st(y, y_dtype, i, ddnd_requantize((int64_t)ld(x, x_dtype, i) - x_zp, multiplier, shift,
                                        y_zp, qmin, qmax));
     }
 }
 
-void ddnd_concat(const void *const *xs, const int32_t *x_zps, const int32_t *multipliers,
-                 const int32_t *shifts, int32_t y_zp, int32_t qmin, int32_t qmax,
-                 int32_t n_inputs, const int32_t *x_dtypes, int32_t outer,
-                 const int32_t *inner, void *y, int32_t y_dtype)
+/* ---- data movement ----------------------------------------------------------------------- */
+
+DDND_BODY void concat_body(const void *const *xs, const int32_t *x_zps,
+                           const int32_t *multipliers, const int32_t *shifts,
+                           const int32_t *copy, int32_t y_zp, int32_t qmin, int32_t qmax,
+                           int32_t n_inputs, const int32_t *x_dtypes, int32_t x_dtype,
+                           int32_t outer, const int32_t *inner, void *y, int32_t y_dtype,
+                           int32_t core, int32_t n_cores)
 {
-    /* Each element is ddnd_requant of one input: |acc| <= 2^16. */
-    int32_t total = 0, i, o, j, offset = 0;
+    /* Each element is ddnd_requant of one input (|acc| <= 2^16), or a copy where copy[i].
+     * Core's share: a run of output elements, walked as the segments (one outer index, one
+     * input) it crosses. x_dtypes NULL: every input is of type x_dtype. */
+    const int32_t yb = dtype_bytes(y_dtype);
+    int32_t total = 0, i, begin, end, pos;
     for (i = 0; i < n_inputs; ++i) {
         total += inner[i];
     }
-    for (i = 0; i < n_inputs; ++i) {
-        for (o = 0; o < outer; ++o) {
-            for (j = 0; j < inner[i]; ++j) {
-                const int64_t acc = (int64_t)ld(xs[i], x_dtypes[i], (int64_t)o * inner[i] + j) - x_zps[i];
-                st(y, y_dtype, (int64_t)o * total + offset + j,
+    ddnd_share(outer * total, 4, core, n_cores, &begin, &end);
+    for (pos = begin; pos < end;) {
+        const int32_t o = pos / total;
+        int32_t off = pos - o * total, start = 0, j, stop, k;
+        const void *src;
+        i = 0;
+        while (off >= start + inner[i]) {
+            start += inner[i];
+            ++i;
+        }
+        j = off - start;                                     /* first element of input i */
+        stop = start + inner[i] - off < end - pos ? start + inner[i] - off : end - pos;
+        src = xs[i];
+        if (copy[i]) {
+            const uint8_t *s = (const uint8_t *)src + ((int64_t)o * inner[i] + j) * yb;
+            uint8_t *d = (uint8_t *)y + (int64_t)pos * yb;
+            if (s != d) {
+                copy_bytes(d, s, stop * yb);
+            }
+        } else {
+            const int32_t xd = x_dtypes != NULL ? x_dtypes[i] : x_dtype;
+            const int64_t base = (int64_t)o * inner[i] + j;
+            for (k = 0; k < stop; ++k) {
+                const int64_t acc = (int64_t)ld(src, xd, base + k) - x_zps[i];
+                st(y, y_dtype, (int64_t)pos + k,
                    ddnd_requantize(acc, multipliers[i], shifts[i], y_zp, qmin, qmax));
             }
         }
-        offset += inner[i];
+        pos += stop;
     }
+}
+
+void ddnd_concat(const void *const *xs, const int32_t *x_zps, const int32_t *multipliers,
+                 const int32_t *shifts, const int32_t *copy, int32_t y_zp, int32_t qmin,
+                 int32_t qmax, int32_t n_inputs, const int32_t *x_dtypes, int32_t outer,
+                 const int32_t *inner, void *y, int32_t y_dtype, int32_t core, int32_t n_cores)
+{
+    concat_body(xs, x_zps, multipliers, shifts, copy, y_zp, qmin, qmax, n_inputs, x_dtypes,
+                DDND_INT8, outer, inner, y, y_dtype, core, n_cores);
+}
+
+void ddnd_concat_s8_y8(const void *const *xs, const int32_t *x_zps, const int32_t *multipliers,
+                       const int32_t *shifts, const int32_t *copy, int32_t y_zp, int32_t qmin,
+                       int32_t qmax, int32_t n_inputs, int32_t outer, const int32_t *inner,
+                       int8_t *y, int32_t core, int32_t n_cores)
+{
+    concat_body(xs, x_zps, multipliers, shifts, copy, y_zp, qmin, qmax, n_inputs, NULL,
+                DDND_INT8, outer, inner, y, DDND_INT8, core, n_cores);
 }
 
 /* ORT's half-pixel taps of output index o (of 2n) and their weights in 1/4:
@@ -369,23 +591,94 @@ void ddnd_upsample2x_table(const void *x, const int64_t *table, int32_t in_min,
     }
 }
 
+/* i reflected into 0 .. n - 1 (one reflection, as ONNX's reflect pad of at most n - 1). */
+DDND_BODY int32_t reflect(int32_t i, int32_t n)
+{
+    i = i < 0 ? -i : i;
+    return i >= n ? 2 * n - 2 - i : i;
+}
+
+DDND_BODY void pad_reflect_body(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
+                                int32_t pad_r, int32_t dtype, int32_t planes, int32_t h,
+                                int32_t w, void *y, int32_t core, int32_t n_cores)
+{
+    /* Core's share: a run of output elements, walked row by row: the reflected left and right
+     * parts element by element, the middle copied from the input row. */
+    const int32_t ho = h + pad_t + pad_b, wo = w + pad_l + pad_r, eb = dtype_bytes(dtype);
+    int32_t begin, end, pos;
+    ddnd_share(planes * ho * wo, 4, core, n_cores, &begin, &end);
+    for (pos = begin; pos < end;) {
+        const int32_t row = pos / wo, x0 = pos - row * wo;
+        const int32_t x1 = end - pos < wo - x0 ? x0 + (end - pos) : wo;
+        const int32_t p = row / ho, oy = row - p * ho;
+        const int64_t src = ((int64_t)p * h + reflect(oy - pad_t, h)) * w - pad_l;
+        const int64_t dst = (int64_t)row * wo;
+        const int32_t m0 = x0 > pad_l ? x0 : pad_l, m1 = x1 < pad_l + w ? x1 : pad_l + w;
+        int32_t ox;
+        for (ox = x0; ox < x1 && ox < pad_l; ++ox) {
+            st(y, dtype, dst + ox, ld(x, dtype, src + pad_l + reflect(ox - pad_l, w)));
+        }
+        if (m1 > m0) {
+            copy_bytes((uint8_t *)y + (dst + m0) * eb, (const uint8_t *)x + (src + m0) * eb,
+                       (m1 - m0) * eb);
+        }
+        for (ox = x0 > pad_l + w ? x0 : pad_l + w; ox < x1; ++ox) {
+            st(y, dtype, dst + ox, ld(x, dtype, src + pad_l + reflect(ox - pad_l, w)));
+        }
+        pos += x1 - x0;
+    }
+}
+
 void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
                       int32_t pad_r, int32_t dtype, int32_t planes, int32_t h, int32_t w,
-                      void *y)
+                      void *y, int32_t core, int32_t n_cores)
 {
-    const int32_t ho = h + pad_t + pad_b, wo = w + pad_l + pad_r;
-    int32_t p, oy, ox;
-    for (p = 0; p < planes; ++p) {
-        for (oy = 0; oy < ho; ++oy) {
-            int32_t iy = oy - pad_t;
-            iy = iy < 0 ? -iy : iy;
-            iy = iy >= h ? 2 * h - 2 - iy : iy;
-            for (ox = 0; ox < wo; ++ox) {
-                int32_t ix = ox - pad_l;
-                ix = ix < 0 ? -ix : ix;
-                ix = ix >= w ? 2 * w - 2 - ix : ix;
-                st(y, dtype, ((int64_t)p * ho + oy) * wo + ox,
-                   ld(x, dtype, ((int64_t)p * h + iy) * w + ix));
+    pad_reflect_body(x, pad_t, pad_l, pad_b, pad_r, dtype, planes, h, w, y, core, n_cores);
+}
+
+void ddnd_pad_reflect_b8(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
+                         int32_t pad_r, int32_t planes, int32_t h, int32_t w, void *y,
+                         int32_t core, int32_t n_cores)
+{
+    pad_reflect_body(x, pad_t, pad_l, pad_b, pad_r, DDND_INT8, planes, h, w, y, core, n_cores);
+}
+
+DDND_BODY void avgpool_body(const void *x, int32_t x_zp, int32_t kh, int32_t kw,
+                            int32_t stride_h, int32_t stride_w, int32_t pad_t, int32_t pad_l,
+                            int32_t pad_b, int32_t pad_r, int32_t multiplier, int32_t shift,
+                            int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                            int32_t c, int32_t h, int32_t w, void *y, int32_t y_dtype,
+                            int32_t core, int32_t n_cores)
+{
+    /* Overflow: |acc| <= kh kw 255 (9 * 255 for 3x3). Core's share: output elements. */
+    const int32_t ho = (h + pad_t + pad_b - kh) / stride_h + 1;
+    const int32_t wo = (w + pad_l + pad_r - kw) / stride_w + 1;
+    int32_t begin, end, i, ch, oy, ox, ky, kx;
+    ddnd_share(c * ho * wo, 4, core, n_cores, &begin, &end);
+    ch = begin / (ho * wo);
+    oy = begin / wo - ch * ho;
+    ox = begin % wo;
+    for (i = begin; i < end; ++i) {
+        const int64_t plane = (int64_t)ch * h;
+        int64_t acc = 0;
+        for (ky = 0; ky < kh; ++ky) {
+            const int32_t iy = oy * stride_h - pad_t + ky;
+            if (iy < 0 || iy >= h) {
+                continue;
+            }
+            for (kx = 0; kx < kw; ++kx) {
+                const int32_t ix = ox * stride_w - pad_l + kx;
+                if (ix >= 0 && ix < w) {
+                    acc += ld(x, x_dtype, (plane + iy) * w + ix) - x_zp;
+                }
+            }
+        }
+        st(y, y_dtype, i, ddnd_requantize(acc, multiplier, shift, y_zp, qmin, qmax));
+        if (++ox == wo) {
+            ox = 0;
+            if (++oy == ho) {
+                oy = 0;
+                ++ch;
             }
         }
     }
@@ -394,35 +687,30 @@ void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b
 void ddnd_avgpool(const void *x, int32_t x_zp, int32_t kh, int32_t kw, int32_t stride_h,
                   int32_t stride_w, int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
                   int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
-                  int32_t x_dtype, int32_t c, int32_t h, int32_t w, void *y, int32_t y_dtype)
+                  int32_t x_dtype, int32_t c, int32_t h, int32_t w, void *y, int32_t y_dtype,
+                  int32_t core, int32_t n_cores)
 {
-    /* Overflow: |acc| <= kh kw 255 (9 * 255 for 3x3). */
-    const int32_t ho = (h + pad_t + pad_b - kh) / stride_h + 1;
-    const int32_t wo = (w + pad_l + pad_r - kw) / stride_w + 1;
-    int32_t ch, oy, ox, ky, kx;
-    for (ch = 0; ch < c; ++ch) {
-        for (oy = 0; oy < ho; ++oy) {
-            for (ox = 0; ox < wo; ++ox) {
-                int64_t acc = 0;
-                for (ky = 0; ky < kh; ++ky) {
-                    const int32_t iy = oy * stride_h - pad_t + ky;
-                    for (kx = 0; kx < kw; ++kx) {
-                        const int32_t ix = ox * stride_w - pad_l + kx;
-                        if (iy >= 0 && iy < h && ix >= 0 && ix < w) {
-                            acc += ld(x, x_dtype, ((int64_t)ch * h + iy) * w + ix) - x_zp;
-                        }
-                    }
-                }
-                st(y, y_dtype, ((int64_t)ch * ho + oy) * wo + ox,
-                   ddnd_requantize(acc, multiplier, shift, y_zp, qmin, qmax));
-            }
-        }
-    }
+    avgpool_body(x, x_zp, kh, kw, stride_h, stride_w, pad_t, pad_l, pad_b, pad_r, multiplier,
+                 shift, y_zp, qmin, qmax, x_dtype, c, h, w, y, y_dtype, core, n_cores);
 }
 
-void ddnd_layernorm(const void *x, int32_t x_zp, const int32_t *gamma, const int32_t *beta,
-                    int64_t eps_q, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
-                    int32_t x_dtype, int32_t rows, int32_t c, void *y, int32_t y_dtype)
+void ddnd_avgpool_s8_y8(const int8_t *x, int32_t x_zp, int32_t kh, int32_t kw,
+                        int32_t stride_h, int32_t stride_w, int32_t pad_t, int32_t pad_l,
+                        int32_t pad_b, int32_t pad_r, int32_t multiplier, int32_t shift,
+                        int32_t y_zp, int32_t qmin, int32_t qmax, int32_t c, int32_t h,
+                        int32_t w, int8_t *y, int32_t core, int32_t n_cores)
+{
+    avgpool_body(x, x_zp, kh, kw, stride_h, stride_w, pad_t, pad_l, pad_b, pad_r, multiplier,
+                 shift, y_zp, qmin, qmax, DDND_INT8, c, h, w, y, DDND_INT8, core, n_cores);
+}
+
+/* ---- row-wise (core's share: ddnd_share_rows) -------------------------------------------- */
+
+DDND_BODY void layernorm_body(const void *x, int32_t x_zp, const int32_t *gamma,
+                              const int32_t *beta, int64_t eps_q, int32_t shift, int32_t y_zp,
+                              int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
+                              int32_t c, void *y, int32_t y_dtype, int32_t core,
+                              int32_t n_cores)
 {
     /* Per row: S = sum d; centred_i = c d_i - S; V = c sum centred^2 + eps_q; r = isqrt(V);
      * n_i = round_shift(centred_i c round(2^46 / r), 30); acc = gamma n + (beta << shift);
@@ -431,8 +719,9 @@ void ddnd_layernorm(const void *x, int32_t x_zp, const int32_t *gamma, const int
      * Overflow: |centred| <= 2 * 255 c; c sum centred^2 <= c^4 2^18 < 2^62 for c <= 2^11;
      * |centred c inv| <= sqrt(c) 2^46 < 2^52; |n| <= 2^16 sqrt(c) < 2^22, so
      * |gamma n| < 2^53 and |beta << shift| < 2^61: |acc| < 2^62. */
-    int32_t r, i;
-    for (r = 0; r < rows; ++r) {
+    int32_t r, i, r0, r1, j0, j1;
+    ddnd_share_rows(rows, c, core, n_cores, &r0, &r1, &j0, &j1);
+    for (r = r0; r < r1; ++r) {
         const int64_t base = (int64_t)r * c;
         int64_t sum = 0, sq = 0, root, inv;
         for (i = 0; i < c; ++i) {
@@ -445,7 +734,7 @@ void ddnd_layernorm(const void *x, int32_t x_zp, const int32_t *gamma, const int
         root = ddnd_isqrt((int64_t)c * sq + eps_q);
         root = root < 1 ? 1 : root;
         inv = ddnd_reciprocal(root, 46);
-        for (i = 0; i < c; ++i) {
+        for (i = j0; i < j1; ++i) {
             const int64_t centred = (int64_t)c * (ld(x, x_dtype, base + i) - x_zp) - sum;
             const int64_t n = ddnd_round_shift(centred * c * inv, 30);
             const int64_t acc = (int64_t)gamma[i] * n + (int64_t)beta[i] * ((int64_t)1 << shift);
@@ -455,14 +744,34 @@ void ddnd_layernorm(const void *x, int32_t x_zp, const int32_t *gamma, const int
     }
 }
 
-void ddnd_softmax(const void *x, const int32_t *exp_lut, int32_t multiplier, int32_t shift,
-                  int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
-                  int32_t c, void *y, int32_t y_dtype)
+void ddnd_layernorm(const void *x, int32_t x_zp, const int32_t *gamma, const int32_t *beta,
+                    int64_t eps_q, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
+                    int32_t x_dtype, int32_t rows, int32_t c, void *y, int32_t y_dtype,
+                    int32_t core, int32_t n_cores)
+{
+    layernorm_body(x, x_zp, gamma, beta, eps_q, shift, y_zp, qmin, qmax, x_dtype, rows, c, y,
+                   y_dtype, core, n_cores);
+}
+
+void ddnd_layernorm_s8_y8(const int8_t *x, int32_t x_zp, const int32_t *gamma,
+                          const int32_t *beta, int64_t eps_q, int32_t shift, int32_t y_zp,
+                          int32_t qmin, int32_t qmax, int32_t rows, int32_t c, int8_t *y,
+                          int32_t core, int32_t n_cores)
+{
+    layernorm_body(x, x_zp, gamma, beta, eps_q, shift, y_zp, qmin, qmax, DDND_INT8, rows, c, y,
+                   DDND_INT8, core, n_cores);
+}
+
+DDND_BODY void softmax_body(const void *x, const int32_t *exp_lut, int32_t multiplier,
+                            int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
+                            int32_t x_dtype, int32_t rows, int32_t c, void *y, int32_t y_dtype,
+                            int32_t core, int32_t n_cores)
 {
     /* e_j = exp_lut[max - x_j] <= 2^20; S <= c 2^20 < 2^46; inv = round(2^46 / S);
      * p_j = round_shift(e_j inv, 16) <= 2^30; e_j inv <= 2^66 / S <= 2^46 (e_j <= S). */
-    int32_t r, j;
-    for (r = 0; r < rows; ++r) {
+    int32_t r, j, r0, r1, j0, j1;
+    ddnd_share_rows(rows, c, core, n_cores, &r0, &r1, &j0, &j1);
+    for (r = r0; r < r1; ++r) {
         const int64_t base = (int64_t)r * c;
         int32_t mx = ld(x, x_dtype, base);
         int64_t sum = 0, inv;
@@ -474,22 +783,40 @@ void ddnd_softmax(const void *x, const int32_t *exp_lut, int32_t multiplier, int
             sum += exp_lut[mx - ld(x, x_dtype, base + j)];
         }
         inv = ddnd_reciprocal(sum, 46);
-        for (j = 0; j < c; ++j) {
+        for (j = j0; j < j1; ++j) {
             const int64_t p = ddnd_round_shift(exp_lut[mx - ld(x, x_dtype, base + j)] * inv, 16);
             st(y, y_dtype, base + j, ddnd_requantize(p, multiplier, shift, y_zp, qmin, qmax));
         }
     }
 }
 
-void ddnd_l2norm(const void *x, int32_t x_zp, int64_t eps_q, int32_t multiplier, int32_t shift,
-                 int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
-                 int32_t c, void *y, int32_t y_dtype)
+void ddnd_softmax(const void *x, const int32_t *exp_lut, int32_t multiplier, int32_t shift,
+                  int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
+                  int32_t c, void *y, int32_t y_dtype, int32_t core, int32_t n_cores)
+{
+    softmax_body(x, exp_lut, multiplier, shift, y_zp, qmin, qmax, x_dtype, rows, c, y, y_dtype,
+                 core, n_cores);
+}
+
+void ddnd_softmax_s8_y8(const int8_t *x, const int32_t *exp_lut, int32_t multiplier,
+                        int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax, int32_t rows,
+                        int32_t c, int8_t *y, int32_t core, int32_t n_cores)
+{
+    softmax_body(x, exp_lut, multiplier, shift, y_zp, qmin, qmax, DDND_INT8, rows, c, y,
+                 DDND_INT8, core, n_cores);
+}
+
+DDND_BODY void l2norm_body(const void *x, int32_t x_zp, int64_t eps_q, int32_t multiplier,
+                           int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
+                           int32_t x_dtype, int32_t rows, int32_t c, void *y, int32_t y_dtype,
+                           int32_t core, int32_t n_cores)
 {
     /* r = isqrt(2^16 sum d^2) = 2^8 ||d|| (2^16 sum d^2 <= 2^32 c); inv = round(2^46 / r);
      * p_i = round_shift(d_i inv, 8): |d inv| <= 2^8 2^46 = 2^54, |p_i| <= 2^30. */
     const int64_t floor_r = eps_q > 1 ? eps_q : 1;
-    int32_t r, i;
-    for (r = 0; r < rows; ++r) {
+    int32_t r, i, r0, r1, j0, j1;
+    ddnd_share_rows(rows, c, core, n_cores, &r0, &r1, &j0, &j1);
+    for (r = r0; r < r1; ++r) {
         const int64_t base = (int64_t)r * c;
         int64_t sq = 0, root, inv;
         for (i = 0; i < c; ++i) {
@@ -499,7 +826,7 @@ void ddnd_l2norm(const void *x, int32_t x_zp, int64_t eps_q, int32_t multiplier,
         root = ddnd_isqrt(sq << 16);
         root = root < floor_r ? floor_r : root;
         inv = ddnd_reciprocal(root, 46);
-        for (i = 0; i < c; ++i) {
+        for (i = j0; i < j1; ++i) {
             const int64_t d = ld(x, x_dtype, base + i) - x_zp;
             st(y, y_dtype, base + i,
                ddnd_requantize(ddnd_round_shift(d * inv, 8), multiplier, shift, y_zp, qmin, qmax));
@@ -507,14 +834,32 @@ void ddnd_l2norm(const void *x, int32_t x_zp, int64_t eps_q, int32_t multiplier,
     }
 }
 
-void ddnd_transpose(const void *x, const int32_t perm[4], int32_t dtype, int32_t rank,
-                    const int32_t dims[4], void *y)
+void ddnd_l2norm(const void *x, int32_t x_zp, int64_t eps_q, int32_t multiplier, int32_t shift,
+                 int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
+                 int32_t c, void *y, int32_t y_dtype, int32_t core, int32_t n_cores)
 {
-    int64_t xstride[4], ystride_of_x[4];
-    int32_t od[4], k, i0, i1, i2, i3;
-    int64_t yi = 0;
+    l2norm_body(x, x_zp, eps_q, multiplier, shift, y_zp, qmin, qmax, x_dtype, rows, c, y,
+                y_dtype, core, n_cores);
+}
+
+void ddnd_l2norm_s8_y8(const int8_t *x, int32_t x_zp, int64_t eps_q, int32_t multiplier,
+                       int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax, int32_t rows,
+                       int32_t c, int8_t *y, int32_t core, int32_t n_cores)
+{
+    l2norm_body(x, x_zp, eps_q, multiplier, shift, y_zp, qmin, qmax, DDND_INT8, rows, c, y,
+                DDND_INT8, core, n_cores);
+}
+
+/* ---- layout ------------------------------------------------------------------------------- */
+
+DDND_BODY void transpose_body(const void *x, const int32_t perm[4], int32_t dtype,
+                              int32_t rank, const int32_t dims[4], void *y, int32_t core,
+                              int32_t n_cores)
+{
+    /* Core's share: output elements, y's index space walked with x's strides. */
+    int32_t xstride[4], ystride_of_x[4], od[4], d[4], p[4], k, i, begin, end;
+    ddnd_pos_t pos;
     /* pad to rank 4 with leading unit axes */
-    int32_t d[4], p[4];
     for (k = 0; k < 4; ++k) {
         const int32_t src = k - (4 - rank);
         d[k] = src < 0 ? 1 : dims[src];
@@ -528,36 +873,68 @@ void ddnd_transpose(const void *x, const int32_t perm[4], int32_t dtype, int32_t
         od[k] = d[p[k]];
         ystride_of_x[k] = xstride[p[k]];
     }
-    for (i0 = 0; i0 < od[0]; ++i0) {
-        for (i1 = 0; i1 < od[1]; ++i1) {
-            for (i2 = 0; i2 < od[2]; ++i2) {
-                for (i3 = 0; i3 < od[3]; ++i3, ++yi) {
-                    st(y, dtype, yi, ld(x, dtype, i0 * ystride_of_x[0] + i1 * ystride_of_x[1]
-                                                  + i2 * ystride_of_x[2] + i3 * ystride_of_x[3]));
-                }
-            }
-        }
+    ddnd_share(od[0] * od[1] * od[2] * od[3], 4, core, n_cores, &begin, &end);
+    pos_at(&pos, begin, od, ystride_of_x);
+    for (i = begin; i < end; ++i) {
+        st(y, dtype, i, ld(x, dtype, pos.si));
+        pos_next(&pos, od, ystride_of_x);
     }
+}
+
+void ddnd_transpose(const void *x, const int32_t perm[4], int32_t dtype, int32_t rank,
+                    const int32_t dims[4], void *y, int32_t core, int32_t n_cores)
+{
+    transpose_body(x, perm, dtype, rank, dims, y, core, n_cores);
+}
+
+void ddnd_transpose_b8(const void *x, const int32_t perm[4], int32_t rank,
+                       const int32_t dims[4], void *y, int32_t core, int32_t n_cores)
+{
+    transpose_body(x, perm, DDND_INT8, rank, dims, y, core, n_cores);
 }
 
 void ddnd_gather(const void *x, const int32_t *indices, int32_t n_indices, int32_t dtype,
-                 int32_t outer, int32_t axis_len, int32_t inner, void *y)
+                 int32_t outer, int32_t axis_len, int32_t inner, void *y, int32_t core,
+                 int32_t n_cores)
 {
-    int32_t o, k, i;
-    for (o = 0; o < outer; ++o) {
-        for (k = 0; k < n_indices; ++k) {
-            const int32_t idx = indices[k] < 0 ? indices[k] + axis_len : indices[k];
-            for (i = 0; i < inner; ++i) {
-                st(y, dtype, ((int64_t)o * n_indices + k) * inner + i,
-                   ld(x, dtype, ((int64_t)o * axis_len + idx) * inner + i));
+    /* Core's share: output elements (o, k, i), walked with running indices. */
+    int32_t begin, end, e, o, k, i;
+    ddnd_share(outer * n_indices * inner, 4, core, n_cores, &begin, &end);
+    o = begin / (n_indices * inner);
+    k = begin / inner - o * n_indices;
+    i = begin % inner;
+    for (e = begin; e < end; ++e) {
+        const int32_t idx = indices[k] < 0 ? indices[k] + axis_len : indices[k];
+        st(y, dtype, e, ld(x, dtype, ((int64_t)o * axis_len + idx) * inner + i));
+        if (++i == inner) {
+            i = 0;
+            if (++k == n_indices) {
+                k = 0;
+                ++o;
             }
         }
     }
 }
 
-void ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y)
+void ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y, int32_t core,
+                  int32_t n_cores)
 {
-    if (x != y) {
-        memmove(y, x, (size_t)n * (size_t)dtype_bytes(dtype));
+    /* Core's share: a run of bytes. Overlapping distinct buffers (which the plan does not
+     * make) are moved by core 0 alone, as memmove. */
+    const int32_t bytes = n * dtype_bytes(dtype);
+    const uint8_t *s = (const uint8_t *)x;
+    uint8_t *d = (uint8_t *)y;
+    int32_t begin, end;
+    if (x == y) {
+        return;
     }
+    if ((uintptr_t)d < (uintptr_t)s + (uintptr_t)bytes
+        && (uintptr_t)s < (uintptr_t)d + (uintptr_t)bytes) {
+        if (core == 0) {
+            memmove(d, s, (size_t)bytes);
+        }
+        return;
+    }
+    ddnd_share(bytes, 4, core, n_cores, &begin, &end);
+    copy_bytes(d + begin, s + begin, end - begin);
 }

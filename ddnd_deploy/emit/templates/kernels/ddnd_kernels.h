@@ -2,13 +2,25 @@
  *
  * One to one with ddnd_deploy/quant/kernels.py: the same name with a ddnd_ prefix and the
  * numpy arguments in the same order; the shapes, the element types (DDND_INT8...) and the
- * output follow. All arithmetic is integer (int32 and int64), rounding is in ddnd_arith.h,
- * every result is saturated to [qmin, qmax]. Tensors are contiguous row-major (NCHW with
- * batch 1). The overflow argument of each accumulator is in ddnd_kernels.c.
+ * output follow, then (core, n_cores). All arithmetic is integer (int32 and int64), rounding
+ * is in ddnd_arith.h, every result is saturated to [qmin, qmax]. Tensors are contiguous
+ * row-major (NCHW with batch 1). The overflow argument of each accumulator is in
+ * ddnd_kernels.c.
  *
- * These are the generic kernels (any element type, one core). The hot ops' specialised,
- * multi-core fast paths, chosen by the emitter where the types allow, are in
- * ddnd_kernels_fast.h; they give the same bits.
+ * Parallelism: every kernel takes (core, n_cores) and computes only core's share of the
+ * output (ddnd_share: flat output elements, or rows for the row-wise LayerNorm, L2 norm and
+ * softmax); the shares of cores 0 .. n_cores - 1 cover the output exactly once and every
+ * element is computed as by one core, so the result does not depend on n_cores (the host and
+ * qemu builds run the cores one after another, the GAP8 all at once). A core writes only its
+ * share of y and reads only x, so x and y must not overlap (except ddnd_reshape's x == y, and
+ * an element-wise kernel's x == y).
+ *
+ * Type signatures: the generic entry points take the element types as arguments; the hot
+ * signatures have their own entry points (suffix _s8_y8: int8 operands and output; _s16_y8;
+ * _b8: data movement of any 8-bit type), the same body compiled with the types fixed, so
+ * they read and write without a per-element type switch. The emitter (emit/calls.py) picks
+ * them by the node's types. The fast convolution and matmul paths are in
+ * ddnd_kernels_fast.h; they give the same bits as the generic ones here.
  */
 #ifndef DDND_KERNELS_H
 #define DDND_KERNELS_H
@@ -17,6 +29,37 @@
 
 enum { DDND_INT8 = 0, DDND_UINT8 = 1, DDND_INT16 = 2, DDND_INT32 = 3 };
 
+/* [*begin, *end): core's share of n items split into n_cores runs of whole grains of `grain`
+ * items (the last run ends at n) whose grain counts differ by at most one. */
+static inline void ddnd_share(int32_t n, int32_t grain, int32_t core, int32_t n_cores,
+                              int32_t *begin, int32_t *end)
+{
+    const int64_t units = ((int64_t)n + grain - 1) / grain;
+    const int64_t a = units * core / n_cores * grain, b = units * (core + 1) / n_cores * grain;
+    *begin = (int32_t)(a < n ? a : n);
+    *end = (int32_t)(b < n ? b : n);
+}
+
+/* core's share of a (rows, c) row-wise op: rows [*r0, *r1), and in each of them the elements
+ * [*j0, *j1). With rows >= n_cores, whole rows; with fewer rows, every row gets a run of
+ * cores that split its elements (each of them computes the row's statistics itself). */
+static inline void ddnd_share_rows(int32_t rows, int32_t c, int32_t core, int32_t n_cores,
+                                   int32_t *r0, int32_t *r1, int32_t *j0, int32_t *j1)
+{
+    if (rows >= n_cores || rows == 0) {
+        ddnd_share(rows, 1, core, n_cores, r0, r1);
+        *j0 = 0;
+        *j1 = c;
+    } else {
+        const int32_t r = core * rows / n_cores;          /* cores g0 .. g1 - 1 share row r */
+        const int32_t g0 = (r * n_cores + rows - 1) / rows;
+        const int32_t g1 = ((r + 1) * n_cores + rows - 1) / rows;
+        *r0 = r;
+        *r1 = r + 1;
+        ddnd_share(c, 1, core - g0, g1 - g0, j0, j1);
+    }
+}
+
 /* Grouped conv, weight (cout, cin/groups, kh, kw); pads top, left, bottom, right. */
 void ddnd_conv2d(const void *x, int32_t x_zp, const int8_t *weight, const int32_t *bias,
                  const int32_t *multiplier, const int32_t *shift, int32_t y_zp,
@@ -24,7 +67,7 @@ void ddnd_conv2d(const void *x, int32_t x_zp, const int8_t *weight, const int32_
                  int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r, int32_t groups,
                  int32_t qmin, int32_t qmax,
                  int32_t x_dtype, int32_t cin, int32_t h, int32_t w, int32_t cout, int32_t kh,
-                 int32_t kw, void *y, int32_t y_dtype);
+                 int32_t kw, void *y, int32_t y_dtype, int32_t core, int32_t n_cores);
 
 /* Depthwise conv, weight (c, 1, kh, kw): ddnd_conv2d with groups = c. */
 void ddnd_dwconv2d(const void *x, int32_t x_zp, const int8_t *weight, const int32_t *bias,
@@ -33,62 +76,86 @@ void ddnd_dwconv2d(const void *x, int32_t x_zp, const int8_t *weight, const int3
                    int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
                    int32_t qmin, int32_t qmax,
                    int32_t x_dtype, int32_t c, int32_t h, int32_t w, int32_t kh, int32_t kw,
-                   void *y, int32_t y_dtype);
+                   void *y, int32_t y_dtype, int32_t core, int32_t n_cores);
 
 /* 1x1 conv, weight (cout, cin); hw = H * W. */
 void ddnd_pointwise(const void *x, int32_t x_zp, const int8_t *weight, const int32_t *bias,
                     const int32_t *multiplier, const int32_t *shift, int32_t y_zp,
                     int32_t qmin, int32_t qmax,
                     int32_t x_dtype, int32_t cin, int32_t hw, int32_t cout, void *y,
-                    int32_t y_dtype);
+                    int32_t y_dtype, int32_t core, int32_t n_cores);
 
 /* (rows, k) activation times int8 weight (k, n) plus bias (n), per-n requantization. */
 void ddnd_matmul(const void *a, int32_t a_zp, const int8_t *weight, const int32_t *bias,
                  const int32_t *multiplier, const int32_t *shift, int32_t y_zp,
                  int32_t qmin, int32_t qmax,
-                 int32_t a_dtype, int32_t rows, int32_t k, int32_t n, void *y, int32_t y_dtype);
+                 int32_t a_dtype, int32_t rows, int32_t k, int32_t n, void *y, int32_t y_dtype,
+                 int32_t core, int32_t n_cores);
 
 /* (batch, m, k) @ (batch, k, n) of two activations, one multiplier. */
 void ddnd_matmul_act(const void *a, int32_t a_zp, const void *b, int32_t b_zp,
                      int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
                      int32_t a_dtype, int32_t b_dtype, int32_t batch, int32_t m, int32_t k,
-                     int32_t n, void *y, int32_t y_dtype);
+                     int32_t n, void *y, int32_t y_dtype, int32_t core, int32_t n_cores);
 
 /* y = table[x - in_min] for n elements; the table has the output's type. */
 void ddnd_lut(const void *x, const void *table, int32_t in_min,
-              int32_t x_dtype, int32_t n, void *y, int32_t y_dtype);
+              int32_t x_dtype, int32_t n, void *y, int32_t y_dtype, int32_t core,
+              int32_t n_cores);
+void ddnd_lut_s8_y8(const int8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y,
+                    int32_t core, int32_t n_cores);
 
 /* A monotone 16-bit-input table kept as its n_steps sorted thresholds (see quant/kernels.py
  * lut_steps): y = y0 + number of thresholds <= x. */
 void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, int32_t y0,
-                    int32_t x_dtype, int32_t n, void *y, int32_t y_dtype);
+                    int32_t x_dtype, int32_t n, void *y, int32_t y_dtype, int32_t core,
+                    int32_t n_cores);
+void ddnd_lut_steps_s16_y8(const int16_t *x, const int16_t *thresholds, int32_t n_steps,
+                           int32_t y0, int32_t n, int8_t *y, int32_t core, int32_t n_cores);
 
 /* Elementwise add on raw operands (zero points folded into fixed, see quant/kernels.py add);
  * a has the output's 4-D shape dims, b is read with b_strides (0 where it broadcasts). */
 void ddnd_add(const void *a, const void *b, int32_t a_mant, int32_t b_mant, int32_t a_shift,
               int32_t b_shift, int64_t fixed, int32_t right, int32_t qmin, int32_t qmax,
               int32_t b_scalar, int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
-              const int32_t b_strides[4], void *y, int32_t y_dtype);
+              const int32_t b_strides[4], void *y, int32_t y_dtype, int32_t core,
+              int32_t n_cores);
+void ddnd_add_s8_y8(const int8_t *a, const int8_t *b, int32_t a_mant, int32_t b_mant,
+                    int32_t a_shift, int32_t b_shift, int64_t fixed, int32_t right,
+                    int32_t qmin, int32_t qmax, int32_t b_scalar, const int32_t dims[4],
+                    const int32_t b_strides[4], int8_t *y, int32_t core, int32_t n_cores);
 
 /* Elementwise multiply, b broadcast as in ddnd_add. */
 void ddnd_mul(const void *a, int32_t a_zp, const void *b, int32_t b_zp, int32_t multiplier,
               int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
               int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
-              const int32_t b_strides[4], void *y, int32_t y_dtype);
+              const int32_t b_strides[4], void *y, int32_t y_dtype, int32_t core,
+              int32_t n_cores);
+void ddnd_mul_s8_y8(const int8_t *a, int32_t a_zp, const int8_t *b, int32_t b_zp,
+                    int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
+                    const int32_t dims[4], const int32_t b_strides[4], int8_t *y, int32_t core,
+                    int32_t n_cores);
 
 /* Change scale, zero point and type of n elements. */
 void ddnd_requant(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift, int32_t y_zp,
                   int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t n, void *y,
-                  int32_t y_dtype);
+                  int32_t y_dtype, int32_t core, int32_t n_cores);
 
 /* Concatenate n_inputs tensors seen as (outer, inner[i]) along their inner part, each
- * requantized to the output. */
+ * requantized to the output; an input with copy[i] != 0 has the output's type and its
+ * requantization is the identity (the emitter checks it on every input value), so its
+ * elements are copied. */
 void ddnd_concat(const void *const *xs, const int32_t *x_zps, const int32_t *multipliers,
-                 const int32_t *shifts, int32_t y_zp, int32_t qmin, int32_t qmax,
-                 int32_t n_inputs, const int32_t *x_dtypes, int32_t outer,
-                 const int32_t *inner, void *y, int32_t y_dtype);
+                 const int32_t *shifts, const int32_t *copy, int32_t y_zp, int32_t qmin,
+                 int32_t qmax, int32_t n_inputs, const int32_t *x_dtypes, int32_t outer,
+                 const int32_t *inner, void *y, int32_t y_dtype, int32_t core, int32_t n_cores);
+void ddnd_concat_s8_y8(const void *const *xs, const int32_t *x_zps, const int32_t *multipliers,
+                       const int32_t *shifts, const int32_t *copy, int32_t y_zp, int32_t qmin,
+                       int32_t qmax, int32_t n_inputs, int32_t outer, const int32_t *inner,
+                       int8_t *y, int32_t core, int32_t n_cores);
 
-/* Bilinear x2 (half-pixel, edge clamped) of planes x h x w. */
+/* Bilinear x2 (half-pixel, edge clamped) of planes x h x w (one core: the tiled program
+ * splits ddnd_upsample2x_rows over the cores by output rows). */
 void ddnd_upsample2x(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
                      int32_t exp, int32_t y_zp, int32_t qmin, int32_t qmax,
                      int32_t x_dtype, int32_t planes, int32_t h, int32_t w, void *y,
@@ -108,41 +175,65 @@ void ddnd_upsample2x_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t 
                           int32_t row0, int32_t h, int32_t oy0, int32_t oy1, int32_t y_row0,
                           int32_t y_rows, void *y, int32_t y_dtype);
 
-/* Reflection padding of planes x h x w; y has the same type as x. */
+/* Reflection padding of planes x h x w; y has the same type as x (_b8: any 8-bit type). */
 void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
                       int32_t pad_r, int32_t dtype, int32_t planes, int32_t h, int32_t w,
-                      void *y);
+                      void *y, int32_t core, int32_t n_cores);
+void ddnd_pad_reflect_b8(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
+                         int32_t pad_r, int32_t planes, int32_t h, int32_t w, void *y,
+                         int32_t core, int32_t n_cores);
 
 /* Average pool, count_include_pad (multiplier encodes 1 / (kh kw)). */
 void ddnd_avgpool(const void *x, int32_t x_zp, int32_t kh, int32_t kw, int32_t stride_h,
                   int32_t stride_w, int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
                   int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
-                  int32_t x_dtype, int32_t c, int32_t h, int32_t w, void *y, int32_t y_dtype);
+                  int32_t x_dtype, int32_t c, int32_t h, int32_t w, void *y, int32_t y_dtype,
+                  int32_t core, int32_t n_cores);
+void ddnd_avgpool_s8_y8(const int8_t *x, int32_t x_zp, int32_t kh, int32_t kw,
+                        int32_t stride_h, int32_t stride_w, int32_t pad_t, int32_t pad_l,
+                        int32_t pad_b, int32_t pad_r, int32_t multiplier, int32_t shift,
+                        int32_t y_zp, int32_t qmin, int32_t qmax, int32_t c, int32_t h,
+                        int32_t w, int8_t *y, int32_t core, int32_t n_cores);
 
 /* Integer LayerNorm over the last axis of (rows, c). */
 void ddnd_layernorm(const void *x, int32_t x_zp, const int32_t *gamma, const int32_t *beta,
                     int64_t eps_q, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
-                    int32_t x_dtype, int32_t rows, int32_t c, void *y, int32_t y_dtype);
+                    int32_t x_dtype, int32_t rows, int32_t c, void *y, int32_t y_dtype,
+                    int32_t core, int32_t n_cores);
+void ddnd_layernorm_s8_y8(const int8_t *x, int32_t x_zp, const int32_t *gamma,
+                          const int32_t *beta, int64_t eps_q, int32_t shift, int32_t y_zp,
+                          int32_t qmin, int32_t qmax, int32_t rows, int32_t c, int8_t *y,
+                          int32_t core, int32_t n_cores);
 
 /* Softmax over the last axis of (rows, c), exp by the int32 table exp_lut. */
 void ddnd_softmax(const void *x, const int32_t *exp_lut, int32_t multiplier, int32_t shift,
                   int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
-                  int32_t c, void *y, int32_t y_dtype);
+                  int32_t c, void *y, int32_t y_dtype, int32_t core, int32_t n_cores);
+void ddnd_softmax_s8_y8(const int8_t *x, const int32_t *exp_lut, int32_t multiplier,
+                        int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax, int32_t rows,
+                        int32_t c, int8_t *y, int32_t core, int32_t n_cores);
 
 /* L2 normalisation over the last axis of (rows, c). */
 void ddnd_l2norm(const void *x, int32_t x_zp, int64_t eps_q, int32_t multiplier, int32_t shift,
                  int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
-                 int32_t c, void *y, int32_t y_dtype);
+                 int32_t c, void *y, int32_t y_dtype, int32_t core, int32_t n_cores);
+void ddnd_l2norm_s8_y8(const int8_t *x, int32_t x_zp, int64_t eps_q, int32_t multiplier,
+                       int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax, int32_t rows,
+                       int32_t c, int8_t *y, int32_t core, int32_t n_cores);
 
 /* Permute the axes of a rank <= 4 tensor of dims (y's axis i is x's axis perm[i]). */
 void ddnd_transpose(const void *x, const int32_t perm[4], int32_t dtype, int32_t rank,
-                    const int32_t dims[4], void *y);
+                    const int32_t dims[4], void *y, int32_t core, int32_t n_cores);
+void ddnd_transpose_b8(const void *x, const int32_t perm[4], int32_t rank,
+                       const int32_t dims[4], void *y, int32_t core, int32_t n_cores);
 
 /* Take n_indices entries along an axis of x seen as (outer, axis_len, inner). */
 void ddnd_gather(const void *x, const int32_t *indices, int32_t n_indices, int32_t dtype,
-                 int32_t outer, int32_t axis_len, int32_t inner, void *y);
+                 int32_t outer, int32_t axis_len, int32_t inner, void *y, int32_t core,
+                 int32_t n_cores);
 
 /* Reshape is a copy when the buffers differ (none when they are the same). */
-void ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y);
+void ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y, int32_t core,
+                  int32_t n_cores);
 
 #endif /* DDND_KERNELS_H */
