@@ -50,6 +50,7 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=48)
     ap.add_argument("--checkpoint", type=Path, default=REPO / "models" / "ddnd.pt")
     ap.add_argument("--random", action="store_true", help="the seeded random student instead")
+    ap.add_argument("--layers", action="store_true", help="also every layer's cycles")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
@@ -69,6 +70,11 @@ def main() -> None:
               "width": args.width, "bit_exact": entry["bit_exact"],
               "cycles_per_frame": entry["cycles_per_frame"],
               "classes": {k: {"cycles": v[0], "layers": v[1]} for k, v in rows}}
+    if args.layers:
+        by_name = {n.name: n for n in graph.nodes}
+        result["layer_cycles"] = [
+            {"name": r["name"], "op": ops[r["name"]], "cycles": r["cycles"],
+             "elements": graph.tensors[by_name[r["name"]].outputs[0]].numel} for r in entry["layers"]]
     if args.json:
         print(json.dumps(result, indent=1))
         return
@@ -76,6 +82,8 @@ def main() -> None:
           f"GVSoC {entry['cycles_per_frame']:,} cycles/frame")
     for k, (cyc, n) in rows:
         print(f"  {k:12s} {cyc:>13,} cycles  {n:3d} layers")
+    for r in result.get("layer_cycles", []):
+        print(f"  {r['op']:12s} {r['cycles']:>11,} cycles {r['elements']:>8,} outputs  {r['name']}")
 
 
 if __name__ == "__main__":

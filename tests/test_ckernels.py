@@ -294,6 +294,9 @@ def typed_cases(d):
     x = rand((1, 3, 7, 11), "int8"); table = rand((256,), "int8")
     d.case("lut_s8", K.lut(x, table, -128), "int8",
            f"ddnd_lut_s8_y8({d.arr('lts_x', x)}, {d.arr('lts_t', table)}, -128, 231, {{y}}, {{core}}, {{n}})")
+    x = RNG.integers(-100, 128, size=(1, 77)).astype(np.int8); table = rand((228,), "int8")
+    d.case("lut_s8_part", K.lut(x, table, -100), "int8",
+           f"ddnd_lut_s8_y8({d.arr('ltp_x', x)}, {d.arr('ltp_t', table)}, -100, 77, {{y}}, {{core}}, {{n}})")
     x = rand((1, 2, 5, 31), "int16")
     table = np.clip(np.cumsum(np.random.default_rng(6).integers(0, 3, 65536)) // 300 - 128, -128, 127)
     th, y0 = K.table_steps(table, -32768)

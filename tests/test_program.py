@@ -1,5 +1,6 @@
 """The tiled program: the bytes the host build moves per layer are the plan's, every layer runs on
-L1 tiles, tiles of every kind give the oracle's bits, and GVSoC runs the GAP8 application."""
+L1 tiles, tiles of every kind give the oracle's bits whatever the number of cores, and GVSoC runs
+the GAP8 application on 8 cores."""
 
 import dataclasses
 
@@ -97,10 +98,41 @@ def test_tiled_program_is_bit_exact_with_small_l1(tiny, tight):
     assert entry["bit_exact"], entry["mismatched_elements"]
 
 
+def test_tiled_bits_do_not_depend_on_the_core_count(tiny, tight, tmp_path):
+    """Every kernel computes its core's share of each tile: the multi-tile program built for
+    1, 2, 5 and 8 host "cores" (DDND_SIM_CORES, run one after another; the 8 last to first and
+    under ASan/UBSan, so a core that read another's share of an output would show) writes the
+    same bytes, the oracle's."""
+    from ddnd_deploy.emit.check import HARNESS_SOURCES, write_pgm
+    from ddnd_deploy.quant.intgraph import DTYPES
+    from ddnd_deploy.quant.oracle import run_oracle
+
+    out, _, _ = tight
+    graph, frame = tiny[1], tiny[2][1]
+    write_pgm(tmp_path / "f.pgm", frame)
+    env = run_oracle(graph, frame)
+    runs = {}
+    for n, extra, sanitize in ((1, [], False), (2, [], False), (5, [], False),
+                               (8, ["DDND_SIM_REVERSE"], True)):
+        d = tmp_path / f"cores{n}"
+        d.mkdir()
+        exe = build.build_host(out, d / "exe", HARNESS_SOURCES + ["ddnd_port_host.c"],
+                               defines=[f"DDND_SIM_CORES={n}", *extra], sanitize=sanitize)
+        res = build.run(exe, [d, tmp_path / "f.pgm"])
+        assert res.returncode == 0, res.stdout + res.stderr
+        runs[n] = [(d / f"frame0_out{i}.raw").read_bytes() for i in range(len(graph.outputs))]
+    assert all(r == runs[1] for r in runs.values())
+    for i, name in enumerate(graph.outputs):
+        got = np.frombuffer(runs[1][i], dtype=DTYPES[graph.tensors[name].dtype])
+        assert np.array_equal(got.reshape(env[name].shape), env[name]), name
+
+
 @pytest.mark.skipif(gvsoc_missing() is not None, reason=str(gvsoc_missing()))
 def test_gvsoc_runs_the_gap8_application_bit_exact(tiny, tmp_path):
     """The GAP8 application (PMSIS/FreeRTOS, 8 cluster cores, cluster DMA, HyperRAM) on GVSoC
-    gives the oracle's outputs on 2 frames and measures cycles per layer."""
+    gives the oracle's outputs on 2 frames and measures cycles per layer; the element-wise and
+    data-movement layers run on all 8 cores (one core took 46 cycles per LUT output and over
+    500 per concat output)."""
     out = tmp_path / "gap8"
     emit(tiny[1], out)
     entry = compare_gvsoc_with_oracle(out, tiny[1], tiny[2], tmp_path / "gvsoc")
@@ -109,6 +141,14 @@ def test_gvsoc_runs_the_gap8_application_bit_exact(tiny, tmp_path):
     assert len(entry["layers"]) == len(tiny[1].nodes)
     assert entry["cycles_per_frame"] > sum(1 for _ in tiny[1].nodes)
     assert sum(r["cycles"] for r in entry["layers"]) <= entry["cycles_per_frame"]
+    # cycles per output of the layers with at least 2,000 outputs, all DMA and overheads in
+    per_output = {}
+    for node, row in zip(tiny[1].nodes, entry["layers"]):
+        n = tiny[1].tensors[node.outputs[0]].numel
+        if node.op in ("lut", "concat", "pad_reflect", "transpose") and n >= 2000:
+            per_output.setdefault(node.op, []).append(row["cycles"] / n)
+    assert set(per_output) == {"lut", "concat", "pad_reflect", "transpose"}, per_output
+    assert max(max(v) for v in per_output.values()) < 8, per_output
     # the cluster DMA and the HyperRAM reads moved exactly the plan's bytes, layer by layer
     for tl, row in zip(build_program(tiny[1]).layers, entry["layers"]):
         tr = tl.tiles.traffic()

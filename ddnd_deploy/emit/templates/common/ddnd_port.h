@@ -61,7 +61,8 @@ static inline int32_t ddnd_sdot4(int32_t acc, uint32_t a, uint32_t b)
  *   ddnd_port_traffic        bytes moved: [0] L3 -> L2, [1] L2 -> L1, [2] L1 -> L2.
  * The GAP8 uses the cluster DMA and the HyperRAM driver; the host and qemu copy with memcpy
  * (ddnd_port_mem.c), so the same tiled program runs everywhere. DDND_FOR_MY_CORES runs the
- * compute step of a tile for the calling core on the GAP8, for every core in turn elsewhere. */
+ * compute step of a tile for the calling core on the GAP8, for every core in turn elsewhere
+ * (last to first with -DDDND_SIM_REVERSE). */
 #if defined(DDND_TARGET_GAP8)
 typedef pi_cl_dma_cmd_t ddnd_dma_t;
 #define DDND_CYCLES() ((uint32_t)pi_perf_read(PI_PERF_CYCLES))
@@ -70,7 +71,13 @@ typedef pi_cl_dma_cmd_t ddnd_dma_t;
 typedef struct { uint32_t bytes; } ddnd_dma_t;
 #define DDND_CYCLES() 0u
 #define DDND_CORE_ID() 0
+#if defined(DDND_SIM_REVERSE)
+/* the cores in reverse order: a kernel that read another core's share of its output (a race
+ * on the GAP8, where they run at once) would give other bits than in order */
+#define DDND_FOR_MY_CORES(core) for (int32_t ddnd_k_ = DDND_N_CORES - 1 + 0 * (core); ddnd_k_ >= 0; --ddnd_k_)
+#else
 #define DDND_FOR_MY_CORES(core) for (int32_t ddnd_k_ = 0; ddnd_k_ < DDND_N_CORES + 0 * (core); ++ddnd_k_)
+#endif
 #define DDND_BARRIER() ((void)0)
 #endif
 #define DDND_LOOP_CORE(core) ddnd_k_

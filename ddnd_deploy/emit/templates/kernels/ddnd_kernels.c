@@ -26,6 +26,7 @@ typedef uint32_t __attribute__((__may_alias__)) ddnd_word_t;
 #define DDND_BODY static inline
 #endif
 
+/* Element i of a tensor of the given type. */
 DDND_BODY int32_t ld(const void *p, int32_t dtype, int64_t i)
 {
     switch (dtype) {
@@ -77,6 +78,13 @@ static void copy_bytes(void *dst, const void *src, int32_t n)
         }
     }
 #endif
+    for (; n >= 4; n -= 4, d += 4, s += 4) {
+        const uint8_t b0 = s[0], b1 = s[1], b2 = s[2], b3 = s[3];
+        d[0] = b0;
+        d[1] = b1;
+        d[2] = b2;
+        d[3] = b3;
+    }
     for (; n > 0; --n) {
         *d++ = *s++;
     }
@@ -86,17 +94,17 @@ static void copy_bytes(void *dst, const void *src, int32_t n)
  * operand read with strides (0 on broadcast axes): pos_at seeks, pos_next steps by one. */
 typedef struct {
     int32_t d[4];
-    int64_t si;
+    int32_t si;
 } ddnd_pos_t;
 
-static void pos_at(ddnd_pos_t *p, int64_t i, const int32_t dims[4], const int32_t strides[4])
+static void pos_at(ddnd_pos_t *p, int32_t i, const int32_t dims[4], const int32_t strides[4])
 {
     int32_t k;
     p->si = 0;
     for (k = 3; k >= 0; --k) {
-        p->d[k] = (int32_t)(i % dims[k]);
+        p->d[k] = i % dims[k];
         i /= dims[k];
-        p->si += (int64_t)p->d[k] * strides[k];
+        p->si += p->d[k] * strides[k];
     }
 }
 
@@ -105,7 +113,7 @@ DDND_BODY void pos_next(ddnd_pos_t *p, const int32_t dims[4], const int32_t stri
     int32_t k = 3;
     p->si += strides[3];
     while (++p->d[k] == dims[k] && k > 0) {
-        p->si -= (int64_t)dims[k] * strides[k];
+        p->si -= dims[k] * strides[k];
         p->d[k] = 0;
         --k;
         p->si += strides[k];
@@ -286,7 +294,25 @@ void ddnd_lut(const void *x, const void *table, int32_t in_min,
 void ddnd_lut_s8_y8(const int8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y,
                     int32_t core, int32_t n_cores)
 {
-    lut_body(x, table, in_min, DDND_INT8, n, y, DDND_INT8, core, n_cores);
+    /* The full-range table (in_min -128, as the lowering makes them) indexed from its middle,
+     * four elements a step, every load before the stores (x may be y). */
+    const int8_t *t = table + 128;
+    int32_t i, begin, end;
+    if (in_min != -128) {
+        lut_body(x, table, in_min, DDND_INT8, n, y, DDND_INT8, core, n_cores);
+        return;
+    }
+    ddnd_share(n, 4, core, n_cores, &begin, &end);
+    for (i = begin; i + 4 <= end; i += 4) {
+        const int8_t v0 = t[x[i]], v1 = t[x[i + 1]], v2 = t[x[i + 2]], v3 = t[x[i + 3]];
+        y[i] = v0;
+        y[i + 1] = v1;
+        y[i + 2] = v2;
+        y[i + 3] = v3;
+    }
+    for (; i < end; ++i) {
+        y[i] = t[x[i]];
+    }
 }
 
 DDND_BODY void lut_steps_body(const void *x, const int16_t *thresholds, int32_t n_steps,
@@ -467,7 +493,7 @@ DDND_BODY void concat_body(const void *const *xs, const int32_t *x_zps,
             }
         } else {
             const int32_t xd = x_dtypes != NULL ? x_dtypes[i] : x_dtype;
-            const int64_t base = (int64_t)o * inner[i] + j;
+            const int32_t base = o * inner[i] + j;
             for (k = 0; k < stop; ++k) {
                 const int64_t acc = (int64_t)ld(src, xd, base + k) - x_zps[i];
                 st(y, y_dtype, (int64_t)pos + k,
@@ -605,12 +631,14 @@ DDND_BODY void pad_reflect_body(const void *x, int32_t pad_t, int32_t pad_l, int
     /* Core's share: a run of output elements, walked row by row: the reflected left and right
      * parts element by element, the middle copied from the input row. */
     const int32_t ho = h + pad_t + pad_b, wo = w + pad_l + pad_r, eb = dtype_bytes(dtype);
-    int32_t begin, end, pos;
+    int32_t begin, end, pos, row, p, oy, x0;
     ddnd_share(planes * ho * wo, 4, core, n_cores, &begin, &end);
-    for (pos = begin; pos < end;) {
-        const int32_t row = pos / wo, x0 = pos - row * wo;
+    row = begin / wo;
+    x0 = begin - row * wo;
+    p = row / ho;
+    oy = row - p * ho;
+    for (pos = begin; pos < end; pos += wo - x0, x0 = 0, ++row) {
         const int32_t x1 = end - pos < wo - x0 ? x0 + (end - pos) : wo;
-        const int32_t p = row / ho, oy = row - p * ho;
         const int64_t src = ((int64_t)p * h + reflect(oy - pad_t, h)) * w - pad_l;
         const int64_t dst = (int64_t)row * wo;
         const int32_t m0 = x0 > pad_l ? x0 : pad_l, m1 = x1 < pad_l + w ? x1 : pad_l + w;
@@ -625,7 +653,10 @@ DDND_BODY void pad_reflect_body(const void *x, int32_t pad_t, int32_t pad_l, int
         for (ox = x0 > pad_l + w ? x0 : pad_l + w; ox < x1; ++ox) {
             st(y, dtype, dst + ox, ld(x, dtype, src + pad_l + reflect(ox - pad_l, w)));
         }
-        pos += x1 - x0;
+        if (++oy == ho) {
+            oy = 0;
+            ++p;
+        }
     }
 }
 
@@ -659,18 +690,16 @@ DDND_BODY void avgpool_body(const void *x, int32_t x_zp, int32_t kh, int32_t kw,
     oy = begin / wo - ch * ho;
     ox = begin % wo;
     for (i = begin; i < end; ++i) {
-        const int64_t plane = (int64_t)ch * h;
+        const int32_t plane = ch * h, ix0 = ox * stride_w - pad_l;
+        const int32_t kx0 = ix0 < 0 ? -ix0 : 0, kx1 = ix0 + kw > w ? w - ix0 : kw;
         int64_t acc = 0;
         for (ky = 0; ky < kh; ++ky) {
             const int32_t iy = oy * stride_h - pad_t + ky;
             if (iy < 0 || iy >= h) {
                 continue;
             }
-            for (kx = 0; kx < kw; ++kx) {
-                const int32_t ix = ox * stride_w - pad_l + kx;
-                if (ix >= 0 && ix < w) {
-                    acc += ld(x, x_dtype, (plane + iy) * w + ix) - x_zp;
-                }
+            for (kx = kx0; kx < kx1; ++kx) {
+                acc += ld(x, x_dtype, (plane + iy) * w + ix0 + kx) - x_zp;
             }
         }
         st(y, y_dtype, i, ddnd_requantize(acc, multiplier, shift, y_zp, qmin, qmax));
@@ -722,7 +751,7 @@ DDND_BODY void layernorm_body(const void *x, int32_t x_zp, const int32_t *gamma,
     int32_t r, i, r0, r1, j0, j1;
     ddnd_share_rows(rows, c, core, n_cores, &r0, &r1, &j0, &j1);
     for (r = r0; r < r1; ++r) {
-        const int64_t base = (int64_t)r * c;
+        const int32_t base = r * c;
         int64_t sum = 0, sq = 0, root, inv;
         for (i = 0; i < c; ++i) {
             sum += ld(x, x_dtype, base + i) - x_zp;
@@ -772,7 +801,7 @@ DDND_BODY void softmax_body(const void *x, const int32_t *exp_lut, int32_t multi
     int32_t r, j, r0, r1, j0, j1;
     ddnd_share_rows(rows, c, core, n_cores, &r0, &r1, &j0, &j1);
     for (r = r0; r < r1; ++r) {
-        const int64_t base = (int64_t)r * c;
+        const int32_t base = r * c;
         int32_t mx = ld(x, x_dtype, base);
         int64_t sum = 0, inv;
         for (j = 1; j < c; ++j) {
@@ -817,7 +846,7 @@ DDND_BODY void l2norm_body(const void *x, int32_t x_zp, int64_t eps_q, int32_t m
     int32_t r, i, r0, r1, j0, j1;
     ddnd_share_rows(rows, c, core, n_cores, &r0, &r1, &j0, &j1);
     for (r = r0; r < r1; ++r) {
-        const int64_t base = (int64_t)r * c;
+        const int32_t base = r * c;
         int64_t sq = 0, root, inv;
         for (i = 0; i < c; ++i) {
             const int64_t d = ld(x, x_dtype, base + i) - x_zp;

@@ -30,14 +30,17 @@
 enum { DDND_INT8 = 0, DDND_UINT8 = 1, DDND_INT16 = 2, DDND_INT32 = 3 };
 
 /* [*begin, *end): core's share of n items split into n_cores runs of whole grains of `grain`
- * items (the last run ends at n) whose grain counts differ by at most one. */
+ * items (the last run ends at n) whose grain counts differ by at most one (32-bit division
+ * only: the GAP8 has no 64-bit divide). */
 static inline void ddnd_share(int32_t n, int32_t grain, int32_t core, int32_t n_cores,
                               int32_t *begin, int32_t *end)
 {
-    const int64_t units = ((int64_t)n + grain - 1) / grain;
-    const int64_t a = units * core / n_cores * grain, b = units * (core + 1) / n_cores * grain;
-    *begin = (int32_t)(a < n ? a : n);
-    *end = (int32_t)(b < n ? b : n);
+    const int32_t units = n / grain + (n % grain != 0);
+    const int32_t q = units / n_cores, r = units % n_cores;
+    const int32_t a = (core * q + (core < r ? core : r)) * grain;
+    const int32_t b = a + (q + (core < r)) * grain;
+    *begin = a < n ? a : n;
+    *end = b < n ? b : n;
 }
 
 /* core's share of a (rows, c) row-wise op: rows [*r0, *r1), and in each of them the elements
