@@ -330,16 +330,24 @@ def _upsample_call(tl: TiledLayer, graph) -> str:
     node = tl.node
     x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
     p = node.params
+    if "in_table" in p:
+        raise DDNDError(f"node {node.name!r}: the tiled C has no bilinear x2 of a table of float32 "
+                        "inputs (ddnd_upsample2x_table) yet")
     ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
     qmin, qmax = dtype_range(y.dtype)
     from ddnd_deploy.emit.carray import DTYPE_CODES
-    # the tile's output rows split over the cores (each its own run of rows, every plane)
-    return ("{\n        const int32_t n = t->r1 - t->r0;\n"
-            "        const int32_t a = t->r0 + (int32_t)((int64_t)n * core / n_cores);\n"
-            "        const int32_t b = t->r0 + (int32_t)((int64_t)n * (core + 1) / n_cores);\n"
-            f"        ddnd_upsample2x_rows(t->in[0], {x.zero_point}, {ups}, {y.zero_point}, "
-            f"{qmin}, {qmax}, {DTYPE_CODES[x.dtype]}, t->c1 - t->c0, t->in_rows[0], {x.shape[-1]}, "
-            f"t->in_r0[0], {x.shape[-2]}, a, b, t->r0, n, t->out, {DTYPE_CODES[y.dtype]});\n    }}")
+    w, xb, yb = x.shape[-1], ITEMSIZE[x.dtype], ITEMSIZE[y.dtype]
+    # the tile's (plane, output row) pairs split over the cores (ddnd_share), so that a tile of
+    # few rows and many planes keeps every core busy: one call per plane of the core's run
+    return ("{\n        const int32_t n = t->r1 - t->r0;\n        int32_t u, e;\n"
+            "        ddnd_share((t->c1 - t->c0) * n, 1, core, n_cores, &u, &e);\n"
+            "        while (u < e) {\n"
+            "            const int32_t pl = u / n, a = u - pl * n, b = e - pl * n < n ? e - pl * n : n;\n"
+            f"            ddnd_upsample2x_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
+            f"{x.zero_point}, {ups}, {y.zero_point}, {qmin}, {qmax}, {DTYPE_CODES[x.dtype]}, 1, "
+            f"t->in_rows[0], {w}, t->in_r0[0], {x.shape[-2]}, t->r0 + a, t->r0 + b, t->r0, n, "
+            f"(uint8_t *)t->out + pl * n * {2 * w * yb}, {DTYPE_CODES[y.dtype]});\n"
+            "            u += b - a;\n        }\n    }")
 
 
 def layer_source(tl: TiledLayer, graph, offsets: dict[str, int], extra: dict) -> str:
