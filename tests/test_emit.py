@@ -139,3 +139,55 @@ def test_split_over_cores_is_bit_exact(emitted, tiny, tmp_path, n_cores):
     for i, name in enumerate(graph.outputs):
         got = np.fromfile(tmp_path / f"frame0_out{i}.raw", dtype=DTYPES[graph.tensors[name].dtype])
         assert np.array_equal(got.reshape(env[name].shape), env[name]), name
+
+
+def test_every_layer_runs_on_every_core_through_its_typed_kernel(emitted, tiny):
+    """No compute function leaves the work to core 0: every kernel call takes (core, n_cores)
+    (upsample splits its tile's plane rows by ddnd_share); the int8 nodes of the hot generic
+    ops call their typed entry point, which has no element-type arguments."""
+    from ddnd_deploy.emit.calls import typed_suffix
+
+    graph = tiny[1]
+    t = graph.tensors
+    text = (emitted / "ddnd_network.c").read_text()
+    bodies = {int(m[1]): m[2] for m in re.finditer(r"static void L(\d{3})_compute(.*?)\n}\n", text, re.S)}
+    typed = 0
+    for i, node in enumerate(graph.nodes):
+        calls = re.findall(r"\b(ddnd_[a-z0-9_]+)\(([^;]*)\);", bodies.get(i, ""))
+        if not calls:       # a reshape that aliases its input: no work at all
+            assert node.op == "reshape", node.name
+            continue
+        assert "core == 0" not in bodies[i], node.name
+        if node.op == "upsample2x":
+            assert [n for n, _ in calls] == ["ddnd_share", "ddnd_upsample2x_rows"], node.name
+            assert calls[0][1].endswith("core, n_cores, &u, &e"), node.name
+            continue
+        for name, args in calls:
+            assert args.endswith("core, n_cores"), (node.name, name)
+        suffix = typed_suffix(node.op, tuple(t[n].dtype for n in node.inputs), t[node.outputs[0]].dtype)
+        if suffix and node.op not in ("conv2d", "dwconv2d", "pointwise", "matmul"):
+            assert {name for name, _ in calls} == {f"ddnd_{node.op}_{suffix}"}, node.name
+            typed += 1
+    assert typed > 40
+
+
+def test_concat_copies_exactly_the_identity_inputs(tiny):
+    """An input is copied when the oracle's concat maps every value of its type to itself: the
+    lowering puts every 8-bit input of the tiny network on the output's scale; another zero
+    point, another scale or another type is requantized."""
+    from ddnd_deploy.emit.calls import concat_copies
+    from ddnd_deploy.quant.fixedpoint import quantize_multiplier_array
+    from ddnd_deploy.quant.intgraph import TensorInfo
+
+    graph = tiny[1]
+    concats = [n for n in graph.nodes if n.op == "concat"]
+    assert concats
+    for n in concats:
+        ins = [graph.tensors[i] for i in n.inputs]
+        assert concat_copies(ins, n.params["multiplier"], n.params["shift"],
+                             graph.tensors[n.outputs[0]]) == [1] * len(ins), n.name
+    y = TensorInfo("y", (4,), "int8", 0.02, 3)
+    xs = [TensorInfo("a", (4,), "int8", 0.02, 3), TensorInfo("b", (4,), "int8", 0.02, 4),
+          TensorInfo("c", (4,), "int8", 0.0201, 3), TensorInfo("d", (4,), "int16", 0.02, 3)]
+    m, s = quantize_multiplier_array([x.scale / y.scale for x in xs])
+    assert concat_copies(xs, m, s, y) == [1, 0, 0, 0]
