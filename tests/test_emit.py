@@ -184,7 +184,7 @@ def test_every_layer_runs_on_every_core_through_its_typed_kernel(emitted, tiny):
         if suffix and node.op not in ("conv2d", "dwconv2d", "pointwise", "matmul"):
             assert {name for name, _ in calls} == {f"ddnd_{node.op}_{suffix}"}, node.name
             typed += 1
-    assert typed > 40
+    assert typed > 30       # 36 on the tiny student (its tables after convolutions are fused away)
 
 
 def test_concat_copies_exactly_the_identity_inputs(tiny):

@@ -146,7 +146,8 @@ def test_gvsoc_runs_the_gap8_application_bit_exact(tiny, tmp_path):
         n = tiny[1].tensors[node.outputs[0]].numel
         if node.op in ("lut", "concat", "pad_reflect", "transpose") and n >= 2000:
             per_output.setdefault(node.op, []).append(row["cycles"] / n)
-    assert set(per_output) == {"lut", "concat", "pad_reflect", "transpose"}, per_output
+    # (the reflection pads are fused into their convolutions: no pad_reflect layer is left)
+    assert set(per_output) == {"lut", "concat", "transpose"}, per_output
     assert max(max(v) for v in per_output.values()) < 8, per_output
     # the cluster DMA and the HyperRAM reads moved exactly the plan's bytes, layer by layer
     for tl, row in zip(build_program(tiny[1]).layers, entry["layers"]):
