@@ -255,8 +255,10 @@ typedef struct {
 } ddnd_rows_t;
 
 /* Columns c0, c1 times every weight row: y[o * out_stride + i0] and [... + i1] (i1 < 0: c1
- * is a stand-in, nothing stored). The accumulator bias_fold + dot is the oracle's acc. */
-DDND_INLINE void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
+ * is a stand-in, nothing stored). The accumulator bias_fold + dot is the oracle's acc. One
+ * copy (not inlined) for every caller: its output stage is the larger part of the kernels'
+ * code, and the GAP8's L2 holds the code beside the activation arena. */
+DDND_KERNEL void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
                                  void *y, int64_t i0, int64_t i1, int32_t out16)
 {
     int32_t o, j, s[8];
