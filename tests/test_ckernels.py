@@ -1,7 +1,10 @@
-"""The C kernels equal their numpy twins (quant/kernels.py) bit for bit: host, ASan/UBSan, rv32.
+"""The C kernels equal their numpy twins (quant/kernels.py) bit for bit: host, ASan/UBSan, rv32,
+in both roundings.
 
-One generated C driver holds every case's inputs and the numpy outputs as static arrays; its
-main() runs each kernel, compares, prints the mismatching cases and returns the error count.
+One generated C driver per rounding holds every case's inputs and the numpy outputs as static
+arrays; its main() runs each kernel, compares, prints the mismatching cases and returns the
+error count. It is built with -DDDND_ROUNDING_ORT=0 (gap8: the *_gap8 kernels, the requantizing
+kernels in the gap8 rounding, its overflow edges) or =1 (ort: the float32-emulating kernels).
 The fast kernels (ddnd_kernels_fast.h) get the emitter's re-laid-out weights and folded
 biases (emit/calls.py) and run as 1, 3 and 8 sequential "cores": every split must give the
 numpy output.
@@ -17,9 +20,9 @@ from ddnd_deploy.emit.calls import fold_bias, padded_rows
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_array
 from ddnd_deploy.quant import kernels as K
 from ddnd_deploy.quant.fixedpoint import (float32_parts, quantize_multiplier,
-                                          quantize_multiplier_array)
-from ddnd_deploy.quant.lower_other import float32_add_params
-from ddnd_deploy.quant.intgraph import dtype_range
+                                          quantize_multiplier_array, quantize_multiplier_shared)
+from ddnd_deploy.quant.lower_other import add_table_fit, float32_add_params, ln_q_bits
+from ddnd_deploy.quant.intgraph import TensorInfo, dtype_range
 
 RNG = np.random.default_rng(1234)
 
@@ -79,7 +82,7 @@ class Driver:
                 + "    ddnd_port_print(errors ? \"FAIL\\n\" : \"OK\\n\");\n    return errors;\n}\n")
 
 
-def conv_case(d, name, xd, yd, cin, h, w, cout, kh, kw, stride, dil, pads, groups):
+def conv_case(d, name, xd, yd, cin, h, w, cout, kh, kw, stride, dil, pads, groups, rnd):
     x = rand((1, cin, h, w), xd)
     wt = rand((cout, cin // groups, kh, kw), "int8")
     bias = RNG.integers(-5000, 5000, cout).astype(np.int32)
@@ -87,13 +90,13 @@ def conv_case(d, name, xd, yd, cin, h, w, cout, kh, kw, stride, dil, pads, group
     zx, zy = int(RNG.integers(-20, 20)) if xd != "uint8" else 7, 3
     lo, hi = dtype_range(yd)
     if groups == cin == cout and name.startswith("dw"):
-        want = K.dwconv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, lo, hi)
+        want = K.dwconv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, lo, hi, rnd)
         call = (f"ddnd_dwconv2d({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', wt)}, "
                 f"{d.arr(name + '_b', bias)}, {d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, {zy}, "
                 f"{stride[0]}, {stride[1]}, {dil[0]}, {dil[1]}, {pads[0]}, {pads[1]}, {pads[2]}, {pads[3]}, "
                 f"{lo}, {hi}, {DTYPE_CODES[xd]}, {cin}, {h}, {w}, {kh}, {kw}, {{y}}, {{yd}})")
     else:
-        want = K.conv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, groups, lo, hi)
+        want = K.conv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, groups, lo, hi, rnd)
         call = (f"ddnd_conv2d({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', wt)}, "
                 f"{d.arr(name + '_b', bias)}, {d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, {zy}, "
                 f"{stride[0]}, {stride[1]}, {dil[0]}, {dil[1]}, {pads[0]}, {pads[1]}, {pads[2]}, {pads[3]}, "
@@ -102,7 +105,7 @@ def conv_case(d, name, xd, yd, cin, h, w, cout, kh, kw, stride, dil, pads, group
 
 
 def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=(1, 1),
-                   pads=(0, 0, 0, 0), x=None, wt=None, zx=None):
+                   pads=(0, 0, 0, 0), x=None, wt=None, zx=None, rnd="gap8"):
     """conv2d / pointwise / dwconv2d through its fast kernel, as the emitter lays it out."""
     x = rand((1, cin, h, w), "int8") if x is None else x
     wt = rand((cout, 1 if op == "dw" else cin, kh, kw), "int8") if wt is None else wt
@@ -114,7 +117,7 @@ def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=
     geo = f"{stride[0]}, {stride[1]}, {dil[0]}, {dil[1]}, {pads[0]}, {pads[1]}, {pads[2]}, {pads[3]}"
     yt = "y16" if yd == "int16" else "y8"
     if op == "dw":
-        want = K.dwconv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, lo, hi)
+        want = K.dwconv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, lo, hi, rnd)
         rows = wt.reshape(cout, kh * kw)
         call = (f"ddnd_dwconv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', rows)}, "
                 f"{d.arr(name + '_bf', fold_bias(bias, rows, zx))}, {d.arr(name + '_m', m)}, "
@@ -122,9 +125,9 @@ def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=
                 "{y}, {core}, {n})")
     else:
         if op == "pw":
-            want = K.pointwise(x, zx, wt, bias, m, s, zy, lo, hi)
+            want = K.pointwise(x, zx, wt, bias, m, s, zy, lo, hi, rnd)
         else:
-            want = K.conv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, 1, lo, hi)
+            want = K.conv2d(x, zx, wt, bias, m, s, zy, stride, dil, pads, 1, lo, hi, rnd)
         rows, k_pad = padded_rows(wt.reshape(cout, -1))
         scratch = d.scratch(name, 2 * k_pad)
         call = (f"ddnd_conv2d_s8_{yt}({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_w', rows)}, "
@@ -134,18 +137,19 @@ def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=
     d.split_case(name, want, yd, call)
 
 
-def fast_cases(d):
+def fast_cases(d, rnd):
     """The fast kernels on awkward shapes: odd widths and channel counts, k not a multiple of
     16, asymmetric pads, strides, dilations, int16 outputs, extreme values."""
-    fast_conv_case(d, "f_conv", "conv", "int8", 5, 6, 7, 7, 3, 3, pads=(1, 1, 1, 1))
-    fast_conv_case(d, "f_conv_s2", "conv", "int16", 3, 9, 11, 4, 3, 3, (2, 2), (1, 2), (1, 0, 1, 1))
-    fast_conv_case(d, "f_conv_nopad", "conv", "int8", 16, 6, 8, 6, 3, 3)
+    fast_conv_case(d, "f_conv", "conv", "int8", 5, 6, 7, 7, 3, 3, pads=(1, 1, 1, 1), rnd=rnd)
+    fast_conv_case(d, "f_conv_s2", "conv", "int16", 3, 9, 11, 4, 3, 3, (2, 2), (1, 2), (1, 0, 1, 1),
+                   rnd=rnd)
+    fast_conv_case(d, "f_conv_nopad", "conv", "int8", 16, 6, 8, 6, 3, 3, rnd=rnd)
     fast_conv_case(d, "f_conv_ext", "conv", "int8", 64, 4, 4, 3, 3, 3, pads=(1, 1, 1, 1),
                    x=np.full((1, 64, 4, 4), -128, np.int8), wt=np.full((3, 64, 3, 3), -128, np.int8),
-                   zx=127)
-    fast_conv_case(d, "f_pw", "pw", "int8", 20, 3, 5, 9, 1, 1)
-    fast_conv_case(d, "f_dw_dil", "dw", "int8", 5, 7, 9, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2))
-    fast_conv_case(d, "f_dw_s2", "dw", "int16", 6, 8, 7, 6, 3, 3, (2, 2), (1, 1), (1, 1, 0, 1))
+                   zx=127, rnd=rnd)
+    fast_conv_case(d, "f_pw", "pw", "int8", 20, 3, 5, 9, 1, 1, rnd=rnd)
+    fast_conv_case(d, "f_dw_dil", "dw", "int8", 5, 7, 9, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2), rnd=rnd)
+    fast_conv_case(d, "f_dw_s2", "dw", "int16", 6, 8, 7, 6, 3, 3, (2, 2), (1, 1), (1, 1, 0, 1), rnd=rnd)
 
     for name, rows, k, n, yd in (("f_mm_pad", 11, 24, 5, "int8"), ("f_mm", 6, 32, 4, "int16")):
         a = rand((1, rows, k), "int8"); wt = rand((k, n), "int8"); za = int(RNG.integers(-9, 9))
@@ -153,7 +157,7 @@ def fast_cases(d):
         lo, hi = dtype_range(yd)
         wrows, k_pad = padded_rows(wt.T)
         scratch = d.scratch(name, 2 * k_pad)
-        d.split_case(name, K.matmul(a, za, wt, b, m, s, 3, lo, hi), yd,
+        d.split_case(name, K.matmul(a, za, wt, b, m, s, 3, lo, hi, rnd), yd,
                      f"ddnd_matmul_s8_{'y16' if yd == 'int16' else 'y8'}({d.arr(name + '_a', a)}, "
                      f"{d.arr(name + '_w', wrows)}, {d.arr(name + '_bf', fold_bias(b, wrows, za))}, "
                      f"{d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, 3, {lo}, {hi}, {rows}, {k}, {n}, "
@@ -162,33 +166,114 @@ def fast_cases(d):
     for name, (bt, mm_, kk, nn) in (("f_ma_wide", (2, 5, 7, 37)), ("f_ma_narrow", (1, 3, 40, 8))):
         a, bb = rand((bt, mm_, kk), "int8"), rand((bt, kk, nn), "int8")
         mm, ss = quantize_multiplier(1.0 / 3000)
-        d.split_case(name, K.matmul_act(a, -5, bb, 7, mm, ss, 1, -128, 127), "int8",
+        d.split_case(name, K.matmul_act(a, -5, bb, 7, mm, ss, 1, -128, 127, rnd), "int8",
                      f"ddnd_matmul_act_s8_y8({d.arr(name + '_a', a)}, -5, {d.arr(name + '_b', bb)}, 7, "
                      f"{mm}, {ss}, 1, -128, 127, {bt}, {mm_}, {kk}, {nn}, {{y}}, {{core}}, {{n}})")
 
 
-def build_driver() -> str:
+EDGE_ACC = np.array([2**31 - 1, -2**31, -(2**31 - 1), 0, 1, -1, 2**30, -2**30, 2**27 + 3,
+                     -(2**27) - 5, 65535, -65536, 8, -8, 24, -24, 7, -9], dtype=np.int32)
+EDGE_M = [0.5, 0.75, 1.0, 3.99, 1.5 * 2.0**29, 2.0**27, 1.3 * 2.0**-31, 2.0**-30, 1 / 16, 1 / 9,
+          0.0, 2.0**-31 * 3]
+
+
+def gap8_cases(d, rnd):
+    """The gap8 kernels (in both drivers: they do not depend on DDND_ROUNDING_ORT) and the
+    requantization's overflow edges (|acc| = 2^31 - 1, -2^31, M >= 0.5, M near 2^30, tiny M,
+    powers of two) through ddnd_requant on int32 accumulators."""
+    for i, real in enumerate(EDGE_M):
+        mm, ss = quantize_multiplier(real)
+        d.case(f"rq_edge{i}", K.requant(EDGE_ACC, 0, mm, ss, -3, -32768, 32767, rnd), "int16",
+               f"ddnd_requant({d.arr(f'rqe_x{i}', EDGE_ACC, 'int32')}, 0, {mm}, {ss}, -3, -32768, 32767, "
+               f"DDND_INT32, {EDGE_ACC.size}, {{y}}, {{yd}})")
+
+    a = rand((1, 4, 3, 5), "int8"); b2 = rand((1, 4, 3, 5), "int8"); bc = rand((1, 4, 1, 1), "int8")
+    a16 = rand((1, 4, 3, 5), "int16")
+    dims = d.arr("g8_dims", [1, 4, 3, 5], "int32")
+    full = d.arr("g8_bs", [60, 15, 5, 1], "int32")
+    bcs = d.arr("g8_bcs", [0, 1, 0, 0], "int32")
+    (ma, mb), n = quantize_multiplier_shared([0.81, 0.33], [133, 124])
+    d.case("add_gap8", K.add_gap8(a, 5, b2, -4, ma, mb, n, 2, -128, 127), "int8",
+           f"ddnd_add_gap8({d.arr('g8_a', a)}, 5, {d.arr('g8_b', b2)}, -4, {ma}, {mb}, {n}, 2, -128, 127, "
+           f"DDND_INT8, DDND_INT8, {dims}, {full}, {{y}}, {{yd}})")
+    (ma, mb), n = quantize_multiplier_shared([1.7, 0.02], [32768 + 9, 124])
+    d.case("add_gap8_i16", K.add_gap8(a16, -9, bc, -4, ma, mb, n, 11, -32768, 32767), "int16",
+           f"ddnd_add_gap8({d.arr('g8_a16', a16)}, -9, {d.arr('g8_bc', bc)}, -4, {ma}, {mb}, {n}, 11, "
+           f"-32768, 32767, DDND_INT16, DDND_INT8, {dims}, {bcs}, {{y}}, {{yd}})")
+    ti = lambda s_, z: TensorInfo("t", (1,), "int8", s_, z)  # noqa: E731
+    for name, b, bs, scalar, (sa, za, sb, zb, sy, zy) in (
+            ("add_table", b2, full, False, (1 / 86, 6, 1 / 199, -2, 1 / 83, 2)),
+            ("add_table_bc", bc, bcs, True, (1 / 70, 3, 1 / 192, -2, 1 / 68, 1))):
+        ort = float32_add_params("t", sa, za, sb, zb, sy, zy)
+        ma, n, table, _ = add_table_fit(ti(sa, za), np.arange(-128, 128), ti(sy, zy), ort, scalar)
+        want = K.add_table_gap8(a, b, ma, table, -128, n, -128, 127)
+        d.case(name, want, "int8",
+               f"ddnd_add_table_gap8(g8_a, {d.arr(name + '_b', b)}, {ma}, {d.arr(name + '_t', table)}, "
+               f"-128, {n}, -128, 127, DDND_INT8, DDND_INT8, {dims}, {bs}, {{y}}, {{yd}})")
+
+    x = rand((1, 3, 4, 5), "int8")
+    d.arr("u8_x", x)
+    for name, real in (("up_gap8_even", 1 / 16), ("up_gap8", 1.13 / 16)):
+        mm, ss = quantize_multiplier(real)
+        d.case(name, K.upsample2x_gap8(x, 5, mm, ss, -1, -128, 127), "int8",
+               f"ddnd_upsample2x_gap8(u8_x, 5, {mm}, {ss}, -1, -128, 127, DDND_INT8, 3, 4, 5, {{y}}, {{yd}})")
+    x16 = rand((1, 2, 3, 3), "int16"); mm, ss = quantize_multiplier(0.9 / 16)
+    d.case("up_gap8_i16", K.upsample2x_gap8(x16, 7, mm, ss, 0, -32768, 32767), "int16",
+           f"ddnd_upsample2x_gap8({d.arr('u16_x', x16)}, 7, {mm}, {ss}, 0, -32768, 32767, DDND_INT16, "
+           f"2, 3, 3, {{y}}, {{yd}})")
+    table = RNG.integers(-(1 << 26), (1 << 26) + 1, 256).astype(np.int32); mm, ss = quantize_multiplier(3e-7)
+    d.case("up_gap8_table", K.upsample2x_gap8(x, 0, mm, ss, 4, -128, 127, table, -128), "int8",
+           f"ddnd_upsample2x_table_gap8(u8_x, {d.arr('ut_t', table)}, -128, {mm}, {ss}, 4, -128, 127, "
+           f"DDND_INT8, 3, 4, 5, {{y}}, {{yd}})")
+
+    for name, xd, c in (("ln_gap8", "int8", 16), ("ln_gap8_i16", "int16", 5)):
+        x = rand((1, 6, c), xd)
+        g = RNG.integers(-(2**31 - 1), 2**31, c).astype(np.int32)
+        be = RNG.integers(-(2**30 - 1), 2**30, c).astype(np.int32)
+        eps, q = int(RNG.integers(0, 1 << 20)), ln_q_bits(c)
+        lo, hi = dtype_range(xd)
+        d.case(name, K.layernorm_gap8(x, 2, g, be, eps, q, 27, -3, lo, hi), xd,
+               f"ddnd_layernorm_gap8({d.arr(name + '_x', x)}, 2, {d.arr(name + '_g', g)}, "
+               f"{d.arr(name + '_b', be)}, {eps}, {q}, 27, -3, {lo}, {hi}, {DTYPE_CODES[xd]}, 6, {c}, "
+               f"{{y}}, {{yd}})")
+
+    x = rand((1, 4, 9), "int8")
+    lut = np.round(2**20 * np.exp(-0.05 * np.arange(256))).astype(np.int32); mm, ss = quantize_multiplier(255.0 / 2**30)
+    d.case("sm_gap8", K.softmax_gap8(x, lut, mm, ss, -128, -128, 127), "int8",
+           f"ddnd_softmax_gap8({d.arr('smg_x', x)}, {d.arr('smg_lut', lut)}, {mm}, {ss}, -128, -128, 127, "
+           f"DDND_INT8, 4, 9, {{y}}, {{yd}})")
+    x = rand((1, 5, 12), "int8"); mm, ss = quantize_multiplier(127.0 / 2**30)
+    d.case("l2_gap8", K.l2norm_gap8(x, 1, 300, mm, ss, 0, -128, 127), "int8",
+           f"ddnd_l2norm_gap8({d.arr('l2g_x', x)}, 1, 300, {mm}, {ss}, 0, -128, 127, DDND_INT8, 5, 12, "
+           f"{{y}}, {{yd}})")
+    x = np.zeros((1, 2, 12), np.int8); x[0, 1, 3] = 1   # a zero row (eps only) and a tiny one
+    d.case("l2_gap8_eps", K.l2norm_gap8(x, 0, 0, mm, ss, 0, -128, 127), "int8",
+           f"ddnd_l2norm_gap8({d.arr('l2e_x', x)}, 0, 0, {mm}, {ss}, 0, -128, 127, DDND_INT8, 2, 12, "
+           f"{{y}}, {{yd}})")
+
+
+def build_driver(rnd: str) -> str:
     d = Driver()
-    fast_cases(d)
-    conv_case(d, "conv_g2", "int8", "int8", 4, 7, 9, 6, 3, 3, (2, 1), (1, 2), (1, 2, 0, 1), 2)
-    conv_case(d, "conv_u8_i16", "uint8", "int16", 1, 8, 10, 5, 3, 3, (2, 2), (1, 1), (1, 1, 1, 1), 1)
-    conv_case(d, "dw_dil", "int8", "int8", 5, 6, 6, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2), 5)
+    fast_cases(d, rnd)
+    conv_case(d, "conv_g2", "int8", "int8", 4, 7, 9, 6, 3, 3, (2, 1), (1, 2), (1, 2, 0, 1), 2, rnd)
+    conv_case(d, "conv_u8_i16", "uint8", "int16", 1, 8, 10, 5, 3, 3, (2, 2), (1, 1), (1, 1, 1, 1), 1, rnd)
+    conv_case(d, "dw_dil", "int8", "int8", 5, 6, 6, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2), 5, rnd)
 
     x = rand((1, 8, 4, 5), "int8"); wt = rand((6, 8, 1, 1), "int8")
     b = RNG.integers(-900, 900, 6).astype(np.int32); m, s = mults(6, 1.0 / 2000)
-    d.case("pointwise", K.pointwise(x, -3, wt, b, m, s, 5, -128, 127), "int8",
+    d.case("pointwise", K.pointwise(x, -3, wt, b, m, s, 5, -128, 127, rnd), "int8",
            f"ddnd_pointwise({d.arr('pw_x', x)}, -3, {d.arr('pw_w', wt)}, {d.arr('pw_b', b)}, "
            f"{d.arr('pw_m', m)}, {d.arr('pw_s', s)}, 5, -128, 127, DDND_INT8, 8, 20, 6, {{y}}, {{yd}})")
 
     a = rand((1, 10, 12), "int8"); wt = rand((12, 7), "int8")
     b = RNG.integers(-900, 900, 7).astype(np.int32); m, s = mults(7, 1.0 / 2000)
-    d.case("matmul", K.matmul(a, 4, wt, b, m, s, -2, -128, 127), "int8",
+    d.case("matmul", K.matmul(a, 4, wt, b, m, s, -2, -128, 127, rnd), "int8",
            f"ddnd_matmul({d.arr('mm_a', a)}, 4, {d.arr('mm_w', wt)}, {d.arr('mm_b', b)}, "
            f"{d.arr('mm_m', m)}, {d.arr('mm_s', s)}, -2, -128, 127, DDND_INT8, 10, 12, 7, {{y}}, {{yd}})")
 
     a, bb = rand((2, 5, 6), "int8"), rand((2, 6, 4), "int8")
     mm, ss = quantize_multiplier(1.0 / 3000)
-    d.case("matmul_act", K.matmul_act(a, 2, bb, -1, mm, ss, 0, -128, 127), "int8",
+    d.case("matmul_act", K.matmul_act(a, 2, bb, -1, mm, ss, 0, -128, 127, rnd), "int8",
            f"ddnd_matmul_act({d.arr('ma_a', a)}, 2, {d.arr('ma_b', bb)}, -1, {mm}, {ss}, 0, -128, 127, "
            f"DDND_INT8, DDND_INT8, 2, 5, 6, 4, {{y}}, {{yd}})")
 
@@ -217,23 +302,23 @@ def build_driver() -> str:
            f"ddnd_add(add_a, {d.arr('add_b2', b2)}, {ma}, {mb}, {sa}, {sb}, {fx}, {rr}, -128, 127, 0, "
            f"DDND_INT8, DDND_INT8, add_dims, {d.arr('add_bs2', [60, 15, 5, 1], 'int32')}, {{y}}, {{yd}})")
     mm, ss = quantize_multiplier(1.0 / 150)
-    d.case("mul_bcast", K.mul(a, 3, bc, -2, mm, ss, 1, -128, 127), "int8",
+    d.case("mul_bcast", K.mul(a, 3, bc, -2, mm, ss, 1, -128, 127, rnd), "int8",
            f"ddnd_mul(add_a, 3, add_c, -2, {mm}, {ss}, 1, -128, 127, DDND_INT8, DDND_INT8, "
            f"add_dims, add_bs, {{y}}, {{yd}})")
 
     x = rand((1, 2, 3, 4), "int16"); mm, ss = quantize_multiplier(1.0 / 300)
-    d.case("requant", K.requant(x, -7, mm, ss, 4, -128, 127), "int8",
+    d.case("requant", K.requant(x, -7, mm, ss, 4, -128, 127, rnd), "int8",
            f"ddnd_requant({d.arr('rq_x', x)}, -7, {mm}, {ss}, 4, -128, 127, DDND_INT16, 24, {{y}}, {{yd}})")
 
     x = rand((1, 2, 3, 4), "int8"); mm, ss = quantize_multiplier(0.5)  # every odd value a tie
-    d.case("requant_ties", K.requant(x, 0, mm, ss, 0, -128, 127), "int8",
+    d.case("requant_ties", K.requant(x, 0, mm, ss, 0, -128, 127, rnd), "int8",
            f"ddnd_requant({d.arr('rqt_x', x)}, 0, {mm}, {ss}, 0, -128, 127, DDND_INT8, 24, {{y}}, {{yd}})")
 
     x0, x1 = rand((1, 2, 3, 4), "int8"), rand((1, 3, 3, 4), "int8")
     m, s = quantize_multiplier_array([0.7, 1.3])
     d.arr("cc_x0", x0), d.arr("cc_x1", x1)
     d.decls.append("static const void *const cc_xs[2] = {cc_x0, cc_x1};\n")
-    d.case("concat", K.concat([x0, x1], [1, -4], m, s, 2, 1, -128, 127), "int8",
+    d.case("concat", K.concat([x0, x1], [1, -4], m, s, 2, 1, -128, 127, rnd), "int8",
            f"ddnd_concat(cc_xs, "
            f"{d.arr('cc_zp', [1, -4], 'int32')}, {d.arr('cc_m', m)}, {d.arr('cc_s', s)}, 2, -128, 127, 2, "
            f"{d.arr('cc_dt', [0, 0], 'int32')}, 1, {d.arr('cc_in', [24, 36], 'int32')}, {{y}}, {{yd}})")
@@ -250,7 +335,7 @@ def build_driver() -> str:
            f"ddnd_pad_reflect(up_x, 1, 2, 2, 1, DDND_INT8, 3, 4, 5, {{y}})")
 
     x = rand((1, 3, 7, 8), "uint8"); mm, ss = quantize_multiplier(1.0 / 9)
-    d.case("avgpool", K.avgpool(x, 0, (3, 3), (2, 2), (1, 1, 1, 1), mm, ss, -128, -128, 127), "int8",
+    d.case("avgpool", K.avgpool(x, 0, (3, 3), (2, 2), (1, 1, 1, 1), mm, ss, -128, -128, 127, rnd), "int8",
            f"ddnd_avgpool({d.arr('ap_x', x)}, 0, 3, 3, 2, 2, 1, 1, 1, 1, {mm}, {ss}, -128, -128, 127, "
            f"DDND_UINT8, 3, 7, 8, {{y}}, {{yd}})")
 
@@ -271,6 +356,8 @@ def build_driver() -> str:
     d.case("l2norm", K.l2norm(x, 1, 300, mm, ss, 0, -128, 127), "int8",
            f"ddnd_l2norm({d.arr('l2_x', x)}, 1, 300, {mm}, {ss}, 0, -128, 127, DDND_INT8, 5, 12, {{y}}, {{yd}})")
 
+    gap8_cases(d, rnd)
+
     x = rand((1, 3, 4, 5), "int8")
     d.case("transpose", K.transpose(x, (0, 2, 3, 1)), "int8",
            f"ddnd_transpose({d.arr('tr_x', x)}, {d.arr('tr_p', [0, 2, 3, 1], 'int32')}, DDND_INT8, 4, "
@@ -281,11 +368,12 @@ def build_driver() -> str:
     return d.source()
 
 
-@pytest.fixture(scope="module")
-def kernel_dir(tmp_path_factory):
-    d = build.stage_sources(tmp_path_factory.mktemp("ckernels"), ["common", "kernels"])
-    (d / "ddnd_test_kernels.c").write_text(build_driver())
-    return d
+@pytest.fixture(scope="module", params=["gap8", "ort"])
+def kernel_dir(request, tmp_path_factory):
+    """(staged sources with the driver of one rounding, the -D that selects it)."""
+    d = build.stage_sources(tmp_path_factory.mktemp(f"ckernels_{request.param}"), ["common", "kernels"])
+    (d / "ddnd_test_kernels.c").write_text(build_driver(request.param))
+    return d, [f"DDND_ROUNDING_ORT={int(request.param == 'ort')}"]
 
 
 SOURCES = ["ddnd_kernels.c", "ddnd_test_kernels.c"]
@@ -293,32 +381,36 @@ SOURCES = ["ddnd_kernels.c", "ddnd_test_kernels.c"]
 
 @pytest.mark.parametrize("target", ["host", "asan", "rv32"])
 def test_c_kernels_equal_numpy(kernel_dir, target):
+    kernel_dir, defines = kernel_dir
     if target == "rv32":
         if build.rv32_missing():
             pytest.skip(f"rv32 toolchain missing: {build.rv32_missing()}")
-        exe = build.build_rv32(kernel_dir, kernel_dir / "k_rv32", SOURCES + ["ddnd_port_rv32.c"])
+        exe = build.build_rv32(kernel_dir, kernel_dir / "k_rv32", SOURCES + ["ddnd_port_rv32.c"],
+                               defines=defines)
     else:
         exe = build.build_host(kernel_dir, kernel_dir / f"k_{target}", SOURCES + ["ddnd_port_host.c"],
-                               sanitize=target == "asan")
+                               sanitize=target == "asan", defines=defines)
     res = build.run(exe, rv32=target == "rv32")
     assert res.returncode == 0 and res.stdout.strip().endswith("OK"), res.stdout + res.stderr
 
 
 def test_driver_detects_a_wrong_kernel(kernel_dir):
     """The comparison is real: a kernel with its rounding changed must fail."""
+    kernel_dir, defines = kernel_dir
     src = (kernel_dir / "ddnd_kernels.c").read_text()
     broken = kernel_dir / "broken"
     broken.mkdir(exist_ok=True)
     for f in kernel_dir.glob("*.[ch]"):
         (broken / f.name).write_text(f.read_text())
     (broken / "ddnd_kernels.c").write_text(src.replace("int64_t acc = bias[co];", "int64_t acc = bias[co] + 4096;"))
-    exe = build.build_host(broken, broken / "k_broken", SOURCES + ["ddnd_port_host.c"])
+    exe = build.build_host(broken, broken / "k_broken", SOURCES + ["ddnd_port_host.c"], defines=defines)
     res = build.run(exe)
     assert res.returncode > 0 and "mismatch" in res.stdout
 
 
 def test_driver_detects_a_wrong_fast_kernel(kernel_dir):
     """The fast cases are real too: a dot product off by 2^16 must fail them."""
+    kernel_dir, defines = kernel_dir
     broken = kernel_dir / "broken_fast"
     broken.mkdir(exist_ok=True)
     for f in kernel_dir.glob("*.[ch]"):
@@ -326,7 +418,25 @@ def test_driver_detects_a_wrong_fast_kernel(kernel_dir):
     dot = (kernel_dir / "ddnd_dot.h").read_text()
     assert "    s[3] = s11;\n" in dot
     (broken / "ddnd_dot.h").write_text(dot.replace("    s[3] = s11;\n", "    s[3] = s11 + 65536;\n"))
-    exe = build.build_host(broken, broken / "k_broken", SOURCES + ["ddnd_port_host.c"])
+    exe = build.build_host(broken, broken / "k_broken", SOURCES + ["ddnd_port_host.c"], defines=defines)
     res = build.run(exe)
     assert res.returncode > 0 and "mismatch f_conv_cores1" in res.stdout
     assert "mismatch conv_g2" not in res.stdout
+
+
+def test_driver_detects_a_wrong_gap8_rounding(kernel_dir):
+    """The gap8 cases are real: the requantization rounding half down instead of up must fail."""
+    kernel_dir, defines = kernel_dir
+    if defines != ["DDND_ROUNDING_ORT=0"]:
+        pytest.skip("the gap8 requantization is what the gap8 driver checks")
+    broken = kernel_dir / "broken_gap8"
+    broken.mkdir(exist_ok=True)
+    for f in kernel_dir.glob("*.[ch]"):
+        (broken / f.name).write_text(f.read_text())
+    arith = (kernel_dir / "ddnd_arith.h").read_text()
+    good = "        return (hi + ((int32_t)1 << (q->rsh - 1))) >> q->rsh;\n"
+    assert good in arith
+    (broken / "ddnd_arith.h").write_text(arith.replace(good, good.replace("(hi + ", "(hi - 1 + ")))
+    exe = build.build_host(broken, broken / "k_broken", SOURCES + ["ddnd_port_host.c"], defines=defines)
+    res = build.run(exe)
+    assert res.returncode > 0 and "mismatch rq_edge" in res.stdout and "mismatch up_gap8\n" in res.stdout

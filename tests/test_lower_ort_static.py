@@ -2,7 +2,9 @@
 
 The shipped student (models/ddnd.pt) exported to ONNX, quantized by ORT's quantize_static
 (QDQ, MinMax, per tensor and per channel) on calib/, lowered, and run by the oracle on the
-held-out frames, against ORT running the same file with its int8 kernels.
+held-out frames, against ORT running the same file with its int8 kernels. The bit-exactness
+tests lower with the ``ort`` rounding (ORT's float32 arithmetic reproduced); the depth quality
+holds in both roundings.
 """
 
 from __future__ import annotations
@@ -62,24 +64,25 @@ def shipped(tmp_path_factory):
 _RUNS: dict = {}
 
 
-def _agreement(path, hold):
+def _agreement(path, hold, rounding="ort"):
     """(integer graph, ORT int8 result, oracle result, fraction of disp_0 within 1 LSB), once."""
-    if path not in _RUNS:
-        g = lower_qdq(path)
+    if (path, rounding) not in _RUNS:
+        g = lower_qdq(path, rounding=rounding)
         o = g.tensors[OUTPUT]
         ort = run_ort("ort", path, hold, (o.scale, o.zero_point), int8_kernels=True)
         oracle, _ = run_oracle_all(g, hold)
-        _RUNS[path] = g, ort, oracle, float(np.mean(np.abs(oracle.q - ort.q) <= 1))
-    return _RUNS[path]
+        _RUNS[path, rounding] = g, ort, oracle, float(np.mean(np.abs(oracle.q - ort.q) <= 1))
+    return _RUNS[path, rounding]
 
 
+@pytest.mark.parametrize("rounding", ["ort", "gap8"])
 @pytest.mark.parametrize("per_channel", [False, True], ids=["per-tensor", "per-channel"])
-def test_oracle_is_the_network_ort_runs(shipped, per_channel):
+def test_oracle_is_the_network_ort_runs(shipped, per_channel, rounding):
     """Same depth quality as ORT (before the fix: abs_rel 0.0194 against ORT's 0.0103, 60.6%
     within 1 LSB, ELU values above 2.54 clipped), and almost every output within 1 LSB."""
     f32, files, hold = shipped
     ref = run_ort("float", f32, hold).disp
-    _, ort, oracle, within = _agreement(files[per_channel], hold)
+    _, ort, oracle, within = _agreement(files[per_channel], hold, rounding)
     a, b = compare.depth_metrics(ref, ort.disp), compare.depth_metrics(ref, oracle.disp)
     assert abs(b["abs_rel"] - a["abs_rel"]) <= 0.03 * a["abs_rel"], (a, b)
     assert abs(compare.sqnr_db(ref, oracle.disp) - compare.sqnr_db(ref, ort.disp)) <= 0.3

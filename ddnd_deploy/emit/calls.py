@@ -13,6 +13,10 @@ dwconv2d, matmul and matmul_act; they get their weights re-laid out (rows zero-p
 multiple of KALIGN, matmul weights transposed) and the input zero point folded into the bias
 (``bias - x_zp * sum(w)``, exact in int64, used only when it fits int32). Everything else
 takes the generic kernels of ddnd_kernels.c.
+
+The graph's rounding (``graph.rounding``) picks the kernel of the ops that have a gap8 form
+(add, upsample2x, layernorm, softmax, l2norm: ``ddnd_<op>_gap8``); every other requantization
+follows the network's DDND_ROUNDING_ORT macro (ddnd_rounding.h, written by ``emit``).
 """
 
 from __future__ import annotations
@@ -164,6 +168,7 @@ def node_call(node, graph, ptr, consts) -> tuple[str, bool]:
 def generic_call(node, graph, ptr, consts) -> str:
     """The generic (single-core, any element type) kernel call of one node."""
     t, a, p, op = graph.tensors, node.attrs, node.params, node.op
+    gap8 = graph.rounding == "gap8"
     xi, yi = t[node.inputs[0]], t[node.outputs[0]]
     x, y = ptr(node.inputs[0]), ptr(node.outputs[0])
     xd, yd = DTYPE_CODES[xi.dtype], DTYPE_CODES[yi.dtype]
@@ -220,6 +225,12 @@ def generic_call(node, graph, ptr, consts) -> str:
         mult = np.asarray(p["multiplier"]).reshape(-1)
         shs = [int(v) for v in np.asarray(p["shift"]).reshape(-1)]
         sh = shs[0]
+        if op == "add" and gap8 and "table" in p:
+            return (f"ddnd_add_table_gap8({x}, {b}, {c_int(mult[0])}, {c('table')}, {a['b_min']}, "
+                    f"{sh}, {sat}, {xd}, {DTYPE_CODES[bdt]}, {dims}, {strides}, {y}, {yd});")
+        if op == "add" and gap8:
+            return (f"ddnd_add_gap8({x}, {zx}, {b}, {bzp}, {c_int(mult[0])}, {c_int(mult[1])}, {sh}, "
+                    f"{zy}, {sat}, {xd}, {DTYPE_CODES[bdt]}, {dims}, {strides}, {y}, {yd});")
         if op == "add":
             fixed = int(np.asarray(p["fixed"]).reshape(-1)[0])
             return (f"ddnd_add({x}, {b}, {c_int(mult[0])}, {c_int(mult[1])}, "
@@ -245,6 +256,12 @@ def generic_call(node, graph, ptr, consts) -> str:
                 f"{c('multiplier', _per(p['multiplier'], len(ins)))}, {c('shift', _per(p['shift'], len(ins)))}, "
                 f"{zy}, {sat}, {len(ins)}, {c('x_dtypes', np.array([list(DTYPE_CODES).index(i.dtype) for i in ins]))}, "
                 f"{_prod(yi.shape[:axis])}, {c('inner', np.array([_prod(i.shape[axis:]) for i in ins]))}, {y}, {yd});")
+    if op == "upsample2x" and gap8:
+        geo = f"{zy}, {sat}, {xd}, {_prod(xi.shape[:-2])}, {xi.shape[-2]}, {xi.shape[-1]}, {y}, {yd}"
+        if "in_table" in p:
+            return (f"ddnd_upsample2x_table_gap8({x}, {c('in_table', np.asarray(p['in_table']), 'int32')}, "
+                    f"{a['in_min']}, {m0()}, {geo});")
+        return f"ddnd_upsample2x_gap8({x}, {zx}, {m0()}, {geo});"
     if op == "upsample2x" and "in_table" in p:
         ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("out_mant", "exp"))
         return (f"ddnd_upsample2x_table({x}, {c('in_table', np.asarray(p['in_table']), 'int64')}, "
@@ -266,15 +283,20 @@ def generic_call(node, graph, ptr, consts) -> str:
     if op in ("layernorm", "softmax", "l2norm"):
         cdim = int(xi.shape[-1])
         rows = _prod(xi.shape) // cdim
+        if op == "layernorm" and gap8:
+            return (f"ddnd_layernorm_gap8({x}, {zx}, {c('gamma', _per(p['gamma'], cdim))}, "
+                    f"{c('beta', _per(p['beta'], cdim))}, {c_int(a['eps_q'])}, {a['q']}, "
+                    f"{c_int(np.asarray(p['shift']).reshape(-1)[0])}, {zy}, {sat}, "
+                    f"{xd}, {rows}, {cdim}, {y}, {yd});")
         if op == "layernorm":
             return (f"ddnd_layernorm({x}, {zx}, {c('gamma', _per(p['gamma'], cdim))}, "
                     f"{c('beta', _per(p['beta'], cdim))}, {c_int(a['eps_q'])}, "
                     f"{c_int(np.asarray(p['shift']).reshape(-1)[0])}, {zy}, {sat}, "
                     f"{xd}, {rows}, {cdim}, {y}, {yd});")
         if op == "softmax":
-            return (f"ddnd_softmax({x}, {c('exp_lut', np.asarray(p['exp_lut']).astype(np.int32))}, {m0()}, "
+            return (f"ddnd_softmax{'_gap8' if gap8 else ''}({x}, {c('exp_lut', np.asarray(p['exp_lut']).astype(np.int32))}, {m0()}, "
                     f"{zy}, {sat}, {xd}, {rows}, {cdim}, {y}, {yd});")
-        return (f"ddnd_l2norm({x}, {zx}, {c_int(a['eps_q'])}, {m0()}, {zy}, {sat}, {xd}, {rows}, "
+        return (f"ddnd_l2norm{'_gap8' if gap8 else ''}({x}, {zx}, {c_int(a['eps_q'])}, {m0()}, {zy}, {sat}, {xd}, {rows}, "
                 f"{cdim}, {y}, {yd});")
     if op == "transpose":
         shape = list(xi.shape)

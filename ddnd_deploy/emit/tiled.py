@@ -256,12 +256,13 @@ def _sub_node(node, graph, lt: LayerTiles, tile):
         y = replace(y, shape=(*y.shape[:ax], nr, *y.shape[ax + 1:]))
     tensors = {n: replace(x, name=n) for n, x in zip(names, xs)}
     tensors["out"] = replace(y, name="out")
-    return sub, _View(tensors)
+    return sub, _View(tensors, graph.rounding)
 
 
 @dataclass
 class _View:
     tensors: dict
+    rounding: str
 
 
 def _geometry_key(lt: LayerTiles, tile) -> tuple:
@@ -328,14 +329,26 @@ def _upsample_call(tl: TiledLayer, graph) -> str:
     node = tl.node
     x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
     p = node.params
-    ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
     qmin, qmax = dtype_range(y.dtype)
     from ddnd_deploy.emit.carray import DTYPE_CODES
+    if graph.rounding == "gap8":
+        table = next((q for q in tl.params if q.key == "in_table"), None)
+        tab = "NULL, 0" if table is None else \
+            f"(const int32_t *)((const uint8_t *)t->par + {table.l1}), {node.attrs['in_min']}"
+        call = (f"ddnd_upsample2x_gap8_rows(t->in[0], {x.zero_point}, {tab}, "
+                f"{c_int(np.asarray(p['multiplier']).reshape(-1)[0])}, "
+                f"{c_int(np.asarray(p['shift']).reshape(-1)[0])}, ")
+    elif "in_table" in p:
+        raise DDNDError(f"node {node.name!r} (upsample2x): the tiled C has no ort-rounding form of "
+                        "the table upsample; emit with --rounding gap8")
+    else:
+        ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
+        call = f"ddnd_upsample2x_rows(t->in[0], {x.zero_point}, {ups}, "
     # the tile's output rows split over the cores (each its own run of rows, every plane)
     return ("{\n        const int32_t n = t->r1 - t->r0;\n"
             "        const int32_t a = t->r0 + (int32_t)((int64_t)n * core / n_cores);\n"
             "        const int32_t b = t->r0 + (int32_t)((int64_t)n * (core + 1) / n_cores);\n"
-            f"        ddnd_upsample2x_rows(t->in[0], {x.zero_point}, {ups}, {y.zero_point}, "
+            f"        {call}{y.zero_point}, "
             f"{qmin}, {qmax}, {DTYPE_CODES[x.dtype]}, t->c1 - t->c0, t->in_rows[0], {x.shape[-1]}, "
             f"t->in_r0[0], {x.shape[-2]}, a, b, t->r0, n, t->out, {DTYPE_CODES[y.dtype]});\n    }}")
 

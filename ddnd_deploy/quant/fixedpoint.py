@@ -1,20 +1,21 @@
 """Fixed-point helpers of the sq8 scheme: multiplier/shift, rounding shifts, isqrt, reciprocal.
 
 Everything here is integer arithmetic on Python ints or numpy int64 arrays, written so that
-a C99 function with ``int64_t`` does the same thing step for step.
+a C99 function does the same thing step for step (ddnd_arith.h).
 
-Requantization: a positive real multiplier ``M`` is stored as an int32 ``m`` in [2^30, 2^31)
-and a ``shift`` with ``M = m * 2^(shift - 31)``; it is applied to an integer accumulator with
-one rounding::
+A positive real multiplier ``M`` is stored as an int32 ``m`` in [2^30, 2^31) and a ``shift``
+with ``M = m * 2^(shift - 31)``; ``shift`` lies in [-31, 30] (M in [2^-32, 2^30)); a multiplier
+below 2^-32 is stored as m = 0, shift = 0. It is applied to an integer accumulator in one of
+two *roundings*, a property of the lowered graph (``IntGraph.rounding``):
 
-    y = round_half_even(round_sig24(round_sig24(acc) * m) / 2^(31 - shift))   (64-bit)
-
-The right shift ``31 - shift`` must lie in [1, 62], so ``shift`` lies in [-31, 30]:
-M in [2^-32, 2^30). A multiplier below 2^-32 rounds every |acc| < 2^31 to 0 and is stored as
-m = 0, shift = 0. ``acc * m`` fits int64 when |acc| < 2^32 (m < 2^31): every accumulator of
-the kernels is bounded below 2^32 in its own comment. round_sig24 (rounding to 24
-significant bits) makes the product what ONNX Runtime's float32 requantization computes, and
-the final rounding is half to even as its nearbyint (see ``multiply_by_quantized_multiplier``).
+``gap8`` (the default; ``requantize_gap8``): made for the GAP8's RI5CY cores: 32-bit operands,
+    one high multiply (``mulh``), one rounding shift; y = floor(acc * M + 1/2) exactly (round half
+    up of the stored rational; half to even for a power-of-two M), for |acc| <= 2^31 - 1; see
+    ``multiply_gap8`` for the proof.
+``ort`` (``multiply_by_quantized_multiplier``): ONNX Runtime's float32 requantization emulated in
+    64-bit integers, y = round_half_even(round_sig24(round_sig24(acc) * m) / 2^(31 - shift)),
+    bit-exact with ORT's integer kernels (QLinearConv, QLinearMatMul) for multipliers taken from
+    a float32; it needs |acc| < 2^32 (acc * m < 2^63), which every kernel bounds in its comment.
 """
 
 from __future__ import annotations
@@ -25,6 +26,21 @@ import numpy as np
 
 SHIFT_MIN = -31
 SHIFT_MAX = 30
+
+ROUNDINGS = ("gap8", "ort")
+DEFAULT_ROUNDING = "gap8"
+INT32_LIM = (1 << 31) - 1      # gap8 accumulators are clamped to [-INT32_LIM, INT32_LIM]
+GAP8_SHIFT_CAP = 27            # gap8: a shift above this saturates every acc != 0 anyway
+GAP8_EXACT = 1 << 27           # gap8 rounds exactly (no clamp engages) while |acc M| <= this
+
+
+def check_rounding(rounding) -> str:
+    """``rounding`` itself when it names a rounding mode, else one clear error."""
+    if rounding not in ROUNDINGS:
+        from ddnd_deploy.errors import DDNDError
+
+        raise DDNDError(f"unknown rounding {rounding!r}; choose one of {', '.join(ROUNDINGS)}")
+    return rounding
 
 
 def quantize_multiplier(real: float) -> tuple[int, int]:
@@ -82,10 +98,137 @@ def multiply_by_quantized_multiplier(acc, m, shift):
     return round_shift_even(round_sig24(round_sig24(acc) * m), 31 - shift)
 
 
-def requantize(acc, m, shift, zero_point: int, qmin: int, qmax: int):
-    """Scale an integer accumulator to the output: single rounding, + zero point, saturate."""
+def gap8_params(m, shift):
+    """(m, lim, lsh, rsh, even) of the gap8 requantization of (m, shift): ddnd_rq_make in C.
+
+    even (a power-of-two multiplier M = 2^-rsh <= 1/2, m = 2^30, shift <= 0): rsh = 1 - shift,
+    and no multiply. Otherwise s = min(shift, 27); lsh = max(0, s + 2); rsh = lsh - 1 - s (in
+    [1, 30]); lim = 2^(30 - lsh) when lsh > 0, else 2^31 - 1. See ``multiply_gap8``.
+    """
+    m = np.asarray(m, dtype=np.int64)
+    shift = np.asarray(shift, dtype=np.int64)
+    even = (m == (1 << 30)) & (shift <= 0)
+    s = np.minimum(shift, GAP8_SHIFT_CAP)
+    lsh = np.maximum(s + 2, 0)
+    rsh = np.where(even, 1 - shift, lsh - 1 - s)
+    lim = np.where(lsh > 0, np.int64(1) << np.maximum(30 - lsh, 0), np.int64(INT32_LIM))
+    return m, lim, lsh, rsh, even
+
+
+def multiply_gap8(acc, m, shift):
+    """acc M rounded to an integer in 32-bit operations, M = m 2^(shift - 31): the gap8 rounding.
+
+    Steps (the C, ddnd_rq_make / ddnd_rq_round, is the same with int32_t variables):
+        acc  = clamp(acc, -(2^31 - 1), 2^31 - 1)        (the int32 accumulator)
+        s    = min(shift, 27);  lsh = max(0, s + 2);  rsh = lsh - 1 - s
+        a    = clamp(acc, -lim, lim), lim = 2^(30 - lsh) if lsh > 0 else 2^31 - 1
+        hi   = floor(a 2^lsh m / 2^32)     (C: (int32_t)(((int64_t)(a * 2^lsh) * m) >> 32): one
+                                            mulh on rv32im, after the multiply by 2^lsh)
+        y    = (hi + 2^(rsh - 1)) >> rsh
+    Ranges: shift >= -31 gives rsh = -(s + 1) <= 30 when lsh = 0 and rsh = 1 when lsh > 0, so
+    rsh is in [1, 30]; |a 2^lsh| <= 2^30 when lsh > 0 and <= 2^31 - 1 when lsh = 0 (an int32);
+    m < 2^31, so |hi| <= 2^30 and hi + 2^(rsh - 1) < 2^31: every value is an int32.
+    Exactness: 32 - lsh + rsh = 31 - s, so with X = a m 2^lsh / 2^32 = a M' 2^rsh
+    (M' = m 2^(s - 31)) and the integer 2^(rsh - 1),
+        y = floor((floor(X) + 2^(rsh-1)) / 2^rsh) = floor(floor(X + 2^(rsh-1)) / 2^rsh)
+          = floor(X / 2^rsh + 1/2) = floor(a M' + 1/2),
+    since floor(floor(z) / n) = floor(z / n) for an integer n >= 1: the floor of the high word
+    loses nothing; y is a M' rounded half up, exactly.
+    The clamps change nothing while |acc M| <= 2^27: (i) shift <= 27 (M' = M): if lsh > 0 then
+    M >= 2^30 2^(shift - 31) = 2^(lsh - 3), so |acc| > lim = 2^(30 - lsh) would mean
+    |acc M| > 2^27; (ii) shift > 27 means M >= 2^27, so only acc = 0 qualifies, and a = 0 gives 0.
+    Beyond 2^27, both acc M and the computed a M' (|a M'| >= 2^(30-lsh) 2^(lsh-3) = 2^27 when a
+    clamp engaged, >= 2^26 when shift > 27 and acc != 0) are far outside every 8- and 16-bit
+    output range with its zero point (|q| <= 2^16 + 2^16): the saturated output of
+    ``requantize_gap8`` is that of the exactly rounded acc M for every int32 acc (acc = -2^31 is
+    first clamped to -(2^31 - 1), which changes nothing either).
+    Power-of-two multipliers M = 2^-r <= 1/2 (m = 2^30, shift = 1 - r <= 0; the x2 upsample's 1/16,
+    average pools of equal scales) round half to *even*, y = round_shift_even(acc, r) exactly (C:
+    floor, remainder and parity in 32 bits, no multiply): with them exact ties are frequent (1 in
+    2^r), and ties to even is unbiased and is what ONNX Runtime's rint does on them. r > 31 gives 0.
+    Every other multiplier comes from a non-dyadic ratio of scales, where exact ties are rare,
+    and rounds half up.
+    """
+    acc = np.clip(np.asarray(acc, dtype=np.int64), -INT32_LIM, INT32_LIM)
+    m, lim, lsh, rsh, even = gap8_params(m, shift)
+    a = np.clip(acc, -lim, lim)
+    hi = ((a << lsh) * m) >> np.int64(32)
+    rs = np.where(even, 1, rsh)
+    up = (hi + (np.int64(1) << (rs - 1))) >> rs
+    r2 = np.clip(rsh, 1, 62)
+    ev = np.where(rsh > 31, 0, round_shift_even(acc, r2))
+    return np.where(even, ev, up)
+
+
+def requantize_gap8(acc, m, shift, zero_point: int, qmin: int, qmax: int):
+    """acc M rounded (``multiply_gap8``) + zero point, saturated, in 32-bit operations."""
+    return np.clip(multiply_gap8(acc, m, shift) + np.int64(zero_point), qmin, qmax)
+
+
+def requantize(acc, m, shift, zero_point: int, qmin: int, qmax: int,
+               rounding: str = DEFAULT_ROUNDING):
+    """Scale an integer accumulator to the output: single rounding, + zero point, saturate.
+
+    ``rounding`` is the graph's rounding mode: ``gap8`` (requantize_gap8) or ``ort``
+    (multiply_by_quantized_multiplier, ONNX Runtime's float32 requantization).
+    """
+    if rounding == "gap8":
+        return requantize_gap8(acc, m, shift, zero_point, qmin, qmax)
+    check_rounding(rounding)
     y = multiply_by_quantized_multiplier(acc, m, shift) + np.int64(zero_point)
     return np.clip(y, qmin, qmax)
+
+
+def normalize31(v):
+    """(m, t) with v ~ m 2^t, m in [2^30, 2^31), for int64 1 <= v < 2^62: exact when v < 2^31,
+    else v / 2^t rounded half up (a carry to 2^31 becomes 2^30, t + 1). ddnd_normalize31 in C."""
+    v = np.asarray(v, dtype=np.int64)
+    t = bit_length(v) - 31
+    up = np.int64(1) << np.maximum(t - 1, 0)
+    m = np.where(t <= 0, v << np.maximum(-t, 0), (v + up) >> np.maximum(t, 0))
+    carry = m == (np.int64(1) << 31)
+    return np.where(carry, m >> 1, m), np.where(carry, t + 1, t)
+
+
+def compose_multiplier(v, e: int, m, shift):
+    """(m', shift') of the product of v 2^e (int64 0 <= v < 2^62) and M = m 2^(shift - 31).
+
+    The per-row multipliers of the gap8 softmax, L2 norm and LayerNorm (a row's reciprocal times
+    the output multiplier), so that each element takes one 32-bit requantization. 64-bit work,
+    once per row: v and then the product m_v m (in [2^60, 2^62)) are each normalised to 31 bits
+    (``normalize31``, rounded half up); shift' = t_v + t_p + e + shift. A product below 2^-32 is
+    (0, 0) (it rounds every int32 accumulator to 0); shift' above 30 is capped to 30 (any
+    shift above 27 saturates every nonzero accumulator: ``multiply_gap8``).
+    C: ddnd_compose_multiplier.
+    """
+    v = np.asarray(v, dtype=np.int64)
+    m = np.asarray(m, dtype=np.int64)
+    zero = (v <= 0) | (m <= 0)
+    mv, tv = normalize31(np.where(zero, 1, v))
+    mp, tp = normalize31(mv * np.where(zero, 1 << 30, m))
+    sh = tv + tp + np.int64(e) + np.asarray(shift, dtype=np.int64)
+    zero = zero | (sh < SHIFT_MIN)
+    return (np.where(zero, 0, mp).astype(np.int64),
+            np.where(zero, 0, np.minimum(sh, SHIFT_MAX)).astype(np.int64))
+
+
+def acc_bound_fits(bound) -> bool:
+    """Whether an accumulator bounded by ``bound`` fits the gap8 int32 (|acc| <= 2^31 - 1)."""
+    return int(bound) <= INT32_LIM
+
+
+def quantize_multiplier_shared(reals, bounds) -> tuple[list[int], int]:
+    """Multipliers on one shared power of two for a sum of 32-bit products (gap8 add).
+
+    ([m_i], n) with m_i = round(M_i 2^n) for the largest n in [1, 30] such that
+    sum_i m_i bounds_i + 2^(n - 1) <= 2^31 - 1, so that acc = sum m_i d_i (|d_i| <= bounds_i)
+    and acc + 2^(n-1) are int32; raises ValueError when even n = 1 overflows.
+    """
+    for n in range(30, 0, -1):
+        ms = [int(round(float(r) * 2.0 ** n)) for r in reals]
+        if sum(mi * int(b) for mi, b in zip(ms, bounds)) + (1 << (n - 1)) <= INT32_LIM:
+            return ms, n
+    raise ValueError("multipliers too large for a 32-bit sum")
 
 
 def round_shift(x, r: int):

@@ -19,17 +19,22 @@ matmul         [a] with params weight int8 (K,N), bias int32 (N), multiplier/shi
                -> kernels.matmul_act
 lut            [x]; params lut (256 entries for 8-bit x, 65536 for int16 x; dtype of the
                output) indexed by x - in_min; attrs in_min
-add            [a, b] or [a] + params const (broadcast) with attrs const_zp; params
-               multiplier (2: float32 mantissas of s_a/s_y, s_b/s_y) and shift (3: a_shift,
-               b_shift, right): ORT's float32 QLinearAdd, emulated in integers
-mul            as add, with one multiplier/shift for s_a*s_b/s_y
-concat         [x0, x1, ...]; attrs axis; params multiplier/shift per input (an 8-bit input
-               on another scale first goes through a "lut" node: ORT's float32 Q(DQ(x)))
-upsample2x     [x]; bilinear x2, half-pixel; in_mant, out_mant, exp (1): float32 emulation
+add            [a, b] or [a] + params const (broadcast) with attrs const_zp. ort: params
+               multiplier (2: float32 mantissas of s_a/s_y, s_b/s_y), shift (3: a_shift,
+               b_shift, right), fixed (1): ORT's float32 QLinearAdd, emulated in integers.
+               gap8: multiplier (2: round(2^n s_a/s_y), round(2^n s_b/s_y)), shift (1: n)
+mul            as add, with one multiplier/shift for s_a*s_b/s_y (both roundings)
+concat         [x0, x1, ...]; attrs axis; params multiplier/shift per input. ort: an 8-bit
+               input on another scale first goes through a "lut" node (ORT's float32
+               Q(DQ(x))); gap8: concat requantizes it itself
+upsample2x     [x]; bilinear x2, half-pixel. ort: in_mant, out_mant, exp (1): float32
+               emulation (in_table int64 with attrs in_min: ELU values before the Resize).
+               gap8: multiplier/shift (1) of s_x / (16 s_y) (in_table int32, on its own scale)
 pad_reflect    [x]; attrs pads (t,l,b,r)
 avgpool        [x]; attrs kernel_shape, stride, pads, count_include_pad; multiplier/shift
-layernorm      [x]; last axis; params gamma int32 (2^shift gamma / s_y), beta int32
-               (2^16 beta / s_y), shift (1); attrs axis, eps_q
+layernorm      [x]; last axis; attrs axis, eps_q. ort: params gamma int32 (2^shift gamma /
+               s_y), beta int32 (2^16 beta / s_y), shift (1). gap8: gamma int32
+               (2^(32+shift-q) gamma / s_y), beta int32 (2^shift beta / s_y), shift (1); attrs q
 softmax        [x]; last axis; params exp_lut int32 (Q20), multiplier/shift; attrs axis
 l2norm         [x]; last axis; params multiplier/shift; attrs axis, eps_q
 transpose      [x]; attrs perm
@@ -37,6 +42,11 @@ reshape        [x]; attrs shape (also Squeeze/Unsqueeze/Flatten)
 gather         [x]; attrs axis, indices, keep_axis (constant-index Gather)
 requant        [x]; params multiplier/shift (1): change scale/zero point/dtype
 =============  =====================================================================
+
+``IntGraph.rounding`` says how every requantization rounds (fixedpoint.py): "gap8" (32-bit,
+the default) or "ort" (ONNX Runtime's float32 rounding, bit-exact with its integer kernels). It is
+chosen by the lowering (``lower_qdq(..., rounding=)``); ops that exist in both forms take the
+parameters listed above for their mode, and the C is emitted for that mode.
 
 Tensor names are the float model's tensor names (the input of each QuantizeLinear), so a
 float intermediate and its integer version share a name; graph outputs keep the float
@@ -48,6 +58,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, check_rounding
 
 DTYPES = {"int8": np.int8, "uint8": np.uint8, "int16": np.int16, "int32": np.int32}
 
@@ -112,6 +124,10 @@ class IntGraph:
     inputs: list[str]
     outputs: list[str]
     meta: dict = field(default_factory=dict)
+    rounding: str = DEFAULT_ROUNDING
+
+    def __post_init__(self):
+        check_rounding(self.rounding)
 
     @property
     def param_bytes(self) -> int:

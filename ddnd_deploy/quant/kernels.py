@@ -7,6 +7,13 @@ order, same arithmetic and rounding). Tensors are integer numpy arrays (NCHW, ba
 int32 pairs of ``fixedpoint.quantize_multiplier`` (one per output channel or one per tensor)
 applied by ``fixedpoint.requantize`` with a single rounding.
 
+Rounding modes (``IntGraph.rounding``): kernels that end in one requantization take
+``rounding`` ("gap8": 32-bit, round half up, the default; "ort": ONNX Runtime's float32
+rounding); in C the network's DDND_ROUNDING_ORT macro makes that choice (ddnd_arith.h). Ops whose
+ORT form emulates float32 arithmetic (add, upsample2x, and the per-element steps of softmax, L2
+norm and LayerNorm) have a separate ``*_gap8`` kernel with its own parameters: exact integer
+sums and one 32-bit requantization per element, no 64-bit work per element.
+
 The numpy bodies vectorise, but each docstring states the C loop nest it stands for.
 Overflow arguments assume int8/uint8 activations (|x - zp| <= 255 < 2^8) and int8 weights
 (|w| <= 127 < 2^7); with int16 activations the bounds grow by 2^8 and are noted.
@@ -16,8 +23,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddnd_deploy.quant.fixedpoint import (f32_div_rint, isqrt, reciprocal, requantize,
-                                          round_shift, round_shift_even, round_sig24)
+from ddnd_deploy.quant.fixedpoint import (DEFAULT_ROUNDING, compose_multiplier, f32_div_rint,
+                                          isqrt, multiply_gap8, reciprocal, requantize,
+                                          requantize_gap8, round_shift, round_shift_even,
+                                          round_sig24)
 
 I64 = np.int64
 
@@ -33,7 +42,7 @@ def _windows(d, kh, kw, stride, dilation, ho, wo):
 
 
 def conv2d(x, x_zp, weight, bias, multiplier, shift, y_zp, stride, dilation, pads, groups,
-           qmin, qmax):
+           qmin, qmax, rounding=DEFAULT_ROUNDING):
     """Grouped 2-D convolution, int8 weights (Cout, Cin/g, kh, kw), int32 bias, per-Cout requant.
 
     pads = (top, left, bottom, right); padded taps hold the input zero point, i.e. they add 0.
@@ -59,20 +68,21 @@ def conv2d(x, x_zp, weight, bias, multiplier, shift, y_zp, stride, dilation, pad
     acc = acc.reshape(cout, ho, wo) + bias.astype(I64)[:, None, None]
     m = np.asarray(multiplier, dtype=I64).reshape(-1, 1, 1)
     s = np.asarray(shift, dtype=I64).reshape(-1, 1, 1)
-    return requantize(acc, m, s, y_zp, qmin, qmax)[None]
+    return requantize(acc, m, s, y_zp, qmin, qmax, rounding)[None]
 
 
-def dwconv2d(x, x_zp, weight, bias, multiplier, shift, y_zp, stride, dilation, pads, qmin, qmax):
+def dwconv2d(x, x_zp, weight, bias, multiplier, shift, y_zp, stride, dilation, pads, qmin, qmax,
+             rounding=DEFAULT_ROUNDING):
     """Depthwise convolution (weight (C, 1, kh, kw)): conv2d with groups = C.
 
     C loop nest: for c; for oy; for ox: acc = bias[c]; for ky; for kx: acc += (x - zp) * w.
     Overflow: |acc| <= kh*kw * 2^15 + |bias| (2^18.2 for 3x3).
     """
     return conv2d(x, x_zp, weight, bias, multiplier, shift, y_zp, stride, dilation, pads,
-                  weight.shape[0], qmin, qmax)
+                  weight.shape[0], qmin, qmax, rounding)
 
 
-def pointwise(x, x_zp, weight, bias, multiplier, shift, y_zp, qmin, qmax):
+def pointwise(x, x_zp, weight, bias, multiplier, shift, y_zp, qmin, qmax, rounding=DEFAULT_ROUNDING):
     """1x1 convolution, stride 1, no padding (weight (Cout, Cin, 1, 1)).
 
     C loop nest: for co; for p in H*W: acc = bias[co]; for ci: acc += (x[ci,p] - zp) * w[co,ci].
@@ -83,27 +93,28 @@ def pointwise(x, x_zp, weight, bias, multiplier, shift, y_zp, qmin, qmax):
     acc = weight[:, :, 0, 0].astype(I64) @ d + bias.astype(I64)[:, None]
     m = np.asarray(multiplier, dtype=I64).reshape(-1, 1)
     s = np.asarray(shift, dtype=I64).reshape(-1, 1)
-    return requantize(acc, m, s, y_zp, qmin, qmax).reshape(1, -1, h, w)
+    return requantize(acc, m, s, y_zp, qmin, qmax, rounding).reshape(1, -1, h, w)
 
 
-def matmul(a, a_zp, weight, bias, multiplier, shift, y_zp, qmin, qmax):
+def matmul(a, a_zp, weight, bias, multiplier, shift, y_zp, qmin, qmax, rounding=DEFAULT_ROUNDING):
     """Activation (..., K) times int8 weight (K, N) plus int32 bias (N), per-N requant.
 
     C loop nest: for row; for n: acc = bias[n]; for k: acc += (a[row,k] - a_zp) * w[k,n].
     Overflow: |acc| <= K * 2^15 + |bias| < 2^31 for K <= 2^15.
     """
     acc = (a.astype(I64) - a_zp) @ weight.astype(I64) + bias.astype(I64)
-    return requantize(acc, np.asarray(multiplier, I64), np.asarray(shift, I64), y_zp, qmin, qmax)
+    return requantize(acc, np.asarray(multiplier, I64), np.asarray(shift, I64), y_zp, qmin, qmax,
+                      rounding)
 
 
-def matmul_act(a, a_zp, b, b_zp, multiplier, shift, y_zp, qmin, qmax):
+def matmul_act(a, a_zp, b, b_zp, multiplier, shift, y_zp, qmin, qmax, rounding=DEFAULT_ROUNDING):
     """Activation x activation (attention): (..., M, K) @ (..., K, N), one multiplier.
 
     C loop nest: for batch; for i; for j: acc = 0; for k: acc += (a - a_zp) * (b - b_zp).
     Overflow: each product <= 255 * 255 < 2^16, |acc| <= K * 2^16 < 2^31 for K <= 2^15.
     """
     acc = np.matmul(a.astype(I64) - a_zp, b.astype(I64) - b_zp)
-    return requantize(acc, multiplier, shift, y_zp, qmin, qmax)
+    return requantize(acc, multiplier, shift, y_zp, qmin, qmax, rounding)
 
 
 def lut(x, table, in_min):
@@ -154,28 +165,60 @@ def add(a, b, a_mant, b_mant, a_shift, b_shift, fixed, right, qmin, qmax, b_scal
     return np.clip(y, qmin, qmax)
 
 
-def mul(a, a_zp, b, b_zp, multiplier, shift, y_zp, qmin, qmax):
+
+def add_gap8(a, a_zp, b, b_zp, a_mult, b_mult, shift, y_zp, qmin, qmax):
+    """y = s_a (a - a_zp) / s_y + s_b (b - b_zp) / s_y + y_zp, saturated: the gap8 add.
+
+    Two multipliers on one shift n (``fixedpoint.quantize_multiplier_shared``): a_mult =
+    round(2^n s_a / s_y), b_mult = round(2^n s_b / s_y); acc = a_mult (a - a_zp) + b_mult (b - b_zp)
+    is exact, and y = (acc + 2^(n-1)) >> n + y_zp = floor(acc / 2^n + 1/2) + y_zp: one rounding
+    of the stored rationals, half up. b broadcasts. C loop: for i: acc, y[i] (32-bit products).
+    Overflow: the lowering picks n (<= 30) so that a_mult D_a + b_mult D_b + 2^(n-1) <= 2^31 - 1,
+    D = the largest |x - zp| the operand's type (or the constant's values) allows: int32.
+    """
+    acc = (I64(a_mult) * (np.asarray(a).astype(I64) - a_zp)
+           + I64(b_mult) * (np.asarray(b).astype(I64) - b_zp))
+    y = ((acc + (I64(1) << I64(shift - 1))) >> I64(shift)) + y_zp
+    return np.clip(y, qmin, qmax)
+
+
+def add_table_gap8(a, b, a_mult, table, b_min, shift, qmin, qmax):
+    """y = clamp((a_mult a + table[b - b_min]) >> shift, qmin, qmax): the tabulated gap8 add.
+
+    For two 8-bit operands the lowering (``lower_other.add_table_fit``) tabulates ORT's float32
+    QLinearAdd: one int32 per code of b (its share r_b b, the fixed part and both zero points, on
+    the grid 2^-shift) and one int32 slope for the raw a, fitted so that the result equals ORT's
+    on every pair of codes (the node's ``ort_mismatch`` attribute counts the pairs where no line
+    could: 0 for the shipped model). Cheaper than the float emulation and than two multipliers:
+    one multiply, one table read, an add and a shift per element. b broadcasts.
+    Overflow: the fit keeps |a_mult a| + |table| <= 2^31 - 1 (int32).
+    """
+    t = np.asarray(table, dtype=I64)[np.asarray(b).astype(I64) - b_min]
+    y = (I64(a_mult) * np.asarray(a).astype(I64) + t) >> I64(shift)
+    return np.clip(y, qmin, qmax)
+
+def mul(a, a_zp, b, b_zp, multiplier, shift, y_zp, qmin, qmax, rounding=DEFAULT_ROUNDING):
     """y = s_a s_b (a - a_zp)(b - b_zp) / s_y + y_zp; b broadcasts (a per-channel constant too).
 
     C loop: for i: acc = (a[i] - a_zp) * (b[i] - b_zp); y[i] = requantize(acc).
     Overflow: |acc| <= 255 * 255 < 2^16 (int16 x int8: < 2^24).
     """
     acc = (a.astype(I64) - a_zp) * (b.astype(I64) - b_zp)
-    return requantize(acc, multiplier, shift, y_zp, qmin, qmax)
+    return requantize(acc, multiplier, shift, y_zp, qmin, qmax, rounding)
 
 
-def requant(x, x_zp, multiplier, shift, y_zp, qmin, qmax):
+def requant(x, x_zp, multiplier, shift, y_zp, qmin, qmax, rounding=DEFAULT_ROUNDING):
     """Change scale/zero point/dtype: y = requantize(x - x_zp) + y_zp. |acc| <= 2^16."""
-    return requantize(x.astype(I64) - x_zp, multiplier, shift, y_zp, qmin, qmax)
+    return requantize(x.astype(I64) - x_zp, multiplier, shift, y_zp, qmin, qmax, rounding)
 
 
-def concat(xs, x_zps, multipliers, shifts, y_zp, axis, qmin, qmax):
+def concat(xs, x_zps, multipliers, shifts, y_zp, axis, qmin, qmax, rounding=DEFAULT_ROUNDING):
     """Concatenate along ``axis``, requantizing every input i to the output scale first.
 
     C loop: for each input i: for each element: y = requantize(x - x_zps[i], m[i], s[i]) + y_zp.
     An input already at the output scale has m = 2^30, shift = 1 (exactly 1.0).
     """
-    parts = [requant(x, zp, m, s, y_zp, qmin, qmax)
+    parts = [requant(x, zp, m, s, y_zp, qmin, qmax, rounding)
              for x, zp, m, s in zip(xs, x_zps, multipliers, shifts)]
     return np.concatenate(parts, axis=axis)
 
@@ -229,6 +272,33 @@ def upsample2x(x, x_zp, in_mant, out_mant, exp, y_zp, qmin, qmax, table=None, in
     return np.clip(f32_div_rint(v, out_mant, exp) + y_zp, qmin, qmax)
 
 
+
+def upsample2x_gap8(x, x_zp, multiplier, shift, y_zp, qmin, qmax, table=None, in_min=0):
+    """Bilinear x2 upsampling, half-pixel, as one exact integer sum and one gap8 requantization.
+
+    The taps and weights are ORT's (``_bilinear_taps``; weights k/16, k = 16 wy wx in 0..16,
+    the four summing to 16): acc = sum_k k d_k exactly (9 d11 + 3 d21 + 3 d12 + d22 inside the
+    image), d = x - x_zp, and y = requantize_gap8(acc, M) + y_zp with M = s_x / (16 s_y).
+    ``table`` (int32, indexed by x - in_min; C: ddnd_upsample2x_table_gap8) gives d directly:
+    the values, on a scale s_t with zero point 0, of elementwise ops that ORT runs in float32
+    before the Resize (then M = s_t / (16 s_y)); the lowering keeps |table| <= 2^26.
+    C loop nest: for plane; for oy; for ox: four loads, a weighted sum, one requantization.
+    Overflow: |acc| <= 16 max|d| <= 16 * 2^16 (int16 input) or 16 * 2^26 = 2^30 (table): int32.
+    """
+    h, w = x.shape[-2:]
+    y1, y2, wy1, wy2 = _bilinear_taps(h)
+    x1, x2, wx1, wx2 = _bilinear_taps(w)
+    if table is None:
+        d = x.astype(I64) - x_zp
+    else:
+        d = np.asarray(table, dtype=I64)[x.astype(I64) - in_min]
+
+    def tap(rows, cols, wy, wx):
+        return (wy[:, None] * wx[None, :]).astype(I64) * d[..., rows, :][..., :, cols]
+
+    acc = tap(y1, x1, wy1, wx1) + tap(y1, x2, wy1, wx2) + tap(y2, x1, wy2, wx1) + tap(y2, x2, wy2, wx2)
+    return requantize_gap8(acc, multiplier, shift, y_zp, qmin, qmax)
+
 def pad_reflect(x, pads):
     """Reflection padding of the last two axes by index mapping; pads = (top, left, bottom, right).
 
@@ -243,7 +313,8 @@ def pad_reflect(x, pads):
     return x[..., iy[:, None], ix[None, :]].astype(I64)
 
 
-def avgpool(x, x_zp, kernel, stride, pads, multiplier, shift, y_zp, qmin, qmax):
+def avgpool(x, x_zp, kernel, stride, pads, multiplier, shift, y_zp, qmin, qmax,
+            rounding=DEFAULT_ROUNDING):
     """Average pool with count_include_pad: sum of (x - zp) over the window (pad adds 0) / k*k.
 
     multiplier/shift encode s_x / (kh*kw*s_y). C loop nest: for c; for oy; for ox: acc = 0;
@@ -258,11 +329,11 @@ def avgpool(x, x_zp, kernel, stride, pads, multiplier, shift, y_zp, qmin, qmax):
     acc = np.zeros((c, ho, wo), dtype=I64)
     for _, _, patch in _windows(d, kh, kw, stride, (1, 1), ho, wo):
         acc += patch
-    return requantize(acc, multiplier, shift, y_zp, qmin, qmax)[None]
+    return requantize(acc, multiplier, shift, y_zp, qmin, qmax, rounding)[None]
 
 
 def layernorm(x, x_zp, gamma, beta, eps_q, shift, y_zp, qmin, qmax):
-    """LayerNorm over the last axis (C values) in integers only.
+    """LayerNorm over the last axis (C values) in integers only (ort form).
 
     Per row: d = x - x_zp; S = sum d; c_i = C d_i - S (C times the centred value);
     V = C * sum c_i^2 + eps_q = C^4 (var + eps) / s_x^2; r = isqrt(V) = C^2 std / s_x;
@@ -287,8 +358,43 @@ def layernorm(x, x_zp, gamma, beta, eps_q, shift, y_zp, qmin, qmax):
     return np.clip(round_shift_even(acc, 16 + k) + y_zp, qmin, qmax)
 
 
+
+def layernorm_gap8(x, x_zp, gamma, beta, eps_q, q_bits, shift, y_zp, qmin, qmax):
+    """LayerNorm over the last axis (C values) with 32-bit work per element: the gap8 form.
+
+    Per row (64-bit, once): d = x - x_zp; S = sum d; D2 = sum d^2 (32-bit sums for 8-bit x);
+    V = C^2 (C D2 - S^2) + eps_q, which is C sum c_i^2 + eps_q of ``layernorm`` exactly
+    (c_i = C d_i - S); r = max(isqrt(V), 1) = C^2 std / s_x; inv = round(2^46 / r);
+    (m_r, s_r) = compose_multiplier(C inv, q_bits - 46, M = 1): the row's multiplier C 2^q / r.
+    Per element (32-bit): c_i = C d_i - S; n_i = floor(c_i m_r 2^(s_r - 31) + 1/2)
+    (multiply_gap8) = 2^q (x_i - mean) / std; hi_i = floor(n_i gamma_i / 2^32) (one mulh);
+    y_i = (hi_i + beta_i + 2^(shift-1)) >> shift + y_zp, saturated. The lowering stores
+    gamma_i = round(2^(32 + shift - q) gamma_real_i / s_y), beta_i = round(2^shift beta_real_i / s_y)
+    so that y_i = round(gamma_real (x - mean) / std / s_y + beta_real / s_y) + y_zp (the floor of
+    the high word is exact under the final rounding: ``fixedpoint.multiply_gap8``).
+    Overflow: |c_i| <= 255 C < 2^19 for C <= 2^11 (8-bit x). V >= C c_i^2, so r >= sqrt(C) |c_i| - 1
+    and |n_i| <= C 2^q |c_i| / (sqrt(C) |c_i| - 1) <= 2^q C / (sqrt(C) - 1) (+ the roundings);
+    with q = 25 - ceil(log2(C) / 2) (``lower_other.LN_Q``) that is below 2^26.1 for every C >= 2
+    (C = 1 gives c_i = 0), inside multiply_gap8's exact range 2^27; |hi| < 2^27 2^31 / 2^32 =
+    2^26; |beta| <= 2^30 - 1 and 2^(shift-1) <= 2^29 (shift <= 30): the sum is below 2^31.
+    Per row: C^2 (C D2 - S^2) <= C^4 2^16 < 2^62 for C <= 2^11.
+    """
+    d = x.astype(I64) - x_zp
+    c = d.shape[-1]
+    s1 = d.sum(axis=-1, keepdims=True)
+    d2 = (d * d).sum(axis=-1, keepdims=True)
+    v = I64(c) * I64(c) * (I64(c) * d2 - s1 * s1) + I64(eps_q)
+    r = np.maximum(isqrt(v), 1)
+    inv = reciprocal(r, 46)
+    m_r, s_r = compose_multiplier(I64(c) * inv, int(q_bits) - 46, 1 << 30, 1)
+    n = multiply_gap8(c * d - s1, m_r, s_r)
+    hi = (n * gamma.astype(I64)) >> I64(32)
+    k = I64(shift)
+    y = ((hi + beta.astype(I64) + (I64(1) << (k - 1))) >> k) + y_zp
+    return np.clip(y, qmin, qmax)
+
 def softmax(x, exp_lut, multiplier, shift, y_zp, qmin, qmax):
-    """Softmax over the last axis: exp by LUT, one fixed-point reciprocal per row.
+    """Softmax over the last axis: exp by LUT, one fixed-point reciprocal per row (ort form).
 
     exp_lut[k] = round(2^20 exp(-s_x k)) for k = max - x in [0, 255] (in [0, 65535] for int16).
     Per row: e_j = exp_lut[max - x_j]; S = sum e_j (>= 2^20); inv = round(2^46 / S);
@@ -300,11 +406,28 @@ def softmax(x, exp_lut, multiplier, shift, y_zp, qmin, qmax):
     e = np.asarray(exp_lut, dtype=I64)[k]
     inv = reciprocal(e.sum(axis=-1, keepdims=True), 46)
     p = round_shift(e * inv, 16)
-    return requantize(p, multiplier, shift, y_zp, qmin, qmax)
+    return requantize(p, multiplier, shift, y_zp, qmin, qmax, "ort")
 
+
+
+def softmax_gap8(x, exp_lut, multiplier, shift, y_zp, qmin, qmax):
+    """Softmax over the last axis with one 32-bit requantization per element: the gap8 form.
+
+    As ``softmax`` per row: e_j = exp_lut[max - x_j] (<= 2^20), S = sum e_j, inv = round(2^46 / S);
+    then (m_r, s_r) = compose_multiplier(inv, -16, multiplier, shift), the row's multiplier
+    2^30 M / S, and y_j = requantize_gap8(e_j, m_r, s_r) + y_zp (one mulh per element).
+    Overflow: e_j <= 2^20 (int32); S <= C 2^20 (int32 for C < 2^11, else int64 in C);
+    |e_j M_r| <= 2^30 M <= 2^16 (M = 1 / (2^30 s_y)): requantize_gap8 rounds exactly.
+    """
+    xi = x.astype(I64)
+    k = xi.max(axis=-1, keepdims=True) - xi
+    e = np.asarray(exp_lut, dtype=I64)[k]
+    inv = reciprocal(e.sum(axis=-1, keepdims=True), 46)
+    m_r, s_r = compose_multiplier(inv, -16, multiplier, shift)
+    return requantize_gap8(e, m_r, s_r, y_zp, qmin, qmax)
 
 def l2norm(x, x_zp, eps_q, multiplier, shift, y_zp, qmin, qmax):
-    """x / max(||x||_2, eps) over the last axis in integers only.
+    """x / max(||x||_2, eps) over the last axis in integers only (ort form).
 
     Per row: d = x - x_zp; r = isqrt(2^16 sum d^2) = 2^8 ||d||; r = max(r, eps_q) with
     eps_q = ceil(2^8 eps / s_x); inv = round(2^46 / r); p_i = round(d_i inv / 2^8) =
@@ -316,8 +439,25 @@ def l2norm(x, x_zp, eps_q, multiplier, shift, y_zp, qmin, qmax):
     r = np.maximum(r, max(int(eps_q), 1))
     inv = reciprocal(r, 46)
     p = round_shift(d * inv, 8)
-    return requantize(p, multiplier, shift, y_zp, qmin, qmax)
+    return requantize(p, multiplier, shift, y_zp, qmin, qmax, "ort")
 
+
+
+def l2norm_gap8(x, x_zp, eps_q, multiplier, shift, y_zp, qmin, qmax):
+    """x / max(||x||_2, eps) over the last axis with one 32-bit requantization per element.
+
+    As ``l2norm`` per row: r = max(isqrt(2^16 sum d^2), eps_q, 1) = 2^8 ||d||, inv = round(2^46 / r);
+    then (m_r, s_r) = compose_multiplier(inv, -8, multiplier, shift), the row's multiplier
+    2^30 M / ||d||, and y_i = requantize_gap8(d_i, m_r, s_r) + y_zp (one mulh per element).
+    Overflow: sum d^2 <= C 2^16 (int32 for C < 2^15 and 8-bit x, else int64 in C); |d_i| <= 2^16;
+    |d_i M_r| <= 2^30 M = 1 / s_y: requantize_gap8 rounds exactly.
+    """
+    d = x.astype(I64) - x_zp
+    r = isqrt(np.sum(d * d, axis=-1, keepdims=True) << I64(16))
+    r = np.maximum(r, max(int(eps_q), 1))
+    inv = reciprocal(r, 46)
+    m_r, s_r = compose_multiplier(inv, -8, multiplier, shift)
+    return requantize_gap8(d, m_r, s_r, y_zp, qmin, qmax)
 
 def transpose(x, perm):
     """Permute axes (pure data movement)."""

@@ -12,6 +12,11 @@ are exact against the QDQ model; a chain of such regions that all derive from on
 The network input is the camera's uint8 pixel: the graph's float input is pixel / 255, and
 whatever elementwise ops follow it (the (x - 0.45) / 0.225 normalisation) fold into the
 first LUT, so the IntGraph input is the uint8 image (scale 1/255, zero point 0).
+
+The rounding mode of the graph (``IntGraph.rounding``, fixedpoint.py) is chosen here: the
+``rounding`` argument, else the model's ``ddnd.rounding`` metadata (``ddnd-deploy quantize
+--rounding`` writes it), else ``gap8``. ``ort`` reproduces ONNX Runtime's float32 arithmetic
+bit for bit; ``gap8`` gives every op 32-bit integer arithmetic (exact sums, one requantization).
 """
 
 from __future__ import annotations
@@ -23,11 +28,29 @@ import onnx
 from onnx import numpy_helper
 
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, ROUNDINGS, check_rounding
 from ddnd_deploy.quant.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant import lower_ops
 
 ONNX_DTYPES = {onnx.TensorProto.INT8: "int8", onnx.TensorProto.UINT8: "uint8",
                onnx.TensorProto.INT16: "int16"}
+ROUNDING_KEY = "ddnd.rounding"   # QDQ metadata_props key: the rounding the model is lowered with
+
+
+def model_rounding(model: onnx.ModelProto, source: str = "the model") -> str | None:
+    """The rounding a QDQ model asks for in its metadata (None when it says nothing)."""
+    value = next((p.value for p in model.metadata_props if p.key == ROUNDING_KEY), None)
+    if value is not None and value not in ROUNDINGS:
+        raise DDNDError(f"{source}: metadata {ROUNDING_KEY}={value!r} is not a rounding mode; "
+                        f"expected one of {', '.join(ROUNDINGS)} (or pass --rounding)")
+    return value
+
+
+def resolve_rounding(rounding: str | None, model: onnx.ModelProto, source: str = "the model") -> str:
+    """``rounding`` when given, else the model's ddnd.rounding metadata, else the default."""
+    if rounding is not None:
+        return check_rounding(rounding)
+    return model_rounding(model, source) or DEFAULT_ROUNDING
 
 
 class QDQModel:
@@ -166,8 +189,14 @@ def _region(qm: QDQModel, start: str):
     return nodes, inputs
 
 
-def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
-    """QDQ ONNX (path or ModelProto) -> IntGraph (nodes in execution order, every tensor)."""
+def lower_qdq(model: str | Path | onnx.ModelProto, rounding: str | None = None) -> IntGraph:
+    """QDQ ONNX (path or ModelProto) -> IntGraph (nodes in execution order, every tensor).
+
+    ``rounding`` ("gap8" or "ort"; None: the model's ddnd.rounding metadata, else gap8) is how
+    every requantization of the graph rounds (``IntGraph.rounding``).
+    """
+    if rounding is not None:
+        check_rounding(rounding)
     if not isinstance(model, onnx.ModelProto):
         path = Path(model)
         try:
@@ -177,6 +206,7 @@ def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
         source = str(path)
     else:
         source = model.graph.name
+    rounding = resolve_rounding(rounding, model, source)
     qm = QDQModel(model)
     if len(qm.inputs) != 1:
         raise DDNDError(f"the QDQ model must have one image input, it has {qm.inputs}")
@@ -189,7 +219,7 @@ def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
                             "quantize the model to QDQ with every output quantized")
         out_alias[qm.dq_source[o]] = o
 
-    b = lower_ops.Builder(qm)
+    b = lower_ops.Builder(qm, rounding)
     shape = qm.shapes.get(image)
     if shape is None or len(shape) != 4 or shape[:2] != (1, 1):
         raise DDNDError(f"image input {image!r} must have static shape 1x1xHxW, got {shape}")
@@ -217,4 +247,5 @@ def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
         inputs=[image], outputs=graph_outputs,
         meta={"scheme": "sq8", "source": source, "input_size": list(shape[2:]),
               "input_dtype": "uint8", "input_scale": 1.0 / 255.0,
-              "producer": model.producer_name})
+              "producer": model.producer_name},
+        rounding=rounding)

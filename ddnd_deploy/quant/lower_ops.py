@@ -14,10 +14,11 @@ from __future__ import annotations
 import numpy as np
 
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.fixedpoint import quantize_multiplier_array, quantize_real
+from ddnd_deploy.quant.fixedpoint import (DEFAULT_ROUNDING, INT32_LIM, quantize_multiplier_array,
+                                          quantize_real)
 from ddnd_deploy.quant import kernels as K
 from ddnd_deploy.quant.intgraph import IntNode, TensorInfo, dtype_range
-from ddnd_deploy.quant.lower_other import OtherHandlers
+from ddnd_deploy.quant.lower_other import OtherHandlers, span
 from ddnd_deploy.quant.lower_tables import SHAPE_OPS, float32_grid, run_chain, wide_qparams
 
 MOVEMENT = {"Transpose", "Reshape", "Gather", "Squeeze", "Unsqueeze", "Flatten"}
@@ -50,8 +51,10 @@ def _ort_scale(s_in, s_w, s_out):
 class Builder(OtherHandlers):
     """Accumulates IntNodes and TensorInfos while lowering regions in graph order."""
 
-    def __init__(self, qm):
+    def __init__(self, qm, rounding: str = DEFAULT_ROUNDING):
         self.qm = qm
+        self.rounding = rounding
+        self.gap8 = rounding == "gap8"
         self.nodes: list[IntNode] = []
         self.tensors: dict[str, TensorInfo] = {}
         self.int_name: dict[str, str] = {}  # ONNX Q output (or graph input) -> int tensor
@@ -69,6 +72,13 @@ class Builder(OtherHandlers):
 
     def t(self, name) -> TensorInfo:
         return self.tensors[name]
+
+    def check_acc(self, node, bound, what="accumulator") -> None:
+        """gap8 requantizes int32 accumulators: refuse a node whose bound reaches 2^31."""
+        bound = int(np.max(bound))
+        if self.gap8 and bound > INT32_LIM:
+            raise DDNDError(f"node {node.name!r} ({node.op_type}): its {what} can reach {bound:,}, "
+                            "beyond the int32 of the gap8 rounding; lower with --rounding ort")
 
     def eliminate_dead(self, outputs):
         needed = set(outputs)
@@ -264,6 +274,9 @@ class Builder(OtherHandlers):
         pads = tuple(qm.attr(node, "pads", [0, 0, 0, 0]))
         groups = int(qm.attr(node, "group", 1))
         m, s = _mq(_ort_scale(x.scale, sw, y.scale))
+        # |acc| <= |bias| + max|x - zp| sum|w| per output channel (padded taps add 0)
+        self.check_acc(node, np.abs(bias.astype(np.int64))
+                       + span(x) * np.abs(w.astype(np.int64)).reshape(cout, -1).sum(axis=1))
         cin = x.shape[1]
         macs = int(np.prod(y.shape)) * cin_g * kh * kw
         params = {"weight": w, "bias": bias, "multiplier": m, "shift": s}
@@ -283,6 +296,7 @@ class Builder(OtherHandlers):
             a, b, y = self.t(acts[0]), self.t(acts[1]), self.t(out)
             m, s = _mq(_ort_scale(a.scale, b.scale, y.scale))
             k = a.shape[-1]
+            self.check_acc(node, k * span(a) * span(b))
             self.emit(node.name, "matmul", acts, [out], {}, {"multiplier": m, "shift": s},
                       int(np.prod(y.shape)) * k)
             return
@@ -315,6 +329,8 @@ class Builder(OtherHandlers):
         sw = np.broadcast_to(sw, (n,))
         bias = self._bias(bias_name, a.scale * sw, n)
         m, s = _mq(_ort_scale(a.scale, sw, y.scale))
+        self.check_acc(node, np.abs(bias.astype(np.int64))
+                       + span(a) * np.abs(w.astype(np.int64)).sum(axis=0))
         self.emit(node.name, "matmul", acts, [out], {},
                   {"weight": np.ascontiguousarray(w), "bias": bias, "multiplier": m, "shift": s},
                   int(np.prod(y.shape)) * k)

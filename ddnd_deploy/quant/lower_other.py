@@ -9,10 +9,25 @@ import math
 import numpy as np
 
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.fixedpoint import (dequantize_int, float32_parts,
+from ddnd_deploy.quant.fixedpoint import (INT32_LIM, bit_length, dequantize_int, float32_parts,
                                           quantize_multiplier_array,
-                                          quantize_multiplier_pair, quantize_real)
+                                          quantize_multiplier_shared, quantize_real,
+                                          round_shift_even)
 from ddnd_deploy.quant.intgraph import TensorInfo, dtype_range
+
+TABLE_BITS = 26   # gap8 upsample2x_table: |table| <= 2^26, so 16 |table| fits int32
+
+
+def span(t: TensorInfo) -> int:
+    """The largest |q - zero_point| of a tensor's integer type."""
+    lo, hi = dtype_range(t.dtype)
+    return max(t.zero_point - lo, hi - t.zero_point)
+
+
+def ln_q_bits(c: int) -> int:
+    """The fraction bits q of the normalised value in the gap8 LayerNorm (kernels.layernorm_gap8):
+    25 - ceil(log2(C) / 2), so that |n| < 2^27 for every C."""
+    return 25 - (math.ceil(math.log2(c) / 2) if c > 1 else 0)
 
 
 def _mq(reals):
@@ -64,19 +79,56 @@ class OtherHandlers:
         if node.op_type == "Add":
             bshape = tuple(self.t(acts[1]).shape) if len(acts) == 2 else tuple(bq.shape)
             b_scalar = bshape != tuple(a.shape) and bshape[-1] == 1 and a.shape[-1] != 1
-            ma, mb, sa, sb, fixed, right = float32_add_params(node.name, a.scale, a.zero_point, bs, bz,
-                                                              y.scale, y.zero_point)
+            ort = float32_add_params(node.name, a.scale, a.zero_point, bs, bz, y.scale, y.zero_point)
+            if self.gap8:
+                lo_b, hi_b = (dtype_range(self.t(acts[1]).dtype) if len(acts) == 2
+                              else (int(bq.min()), int(bq.max())))
+                b_codes = np.arange(lo_b, hi_b + 1, dtype=np.int64)
+                return self._add_gap8(node, inputs, out, attrs, params, a, bs, bz, b_codes,
+                                      ort, b_scalar)
+            ma, mb, sa, sb, fixed, right = ort
             params.update(multiplier=np.array([ma, mb], np.int32),
                           shift=np.array([sa, sb, right], np.int32), fixed=np.array([fixed], np.int64))
             attrs = {**attrs, "b_scalar": int(b_scalar)}
             self.emit(node.name, "add", inputs, [out], attrs, params, int(np.prod(y.shape)))
         else:
+            db = span(self.t(acts[1])) if len(acts) == 2 else int(np.max(np.abs(bq - bz), initial=0))
+            self.check_acc(node, span(a) * db, "product")
             m, s = _mq(a.scale * bs / y.scale)
             params.update(multiplier=m, shift=s)
             self.emit(node.name, "mul", inputs, [out], attrs, params, int(np.prod(y.shape)))
 
+    def _add_gap8(self, node, inputs, out, attrs, params, a, bs, bz, b_codes, ort, b_scalar):
+        """The gap8 Add: ORT's QLinearAdd tabulated (``add_table_fit``) when both operands are
+        8-bit, else two multipliers on one shift (kernels.add_gap8)."""
+        y = self.t(out)
+        numel = int(np.prod(y.shape))
+        if _is8(a) and b_codes.size <= 256:
+            fit = add_table_fit(a, b_codes, y, ort, b_scalar)
+            if fit is not None:
+                ma, n, table, mismatches = fit
+                params.update(multiplier=np.array([ma], np.int32), shift=np.array([n], np.int32),
+                              table=table)
+                self.emit(node.name, "add", inputs, [out],
+                          {**attrs, "b_min": int(b_codes[0]), "ort_mismatch": mismatches},
+                          params, numel)
+                return
+        db = span(self.t(inputs[1])) if len(inputs) == 2 else int(np.max(np.abs(b_codes - bz), initial=0))
+        try:
+            (ma, mb), n = quantize_multiplier_shared([a.scale / y.scale, bs / y.scale], [span(a), db])
+        except ValueError:
+            raise DDNDError(f"node {node.name!r} (Add): input / output scale ratios "
+                            f"{a.scale / y.scale:g}, {bs / y.scale:g} are too large for the gap8 "
+                            "add's 32-bit sum; recalibrate, or lower with --rounding ort") from None
+        params.update(multiplier=np.array([ma, mb], np.int32), shift=np.array([n], np.int32))
+        self.emit(node.name, "add", inputs, [out], attrs, params, numel)
+
     def concat(self, node, acts, out):
-        """Concat; an 8-bit input on another scale is first mapped onto the output's by a LUT."""
+        """Concat; an 8-bit input on another scale is first mapped onto the output's by a LUT.
+
+        In both roundings: the LUT is ORT's float32 Q(DQ(x)), exact against ORT where a
+        requantization would round differently on the frequent exact ties of 1/n scales, and
+        one table read per element is cheaper than a requantization."""
         y = self.t(out)
         axis = int(self.qm.attr(node, "axis", 1)) % len(y.shape)
         names = [self.int_name[self.qm.dq_source[i]] for i in node.input]
@@ -103,13 +155,27 @@ class OtherHandlers:
             raise DDNDError(f"node {node.name!r} (Resize): only bilinear x2 with half_pixel "
                             f"coordinates is supported, got mode={mode} {ctm} "
                             f"{x.shape}->{y.shape}")
+        attrs = {"scale": 2}
+        if self.gap8:
+            # one exact integer sum of the four weighted taps (weights k / 16), one requantization
+            params, s_in = {}, x.scale
+            if table is not None:   # the float32 values A 2^ex, rounded to <= 26 bits: T 2^(ex+k)
+                a = np.asarray(table[0], dtype=np.int64)
+                k = max(0, int(bit_length(np.max(np.abs(a), initial=0))) - TABLE_BITS)
+                tq = a if k == 0 else round_shift_even(a, k)
+                params["in_table"] = tq.astype(np.int32)
+                attrs["in_min"] = int(table[1])
+                s_in = 2.0 ** (table[2] + k)
+            m, s = _mq(s_in / (16.0 * y.scale))
+            params.update(multiplier=m, shift=s)
+            self.emit(node.name, "upsample2x", acts, [out], attrs, params, 4 * int(np.prod(y.shape)))
+            return
         # ORT runs DQ -> float32 Resize -> Q; the kernel emulates that float32 exactly
         in_mant, ex = float32_parts(x.scale) if table is None else (0, table[2])
         out_mant, ey = float32_parts(y.scale)
         params = {"in_mant": np.array([in_mant], np.int32),
                   "out_mant": np.array([out_mant], np.int32),
                   "exp": np.array([ex - 4 - ey], np.int32)}
-        attrs = {"scale": 2}
         if table is not None:
             params["in_table"] = table[0]
             attrs["in_min"] = int(table[1])
@@ -154,6 +220,9 @@ class OtherHandlers:
         gamma = np.broadcast_to(self._real_const(node.input[1]), (c,))
         beta = qm.const[node.input[2]].astype(np.float64) if len(node.input) > 2 and node.input[2] \
             else np.zeros(c)
+        eps_q = min(int(round(eps * c**4 / x.scale**2)), 2**62)
+        if self.gap8:
+            return self._layernorm_gap8(node, acts, out, axis, gamma, np.broadcast_to(beta, (c,)), eps_q)
         # gamma / s_y on int32 with k fraction bits, k as large as fits (at most 30)
         gy = gamma / y.scale
         top = float(np.abs(gy).max())
@@ -165,10 +234,32 @@ class OtherHandlers:
         beta_q = np.round(np.broadcast_to(beta, (c,)) / y.scale * 2.0**16)
         if np.abs(beta_q).max() >= 2**31:
             raise DDNDError(f"node {node.name!r} (LayerNormalization): bias too large for int32")
-        eps_q = min(int(round(eps * c**4 / x.scale**2)), 2**62)
         self.emit(node.name, "layernorm", acts, [out], {"axis": axis, "eps_q": eps_q},
                   {"gamma": gamma_q.astype(np.int32), "beta": beta_q.astype(np.int32),
                    "shift": np.array([k], dtype=np.int32)},
+                  4 * int(np.prod(x.shape)))
+
+    def _layernorm_gap8(self, node, acts, out, axis, gamma, beta, eps_q):
+        """gamma_i = round(2^(32 + r - q) gamma / s_y), beta_i = round(2^r beta / s_y) with the
+        largest r <= 30 that keeps |gamma| < 2^31 and |beta| < 2^30 (kernels.layernorm_gap8)."""
+        x, y = self.t(acts[0]), self.t(out)
+        c = x.shape[-1]
+        if c > 2**11:
+            raise DDNDError(f"node {node.name!r} (LayerNormalization): {c} channels; the integer "
+                            "LayerNorm supports at most 2048")
+        q = ln_q_bits(c)
+        gy, by = gamma / y.scale, beta / y.scale
+        for r in range(30, 0, -1):
+            g = np.round(gy * 2.0 ** (32 + r - q))
+            bb = np.round(by * 2.0 ** r)
+            if np.abs(g).max(initial=0) <= INT32_LIM and np.abs(bb).max(initial=0) < 2**30:
+                break
+        else:
+            raise DDNDError(f"node {node.name!r} (LayerNormalization): gamma or beta / output scale "
+                            "too large for the gap8 LayerNorm's int32; lower with --rounding ort")
+        self.emit(node.name, "layernorm", acts, [out], {"axis": axis, "eps_q": eps_q, "q": q},
+                  {"gamma": g.astype(np.int32), "beta": bb.astype(np.int32),
+                   "shift": np.array([r], dtype=np.int32)},
                   4 * int(np.prod(x.shape)))
 
     def softmax(self, node, acts, out):
@@ -300,6 +391,70 @@ def float32_add_params(name, sa, za, sb, zb, sy, zy):
     if abs(fixed) >= 1 << 61:
         raise DDNDError(f"node {name!r} (Add): zero points too large for the output scale")
     return parts[0][0], parts[1][0], parts[0][1] - e0, parts[1][1] - e0, int(fixed), -e0
+
+
+def add_table_fit(a: TensorInfo, b_codes, y: TensorInfo, ort, b_scalar: bool):
+    """(a_mult, n, table, mismatches) of the tabulated gap8 Add (kernels.add_table_gap8), or None.
+
+    ORT's float32 QLinearAdd (kernels.add with ``ort`` = float32_add_params, bit-exact with ORT)
+    is evaluated on every pair of codes (a, b) of the two 8-bit operands; the fit looks for an
+    int32 slope a_mult, a shift n and one int32 per b code with
+        clamp((a_mult a + table[b - b_min]) >> n, qmin, qmax) == ORT's output
+    for every pair. For a fixed (a_mult, n) each b code allows the interval of table values
+    [max_a (y 2^n - a_mult a), min_a ((y + 1) 2^n - 1 - a_mult a)] (bounds dropped where y is
+    saturated); the value nearest the ideal (r_b b + F + 1/2) 2^n in it is taken. Slopes near
+    r_a 2^n (n from 23 down to 16) are tried until every b code has a nonempty interval; a code
+    without one (two near-ties ORT resolves inconsistently with any line) takes the table value
+    with the fewest mismatching a, counted in ``mismatches``. |a_mult a| + |table| <= 2^31 - 1
+    keeps the sum an int32. None when no slope fits int32.
+    """
+    from ddnd_deploy.quant import kernels as K
+
+    ma_o, mb_o, sa_o, sb_o, fixed, right = ort
+    qmin, qmax = dtype_range(y.dtype)
+    codes_a = np.arange(dtype_range(a.dtype)[0], dtype_range(a.dtype)[1] + 1, dtype=np.int64)
+    bb = np.asarray(b_codes, dtype=np.int64)
+    aa = codes_a[:, None]
+    grid_a, grid_b = np.broadcast_arrays(aa, bb[None, :])
+    ref = K.add(grid_a, grid_b, ma_o, mb_o, sa_o, sb_o, fixed, right, qmin, qmax, b_scalar)
+    f32 = np.float32
+    ra = float(f32(a.scale) / f32(y.scale))
+    ideal_b = (K.add(np.zeros_like(bb), bb, ma_o, mb_o, sa_o, sb_o, fixed, right, -2**40, 2**40,
+                     b_scalar)).astype(np.float64)   # ~ r_b b + F, rounded: the table's centre
+    big = np.int64(1) << np.int64(62)
+    best = None
+    for n in range(23, 15, -1):
+        base = int(round(ra * 2.0 ** n))
+        for ma in sorted(range(base - 4, base + 5), key=lambda v: abs(v - ra * 2.0 ** n)):
+            if ma <= 0 or ma * int(np.abs(codes_a).max()) >= INT32_LIM:
+                continue
+            lo = np.where(ref > qmin, ref * (1 << n) - ma * aa, -big).max(axis=0)
+            hi = np.where(ref < qmax, (ref + 1) * (1 << n) - 1 - ma * aa, big).min(axis=0)
+            bad = int(np.count_nonzero(lo > hi))
+            if best is None or bad < best[0]:
+                best = (bad, n, ma, lo, hi)
+            if bad == 0:
+                break
+        if best is not None and best[0] == 0:
+            break
+    if best is None:
+        return None
+    _, n, ma, lo, hi = best
+    want = np.round((ideal_b + 0.5) * 2.0 ** n).astype(np.int64)
+    table = np.clip(want, lo, hi)
+    mismatches = 0
+    for j in np.nonzero(lo > hi)[0]:   # no value fits every a: the one with the fewest misses
+        lo_a = np.where(ref[:, j] > qmin, ref[:, j] * (1 << n) - ma * codes_a, -big)
+        hi_a = np.where(ref[:, j] < qmax, (ref[:, j] + 1) * (1 << n) - 1 - ma * codes_a, big)
+        cands = np.unique(np.concatenate([lo_a[lo_a > -big], hi_a[hi_a < big], want[j:j + 1]]))
+        miss = ((lo_a[None, :] > cands[:, None]) | (hi_a[None, :] < cands[:, None])).sum(axis=1)
+        k = int(np.argmin(miss))
+        table[j] = cands[k]
+        mismatches += int(miss[k])
+    limit = INT32_LIM - ma * int(np.abs(codes_a).max())
+    if np.abs(table).max(initial=0) > limit:
+        return None
+    return ma, n, table.astype(np.int32), mismatches
 
 
 def _is8(t: TensorInfo) -> bool:

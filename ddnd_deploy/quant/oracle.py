@@ -22,42 +22,53 @@ def _call(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> np.ndar
     qmin, qmax = dtype_range(yi.dtype)
     a, p, op = node.attrs, node.params, node.op
     zx, zy = xi.zero_point, yi.zero_point
+    rnd = graph.rounding
+    gap8 = rnd == "gap8"
     if op == "conv2d":
         return K.conv2d(x, zx, p["weight"], p["bias"], p["multiplier"], p["shift"], zy,
-                        a["stride"], a["dilation"], a["pads"], a["groups"], qmin, qmax)
+                        a["stride"], a["dilation"], a["pads"], a["groups"], qmin, qmax, rnd)
     if op == "dwconv2d":
         return K.dwconv2d(x, zx, p["weight"], p["bias"], p["multiplier"], p["shift"], zy,
-                          a["stride"], a["dilation"], a["pads"], qmin, qmax)
+                          a["stride"], a["dilation"], a["pads"], qmin, qmax, rnd)
     if op == "pointwise":
         return K.pointwise(x, zx, p["weight"], p["bias"], p["multiplier"], p["shift"], zy,
-                           qmin, qmax)
+                           qmin, qmax, rnd)
     if op == "matmul":
         if "weight" in p:
             return K.matmul(x, zx, p["weight"], p["bias"], p["multiplier"], p["shift"], zy,
-                            qmin, qmax)
+                            qmin, qmax, rnd)
         b, bi = env[node.inputs[1]], t[node.inputs[1]]
         return K.matmul_act(x, zx, b, bi.zero_point, p["multiplier"][0], p["shift"][0], zy,
-                            qmin, qmax)
+                            qmin, qmax, rnd)
     if op in ("add", "mul"):
         if "const" in p:
             b, zb = p["const"], a["const_zp"]
         else:
             b, zb = env[node.inputs[1]], t[node.inputs[1]].zero_point
+        if op == "add" and gap8 and "table" in p:
+            return K.add_table_gap8(x, b, p["multiplier"][0], p["table"], a["b_min"],
+                                    p["shift"][0], qmin, qmax)
+        if op == "add" and gap8:
+            return K.add_gap8(x, zx, b, zb, p["multiplier"][0], p["multiplier"][1],
+                              p["shift"][0], zy, qmin, qmax)
         if op == "add":
             return K.add(x, b, p["multiplier"][0], p["multiplier"][1], p["shift"][0],
                          p["shift"][1], int(p["fixed"][0]), p["shift"][2], qmin, qmax,
                          bool(a.get("b_scalar", 0)))
-        return K.mul(x, zx, b, zb, p["multiplier"][0], p["shift"][0], zy, qmin, qmax)
+        return K.mul(x, zx, b, zb, p["multiplier"][0], p["shift"][0], zy, qmin, qmax, rnd)
     if op == "lut":
         return K.lut(x, p["lut"], a["in_min"])
     if op == "lut_steps":
         return K.lut_steps(x, p["thresholds"], a["y0"])
     if op == "requant":
-        return K.requant(x, zx, p["multiplier"][0], p["shift"][0], zy, qmin, qmax)
+        return K.requant(x, zx, p["multiplier"][0], p["shift"][0], zy, qmin, qmax, rnd)
     if op == "concat":
         xs = [env[n] for n in node.inputs]
         zps = [t[n].zero_point for n in node.inputs]
-        return K.concat(xs, zps, p["multiplier"], p["shift"], zy, a["axis"], qmin, qmax)
+        return K.concat(xs, zps, p["multiplier"], p["shift"], zy, a["axis"], qmin, qmax, rnd)
+    if op == "upsample2x" and gap8:
+        return K.upsample2x_gap8(x, zx, p["multiplier"][0], p["shift"][0], zy, qmin, qmax,
+                                 p.get("in_table"), a.get("in_min", 0))
     if op == "upsample2x":
         return K.upsample2x(x, zx, p["in_mant"][0], p["out_mant"][0], p["exp"][0], zy, qmin,
                             qmax, p.get("in_table"), a.get("in_min", 0))
@@ -65,14 +76,19 @@ def _call(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> np.ndar
         return K.pad_reflect(x, a["pads"])
     if op == "avgpool":
         return K.avgpool(x, zx, a["kernel_shape"], a["stride"], a["pads"], p["multiplier"][0],
-                         p["shift"][0], zy, qmin, qmax)
+                         p["shift"][0], zy, qmin, qmax, rnd)
+    if op == "layernorm" and gap8:
+        return K.layernorm_gap8(x, zx, p["gamma"], p["beta"], a["eps_q"], a["q"], p["shift"][0],
+                                zy, qmin, qmax)
     if op == "layernorm":
         return K.layernorm(x, zx, p["gamma"], p["beta"], a["eps_q"], p["shift"][0], zy, qmin,
                            qmax)
     if op == "softmax":
-        return K.softmax(x, p["exp_lut"], p["multiplier"][0], p["shift"][0], zy, qmin, qmax)
+        fn = K.softmax_gap8 if gap8 else K.softmax
+        return fn(x, p["exp_lut"], p["multiplier"][0], p["shift"][0], zy, qmin, qmax)
     if op == "l2norm":
-        return K.l2norm(x, zx, a["eps_q"], p["multiplier"][0], p["shift"][0], zy, qmin, qmax)
+        fn = K.l2norm_gap8 if gap8 else K.l2norm
+        return fn(x, zx, a["eps_q"], p["multiplier"][0], p["shift"][0], zy, qmin, qmax)
     if op == "transpose":
         return K.transpose(x, a["perm"])
     if op == "reshape":

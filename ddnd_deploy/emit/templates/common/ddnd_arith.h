@@ -2,18 +2,33 @@
  *
  * Mirrors ddnd_deploy/quant/fixedpoint.py step for step. Header-only, C99, integer-only.
  *
- * Requantization: a real multiplier M >= 0 is an int32 m in [2^30, 2^31) and a shift in
- * [-31, 30] with M = m * 2^(shift - 31), applied as ONNX Runtime's float32 requantization
- * (24-bit rounding of acc and of the product, then half to even to an integer):
- *     y = round_half_even(round_sig24(round_sig24(acc) * m) / 2^(31 - shift))
- * Overflow: |acc| < 2^32 and m < 2^31 give |acc * m| < 2^63, plus a rounding term of at most
- * 2^61 (right shift <= 62, term 2^(right-1) - 1 + parity bit): the sum fits int64. Every
- * kernel states in its own comment why its accumulator stays below 2^32.
+ * A real multiplier M >= 0 is an int32 m in [2^30, 2^31) and a shift in [-31, 30] with
+ * M = m * 2^(shift - 31) (m = 0: M = 0). Two roundings apply it (IntGraph.rounding):
+ *
+ * gap8 (the default, DDND_ROUNDING_ORT 0): 32-bit operands, one high multiply (mulh on rv32im),
+ *     one rounding shift: y = acc M rounded half up exactly (half to even for a power-of-two M),
+ *     for |acc| <= 2^31 - 1. ddnd_rq_make derives the constants once per multiplier (a kernel
+ *     hoists it out of its loops: one ddnd_rq_t per output channel), ddnd_rq_gap8 applies them;
+ *     the proof is at ddnd_rq_gap8 (and fixedpoint.multiply_gap8).
+ * ort (DDND_ROUNDING_ORT 1): ONNX Runtime's float32 requantization, emulated in int64:
+ *     y = round_half_even(round_sig24(round_sig24(acc) * m) / 2^(31 - shift)), bit-exact with
+ *     ORT's integer kernels. Overflow: |acc| < 2^32 and m < 2^31 give |acc * m| < 2^63, plus a
+ *     rounding term of at most 2^61 (right shift <= 62): the sum fits int64.
+ *
+ * ddnd_requantize (and ddnd_rq_apply) follow DDND_ROUNDING_ORT, which the emitted network
+ * fixes in its ddnd_rounding.h (the template's default is gap8, or the compiler's
+ * -DDDND_ROUNDING_ORT=1); ddnd_requantize_gap8 / ddnd_requantize_ort name one mode.
+ * Every kernel states in its own comment why its accumulator stays in range.
  */
 #ifndef DDND_ARITH_H
 #define DDND_ARITH_H
 
 #include <stdint.h>
+
+#include "ddnd_rounding.h" /* DDND_ROUNDING_ORT: 0 gap8, 1 ort (written by ddnd-deploy emit) */
+#if DDND_ROUNDING_ORT != 0 && DDND_ROUNDING_ORT != 1
+#error "DDND_ROUNDING_ORT must be 0 (gap8 rounding) or 1 (ort rounding)"
+#endif
 
 /* Right shifts of negative values must be arithmetic (floor), as numpy's >> is. C99 leaves
  * this implementation-defined; every compiler we target (gcc, clang, the GAP SDK's gcc)
@@ -143,11 +158,162 @@ static inline int64_t ddnd_mul_q31(int64_t acc, int32_t m, int32_t shift)
     return ddnd_round_shift_even(ddnd_round_sig24(ddnd_round_sig24(acc) * (int64_t)m), 31 - shift);
 }
 
-/* Requantize, add the output zero point, saturate: fixedpoint.requantize. */
+/* The ort requantization: ddnd_mul_q31, + zero point, saturated (fixedpoint.requantize "ort"). */
+static inline int32_t ddnd_requantize_ort(int64_t acc, int32_t m, int32_t shift, int32_t zp,
+                                          int32_t qmin, int32_t qmax)
+{
+    return (int32_t)ddnd_sat(ddnd_mul_q31(acc, m, shift) + zp, qmin, qmax);
+}
+
+/* ---- the gap8 requantization ------------------------------------------------------------ */
+
+#define DDND_INT32_LIM 2147483647 /* gap8 accumulators are clamped to [-DDND_INT32_LIM, ...] */
+
+/* One multiplier's constants (fixedpoint.gap8_params), made once by ddnd_rq_make. */
+typedef struct {
+    int32_t m;     /* the multiplier (0: M = 0) */
+    int32_t shift; /* its shift (the ort rounding uses m and shift) */
+    int32_t lim;   /* gap8: |acc| clamp, 2^(30 - lsh) or 2^31 - 1 */
+    int32_t lmul;  /* gap8: 2^lsh */
+    int32_t rsh;   /* gap8: the rounding shift, in [1, 31] */
+    int32_t even;  /* gap8: 1 for a power-of-two M = 2^-rsh <= 1/2 (ties to even, no multiply) */
+} ddnd_rq_t;
+
+/* The constants of (m, shift): s = min(shift, 27), lsh = max(0, s + 2), rsh = lsh - 1 - s,
+ * lim = lsh > 0 ? 2^(30 - lsh) : 2^31 - 1; m = 2^30 with shift <= 0 (M = 2^(shift - 1)) is
+ * even, rsh = 1 - shift (a shift past 31 rounds everything to 0: m = 0 instead). */
+static inline ddnd_rq_t ddnd_rq_make(int32_t m, int32_t shift)
+{
+    ddnd_rq_t q;
+    const int32_t s = shift > 27 ? 27 : shift;
+    const int32_t lsh = s + 2 > 0 ? s + 2 : 0;
+    q.m = m;
+    q.shift = shift;
+    q.lim = lsh > 0 ? (int32_t)1 << (30 - lsh) : DDND_INT32_LIM;
+    q.lmul = (int32_t)1 << lsh;
+    q.rsh = lsh - 1 - s;
+    q.even = 0;
+    if (m == (int32_t)1 << 30 && shift <= 0) {
+        if (1 - shift > 31) {
+            q.m = 0; /* |acc| 2^-32 < 1/2: every result is 0 (the general path gives 0) */
+        } else {
+            q.even = 1;
+            q.rsh = 1 - shift;
+        }
+    }
+    return q;
+}
+
+/* acc M rounded, for |acc| <= 2^31 - 1 (acc = -2^31 acts as -(2^31 - 1)): fixedpoint.multiply_gap8.
+ *   a  = clamp(acc, -lim, lim);  hi = floor(a 2^lsh m / 2^32) (one mulh);  y = (hi + 2^(rsh-1)) >> rsh
+ * Ranges: rsh in [1, 30]; |a 2^lsh| <= 2^30 (lsh > 0) or <= 2^31 - 1 (lsh = 0); m < 2^31, so
+ * |hi| <= 2^30 and hi + 2^(rsh - 1) < 2^31: all int32.
+ * Exactness: 32 - lsh + rsh = 31 - s, so X = a m 2^lsh / 2^32 = a M' 2^rsh (M' = m 2^(s-31)) and,
+ * 2^(rsh-1) being an integer, y = floor((floor(X) + 2^(rsh-1)) / 2^rsh) = floor(X / 2^rsh + 1/2)
+ * = floor(a M' + 1/2) (floor(floor(z) / n) = floor(z / n) for integer n >= 1): the high word's
+ * floor loses nothing, y is a M' rounded half up.
+ * The clamps change nothing while |acc M| <= 2^27: with shift <= 27 and lsh > 0,
+ * M >= 2^(shift - 1) = 2^(lsh - 3), so |acc| > 2^(30 - lsh) means |acc M| > 2^27; shift > 27 means
+ * M >= 2^27, so only acc = 0 qualifies (and gives 0). Past 2^27 both the exact and the computed
+ * product (>= 2^26 in magnitude, same sign) lie far outside any 8- or 16-bit output range with
+ * its zero point: the saturated result of ddnd_rq_apply is the exactly rounded one, every acc.
+ * even: floor(acc / 2^rsh) plus the round-half-to-even carry, from the remainder and the
+ * parity, in 32 bits (rem + 1 <= 2^31 as uint32): fixedpoint.round_shift_even, exactly. */
+static inline int32_t ddnd_rq_gap8(const ddnd_rq_t *q, int32_t acc)
+{
+    if (q->even) {
+        const int32_t fl = acc >> q->rsh;
+        const uint32_t rem = (uint32_t)acc & (((uint32_t)1 << q->rsh) - 1u);
+        const uint32_t half = (uint32_t)1 << (q->rsh - 1);
+        return fl + (int32_t)(rem + ((uint32_t)fl & 1u) > half);
+    } else {
+        const int32_t a = acc > q->lim ? q->lim : (acc < -q->lim ? -q->lim : acc);
+        const int32_t hi = (int32_t)(((int64_t)(a * q->lmul) * q->m) >> 32);
+        return (hi + ((int32_t)1 << (q->rsh - 1))) >> q->rsh;
+    }
+}
+
+/* The gap8 requantization of an int32 accumulator: ddnd_rq_gap8 + zp, saturated. */
+static inline int32_t ddnd_rq_apply_gap8(const ddnd_rq_t *q, int32_t acc, int32_t zp,
+                                         int32_t qmin, int32_t qmax)
+{
+    const int32_t y = ddnd_rq_gap8(q, acc) + zp;  /* |y| <= 2^30 + |zp|: int32 */
+    return y < qmin ? qmin : (y > qmax ? qmax : y);
+}
+
+/* The int64 accumulator of the generic kernels, saturated to the gap8 int32 (the lowering
+ * proves |acc| <= 2^31 - 1 for every node it lowers with gap8; the clamp keeps C and numpy equal
+ * for any input). */
+static inline int32_t ddnd_acc32(int64_t acc)
+{
+    return acc > DDND_INT32_LIM ? DDND_INT32_LIM
+                                : (acc < -DDND_INT32_LIM ? -DDND_INT32_LIM : (int32_t)acc);
+}
+
+/* The gap8 requantization (fixedpoint.requantize_gap8). */
+static inline int32_t ddnd_requantize_gap8(int64_t acc, int32_t m, int32_t shift, int32_t zp,
+                                           int32_t qmin, int32_t qmax)
+{
+    const ddnd_rq_t q = ddnd_rq_make(m, shift);
+    return ddnd_rq_apply_gap8(&q, ddnd_acc32(acc), zp, qmin, qmax);
+}
+
+/* Requantize in the network's rounding (DDND_ROUNDING_ORT), add the output zero point,
+ * saturate: fixedpoint.requantize. */
 static inline int32_t ddnd_requantize(int64_t acc, int32_t m, int32_t shift, int32_t zp,
                                       int32_t qmin, int32_t qmax)
 {
-    return (int32_t)ddnd_sat(ddnd_mul_q31(acc, m, shift) + zp, qmin, qmax);
+#if DDND_ROUNDING_ORT
+    return ddnd_requantize_ort(acc, m, shift, zp, qmin, qmax);
+#else
+    return ddnd_requantize_gap8(acc, m, shift, zp, qmin, qmax);
+#endif
+}
+
+/* ddnd_requantize with the constants made once (ddnd_rq_make): the per-channel form. */
+static inline int32_t ddnd_rq_apply(const ddnd_rq_t *q, int32_t acc, int32_t zp, int32_t qmin,
+                                    int32_t qmax)
+{
+#if DDND_ROUNDING_ORT
+    return ddnd_requantize_ort(acc, q->m, q->shift, zp, qmin, qmax);
+#else
+    return ddnd_rq_apply_gap8(q, acc, zp, qmin, qmax);
+#endif
+}
+
+/* (m, t) with v ~ m 2^t, m in [2^30, 2^31), for 1 <= v < 2^62: exact when v < 2^31, else
+ * rounded half up (a carry to 2^31 becomes 2^30, t + 1): fixedpoint.normalize31. */
+static inline int32_t ddnd_normalize31(int64_t v, int32_t *t)
+{
+    const int32_t sh = ddnd_bit_length(v) - 31;
+    int64_t m;
+    if (sh <= 0) {
+        *t = sh;
+        return (int32_t)(v << -sh);
+    }
+    m = (v + ((int64_t)1 << (sh - 1))) >> sh;
+    if (m == (int64_t)1 << 31) {
+        *t = sh + 1;
+        return (int32_t)1 << 30;
+    }
+    *t = sh;
+    return (int32_t)m;
+}
+
+/* The multiplier (m, shift) of v 2^e times M = m 2^(shift - 31), 0 <= v < 2^62, once per row:
+ * fixedpoint.compose_multiplier (64-bit work outside the element loops). */
+static inline ddnd_rq_t ddnd_compose_multiplier(int64_t v, int32_t e, int32_t m, int32_t shift)
+{
+    int32_t tv, tp, mp, sh;
+    if (v <= 0 || m <= 0) {
+        return ddnd_rq_make(0, 0);
+    }
+    mp = ddnd_normalize31((int64_t)ddnd_normalize31(v, &tv) * m, &tp);
+    sh = tv + tp + e + shift;
+    if (sh < -31) {
+        return ddnd_rq_make(0, 0);
+    }
+    return ddnd_rq_make(mp, sh > 30 ? 30 : sh);
 }
 
 #endif /* DDND_ARITH_H */

@@ -2,8 +2,10 @@
  *
  * Overflow arguments assume 8-bit activations (|x - zp| <= 255 < 2^8) and int8 weights
  * (|w| <= 127); int16 activations widen each bound by 2^8, still inside int64 wherever an
- * int64 accumulator is used. Accumulators are int64 throughout, so a bound below 2^32 is
- * what ddnd_mul_q31 needs (ddnd_arith.h).
+ * int64 accumulator is used. The generic accumulators are int64: a bound below 2^32 is what
+ * ddnd_mul_q31 (the ort rounding) needs; the gap8 rounding takes int32 accumulators, and the
+ * lowering refuses (in gap8) a node whose bound reaches 2^31 (ddnd_arith.h). The *_gap8 kernels
+ * at the end of the file are the gap8 forms of the ops whose ort form emulates float32.
  */
 #include "ddnd_kernels.h"
 
@@ -257,17 +259,19 @@ void ddnd_concat(const void *const *xs, const int32_t *x_zps, const int32_t *mul
                  int32_t n_inputs, const int32_t *x_dtypes, int32_t outer,
                  const int32_t *inner, void *y, int32_t y_dtype)
 {
-    /* Each element is ddnd_requant of one input: |acc| <= 2^16. */
+    /* Each element is ddnd_requant of one input: |acc| <= 2^16 (int32), with the input's
+     * requantization constants made once (ddnd_rq_make). */
     int32_t total = 0, i, o, j, offset = 0;
     for (i = 0; i < n_inputs; ++i) {
         total += inner[i];
     }
     for (i = 0; i < n_inputs; ++i) {
+        const ddnd_rq_t q = ddnd_rq_make(multipliers[i], shifts[i]);
         for (o = 0; o < outer; ++o) {
             for (j = 0; j < inner[i]; ++j) {
-                const int64_t acc = (int64_t)ld(xs[i], x_dtypes[i], (int64_t)o * inner[i] + j) - x_zps[i];
+                const int32_t acc = ld(xs[i], x_dtypes[i], (int64_t)o * inner[i] + j) - x_zps[i];
                 st(y, y_dtype, (int64_t)o * total + offset + j,
-                   ddnd_requantize(acc, multipliers[i], shifts[i], y_zp, qmin, qmax));
+                   ddnd_rq_apply(&q, acc, y_zp, qmin, qmax));
             }
         }
         offset += inner[i];
@@ -459,7 +463,8 @@ void ddnd_softmax(const void *x, const int32_t *exp_lut, int32_t multiplier, int
                   int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
                   int32_t c, void *y, int32_t y_dtype)
 {
-    /* e_j = exp_lut[max - x_j] <= 2^20; S <= c 2^20 < 2^46; inv = round(2^46 / S);
+    /* The ort form (its requantization is the ort one whatever DDND_ROUNDING_ORT says).
+     * e_j = exp_lut[max - x_j] <= 2^20; S <= c 2^20 < 2^46; inv = round(2^46 / S);
      * p_j = round_shift(e_j inv, 16) <= 2^30; e_j inv <= 2^66 / S <= 2^46 (e_j <= S). */
     int32_t r, j;
     for (r = 0; r < rows; ++r) {
@@ -476,7 +481,7 @@ void ddnd_softmax(const void *x, const int32_t *exp_lut, int32_t multiplier, int
         inv = ddnd_reciprocal(sum, 46);
         for (j = 0; j < c; ++j) {
             const int64_t p = ddnd_round_shift(exp_lut[mx - ld(x, x_dtype, base + j)] * inv, 16);
-            st(y, y_dtype, base + j, ddnd_requantize(p, multiplier, shift, y_zp, qmin, qmax));
+            st(y, y_dtype, base + j, ddnd_requantize_ort(p, multiplier, shift, y_zp, qmin, qmax));
         }
     }
 }
@@ -485,7 +490,8 @@ void ddnd_l2norm(const void *x, int32_t x_zp, int64_t eps_q, int32_t multiplier,
                  int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
                  int32_t c, void *y, int32_t y_dtype)
 {
-    /* r = isqrt(2^16 sum d^2) = 2^8 ||d|| (2^16 sum d^2 <= 2^32 c); inv = round(2^46 / r);
+    /* The ort form (its requantization is the ort one whatever DDND_ROUNDING_ORT says).
+     * r = isqrt(2^16 sum d^2) = 2^8 ||d|| (2^16 sum d^2 <= 2^32 c); inv = round(2^46 / r);
      * p_i = round_shift(d_i inv, 8): |d inv| <= 2^8 2^46 = 2^54, |p_i| <= 2^30. */
     const int64_t floor_r = eps_q > 1 ? eps_q : 1;
     int32_t r, i;
@@ -502,7 +508,8 @@ void ddnd_l2norm(const void *x, int32_t x_zp, int64_t eps_q, int32_t multiplier,
         for (i = 0; i < c; ++i) {
             const int64_t d = ld(x, x_dtype, base + i) - x_zp;
             st(y, y_dtype, base + i,
-               ddnd_requantize(ddnd_round_shift(d * inv, 8), multiplier, shift, y_zp, qmin, qmax));
+               ddnd_requantize_ort(ddnd_round_shift(d * inv, 8), multiplier, shift, y_zp, qmin,
+                                   qmax));
         }
     }
 }
@@ -559,5 +566,293 @@ void ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y)
 {
     if (x != y) {
         memmove(y, x, (size_t)n * (size_t)dtype_bytes(dtype));
+    }
+}
+
+
+/* ---- the gap8 kernels: exact integer sums, one 32-bit requantization per element ---------
+ * Each is the numpy kernel of the same name in quant/kernels.py. The element loops are written
+ * once in an always-inline body and instantiated for int8 in and out, so that the compiler
+ * drops the per-element type switch of ld/st there; other types take the general instance. */
+
+#if defined(__GNUC__)
+#define DDND_BODY static inline __attribute__((always_inline))
+#else
+#define DDND_BODY static inline
+#endif
+
+DDND_BODY void add_gap8_body(const void *a, int32_t a_zp, const void *b, int32_t b_zp,
+                             int32_t a_mult, int32_t b_mult, int32_t shift, int32_t y_zp,
+                             int32_t qmin, int32_t qmax, int32_t a_dtype, int32_t b_dtype,
+                             const int32_t dims[4], const int32_t b_strides[4], void *y,
+                             int32_t y_dtype)
+{
+    /* acc = a_mult (a - a_zp) + b_mult (b - b_zp); y = (acc + 2^(shift-1)) >> shift + y_zp.
+     * Overflow: the lowering chose shift so that a_mult D_a + b_mult D_b + 2^(shift-1) <= 2^31 - 1
+     * (D: the largest |x - zp| of each operand): int32 throughout. */
+    const int32_t rnd = (int32_t)1 << (shift - 1);
+    int32_t i = 0, d0, d1, d2, d3;
+    for (d0 = 0; d0 < dims[0]; ++d0) {
+        for (d1 = 0; d1 < dims[1]; ++d1) {
+            for (d2 = 0; d2 < dims[2]; ++d2) {
+                const int32_t b0 = d0 * b_strides[0] + d1 * b_strides[1] + d2 * b_strides[2];
+                for (d3 = 0; d3 < dims[3]; ++d3, ++i) {
+                    const int32_t acc = a_mult * (ld(a, a_dtype, i) - a_zp)
+                                        + b_mult * (ld(b, b_dtype, b0 + d3 * b_strides[3]) - b_zp);
+                    const int32_t v = ((acc + rnd) >> shift) + y_zp;
+                    st(y, y_dtype, i, v < qmin ? qmin : (v > qmax ? qmax : v));
+                }
+            }
+        }
+    }
+}
+
+void ddnd_add_gap8(const void *a, int32_t a_zp, const void *b, int32_t b_zp, int32_t a_mult,
+                   int32_t b_mult, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
+                   int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
+                   const int32_t b_strides[4], void *y, int32_t y_dtype)
+{
+    if (a_dtype == DDND_INT8 && b_dtype == DDND_INT8 && y_dtype == DDND_INT8) {
+        add_gap8_body(a, a_zp, b, b_zp, a_mult, b_mult, shift, y_zp, qmin, qmax, DDND_INT8,
+                      DDND_INT8, dims, b_strides, y, DDND_INT8);
+    } else {
+        add_gap8_body(a, a_zp, b, b_zp, a_mult, b_mult, shift, y_zp, qmin, qmax, a_dtype,
+                      b_dtype, dims, b_strides, y, y_dtype);
+    }
+}
+
+DDND_BODY void add_table_gap8_body(const void *a, const void *b, int32_t a_mult,
+                                   const int32_t *table, int32_t b_min, int32_t shift,
+                                   int32_t qmin, int32_t qmax, int32_t a_dtype, int32_t b_dtype,
+                                   const int32_t dims[4], const int32_t b_strides[4], void *y,
+                                   int32_t y_dtype)
+{
+    /* y = (a_mult a + table[b - b_min]) >> shift, saturated: ORT's QLinearAdd tabulated per b
+     * code (kernels.add_table_gap8). Overflow: the fit keeps |a_mult a| + |table| <= 2^31 - 1. */
+    int32_t i = 0, d0, d1, d2, d3;
+    const int32_t *t = table - b_min;
+    for (d0 = 0; d0 < dims[0]; ++d0) {
+        for (d1 = 0; d1 < dims[1]; ++d1) {
+            for (d2 = 0; d2 < dims[2]; ++d2) {
+                const int32_t b0 = d0 * b_strides[0] + d1 * b_strides[1] + d2 * b_strides[2];
+                for (d3 = 0; d3 < dims[3]; ++d3, ++i) {
+                    const int32_t v = (a_mult * ld(a, a_dtype, i)
+                                       + t[ld(b, b_dtype, b0 + d3 * b_strides[3])]) >> shift;
+                    st(y, y_dtype, i, v < qmin ? qmin : (v > qmax ? qmax : v));
+                }
+            }
+        }
+    }
+}
+
+void ddnd_add_table_gap8(const void *a, const void *b, int32_t a_mult, const int32_t *table,
+                         int32_t b_min, int32_t shift, int32_t qmin, int32_t qmax,
+                         int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
+                         const int32_t b_strides[4], void *y, int32_t y_dtype)
+{
+    if (a_dtype == DDND_INT8 && b_dtype == DDND_INT8 && y_dtype == DDND_INT8) {
+        add_table_gap8_body(a, b, a_mult, table, b_min, shift, qmin, qmax, DDND_INT8, DDND_INT8,
+                            dims, b_strides, y, DDND_INT8);
+    } else {
+        add_table_gap8_body(a, b, a_mult, table, b_min, shift, qmin, qmax, a_dtype, b_dtype,
+                            dims, b_strides, y, y_dtype);
+    }
+}
+
+DDND_BODY void upsample_gap8_body(const void *x, int32_t x_zp, const int32_t *table,
+                                  int32_t in_min, const ddnd_rq_t *q, int32_t y_zp,
+                                  int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t planes,
+                                  int32_t band_h, int32_t w, int32_t row0, int32_t h,
+                                  int32_t oy0, int32_t oy1, int32_t y_row0, int32_t y_rows,
+                                  void *y, int32_t y_dtype)
+{
+    /* acc = sum of the four taps k d (weights k / 16, kernels.upsample2x_gap8), d = x - x_zp or
+     * table[x - in_min]; y = requantize_gap8(acc) + y_zp. Overflow: |acc| <= 16 max|d|, at most
+     * 16 * 2^16 (int16 x) or 16 * 2^26 = 2^30 (table): int32. */
+    int32_t p, oy, ox, y1, y2, wy1, wy2, x1, x2, wx1, wx2;
+    for (p = 0; p < planes; ++p) {
+        const int32_t base = p * band_h * w;
+        const int32_t obase = p * y_rows * 2 * w;
+        for (oy = oy0; oy < oy1; ++oy) {
+            int32_t r1, r2;
+            bilinear_taps(oy, h, &y1, &y2, &wy1, &wy2);
+            r1 = base + (y1 - row0) * w;
+            r2 = base + (y2 - row0) * w;
+            for (ox = 0; ox < 2 * w; ++ox) {
+                int32_t d11, d21, d12, d22, acc;
+                bilinear_taps(ox, w, &x1, &x2, &wx1, &wx2);
+                if (table != NULL) {
+                    d11 = table[ld(x, x_dtype, r1 + x1) - in_min];
+                    d21 = table[ld(x, x_dtype, r1 + x2) - in_min];
+                    d12 = table[ld(x, x_dtype, r2 + x1) - in_min];
+                    d22 = table[ld(x, x_dtype, r2 + x2) - in_min];
+                } else {
+                    d11 = ld(x, x_dtype, r1 + x1) - x_zp;
+                    d21 = ld(x, x_dtype, r1 + x2) - x_zp;
+                    d12 = ld(x, x_dtype, r2 + x1) - x_zp;
+                    d22 = ld(x, x_dtype, r2 + x2) - x_zp;
+                }
+                acc = wy1 * (wx1 * d11 + wx2 * d21) + wy2 * (wx1 * d12 + wx2 * d22);
+                st(y, y_dtype, obase + (oy - y_row0) * 2 * w + ox,
+                   ddnd_rq_apply_gap8(q, acc, y_zp, qmin, qmax));
+            }
+        }
+    }
+}
+
+void ddnd_upsample2x_gap8_rows(const void *x, int32_t x_zp, const int32_t *table,
+                               int32_t in_min, int32_t multiplier, int32_t shift, int32_t y_zp,
+                               int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t planes,
+                               int32_t band_h, int32_t w, int32_t row0, int32_t h, int32_t oy0,
+                               int32_t oy1, int32_t y_row0, int32_t y_rows, void *y,
+                               int32_t y_dtype)
+{
+    const ddnd_rq_t q = ddnd_rq_make(multiplier, shift);
+    if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && table == NULL) {
+        upsample_gap8_body(x, x_zp, NULL, 0, &q, y_zp, qmin, qmax, DDND_INT8, planes, band_h, w,
+                           row0, h, oy0, oy1, y_row0, y_rows, y, DDND_INT8);
+    } else {
+        upsample_gap8_body(x, x_zp, table, in_min, &q, y_zp, qmin, qmax, x_dtype, planes, band_h,
+                           w, row0, h, oy0, oy1, y_row0, y_rows, y, y_dtype);
+    }
+}
+
+void ddnd_upsample2x_gap8(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift,
+                          int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                          int32_t planes, int32_t h, int32_t w, void *y, int32_t y_dtype)
+{
+    ddnd_upsample2x_gap8_rows(x, x_zp, NULL, 0, multiplier, shift, y_zp, qmin, qmax, x_dtype,
+                              planes, h, w, 0, h, 0, 2 * h, 0, 2 * h, y, y_dtype);
+}
+
+void ddnd_upsample2x_table_gap8(const void *x, const int32_t *table, int32_t in_min,
+                                int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin,
+                                int32_t qmax, int32_t x_dtype, int32_t planes, int32_t h,
+                                int32_t w, void *y, int32_t y_dtype)
+{
+    ddnd_upsample2x_gap8_rows(x, 0, table, in_min, multiplier, shift, y_zp, qmin, qmax, x_dtype,
+                              planes, h, w, 0, h, 0, 2 * h, 0, 2 * h, y, y_dtype);
+}
+
+void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, const int32_t *beta,
+                         int64_t eps_q, int32_t q_bits, int32_t shift, int32_t y_zp,
+                         int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows, int32_t c,
+                         void *y, int32_t y_dtype)
+{
+    /* kernels.layernorm_gap8. Per row (64-bit, once): S = sum d, D2 = sum d^2 (int32 for
+     * 8-bit x: c 2^16 < 2^31 for c <= 2^11; int64 otherwise), V = c^2 (c D2 - S^2) + eps_q
+     * (< 2^62), r = max(isqrt(V), 1), inv = round(2^46 / r), the row's multiplier
+     * compose(c inv, q_bits - 46, 1). Per element (32-bit): c_i = c d_i - S (|c_i| <= 255 c),
+     * n_i = rq(c_i) (|n_i| < 2^27, exactly rounded), hi = mulh(n_i, gamma_i) (|hi| < 2^26),
+     * y = (hi + beta_i + 2^(shift-1)) >> shift + y_zp (|.| < 2^31). */
+    const int32_t rnd = (int32_t)1 << (shift - 1);
+    const int32_t narrow = x_dtype == DDND_INT8 || x_dtype == DDND_UINT8;
+    int32_t r, i;
+    for (r = 0; r < rows; ++r) {
+        const int32_t base = r * c;
+        int64_t s1 = 0, d2 = 0, v, root;
+        int32_t sum;
+        ddnd_rq_t q;
+        if (narrow) {
+            int32_t s32 = 0, q32 = 0;
+            for (i = 0; i < c; ++i) {
+                const int32_t d = ld(x, x_dtype, base + i) - x_zp;
+                s32 += d;
+                q32 += d * d;
+            }
+            s1 = s32;
+            d2 = q32;
+        } else {
+            for (i = 0; i < c; ++i) {
+                const int64_t d = ld(x, x_dtype, base + i) - x_zp;
+                s1 += d;
+                d2 += d * d;
+            }
+        }
+        v = (int64_t)c * c * ((int64_t)c * d2 - s1 * s1) + eps_q;
+        root = ddnd_isqrt(v);
+        root = root < 1 ? 1 : root;
+        q = ddnd_compose_multiplier((int64_t)c * ddnd_reciprocal(root, 46), q_bits - 46,
+                                    (int32_t)1 << 30, 1);
+        sum = (int32_t)s1;
+        for (i = 0; i < c; ++i) {
+            const int32_t n = ddnd_rq_gap8(&q, c * (ld(x, x_dtype, base + i) - x_zp) - sum);
+            const int32_t hi = (int32_t)(((int64_t)n * gamma[i]) >> 32);
+            const int32_t o = ((hi + beta[i] + rnd) >> shift) + y_zp;
+            st(y, y_dtype, base + i, o < qmin ? qmin : (o > qmax ? qmax : o));
+        }
+    }
+}
+
+void ddnd_softmax_gap8(const void *x, const int32_t *exp_lut, int32_t multiplier, int32_t shift,
+                       int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
+                       int32_t c, void *y, int32_t y_dtype)
+{
+    /* kernels.softmax_gap8: e_j = exp_lut[max - x_j] <= 2^20; S = sum e_j (int32 for c < 2^11,
+     * else int64); inv = round(2^46 / S) and the row's multiplier compose(inv, -16, M) once per
+     * row; y_j = rq(e_j) + y_zp: one mulh per element. */
+    int32_t r, j;
+    for (r = 0; r < rows; ++r) {
+        const int32_t base = r * c;
+        int32_t mx = ld(x, x_dtype, base);
+        int64_t sum = 0;
+        ddnd_rq_t q;
+        for (j = 1; j < c; ++j) {
+            const int32_t v = ld(x, x_dtype, base + j);
+            mx = v > mx ? v : mx;
+        }
+        if (c < 2048) {
+            int32_t s32 = 0;
+            for (j = 0; j < c; ++j) {
+                s32 += exp_lut[mx - ld(x, x_dtype, base + j)];
+            }
+            sum = s32;
+        } else {
+            for (j = 0; j < c; ++j) {
+                sum += exp_lut[mx - ld(x, x_dtype, base + j)];
+            }
+        }
+        q = ddnd_compose_multiplier(ddnd_reciprocal(sum, 46), -16, multiplier, shift);
+        for (j = 0; j < c; ++j) {
+            st(y, y_dtype, base + j,
+               ddnd_rq_apply_gap8(&q, exp_lut[mx - ld(x, x_dtype, base + j)], y_zp, qmin, qmax));
+        }
+    }
+}
+
+void ddnd_l2norm_gap8(const void *x, int32_t x_zp, int64_t eps_q, int32_t multiplier,
+                      int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                      int32_t rows, int32_t c, void *y, int32_t y_dtype)
+{
+    /* kernels.l2norm_gap8: sum d^2 (int32 for 8-bit x and c < 2^15, else int64); r = max(isqrt(
+     * 2^16 sum d^2), eps_q, 1); inv = round(2^46 / r) and the row's multiplier compose(inv, -8, M)
+     * once per row; y_i = rq(d_i) + y_zp: one mulh per element. */
+    const int64_t floor_r = eps_q > 1 ? eps_q : 1;
+    const int32_t narrow = (x_dtype == DDND_INT8 || x_dtype == DDND_UINT8) && c < 32768;
+    int32_t r, i;
+    for (r = 0; r < rows; ++r) {
+        const int32_t base = r * c;
+        int64_t sq = 0, root;
+        ddnd_rq_t q;
+        if (narrow) {
+            int32_t q32 = 0;
+            for (i = 0; i < c; ++i) {
+                const int32_t d = ld(x, x_dtype, base + i) - x_zp;
+                q32 += d * d;
+            }
+            sq = q32;
+        } else {
+            for (i = 0; i < c; ++i) {
+                const int64_t d = ld(x, x_dtype, base + i) - x_zp;
+                sq += d * d;
+            }
+        }
+        root = ddnd_isqrt(sq << 16);
+        root = root < floor_r ? floor_r : root;
+        q = ddnd_compose_multiplier(ddnd_reciprocal(root, 46), -8, multiplier, shift);
+        for (i = 0; i < c; ++i) {
+            st(y, y_dtype, base + i,
+               ddnd_rq_apply_gap8(&q, ld(x, x_dtype, base + i) - x_zp, y_zp, qmin, qmax));
+        }
     }
 }

@@ -2,8 +2,10 @@
  *
  * One to one with ddnd_deploy/quant/kernels.py: the same name with a ddnd_ prefix and the
  * numpy arguments in the same order; the shapes, the element types (DDND_INT8...) and the
- * output follow. All arithmetic is integer (int32 and int64), rounding is in ddnd_arith.h,
- * every result is saturated to [qmin, qmax]. Tensors are contiguous row-major (NCHW with
+ * output follow. All arithmetic is integer (int32 and int64), rounding is in ddnd_arith.h
+ * (ddnd_requantize follows the network's DDND_ROUNDING_ORT; the *_gap8 kernels below are the
+ * gap8 forms of the ops whose ort form emulates float32), every result is saturated to
+ * [qmin, qmax]. Tensors are contiguous row-major (NCHW with
  * batch 1). The overflow argument of each accumulator is in ddnd_kernels.c.
  *
  * These are the generic kernels (any element type, one core). The hot ops' specialised,
@@ -144,5 +146,55 @@ void ddnd_gather(const void *x, const int32_t *indices, int32_t n_indices, int32
 
 /* Reshape is a copy when the buffers differ (none when they are the same). */
 void ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y);
+
+/* ---- the gap8 forms (quant/kernels.py *_gap8): exact integer sums, one 32-bit
+ * requantization per element; emitted for graphs lowered with the gap8 rounding. ---------- */
+
+/* acc = a_mult (a - a_zp) + b_mult (b - b_zp), y = round(acc / 2^shift) + y_zp (b broadcast as in
+ * ddnd_add). */
+void ddnd_add_gap8(const void *a, int32_t a_zp, const void *b, int32_t b_zp, int32_t a_mult,
+                   int32_t b_mult, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
+                   int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
+                   const int32_t b_strides[4], void *y, int32_t y_dtype);
+
+/* y = (a_mult a + table[b - b_min]) >> shift, saturated: ORT's QLinearAdd tabulated per b code. */
+void ddnd_add_table_gap8(const void *a, const void *b, int32_t a_mult, const int32_t *table,
+                         int32_t b_min, int32_t shift, int32_t qmin, int32_t qmax,
+                         int32_t a_dtype, int32_t b_dtype, const int32_t dims[4],
+                         const int32_t b_strides[4], void *y, int32_t y_dtype);
+
+/* Bilinear x2: the exact weighted sum of four taps (weights k / 16), one requantization by
+ * (multiplier, shift) = s_x / (16 s_y). */
+void ddnd_upsample2x_gap8(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift,
+                          int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                          int32_t planes, int32_t h, int32_t w, void *y, int32_t y_dtype);
+/* The same with each input's value d from an int32 table (on its own scale, zero point 0). */
+void ddnd_upsample2x_table_gap8(const void *x, const int32_t *table, int32_t in_min,
+                                int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin,
+                                int32_t qmax, int32_t x_dtype, int32_t planes, int32_t h,
+                                int32_t w, void *y, int32_t y_dtype);
+/* Output rows oy0 .. oy1 of either (table NULL: d = x - x_zp), banded as ddnd_upsample2x_rows. */
+void ddnd_upsample2x_gap8_rows(const void *x, int32_t x_zp, const int32_t *table,
+                               int32_t in_min, int32_t multiplier, int32_t shift, int32_t y_zp,
+                               int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t planes,
+                               int32_t band_h, int32_t w, int32_t row0, int32_t h, int32_t oy0,
+                               int32_t oy1, int32_t y_row0, int32_t y_rows, void *y,
+                               int32_t y_dtype);
+
+/* Integer LayerNorm over the last axis of (rows, c), 32-bit per element. */
+void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, const int32_t *beta,
+                         int64_t eps_q, int32_t q_bits, int32_t shift, int32_t y_zp,
+                         int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows, int32_t c,
+                         void *y, int32_t y_dtype);
+
+/* Softmax over the last axis of (rows, c), one requantization per element. */
+void ddnd_softmax_gap8(const void *x, const int32_t *exp_lut, int32_t multiplier, int32_t shift,
+                       int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows,
+                       int32_t c, void *y, int32_t y_dtype);
+
+/* L2 normalisation over the last axis of (rows, c), one requantization per element. */
+void ddnd_l2norm_gap8(const void *x, int32_t x_zp, int64_t eps_q, int32_t multiplier,
+                      int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                      int32_t rows, int32_t c, void *y, int32_t y_dtype);
 
 #endif /* DDND_KERNELS_H */
