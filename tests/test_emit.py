@@ -1,6 +1,7 @@
 """emit: the generated C of a (tiny, random) DDND network equals the oracle bit for bit on real
 frames on the host, under ASan/UBSan and on rv32 under qemu, and when each layer is split over
-3 or 8 sequential "cores"; the hot ops take the fast kernels; emitting is deterministic."""
+3 or 8 sequential "cores", in the default gap8 rounding and (host, rv32) in the ort rounding;
+the hot ops take the fast kernels; emitting is deterministic."""
 
 from __future__ import annotations
 
@@ -139,3 +140,52 @@ def test_split_over_cores_is_bit_exact(emitted, tiny, tmp_path, n_cores):
     for i, name in enumerate(graph.outputs):
         got = np.fromfile(tmp_path / f"frame0_out{i}.raw", dtype=DTYPES[graph.tensors[name].dtype])
         assert np.array_equal(got.reshape(env[name].shape), env[name]), name
+
+
+@pytest.fixture(scope="module")
+def emitted_ort(tiny, tmp_path_factory):
+    """The same QDQ lowered with the ort rounding (ONNX Runtime's float32 arithmetic) and emitted."""
+    from ddnd_deploy.quant.lower import lower_qdq
+
+    graph = lower_qdq(tiny[0], rounding="ort")
+    out = tmp_path_factory.mktemp("emit_ort") / "gap8"
+    emit(graph, out)
+    return out, graph
+
+
+def test_rounding_header_and_kernels_follow_the_graph(emitted, emitted_ort, tiny):
+    """ddnd_rounding.h fixes DDND_ROUNDING_ORT; gap8 networks call the *_gap8 kernels and none of
+    the float32-emulating ones, ort networks the reverse."""
+    gap8_h = (emitted / "ddnd_rounding.h").read_text()
+    ort_h = (emitted_ort[0] / "ddnd_rounding.h").read_text()
+    assert "#define DDND_ROUNDING_ORT 0" in gap8_h and "#define DDND_ROUNDING_ORT 1" in ort_h
+    assert '#include "ddnd_rounding.h"' in (emitted / "ddnd_network.h").read_text()
+    net, net_ort = (emitted / "ddnd_network.c").read_text(), (emitted_ort[0] / "ddnd_network.c").read_text()
+    ops = tiny[1].op_counts()
+    assert ops.get("add") and ops.get("upsample2x") and ops.get("layernorm")
+    for k in ("ddnd_add_table_gap8(", "ddnd_upsample2x_gap8_rows(", "ddnd_layernorm_gap8(",
+              "ddnd_l2norm_gap8(", "ddnd_softmax_gap8("):
+        assert k in net and k not in net_ort, k
+    for k in ("ddnd_add(", "ddnd_upsample2x_rows(", "ddnd_layernorm("):
+        assert k in net_ort and k not in net, k
+
+
+def test_conflicting_rounding_macro_is_refused(emitted, tmp_path):
+    """A gap8 network built with -DDDND_ROUNDING_ORT=1 stops at compile time (one mode per build)."""
+    from ddnd_deploy.emit.check import HARNESS_SOURCES
+    from ddnd_deploy.errors import DDNDError
+
+    with pytest.raises(DDNDError, match="rounding"):
+        build.build_host(emitted, tmp_path / "mixed", HARNESS_SOURCES + ["ddnd_port_host.c"],
+                         defines=["DDND_ROUNDING_ORT=1"])
+
+
+@pytest.mark.parametrize("target", ["host", "rv32"])
+def test_c_equals_oracle_in_the_ort_rounding(emitted_ort, tiny, target):
+    if target == "rv32" and build.rv32_missing():
+        pytest.skip(f"rv32 toolchain missing: {build.rv32_missing()}")
+    out, graph = emitted_ort
+    entry = compare_with_oracle(out, graph, tiny[2], target, count_instructions=target == "rv32")
+    assert entry["bit_exact"], entry["mismatched_elements"]
+    if target == "rv32":
+        print("ort", {k: entry[k] for k in ("text_bytes", "instructions_per_frame")})
