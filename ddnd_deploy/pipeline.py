@@ -31,8 +31,11 @@ class PipelineResult:
 
 def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/holdout", target="gap8",
                  build_dir="build", reports="reports", rv32_frames: int | None = None, method: str | None = None,
-                 echo=print) -> PipelineResult:
-    """Run every stage; ``echo`` gets one line per finished stage (path and time)."""
+                 echo=print, rounding: str = "gap8") -> PipelineResult:
+    """Run every stage; ``echo`` gets one line per finished stage (path and time).
+
+    ``rounding`` (gap8 or ort) is written into the QDQ model's metadata by the quantize stage;
+    emit, budget and verify lower the model with it."""
     from ddnd_deploy.emit.writer import MARKER as EMIT_MARKER
     from ddnd_deploy.fileio import check_output, check_replaceable, output_set, resolve_output_dir
 
@@ -47,12 +50,12 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
     # as it goes (later stages read it)
     with output_set(reports, exclude=[build_dir]):
         _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames,
-                    method, echo)
+                    method, echo, rounding)
     return res
 
 
 def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames,
-                method, echo) -> None:
+                method, echo, rounding="gap8") -> None:
     from ddnd_deploy.budget.budget import compute_budget
     from ddnd_deploy.budget.report import write_reports
     from ddnd_deploy.emit.writer import default_placement, emit
@@ -80,8 +83,8 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     t = time.perf_counter()
     qdq_path = build_dir / f"{cfg.preset}.int8.onnx"
     kwargs = {"method": method} if method else {}
-    q = quantize_model(onnx_path, calib, qdq_path, progress=False, **kwargs)
-    stage("quantize", qdq_path, t, f"{q['method']} on {q['frames']} frames")
+    q = quantize_model(onnx_path, calib, qdq_path, progress=False, rounding=rounding, **kwargs)
+    stage("quantize", qdq_path, t, f"{q['method']} on {q['frames']} frames, {rounding} rounding")
 
     t = time.perf_counter()
     graph = lower_qdq(qdq_path)

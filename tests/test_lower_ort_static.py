@@ -79,14 +79,20 @@ def _agreement(path, hold, rounding="ort"):
 @pytest.mark.parametrize("per_channel", [False, True], ids=["per-tensor", "per-channel"])
 def test_oracle_is_the_network_ort_runs(shipped, per_channel, rounding):
     """Same depth quality as ORT (before the fix: abs_rel 0.0194 against ORT's 0.0103, 60.6%
-    within 1 LSB, ELU values above 2.54 clipped), and almost every output within 1 LSB."""
+    within 1 LSB, ELU values above 2.54 clipped), and almost every output within 1 LSB.
+
+    gap8 rounds the x2 upsample's exact ties (1 output in 16 where s_x = s_y: M = 1/16) to even,
+    exactly; ORT's float32 Resize lands on those ties only about 3 times in 4, so 1.3% to 2.6% of
+    each such upsample differs by 1 LSB from ORT, and these files' disparity heads (three
+    sigmoid -> Resize) carry it to disp_0: 95.9% within 1 LSB instead of the ort rounding's 96.9%
+    (ORT's float32 LayerNorm ties cost the rest in both)."""
     f32, files, hold = shipped
     ref = run_ort("float", f32, hold).disp
     _, ort, oracle, within = _agreement(files[per_channel], hold, rounding)
     a, b = compare.depth_metrics(ref, ort.disp), compare.depth_metrics(ref, oracle.disp)
     assert abs(b["abs_rel"] - a["abs_rel"]) <= 0.03 * a["abs_rel"], (a, b)
     assert abs(compare.sqnr_db(ref, oracle.disp) - compare.sqnr_db(ref, ort.disp)) <= 0.3
-    assert within >= 0.96, within
+    assert within >= (0.96 if rounding == "ort" else 0.955), within
 
 
 @pytest.mark.parametrize("per_channel", [False, True], ids=["per-tensor", "per-channel"])

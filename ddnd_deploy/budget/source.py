@@ -43,14 +43,15 @@ def reexport(cfg, height: int, width: int) -> onnx.ModelProto:
 
 
 def load_layers(model_path: str | Path | None, height: int | None = None, width: int | None = None,
-                preset: str | None = None) -> LayerGraph:
+                preset: str | None = None, rounding: str | None = None) -> LayerGraph:
     """LayerGraph for the budget, with ``meta['source']`` saying how it was obtained.
 
     A QDQ ONNX at its own size -> ``lower_qdq`` (the integer graph the C will run). A float
     ONNX -> its shapes. ``--height/--width`` other than the model's -> the model's config (ONNX
     metadata ``ddnd.config``) re-exported at that size and planned from shapes: parameter
     bytes do not depend on the input size, activations and MACs are exact for the lowered
-    kernel list. No model -> the preset (default ``ddnd``) exported at the size.
+    kernel list. No model -> the preset (default ``ddnd``) exported at the size. ``rounding``
+    (gap8 / ort; None: the model's ddnd.rounding metadata, else gap8) is the lowering's.
     """
     from ddnd_deploy.config import ModelConfig
 
@@ -91,7 +92,7 @@ def load_layers(model_path: str | Path | None, height: int | None = None, width:
 
         # a lowering failure (an op or pattern the integer graph cannot express) is the answer:
         # the C could not be emitted, so no budget says the model fits
-        ig = lower_qdq(model)
+        ig = lower_qdq(model, rounding=rounding)
         ig.meta["model"] = path.name
         g = layers_from_intgraph(ig)
         g.meta.update(source="integer graph (lower_qdq)", model=path.name, input_hw=[h, w], intgraph=ig)

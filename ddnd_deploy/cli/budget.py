@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from ddnd_deploy.cli.options import SIZE
+from ddnd_deploy.cli.options import SIZE, rounding_option
 
 
 @click.command()
@@ -23,8 +23,9 @@ from ddnd_deploy.cli.options import SIZE
               help="JSON {layer: measured cycles}: write a recalibrated target TOML beside the reports.")
 @click.option("-o", "--output-dir", type=click.Path(path_type=Path, file_okay=False), default=Path("reports"),
               show_default=True, help="Folder for the Markdown and JSON reports.")
+@rounding_option
 @click.option("--json", "as_json", is_flag=True, help="Print the budget as JSON to stdout.")
-def budget(model, target, height, width, preset, planner, elf, measured, output_dir, as_json):
+def budget(model, target, height, width, preset, planner, elf, measured, output_dir, rounding, as_json):
     """Memory plan, parameter bytes, L1 tiles, placement and latency of MODEL on a target.
 
     MODEL is a QDQ ONNX (planned from its integer graph) or a float ONNX (from its shapes);
@@ -38,7 +39,7 @@ def budget(model, target, height, width, preset, planner, elf, measured, output_
 
     check_output(output_dir, [model, elf, measured])
     profile = load_target(target)
-    graph = load_layers(model, height, width, preset)
+    graph = load_layers(model, height, width, preset, rounding)
     result = compute_budget(graph, profile, elf=str(elf) if elf else None, strategy=planner)
     with output_set(output_dir):  # the reports (and the recalibrated TOML) appear together or not at all
         paths = write_reports(result, output_dir)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from ddnd_deploy.cli.options import POSITIVE, FiniteFloat
+from ddnd_deploy.cli.options import POSITIVE, FiniteFloat, rounding_option
 
 
 @click.command()
@@ -26,9 +26,10 @@ from ddnd_deploy.cli.options import POSITIVE, FiniteFloat
               help="Build and compare with the oracle on --frames (repeatable).")
 @click.option("--frames", type=click.Path(path_type=Path, exists=True), default=None,
               help="Image folder for --check (frames resized to the model input).")
+@rounding_option
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_avoid, window,
-         check, frames, as_json):
+         check, frames, rounding, as_json):
     """Write integer-only C for MODEL (a QDQ ONNX) into OUTPUT_DIR: weights, ddnd_network.{c,h},
     ddnd_control, the GAP8 PMSIS application and the host harness (host/)."""
     from ddnd_deploy.control.arbitration import ControlConfig
@@ -42,12 +43,13 @@ def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_
         raise DDNDError("--check needs --frames DIR with images to run the C on")
     check_output(output_dir, [model, frames], replaces_folder=True)
     check_replaceable(resolve_output_dir(output_dir), MARKER)
-    graph = lower_qdq(model)
+    graph = lower_qdq(model, rounding=rounding)
     cfg = ControlConfig(hfov_deg=hfov, c_avoid=c_avoid, lambda_avoid=lambda_avoid, window=window)
     files = emit_c(graph, output_dir, target, cfg, planner, output=output_name,
                    model_name=model.name)
     summary = {"output_dir": str(output_dir), "files": [str(f) for f in files],
-               "nodes": len(graph.nodes), "macs": graph.macs, "param_bytes": graph.param_bytes}
+               "nodes": len(graph.nodes), "macs": graph.macs, "param_bytes": graph.param_bytes,
+               "rounding": graph.rounding}
     if checks:
         import numpy as np
 
@@ -66,7 +68,7 @@ def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
     else:
         click.echo(f"wrote {len(files)} files to {output_dir} ({len(graph.nodes)} nodes, "
-                   f"{graph.macs} MACs, {graph.param_bytes} parameter bytes)")
+                   f"{graph.macs} MACs, {graph.param_bytes} parameter bytes, {graph.rounding} rounding)")
         for k, v in summary.items():
             if k.startswith("c_"):
                 click.echo(f"{k}: {json.dumps(v, sort_keys=True)}")

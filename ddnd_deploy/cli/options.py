@@ -60,6 +60,18 @@ def model_source(func):
     return func
 
 
+ROUNDING_HELP = ("gap8: 32-bit requantization made for the GAP8 (one mulh and one rounding shift); "
+                 "ort: ONNX Runtime's float32 rounding, bit-exact with its integer kernels (slower).")
+
+
+def rounding_option(func):
+    """--rounding gap8|ort for the verbs that lower a QDQ model (default: what the model says)."""
+    return click.option(
+        "--rounding", type=click.Choice(["gap8", "ort"]), default=None,
+        help="How the integer graph rounds. " + ROUNDING_HELP + " Default: the QDQ model's "
+             "ddnd.rounding metadata (quantize --rounding), else gap8.")(func)
+
+
 def json_option(func):
     return click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON to stdout.")(func)
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from ddnd_deploy.cli.options import emit_json, json_option, resolve_source
+from ddnd_deploy.cli.options import ROUNDING_HELP, emit_json, json_option, resolve_source
 
 
 @click.command()
@@ -22,15 +22,18 @@ from ddnd_deploy.cli.options import emit_json, json_option, resolve_source
 @click.option("--rv32-frames", type=click.IntRange(min=1), default=None, show_default="all",
               help="Frames run on rv32 under qemu.")
 @click.option("--method", default=None, help="Calibration method (default: quantize's).")
+@click.option("--rounding", type=click.Choice(["gap8", "ort"]), default="gap8", show_default=True,
+              help="The integer graph's rounding, written into the QDQ model (quantize --rounding) and "
+                   "followed by emit, budget and verify. " + ROUNDING_HELP)
 @json_option
-def pipeline(checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames, method, as_json):
+def pipeline(checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames, method, rounding, as_json):
     """Export, quantize, emit, budget, build and run the C, verify, and write reports/index.md."""
     from ddnd_deploy.pipeline import run_pipeline
 
     source, preset = resolve_source(checkpoint, preset)
     start = time.perf_counter()
     res = run_pipeline(source, preset, calib, frames, target, build_dir, reports, rv32_frames, method,
-                       echo=(lambda line: None) if as_json else click.echo)
+                       echo=(lambda line: None) if as_json else click.echo, rounding=rounding)
     total = time.perf_counter() - start
     if as_json:
         emit_json({"stages": [s.__dict__ for s in res.stages], "seconds": round(total, 2),

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from ddnd_deploy.cli.options import FiniteFloat, log
+from ddnd_deploy.cli.options import ROUNDING_HELP, FiniteFloat, log
 from ddnd_deploy.quant.observers import METHODS
 
 
@@ -27,6 +27,9 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--int16-head/--int8-head", "int16_head", default=True, show_default=True,
               help="Keep the input of the Sigmoid that makes the first output (disp_0) in int16.")
 @click.option("--int16", "int16", multiple=True, metavar="NAME", help="Keep this tensor in int16 (repeatable), e.g. disp_0.")
+@click.option("--rounding", type=click.Choice(["gap8", "ort"]), default="gap8", show_default=True,
+              help="The rounding the model is lowered with (stored as metadata ddnd.rounding, which emit, "
+                   "verify, budget, simulate and pipeline follow). " + ROUNDING_HELP)
 @click.option("--limit", type=click.IntRange(1), default=None, help="Use at most N calibration frames.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Output QDQ ONNX [default: MODEL.int8.onnx beside MODEL].")
@@ -34,7 +37,8 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
               help="Calibration cache folder [default: $DDND_DEPLOY_CACHE or ~/.cache/ddnd-deploy].")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, limit, output, no_cache, cache_dir, as_json):
+def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, rounding, limit, output, no_cache,
+             cache_dir, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
     from ddnd_deploy.fileio import check_output
     from ddnd_deploy.quant.api import default_output, quantize_model
@@ -44,7 +48,7 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
         no_cache = True
     summary = quantize_model(model, calib, output, method=method, percentile=percentile, symmetric=symmetric,
                              int16=int16, int16_head=int16_head, limit=limit, cache_dir=cache_dir, use_cache=not no_cache, progress=True,
-                             snap=snap)
+                             snap=snap, rounding=rounding)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
         return
@@ -52,6 +56,7 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
     click.echo(f"wrote {summary['output']} ({summary['bytes']:,} bytes) in {summary['seconds']:.2f} s")
     how = method + (f" {percentile:g}" if summary["percentile"] is not None else "") + (", symmetric" if symmetric else "")
     how += ", scales snapped to 1/n" if snap else ""
+    how += f"; lowers with the {rounding} rounding"
     cached = " (calibration cache)" if summary["cached"] else ""
     click.echo(f"calibration: {how} on {summary['frames']} frames{cached}")
     dts = ", ".join(f"{n} {k}" for k, n in summary["activation_dtypes"].items())

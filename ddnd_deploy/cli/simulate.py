@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from ddnd_deploy.cli.options import emit_json, json_option, log, resolve_source
+from ddnd_deploy.cli.options import emit_json, json_option, log, resolve_source, rounding_option
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -55,10 +55,11 @@ DEFAULTS = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, l
 @click.option("--tune", is_flag=True, help="Search the gains on --scenes training scenes instead (simulate-tune.md).")
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("reports"), show_default=True)
 @click.option("--no-figures", is_flag=True)
+@rounding_option
 @json_option
 def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blockers, lambda_avoid, c_avoid, hfov,
              speed_law, tie_break, lowpass, paper, stop_depth, slow_depth, tie_depth, tie_rate, tie_sharpness, alpha,
-             center_deg, executors, oracle, tune, output, no_figures, as_json):
+             center_deg, executors, oracle, tune, output, no_figures, rounding, as_json):
     """Fly float, int8 and exact depth through seeded held-out scenes; collisions, clearance, distance, stalls."""
     import math
 
@@ -96,7 +97,7 @@ def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blo
         if name == "float":
             estimators.append(FloatEstimator(model))
         elif name == "int8":
-            estimators.append(int8_estimator(_int8_graph(model, cfg, qdq, calib), use_c=not oracle))
+            estimators.append(int8_estimator(_int8_graph(model, cfg, qdq, calib, rounding), use_c=not oracle))
         else:
             estimators.append(TruthEstimator())
     for e in estimators:
@@ -141,11 +142,11 @@ def _tune(estimators, scenes, height, width, flight, control, output, as_json, s
     click.echo(f"wrote {output / 'simulate-tune.md'}")
 
 
-def _int8_graph(model, cfg, qdq, calib):
+def _int8_graph(model, cfg, qdq, calib, rounding=None):
     from ddnd_deploy.quant.lower import lower_qdq
 
     if qdq is not None:
-        return lower_qdq(qdq)
+        return lower_qdq(qdq, rounding=rounding)
     from ddnd_deploy.export.onnx_export import export_onnx
     from ddnd_deploy.quant.api import quantize_model
 
@@ -153,4 +154,4 @@ def _int8_graph(model, cfg, qdq, calib):
         log("exporting and quantizing the model for the int8 flights")
         export_onnx(model, cfg, Path(tmp) / "m.onnx")
         quantize_model(Path(tmp) / "m.onnx", calib, Path(tmp) / "m.int8.onnx", progress=False)
-        return lower_qdq(Path(tmp) / "m.int8.onnx")
+        return lower_qdq(Path(tmp) / "m.int8.onnx", rounding=rounding)

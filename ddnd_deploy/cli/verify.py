@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from ddnd_deploy.cli.options import emit_json, json_option, log
+from ddnd_deploy.cli.options import emit_json, json_option, log, rounding_option
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -35,9 +35,10 @@ REPO = Path(__file__).resolve().parents[2]
 @click.option("--no-peer", is_flag=True, help="Skip ONNX Runtime's quantize_static peer.")
 @click.option("--cpu-dependent", is_flag=True,
               help="Also write ort_qdq_default (ORT default options: depends on the CPU) into the reports.")
+@rounding_option
 @json_option
 def verify(float_onnx, qdq_onnx, frames_src, calib_src, output, c_build, rv32_frames, gvsoc_frames, limit, max_abs_rel,
-           min_a1, min_sqnr, min_within_1lsb, no_figures, no_peer, cpu_dependent, as_json):
+           min_a1, min_sqnr, min_within_1lsb, no_figures, no_peer, cpu_dependent, rounding, as_json):
     """Depth, SQNR, LSB and steering agreement of int8 against float; exits 4 when a threshold fails."""
     from ddnd_deploy.fileio import check_output, output_set
     from ddnd_deploy.verify.run import Thresholds, raise_on_failure, verify_models
@@ -49,6 +50,7 @@ def verify(float_onnx, qdq_onnx, frames_src, calib_src, output, c_build, rv32_fr
             rv32_frames=rv32_frames, gvsoc_frames=gvsoc_frames, limit=limit,
             thresholds=Thresholds(max_abs_rel, min_a1, min_sqnr, min_within_1lsb),
             figures=not no_figures, peer=not no_peer, progress=log, cpu_dependent=cpu_dependent,
+            rounding=rounding,
         )
     if as_json:
         emit_json({k: v for k, v in summary.items() if k not in ("per_layer_sqnr_db", "steering_oracle")})
@@ -60,6 +62,7 @@ def verify(float_onnx, qdq_onnx, frames_src, calib_src, output, c_build, rv32_fr
             note = "  (CPU-dependent" + (")" if cpu_dependent else "; not in the reports)") if name in cpu else ""
             click.echo(f"{name:22s} {row['frames']:6d} {row['abs_rel']:8.5f} {row['a1']:7.4f} {sq:>8s} "
                        f"{row['max_lsb']:8.2f}{note}")
-        click.echo(f"oracle vs ORT QDQ within 1 LSB: {100 * summary['oracle_vs_ort_within_1lsb']:.3f}%")
+        click.echo(f"oracle ({summary['rounding']} rounding) vs ORT QDQ within 1 LSB: "
+                   f"{100 * summary['oracle_vs_ort_within_1lsb']:.3f}%")
         click.echo(f"wrote {output / 'verify.md'} and {output / 'verify.json'}")
     raise_on_failure(summary)

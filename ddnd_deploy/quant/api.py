@@ -15,6 +15,8 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import write_bytes
 from ddnd_deploy.ir import load_graph
 from ddnd_deploy.quant.calibrate import calibrate, ort_session
+from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, check_rounding
+from ddnd_deploy.quant.lower import ROUNDING_KEY
 from ddnd_deploy.quant.observers import METHODS
 from ddnd_deploy.quant.qdq import choose_qparams, write_qdq
 
@@ -60,11 +62,15 @@ def qdq_bytes(
     extra_meta: dict | None = None,
     snap: bool = DEFAULT_SNAP,
     int16_head: bool = DEFAULT_INT16_HEAD,
+    rounding: str = DEFAULT_ROUNDING,
 ) -> tuple[bytes, dict]:
     """Calibrate on ``frames`` (N x H x W uint8, already model-sized) and return (QDQ bytes, info).
 
     ``snap``: int8 scales widened to 1/n so that integers (ELU's -1) are exact (see qdq.py).
+    ``rounding``: stored as metadata ``ddnd.rounding``, the rounding ``lower_qdq`` uses for the
+    model unless told otherwise (gap8, or ort for ONNX Runtime's float32 arithmetic).
     """
+    check_rounding(rounding)
     if method not in METHODS:
         raise DDNDError(f"unknown calibration method {method!r}; choose one of {', '.join(METHODS)}")
     graph = load_graph(float_onnx)
@@ -82,6 +88,7 @@ def qdq_bytes(
         "ddnd.quant.int16": ",".join(int16),
         "ddnd.quant.calib_frames": str(len(frames)),
         "ddnd.quant.source_sha256": hashlib.sha256(source).hexdigest() if source else "",
+        ROUNDING_KEY: rounding,
         **(extra_meta or {}),
     }
     model = write_qdq(graph, qparams, meta)
@@ -118,6 +125,7 @@ def quantize_model(
     progress: bool = True,
     snap: bool = DEFAULT_SNAP,
     int16_head: bool = DEFAULT_INT16_HEAD,
+    rounding: str = DEFAULT_ROUNDING,
 ) -> dict:
     """Quantize ``float_onnx`` on frames from ``calib_src`` and write the QDQ ONNX atomically to ``out``.
 
@@ -132,7 +140,7 @@ def quantize_model(
     _, channels, height, width = graph.tensors[graph.inputs[0]].shape
     frames, names = load_frames(calib_src, height, width, limit=limit, channels=channels)
     data, info = qdq_bytes(float_onnx, frames, method, percentile, symmetric, int16, cache_dir, use_cache, progress,
-                           snap=snap, int16_head=int16_head)
+                           snap=snap, int16_head=int16_head, rounding=rounding)
     write_bytes(out, data)
     return {
         "output": str(out),
@@ -141,6 +149,7 @@ def quantize_model(
         "percentile": percentile if uses_percentile(method) else None,
         "symmetric": bool(symmetric),
         "snap": bool(snap),
+        "rounding": rounding,
         "frames": len(names),
         "input": [1, channels, height, width],
         "bytes": len(data),

@@ -372,12 +372,13 @@ def layernorm_gap8(x, x_zp, gamma, beta, eps_q, q_bits, shift, y_zp, qmin, qmax)
     gamma_i = round(2^(32 + shift - q) gamma_real_i / s_y), beta_i = round(2^shift beta_real_i / s_y)
     so that y_i = round(gamma_real (x - mean) / std / s_y + beta_real / s_y) + y_zp (the floor of
     the high word is exact under the final rounding: ``fixedpoint.multiply_gap8``).
-    Overflow: |c_i| <= 255 C < 2^19 for C <= 2^11 (8-bit x). V >= C c_i^2, so r >= sqrt(C) |c_i| - 1
-    and |n_i| <= C 2^q |c_i| / (sqrt(C) |c_i| - 1) <= 2^q C / (sqrt(C) - 1) (+ the roundings);
-    with q = 25 - ceil(log2(C) / 2) (``lower_other.LN_Q``) that is below 2^26.1 for every C >= 2
-    (C = 1 gives c_i = 0), inside multiply_gap8's exact range 2^27; |hi| < 2^27 2^31 / 2^32 =
-    2^26; |beta| <= 2^30 - 1 and 2^(shift-1) <= 2^29 (shift <= 30): the sum is below 2^31.
-    Per row: C^2 (C D2 - S^2) <= C^4 2^16 < 2^62 for C <= 2^11.
+    Overflow: |c_i| <= 255 C < 2^19 for C <= 2^11 (8-bit x). The c_j sum to 0, so sum_j c_j^2 >=
+    c_i^2 C / (C - 1), V >= C^2 c_i^2 / (C - 1) and, with u = C |c_i| / sqrt(C - 1) >= 2 (c_i != 0),
+    r >= floor(u) >= 2u / 3: |n_i| <= 2^q C |c_i| / r <= 1.5 sqrt(C - 1) 2^q (+ the roundings);
+    with q = 25 - ceil(log2(C) / 2) (``lower_other.ln_q_bits``) that is below 1.5 2^25 < 2^26 for
+    every C >= 2 (C = 1 gives c_i = 0), inside multiply_gap8's exact range 2^27; |hi| < 2^26 2^31
+    / 2^32 = 2^25; |beta| <= 2^30 - 1 and 2^(shift-1) <= 2^29 (shift <= 30): the sum is below
+    2^31. Per row: C^2 (C D2 - S^2) <= C^4 2^16 < 2^62 for C <= 2^11.
     """
     d = x.astype(I64) - x_zp
     c = d.shape[-1]

@@ -26,7 +26,7 @@ def span(t: TensorInfo) -> int:
 
 def ln_q_bits(c: int) -> int:
     """The fraction bits q of the normalised value in the gap8 LayerNorm (kernels.layernorm_gap8):
-    25 - ceil(log2(C) / 2), so that |n| < 2^27 for every C."""
+    25 - ceil(log2(C) / 2), so that |n| <= 1.5 sqrt(C - 1) 2^q < 2^26 for every C."""
     return 25 - (math.ceil(math.log2(c) / 2) if c > 1 else 0)
 
 

@@ -7,6 +7,23 @@ import numpy as np
 from ddnd_deploy.verify.executors import OUTPUT, ExecutorResult
 
 
+def check_c_rounding(c_build, rounding: str) -> None:
+    """Refuse an emitted C folder whose ddnd_rounding.h names another rounding than the graph's
+    (its C could only differ from the oracle)."""
+    import re
+    from pathlib import Path
+
+    from ddnd_deploy.errors import DDNDError
+
+    header = Path(c_build) / "ddnd_rounding.h"
+    m = re.search(r'#define DDND_ROUNDING_NAME "(\w+)"', header.read_text()) if header.is_file() else None
+    if m is None:
+        raise DDNDError(f"{c_build}: no ddnd_rounding.h naming its rounding; re-emit the C with ddnd-deploy emit")
+    if m.group(1) != rounding:
+        raise DDNDError(f"{c_build} was emitted with the {m.group(1)} rounding but the model is verified with "
+                        f"{rounding}; emit and verify with the same --rounding")
+
+
 def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv32_frames: int | None = None,
                     gvsoc_frames: int = 0, estimated_cycles: dict | None = None) -> list:
     """Build and run the emitted C; each result carries ``bit_exact`` against the oracle.

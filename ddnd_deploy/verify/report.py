@@ -26,6 +26,9 @@ def markdown(s: dict, out_dir: Path) -> str:
         f"- float model: `{s['float_model']}`",
         f"- quantized model: `{s['quantized_model']}` (output `{out['name']}` {out['dtype']}, "
         f"scale {out['scale']:.6g}, zero point {out['zero_point']})",
+        f"- rounding of the integer graph: {s.get('rounding', 'gap8')} "
+        + ("(32-bit requantization made for the GAP8)" if s.get("rounding", "gap8") == "gap8"
+           else "(ONNX Runtime's float32 rounding, bit-exact with its integer kernels)"),
         f"- frames: {s['frames']} held-out frames ({', '.join(s['frame_names'])})",
         f"- result: **{'PASS' if s['passed'] else 'FAIL'}**" + ("" if s["passed"] else f" ({'; '.join(s['failures'])})"),
         "",

@@ -55,6 +55,7 @@ def verify_models(
     peer: bool = True,
     progress=None,
     cpu_dependent: bool = False,
+    rounding: str | None = None,
 ) -> dict:
     """Run every executor, compare each with float, write verify.{md,json} and figures; return the summary.
 
@@ -62,12 +63,13 @@ def verify_models(
     CPU-specific kernels) depends on the CPU: it is always run and returned under
     ``summary["cpu_dependent"]`` (the CLI prints it), but enters the report files only with
     ``cpu_dependent=True``, labelled as such, so that the shipped reports are the same on
-    every machine.
+    every machine. ``rounding`` (gap8 / ort; None: the QDQ model's ddnd.rounding metadata, else
+    gap8) is the oracle's; an emitted C folder must have been emitted with the same.
     """
     from ddnd_deploy.quant.lower import lower_qdq
 
     say = progress or (lambda msg: None)
-    graph = lower_qdq(qdq_onnx)
+    graph = lower_qdq(qdq_onnx, rounding=rounding)
     inp = graph.tensors[graph.inputs[0]]
     height, width = inp.shape[2], inp.shape[3]
     frames, names = load_frames(frames_src, height, width, limit=limit)
@@ -93,8 +95,9 @@ def verify_models(
         peer_bytes = ort_quantize_static(float_onnx, calib)
         results.append(run_ort("ort_quantize_static", peer_bytes, frames, int8_kernels=True))
     if c_build is not None:
-        from ddnd_deploy.verify.c_exec import run_c_executors
+        from ddnd_deploy.verify.c_exec import check_c_rounding, run_c_executors
 
+        check_c_rounding(c_build, graph.rounding)
         say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames or 'all'} frame(s))"
             + (f", the GAP8 application on GVSoC on {gvsoc_frames} frame(s)" if gvsoc_frames else ""))
         results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames, gvsoc_frames))
@@ -144,6 +147,7 @@ def verify_models(
         "float_model": str(float_onnx),
         "quantized_model": str(qdq_onnx),
         "output": {"name": OUTPUT, "dtype": out_info.dtype, "scale": out_info.scale, "zero_point": out_info.zero_point},
+        "rounding": graph.rounding,
         "executors": executors,
         "oracle_vs_ort_within_1lsb": within,
         "oracle_vs_ort_exact": float(np.mean(diffs == 0)),

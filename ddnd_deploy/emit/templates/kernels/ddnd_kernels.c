@@ -743,7 +743,7 @@ void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, cons
      * 8-bit x: c 2^16 < 2^31 for c <= 2^11; int64 otherwise), V = c^2 (c D2 - S^2) + eps_q
      * (< 2^62), r = max(isqrt(V), 1), inv = round(2^46 / r), the row's multiplier
      * compose(c inv, q_bits - 46, 1). Per element (32-bit): c_i = c d_i - S (|c_i| <= 255 c),
-     * n_i = rq(c_i) (|n_i| < 2^27, exactly rounded), hi = mulh(n_i, gamma_i) (|hi| < 2^26),
+     * n_i = rq(c_i) (|n_i| < 2^26, exactly rounded), hi = mulh(n_i, gamma_i) (|hi| < 2^25),
      * y = (hi + beta_i + 2^(shift-1)) >> shift + y_zp (|.| < 2^31). */
     const int32_t rnd = (int32_t)1 << (shift - 1);
     const int32_t narrow = x_dtype == DDND_INT8 || x_dtype == DDND_UINT8;
