@@ -246,11 +246,11 @@ void ddnd_requant(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift
                   int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t n, void *y,
                   int32_t y_dtype)
 {
-    /* Overflow: |acc| <= 2^16 (int16 input). */
+    /* Overflow: |acc| <= 2^16 (int16 input): int32, requantized with constants made once. */
+    const ddnd_rq_t q = ddnd_rq_make(multiplier, shift);
     int32_t i;
     for (i = 0; i < n; ++i) {
-        st(y, y_dtype, i, ddnd_requantize((int64_t)ld(x, x_dtype, i) - x_zp, multiplier, shift,
-                                       y_zp, qmin, qmax));
+        st(y, y_dtype, i, ddnd_rq_apply(&q, ld(x, x_dtype, i) - x_zp, y_zp, qmin, qmax));
     }
 }
 
@@ -400,14 +400,16 @@ void ddnd_avgpool(const void *x, int32_t x_zp, int32_t kh, int32_t kw, int32_t s
                   int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax,
                   int32_t x_dtype, int32_t c, int32_t h, int32_t w, void *y, int32_t y_dtype)
 {
-    /* Overflow: |acc| <= kh kw 255 (9 * 255 for 3x3). */
+    /* Overflow: |acc| <= kh kw 2^16 (9 * 255 for 3x3 and 8-bit x): int32, requantized with
+     * constants made once. */
     const int32_t ho = (h + pad_t + pad_b - kh) / stride_h + 1;
     const int32_t wo = (w + pad_l + pad_r - kw) / stride_w + 1;
+    const ddnd_rq_t q = ddnd_rq_make(multiplier, shift);
     int32_t ch, oy, ox, ky, kx;
     for (ch = 0; ch < c; ++ch) {
         for (oy = 0; oy < ho; ++oy) {
             for (ox = 0; ox < wo; ++ox) {
-                int64_t acc = 0;
+                int32_t acc = 0;
                 for (ky = 0; ky < kh; ++ky) {
                     const int32_t iy = oy * stride_h - pad_t + ky;
                     for (kx = 0; kx < kw; ++kx) {
@@ -418,7 +420,7 @@ void ddnd_avgpool(const void *x, int32_t x_zp, int32_t kh, int32_t kw, int32_t s
                     }
                 }
                 st(y, y_dtype, ((int64_t)ch * ho + oy) * wo + ox,
-                   ddnd_requantize(acc, multiplier, shift, y_zp, qmin, qmax));
+                   ddnd_rq_apply(&q, acc, y_zp, qmin, qmax));
             }
         }
     }
