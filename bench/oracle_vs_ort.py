@@ -2,13 +2,14 @@
 
 Usage: python bench/oracle_vs_ort.py [--frames DIR] [--calib N] [--height 128 --width 160]
                                      [--quantizer ort|ddnd] [--checkpoint models/ddnd.pt]
+                                     [--rounding gap8|ort]
 
 Exports the ``ddnd`` preset (random init, seed 0; or ``--checkpoint``), quantizes it with ONNX
 Runtime's quantize_static (QDQ, per-channel, int8 activations and weights, MinMax) or with our
 writer (``--quantizer ddnd``: ddnd_deploy.quant.api.qdq_bytes, default settings) on the first
 ``--calib`` frames (grayscale, cv2.INTER_AREA to W x H, / 255), lowers it to the IntGraph
-and prints, for the held-out frames, the fraction of output elements where the oracle is
-within 1 LSB of ORT's QDQ execution.
+(``--rounding``: the integer graph's rounding, gap8 by default) and prints, for the held-out
+frames, the fraction of output elements where the oracle is within 1 LSB of ORT's QDQ execution.
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ def main() -> int:
     ap.add_argument("--width", type=int, default=160)
     ap.add_argument("--quantizer", choices=("ort", "ddnd"), default="ort")
     ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--rounding", choices=("gap8", "ort"), default="gap8")
     args = ap.parse_args()
     frames = load_frames(Path(args.frames), args.height, args.width)
     if len(frames) <= args.calib:
@@ -83,9 +85,9 @@ def main() -> int:
                             quant_format=QuantFormat.QDQ, per_channel=True,
                             activation_type=QuantType.QInt8, weight_type=QuantType.QInt8)
         t1 = time.time()
-        graph = lower_qdq(q8)
+        graph = lower_qdq(q8, rounding=args.rounding)
         t2 = time.time()
-        print(f"quantize ({args.quantizer}) {t1 - t0:.1f} s, lower {t2 - t1:.1f} s, "
+        print(f"quantize ({args.quantizer}) {t1 - t0:.1f} s, lower ({args.rounding}) {t2 - t1:.1f} s, "
               f"{len(graph.nodes)} nodes {graph.op_counts()}", file=sys.stderr)
         sess = ort.InferenceSession(str(q8), providers=["CPUExecutionProvider"])
         model_q = onnx.load(str(q8))
