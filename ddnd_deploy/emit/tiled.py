@@ -24,6 +24,7 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.intgraph import dtype_range
 
 MAX_IN = 4
+WHOLE_PARAMS = ("in_table",)   # tables indexed by a code, never split with the channels
 
 
 def _prod(xs) -> int:
@@ -294,7 +295,8 @@ def tiled_layers(graph, l1_usable: int, placement: dict[str, str] | None = None,
             node_call(node, graph, lambda n: n, rec)
             where = placement.get(node.name, "L2")
             for key, (arr, dtype) in rec.arrays.items():
-                chunked = bool(chunkable and c_total > 1 and arr.ndim >= 1 and arr.shape[0] == c_total)
+                chunked = bool(chunkable and c_total > 1 and arr.ndim >= 1 and arr.shape[0] == c_total
+                               and key not in WHOLE_PARAMS)
                 tl.params.append(Param(key, f"n{i:03d}_{key}", arr, dtype, chunked, where=where))
             tl.params.sort(key=lambda p: p.chunked)
             lt.param_sizes = [(p.nbytes // c_total if p.chunked else p.nbytes, p.chunked) for p in tl.params]

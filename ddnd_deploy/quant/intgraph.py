@@ -22,7 +22,10 @@ lut            [x]; params lut (256 entries for 8-bit x, 65536 for int16 x; dtyp
 add            [a, b] or [a] + params const (broadcast) with attrs const_zp. ort: params
                multiplier (2: float32 mantissas of s_a/s_y, s_b/s_y), shift (3: a_shift,
                b_shift, right), fixed (1): ORT's float32 QLinearAdd, emulated in integers.
-               gap8: multiplier (2: round(2^n s_a/s_y), round(2^n s_b/s_y)), shift (1: n)
+               gap8, two 8-bit operands: multiplier (1: the slope of a), shift (1: n), table
+               (int32 per code of b, from attrs b_min) with attrs ort_mismatch: ORT's
+               QLinearAdd tabulated (kernels.add_table_gap8); else multiplier (2:
+               round(2^n s_a/s_y), round(2^n s_b/s_y)), shift (1: n) (kernels.add_gap8)
 mul            as add, with one multiplier/shift for s_a*s_b/s_y (both roundings)
 concat         [x0, x1, ...]; attrs axis; params multiplier/shift per input. ort: an 8-bit
                input on another scale first goes through a "lut" node (ORT's float32

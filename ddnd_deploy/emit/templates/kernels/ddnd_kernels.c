@@ -632,14 +632,13 @@ DDND_BODY void add_table_gap8_body(const void *a, const void *b, int32_t a_mult,
     /* y = (a_mult a + table[b - b_min]) >> shift, saturated: ORT's QLinearAdd tabulated per b
      * code (kernels.add_table_gap8). Overflow: the fit keeps |a_mult a| + |table| <= 2^31 - 1. */
     int32_t i = 0, d0, d1, d2, d3;
-    const int32_t *t = table - b_min;
     for (d0 = 0; d0 < dims[0]; ++d0) {
         for (d1 = 0; d1 < dims[1]; ++d1) {
             for (d2 = 0; d2 < dims[2]; ++d2) {
                 const int32_t b0 = d0 * b_strides[0] + d1 * b_strides[1] + d2 * b_strides[2];
                 for (d3 = 0; d3 < dims[3]; ++d3, ++i) {
-                    const int32_t v = (a_mult * ld(a, a_dtype, i)
-                                       + t[ld(b, b_dtype, b0 + d3 * b_strides[3])]) >> shift;
+                    const int32_t tb = table[ld(b, b_dtype, b0 + d3 * b_strides[3]) - b_min];
+                    const int32_t v = (a_mult * ld(a, a_dtype, i) + tb) >> shift;
                     st(y, y_dtype, i, v < qmin ? qmin : (v > qmax ? qmax : v));
                 }
             }
