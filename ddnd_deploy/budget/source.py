@@ -31,7 +31,7 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.nn.presets import get_preset
 from ddnd_deploy.quant.api import qdq_bytes, qdq_like
 from ddnd_deploy.quant.intgraph import IntGraph
-from ddnd_deploy.quant.lower import lower_qdq
+from ddnd_deploy.quant.lower import lower_qdq, model_rounding
 
 
 def is_qdq(model: onnx.ModelProto) -> bool:
@@ -101,16 +101,17 @@ def quantize_on(float_onnx, calib, height: int, width: int, channels: int) -> tu
 
 
 def load_intgraph(model_path=None, height: int | None = None, width: int | None = None, checkpoint=None,
-                  preset: str | None = None, calib=None) -> IntGraph:
+                  preset: str | None = None, calib=None, rounding: str | None = None) -> IntGraph:
     """The integer graph to budget; ``meta['model']`` names it and ``meta['derived_from']`` says how
-    its QDQ model was made when it is not the file given (see the module docstring)."""
+    its QDQ model was made when it is not the file given (see the module docstring). ``rounding``
+    (gap8 / ort; None: the QDQ model's ddnd.rounding metadata, else gap8) is the lowering's."""
     if model_path is None:
         if checkpoint is None and preset is None:
             raise DDNDError("give a MODEL, --checkpoint or --preset")
         h, w = _size_of(checkpoint, preset, height, width)
         float_bytes, made = export_at(checkpoint, preset, h, w)
         qdq, quantized = quantize_on(float_bytes, _need(calib), h, w, _channels(onnx.load_from_string(float_bytes)))
-        return _lower(qdq, Path(checkpoint).name if checkpoint else preset, f"{made}, {quantized}")
+        return _lower(qdq, Path(checkpoint).name if checkpoint else preset, f"{made}, {quantized}", rounding)
     path = Path(model_path)
     model = read_onnx(path)
     h0, w0 = input_hw(model)
@@ -121,11 +122,12 @@ def load_intgraph(model_path=None, height: int | None = None, width: int | None 
                         "(its QDQ file fixes the size): pass --checkpoint PATH")
     if is_qdq(model):
         if not resized:
-            return _lower(model, path.name, None)
+            return _lower(model, path.name, None, rounding)
         float_bytes, made = export_at(checkpoint, None, h, w)
         qdq = onnx.load_from_string(qdq_like(float_bytes, model))
         check_same_network(model, qdq, Path(checkpoint).name)
-        return _lower(qdq, path.name, f"{path.name}'s scales on {made}")
+        return _lower(qdq, path.name, f"{path.name}'s scales on {made}",
+                      rounding or model_rounding(model, path.name))
     source, made = model, path.name
     if resized:
         float_bytes, made = export_at(checkpoint, None, h, w)
@@ -133,11 +135,11 @@ def load_intgraph(model_path=None, height: int | None = None, width: int | None 
         check_same_network(model, source, Path(checkpoint).name)
         made += ","
     qdq, quantized = quantize_on(source, _need(calib), h, w, _channels(model))
-    return _lower(qdq, path.name, f"{made} {quantized}")
+    return _lower(qdq, path.name, f"{made} {quantized}", rounding)
 
 
-def _lower(qdq: onnx.ModelProto, name: str, derived: str | None) -> IntGraph:
-    ig = lower_qdq(qdq)
+def _lower(qdq: onnx.ModelProto, name: str, derived: str | None, rounding: str | None) -> IntGraph:
+    ig = lower_qdq(qdq, rounding=rounding)
     ig.meta["model"] = name
     if derived:
         ig.meta["derived_from"] = derived

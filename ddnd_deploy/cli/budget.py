@@ -8,7 +8,7 @@ import click
 
 from ddnd_deploy.budget.calibrate import calibration_factors, load_measured, recalibrated_toml
 from ddnd_deploy.budget.report import render_table, to_json, write_reports
-from ddnd_deploy.cli.options import DEFAULT_CALIB, SIZE, resolve_source
+from ddnd_deploy.cli.options import DEFAULT_CALIB, SIZE, resolve_source, rounding_option
 from ddnd_deploy.fileio import check_output, output_set, write_text
 from ddnd_deploy.targets import load_target
 
@@ -33,8 +33,10 @@ from ddnd_deploy.targets import load_target
               help="JSON {layer: measured cycles}: write a recalibrated target TOML beside the reports.")
 @click.option("-o", "--output-dir", type=click.Path(path_type=Path, file_okay=False), default=Path("reports"),
               show_default=True, help="Folder for the Markdown and JSON reports.")
+@rounding_option
 @click.option("--json", "as_json", is_flag=True, help="Print the budget as JSON to stdout.")
-def budget(model, target, height, width, checkpoint, preset, calib, planner, elf, measured, output_dir, as_json):
+def budget(model, target, height, width, checkpoint, preset, calib, planner, elf, measured, output_dir, rounding,
+           as_json):
     """Memory plan, parameter bytes, L1 tiles, placement and latency of MODEL on a target.
 
     Every budget is the tiled program emit writes for the integer graph of a QDQ model: MODEL
@@ -55,7 +57,7 @@ def budget(model, target, height, width, checkpoint, preset, calib, planner, elf
         checkpoint, preset = resolve_source(None, preset)
     elif checkpoint is None and (height or width):
         checkpoint, _ = resolve_source(None, None)
-    graph = load_intgraph(model, height, width, checkpoint, preset, calib or DEFAULT_CALIB)
+    graph = load_intgraph(model, height, width, checkpoint, preset, calib or DEFAULT_CALIB, rounding)
     program = build_program(graph, profile, planner)
     result = compute_budget(graph, profile, elf=str(elf) if elf else None, program=program)
     with output_set(output_dir):  # the reports (and the recalibrated TOML) appear together or not at all

@@ -16,6 +16,10 @@ takes the kernels of ddnd_kernels.c, through the entry point of its type signatu
 has one (``TYPED``: int8 element-wise, row-wise and movement ops) and the generic entry point,
 which takes the element types as arguments, for the rest. A concat input whose requantization
 maps every value of its type to itself (checked on the oracle's own concat) is copied.
+
+The graph's rounding (``graph.rounding``) picks the kernel of the ops that have a gap8 form
+(add, upsample2x, layernorm, softmax, l2norm: ``ddnd_<op>_gap8``); every other requantization
+follows the network's DDND_ROUNDING_ORT macro (ddnd_rounding.h, written by ``emit``).
 """
 
 from __future__ import annotations
@@ -244,6 +248,7 @@ def generic_call(node, graph, ptr, consts) -> str:
     t, a, p, op = graph.tensors, node.attrs, node.params, node.op
     if "out_lut" in p or a.get("pad_mode") == "reflect":
         raise DDNDError(f"emit: node {node.name!r} ({op}) has a fused table or reflection pad but no fast kernel")
+    gap8 = graph.rounding == "gap8"
     xi, yi = t[node.inputs[0]], t[node.outputs[0]]
     x, y = ptr(node.inputs[0]), ptr(node.outputs[0])
     xd, yd = _T(DTYPE_CODES[xi.dtype]), _T(DTYPE_CODES[yi.dtype])
@@ -303,6 +308,12 @@ def generic_call(node, graph, ptr, consts) -> str:
         mult = np.asarray(p["multiplier"]).reshape(-1)
         shs = [int(v) for v in np.asarray(p["shift"]).reshape(-1)]
         bd = _T(DTYPE_CODES[bdt])
+        if op == "add" and gap8 and "table" in p:
+            return _kernel("ddnd_add_table_gap8", None, x, b, c_int(mult[0]), c("table"), a["b_min"],
+                           shs[0], sat, xd, bd, dims, strides, y, yd)
+        if op == "add" and gap8:
+            return _kernel("ddnd_add_gap8", None, x, zx, b, bzp, c_int(mult[0]), c_int(mult[1]),
+                           shs[0], zy, sat, xd, bd, dims, strides, y, yd)
         if op == "add":
             fixed = int(np.asarray(p["fixed"]).reshape(-1)[0])
             return _kernel("ddnd_add", typed, x, b, c_int(mult[0]), c_int(mult[1]), shs[0], shs[1],
@@ -331,6 +342,12 @@ def generic_call(node, graph, ptr, consts) -> str:
                  c("copy", np.array(concat_copies(ins, mult, shift, yi))), zy, sat, len(ins),
                  x_dtypes, _prod(yi.shape[:axis]),
                  c("inner", np.array([_prod(i.shape[axis:]) for i in ins])), y, yd)
+    if op == "upsample2x" and gap8:
+        geo = (zy, sat, xd, _prod(xi.shape[:-2]), xi.shape[-2], xi.shape[-1], y, yd)
+        if "in_table" in p:
+            return _kernel("ddnd_upsample2x_table_gap8", None, x,
+                           c("in_table", np.asarray(p["in_table"]), "int32"), a["in_min"], m0(), *geo)
+        return _kernel("ddnd_upsample2x_gap8", None, x, zx, m0(), *geo)
     if op == "upsample2x" and "in_table" in p:
         ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("out_mant", "exp"))
         return (f"ddnd_upsample2x_table({x}, {c('in_table', np.asarray(p['in_table']), 'int64')}, "
@@ -353,13 +370,24 @@ def generic_call(node, graph, ptr, consts) -> str:
     if op in ("layernorm", "softmax", "l2norm"):
         cdim = int(xi.shape[-1])
         rows = _prod(xi.shape) // cdim
+        if op == "layernorm" and gap8:
+            return _kernel("ddnd_layernorm_gap8", None, x, zx, c("gamma", _per(p["gamma"], cdim)),
+                           c("beta", _per(p["beta"], cdim)), c_int(a["eps_q"]), a["q"],
+                           c_int(np.asarray(p["shift"]).reshape(-1)[0]), zy, sat, xd, rows, cdim, y, yd)
         if op == "layernorm":
             return k("ddnd_layernorm", x, zx, c("gamma", _per(p["gamma"], cdim)),
                      c("beta", _per(p["beta"], cdim)), c_int(a["eps_q"]),
                      c_int(np.asarray(p["shift"]).reshape(-1)[0]), zy, sat, xd, rows, cdim, y, yd)
         if op == "softmax":
+            if gap8:
+                return _kernel("ddnd_softmax_gap8", None, x,
+                               c("exp_lut", np.asarray(p["exp_lut"]).astype(np.int32)), m0(), zy, sat, xd,
+                               rows, cdim, y, yd)
             return k("ddnd_softmax", x, c("exp_lut", np.asarray(p["exp_lut"]).astype(np.int32)), m0(),
                      zy, sat, xd, rows, cdim, y, yd)
+        if gap8:
+            return _kernel("ddnd_l2norm_gap8", None, x, zx, c_int(a["eps_q"]), m0(), zy, sat, xd, rows,
+                           cdim, y, yd)
         return k("ddnd_l2norm", x, zx, c_int(a["eps_q"]), m0(), zy, sat, xd, rows, cdim, y, yd)
     if op == "transpose":
         shape = list(xi.shape)

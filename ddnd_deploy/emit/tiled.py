@@ -26,6 +26,7 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.intgraph import dtype_range
 
 MAX_IN = 4
+WHOLE_PARAMS = ("in_table",)   # tables indexed by a code, never split with the channels
 
 
 def _prod(xs) -> int:
@@ -273,12 +274,13 @@ def _sub_node(node, graph, lt: LayerTiles, tile):
         y = replace(y, shape=(*y.shape[:ax], nr, *y.shape[ax + 1:]))
     tensors = {n: replace(x, name=n) for n, x in zip(names, xs)}
     tensors["out"] = replace(y, name="out")
-    return sub, _View(tensors)
+    return sub, _View(tensors, graph.rounding)
 
 
 @dataclass
 class _View:
     tensors: dict
+    rounding: str
 
 
 def _geometry_key(lt: LayerTiles, tile) -> tuple:
@@ -328,7 +330,8 @@ def _record_params(tl: TiledLayer, graph, placement: dict[str, str], l1_usable: 
     where = placement.get(node.name, "L2")
     tl.params = []
     for key, (arr, dtype) in rec.arrays.items():
-        chunked = bool(lt.chunkable and lt.c_total > 1 and arr.ndim >= 1 and arr.shape[0] == lt.c_total)
+        chunked = bool(lt.chunkable and lt.c_total > 1 and arr.ndim >= 1 and arr.shape[0] == lt.c_total
+                       and key not in WHOLE_PARAMS)
         tl.params.append(Param(key, f"n{lt.index:03d}_{key}", arr, dtype, chunked, where=where))
     tl.params.sort(key=lambda p: p.chunked)
     lt.param_sizes = [(p.nbytes // lt.c_total if p.chunked else p.nbytes, p.chunked) for p in tl.params]
@@ -361,20 +364,29 @@ def _upsample_call(tl: TiledLayer, graph) -> str:
     node = tl.node
     x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
     p = node.params
-    if "in_table" in p:
-        raise DDNDError(f"node {node.name!r}: the tiled C has no bilinear x2 of a table of float32 "
-                        "inputs (ddnd_upsample2x_table) yet")
-    ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
     qmin, qmax = dtype_range(y.dtype)
     w, xb, yb = x.shape[-1], ITEMSIZE[x.dtype], ITEMSIZE[y.dtype]
+    if graph.rounding == "gap8":
+        table = next((q for q in tl.params if q.key == "in_table"), None)
+        tab = "NULL, 0" if table is None else \
+            f"(const int32_t *)((const uint8_t *)t->par + {table.l1}), {node.attrs['in_min']}"
+        kernel = (f"ddnd_upsample2x_gap8_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
+                  f"{x.zero_point}, {tab}, {c_int(np.asarray(p['multiplier']).reshape(-1)[0])}, "
+                  f"{c_int(np.asarray(p['shift']).reshape(-1)[0])}, ")
+    elif "in_table" in p:
+        raise DDNDError(f"node {node.name!r} (upsample2x): the tiled C has no ort-rounding form of "
+                        "the table upsample; emit with --rounding gap8")
+    else:
+        ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
+        kernel = f"ddnd_upsample2x_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, {x.zero_point}, {ups}, "
     # the tile's (plane, output row) pairs split over the cores (ddnd_share), so that a tile of
     # few rows and many planes keeps every core busy: one call per plane of the core's run
     return ("{\n        const int32_t n = t->r1 - t->r0;\n        int32_t u, e;\n"
             "        ddnd_share((t->c1 - t->c0) * n, 1, core, n_cores, &u, &e);\n"
             "        while (u < e) {\n"
             "            const int32_t pl = u / n, a = u - pl * n, b = e - pl * n < n ? e - pl * n : n;\n"
-            f"            ddnd_upsample2x_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
-            f"{x.zero_point}, {ups}, {y.zero_point}, {qmin}, {qmax}, {DTYPE_CODES[x.dtype]}, 1, "
+            f"            {kernel}"
+            f"{y.zero_point}, {qmin}, {qmax}, {DTYPE_CODES[x.dtype]}, 1, "
             f"t->in_rows[0], {w}, t->in_r0[0], {x.shape[-2]}, t->r0 + a, t->r0 + b, t->r0, n, "
             f"(uint8_t *)t->out + pl * n * {2 * w * yb}, {DTYPE_CODES[y.dtype]});\n"
             "            u += b - a;\n        }\n    }")

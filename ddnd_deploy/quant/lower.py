@@ -12,6 +12,11 @@ are exact against the QDQ model; a chain of such regions that all derive from on
 The network input is the camera's uint8 pixel: the graph's float input is pixel / 255, and
 whatever elementwise ops follow it (the (x - 0.45) / 0.225 normalisation) fold into the
 first LUT, so the IntGraph input is the uint8 image (scale 1/255, zero point 0).
+
+The rounding mode of the graph (``IntGraph.rounding``, fixedpoint.py) is chosen here: the
+``rounding`` argument, else the model's ``ddnd.rounding`` metadata (``ddnd-deploy quantize
+--rounding`` writes it), else ``gap8``. ``ort`` reproduces ONNX Runtime's float32 arithmetic
+bit for bit; ``gap8`` gives every op 32-bit integer arithmetic (exact sums, one requantization).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from onnx import numpy_helper
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ir.lowerable import OpView, check_op
 from ddnd_deploy.onnx_static import evaluate_node, infer_shapes, shape_slice, static_shapes
+from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, ROUNDINGS, check_rounding
 from ddnd_deploy.quant.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant import lower_ops
 from ddnd_deploy.quant.fold_tables import fold_tables, fuse_output_tables, fuse_reflect_pads
@@ -32,6 +38,23 @@ from ddnd_deploy.quant.lower_tables import SHAPE_OPS
 
 ONNX_DTYPES = {onnx.TensorProto.INT8: "int8", onnx.TensorProto.UINT8: "uint8",
                onnx.TensorProto.INT16: "int16"}
+ROUNDING_KEY = "ddnd.rounding"   # QDQ metadata_props key: the rounding the model is lowered with
+
+
+def model_rounding(model: onnx.ModelProto, source: str = "the model") -> str | None:
+    """The rounding a QDQ model asks for in its metadata (None when it says nothing)."""
+    value = next((p.value for p in model.metadata_props if p.key == ROUNDING_KEY), None)
+    if value is not None and value not in ROUNDINGS:
+        raise DDNDError(f"{source}: metadata {ROUNDING_KEY}={value!r} is not a rounding mode; "
+                        f"expected one of {', '.join(ROUNDINGS)} (or pass --rounding)")
+    return value
+
+
+def resolve_rounding(rounding: str | None, model: onnx.ModelProto, source: str = "the model") -> str:
+    """``rounding`` when given, else the model's ddnd.rounding metadata, else the default."""
+    if rounding is not None:
+        return check_rounding(rounding)
+    return model_rounding(model, source) or DEFAULT_ROUNDING
 
 
 class QDQModel:
@@ -156,12 +179,18 @@ def _region(qm: QDQModel, start: str):
     return nodes, inputs
 
 
-def lower_qdq(model: str | Path | onnx.ModelProto, fuse: bool = True) -> IntGraph:
+def lower_qdq(model: str | Path | onnx.ModelProto, rounding: str | None = None,
+              fuse: bool = True) -> IntGraph:
     """QDQ ONNX (path or ModelProto) -> IntGraph (nodes in execution order, every tensor).
 
-    ``fuse`` (the default) folds per-element 8-bit chains into tables and moves activation
-    tables into their producers' output stage (fold_tables): the outputs are the same bits,
-    fewer intermediate tensors exist. ``fuse=False`` keeps one node per quantized ONNX op."""
+    ``rounding`` ("gap8" or "ort"; None: the model's ddnd.rounding metadata, else gap8) is how
+    every requantization of the graph rounds (``IntGraph.rounding``). ``fuse`` (the default)
+    folds per-element 8-bit chains into tables, moves activation tables into their producers'
+    output stage and reflection pads into their convolutions (fold_tables): the outputs are the
+    same bits, fewer intermediate tensors exist. ``fuse=False`` keeps one node per quantized op.
+    """
+    if rounding is not None:
+        check_rounding(rounding)
     if not isinstance(model, onnx.ModelProto):
         path = Path(model)
         try:
@@ -171,6 +200,7 @@ def lower_qdq(model: str | Path | onnx.ModelProto, fuse: bool = True) -> IntGrap
         source = str(path)
     else:
         source = model.graph.name
+    rounding = resolve_rounding(rounding, model, source)
     qm = QDQModel(model)
     check_lowerable(qm)
     if len(qm.inputs) != 1:
@@ -184,7 +214,7 @@ def lower_qdq(model: str | Path | onnx.ModelProto, fuse: bool = True) -> IntGrap
                             "quantize the model to QDQ with every output quantized")
         out_alias[qm.dq_source[o]] = o
 
-    b = lower_ops.Builder(qm)
+    b = lower_ops.Builder(qm, rounding)
     shape = qm.shapes.get(image)
     if shape is None or len(shape) != 4 or shape[:2] != (1, 1):
         raise DDNDError(f"image input {image!r} must have static shape 1x1xHxW, got {shape}")
@@ -212,7 +242,8 @@ def lower_qdq(model: str | Path | onnx.ModelProto, fuse: bool = True) -> IntGrap
         inputs=[image], outputs=graph_outputs,
         meta={"scheme": "sq8", "source": source, "input_size": list(shape[2:]),
               "input_dtype": "uint8", "input_scale": 1.0 / 255.0,
-              "producer": model.producer_name})
+              "producer": model.producer_name},
+        rounding=rounding)
     return fuse_output_tables(fuse_reflect_pads(fold_tables(graph))) if fuse else graph
 
 
