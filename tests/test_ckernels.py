@@ -424,11 +424,10 @@ def test_driver_detects_a_wrong_fast_kernel(kernel_dir):
     assert "mismatch conv_g2" not in res.stdout
 
 
+@pytest.mark.parametrize("kernel_dir", ["gap8"], indirect=True)
 def test_driver_detects_a_wrong_gap8_rounding(kernel_dir):
     """The gap8 cases are real: the requantization rounding half down instead of up must fail."""
     kernel_dir, defines = kernel_dir
-    if defines != ["DDND_ROUNDING_ORT=0"]:
-        pytest.skip("the gap8 requantization is what the gap8 driver checks")
     broken = kernel_dir / "broken_gap8"
     broken.mkdir(exist_ok=True)
     for f in kernel_dir.glob("*.[ch]"):
