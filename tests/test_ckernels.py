@@ -577,4 +577,4 @@ def test_driver_detects_a_wrong_gap8_rounding(kernel_dir):
     (broken / "ddnd_arith.h").write_text(arith.replace(good, good.replace("(hi + ", "(hi - 1 + ")))
     exe = build.build_host(broken, broken / "k_broken", SOURCES + ["ddnd_port_host.c"], defines=defines)
     res = build.run(exe)
-    assert res.returncode > 0 and "mismatch rq_edge" in res.stdout and "mismatch up_gap8\n" in res.stdout
+    assert res.returncode > 0 and "mismatch rq_edge" in res.stdout and "mismatch up_gap8_cores1\n" in res.stdout
