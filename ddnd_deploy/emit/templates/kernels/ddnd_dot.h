@@ -77,6 +77,19 @@ static inline void ddnd_interior(int32_t n_out, int32_t n_in, int32_t stride, in
 /* Requantize and store y[i] as int8 or int16 (out16 is a constant once inlined); with a
  * table (an activation fused into this layer, fold_tables.fuse_output_tables), the stored
  * value is lut[v + 128] of the int8 requantized v. */
+/* Store the requantized v (through the fused table, if any) as int8 or int16. */
+DDND_INLINE void ddnd_put(void *y, int64_t i, int32_t out16, int32_t v, const int8_t *lut)
+{
+    if (lut != NULL) {
+        v = lut[v + 128];
+    }
+    if (out16) {
+        ((int16_t *)y)[i] = (int16_t)v;
+    } else {
+        ((int8_t *)y)[i] = (int8_t)v;
+    }
+}
+
 DDND_INLINE void ddnd_store(void *y, int64_t i, int32_t out16, int64_t acc, int32_t m,
                             int32_t s, int32_t zp, int32_t qmin, int32_t qmax,
                             const int8_t *lut)
@@ -266,14 +279,15 @@ DDND_KERNEL void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const i
         const int64_t y0 = (int64_t)o * r->out_stride;
         ddnd_dot4x2(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
         for (j = 0; j < 4; ++j) {
-            ddnd_store(y, y0 + j * r->out_stride + i0, out16, (int64_t)r->bias[o + j] + s[j],
-                       r->multiplier[o + j], r->shift[o + j], r->y_zp, r->qmin, r->qmax, r->lut);
-        }
-        if (i1 >= 0) {
-            for (j = 0; j < 4; ++j) {
-                ddnd_store(y, y0 + j * r->out_stride + i1, out16,
-                           (int64_t)r->bias[o + j] + s[4 + j], r->multiplier[o + j],
-                           r->shift[o + j], r->y_zp, r->qmin, r->qmax, r->lut);
+            /* each channel's requantization constants made once for its two outputs; the
+             * int32 sum bias_fold + dot is the oracle's accumulator (|acc| < 2^31: the
+             * lowering's bound), so it does not overflow */
+            const ddnd_rq_t q = ddnd_rq_make(r->multiplier[o + j], r->shift[o + j]);
+            const int64_t yj = y0 + j * r->out_stride;
+            ddnd_put(y, yj + i0, out16, ddnd_rq_apply(&q, r->bias[o + j] + s[j], r->y_zp, r->qmin, r->qmax), r->lut);
+            if (i1 >= 0) {
+                ddnd_put(y, yj + i1, out16,
+                         ddnd_rq_apply(&q, r->bias[o + j] + s[4 + j], r->y_zp, r->qmin, r->qmax), r->lut);
             }
         }
     }
