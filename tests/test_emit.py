@@ -158,6 +158,9 @@ def test_a_weights_header_symbol_names_one_array():
     assert np.array_equal(consts["n000_dims_0"][0], a)
 
 
+GAP8_FORMS = ("add", "layernorm", "softmax", "l2norm")   # (upsample2x is checked above)
+
+
 def test_every_layer_runs_on_every_core_through_its_typed_kernel(emitted, tiny):
     """No compute function leaves the work to core 0: every kernel call takes (core, n_cores)
     (upsample splits its tile's plane rows by ddnd_share); the int8 nodes of the hot generic
@@ -183,10 +186,13 @@ def test_every_layer_runs_on_every_core_through_its_typed_kernel(emitted, tiny):
         for name, args in calls:
             assert args.endswith("core, n_cores"), (node.name, name)
         suffix = typed_suffix(node.op, tuple(t[n].dtype for n in node.inputs), t[node.outputs[0]].dtype)
+        if graph.rounding == "gap8" and node.op in GAP8_FORMS:     # their own gap8 kernels
+            assert all(name.endswith("_gap8") for name, _ in calls), node.name
+            continue
         if suffix and node.op not in ("conv2d", "dwconv2d", "pointwise", "matmul"):
             assert {name for name, _ in calls} == {f"ddnd_{node.op}_{suffix}"}, node.name
             typed += 1
-    assert typed > 30       # 36 on the tiny student (its tables after convolutions are fused away)
+    assert typed > 20       # (tables after convolutions are fused; add and the row-wise ops take gap8 kernels)
 
 
 def test_concat_copies_exactly_the_identity_inputs(tiny):
