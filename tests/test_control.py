@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -169,6 +170,10 @@ LAW_CASES = [  # dtype, scale, zero point, config (every option on, then each al
     (np.uint8, 1.0 / 250.0, 3, ControlConfig(lowpass=True, alpha=0.3, lambda_avoid=2.0)),
     (np.int8, 1.0 / 255.0, -128, ControlConfig(speed_law=True, center_deg=1.0, stop_depth=2.0, slow_depth=40.0,
                                                tie_depth=3.0)),
+    (np.int8, 1.0 / 255.0, -128, ControlConfig(speed_law=True, tie_break=True, lowpass=True, commit=True, c_avoid=1.0,
+                                               lambda_avoid=5.0, stop_depth=1.6, slow_depth=3.0, tie_depth=3.0,
+                                               release_depth=2.5, tie_rate=1.4, alpha=0.6)),
+    (np.int16, 1.0 / 65535.0, -32768, ControlConfig(commit=True, stop_depth=1.0, release_depth=4.0, tie_rate=0.9)),
 ]
 
 
@@ -199,9 +204,12 @@ def test_c_law_agrees_with_reference_with_options(control_exes, target):
         ref = command_sequence(omaps, w, cfg)
         worst_phi = max(worst_phi, max(abs(c_phi[i] - r.phi_dot) / max(cfg.lambda_avoid, 1.0) for i, r in enumerate(ref)))
         worst_speed = max(worst_speed, max(abs(c_speed[i] - r.speed) for i, r in enumerate(ref)))
+        if cfg.commit:      # the maps latch, hold and release the committed turn
+            sides = [r.side for r in ref]
+            assert {-1, 0, 1} <= set(sides) and any(a == b != 0 for a, b in zip(sides, sides[1:]))
         if cfg.speed_law:   # the maps span the ramp: stopped, slowed and full speed all occur
             assert min(c_speed) == 0.0 and max(c_speed) == 1.0 and np.any((c_speed > 0.05) & (c_speed < 0.95))
-        else:
+        elif not cfg.commit:
             assert np.all(c_speed == 1.0)
     print(f"{target}: worst phi_dot err {worst_phi:.2e} rad/s, worst speed err {worst_speed:.2e}")
     assert worst_phi < PHI_DOT_ABS_TOL
@@ -215,7 +223,7 @@ def test_options_off_is_the_papers_law_exactly(control_exes):
     workdir, exes = control_exes
     rng = np.random.default_rng(5)
     h, w = 20, 64
-    cfg = ControlConfig(c_avoid=0.7, lambda_avoid=2.0, tie_rate=2.0, alpha=0.2)   # option settings unused
+    cfg = ControlConfig(c_avoid=0.7, lambda_avoid=2.0, tie_rate=2.0, alpha=0.2, release_depth=9.0)   # unused
     paper = ControlConfig(c_avoid=0.7, lambda_avoid=2.0)
     maps = _depth_maps(rng, 30, h, w, np.int16, 1.0 / 65535.0, -32768)
     c_law = run_c_control(exes["host"], workdir, maps, control_params(cfg, h, w, "int16", 1.0 / 65535.0, -32768),
@@ -284,6 +292,26 @@ def test_lowpass_filters_the_yaw_command():
     out = [c.phi_dot for c in command_sequence(step, 160, cfg)]
     assert out[0] == pytest.approx(0.25 * target) and out[1] == pytest.approx(0.4375 * target)
     assert all(a < b for a, b in zip(out, out[1:])) and out[-1] == pytest.approx(target, rel=0.04)
+
+
+def test_commit_turns_one_way_until_the_way_ahead_is_clear():
+    """Stop-and-turn on a latched side: the side the law turns to at the stop, held through views that
+    would flip it (the dithering a floor-limited depth causes), released at release_depth."""
+    from ddnd_deploy.control.law import command, command_sequence
+
+    cfg = ControlConfig(hfov_deg=80.0, c_avoid=1.0, lambda_avoid=5.0, speed_law=True, tie_break=True, commit=True,
+                        stop_depth=1.6, slow_depth=3.0, tie_depth=3.0, release_depth=2.5, tie_rate=1.4)
+    right_near = _corridor_map(wall=6.0, ahead=1.2, right_wall=1.0)     # turns left, away from the right
+    left_near = right_near[::-1]                                        # the view after turning too far
+    seq = command_sequence([right_near, left_near, left_near, _corridor_map(wall=6.0, ahead=2.0),
+                            _corridor_map(wall=6.0, ahead=2.6), left_near], 160, cfg)
+    assert [c.side for c in seq] == [1, 1, 1, 1, 0, -1]
+    assert [c.phi_dot for c in seq[:4]] == [1.4] * 4 and all(c.speed == 0.0 for c in seq[:4])
+    assert seq[4].speed > 0.0 and seq[4].phi_dot == command(_corridor_map(wall=6.0, ahead=2.6), 160, cfg).phi_dot
+    free = dataclasses.replace(cfg, commit=False)
+    assert command(left_near, 160, free).phi_dot < 0 < command(right_near, 160, free).phi_dot   # it would dither
+    with pytest.raises(DDNDError):
+        ControlConfig(commit=True, stop_depth=1.0, release_depth=1.0, slow_depth=2.0, tie_depth=2.0)
 
 
 @pytest.mark.parametrize("field,value", [("alpha", 0.0), ("alpha", float("nan")), ("c_avoid", float("nan")),

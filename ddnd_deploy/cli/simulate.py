@@ -14,8 +14,9 @@ REPO = Path(__file__).resolve().parents[2]
 
 # The shipped law: the paper's arbitration plus the speed law, tie-break and low-pass, with the
 # gains that ``simulate --tune`` chose on training scenes (reports/simulate-tune.md).
-DEFAULTS = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, lowpass=True, stop_depth=1.6,
-                slow_depth=3.0, tie_depth=3.0, tie_rate=1.4, tie_sharpness=8.0, alpha=0.6, center_deg=15.0)
+DEFAULTS = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, lowpass=True, commit=False,
+                stop_depth=1.6, slow_depth=3.0, release_depth=2.5, tie_depth=3.0, tie_rate=1.4, tie_sharpness=8.0,
+                alpha=0.6, center_deg=15.0)
 
 
 @click.command()
@@ -40,9 +41,12 @@ DEFAULTS = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, l
               help="Near an obstacle, turn at --tie-rate at least, away from the nearer wall.")
 @click.option("--lowpass/--no-lowpass", default=DEFAULTS["lowpass"], show_default=True,
               help="First-order low-pass (--alpha) on the yaw command.")
-@click.option("--paper", is_flag=True, help="The paper's arbitration alone (all three options off).")
+@click.option("--commit/--no-commit", default=DEFAULTS["commit"], show_default=True,
+              help="Stop and turn on a latched side below --stop-depth until --release-depth.")
+@click.option("--paper", is_flag=True, help="The paper's arbitration alone (every option off).")
 @click.option("--stop-depth", type=float, default=DEFAULTS["stop_depth"], show_default=True, help="m")
 @click.option("--slow-depth", type=float, default=DEFAULTS["slow_depth"], show_default=True, help="m")
+@click.option("--release-depth", type=float, default=DEFAULTS["release_depth"], show_default=True, help="m")
 @click.option("--tie-depth", type=float, default=DEFAULTS["tie_depth"], show_default=True, help="m")
 @click.option("--tie-rate", type=float, default=DEFAULTS["tie_rate"], show_default=True, help="rad/s")
 @click.option("--tie-sharpness", type=float, default=DEFAULTS["tie_sharpness"], show_default=True)
@@ -57,8 +61,8 @@ DEFAULTS = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, l
 @click.option("--no-figures", is_flag=True)
 @json_option
 def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blockers, lambda_avoid, c_avoid, hfov,
-             speed_law, tie_break, lowpass, paper, stop_depth, slow_depth, tie_depth, tie_rate, tie_sharpness, alpha,
-             center_deg, executors, oracle, tune, output, no_figures, as_json):
+             speed_law, tie_break, lowpass, commit, paper, stop_depth, slow_depth, release_depth, tie_depth, tie_rate,
+             tie_sharpness, alpha, center_deg, executors, oracle, tune, output, no_figures, as_json):
     """Fly float, int8 and exact depth through seeded held-out scenes; collisions, clearance, distance, stalls."""
     import math
 
@@ -80,9 +84,10 @@ def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blo
     if unknown or not names or len(set(names)) != len(names):
         raise DDNDError(f"--executors takes a comma list of float, int8, truth (got {executors!r})")
     if paper:
-        speed_law = tie_break = lowpass = False
+        speed_law = tie_break = lowpass = commit = False
     control = ControlConfig(hfov_deg=hfov, c_avoid=c_avoid, lambda_avoid=lambda_avoid, speed_law=speed_law,
-                            tie_break=tie_break, lowpass=lowpass, stop_depth=stop_depth, slow_depth=slow_depth,
+                            tie_break=tie_break, lowpass=lowpass, commit=commit, stop_depth=stop_depth,
+                            slow_depth=slow_depth, release_depth=release_depth,
                             tie_depth=tie_depth, tie_rate=tie_rate, tie_sharpness=tie_sharpness, alpha=alpha,
                             center_deg=center_deg)
     flight = FlightConfig(speed=speed, dt=dt, steps=steps, blockers=blockers)

@@ -33,7 +33,9 @@ class ControlConfig:
     d_near, the smallest bin of the central bins (|psi| <= center_deg); tie_break: near an
     obstacle (d_near < tie_depth) the yaw rate is raised towards tie_rate (rad/s) on the side
     away from the nearer wall (tie_sharpness sets how little asymmetry decides the side);
-    lowpass: first-order filter phi_dot += alpha * (raw - phi_dot) per control step.
+    lowpass: first-order filter phi_dot += alpha * (raw - phi_dot) per control step; commit:
+    stop-and-turn on a latched side (d_near <= stop_depth latches the side the law turns to, the
+    drone turns in place at tie_rate until d_near >= release_depth).
     """
 
     hfov_deg: float = 87.0
@@ -46,6 +48,7 @@ class ControlConfig:
     speed_law: bool = False
     tie_break: bool = False
     lowpass: bool = False
+    commit: bool = False
     center_deg: float = 15.0
     stop_depth: float = 0.6
     slow_depth: float = 2.0
@@ -53,18 +56,21 @@ class ControlConfig:
     tie_rate: float = 0.8
     tie_sharpness: float = 8.0
     alpha: float = 0.5
+    release_depth: float = 2.5
 
     def __post_init__(self):
         for name in ("hfov_deg", "c_avoid", "lambda_avoid", "phi", "min_depth", "max_depth", "center_deg",
-                     "stop_depth", "slow_depth", "tie_depth", "tie_rate", "tie_sharpness", "alpha"):
+                     "stop_depth", "slow_depth", "tie_depth", "tie_rate", "tie_sharpness", "alpha", "release_depth"):
             if not math.isfinite(getattr(self, name)):
                 raise DDNDError(f"control setting {name} must be a finite number, got {getattr(self, name)}")
         if not 0.0 < self.stop_depth < self.slow_depth:
             raise DDNDError(f"need 0 < stop_depth < slow_depth, got {self.stop_depth}, {self.slow_depth}")
         if not self.stop_depth < self.tie_depth:
             raise DDNDError(f"need stop_depth < tie_depth, got {self.stop_depth}, {self.tie_depth}")
-        if self.slow_depth > 1000.0 or self.tie_depth > 1000.0:
-            raise DDNDError("slow_depth and tie_depth must be at most 1000 m")
+        if self.commit and not self.stop_depth < self.release_depth:
+            raise DDNDError(f"need stop_depth < release_depth, got {self.stop_depth}, {self.release_depth}")
+        if self.slow_depth > 1000.0 or self.tie_depth > 1000.0 or self.release_depth > 1000.0:
+            raise DDNDError("slow_depth, tie_depth and release_depth must be at most 1000 m")
         if not 0.0 <= self.tie_rate <= 10.0 or not 0.0 <= self.tie_sharpness <= 64.0:
             raise DDNDError(f"need tie_rate in [0, 10] rad/s and tie_sharpness in [0, 64], "
                             f"got {self.tie_rate}, {self.tie_sharpness}")

@@ -27,9 +27,9 @@ SCALAR_FIELDS = (
     "phi_q16", "inv_two_sigma2_q16",
     # the options of ddnd_deploy.control.law (DDND_CONTROL_* bits; 0: the paper's law)
     "options", "center_lo", "center_hi", "stop_depth_q16", "slow_depth_q16", "tie_depth_q16",
-    "tie_rate_q16", "tie_sharpness_q16", "alpha_q16",
+    "tie_rate_q16", "tie_sharpness_q16", "alpha_q16", "release_depth_q16",
 )
-OPTION_BITS = {"speed_law": 1, "tie_break": 2, "lowpass": 4}  # DDND_CONTROL_SPEED, _TIE, _LOWPASS
+OPTION_BITS = {"speed_law": 1, "tie_break": 2, "lowpass": 4, "commit": 8}  # DDND_CONTROL_SPEED, _TIE, _LOWPASS, _COMMIT
 
 
 def _q(value: float, bits: int) -> int:
@@ -84,6 +84,7 @@ def control_params(cfg: ControlConfig, height: int, width: int, disp_dtype: str,
         "stop_depth_q16": _q(cfg.stop_depth, 16), "slow_depth_q16": _q(cfg.slow_depth, 16),
         "tie_depth_q16": _q(cfg.tie_depth, 16), "tie_rate_q16": _q(cfg.tie_rate, 16),
         "tie_sharpness_q16": _q(cfg.tie_sharpness, 16), "alpha_q16": _q(cfg.alpha, 16),
+        "release_depth_q16": _q(cfg.release_depth, 16),
         "psi_q16": [_q(float(p), 16) for p in psi],
     }
 

@@ -57,6 +57,7 @@ class _State:
     yaws: list = field(default_factory=list)
     speeds: list = field(default_factory=list)
     prev: float = 0.0
+    side: int = 0
     min_clear: float = np.inf
     collided: bool = False
     distance: float = 0.0
@@ -79,9 +80,9 @@ def fly_batch(jobs, estimator, scale: float, control: ControlConfig, cfg: Flight
     """Fly ``jobs`` (scene, start xyz, heading) at up to ``cfg.speed`` until collision or ``cfg.steps``.
 
     Each step: the estimator's depth, the obstacle map, ``control.law.command`` (yaw rate and
-    speed factor; the low-pass state is the last unclipped command), the yaw rate clipped to
-    ``cfg.max_yaw_rate``, then ``cfg.dt`` of motion in 5 sub-steps (a thin obstacle is not
-    jumped over), each checked for collision.
+    speed factor; the low-pass state is the last unclipped command, the commit state its side),
+    the yaw rate clipped to ``cfg.max_yaw_rate``, then ``cfg.dt`` of motion in 5 sub-steps (a thin
+    obstacle is not jumped over), each checked for collision.
     """
     states = []
     for scene, start, heading in jobs:
@@ -95,8 +96,8 @@ def fly_batch(jobs, estimator, scale: float, control: ControlConfig, cfg: Flight
         if not active:
             break
         for st, depth in zip(active, _depths(estimator, active, scale, control, height, width)):
-            cmd = command(obstacle_map(depth, control.window), depth.shape[-1], control, st.prev)
-            st.prev = cmd.phi_dot
+            cmd = command(obstacle_map(depth, control.window), depth.shape[-1], control, st.prev, st.side)
+            st.prev, st.side = cmd.phi_dot, cmd.side
             phi_dot = float(np.clip(cmd.phi_dot, -cfg.max_yaw_rate, cfg.max_yaw_rate))
             st.yaws.append(phi_dot)
             st.speeds.append(cmd.speed)

@@ -15,9 +15,12 @@ def law_line(c: dict) -> str:
     if c["tie_break"]:
         parts.append(f"tie-break (towards {c['tie_rate']} rad/s below {c['tie_depth']} m, "
                      f"sharpness {c['tie_sharpness']})")
+    if c.get("commit"):
+        parts.append(f"committed stop-and-turn (at {c['tie_rate']} rad/s from {c['stop_depth']} m until "
+                     f"{c['release_depth']} m)")
     if c["lowpass"]:
         parts.append(f"yaw low-pass (alpha {c['alpha']})")
-    if not (c["speed_law"] or c["tie_break"] or c["lowpass"]):
+    if not (c["speed_law"] or c["tie_break"] or c["lowpass"] or c.get("commit")):
         parts.append("the paper's arbitration alone")
     return "; ".join(parts)
 
@@ -69,7 +72,8 @@ def tune_markdown(t: dict) -> str:
         f"{t['scenes']} training flight scenes (seeds {t['seeds'][0]}..{t['seeds'][-1]}, TRAIN_SEEDS: disjoint from "
         f"the held-out simulate scenes), executors {', '.join(t['executors'])}. Score: collisions summed over the "
         "executors, then the smallest minimum clearance (larger is better), then distance flown (more is better). "
-        "Every candidate turns the speed law, tie-break and low-pass on except where the table says.",
+        "Every candidate turns the speed law, tie-break and low-pass on except where the table says; commit is "
+        "the latched stop-and-turn.",
         "",
         "| # | " + " | ".join(t["keys"]) + " | collisions | min clearance (m) | distance (m) | stalled (s) |",
         "|---:|" + "---:|" * len(t["keys"]) + "---:|---:|---:|---:|",

@@ -1,7 +1,7 @@
 """A small gain search for the control law on training flight scenes only (``simulate --tune``).
 
-The candidates are a fixed list (below): the paper's law with the repo's gains, then the law
-with every option on over a few values of the gains that matter most. Each is flown by the
+The candidates are a fixed list (below): the paper's law with the repo's gains, the previous
+default, then the committed stop-and-turn over a few values of the gains that matter most. Each is flown by the
 given executors through ``train_seeds(n)``; the score orders collisions (summed over the
 executors), then the smallest minimum clearance, then distance flown. Held-out scenes are
 never flown here.
@@ -18,23 +18,29 @@ from ddnd_deploy.fileio import write_text
 from ddnd_deploy.sim.run import calibrate_scale, fly_scenes, totals, train_seeds
 from ddnd_deploy.sim.world import FlightConfig
 
-KEYS = ("speed_law", "tie_break", "lowpass", "lambda_avoid", "c_avoid", "stop_depth", "slow_depth", "tie_rate",
-        "alpha")
+KEYS = ("speed_law", "tie_break", "lowpass", "commit", "lambda_avoid", "c_avoid", "stop_depth", "slow_depth",
+        "release_depth", "tie_rate", "alpha", "center_deg")
 
 
 def candidates(base: ControlConfig) -> list[ControlConfig]:
-    """The search: the paper's law with the gains simulate flew before (lambda 3, c_avoid 1), then
-    every option on over lambda and the stop and slow depths (tie rate 1.4 rad/s, alpha 0.6:
-    the best of a first search on the same scenes, with stops at 0.5 and 0.8 m and tie rates
-    0.8 and 1.4)."""
-    out = [dataclasses.replace(base, speed_law=False, tie_break=False, lowpass=False, lambda_avoid=3.0, c_avoid=1.0)]
-    on = dict(speed_law=True, tie_break=True, lowpass=True)
-    # stop depths up to 1.6 m: the shipped network's depth of a near wall bottoms out at about
-    # 1.3 m (a wall 0.5 m ahead reads 1.3 to 1.5 m), so a stop below that never happens with it
-    for lam in (3.0, 5.0):
-        for stop, slow in ((0.8, 2.0), (1.3, 2.5), (1.6, 3.0)):
-            out.append(dataclasses.replace(base, **on, lambda_avoid=lam, c_avoid=1.0, stop_depth=stop,
-                                           slow_depth=slow, tie_depth=slow, tie_rate=1.4, alpha=0.6))
+    """The search: the paper's law with the gains simulate flew before (lambda 3, c_avoid 1), the
+    previous default (every option but commit on: lambda 5, stop 1.6 m, slow 3 m, tie rate 1.4
+    rad/s, alpha 0.6, the best of two earlier searches on these scenes), then the committed
+    stop-and-turn around it: the stop depth against the network's near-depth floor, the
+    release depth, lambda, alpha and the width of the central bins."""
+    out = [dataclasses.replace(base, speed_law=False, tie_break=False, lowpass=False, commit=False, lambda_avoid=3.0,
+                               c_avoid=1.0)]
+    prev = dataclasses.replace(base, speed_law=True, tie_break=True, lowpass=True, commit=False, lambda_avoid=5.0,
+                               c_avoid=1.0, stop_depth=1.6, slow_depth=3.0, tie_depth=3.0, tie_rate=1.4, alpha=0.6,
+                               center_deg=15.0)
+    out.append(prev)
+    # the shipped network's depth of a near wall bottoms out at about 1.0 to 1.5 m (a wall 0.3 m
+    # ahead reads 1.0 to 1.3 m), so the stop depths stay at or above 1.3 m
+    for change in (dict(release_depth=2.5), dict(release_depth=3.0), dict(stop_depth=2.0, release_depth=3.0),
+                   dict(stop_depth=1.3, slow_depth=2.5, tie_depth=2.5, release_depth=2.5),
+                   dict(release_depth=2.5, lambda_avoid=3.0), dict(release_depth=2.5, alpha=0.3),
+                   dict(release_depth=2.5, center_deg=25.0)):
+        out.append(dataclasses.replace(prev, commit=True, **change))
     return out
 
 

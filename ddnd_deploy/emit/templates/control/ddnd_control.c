@@ -118,7 +118,7 @@ void ddnd_control_command(const int32_t *omap_q16, const ddnd_control_params *p,
     int64_t raw = ddnd_arbitrate(omap_q16, p);
     int64_t d_near = INT32_MAX;
     int64_t speed = 65536;
-    int32_t b;
+    int32_t b, side = 0;
     for (b = p->center_lo; b < p->center_hi; ++b) {
         d_near = omap_q16[b] < d_near ? omap_q16[b] : d_near;
     }
@@ -141,6 +141,17 @@ void ddnd_control_command(const int32_t *omap_q16, const ddnd_control_params *p,
             raw += ddnd_round_shift(ddnd_round_shift(side * w, 16) * gap, 16);
         }
     }
+    if (p->options & DDND_CONTROL_COMMIT) {
+        /* stop-and-turn on a latched side: latch at d_near <= stop, release at d_near >= release */
+        if (s->turn_side != 0) {
+            side = d_near >= p->release_depth_q16 ? 0 : (s->turn_side > 0 ? 1 : -1);
+        } else if (d_near <= p->stop_depth_q16) {
+            side = raw >= 0 ? 1 : -1;
+        }
+        if (side != 0) {
+            raw = (int64_t)side * p->tie_rate_q16;
+        }
+    }
     if (p->options & DDND_CONTROL_LOWPASS) {
         /* |raw - prev| < 2^32, times alpha <= 2^16: below 2^48 */
         raw = s->phi_dot_q16 + ddnd_round_shift(((int64_t)raw - s->phi_dot_q16) * p->alpha_q16, 16);
@@ -149,7 +160,11 @@ void ddnd_control_command(const int32_t *omap_q16, const ddnd_control_params *p,
     if (p->options & DDND_CONTROL_SPEED) {
         speed = ramp_q16(d_near - p->stop_depth_q16, (int64_t)p->slow_depth_q16 - p->stop_depth_q16);
     }
+    if (side != 0) {
+        speed = 0;
+    }
     s->phi_dot_q16 = (int32_t)raw;
+    s->turn_side = side;
     *phi_dot_q16 = (int32_t)raw;
     if (speed_q16 != NULL) {
         *speed_q16 = (int32_t)speed;
@@ -165,7 +180,8 @@ static int law_params_valid(const ddnd_control_params *p)
            p->stop_depth_q16 > 0 && p->slow_depth_q16 > p->stop_depth_q16 &&
            p->tie_depth_q16 > p->stop_depth_q16 && p->tie_rate_q16 >= 0 &&
            p->tie_rate_q16 <= (10 << 16) && p->tie_sharpness_q16 >= 0 &&
-           p->tie_sharpness_q16 <= (64 << 16) && p->alpha_q16 > 0 && p->alpha_q16 <= 65536;
+           p->tie_sharpness_q16 <= (64 << 16) && p->alpha_q16 > 0 && p->alpha_q16 <= 65536 &&
+           (!(p->options & DDND_CONTROL_COMMIT) || p->release_depth_q16 > p->stop_depth_q16);
 }
 
 int ddnd_control_run(const void *disp, const ddnd_control_params *p, ddnd_control_state *s,
@@ -191,4 +207,5 @@ int ddnd_control_step(const void *disp, const ddnd_control_params *p, int32_t *o
 void ddnd_control_reset(void)
 {
     g_control_state.phi_dot_q16 = 0;
+    g_control_state.turn_side = 0;
 }

@@ -15,7 +15,7 @@
 enum { DDND_DISP_INT8 = 0, DDND_DISP_UINT8 = 1, DDND_DISP_INT16 = 2 };
 
 /* Option bits of ddnd_control_params.options (0: the paper's arbitration exactly). */
-enum { DDND_CONTROL_SPEED = 1, DDND_CONTROL_TIE = 2, DDND_CONTROL_LOWPASS = 4 };
+enum { DDND_CONTROL_SPEED = 1, DDND_CONTROL_TIE = 2, DDND_CONTROL_LOWPASS = 4, DDND_CONTROL_COMMIT = 8 };
 
 typedef struct {
     int32_t height, width;      /* disparity map size */
@@ -39,12 +39,14 @@ typedef struct {
     int32_t tie_rate_q16;       /* turn rate the tie-break raises |phi_dot| towards (rad/s), Q16, <= 10 */
     int32_t tie_sharpness_q16;  /* gain on (L - R) / (L + R) of the side choice, Q16, <= 64 */
     int32_t alpha_q16;          /* low-pass weight of the new command, Q16 in (0, 2^16] */
+    int32_t release_depth_q16;  /* commit: the latched turn ends at this d_near (m), Q16; > stop */
     int32_t psi_q16[DDND_CONTROL_MAX_BINS]; /* bearing of each bin (rad, + left), Q16 */
 } ddnd_control_params;
 
-/* State carried between control steps (the low-pass); zero it before the first step. */
+/* State carried between control steps (the low-pass, the commit); zero it before the first step. */
 typedef struct {
     int32_t phi_dot_q16; /* the last command */
+    int32_t turn_side;   /* the committed turn: +1 left, -1 right, 0 none */
 } ddnd_control_state;
 
 /* exp(-x) for x >= 0 given in Q16, result in Q30 (relative error below 2e-6). */
@@ -60,8 +62,8 @@ int ddnd_obstacle_map(const void *disp, const ddnd_control_params *p, int32_t *o
 /* Yaw rate phi_dot (rad/s, Q16) of the avoid behaviour from the obstacle map. */
 int32_t ddnd_arbitrate(const int32_t *omap_q16, const ddnd_control_params *p);
 
-/* The flying law (ddnd_deploy/control/law.py): arbitration, then the tie-break, low-pass and
- * speed law that p->options enables. phi_dot (rad/s, Q16), speed factor of the cruise speed
+/* The flying law (ddnd_deploy/control/law.py): arbitration, then the tie-break, commit, low-pass
+ * and speed law that p->options enables. phi_dot (rad/s, Q16), speed factor of the cruise speed
  * (Q16 in [0, 2^16]), d_near (m, Q16); updates *s. With options 0, *phi_dot_q16 is
  * ddnd_arbitrate's result exactly and *speed_q16 is 2^16. */
 void ddnd_control_command(const int32_t *omap_q16, const ddnd_control_params *p,

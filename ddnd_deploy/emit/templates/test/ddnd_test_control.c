@@ -3,10 +3,10 @@
  * usage: ddnd_test_control BATCH_FILE COUNT HEIGHT WIDTH WINDOW N_BINS ROW0 COL0 DTYPE ZP
  *            DISP_MULT DISP_SHIFT MIN_DISP_Q24 MAX_DISP_Q24 C_AVOID_Q16 LAMBDA_Q16 PHI_Q16
  *            INV_TWO_SIGMA2_Q16 OPTIONS CENTER_LO CENTER_HI STOP_DEPTH_Q16 SLOW_DEPTH_Q16
- *            TIE_DEPTH_Q16 TIE_RATE_Q16 TIE_SHARPNESS_Q16 ALPHA_Q16 PSI_Q16...
+ *            TIE_DEPTH_Q16 TIE_RATE_Q16 TIE_SHARPNESS_Q16 ALPHA_Q16 RELEASE_DEPTH_Q16 PSI_Q16...
  * (the order of ddnd_deploy.control.fixedpoint.SCALAR_FIELDS). BATCH_FILE holds COUNT maps
  * of HEIGHT x WIDTH elements of DTYPE back to back, flown as consecutive control steps (one
- * ddnd_control_state, zeroed at the start, carries the low-pass from map to map). For each
+ * ddnd_control_state, zeroed at the start, carries the low-pass and commit from map to map). For each
  * map one line is printed: the obstacle map (Q16), phi_dot (Q16), then the speed factor
  * (Q16). Exit status: 0, or 1 on bad arguments/input.
  */
@@ -17,14 +17,14 @@
 #include "ddnd_port.h"
 
 #define BATCH_CAP (4 * 1024 * 1024)
-#define N_FIELDS 25
+#define N_FIELDS 26
 
 static uint32_t g_batch_words[BATCH_CAP / 4]; /* word-aligned for int16 maps */
 
 int main(int argc, char **argv)
 {
     ddnd_control_params p;
-    ddnd_control_state state = {0};
+    ddnd_control_state state = {0, 0};
     int32_t *fields[N_FIELDS];
     int32_t omap[DDND_CONTROL_MAX_BINS], phi_dot = 0, speed = 0;
     char line[24 * (DDND_CONTROL_MAX_BINS + 3)];
@@ -40,6 +40,7 @@ int main(int argc, char **argv)
     fields[17] = &p.center_lo; fields[18] = &p.center_hi; fields[19] = &p.stop_depth_q16;
     fields[20] = &p.slow_depth_q16; fields[21] = &p.tie_depth_q16; fields[22] = &p.tie_rate_q16;
     fields[23] = &p.tie_sharpness_q16; fields[24] = &p.alpha_q16;
+    fields[25] = &p.release_depth_q16;
     if (argc < 3 + N_FIELDS) {
         ddnd_port_print("error: too few arguments\n");
         return 1;
