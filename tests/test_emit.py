@@ -83,6 +83,8 @@ def test_host_harness_prints_the_steering(emitted, tiny):
 
     res = run_emitted(emitted, tiny[1], tiny[2][:1], "host")
     assert re.search(r"yaw_rate_deg_s -?\d+\.\d{4}", res["stdout"])
+    # the forward-speed setpoint beside it: the paper's law (the default) flies at the cruise speed
+    assert re.search(r"forward_speed_m_s 0\.3000", res["stdout"])
 
 
 def test_cli_emit_and_bad_input(cli_run, tiny, tmp_path):
@@ -139,3 +141,31 @@ def test_split_over_cores_is_bit_exact(emitted, tiny, tmp_path, n_cores):
     for i, name in enumerate(graph.outputs):
         got = np.fromfile(tmp_path / f"frame0_out{i}.raw", dtype=DTYPES[graph.tensors[name].dtype])
         assert np.array_equal(got.reshape(env[name].shape), env[name]), name
+
+
+def test_host_harness_sends_the_flying_laws_setpoint(tiny, tmp_path):
+    """Emitted with the flying law, the harness's setpoint (yaw rate, forward speed) is the Python
+    law's on the oracle's disparity, step after step (the low-pass and commit state carried)."""
+    from ddnd_deploy.control.arbitration import ControlConfig, steer_from_quantized
+    from ddnd_deploy.control.law import command_sequence
+    from ddnd_deploy.emit.check import run_emitted
+    from ddnd_deploy.quant.oracle import run_oracle
+
+    cfg = ControlConfig(hfov_deg=80.0, c_avoid=1.0, lambda_avoid=5.0, speed_law=True, tie_break=True, lowpass=True,
+                        commit=True, stop_depth=0.2, slow_depth=200.0, tie_depth=3.0, release_depth=0.3,
+                        cruise_speed=0.45)
+    out = tmp_path / "gap8"
+    emit(tiny[1], out, cfg=cfg)
+    frames = [tiny[2][0], tiny[2][1], tiny[2][0]]
+    res = run_emitted(out, tiny[1], frames, "host")
+    yaw = [float(v) for v in re.findall(r"^yaw_rate_deg_s (-?\d+\.\d+)$", res["stdout"], re.M)]
+    speed = [float(v) for v in re.findall(r"^forward_speed_m_s (-?\d+\.\d+)$", res["stdout"], re.M)]
+    t = tiny[1].tensors[tiny[1].outputs[0]]
+    omaps = [steer_from_quantized(run_oracle(tiny[1], f)[tiny[1].outputs[0]].reshape(t.shape[-2:]), t.scale,
+                                  t.zero_point, cfg)[0] for f in frames]
+    ref = command_sequence(omaps, W, cfg)
+    assert len(yaw) == len(speed) == len(frames)
+    # the C control's stated tolerance (tests/test_control.py): 2e-4 rad/s per unit of lambda_avoid
+    assert np.allclose(yaw, [np.degrees(r.phi_dot) for r in ref], atol=np.degrees(2e-4 * cfg.lambda_avoid))
+    assert np.allclose(speed, [0.45 * r.speed for r in ref], atol=2e-4)
+    assert all(0.0 < r.speed < 1.0 for r in ref)   # the speed law at work, not a constant

@@ -35,7 +35,8 @@ class ControlConfig:
     away from the nearer wall (tie_sharpness sets how little asymmetry decides the side);
     lowpass: first-order filter phi_dot += alpha * (raw - phi_dot) per control step; commit:
     stop-and-turn on a latched side (d_near <= stop_depth latches the side the law turns to, the
-    drone turns in place at tie_rate until d_near >= release_depth).
+    drone turns in place at tie_rate until d_near >= release_depth). cruise_speed (m/s) is the
+    forward speed at speed factor 1: the emitted application sends factor * cruise_speed.
     """
 
     hfov_deg: float = 87.0
@@ -57,10 +58,12 @@ class ControlConfig:
     tie_sharpness: float = 8.0
     alpha: float = 0.5
     release_depth: float = 2.5
+    cruise_speed: float = 0.3
 
     def __post_init__(self):
         for name in ("hfov_deg", "c_avoid", "lambda_avoid", "phi", "min_depth", "max_depth", "center_deg",
-                     "stop_depth", "slow_depth", "tie_depth", "tie_rate", "tie_sharpness", "alpha", "release_depth"):
+                     "stop_depth", "slow_depth", "tie_depth", "tie_rate", "tie_sharpness", "alpha", "release_depth",
+                     "cruise_speed"):
             if not math.isfinite(getattr(self, name)):
                 raise DDNDError(f"control setting {name} must be a finite number, got {getattr(self, name)}")
         if not 0.0 < self.stop_depth < self.slow_depth:
@@ -74,6 +77,8 @@ class ControlConfig:
         if not 0.0 <= self.tie_rate <= 10.0 or not 0.0 <= self.tie_sharpness <= 64.0:
             raise DDNDError(f"need tie_rate in [0, 10] rad/s and tie_sharpness in [0, 64], "
                             f"got {self.tie_rate}, {self.tie_sharpness}")
+        if not 0.0 < self.cruise_speed <= 10.0:
+            raise DDNDError(f"cruise_speed must be in (0, 10] m/s, got {self.cruise_speed}")
         if not 0.0 < self.alpha <= 1.0:
             raise DDNDError(f"low-pass alpha must be in (0, 1], got {self.alpha}")
         if self.center_deg <= 0.0:

@@ -85,6 +85,7 @@ def control_params(cfg: ControlConfig, height: int, width: int, disp_dtype: str,
         "tie_depth_q16": _q(cfg.tie_depth, 16), "tie_rate_q16": _q(cfg.tie_rate, 16),
         "tie_sharpness_q16": _q(cfg.tie_sharpness, 16), "alpha_q16": _q(cfg.alpha, 16),
         "release_depth_q16": _q(cfg.release_depth, 16),
+        "cruise_speed_q16": _q(cfg.cruise_speed, 16),   # not in the struct: DDND_CRUISE_SPEED_Q16
         "psi_q16": [_q(float(p), 16) for p in psi],
     }
 

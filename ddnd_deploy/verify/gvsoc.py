@@ -2,7 +2,7 @@
 frames from host files, and read back its outputs and the cycles of every layer.
 
 The application (templates/gap8/main.c built with FRAMES_DIR) prints, per frame,
-``ddnd_frame F cycles C cluster_hz H yaw_deg_q16 Y``, one ``ddnd_cycles F LAYER CYCLES L3_L2
+``ddnd_frame F cycles C cluster_hz H yaw_deg_q16 Y speed_m_s_q16 V``, one ``ddnd_cycles F LAYER CYCLES L3_L2
 L2_L1 L1_L2`` line per layer, and each graph output as ``ddnd_output F I NBYTES`` followed by
 its bytes in hex. GVSoC is cycle-approximate: its cycles are reported as GVSoC's.
 """
@@ -54,16 +54,18 @@ def run_gvsoc(c_dir: str | os.PathLike, frames: list[np.ndarray], work_dir: str 
 
 
 def parse_log(text: str) -> dict:
-    """{frames: [{cycles, cluster_hz, yaw_deg_q16, layers: [...], outputs: [bytes]}]}."""
+    """{frames: [{cycles, cluster_hz, yaw_deg_q16, speed_m_s_q16, layers: [...], outputs: [bytes]}]}."""
     frames: dict[int, dict] = {}
     lines = text.splitlines()
     i = 0
     while i < len(lines):
         ln = lines[i].strip()
-        m = re.match(r"ddnd_frame (\d+) cycles (\d+) cluster_hz (\d+) yaw_deg_q16 (-?\d+)", ln)
+        m = re.match(r"ddnd_frame (\d+) cycles (\d+) cluster_hz (\d+) yaw_deg_q16 (-?\d+)"
+                     r"(?: speed_m_s_q16 (-?\d+))?", ln)
         if m:
-            frames[int(m[1])] = {"cycles": int(m[2]), "cluster_hz": int(m[3]),
-                                 "yaw_deg_q16": int(m[4]), "layers": [], "outputs": {}}
+            frames[int(m[1])] = {"cycles": int(m[2]), "cluster_hz": int(m[3]), "yaw_deg_q16": int(m[4]),
+                                 "speed_m_s_q16": int(m[5]) if m[5] is not None else None,
+                                 "layers": [], "outputs": {}}
         m = re.match(r"ddnd_cycles (\d+) (\d+) (\d+) (\d+) (\d+) (\d+)", ln)
         if m:
             frames[int(m[1])]["layers"].append(

@@ -8,25 +8,28 @@
 
 #define DDND_RAD_TO_DEG_Q16 INT64_C(3754936) /* round(180 / pi * 2^16) */
 
-int ddnd_app_yaw(const ddnd_disp_t *disp, int32_t *omap_q16, int32_t *yaw_deg_q16)
+int ddnd_app_setpoint(const ddnd_disp_t *disp, int32_t *omap_q16, int32_t *yaw_deg_q16,
+                      int32_t *speed_m_s_q16)
 {
-    int32_t phi_dot_q16 = 0;
-    if (ddnd_control_step(disp, &ddnd_control_config, omap_q16, &phi_dot_q16) != 0) {
+    int32_t phi_dot_q16 = 0, factor_q16 = 0;
+    if (ddnd_control_step(disp, &ddnd_control_config, omap_q16, &phi_dot_q16, &factor_q16) != 0) {
         return -1;
     }
     /* rad/s to deg/s: |phi_dot| < 2^31 (Q16) times 2^22 fits int64 */
     *yaw_deg_q16 = (int32_t)((phi_dot_q16 * DDND_RAD_TO_DEG_Q16 + 32768) >> 16);
+    /* factor (Q16, in [0, 2^16]) times the cruise speed (Q16, <= 10 m/s < 2^20): below 2^37 */
+    *speed_m_s_q16 = (int32_t)(((int64_t)factor_q16 * DDND_CRUISE_SPEED_Q16 + 32768) >> 16);
     return 0;
 }
 
 int ddnd_app_step(const uint8_t *camera, int32_t cam_w, int32_t cam_h, ddnd_disp_t *disp,
-                  int32_t *omap_q16, int32_t *yaw_deg_q16)
+                  int32_t *omap_q16, int32_t *yaw_deg_q16, int32_t *speed_m_s_q16)
 {
     /* the model input is resized straight into its place in the network's arena */
     ddnd_crop_resize(camera, cam_w, cam_h, ddnd_network_input(), DDND_IN_WIDTH, DDND_IN_HEIGHT);
     ddnd_network_run(ddnd_network_input(), disp);
-    if (ddnd_app_yaw(disp, omap_q16, yaw_deg_q16) != 0) {
+    if (ddnd_app_setpoint(disp, omap_q16, yaw_deg_q16, speed_m_s_q16) != 0) {
         return -1;
     }
-    return ddnd_port_send_yaw_rate(*yaw_deg_q16);
+    return ddnd_port_send_setpoint(*yaw_deg_q16, *speed_m_s_q16);
 }

@@ -103,8 +103,9 @@ int ddnd_port_camera_capture(uint8_t *frame);
 /* Open the link to the flight controller. */
 int ddnd_port_link_open(void);
 
-/* Send the yaw-rate setpoint (deg/s, Q16) to the flight controller. */
-int ddnd_port_send_yaw_rate(int32_t yaw_rate_deg_q16);
+/* Send the setpoint to the flight controller: yaw rate (deg/s, Q16, + left) and forward speed
+ * (m/s, Q16). */
+int ddnd_port_send_setpoint(int32_t yaw_rate_deg_q16, int32_t speed_m_s_q16);
 
 /* Host and qemu only (ddnd_port_files.c): the PGM files the camera returns, in order. */
 void ddnd_port_files_set_frames(const char *const *paths, int n);

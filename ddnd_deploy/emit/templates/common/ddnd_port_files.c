@@ -1,8 +1,8 @@
 /* ddnd_port_files.c: the camera and link functions of ddnd_port.h for the host and qemu.
  *
  * The "camera" reads the PGM files named by ddnd_port_files_set_frames one after the other;
- * the yaw-rate command is printed as a line "yaw_rate_deg_s <value>". Built on
- * ddnd_port_print and ddnd_port_read_file, so it serves ddnd_port_host.c and ddnd_port_rv32.c.
+ * the setpoint is printed as two lines, "yaw_rate_deg_s <value>" and "forward_speed_m_s <value>".
+ * Built on ddnd_port_print and ddnd_port_read_file, so it serves ddnd_port_host.c and ddnd_port_rv32.c.
  */
 #include "ddnd_port.h"
 
@@ -46,15 +46,21 @@ int ddnd_port_link_open(void)
     return 0;
 }
 
-int ddnd_port_send_yaw_rate(int32_t yaw_rate_deg_q16)
+/* Print "name value" with value = q16 / 65536 to 4 decimals, integer arithmetic only. */
+static void print_q16(const char *name, int32_t q16)
 {
-    /* print value / 65536 with 4 decimals, integer arithmetic only */
-    const int64_t v = yaw_rate_deg_q16;
+    const int64_t v = q16;
     const int64_t mag = v < 0 ? -v : v;
     const int64_t frac = ((mag & 0xffff) * 10000 + 32768) >> 16;
-    char line[48];
-    snprintf(line, sizeof line, "yaw_rate_deg_s %s%ld.%04ld\n", v < 0 ? "-" : "",
+    char line[64];
+    snprintf(line, sizeof line, "%s %s%ld.%04ld\n", name, v < 0 ? "-" : "",
              (long)((mag >> 16) + frac / 10000), (long)(frac % 10000));
     ddnd_port_print(line);
+}
+
+int ddnd_port_send_setpoint(int32_t yaw_rate_deg_q16, int32_t speed_m_s_q16)
+{
+    print_q16("yaw_rate_deg_s", yaw_rate_deg_q16);
+    print_q16("forward_speed_m_s", speed_m_s_q16);
     return 0;
 }

@@ -199,9 +199,9 @@ int ddnd_control_run(const void *disp, const ddnd_control_params *p, ddnd_contro
 static ddnd_control_state g_control_state;
 
 int ddnd_control_step(const void *disp, const ddnd_control_params *p, int32_t *omap_q16,
-                      int32_t *phi_dot_q16)
+                      int32_t *phi_dot_q16, int32_t *speed_q16)
 {
-    return ddnd_control_run(disp, p, &g_control_state, omap_q16, phi_dot_q16, NULL);
+    return ddnd_control_run(disp, p, &g_control_state, omap_q16, phi_dot_q16, speed_q16);
 }
 
 void ddnd_control_reset(void)

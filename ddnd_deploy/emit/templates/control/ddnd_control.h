@@ -76,9 +76,9 @@ int ddnd_control_run(const void *disp, const ddnd_control_params *p, ddnd_contro
                      int32_t *omap_q16, int32_t *phi_dot_q16, int32_t *speed_q16);
 
 /* ddnd_control_run with one static state (the single control loop of the application);
- * omap_q16 may be NULL when only phi_dot is wanted. ddnd_control_reset zeroes that state. */
+ * omap_q16 and speed_q16 may be NULL. ddnd_control_reset zeroes that state. */
 int ddnd_control_step(const void *disp, const ddnd_control_params *p, int32_t *omap_q16,
-                      int32_t *phi_dot_q16);
+                      int32_t *phi_dot_q16, int32_t *speed_q16);
 void ddnd_control_reset(void);
 
 #endif /* DDND_CONTROL_H */

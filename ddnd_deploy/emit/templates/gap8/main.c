@@ -5,7 +5,8 @@
  * the layers tile through. Loop: grab a frame into the arena (camera, or a host file under
  * GVSoC), crop and resize it to the model input on the FC, run the network on the cluster's
  * 8 cores (ddnd_network_run forks the team; layers move tiles by cluster DMA), then on the FC
- * pool the obstacle map, apply behaviour arbitration and send the yaw-rate setpoint.
+ * pool the obstacle map, apply the control law and send the setpoint (yaw rate and forward
+ * speed).
  *
  * Frame sources: DDND_FILES (GVSoC): frames are raw DDND_IN_HEIGHT x DDND_IN_WIDTH files read
  * through hostfs (DDND_FRAME_FMT, DDND_N_FRAMES); every output is printed as hex lines and the
@@ -74,12 +75,13 @@ static int run_cluster(void)
     return pi_cluster_send_task_to_cl(&g_cluster, &task);
 }
 
-static int yaw_from_disparity(int32_t *yaw_deg_q16)
+static int setpoint_from_disparity(int32_t *yaw_deg_q16, int32_t *speed_m_s_q16)
 {
     static int32_t omap[DDND_CONTROL_MAX_BINS];
     const char *name;
     int32_t nbytes;
-    return ddnd_app_yaw((const ddnd_disp_t *)ddnd_network_output(0, &name, &nbytes), omap, yaw_deg_q16);
+    return ddnd_app_setpoint((const ddnd_disp_t *)ddnd_network_output(0, &name, &nbytes), omap, yaw_deg_q16,
+                             speed_m_s_q16);
 }
 
 #if defined(DDND_FILES)
@@ -117,9 +119,10 @@ static int load_l3(void)
     return done == DDND_L3_BYTES ? 0 : -2;
 }
 
-int ddnd_port_send_yaw_rate(int32_t yaw_deg_q16)
+int ddnd_port_send_setpoint(int32_t yaw_deg_q16, int32_t speed_m_s_q16)
 {
     (void)yaw_deg_q16;      /* under GVSoC the setpoint is in the ddnd_frame line */
+    (void)speed_m_s_q16;
     return 0;
 }
 
@@ -143,7 +146,7 @@ static void print_outputs(int32_t frame)
 static int frames_loop(void)
 {
     char path[256];
-    int32_t frame, layer, yaw = 0;
+    int32_t frame, layer, yaw = 0, speed = 0;
     for (frame = 0; frame < DDND_N_FRAMES; ++frame) {
         sprintf(path, DDND_FRAME_FMT, (int)frame);
         if (read_host_file(path, ddnd_network_input(), DDND_IN_HEIGHT * DDND_IN_WIDTH)
@@ -155,12 +158,12 @@ static int frames_loop(void)
             printf("ddnd: the cluster task failed\n");
             return -4;
         }
-        if (yaw_from_disparity(&yaw) != 0) {
+        if (setpoint_from_disparity(&yaw, &speed) != 0) {
             printf("ddnd: the control step failed\n");
             return -5;
         }
-        printf("ddnd_frame %d cycles %u cluster_hz %u yaw_deg_q16 %d\n", (int)frame,
-               (unsigned)g_frame_cycles, (unsigned)pi_freq_get(PI_FREQ_DOMAIN_CL), (int)yaw);
+        printf("ddnd_frame %d cycles %u cluster_hz %u yaw_deg_q16 %d speed_m_s_q16 %d\n", (int)frame,
+               (unsigned)g_frame_cycles, (unsigned)pi_freq_get(PI_FREQ_DOMAIN_CL), (int)yaw, (int)speed);
         for (layer = 0; layer < DDND_N_LAYERS_TOTAL; ++layer) {
             printf("ddnd_cycles %d %d %u %u %u %u\n", (int)frame, (int)layer,
                    (unsigned)ddnd_layer_cycles[layer], (unsigned)ddnd_layer_traffic[layer][0],
@@ -227,26 +230,32 @@ static int load_l3(void)
     return 0;
 }
 
-/* One 8-byte frame per setpoint: 0xDD 0x01 <int32 LE deg/s Q16> <xor of bytes 1..5> 0x0A. */
-int ddnd_port_send_yaw_rate(int32_t yaw_deg_q16)
+/* One 12-byte frame per setpoint (README, "The setpoint on the wire"): 0xDD 0x02
+ * <int32 LE yaw rate deg/s Q16> <int32 LE forward speed m/s Q16> <xor of bytes 1..9> 0x0A. */
+int ddnd_port_send_setpoint(int32_t yaw_deg_q16, int32_t speed_m_s_q16)
 {
-    static PI_L2 uint8_t frame[8];
-    const uint32_t v = (uint32_t)yaw_deg_q16;
+    static PI_L2 uint8_t frame[12];
+    const uint32_t yaw = (uint32_t)yaw_deg_q16, speed = (uint32_t)speed_m_s_q16;
+    uint8_t check = 0x02;
     int32_t i;
     frame[0] = 0xDD;
-    frame[1] = 0x01;
+    frame[1] = 0x02;
     for (i = 0; i < 4; ++i) {
-        frame[2 + i] = (uint8_t)(v >> (8 * i));
+        frame[2 + i] = (uint8_t)(yaw >> (8 * i));
+        frame[6 + i] = (uint8_t)(speed >> (8 * i));
     }
-    frame[6] = (uint8_t)(frame[1] ^ frame[2] ^ frame[3] ^ frame[4] ^ frame[5]);
-    frame[7] = 0x0A;
+    for (i = 2; i < 10; ++i) {
+        check ^= frame[i];
+    }
+    frame[10] = check;
+    frame[11] = 0x0A;
     return pi_uart_write(&g_uart, frame, sizeof frame);
 }
 
 static int frames_loop(void)
 {
     uint8_t *camera = ddnd_network_camera();
-    int32_t yaw = 0;
+    int32_t yaw = 0, speed = 0;
     if (open_camera() != 0 || open_uart() != 0) {
         printf("ddnd: camera or UART failed to open\n");
         return -3;
@@ -257,7 +266,8 @@ static int frames_loop(void)
         pi_camera_control(&g_camera, PI_CAMERA_CMD_STOP, 0);
         ddnd_crop_resize(camera, CAM_WIDTH, CAM_HEIGHT, ddnd_network_input(), DDND_IN_WIDTH,
                          DDND_IN_HEIGHT);
-        if (run_cluster() != 0 || yaw_from_disparity(&yaw) != 0 || ddnd_port_send_yaw_rate(yaw) != 0) {
+        if (run_cluster() != 0 || setpoint_from_disparity(&yaw, &speed) != 0 ||
+            ddnd_port_send_setpoint(yaw, speed) != 0) {
             printf("ddnd: step failed\n");
         }
     }

@@ -1,9 +1,9 @@
 /* host_main.c: the host (and qemu) harness of the emitted network.
  *
  * usage: host_main OUT_DIR FRAME.pgm [FRAME.pgm ...]
- * For frame k it runs ddnd_app_step (crop/resize, network, control), prints the yaw-rate
- * command, and writes OUT_DIR/frame<k>_out<i>.raw (graph output i, raw integers) and
- * OUT_DIR/frame<k>_disp.pgm (the disparity shifted to 0..255 for viewing).
+ * For frame k it runs ddnd_app_step (crop/resize, network, control), prints the setpoint (yaw
+ * rate and forward speed), and writes OUT_DIR/frame<k>_out<i>.raw (graph output i, raw
+ * integers) and OUT_DIR/frame<k>_disp.pgm (the disparity shifted to 0..255 for viewing).
  * Exit status: 0, or 1 on a bad argument or an unreadable frame.
  */
 #include <stdio.h>
@@ -50,7 +50,7 @@ int main(int argc, char **argv)
         return 1;
     }
     for (k = 2; k < argc; ++k) {
-        int32_t w = 0, h = 0, yaw = 0, omap[DDND_CONTROL_MAX_BINS];
+        int32_t w = 0, h = 0, yaw = 0, speed = 0, omap[DDND_CONTROL_MAX_BINS];
         size_t n = 0, offset = 0;
         char line[600];
         if (ddnd_port_read_file(argv[k], g_file, sizeof g_file, &n) != 0 ||
@@ -62,7 +62,7 @@ int main(int argc, char **argv)
         }
         snprintf(line, sizeof line, "frame %d %s\n", k - 2, argv[k]);
         ddnd_port_print(line);
-        if (ddnd_app_step(g_frame, w, h, g_disp, omap, &yaw) != 0 ||
+        if (ddnd_app_step(g_frame, w, h, g_disp, omap, &yaw, &speed) != 0 ||
             write_outputs(argv[1], k - 2) != 0) {
             ddnd_port_print("error: control or output writing failed\n");
             return 1;
