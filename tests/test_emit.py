@@ -169,3 +169,18 @@ def test_host_harness_sends_the_flying_laws_setpoint(tiny, tmp_path):
     assert np.allclose(yaw, [np.degrees(r.phi_dot) for r in ref], atol=np.degrees(2e-4 * cfg.lambda_avoid))
     assert np.allclose(speed, [0.45 * r.speed for r in ref], atol=2e-4)
     assert all(0.0 < r.speed < 1.0 for r in ref)   # the speed law at work, not a constant
+
+
+def test_cli_emit_flying_law_writes_simulates_law(cli_run, tiny, tmp_path):
+    from ddnd_deploy.control.fixedpoint import OPTION_BITS
+    from ddnd_deploy.control.law import FLYING_LAW
+
+    res = cli_run("emit", tiny[0], "-o", tmp_path / "fly", "--flying-law", "--cruise-speed", "0.5")
+    assert res.exit_code == 0, res.output
+    header = (tmp_path / "fly" / "ddnd_control_params.h").read_text()
+    options = sum(bit for name, bit in OPTION_BITS.items() if FLYING_LAW[name])
+    assert f"options {options}:" in header and "#define DDND_CRUISE_SPEED_Q16 32768" in header
+    assert f"lambda_avoid {FLYING_LAW['lambda_avoid']}" in header
+    paper = (tmp_path / "paper").as_posix()
+    assert cli_run("emit", tiny[0], "-o", paper).exit_code == 0
+    assert "options 0:" in (tmp_path / "paper" / "ddnd_control_params.h").read_text()

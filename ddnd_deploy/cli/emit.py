@@ -19,19 +19,27 @@ from ddnd_deploy.cli.options import POSITIVE, FiniteFloat
               help="Activation arena planner (ddnd_deploy.budget.memory.plan_memory).")
 @click.option("--output", "output_name", default=None, help="Graph output the entry point returns (default: the first, disp_0).")
 @click.option("--hfov", type=FiniteFloat(0.0, 180.0, open_low=True), default=87.0, show_default=True, help="Camera horizontal field of view, degrees (also sigma).")
-@click.option("--c-avoid", type=POSITIVE, default=0.1, show_default=True, help="Depth gain c_avoid (1/m).")
-@click.option("--lambda-avoid", type=POSITIVE, default=1.0, show_default=True, help="Yaw-rate gain lambda_avoid (1/s).")
+@click.option("--c-avoid", type=POSITIVE, default=None,
+              help="Depth gain c_avoid (1/m) [default: 0.1; with --flying-law the flying law's].")
+@click.option("--lambda-avoid", type=POSITIVE, default=None,
+              help="Yaw-rate gain lambda_avoid (1/s) [default: 1.0; with --flying-law the flying law's].")
+@click.option("--flying-law", is_flag=True,
+              help="simulate's flying law (speed law, tie-break, low-pass, commit, their gains) instead of the "
+                   "paper's arbitration alone.")
+@click.option("--cruise-speed", type=POSITIVE, default=0.3, show_default=True,
+              help="Forward speed (m/s) at speed factor 1: the application sends factor * this.")
 @click.option("--window", type=click.IntRange(1, 1024), default=10, show_default=True, help="Obstacle-map pooling window.")
 @click.option("--check", type=click.Choice(["none", "host", "asan", "rv32"]), multiple=True,
               help="Build and compare with the oracle on --frames (repeatable).")
 @click.option("--frames", type=click.Path(path_type=Path, exists=True), default=None,
               help="Image folder for --check (frames resized to the model input).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_avoid, window,
-         check, frames, as_json):
+def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_avoid, flying_law, cruise_speed,
+         window, check, frames, as_json):
     """Write integer-only C for MODEL (a QDQ ONNX) into OUTPUT_DIR: weights, ddnd_network.{c,h},
     ddnd_control, the GAP8 PMSIS application and the host harness (host/)."""
     from ddnd_deploy.control.arbitration import ControlConfig
+    from ddnd_deploy.control.law import FLYING_LAW
     from ddnd_deploy.emit.writer import MARKER, emit as emit_c
     from ddnd_deploy.errors import DDNDError
     from ddnd_deploy.fileio import check_output, check_replaceable, resolve_output_dir
@@ -43,7 +51,9 @@ def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_
     check_output(output_dir, [model, frames], replaces_folder=True)
     check_replaceable(resolve_output_dir(output_dir), MARKER)
     graph = lower_qdq(model)
-    cfg = ControlConfig(hfov_deg=hfov, c_avoid=c_avoid, lambda_avoid=lambda_avoid, window=window)
+    law = dict(FLYING_LAW) if flying_law else dict(c_avoid=0.1, lambda_avoid=1.0)
+    law.update({k: v for k, v in (("c_avoid", c_avoid), ("lambda_avoid", lambda_avoid)) if v is not None})
+    cfg = ControlConfig(hfov_deg=hfov, window=window, cruise_speed=cruise_speed, **law)
     files = emit_c(graph, output_dir, target, cfg, planner, output=output_name,
                    model_name=model.name)
     summary = {"output_dir": str(output_dir), "files": [str(f) for f in files],

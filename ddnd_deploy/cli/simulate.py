@@ -8,15 +8,14 @@ from pathlib import Path
 import click
 
 from ddnd_deploy.cli.options import emit_json, json_option, log, resolve_source
+from ddnd_deploy.control.law import FLYING_LAW
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-# The shipped law: the paper's arbitration plus the speed law, tie-break and low-pass, with the
-# gains that ``simulate --tune`` chose on training scenes (reports/simulate-tune.md).
-DEFAULTS = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, lowpass=True, commit=False,
-                stop_depth=1.6, slow_depth=3.0, release_depth=2.5, tie_depth=3.0, tie_rate=1.4, tie_sharpness=8.0,
-                alpha=0.6, center_deg=15.0)
+# The shipped law (ddnd_deploy.control.law.FLYING_LAW): the paper's arbitration plus its options,
+# with the gains that ``simulate --tune`` chose on training scenes (simulate-tune.md).
+DEFAULTS = dict(FLYING_LAW)
 
 
 @click.command()
@@ -89,7 +88,7 @@ def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blo
                             tie_break=tie_break, lowpass=lowpass, commit=commit, stop_depth=stop_depth,
                             slow_depth=slow_depth, release_depth=release_depth,
                             tie_depth=tie_depth, tie_rate=tie_rate, tie_sharpness=tie_sharpness, alpha=alpha,
-                            center_deg=center_deg)
+                            center_deg=center_deg, cruise_speed=speed)
     flight = FlightConfig(speed=speed, dt=dt, steps=steps, blockers=blockers)
     estimators = []
     model = cfg = None
