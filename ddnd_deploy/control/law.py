@@ -37,8 +37,8 @@ from ddnd_deploy.control.obstacle_map import bin_bearings
 # The flying law: the paper's arbitration with every option on and the gains that
 # ``simulate --tune`` chose on training scenes (its report: simulate-tune.md). ``simulate`` flies
 # it by default; ``emit --flying-law`` writes it into the application (ControlConfig fields).
-FLYING_LAW = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, lowpass=True, commit=False,
-                  stop_depth=1.6, slow_depth=3.0, release_depth=2.5, tie_depth=3.0, tie_rate=1.4, tie_sharpness=8.0,
+FLYING_LAW = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, lowpass=True, commit=True,
+                  stop_depth=2.0, slow_depth=3.0, release_depth=3.0, tie_depth=3.0, tie_rate=1.4, tie_sharpness=8.0,
                   alpha=0.6, center_deg=15.0)
 
 

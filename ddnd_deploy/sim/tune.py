@@ -35,7 +35,8 @@ def candidates(base: ControlConfig) -> list[ControlConfig]:
                                center_deg=15.0)
     out.append(prev)
     # the shipped network's depth of a near wall bottoms out at about 1.0 to 1.5 m (a wall 0.3 m
-    # ahead reads 1.0 to 1.3 m), so the stop depths stay at or above 1.3 m
+    # ahead reads 1.0 to 1.3 m), so the stop depths stay at or above 1.3 m. On 24 training scenes
+    # (float, truth) the stop at 2.0 m with release at 3.0 m won: 0 collisions (simulate-tune.md)
     for change in (dict(release_depth=2.5), dict(release_depth=3.0), dict(stop_depth=2.0, release_depth=3.0),
                    dict(stop_depth=1.3, slow_depth=2.5, tie_depth=2.5, release_depth=2.5),
                    dict(release_depth=2.5, lambda_avoid=3.0), dict(release_depth=2.5, alpha=0.3),
