@@ -33,8 +33,14 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--no-cache", is_flag=True, help="Ignore and do not write the calibration cache.")
 @click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
               help="Calibration cache folder [default: $DDND_DEPLOY_CACHE or ~/.cache/ddnd-deploy].")
+@click.option("--cle", is_flag=True, help="Cross-layer equalization of conv pairs with nothing (or ReLU) between them.")
+@click.option("--adaround", is_flag=True, help="Learn each weight's up/down rounding, layer by layer, on the calibration frames.")
+@click.option("--bias-correction", is_flag=True, help="Correct each layer's bias by its mean output shift on the calibration frames.")
+@click.option("--adaround-iters", type=click.IntRange(1, 100000), default=300, show_default=True, help="AdaRound steps per layer.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of AdaRound's batches.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, limit, output, no_cache, cache_dir, as_json):
+def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, limit, output, no_cache, cache_dir,
+             cle, adaround, bias_correction, adaround_iters, seed, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
     from ddnd_deploy.fileio import check_output
     from ddnd_deploy.quant.api import default_output, quantize_model
@@ -44,7 +50,8 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
         no_cache = True
     summary = quantize_model(model, calib, output, method=method, percentile=percentile, symmetric=symmetric,
                              int16=int16, int16_head=int16_head, limit=limit, cache_dir=cache_dir, use_cache=not no_cache, progress=True,
-                             snap=snap)
+                             snap=snap, rounding={"cle": cle, "adaround": adaround, "bias_correction": bias_correction,
+                                                  "iters": adaround_iters, "seed": seed})
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
         return

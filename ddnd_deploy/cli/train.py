@@ -52,6 +52,9 @@ from ddnd_deploy.train.distill import DECODER_CHOICES, ENCODER_CHOICES
 @click.option("--imagenet", default=None, type=click.Path(dir_okay=False), help="Local torchvision ResNet-18 weights for PoseNet.")
 @click.option("--resume", default=None, type=click.Path(dir_okay=False), help="A .resume file written by an earlier run.")
 @click.option("--max-minutes", default=None, type=POSITIVE, help="Stop (and save) after this much wall time.")
+@click.option("--from", "init_from", default=None, type=click.Path(dir_okay=False), help="Start from this checkpoint's weights.")
+@click.option("--qat", is_flag=True, help="Quantization-aware fine-tuning: fake int8 (sq8) weights and activations.")
+@click.option("--qat-calib", default="calib", show_default=True, type=click.Path(), help="Frames for --qat's activation scales.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def train(as_json, no_augment, force, **kwargs):
     """Train a DepthNet self-supervised (PoseNet + photometric loss), optionally distilled from a teacher.
@@ -62,7 +65,7 @@ def train(as_json, no_augment, force, **kwargs):
     from ddnd_deploy.train.metrics import format_table
 
     kwargs["out"] = checkpoint_output(kwargs["out"], kwargs["preset"], force or kwargs["resume"] is not None,
-                                      [kwargs["teacher"], kwargs["resume"], kwargs["imagenet"]])
+                                      [kwargs["teacher"], kwargs["resume"], kwargs["imagenet"], kwargs["init_from"]])
     if kwargs["min_depth"] >= kwargs["max_depth"]:
         raise click.BadParameter("--min-depth must be below --max-depth", param_hint="--min-depth")
     opts = TrainOptions(augment=not no_augment, **kwargs)

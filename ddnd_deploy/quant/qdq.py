@@ -123,6 +123,15 @@ def quantize_bias(b: np.ndarray, s_in: float, s_w: np.ndarray) -> tuple[np.ndarr
     return q, scale
 
 
+def _rounded(q: np.ndarray, nearest: np.ndarray, name: str) -> np.ndarray:
+    """``q`` checked against nearest rounding: same shape, int8 in [-127, 127], at most one step off."""
+    q = np.asarray(q)
+    if q.shape != nearest.shape or q.dtype != np.int8 or int(np.abs(q.astype(np.int16)).max(initial=0)) > 127 \
+            or int(np.abs(q.astype(np.int16) - nearest.astype(np.int16)).max(initial=0)) > 1:
+        raise DDNDError(f"rounded weights of {name!r} are off the int8 grid or more than one step from nearest")
+    return q
+
+
 class _Builder:
     def __init__(self):
         self.nodes: list[onnx.NodeProto] = []
@@ -141,8 +150,12 @@ class _Builder:
         return out
 
 
-def write_qdq(graph: Graph, qparams: dict[str, QParams], meta: dict[str, str] | None = None) -> onnx.ModelProto:
-    """The QDQ ONNX model of ``graph`` under ``qparams`` (see the module docstring for the layout)."""
+def write_qdq(graph: Graph, qparams: dict[str, QParams], meta: dict[str, str] | None = None,
+              weights: dict[str, np.ndarray] | None = None) -> onnx.ModelProto:
+    """The QDQ ONNX model of ``graph`` under ``qparams`` (see the module docstring for the layout).
+
+    ``weights``: {node name: int8 weights} used instead of nearest rounding (AdaRound); each on
+    the same grid (scale absmax/127, [-127, 127]) and within one step of nearest."""
     b = _Builder()
     read_as: dict[str, str] = {}
 
@@ -158,7 +171,7 @@ def write_qdq(graph: Graph, qparams: dict[str, QParams], meta: dict[str, str] | 
     for name in graph.inputs:
         quantize_activation(name, name, f"{name}_dq")
     for node in graph.nodes:
-        inputs = [_input(graph, node, i, read_as, qparams, b) for i in range(len(node.inputs))]
+        inputs = [_input(graph, node, i, read_as, qparams, b, weights) for i in range(len(node.inputs))]
         outputs = [f"{o}_f" if o in graph.outputs else o for o in node.outputs]
         emitted, consts = emit_node(node, inputs, outputs)
         b.nodes += emitted
@@ -181,7 +194,7 @@ def write_qdq(graph: Graph, qparams: dict[str, QParams], meta: dict[str, str] | 
     return model
 
 
-def _input(graph: Graph, node, index: int, read_as: dict, qparams: dict, b: _Builder) -> str:
+def _input(graph: Graph, node, index: int, read_as: dict, qparams: dict, b: _Builder, weights=None) -> str:
     """The name a node reads for input ``index``: a DQ of an activation, weight, bias or constant."""
     name = node.inputs[index]
     if not name:
@@ -195,6 +208,8 @@ def _input(graph: Graph, node, index: int, read_as: dict, qparams: dict, b: _Bui
     if weighted and index == 1:
         axis = 0 if node.op == "Conv" else 1
         q, scale = quantize_weight(value, axis)
+        if weights and node.name in weights:
+            q = _rounded(weights[node.name], q, node.name)
         return b.dq(f"{node.name}/weight_q", q, scale, np.zeros(scale.size, np.int8), f"{node.name}/weight_dq", axis)
     if weighted and index == 2:
         s_in = qparams[node.inputs[0]].scale

@@ -71,6 +71,9 @@ class TrainOptions:
     imagenet: str | None = None
     resume: str | None = None
     max_minutes: float | None = None
+    init_from: str | None = None  # start from this checkpoint's weights (its config, --height/--width kept)
+    qat: bool = False  # fake quantization of the sq8 scheme (train/qat.py), scales from qat_calib
+    qat_calib: str = "calib"
 
     def __post_init__(self):
         from ddnd_deploy.train.validate import check_options
@@ -195,7 +198,22 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
     t_start = time.time()
 
     cfg = get_preset(opts.preset, in_chans=opts.in_chans, height=opts.height, width=opts.width)
-    depthnet = build_model(cfg).to(device)
+    depthnet = build_model(cfg)
+    if opts.init_from:
+        from ddnd_deploy.nn.checkpoint import load_model
+
+        depthnet, cfg = load_model(opts.init_from, height=opts.height, width=opts.width)
+    qat_report = None
+    if opts.qat:
+        from ddnd_deploy.data.frames import load_frames
+        from ddnd_deploy.train.qat import prepare_qat
+
+        calib, _ = load_frames(opts.qat_calib, cfg.height, cfg.width, channels=cfg.in_chans)
+        qat_report = prepare_qat(depthnet, cfg, calib)
+        if main:
+            print(f"qat: {qat_report['weights_fake_quantized']} weights and {qat_report['activations_fake_quantized']}"
+                  f" of {qat_report['activations_in_qdq']} QDQ activations fake-quantized", file=sys.stderr)
+    depthnet = depthnet.to(device)
     posenet = PoseNet(opts.in_chans, opts.pose_scale)
     if opts.imagenet:
         load_imagenet_resnet18(posenet.encoder, opts.imagenet)
@@ -285,7 +303,11 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
                 "elapsed_s": elapsed_before + time.time() - t_start, "world_size": world,
                 "min_depth": opts.min_depth, "max_depth": opts.max_depth, "final": final,
                 "data": opts.data, "pose_pretrain": pose_pretrained, "depth_range": list(eval_set.depth_range) if eval_set is not None else None}
-        save_checkpoint(opts.out, cfg, depthnet.state_dict(), meta)
+        if qat_report is not None:
+            from ddnd_deploy.train.qat import plain_state_dict
+
+            meta["qat"] = qat_report
+        save_checkpoint(opts.out, cfg, plain_state_dict(depthnet) if opts.qat else depthnet.state_dict(), meta)
         resume = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
                   "history": history, "elapsed_s": meta["elapsed_s"]}
         from ddnd_deploy.fileio import atomic_path
