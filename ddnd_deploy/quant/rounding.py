@@ -111,6 +111,19 @@ def layer_forward(node, x, w, b):
     return y if b is None else y + b
 
 
+def own_param(graph: Graph, node, index: int) -> str:
+    """Give ``node`` its own copy of param input ``index`` if other nodes read it too (export
+    shares identical initializers, e.g. the zero biases of an untrained model); its name."""
+    name = node.inputs[index]
+    if any(name in n.inputs for n in graph.nodes if n is not node):
+        new = f"{node.name}/{'weight' if index == 1 else 'bias'}_own"
+        while new in graph.params:
+            new += "_"
+        graph.params[new] = graph.params[name].copy()
+        node.inputs[index] = new
+    return node.inputs[index]
+
+
 def _bias(graph: Graph, node):
     return graph.params[node.inputs[2]] if len(node.inputs) > 2 and node.inputs[2] else None
 
@@ -164,11 +177,11 @@ def equalize(graph: Graph, frames: np.ndarray, log=None) -> list[dict]:
         w1 = graph.params[p.inputs[1]].astype(np.float64)
         if groups not in (1, w1.shape[0]):
             continue
-        graph.params[p.inputs[1]] = (w1 * s.reshape(-1, 1, 1, 1)).astype(np.float32)
+        graph.params[own_param(graph, p, 1)] = (w1 * s.reshape(-1, 1, 1, 1)).astype(np.float32)
         b1 = _bias(graph, p)
         if b1 is not None:
-            graph.params[p.inputs[2]] = (b1.astype(np.float64) * s).astype(np.float32)
-        graph.params[c.inputs[1]] = (w2 / s.reshape(1, -1, 1, 1)).astype(np.float32)
+            graph.params[own_param(graph, p, 2)] = (b1.astype(np.float64) * s).astype(np.float32)
+        graph.params[own_param(graph, c, 1)] = (w2 / s.reshape(1, -1, 1, 1)).astype(np.float32)
         spread = lambda v: float(v.max() / max(v.min(), 1e-12))
         item = {"producer": p.name, "consumer": c.name, "between": list(between) or ["none"],
                 "channel_range_spread_before": spread(a[ok]), "channel_range_spread_after": spread((a * s)[ok])}
@@ -303,7 +316,7 @@ def _improve(graph, frames, build_qdq, adaround, bias_correction, iters, seed, l
                     node.inputs[2] = name
                 else:
                     node.inputs.append(name)
-            graph.params[node.inputs[2]] = (b.astype(np.float64) - shift).astype(np.float32)
+            graph.params[own_param(graph, node, 2)] = (b.astype(np.float64) - shift).astype(np.float32)
             item["mean_shift_abs_max"] = float(np.abs(shift).max())
         info[node.name] = item
         if log:
