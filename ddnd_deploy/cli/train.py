@@ -55,6 +55,8 @@ from ddnd_deploy.train.distill import DECODER_CHOICES, ENCODER_CHOICES
 @click.option("--from", "init_from", default=None, type=click.Path(dir_okay=False), help="Start from this checkpoint's weights.")
 @click.option("--qat", is_flag=True, help="Quantization-aware fine-tuning: fake int8 (sq8) weights and activations.")
 @click.option("--qat-calib", default="calib", show_default=True, type=click.Path(), help="Frames for --qat's activation scales.")
+@click.option("--qat-distill", default=100.0, show_default=True, type=FiniteFloat(0.0),
+              help="With --qat: weight of the L1 between the fake-quantized and the starting float model's disparities.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def train(as_json, no_augment, force, **kwargs):
     """Train a DepthNet self-supervised (PoseNet + photometric loss), optionally distilled from a teacher.

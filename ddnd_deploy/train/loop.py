@@ -10,6 +10,7 @@ shows progress and writes files. Two files are written, both atomically:
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -74,6 +75,7 @@ class TrainOptions:
     init_from: str | None = None  # start from this checkpoint's weights (its config, --height/--width kept)
     qat: bool = False  # fake quantization of the sq8 scheme (train/qat.py), scales from qat_calib
     qat_calib: str = "calib"
+    qat_distill: float = 100.0  # with --qat: weight of L1(fake-quant disparities, the starting float model's)
 
     def __post_init__(self):
         from ddnd_deploy.train.validate import check_options
@@ -89,6 +91,7 @@ class SelfSupervisedModel(nn.Module):
         self.depthnet, self.posenet, self.distiller = depthnet, posenet, distiller
         self.opts = opts
         self.tap = DecoderTap(depthnet) if distiller is not None and distiller.needs_decoder_features else None
+        self.float_ref = None  # QAT: the frozen float model the int8 one should match
 
     def forward(self, frames, frames_aug, k_norm, teacher_out=None, rel_poses=None):
         prev, target, nxt = frames[:, 0], frames[:, 1], frames[:, 2]
@@ -107,6 +110,14 @@ class SelfSupervisedModel(nn.Module):
 
         to_depth = partial(disp_to_depth, min_depth=self.opts.min_depth, max_depth=self.opts.max_depth)
         losses = self_supervised_loss(disps, target, [prev, nxt], [t_prev, t_next], k, to_depth, self.opts.smoothness)
+        if self.float_ref is not None and self.opts.qat_distill > 0:
+            from ddnd_deploy.train.distill import output_l1_loss
+
+            self.float_ref.eval()  # its BatchNorm on running statistics, whatever mode the rest is in
+            with torch.no_grad():
+                ref = run_with_features(self.float_ref, a_target, None)[2]
+            losses["qat_l1"] = output_l1_loss(disps, ref)
+            losses["loss"] = losses["loss"] + self.opts.qat_distill * losses["qat_l1"]
         if self.distiller is not None and teacher_out is not None:
             kd = self.distiller(student_out, teacher_out)
             losses.update(kd)
@@ -209,6 +220,9 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
         from ddnd_deploy.train.qat import prepare_qat
 
         calib, _ = load_frames(opts.qat_calib, cfg.height, cfg.width, channels=cfg.in_chans)
+        float_ref = copy.deepcopy(depthnet).eval()
+        for p in float_ref.parameters():
+            p.requires_grad_(False)
         qat_report = prepare_qat(depthnet, cfg, calib)
         if main:
             print(f"qat: {qat_report['weights_fake_quantized']} weights and {qat_report['activations_fake_quantized']}"
@@ -225,6 +239,8 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
         teacher, _ = _load_teacher(opts, device)
         distiller = Distiller(depthnet, teacher, opts.kd_encoder, opts.kd_decoder, opts.kd_alpha).to(device)
     model = SelfSupervisedModel(depthnet, posenet, distiller, opts)
+    if opts.qat:
+        model.float_ref = float_ref.to(device)
     teacher_tap = DecoderTap(teacher) if distiller is not None and distiller.needs_decoder_features else None
 
     sequences = training_sequences(opts.data, opts.height, opts.width, opts.train_scenes, opts.frames_per_scene,
@@ -352,7 +368,7 @@ def train(opts: TrainOptions, progress: bool = True) -> dict:
             step += 1
             step_losses.append(float(losses["loss"].detach()))
             bar.update(1)
-            bar.set_postfix({k: f"{v.item():.4f}" for k, v in losses.items() if k in ("loss", "photometric", "kd")})
+            bar.set_postfix({k: f"{v.item():.4f}" for k, v in losses.items() if k in ("loss", "photometric", "kd", "qat_l1")})
             if main and eval_set is not None and opts.eval_every and step % opts.eval_every == 0 and step < total:
                 m = evaluate()
                 history.append({"step": step, **m})
