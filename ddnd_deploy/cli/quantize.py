@@ -50,7 +50,7 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
         no_cache = True
     summary = quantize_model(model, calib, output, method=method, percentile=percentile, symmetric=symmetric,
                              int16=int16, int16_head=int16_head, limit=limit, cache_dir=cache_dir, use_cache=not no_cache, progress=True,
-                             snap=snap, rounding={"cle": cle, "adaround": adaround, "bias_correction": bias_correction,
+                             snap=snap, weight_rounding={"cle": cle, "adaround": adaround, "bias_correction": bias_correction,
                                                   "iters": adaround_iters, "seed": seed})
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))

@@ -17,7 +17,7 @@ from ddnd_deploy.ir import load_graph
 from ddnd_deploy.quant.calibrate import calibrate, ort_session
 from ddnd_deploy.quant.observers import METHODS
 from ddnd_deploy.quant.qdq import choose_qparams, write_qdq
-from ddnd_deploy.quant.rounding import equalize, improve_rounding, stderr_log
+from ddnd_deploy.quant.weight_rounding import equalize, improve_rounding, stderr_log
 
 # The default: minmax on the outputs and Sigmoid inputs, percentile 99.99 elsewhere, int8 scales
 # snapped to 1/n. On held-out real frames it beat ONNX Runtime's quantize_static (MinMax) on
@@ -61,20 +61,20 @@ def qdq_bytes(
     extra_meta: dict | None = None,
     snap: bool = DEFAULT_SNAP,
     int16_head: bool = DEFAULT_INT16_HEAD,
-    rounding: dict | None = None,
+    weight_rounding: dict | None = None,
 ) -> tuple[bytes, dict]:
     """Calibrate on ``frames`` (N x H x W uint8, already model-sized) and return (QDQ bytes, info).
 
     ``snap``: int8 scales widened to 1/n so that integers (ELU's -1) are exact (see qdq.py).
-    ``rounding``: {"cle": bool, "adaround": bool, "bias_correction": bool, "iters": int, "seed": int}
-    (quant/rounding.py); the scheme and the file's layout stay the same.
+    ``weight_rounding``: {"cle": bool, "adaround": bool, "bias_correction": bool, "iters": int, "seed": int}
+    (quant/weight_rounding.py); the scheme and the file's layout stay the same.
     """
     if method not in METHODS:
         raise DDNDError(f"unknown calibration method {method!r}; choose one of {', '.join(METHODS)}")
     graph = load_graph(float_onnx)
     head = head_sigmoid_input(graph) if int16_head else None
     int16 = tuple(int16) + ((head,) if head and head not in int16 else ())
-    r = {"cle": False, "adaround": False, "bias_correction": False, "iters": 300, "seed": 0, **(rounding or {})}
+    r = {"cle": False, "adaround": False, "bias_correction": False, "iters": 300, "seed": 0, **(weight_rounding or {})}
     log = stderr_log if progress else None
     cle = equalize(graph, frames, log) if r["cle"] else []
     ranges, info = calibrate(graph, frames, method, percentile, symmetric, cache_dir, use_cache, progress)
@@ -93,7 +93,7 @@ def qdq_bytes(
         "ddnd.quant.int16": ",".join(int16),
         "ddnd.quant.calib_frames": str(len(frames)),
         "ddnd.quant.source_sha256": hashlib.sha256(source).hexdigest() if source else "",
-        **({"ddnd.quant.rounding": ",".join(k for k in ("cle", "adaround", "bias_correction") if r[k])
+        **({"ddnd.quant.weight_rounding": ",".join(k for k in ("cle", "adaround", "bias_correction") if r[k])
             + (f";iters={r['iters']};seed={r['seed']}" if r["adaround"] else "")}
            if any(r[k] for k in ("cle", "adaround", "bias_correction")) else {}),
         **(extra_meta or {}),
@@ -115,7 +115,7 @@ def qdq_bytes(
         "parameters": graph.param_count(),
         "passes": graph.meta.get("ddnd.passes", ""),
         "cle_pairs": cle,
-        "rounding": rinfo,
+        "weight_rounding": rinfo,
     })
     return data, info
 
@@ -134,7 +134,7 @@ def quantize_model(
     progress: bool = True,
     snap: bool = DEFAULT_SNAP,
     int16_head: bool = DEFAULT_INT16_HEAD,
-    rounding: dict | None = None,
+    weight_rounding: dict | None = None,
 ) -> dict:
     """Quantize ``float_onnx`` on frames from ``calib_src`` and write the QDQ ONNX atomically to ``out``.
 
@@ -149,7 +149,7 @@ def quantize_model(
     _, channels, height, width = graph.tensors[graph.inputs[0]].shape
     frames, names = load_frames(calib_src, height, width, limit=limit, channels=channels)
     data, info = qdq_bytes(float_onnx, frames, method, percentile, symmetric, int16, cache_dir, use_cache, progress,
-                           snap=snap, int16_head=int16_head, rounding=rounding)
+                           snap=snap, int16_head=int16_head, weight_rounding=weight_rounding)
     write_bytes(out, data)
     return {
         "output": str(out),

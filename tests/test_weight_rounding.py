@@ -8,7 +8,7 @@ from onnx import numpy_helper
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ir import Graph, Node, load_graph
-from ddnd_deploy.quant import rounding as R
+from ddnd_deploy.quant import weight_rounding as R
 from ddnd_deploy.quant.calibrate import calibrate
 from ddnd_deploy.quant.qdq import choose_qparams, quantize_weight, write_qdq
 
