@@ -7,11 +7,24 @@ Stage times go to stdout only.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ddnd_deploy.fileio import planned_files, write_text
+from ddnd_deploy.budget.budget import compute_budget
+from ddnd_deploy.budget.report import write_reports
+from ddnd_deploy.data.frames import frame_to_input, load_frames
+from ddnd_deploy.emit.writer import MARKER as EMIT_MARKER
+from ddnd_deploy.emit.writer import build_program, default_placement, emit
+from ddnd_deploy.export.onnx_export import export_onnx
+from ddnd_deploy.fileio import check_output, check_replaceable, output_set, planned_files, resolve_output_dir, write_text
+from ddnd_deploy.nn.checkpoint import load_model
+from ddnd_deploy.quant.api import quantize_model
+from ddnd_deploy.quant.lower import lower_qdq
+from ddnd_deploy.targets import load_target
+from ddnd_deploy.verify.gvsoc import gvsoc_missing
+from ddnd_deploy.verify.run import verify_models
 
 
 @dataclass
@@ -31,11 +44,11 @@ class PipelineResult:
 
 def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/holdout", target="gap8",
                  build_dir="build", reports="reports", rv32_frames: int | None = None, method: str | None = None,
-                 echo=print) -> PipelineResult:
-    """Run every stage; ``echo`` gets one line per finished stage (path and time)."""
-    from ddnd_deploy.emit.writer import MARKER as EMIT_MARKER
-    from ddnd_deploy.fileio import check_output, check_replaceable, output_set, resolve_output_dir
+                 echo=print, rounding: str = "gap8") -> PipelineResult:
+    """Run every stage; ``echo`` gets one line per finished stage (path and time).
 
+    ``rounding`` (gap8 or ort) is written into the QDQ model's metadata by the quantize stage;
+    emit, budget and verify lower the model with it."""
     res = PipelineResult()
     build_dir, reports = Path(build_dir), Path(reports)
     inputs = [checkpoint, calib, frames]
@@ -47,22 +60,12 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
     # as it goes (later stages read it)
     with output_set(reports, exclude=[build_dir]):
         _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames,
-                    method, echo)
+                    method, echo, rounding)
     return res
 
 
 def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames,
-                method, echo) -> None:
-    from ddnd_deploy.budget.budget import compute_budget
-    from ddnd_deploy.budget.report import write_reports
-    from ddnd_deploy.emit.writer import default_placement, emit
-    from ddnd_deploy.export.onnx_export import export_onnx
-    from ddnd_deploy.nn.checkpoint import load_model
-    from ddnd_deploy.quant.api import quantize_model
-    from ddnd_deploy.quant.lower import lower_qdq
-    from ddnd_deploy.targets import load_target
-    from ddnd_deploy.verify.run import verify_models
-
+                method, echo, rounding="gap8") -> None:
     def stage(name, artifact, t0, detail=""):
         s = Stage(name, str(artifact), round(time.perf_counter() - t0, 2), detail)
         res.stages.append(s)
@@ -71,8 +74,6 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     t = time.perf_counter()
     model, cfg = load_model(checkpoint, preset=preset)
     onnx_path = build_dir / f"{cfg.preset}.onnx"
-    from ddnd_deploy.data.frames import frame_to_input, load_frames
-
     parity_frames = [frame_to_input(f) for f in load_frames(frames, cfg.height, cfg.width, limit=2)[0]]
     exp = export_onnx(model, cfg, onnx_path, parity_frames=parity_frames)
     stage("export", onnx_path, t, f"parity {max(exp['parity'].values()):.2g}")
@@ -80,8 +81,8 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     t = time.perf_counter()
     qdq_path = build_dir / f"{cfg.preset}.int8.onnx"
     kwargs = {"method": method} if method else {}
-    q = quantize_model(onnx_path, calib, qdq_path, progress=False, **kwargs)
-    stage("quantize", qdq_path, t, f"{q['method']} on {q['frames']} frames")
+    q = quantize_model(onnx_path, calib, qdq_path, progress=False, rounding=rounding, **kwargs)
+    stage("quantize", qdq_path, t, f"{q['method']} on {q['frames']} frames, {rounding} rounding")
 
     t = time.perf_counter()
     graph = lower_qdq(qdq_path)
@@ -93,15 +94,14 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     stage("emit", c_dir, t, f"{len(graph.nodes)} kernels, {len(placement)} layers' weights in L3")
 
     t = time.perf_counter()
-    budget = compute_budget(graph, profile)     # the plan the C was emitted with (an estimate)
+    program = build_program(graph, profile)     # the plan the C was emitted with
+    budget = compute_budget(graph, profile, program=program)     # (an estimate)
     paths = write_reports(budget, reports)
     res.budget = budget
     lat = budget["latency"]
     stage("budget", paths[0], t, f"fits {budget['fits']}, {lat['fps']} FPS estimated")
 
     t = time.perf_counter()
-    from ddnd_deploy.verify.gvsoc import gvsoc_missing
-
     gvsoc_frames = 2 if gvsoc_missing() is None else 0      # the GAP8 application on GVSoC
     summary = verify_models(onnx_path, qdq_path, frames, reports, calib_src=calib, c_build=c_dir,
                             rv32_frames=rv32_frames, gvsoc_frames=gvsoc_frames)
@@ -109,7 +109,7 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     gap8_elf = c_dir / "BUILD" / "GAP8_V3" / "GCC_RISCV_FREERTOS" / "ddnd"
     if "c_gvsoc" in summary["executors"] and gap8_elf.is_file():
         # the application GVSoC ran, as linked: its real L2 and L1 use go into the budget
-        budget = compute_budget(graph, profile, gap8_elf=str(gap8_elf))
+        budget = compute_budget(graph, profile, gap8_elf=str(gap8_elf), program=program)
         write_reports(budget, reports)
         res.budget = budget
     o = summary["executors"]["oracle"]
@@ -125,8 +125,6 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
 
 def index_markdown(res: PipelineResult, reports: Path) -> str:
     """reports/index.md: what each stage made, the headline figures, and links to every report."""
-    import os
-
     v, b = res.verify, res.budget
     lines = ["# ddnd-deploy reports", "", "Made by `ddnd-deploy pipeline` on the shipped defaults.", "",
              "| stage | artifact |", "|---|---|"]
@@ -180,4 +178,3 @@ def index_markdown(res: PipelineResult, reports: Path) -> str:
         lines += ["", "## Figures", ""]
         lines += [f"- [{os.path.relpath(f, reports)}]({os.path.relpath(f, reports)})" for f in figs]
     return "\n".join(lines) + "\n"
-

@@ -1,6 +1,7 @@
 """emit: the generated C of a (tiny, random) DDND network equals the oracle bit for bit on real
 frames on the host, under ASan/UBSan and on rv32 under qemu, and when each layer is split over
-3 or 8 sequential "cores"; the hot ops take the fast kernels; emitting is deterministic."""
+3 or 8 sequential "cores", in the default gap8 rounding and (host, rv32) in the ort rounding;
+the hot ops take the fast kernels; emitting is deterministic."""
 
 from __future__ import annotations
 
@@ -139,3 +140,121 @@ def test_split_over_cores_is_bit_exact(emitted, tiny, tmp_path, n_cores):
     for i, name in enumerate(graph.outputs):
         got = np.fromfile(tmp_path / f"frame0_out{i}.raw", dtype=DTYPES[graph.tensors[name].dtype])
         assert np.array_equal(got.reshape(env[name].shape), env[name]), name
+
+
+def test_a_weights_header_symbol_names_one_array():
+    from ddnd_deploy.emit.writer import Constants
+    from ddnd_deploy.errors import DDNDError
+
+    consts = Constants()
+    a = np.array([1, 2, 3], np.int8)
+    assert consts.add("n000_dims_0", a, "int8") == "n000_dims_0"
+    assert consts.add("n000_dims_0", a.copy(), "int8") == "n000_dims_0" and len(consts) == 1
+    for other, dtype in ((np.array([1, 2, 4], np.int8), "int8"), (a, "uint8"), (a.reshape(3, 1), "int8")):
+        with pytest.raises(DDNDError, match="'n000_dims_0' is given two different contents"):
+            consts.add("n000_dims_0", other, dtype)
+    with pytest.raises(DDNDError, match="two different contents"):   # the tile constants' way in
+        consts["n000_dims_0"] = (np.zeros(3, np.int8), "int8")
+    assert np.array_equal(consts["n000_dims_0"][0], a)
+
+
+def test_every_layer_runs_on_every_core_through_its_typed_kernel(emitted, tiny):
+    """No compute function leaves the work to core 0: every kernel call takes (core, n_cores)
+    (upsample splits its tile's plane rows by ddnd_share); the int8 nodes of the hot generic
+    ops call their typed entry point, which has no element-type arguments."""
+    from ddnd_deploy.emit.calls import typed_suffix
+
+    graph = tiny[1]
+    t = graph.tensors
+    text = (emitted / "ddnd_network.c").read_text()
+    bodies = {int(m[1]): m[2] for m in re.finditer(r"static void L(\d{3})_compute(.*?)\n}\n", text, re.S)}
+    typed = 0
+    for i, node in enumerate(graph.nodes):
+        calls = re.findall(r"\b(ddnd_[a-z0-9_]+)\(([^;]*)\);", bodies.get(i, ""))
+        if not calls:       # a reshape that aliases its input, a concat in place: no work at all
+            assert node.op in ("reshape", "concat"), node.name
+            continue
+        assert "core == 0" not in bodies[i], node.name
+        if node.op == "upsample2x":
+            assert [n for n, _ in calls] in (["ddnd_share", "ddnd_upsample2x_rows"],
+                                             ["ddnd_share", "ddnd_upsample2x_gap8_rows"]), node.name
+            assert calls[0][1].endswith("core, n_cores, &u, &e"), node.name
+            continue
+        for name, args in calls:
+            assert args.endswith("core, n_cores"), (node.name, name)
+        suffix = typed_suffix(node.op, tuple(t[n].dtype for n in node.inputs), t[node.outputs[0]].dtype)
+        if suffix and node.op not in ("conv2d", "dwconv2d", "pointwise", "matmul"):
+            assert {name for name, _ in calls} == {f"ddnd_{node.op}_{suffix}"}, node.name
+            typed += 1
+    assert typed > 30       # 36 on the tiny student (its tables after convolutions are fused away)
+
+
+def test_concat_copies_exactly_the_identity_inputs(tiny):
+    """An input is copied when the oracle's concat maps every value of its type to itself: the
+    lowering puts every 8-bit input of the tiny network on the output's scale; another zero
+    point, another scale or another type is requantized."""
+    from ddnd_deploy.emit.calls import concat_copies
+    from ddnd_deploy.quant.fixedpoint import quantize_multiplier_array
+    from ddnd_deploy.quant.intgraph import TensorInfo
+
+    graph = tiny[1]
+    concats = [n for n in graph.nodes if n.op == "concat"]
+    assert concats
+    for n in concats:
+        ins = [graph.tensors[i] for i in n.inputs]
+        assert concat_copies(ins, n.params["multiplier"], n.params["shift"],
+                             graph.tensors[n.outputs[0]]) == [1] * len(ins), n.name
+    y = TensorInfo("y", (4,), "int8", 0.02, 3)
+    xs = [TensorInfo("a", (4,), "int8", 0.02, 3), TensorInfo("b", (4,), "int8", 0.02, 4),
+          TensorInfo("c", (4,), "int8", 0.0201, 3), TensorInfo("d", (4,), "int16", 0.02, 3)]
+    m, s = quantize_multiplier_array([x.scale / y.scale for x in xs])
+    assert concat_copies(xs, m, s, y) == [1, 0, 0, 0]
+
+
+@pytest.fixture(scope="module")
+def emitted_ort(tiny, tmp_path_factory):
+    """The same QDQ lowered with the ort rounding (ONNX Runtime's float32 arithmetic) and emitted."""
+    from ddnd_deploy.quant.lower import lower_qdq
+
+    graph = lower_qdq(tiny[0], rounding="ort")
+    out = tmp_path_factory.mktemp("emit_ort") / "gap8"
+    emit(graph, out)
+    return out, graph
+
+
+def test_rounding_header_and_kernels_follow_the_graph(emitted, emitted_ort, tiny):
+    """ddnd_rounding.h fixes DDND_ROUNDING_ORT; gap8 networks call the *_gap8 kernels and none of
+    the float32-emulating ones, ort networks the reverse."""
+    gap8_h = (emitted / "ddnd_rounding.h").read_text()
+    ort_h = (emitted_ort[0] / "ddnd_rounding.h").read_text()
+    assert "#define DDND_ROUNDING_ORT 0" in gap8_h and "#define DDND_ROUNDING_ORT 1" in ort_h
+    assert '#include "ddnd_rounding.h"' in (emitted / "ddnd_network.h").read_text()
+    net, net_ort = (emitted / "ddnd_network.c").read_text(), (emitted_ort[0] / "ddnd_network.c").read_text()
+    ops = tiny[1].op_counts()
+    assert ops.get("add") and ops.get("upsample2x") and ops.get("layernorm")
+    for k in ("ddnd_add_table_gap8(", "ddnd_upsample2x_gap8_rows(", "ddnd_layernorm_gap8(",
+              "ddnd_l2norm_gap8(", "ddnd_softmax_gap8("):
+        assert k in net and k not in net_ort, k
+    for k in (r"ddnd_add(_s8_y8)?\(", r"ddnd_upsample2x_rows\(", r"ddnd_layernorm(_s8_y8)?\("):
+        assert re.search(k, net_ort) and not re.search(k, net), k
+
+
+def test_conflicting_rounding_macro_is_refused(emitted, tmp_path):
+    """A gap8 network built with -DDDND_ROUNDING_ORT=1 stops at compile time (one mode per build)."""
+    from ddnd_deploy.emit.check import HARNESS_SOURCES
+    from ddnd_deploy.errors import DDNDError
+
+    with pytest.raises(DDNDError, match="rounding"):
+        build.build_host(emitted, tmp_path / "mixed", HARNESS_SOURCES + ["ddnd_port_host.c"],
+                         defines=["DDND_ROUNDING_ORT=1"])
+
+
+@pytest.mark.parametrize("target", ["host", "rv32"])
+def test_c_equals_oracle_in_the_ort_rounding(emitted_ort, tiny, target):
+    if target == "rv32" and build.rv32_missing():
+        pytest.skip(f"rv32 toolchain missing: {build.rv32_missing()}")
+    out, graph = emitted_ort
+    entry = compare_with_oracle(out, graph, tiny[2], target, count_instructions=target == "rv32")
+    assert entry["bit_exact"], entry["mismatched_elements"]
+    if target == "rv32":
+        print("ort", {k: entry[k] for k in ("text_bytes", "instructions_per_frame")})

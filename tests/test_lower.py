@@ -60,7 +60,7 @@ def _compare(q8, exact_ops=("lut",), end_to_end=0.99):
     """Oracle vs ORT on every int tensor, each node fed ORT's own inputs (>= 99% within 1 LSB,
     LUTs exact); the whole chain run by the oracle alone must agree on ``end_to_end`` of y
     (one-LSB differences propagate through a chain of several requantizing ops)."""
-    g = lower_qdq(q8)
+    g = lower_qdq(q8, fuse=False)
     model = onnx.load(str(q8))
     q_of = {n.input[0]: n.output[0] for n in model.graph.node if n.op_type == "QuantizeLinear"}
     q_of["y"] = next(n.input[0] for n in model.graph.node if n.output[0] == "y")
@@ -88,6 +88,10 @@ def _compare(q8, exact_ops=("lut",), end_to_end=0.99):
     assert np.mean(d <= 1) >= end_to_end and d.max() <= 3
     assert np.allclose(dequantize(g, "y", env["y"]),
                        (env["y"].astype(np.float32) - g.tensors["y"].zero_point) * g.tensors["y"].scale)
+    # the fused lowering (tables folded and moved into their producers) gives the same bits
+    fused = lower_qdq(q8)
+    assert len(fused.nodes) <= len(g.nodes)
+    assert all(np.array_equal(run_oracle(fused, img)[o], env[o]) for o in g.outputs)
     return g
 
 
@@ -193,6 +197,19 @@ def test_unsupported_op_names_node_and_supported_list(tmp_path):
     n2, i2 = _conv("c1", "s", "y", 4, 4)
     q8 = _quantized(tmp_path, n0 + nodes + n2, i0 + i2, [1, 4, H, W])
     with pytest.raises(DDNDError, match="the_sine.*Sin.*supported ops: .*Conv"):
+        lower_qdq(q8)
+
+
+def test_a_nearest_resize_in_a_qdq_model_is_refused_when_it_is_loaded(tmp_path):
+    """ORT's quantizer writes a QDQ model with a nearest Resize; the lowering refuses it before
+    lowering anything, with the same line as ir.load_graph (node, op, mode, what is supported)."""
+    n0, i0 = _conv("c0", "image", "a", 1, 4)
+    nodes = [helper.make_node("Resize", ["a", "", "sc"], ["r"], mode="nearest", name="near")]
+    n2, i2 = _conv("c1", "r", "y", 4, 4)
+    sc = numpy_helper.from_array(np.array([1, 1, 2, 2], np.float32), "sc")
+    q8 = _quantized(tmp_path, n0 + nodes + n2, i0 + i2 + [sc], [1, 4, 2 * H, 2 * W])
+    with pytest.raises(DDNDError, match=r"node 'near' \(Resize\): mode 'nearest' is not supported; "
+                                        r"the integer lowering supports: Resize runs as bilinear x2"):
         lower_qdq(q8)
 
 

@@ -116,6 +116,7 @@ class LayerTiles:
     r_chunk: int = 0
     param_sizes: list = field(default_factory=list)   # (bytes, chunked): bytes per channel if chunked
     chunkable: bool = False         # output channels may be split into chunks
+    c_align: int = 1                # channel chunks are multiples of this (or all channels)
     bandable: bool = False          # output rows may be split into bands
     scratch_per_core: int = 0
     alias: bool = False             # a reshape over the same buffer: no work
@@ -145,7 +146,8 @@ class LayerTiles:
         for c0, c1, r0, r1 in self.tiles():
             act_in += sum(op.box_bytes(c0, c1, r0, r1) for op in self.inputs)
             out += self.output.box_bytes(c0, c1, r0, r1)
-        params = sum(b * self.c_total if ch else b for b, ch in self.param_sizes)
+        # chunked arrays move one chunk at a time; whole ones once into each parameter buffer
+        params = sum(b * self.c_total if ch else b * min(self.n_chunks, 2) for b, ch in self.param_sizes)
         return {"l2_to_l1": act_in, "l1_to_l2": out, "param_to_l1": params}
 
     def param_buffer_bytes(self, cc: int) -> int:
@@ -183,8 +185,11 @@ def choose_tiles(lt: LayerTiles, l1_usable: int) -> None:
     if lt.alias:
         return
     best = None
-    c_cands = sorted({-(-lt.c_total // k) for k in range(1, lt.c_total + 1)}, reverse=True) \
+    c_cands = sorted({-(-lt.c_total // k) for k in range(1, lt.c_total + 1)}
+                     | set(range(lt.c_align, lt.c_total, lt.c_align) if lt.c_align > 1 else ()),
+                     reverse=True) \
         if lt.chunkable else [lt.c_total]
+    c_cands = [cc for cc in c_cands if cc % lt.c_align == 0 or cc == lt.c_total]
     r_cands = sorted({-(-lt.r_total // k) for k in range(1, lt.r_total + 1)}, reverse=True) \
         if lt.bandable else [lt.r_total]
     for cc in c_cands:
@@ -201,7 +206,7 @@ def choose_tiles(lt: LayerTiles, l1_usable: int) -> None:
                     best = (n, traffic, cc, rr, need, layout)
                 break
     if best is None:
-        need, _ = lt.footprint(1 if lt.chunkable else lt.c_total, 1 if lt.bandable else lt.r_total)
+        need, _ = lt.footprint(c_cands[-1], 1 if lt.bandable else lt.r_total)
         raise DoesNotFit(f"L1: layer {lt.name!r} ({lt.op}) needs {need} B for its smallest tile, "
                          f"{need - l1_usable} B over the {l1_usable} B usable")
     _, _, lt.c_chunk, lt.r_chunk, lt.l1_bytes, lt.l1 = best

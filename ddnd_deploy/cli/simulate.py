@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import math
 import tempfile
 from pathlib import Path
 
 import click
 
-from ddnd_deploy.cli.options import emit_json, json_option, log, resolve_source
+from ddnd_deploy.cli.options import emit_json, json_option, log, resolve_source, rounding_option
+from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.fileio import output_set
+from ddnd_deploy.sim.report import law_line
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -55,15 +59,14 @@ DEFAULTS = dict(lambda_avoid=5.0, c_avoid=1.0, speed_law=True, tie_break=True, l
 @click.option("--tune", is_flag=True, help="Search the gains on --scenes training scenes instead (simulate-tune.md).")
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("reports"), show_default=True)
 @click.option("--no-figures", is_flag=True)
+@rounding_option
 @json_option
 def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blockers, lambda_avoid, c_avoid, hfov,
              speed_law, tie_break, lowpass, paper, stop_depth, slow_depth, tie_depth, tie_rate, tie_sharpness, alpha,
-             center_deg, executors, oracle, tune, output, no_figures, as_json):
+             center_deg, executors, oracle, tune, output, no_figures, rounding, as_json):
     """Fly float, int8 and exact depth through seeded held-out scenes; collisions, clearance, distance, stalls."""
-    import math
-
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.control.arbitration import ControlConfig
-    from ddnd_deploy.errors import DDNDError
     from ddnd_deploy.nn.checkpoint import load_model
     from ddnd_deploy.sim.estimators import FloatEstimator, TruthEstimator, int8_estimator
     from ddnd_deploy.sim.world import FlightConfig
@@ -96,14 +99,13 @@ def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blo
         if name == "float":
             estimators.append(FloatEstimator(model))
         elif name == "int8":
-            estimators.append(int8_estimator(_int8_graph(model, cfg, qdq, calib), use_c=not oracle))
+            estimators.append(int8_estimator(_int8_graph(model, cfg, qdq, calib, rounding), use_c=not oracle))
         else:
             estimators.append(TruthEstimator())
     for e in estimators:
         if getattr(e, "reason", "") and not oracle:
             log(f"int8 flies on the numpy oracle: {e.reason}")
     scale_from = FloatEstimator(model) if model is not None else None  # the metric scale: always the float model
-    from ddnd_deploy.fileio import output_set
 
     if tune:
         with output_set(output):  # the tuning report and its figures appear together or not at all
@@ -126,7 +128,7 @@ def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blo
 
 
 def _tune(estimators, scenes, height, width, flight, control, output, as_json, scale_from):
-    from ddnd_deploy.sim.report import law_line
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.sim.tune import tune
 
     t = tune(estimators, scenes, height, width, flight, control, output, progress=log, scale_estimator=scale_from)
@@ -141,11 +143,12 @@ def _tune(estimators, scenes, height, width, flight, control, output, as_json, s
     click.echo(f"wrote {output / 'simulate-tune.md'}")
 
 
-def _int8_graph(model, cfg, qdq, calib):
+def _int8_graph(model, cfg, qdq, calib, rounding=None):
+    # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.quant.lower import lower_qdq
 
     if qdq is not None:
-        return lower_qdq(qdq)
+        return lower_qdq(qdq, rounding=rounding)
     from ddnd_deploy.export.onnx_export import export_onnx
     from ddnd_deploy.quant.api import quantize_model
 
@@ -153,4 +156,4 @@ def _int8_graph(model, cfg, qdq, calib):
         log("exporting and quantizing the model for the int8 flights")
         export_onnx(model, cfg, Path(tmp) / "m.onnx")
         quantize_model(Path(tmp) / "m.onnx", calib, Path(tmp) / "m.int8.onnx", progress=False)
-        return lower_qdq(Path(tmp) / "m.int8.onnx")
+        return lower_qdq(Path(tmp) / "m.int8.onnx", rounding=rounding)

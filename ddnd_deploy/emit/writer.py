@@ -21,9 +21,13 @@ from ddnd_deploy.control.arbitration import ControlConfig
 from ddnd_deploy.control.fixedpoint import control_params
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_array
 from ddnd_deploy.emit.cnames import c_comment, c_string
+from ddnd_deploy.emit.tiled import layer_source, tiled_layers
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.budget.memory import align_up
+from ddnd_deploy.budget.layers import as_layer_graph
+from ddnd_deploy.budget.memory import alias_map, align_up, plan_memory
+from ddnd_deploy.budget.program_budget import program_budget
 from ddnd_deploy.fileio import atomic_dir, check_replaceable, resolve_output_dir
+from ddnd_deploy.targets.profile import load_target
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 STATIC_SOURCES = {  # template folder -> files copied as they are
@@ -48,10 +52,46 @@ def fill(template: str, **fields) -> str:
         raise DDNDError(f"template {template} needs field {exc}") from None
 
 
-def _plan(graph, strategy: str):
-    from ddnd_deploy.budget.memory import plan_memory
+IDENTITY_MULTIPLIER = (1 << 30, 1)     # fixedpoint.quantize_multiplier(1.0)
 
-    plan = plan_memory(graph, strategy=strategy, alignment=8)
+
+def concat_slots(graph) -> dict[str, tuple[str, int]]:
+    """Channel concats whose every input can be written straight into its part of the output:
+    input tensor -> (concat output, byte offset). An input qualifies when the concat copies it
+    unchanged (multiplier 1, same zero point and type), a node writes it, and nothing else reads
+    it (not a graph output, not viewed by a reshape). Such a concat does no work at all."""
+    t = graph.tensors
+    # a buffer others view (a reshape's input, a table run in place over it) stays where it is;
+    # a table that would have run in place writes into the slot instead
+    viewed = set(alias_map(as_layer_graph(graph)).values())
+    producer = {o: n.op for n in graph.nodes for o in n.outputs}
+    readers: dict[str, int] = {}
+    for n in graph.nodes:
+        for i in n.inputs:
+            readers[i] = readers.get(i, 0) + 1
+    slots = {}
+    for n in graph.nodes:
+        if n.op != "concat" or len(t[n.outputs[0]].shape) != 4 or n.attrs["axis"] % 4 != 1:
+            continue
+        y = t[n.outputs[0]]
+        m, s = np.asarray(n.params["multiplier"]).reshape(-1), np.asarray(n.params["shift"]).reshape(-1)
+        ok = y.shape[0] == 1 and len(set(n.inputs)) == len(n.inputs) and all(
+            (int(m[k % m.size]), int(s[k % s.size])) == IDENTITY_MULTIPLIER
+            and t[i].zero_point == y.zero_point and t[i].dtype == y.dtype
+            and producer.get(i, "reshape") != "reshape"
+            and readers.get(i) == 1 and i not in graph.outputs and i not in viewed
+            for k, i in enumerate(n.inputs))
+        if not ok:
+            continue
+        off = 0
+        for i in n.inputs:
+            slots[i] = (n.outputs[0], off)
+            off += t[i].nbytes
+    return slots
+
+
+def _plan(graph, strategy: str):
+    plan = plan_memory(graph, strategy=strategy, alignment=8, slots=concat_slots(graph))
     missing = [t for t in graph.tensors if t not in plan.offsets]
     if missing or plan.conflicts():
         raise DDNDError(f"memory plan is unusable: missing {missing[:3]}, conflicts {plan.conflicts()[:3]}")
@@ -59,6 +99,28 @@ def _plan(graph, strategy: str):
 
 
 CAMERA_BYTES = 324 * 244     # the HM01B0 frame the GAP8 application grabs (AI deck)
+
+
+class Constants(dict):
+    """The arrays of the weights header, {C symbol: (array, dtype)}: a symbol names one content.
+
+    Adding a symbol again with the same dtype, shape and values returns it; with other contents
+    it is refused, so that no layer silently reads another one's array (``extra[name] = ...`` of
+    the tile constants goes through the same check).
+    """
+
+    def add(self, name: str, arr, dtype: str) -> str:
+        arr = np.ascontiguousarray(arr)
+        old = self.get(name)
+        if old is None:
+            super().__setitem__(name, (arr, dtype))
+        elif old[1] != dtype or old[0].shape != arr.shape or not np.array_equal(old[0], arr):
+            raise DDNDError(f"weights header: constant {name!r} is given two different contents "
+                            f"({old[1]} {old[0].shape} and {dtype} {arr.shape}); each C symbol must name one array")
+        return name
+
+    def __setitem__(self, name: str, value) -> None:
+        self.add(name, *value)
 
 
 @dataclass
@@ -91,9 +153,6 @@ def default_placement(graph) -> dict[str, str]:
 def build_program(graph, profile=None, plan_strategy: str = "greedy",
                   placement: dict[str, str] | None = None, camera_bytes: int = CAMERA_BYTES) -> Program:
     """Plan the arena, tile every layer for the profile's L1 and lay out the L3 image."""
-    from ddnd_deploy.emit.tiled import tiled_layers
-    from ddnd_deploy.targets.profile import load_target
-
     profile = profile or load_target("gap8")
     plan = _plan(graph, plan_strategy)
     placement = default_placement(graph) if placement is None else placement
@@ -118,9 +177,8 @@ def build_program(graph, profile=None, plan_strategy: str = "greedy",
 def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, str] | None = None,
                     output: str | None = None, model_name: str = "ddnd", profile=None,
                     program: Program | None = None) -> dict[str, str]:
-    """{file name: text} of ddnd_network.h, ddnd_network.c, ddnd_weights.h, ddnd_l3_image.c."""
-    from ddnd_deploy.emit.tiled import layer_source
-
+    """{file name: text} of ddnd_network.h, ddnd_network.c, ddnd_weights.h, ddnd_l3_image.c and
+    ddnd_rounding.h (the graph's rounding as the DDND_ROUNDING_ORT macro)."""
     prog = program or build_program(graph, profile, plan_strategy, placement)
     plan = prog.plan
     out_name = output or graph.outputs[0]
@@ -128,23 +186,25 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         raise DDNDError(f"output {out_name!r} is not a graph output; choose one of {graph.outputs}")
     out = graph.tensors[out_name]
     inp = graph.tensors[graph.inputs[0]]
-    extra: dict = {}
+    extra = Constants()
     sources, table, arrays, n_tiles = [], [], [], 0
     for tl in prog.layers:
         if tl.tiles.alias:
-            table.append(f"    NULL, /* {tl.tiles.index:03d} reshape: an alias, no work */")
+            table.append(f"    NULL, /* {tl.tiles.index:03d} {tl.node.op}: written in place, no work */")
             continue
         sources.append(layer_source(tl, graph, plan.offsets, extra))
         table.append(f"    &L{tl.tiles.index:03d},")
         n_tiles += tl.tiles.n_tiles
         for p in tl.params:
             if p.where == "L2":
+                extra.add(p.name, p.array, p.ctype)     # a parameter's symbol is taken, too
                 o = graph.tensors[tl.node.outputs[0]]
                 arrays.append(f"/* {tl.tiles.index:03d} {tl.node.op} {c_comment(tl.node.name, 60)}: {p.key}, "
                               f"{p.ctype} {tuple(p.array.shape)}; output scale {o.scale!r}, zero point "
                               f"{o.zero_point} */\n" + c_array(p.name, p.array, p.ctype,
                                                                                    attributes="DDND_L2"))
-    for name in sorted(extra):
+    params_l2 = {p.name for tl in prog.layers for p in tl.params if p.where == "L2"}
+    for name in sorted(set(extra) - params_l2):
         arr, dtype = extra[name]
         arrays.append(c_array(name, arr, dtype, attributes="DDND_L2"))
     comments = [f"/* @{plan.offsets[n]:>8d} {t.dtype:>5s} {str(tuple(t.shape)):<18s} {c_comment(n, 60)} */"
@@ -167,6 +227,22 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         output_offsets=", ".join(str(plan.offsets[o]) for o in graph.outputs),
         output_sizes=", ".join(str(graph.tensors[o].nbytes) for o in graph.outputs))
     image = prog.l3_image or bytes(8)
+    ort = int(graph.rounding == "ort")
+    rounding_h = (
+        f"/* ddnd_rounding.h: the rounding the {c_comment(model_name, 60)} network was lowered with "
+        "(generated by ddnd-deploy emit).\n *\n"
+        " * gap8: 32-bit requantization (one mulh and one rounding shift per element, ddnd_arith.h);\n"
+        " * ort: ONNX Runtime's float32 rounding emulated in int64, bit-exact with ORT's integer\n"
+        " * kernels. ddnd_arith.h and ddnd_network.h include this file (it replaces the\n"
+        " * template's default); a build that defines DDND_ROUNDING_ORT to the other mode is\n"
+        " * refused. */\n"
+        "#ifndef DDND_ROUNDING_H\n#define DDND_ROUNDING_H\n\n"
+        f"#define DDND_ROUNDING_NAME \"{graph.rounding}\"\n"
+        f"#if defined(DDND_ROUNDING_ORT) && DDND_ROUNDING_ORT != {ort}\n"
+        f"#error \"this network was lowered with the {graph.rounding} rounding: build it with "
+        f"DDND_ROUNDING_ORT {ort}\"\n#endif\n"
+        f"#ifndef DDND_ROUNDING_ORT\n#define DDND_ROUNDING_ORT {ort}\n#endif\n\n"
+        "#endif /* DDND_ROUNDING_H */\n")
     l3_c = ("/* ddnd_l3_image.c: the L3 image (ddnd_l3.bin) for host and qemu builds (generated);\n"
             " * the GAP8 application loads ddnd_l3.bin into HyperRAM instead. */\n#include <stdint.h>\n\n"
             f"const uint32_t ddnd_l3_image_bytes = {prog.l3_bytes}u;\n"
@@ -177,6 +253,7 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         "ddnd_weights.h": fill("network/ddnd_weights.h.tmpl", model=c_comment(model_name, 60),
                                arrays="\n".join(arrays)),
         "ddnd_l3_image.c": l3_c,
+        "ddnd_rounding.h": rounding_h,
     }
 
 
@@ -200,12 +277,9 @@ def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = 
         raise DDNDError(f"unknown emit target {target!r}; the supported target is gap8")
     out_dir = resolve_output_dir(out_dir)
     check_replaceable(out_dir, MARKER)
-    from ddnd_deploy.budget.program_budget import program_budget
-    from ddnd_deploy.targets.profile import load_target
-
     profile = profile or load_target("gap8")
     prog = build_program(graph, profile, plan_strategy, placement)
-    program_budget(graph, profile, None, plan_strategy, prog)     # exits 3 when L2 cannot hold it
+    program_budget(graph, profile, prog)     # exits 3 when L2 cannot hold it
     generated = network_sources(graph, plan_strategy, placement, output, model_name, profile, prog)
     generated["ddnd_control_params.h"] = control_source(graph, cfg, output)
     with atomic_dir(out_dir, MARKER) as tmp:

@@ -14,9 +14,11 @@ from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import write_bytes
 from ddnd_deploy.ir import load_graph
-from ddnd_deploy.quant.calibrate import calibrate, ort_session
+from ddnd_deploy.quant.calibrate import calibrate, ort_session, quantized_tensors
+from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, check_rounding
+from ddnd_deploy.quant.lower import ROUNDING_KEY
 from ddnd_deploy.quant.observers import METHODS
-from ddnd_deploy.quant.qdq import choose_qparams, write_qdq
+from ddnd_deploy.quant.qdq import choose_qparams, read_qparams, write_qdq
 from ddnd_deploy.quant.weight_rounding import equalize, improve_rounding, stderr_log
 
 # The default: minmax on the outputs and Sigmoid inputs, percentile 99.99 elsewhere, int8 scales
@@ -61,14 +63,18 @@ def qdq_bytes(
     extra_meta: dict | None = None,
     snap: bool = DEFAULT_SNAP,
     int16_head: bool = DEFAULT_INT16_HEAD,
+    rounding: str = DEFAULT_ROUNDING,
     weight_rounding: dict | None = None,
 ) -> tuple[bytes, dict]:
     """Calibrate on ``frames`` (N x H x W uint8, already model-sized) and return (QDQ bytes, info).
 
     ``snap``: int8 scales widened to 1/n so that integers (ELU's -1) are exact (see qdq.py).
+    ``rounding``: stored as metadata ``ddnd.rounding``, the rounding ``lower_qdq`` uses for the
+    model unless told otherwise (gap8, or ort for ONNX Runtime's float32 arithmetic).
     ``weight_rounding``: {"cle": bool, "adaround": bool, "bias_correction": bool, "iters": int, "seed": int}
     (quant/weight_rounding.py); the scheme and the file's layout stay the same.
     """
+    check_rounding(rounding)
     if method not in METHODS:
         raise DDNDError(f"unknown calibration method {method!r}; choose one of {', '.join(METHODS)}")
     graph = load_graph(float_onnx)
@@ -93,6 +99,7 @@ def qdq_bytes(
         "ddnd.quant.int16": ",".join(int16),
         "ddnd.quant.calib_frames": str(len(frames)),
         "ddnd.quant.source_sha256": hashlib.sha256(source).hexdigest() if source else "",
+        ROUNDING_KEY: rounding,
         **({"ddnd.quant.weight_rounding": ",".join(k for k in ("cle", "adaround", "bias_correction") if r[k])
             + (f";iters={r['iters']};seed={r['seed']}" if r["adaround"] else "")}
            if any(r[k] for k in ("cle", "adaround", "bias_correction")) else {}),
@@ -120,6 +127,33 @@ def qdq_bytes(
     return data, info
 
 
+def qdq_like(float_onnx, qdq: onnx.ModelProto) -> bytes:
+    """``float_onnx`` quantized with the scales and zero points of ``qdq``, a QDQ file this writer
+    made of the same network (at another input size, say): every activation gets the QParams
+    of its namesake, weights and biases are quantized as ``write_qdq`` always does them.
+
+    Given the float model ``qdq`` was made from, this reproduces ``qdq`` byte for byte.
+    """
+    meta = {p.key: p.value for p in qdq.metadata_props}
+    if meta.get("ddnd.quant.scheme") != "sq8":
+        raise DDNDError("the QDQ model was not written by ddnd-deploy's quantizer (no ddnd.quant.scheme sq8 "
+                        "metadata): quantize the float model at the size you want instead")
+    known = read_qparams(qdq)
+    graph = load_graph(float_onnx)
+    names = quantized_tensors(graph)
+    missing = [n for n in names if n not in known]
+    if missing:
+        raise DDNDError(f"the QDQ model has no scale for activation {missing[0]!r} of the float model "
+                        f"({len(missing)} missing): they are not the same network")
+    quant_meta = {k: v for k, v in meta.items() if k.startswith("ddnd.quant.")}
+    if not isinstance(float_onnx, (bytes, onnx.ModelProto)):
+        float_onnx = Path(float_onnx).read_bytes()
+    if isinstance(float_onnx, bytes):
+        quant_meta["ddnd.quant.source_sha256"] = hashlib.sha256(float_onnx).hexdigest()
+    model = write_qdq(graph, {n: known[n] for n in names}, quant_meta)
+    return model.SerializeToString(deterministic=True)
+
+
 def quantize_model(
     float_onnx,
     calib_src,
@@ -134,6 +168,7 @@ def quantize_model(
     progress: bool = True,
     snap: bool = DEFAULT_SNAP,
     int16_head: bool = DEFAULT_INT16_HEAD,
+    rounding: str = DEFAULT_ROUNDING,
     weight_rounding: dict | None = None,
 ) -> dict:
     """Quantize ``float_onnx`` on frames from ``calib_src`` and write the QDQ ONNX atomically to ``out``.
@@ -149,7 +184,8 @@ def quantize_model(
     _, channels, height, width = graph.tensors[graph.inputs[0]].shape
     frames, names = load_frames(calib_src, height, width, limit=limit, channels=channels)
     data, info = qdq_bytes(float_onnx, frames, method, percentile, symmetric, int16, cache_dir, use_cache, progress,
-                           snap=snap, int16_head=int16_head, weight_rounding=weight_rounding)
+                           snap=snap, int16_head=int16_head, rounding=rounding,
+                           weight_rounding=weight_rounding)
     write_bytes(out, data)
     return {
         "output": str(out),
@@ -158,6 +194,7 @@ def quantize_model(
         "percentile": percentile if uses_percentile(method) else None,
         "symmetric": bool(symmetric),
         "snap": bool(snap),
+        "rounding": rounding,
         "frames": len(names),
         "input": [1, channels, height, width],
         "bytes": len(data),

@@ -12,6 +12,11 @@ are exact against the QDQ model; a chain of such regions that all derive from on
 The network input is the camera's uint8 pixel: the graph's float input is pixel / 255, and
 whatever elementwise ops follow it (the (x - 0.45) / 0.225 normalisation) fold into the
 first LUT, so the IntGraph input is the uint8 image (scale 1/255, zero point 0).
+
+The rounding mode of the graph (``IntGraph.rounding``, fixedpoint.py) is chosen here: the
+``rounding`` argument, else the model's ``ddnd.rounding`` metadata (``ddnd-deploy quantize
+--rounding`` writes it), else ``gap8``. ``ort`` reproduces ONNX Runtime's float32 arithmetic
+bit for bit; ``gap8`` gives every op 32-bit integer arithmetic (exact sums, one requantization).
 """
 
 from __future__ import annotations
@@ -23,18 +28,40 @@ import onnx
 from onnx import numpy_helper
 
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.ir.lowerable import OpView, check_op
+from ddnd_deploy.onnx_static import evaluate_node, infer_shapes, shape_slice, static_shapes
+from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, ROUNDINGS, check_rounding
 from ddnd_deploy.quant.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant import lower_ops
+from ddnd_deploy.quant.fold_tables import fold_tables, fuse_output_tables, fuse_reflect_pads
+from ddnd_deploy.quant.lower_tables import SHAPE_OPS
 
 ONNX_DTYPES = {onnx.TensorProto.INT8: "int8", onnx.TensorProto.UINT8: "uint8",
                onnx.TensorProto.INT16: "int16"}
+ROUNDING_KEY = "ddnd.rounding"   # QDQ metadata_props key: the rounding the model is lowered with
+
+
+def model_rounding(model: onnx.ModelProto, source: str = "the model") -> str | None:
+    """The rounding a QDQ model asks for in its metadata (None when it says nothing)."""
+    value = next((p.value for p in model.metadata_props if p.key == ROUNDING_KEY), None)
+    if value is not None and value not in ROUNDINGS:
+        raise DDNDError(f"{source}: metadata {ROUNDING_KEY}={value!r} is not a rounding mode; "
+                        f"expected one of {', '.join(ROUNDINGS)} (or pass --rounding)")
+    return value
+
+
+def resolve_rounding(rounding: str | None, model: onnx.ModelProto, source: str = "the model") -> str:
+    """``rounding`` when given, else the model's ddnd.rounding metadata, else the default."""
+    if rounding is not None:
+        return check_rounding(rounding)
+    return model_rounding(model, source) or DEFAULT_ROUNDING
 
 
 class QDQModel:
     """Indexes of a QDQ model: producers, folded constants, shapes, quantized tensors."""
 
     def __init__(self, model: onnx.ModelProto):
-        self.model = onnx.shape_inference.infer_shapes(model, data_prop=True)
+        self.model = infer_shapes(model, "ONNX shape inference failed on the QDQ model", data_prop=True)
         g = self.model.graph
         self.graph = g
         self.nodes = list(g.node)
@@ -69,11 +96,7 @@ class QDQModel:
                 self.dq_source[n.output[0]] = n.input[0]
 
     def _read_shapes(self, graph) -> None:
-        for vi in list(graph.value_info) + list(graph.input) + list(graph.output):
-            dims = vi.type.tensor_type.shape.dim
-            if dims and all(d.HasField("dim_value") for d in dims) or (
-                    not dims and vi.type.tensor_type.HasField("shape")):
-                self.shapes[vi.name] = tuple(int(d.dim_value) for d in dims)
+        self.shapes.update(static_shapes(graph))
 
     def _infer_shapes_with_constants(self) -> None:
         """Shape inference again with every folded constant as an initializer (torch's
@@ -88,17 +111,13 @@ class QDQModel:
                                        list(g.initializer) + inits)
         m = onnx.helper.make_model(graph, opset_imports=list(self.model.opset_import))
         m.ir_version = self.model.ir_version
-        self._read_shapes(onnx.shape_inference.infer_shapes(m, data_prop=True).graph)
+        self._read_shapes(infer_shapes(m, data_prop=True).graph)
 
     def _fold_constants(self) -> None:
-        from onnx.reference import ReferenceEvaluator
-
         for n in self.nodes:
             if n.op_type == "Shape" and n.input[0] in self.shapes:
-                shape = np.array(self.shapes[n.input[0]], dtype=np.int64)
-                start = next((a.i for a in n.attribute if a.name == "start"), 0)
-                end = next((a.i for a in n.attribute if a.name == "end"), len(shape))
-                self.const[n.output[0]] = shape[start:end]
+                self.const[n.output[0]] = shape_slice(self.shapes[n.input[0]], self.attr(n, "start", 0),
+                                                      self.attr(n, "end", None))
                 continue
             ins = [i for i in n.input if i]
             if n.op_type == "QuantizeLinear" and ins[0] not in self.const:
@@ -113,14 +132,8 @@ class QDQModel:
                     scale, zp = scale.reshape(shape), np.reshape(zp, shape) if np.size(zp) > 1 else zp
                 self.const[n.output[0]] = ((q - zp) * scale).astype(np.float32)
             elif all(i in self.const for i in ins):
-                graph = onnx.helper.make_graph(
-                    [n], "fold", [], [onnx.helper.make_tensor_value_info(o, 0, None) for o in n.output],
-                    [numpy_helper.from_array(np.asarray(self.const[i]), i) for i in ins])
-                opset = [o for o in self.model.opset_import]
-                sub = onnx.helper.make_model(graph, opset_imports=opset)
-                outs = ReferenceEvaluator(sub).run(None, {})
-                for name, val in zip(n.output, outs):
-                    self.const[name] = np.asarray(val)
+                for name, val in zip(n.output, evaluate_node(n, self.const, self.model.opset_import)):
+                    self.const[name] = val
 
     def attr(self, node, name, default=None):
         for a in node.attribute:
@@ -166,8 +179,18 @@ def _region(qm: QDQModel, start: str):
     return nodes, inputs
 
 
-def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
-    """QDQ ONNX (path or ModelProto) -> IntGraph (nodes in execution order, every tensor)."""
+def lower_qdq(model: str | Path | onnx.ModelProto, rounding: str | None = None,
+              fuse: bool = True) -> IntGraph:
+    """QDQ ONNX (path or ModelProto) -> IntGraph (nodes in execution order, every tensor).
+
+    ``rounding`` ("gap8" or "ort"; None: the model's ddnd.rounding metadata, else gap8) is how
+    every requantization of the graph rounds (``IntGraph.rounding``). ``fuse`` (the default)
+    folds per-element 8-bit chains into tables, moves activation tables into their producers'
+    output stage and reflection pads into their convolutions (fold_tables): the outputs are the
+    same bits, fewer intermediate tensors exist. ``fuse=False`` keeps one node per quantized op.
+    """
+    if rounding is not None:
+        check_rounding(rounding)
     if not isinstance(model, onnx.ModelProto):
         path = Path(model)
         try:
@@ -177,7 +200,9 @@ def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
         source = str(path)
     else:
         source = model.graph.name
+    rounding = resolve_rounding(rounding, model, source)
     qm = QDQModel(model)
+    check_lowerable(qm)
     if len(qm.inputs) != 1:
         raise DDNDError(f"the QDQ model must have one image input, it has {qm.inputs}")
     image = qm.inputs[0]
@@ -189,7 +214,7 @@ def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
                             "quantize the model to QDQ with every output quantized")
         out_alias[qm.dq_source[o]] = o
 
-    b = lower_ops.Builder(qm)
+    b = lower_ops.Builder(qm, rounding)
     shape = qm.shapes.get(image)
     if shape is None or len(shape) != 4 or shape[:2] != (1, 1):
         raise DDNDError(f"image input {image!r} must have static shape 1x1xHxW, got {shape}")
@@ -212,9 +237,28 @@ def lower_qdq(model: str | Path | onnx.ModelProto) -> IntGraph:
         b.lower_region(n, nodes, inputs, name)
 
     b.eliminate_dead([b.int_name[qm.dq_source[o]] for o in graph_outputs])
-    return IntGraph(
+    graph = IntGraph(
         nodes=b.nodes, tensors={k: v for k, v in b.tensors.items() if k in b.live_tensors()},
         inputs=[image], outputs=graph_outputs,
         meta={"scheme": "sq8", "source": source, "input_size": list(shape[2:]),
               "input_dtype": "uint8", "input_scale": 1.0 / 255.0,
-              "producer": model.producer_name})
+              "producer": model.producer_name},
+        rounding=rounding)
+    return fuse_output_tables(fuse_reflect_pads(fold_tables(graph))) if fuse else graph
+
+
+def check_lowerable(qm: QDQModel) -> None:
+    """The lowering's supported-op check on every float op of the QDQ model, before any is lowered:
+    an op no handler takes, or one whose attributes ``ir.lowerable`` refuses, is one line naming
+    the node, the op and what is supported."""
+    known = (set(lower_ops.SUPPORTED) | lower_ops.ELEMENTWISE | lower_ops.L2NORM | SHAPE_OPS
+             | {"QuantizeLinear", "DequantizeLinear"})
+    for n in qm.nodes:
+        if n.output and all(o in qm.const for o in n.output):
+            continue                                  # folded into a constant
+        if n.op_type not in known:
+            raise DDNDError(f"node {n.name!r} ({n.op_type}): op {n.op_type} cannot be lowered to the integer "
+                            f"graph; supported ops: {', '.join(lower_ops.SUPPORTED)}")
+        check_op(OpView(n.name, n.op_type, {a.name: onnx.helper.get_attribute_value(a) for a in n.attribute},
+                        tuple(n.input), tuple(qm.shapes.get(i) for i in n.input),
+                        tuple(qm.shapes.get(o) for o in n.output), tuple(qm.const.get(i) for i in n.input)))

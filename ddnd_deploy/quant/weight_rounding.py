@@ -269,8 +269,6 @@ def improve_rounding(graph: Graph, frames: np.ndarray, build_qdq, adaround: bool
     """
     import torch
 
-    from ddnd_deploy.quant.qdq import quantize_weight
-
     torch.manual_seed(seed)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # deterministic, and far faster than two threads on a busy machine

@@ -2,9 +2,32 @@
 
 from __future__ import annotations
 
+import tempfile
+
 import numpy as np
 
+from ddnd_deploy.emit.build import rv32_missing
+from ddnd_deploy.emit.check import run_emitted
+from ddnd_deploy.quant.oracle import dequantize
 from ddnd_deploy.verify.executors import OUTPUT, ExecutorResult
+from ddnd_deploy.verify.gvsoc import gvsoc_outputs
+
+
+def check_c_rounding(c_build, rounding: str) -> None:
+    """Refuse an emitted C folder whose ddnd_rounding.h names another rounding than the graph's
+    (its C could only differ from the oracle)."""
+    import re
+    from pathlib import Path
+
+    from ddnd_deploy.errors import DDNDError
+
+    header = Path(c_build) / "ddnd_rounding.h"
+    m = re.search(r'#define DDND_ROUNDING_NAME "(\w+)"', header.read_text()) if header.is_file() else None
+    if m is None:
+        raise DDNDError(f"{c_build}: no ddnd_rounding.h naming its rounding; re-emit the C with ddnd-deploy emit")
+    if m.group(1) != rounding:
+        raise DDNDError(f"{c_build} was emitted with the {m.group(1)} rounding but the model is verified with "
+                        f"{rounding}; emit and verify with the same --rounding")
 
 
 def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv32_frames: int | None = None,
@@ -15,10 +38,6 @@ def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv
     held-out frames against 4.0 s for one), so it sees the first ``rv32_frames`` frames (None:
     all of them, the default); the host build sees them all.
     """
-    from ddnd_deploy.emit.build import rv32_missing
-    from ddnd_deploy.emit.check import run_emitted
-    from ddnd_deploy.quant.oracle import dequantize
-
     targets = [("c_host", "host", len(frames))]
     missing = rv32_missing()
     n_rv32 = len(frames) if rv32_frames is None else min(rv32_frames, len(frames))
@@ -43,11 +62,6 @@ def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv
 def run_gvsoc_executor(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray,
                        estimated_cycles: dict | None = None) -> ExecutorResult:
     """c_gvsoc: the GAP8 application on GVSoC (8 cluster cores), frames from host files."""
-    import tempfile
-
-    from ddnd_deploy.quant.oracle import dequantize
-    from ddnd_deploy.verify.gvsoc import gvsoc_outputs
-
     with tempfile.TemporaryDirectory(prefix="ddnd-gvsoc-") as tmp:
         entry = gvsoc_outputs(c_build, graph, list(frames), tmp, estimated_cycles)
     outs = entry.pop("outputs")

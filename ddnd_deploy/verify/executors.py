@@ -16,7 +16,10 @@ import onnx
 
 from ddnd_deploy.data.frames import frame_to_input
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.ir import load_graph, to_onnx
+from ddnd_deploy.onnx_static import infer_shapes
 from ddnd_deploy.ortsession import ort_session as session
+from ddnd_deploy.quant.oracle import dequantize, run_oracle
 
 OUTPUT = "disp_0"
 
@@ -78,15 +81,13 @@ class FloatProbe:
 
     def __init__(self, float_onnx, names: list[str], as_ir: bool = False):
         if as_ir:
-            from ddnd_deploy.ir import load_graph, to_onnx
-
             graph = load_graph(float_onnx)
             known = {n for n in graph.tensors if n not in graph.inputs}
             self.names = [n for n in names if n in known]
             model = to_onnx(graph, extra_outputs=self.names, with_shapes=False).SerializeToString()
         else:
             proto = onnx.load(str(float_onnx))
-            known = {vi.name for vi in onnx.shape_inference.infer_shapes(proto).graph.value_info}
+            known = {vi.name for vi in infer_shapes(proto).graph.value_info}
             known |= {o.name for o in proto.graph.output}
             self.names = [n for n in names if n in known]
             model = with_all_outputs(proto, self.names)
@@ -98,8 +99,6 @@ class FloatProbe:
 
 def run_oracle_all(graph, frames: np.ndarray) -> tuple[ExecutorResult, list[dict]]:
     """The numpy oracle on every frame: the result, and every frame's integer tensors."""
-    from ddnd_deploy.quant.oracle import dequantize, run_oracle
-
     out = graph.outputs[graph.outputs.index(OUTPUT)] if OUTPUT in graph.outputs else graph.outputs[0]
     envs = [run_oracle(graph, f) for f in frames]
     q = np.stack([e[out].reshape(frames.shape[1:]) for e in envs]).astype(np.int64)
@@ -109,6 +108,7 @@ def run_oracle_all(graph, frames: np.ndarray) -> tuple[ExecutorResult, list[dict
 
 def ort_quantize_static(float_onnx, calib_frames: np.ndarray) -> bytes:
     """ONNX Runtime's own static quantizer: QDQ, per-channel, MinMax, otherwise default options."""
+    # ORT's quantizer loads slowly and only the peer executor needs it
     from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod, QuantFormat, quantize_static
 
     first = session(float_onnx).get_inputs()[0].name

@@ -25,10 +25,17 @@
 #ifndef DDND_DOT_H
 #define DDND_DOT_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #include "ddnd_arith.h"
 #include "ddnd_port.h"
+
+#if !defined(DDND_DOT_BY4) && defined(__SSE2__) && !defined(DDND_NO_SIMD)
+#include <emmintrin.h>
+#include <string.h>
+#define DDND_DOT_SSE2 1 /* x86 hosts: ddnd_dot4x2 by SSE2 intrinsics (exact integer sums) */
+#endif
 
 #define DDND_KALIGN 16 /* weight rows and im2col columns are padded to a multiple of this */
 #define DDND_JBLOCK 32 /* output columns accumulated together in matmul_act */
@@ -67,11 +74,17 @@ static inline void ddnd_interior(int32_t n_out, int32_t n_in, int32_t stride, in
     *lo = *lo > *hi ? *hi : *lo;
 }
 
-/* Requantize and store y[i] as int8 or int16 (out16 is a constant once inlined). */
+/* Requantize and store y[i] as int8 or int16 (out16 is a constant once inlined); with a
+ * table (an activation fused into this layer, fold_tables.fuse_output_tables), the stored
+ * value is lut[v + 128] of the int8 requantized v. */
 DDND_INLINE void ddnd_store(void *y, int64_t i, int32_t out16, int64_t acc, int32_t m,
-                            int32_t s, int32_t zp, int32_t qmin, int32_t qmax)
+                            int32_t s, int32_t zp, int32_t qmin, int32_t qmax,
+                            const int8_t *lut)
 {
-    const int32_t v = ddnd_requantize(acc, m, s, zp, qmin, qmax);
+    int32_t v = ddnd_requantize(acc, m, s, zp, qmin, qmax);
+    if (lut != NULL) {
+        v = lut[v + 128];
+    }
     if (out16) {
         ((int16_t *)y)[i] = (int16_t)v;
     } else {
@@ -135,44 +148,158 @@ DDND_INLINE void ddnd_dot2x1(const int8_t *c0, const int8_t *c1, const int8_t *w
     s[1] = s1;
 }
 
+/* s[4 * p + r] = column p . weight row r, for columns c0, c1 and four weight rows stored
+ * interleaved (ddnd_interleave4: 4 bytes of row 0, of row 1, of row 2, of row 3, then the next
+ * 4 bytes of each), over k int8 (a multiple of DDND_KALIGN). Eight accumulators: each 4-byte
+ * load of a column feeds four dot products and each weight word two, so a step of 8 bytes
+ * takes 12 loads for 16 four-way dot products. Overflow as ddnd_dot2x2. */
+DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k,
+                             int32_t s[8])
+{
+    int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0, s4 = 0, s5 = 0, s6 = 0, s7 = 0;
+#if defined(DDND_DOT_BY4)
+    const int8_t *const end = c0 + k;
+    for (; c0 < end; c0 += 8, c1 += 8, w += 32) {
+        s0 = DDND_SDOT4(s0, c0, w);
+        s1 = DDND_SDOT4(s1, c0, w + 4);
+        s2 = DDND_SDOT4(s2, c0, w + 8);
+        s3 = DDND_SDOT4(s3, c0, w + 12);
+        s4 = DDND_SDOT4(s4, c1, w);
+        s5 = DDND_SDOT4(s5, c1, w + 4);
+        s6 = DDND_SDOT4(s6, c1, w + 8);
+        s7 = DDND_SDOT4(s7, c1, w + 12);
+        s0 = DDND_SDOT4(s0, c0 + 4, w + 16);
+        s1 = DDND_SDOT4(s1, c0 + 4, w + 20);
+        s2 = DDND_SDOT4(s2, c0 + 4, w + 24);
+        s3 = DDND_SDOT4(s3, c0 + 4, w + 28);
+        s4 = DDND_SDOT4(s4, c1 + 4, w + 16);
+        s5 = DDND_SDOT4(s5, c1 + 4, w + 20);
+        s6 = DDND_SDOT4(s6, c1 + 4, w + 24);
+        s7 = DDND_SDOT4(s7, c1 + 4, w + 28);
+    }
+#elif defined(DDND_DOT_SSE2)
+    /* x86 hosts: per 4-byte step the 16 weight bytes (4 rows x 4) widened to int16 and
+     * multiplied by the step's 4 column bytes broadcast (pmaddwd: pairs summed into int32) */
+    const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
+    const __m128i zero = _mm_setzero_si128();
+    __m128i p01 = zero, p23 = zero, q01 = zero, q23 = zero;
+    uint32_t q;
+    int32_t t[4];
+    for (q = 0; q < n; q += 4) {
+        const __m128i wv = _mm_loadu_si128((const __m128i *)(const void *)(w + 4 * q));
+        const __m128i w01 = _mm_srai_epi16(_mm_unpacklo_epi8(wv, wv), 8);
+        const __m128i w23 = _mm_srai_epi16(_mm_unpackhi_epi8(wv, wv), 8);
+        int32_t u0, u1;
+        __m128i a0, a1;
+        memcpy(&u0, c0 + q, 4);
+        memcpy(&u1, c1 + q, 4);
+        a0 = _mm_set1_epi32(u0);
+        a1 = _mm_set1_epi32(u1);
+        a0 = _mm_srai_epi16(_mm_unpacklo_epi8(a0, a0), 8);
+        a1 = _mm_srai_epi16(_mm_unpacklo_epi8(a1, a1), 8);
+        p01 = _mm_add_epi32(p01, _mm_madd_epi16(w01, a0));
+        p23 = _mm_add_epi32(p23, _mm_madd_epi16(w23, a0));
+        q01 = _mm_add_epi32(q01, _mm_madd_epi16(w01, a1));
+        q23 = _mm_add_epi32(q23, _mm_madd_epi16(w23, a1));
+    }
+    _mm_storeu_si128((__m128i *)(void *)t, p01);
+    s0 = t[0] + t[1];
+    s1 = t[2] + t[3];
+    _mm_storeu_si128((__m128i *)(void *)t, p23);
+    s2 = t[0] + t[1];
+    s3 = t[2] + t[3];
+    _mm_storeu_si128((__m128i *)(void *)t, q01);
+    s4 = t[0] + t[1];
+    s5 = t[2] + t[3];
+    _mm_storeu_si128((__m128i *)(void *)t, q23);
+    s6 = t[0] + t[1];
+    s7 = t[2] + t[3];
+#else
+    const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
+    uint32_t q, b;
+    for (q = 0; q < n; q += 4) {
+        const int8_t *wq = w + 4 * q;
+        for (b = 0; b < 4; ++b) {
+            const int32_t a0 = c0[q + b], a1 = c1[q + b];
+            s0 += a0 * wq[b];
+            s1 += a0 * wq[4 + b];
+            s2 += a0 * wq[8 + b];
+            s3 += a0 * wq[12 + b];
+            s4 += a1 * wq[b];
+            s5 += a1 * wq[4 + b];
+            s6 += a1 * wq[8 + b];
+            s7 += a1 * wq[12 + b];
+        }
+    }
+#endif
+    s[0] = s0;
+    s[1] = s1;
+    s[2] = s2;
+    s[3] = s3;
+    s[4] = s4;
+    s[5] = s5;
+    s[6] = s6;
+    s[7] = s7;
+}
+
 /* The weight rows of one layer and their requantization. */
 typedef struct {
-    const int8_t *weight;  /* (n_out, k) int8 rows, k a multiple of DDND_KALIGN */
+    const int8_t *weight;  /* (n_out, k) int8 rows, k a multiple of DDND_KALIGN; grouped:
+                            * each whole group of 4 rows interleaved (ddnd_dot4x2), the
+                            * n_out % 4 last rows plain; else every row plain */
     const int32_t *bias;   /* bias_fold: the input zero point folded in */
     const int32_t *multiplier, *shift;
-    int32_t n_out, k, y_zp, qmin, qmax;
+    const int8_t *lut;     /* NULL, or the fused activation's table (ddnd_store) */
+    int32_t n_out, k, grouped, y_zp, qmin, qmax;
     int64_t out_stride;    /* distance in y between consecutive output rows (channels) */
 } ddnd_rows_t;
 
 /* Columns c0, c1 times every weight row: y[o * out_stride + i0] and [... + i1] (i1 < 0: c1
- * is a stand-in, nothing stored). The accumulator bias_fold + dot is the oracle's acc. */
-DDND_INLINE void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
+ * is a stand-in, nothing stored). The accumulator bias_fold + dot is the oracle's acc. One
+ * copy (not inlined) for every caller: its output stage is the larger part of the kernels'
+ * code, and the GAP8's L2 holds the code beside the activation arena. */
+DDND_KERNEL void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
                                  void *y, int64_t i0, int64_t i1, int32_t out16)
 {
-    int32_t o, s[4];
-    for (o = 0; o + 1 < r->n_out; o += 2) {
+    int32_t o, j, s[8];
+    for (o = 0; r->grouped && o + 3 < r->n_out; o += 4) {
+        const int64_t y0 = (int64_t)o * r->out_stride;
+        ddnd_dot4x2(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
+        for (j = 0; j < 4; ++j) {
+            ddnd_store(y, y0 + j * r->out_stride + i0, out16, (int64_t)r->bias[o + j] + s[j],
+                       r->multiplier[o + j], r->shift[o + j], r->y_zp, r->qmin, r->qmax, r->lut);
+        }
+        if (i1 >= 0) {
+            for (j = 0; j < 4; ++j) {
+                ddnd_store(y, y0 + j * r->out_stride + i1, out16,
+                           (int64_t)r->bias[o + j] + s[4 + j], r->multiplier[o + j],
+                           r->shift[o + j], r->y_zp, r->qmin, r->qmax, r->lut);
+            }
+        }
+    }
+    for (; o + 1 < r->n_out; o += 2) {
         const int8_t *w0 = r->weight + (int64_t)o * r->k;
         const int64_t y0 = (int64_t)o * r->out_stride;
         ddnd_dot2x2(c0, c1, w0, w0 + r->k, r->k, s);
         ddnd_store(y, y0 + i0, out16, (int64_t)r->bias[o] + s[0], r->multiplier[o],
-                   r->shift[o], r->y_zp, r->qmin, r->qmax);
+                   r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
         ddnd_store(y, y0 + r->out_stride + i0, out16, (int64_t)r->bias[o + 1] + s[1],
-                   r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax);
+                   r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax, r->lut);
         if (i1 >= 0) {
             ddnd_store(y, y0 + i1, out16, (int64_t)r->bias[o] + s[2], r->multiplier[o],
-                       r->shift[o], r->y_zp, r->qmin, r->qmax);
+                       r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
             ddnd_store(y, y0 + r->out_stride + i1, out16, (int64_t)r->bias[o + 1] + s[3],
-                       r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax);
+                       r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax, r->lut);
         }
     }
     if (o < r->n_out) {
         const int64_t y0 = (int64_t)o * r->out_stride;
         ddnd_dot2x1(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
         ddnd_store(y, y0 + i0, out16, (int64_t)r->bias[o] + s[0], r->multiplier[o],
-                   r->shift[o], r->y_zp, r->qmin, r->qmax);
+                   r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
         if (i1 >= 0) {
             ddnd_store(y, y0 + i1, out16, (int64_t)r->bias[o] + s[1], r->multiplier[o],
-                       r->shift[o], r->y_zp, r->qmin, r->qmax);
+                       r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
         }
     }
 }

@@ -10,21 +10,52 @@
 #include "ddnd_dot.h"
 
 /* The im2col column of output pixel (iy0, ix0) = its window's top-left input position, in
- * weight order (ci, ky, kx): x inside the image, x_zp on padded taps, 0 from k to k_pad. */
+ * weight order (ci, ky, kx): x inside the image, on padded taps x_zp or, when reflect, the
+ * mirrored tap (row -1 reads row 1, row h reads row h - 2: kernels.pad_reflect's mapping), 0
+ * from k to k_pad. In a tile, the rows past the image's top or bottom edge are the band's. */
 static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_t h, int32_t w,
                                int32_t kh, int32_t kw, int32_t dil_h, int32_t dil_w,
-                               int32_t iy0, int32_t ix0, int32_t k_pad, int8_t *col)
+                               int32_t iy0, int32_t ix0, int32_t k_pad, int32_t reflect,
+                               int8_t *col)
 {
     const int64_t plane = (int64_t)h * w;
     int8_t *p = col;
     int32_t ci, ky, kx;
     if (iy0 >= 0 && iy0 + (kh - 1) * dil_h < h && ix0 >= 0 && ix0 + (kw - 1) * dil_w < w) {
         const int8_t *win = x + (int64_t)iy0 * w + ix0; /* interior: no checks */
-        for (ci = 0; ci < cin; ++ci, win += plane) {
-            const int8_t *row = win;
-            for (ky = 0; ky < kh; ++ky, row += (int64_t)dil_h * w) {
+        const int64_t step = (int64_t)dil_h * w;
+        if (kw == 3 && dil_w == 1) {  /* the common 3-wide window: one unrolled run per row */
+            for (ci = 0; ci < cin; ++ci, win += plane) {
+                const int8_t *row = win;
+                for (ky = 0; ky < kh; ++ky, row += step, p += 3) {
+                    p[0] = row[0];
+                    p[1] = row[1];
+                    p[2] = row[2];
+                }
+            }
+        } else if (kw == 1 && kh == 1) {  /* pointwise: one byte per channel plane */
+            for (ci = 0; ci < cin; ++ci, win += plane) {
+                *p++ = *win;
+            }
+        } else {
+            for (ci = 0; ci < cin; ++ci, win += plane) {
+                const int8_t *row = win;
+                for (ky = 0; ky < kh; ++ky, row += step) {
+                    for (kx = 0; kx < kw; ++kx) {
+                        *p++ = row[kx * dil_w];
+                    }
+                }
+            }
+        }
+    } else if (reflect) {
+        for (ci = 0; ci < cin; ++ci) {
+            for (ky = 0; ky < kh; ++ky) {
+                int32_t iy = iy0 + ky * dil_h;
+                iy = iy < 0 ? -iy : (iy >= h ? 2 * h - 2 - iy : iy);
                 for (kx = 0; kx < kw; ++kx) {
-                    *p++ = row[kx * dil_w];
+                    int32_t ix = ix0 + kx * dil_w;
+                    ix = ix < 0 ? -ix : (ix >= w ? 2 * w - 2 - ix : ix);
+                    *p++ = x[ci * plane + (int64_t)iy * w + ix];
                 }
             }
         }
@@ -46,47 +77,60 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
 }
 
 /* conv2d (groups = 1; pointwise is the 1x1 case) by im2col over pairs of output pixels.
- * Core's slice: output rows. weight is (cout, k_pad). Overflow: ddnd_dot2x2; the int64 sum
+ * Core's slice: a run of output pixels. weight is (cout, k_pad) rows, in groups of 4
+ * interleaved when grouped (ddnd_rows_t). Overflow: ddnd_dot2x2; the int64 sum
  * bias_fold + dot is what ddnd_requantize takes (|.| < 2^32). */
 DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t *weight,
                                      const int32_t *bias_fold, const int32_t *multiplier,
                                      const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                      int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                      int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
-                                     int32_t qmin, int32_t qmax, int32_t cin, int32_t h,
+                                     int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
-                                     int32_t k_pad, int8_t *scratch, void *y, int32_t out16,
-                                     int32_t core, int32_t n_cores)
+                                     int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch, void *y,
+                                     int32_t out16, int32_t core, int32_t n_cores)
 {
     const int32_t ho = (h + pad_t + pad_b - dil_h * (kh - 1) - 1) / stride_h + 1;
     const int32_t wo = (w + pad_l + pad_r - dil_w * (kw - 1) - 1) / stride_w + 1;
     int8_t *c0 = scratch, *c1 = scratch + k_pad;
     ddnd_rows_t r;
-    int32_t oy, ox, oy_begin, oy_end;
+    int32_t oy, ox, i, p_begin, p_end;
     r.weight = weight;
     r.bias = bias_fold;
     r.multiplier = multiplier;
     r.shift = shift;
     r.n_out = cout;
     r.k = k_pad;
+    r.grouped = grouped;
     r.y_zp = y_zp;
     r.qmin = qmin;
     r.qmax = qmax;
+    r.lut = lut;
     r.out_stride = (int64_t)ho * wo;
-    ddnd_split(ho, core, n_cores, &oy_begin, &oy_end);
-    for (oy = oy_begin; oy < oy_end; ++oy) {
-        const int32_t iy0 = oy * stride_h - pad_t;
-        for (ox = 0; ox < wo; ox += 2) {
-            const int64_t i0 = (int64_t)oy * wo + ox;
-            ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0,
-                        ox * stride_w - pad_l, k_pad, c0);
-            if (ox + 1 < wo) {
-                ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0,
-                            (ox + 1) * stride_w - pad_l, k_pad, c1);
-                ddnd_rows_apply(&r, c0, c1, y, i0, i0 + 1, out16);
-            } else {
-                ddnd_rows_apply(&r, c0, c0, y, i0, -1, out16);
+    /* the core's share: a run of output pixel pairs in raster order (pairs may straddle two
+     * rows), so that every core has work even when a tile holds a single output row */
+    ddnd_split((int32_t)((r.out_stride + 1) / 2), core, n_cores, &p_begin, &p_end);
+    p_begin *= 2;
+    p_end = 2 * p_end < r.out_stride ? 2 * p_end : (int32_t)r.out_stride;
+    oy = p_begin / wo;
+    ox = p_begin % wo;
+    for (i = p_begin; i < p_end; i += 2) {
+        ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
+                    ox * stride_w - pad_l, k_pad, reflect, c0);
+        if (++ox == wo) {
+            ox = 0;
+            ++oy;
+        }
+        if (i + 1 < p_end) {
+            ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
+                        ox * stride_w - pad_l, k_pad, reflect, c1);
+            ddnd_rows_apply(&r, c0, c1, y, i, i + 1, out16);
+            if (++ox == wo) {
+                ox = 0;
+                ++oy;
             }
+        } else {
+            ddnd_rows_apply(&r, c0, c0, y, i, -1, out16);
         }
     }
 }
@@ -98,14 +142,14 @@ DDND_KERNEL void ddnd_conv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *
                                      const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                      int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                      int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
-                                     int32_t qmin, int32_t qmax, int32_t cin, int32_t h,
+                                     int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
-                                     int32_t k_pad, int8_t *scratch, int8_t *y, int32_t core,
-                                     int32_t n_cores)
+                                     int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch, int8_t *y,
+                                     int32_t core, int32_t n_cores)
 {
     ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
-                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, cin, h, w, cout,
-                        kh, kw, k_pad, scratch, y, 0, core, n_cores);
+                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
+                        kh, kw, k_pad, grouped, reflect, scratch, y, 0, core, n_cores);
 }
 
 /* ddnd_conv2d_s8_y8 with int16 output. */
@@ -114,14 +158,14 @@ DDND_KERNEL void ddnd_conv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t 
                                       const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                       int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                       int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r,
-                                      int32_t qmin, int32_t qmax, int32_t cin, int32_t h,
+                                      int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                       int32_t w, int32_t cout, int32_t kh, int32_t kw,
-                                      int32_t k_pad, int8_t *scratch, int16_t *y, int32_t core,
-                                      int32_t n_cores)
+                                      int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch,
+                                      int16_t *y, int32_t core, int32_t n_cores)
 {
     ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
-                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, cin, h, w, cout,
-                        kh, kw, k_pad, scratch, y, 1, core, n_cores);
+                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
+                        kh, kw, k_pad, grouped, reflect, scratch, y, 1, core, n_cores);
 }
 
 /* One border output of a depthwise window at (iy0, ix0): x inside, x_zp on padded taps. */
@@ -149,7 +193,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                                        const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                        int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                        int32_t pad_t, int32_t pad_l, int32_t pad_b,
-                                       int32_t pad_r, int32_t qmin, int32_t qmax, int32_t c,
+                                       int32_t pad_r, int32_t qmin, int32_t qmax, const int8_t *lut, int32_t c,
                                        int32_t h, int32_t w, int32_t kh, int32_t kw, void *y,
                                        int32_t out16, int32_t core, int32_t n_cores)
 {
@@ -163,11 +207,39 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
         const int8_t *xp = x + (int64_t)ch * h * w;
         const int8_t *wk = weight + (int64_t)ch * kh * kw;
         const int64_t bias = bias_fold[ch];
+        const int32_t k3 = kh == 3 && kw == 3;
+        const int32_t w0 = wk[0], w1 = k3 ? wk[1] : 0, w2 = k3 ? wk[2] : 0, w3 = k3 ? wk[3] : 0;
+        const int32_t w4 = k3 ? wk[4] : 0, w5 = k3 ? wk[5] : 0, w6 = k3 ? wk[6] : 0;
+        const int32_t w7 = k3 ? wk[7] : 0, w8 = k3 ? wk[8] : 0;
         for (oy = 0; oy < ho; ++oy) {
             const int32_t iy0 = oy * stride_h - pad_t;
             const int32_t lo = (oy >= oy_lo && oy < oy_hi) ? ox_lo : wo;
             const int32_t hi = (oy >= oy_lo && oy < oy_hi) ? ox_hi : wo;
             const int64_t yrow = ((int64_t)ch * ho + oy) * wo;
+            if (k3) {  /* 3x3: the nine weights in registers */
+                for (ox = 0; ox < lo; ++ox) {
+                    ddnd_store(y, yrow + ox, out16,
+                               bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w,
+                                                     iy0, ox * stride_w - pad_l),
+                               multiplier[ch], shift[ch], y_zp, qmin, qmax, lut);
+                }
+                for (; ox < hi; ++ox) {
+                    const int8_t *r0 = xp + (int64_t)iy0 * w + ox * stride_w - pad_l;
+                    const int8_t *r1 = r0 + (int64_t)dil_h * w, *r2 = r1 + (int64_t)dil_h * w;
+                    const int32_t acc = w0 * r0[0] + w1 * r0[dil_w] + w2 * r0[2 * dil_w]
+                                        + w3 * r1[0] + w4 * r1[dil_w] + w5 * r1[2 * dil_w]
+                                        + w6 * r2[0] + w7 * r2[dil_w] + w8 * r2[2 * dil_w];
+                    ddnd_store(y, yrow + ox, out16, bias + acc, multiplier[ch], shift[ch], y_zp,
+                               qmin, qmax, lut);
+                }
+                for (; ox < wo; ++ox) {
+                    ddnd_store(y, yrow + ox, out16,
+                               bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w,
+                                                     iy0, ox * stride_w - pad_l),
+                               multiplier[ch], shift[ch], y_zp, qmin, qmax, lut);
+                }
+                continue;
+            }
             for (ox = 0; ox < wo; ++ox) {
                 int32_t acc = 0;
                 if (ox >= lo && ox < hi) {
@@ -182,7 +254,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                                          ox * stride_w - pad_l);
                 }
                 ddnd_store(y, yrow + ox, out16, bias + acc, multiplier[ch], shift[ch], y_zp,
-                           qmin, qmax);
+                           qmin, qmax, lut);
             }
         }
     }
@@ -194,12 +266,12 @@ DDND_KERNEL void ddnd_dwconv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t
                                        const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                        int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                        int32_t pad_t, int32_t pad_l, int32_t pad_b,
-                                       int32_t pad_r, int32_t qmin, int32_t qmax, int32_t c,
+                                       int32_t pad_r, int32_t qmin, int32_t qmax, const int8_t *lut, int32_t c,
                                        int32_t h, int32_t w, int32_t kh, int32_t kw, int8_t *y,
                                        int32_t core, int32_t n_cores)
 {
     ddnd_dwconv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
-                          stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, c, h,
+                          stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, c, h,
                           w, kh, kw, y, 0, core, n_cores);
 }
 
@@ -209,12 +281,12 @@ DDND_KERNEL void ddnd_dwconv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_
                                         const int32_t *shift, int32_t y_zp, int32_t stride_h,
                                         int32_t stride_w, int32_t dil_h, int32_t dil_w,
                                         int32_t pad_t, int32_t pad_l, int32_t pad_b,
-                                        int32_t pad_r, int32_t qmin, int32_t qmax, int32_t c,
+                                        int32_t pad_r, int32_t qmin, int32_t qmax, const int8_t *lut, int32_t c,
                                         int32_t h, int32_t w, int32_t kh, int32_t kw, int16_t *y,
                                         int32_t core, int32_t n_cores)
 {
     ddnd_dwconv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
-                          stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, c, h,
+                          stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, c, h,
                           w, kh, kw, y, 1, core, n_cores);
 }
 
@@ -238,7 +310,7 @@ static inline const int8_t *ddnd_padded_row(const int8_t *a, int32_t r, int32_t 
 DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
                                      const int32_t *bias_fold, const int32_t *multiplier,
                                      const int32_t *shift, int32_t y_zp, int32_t qmin,
-                                     int32_t qmax, int32_t rows, int32_t k, int32_t n,
+                                     int32_t qmax, const int8_t *lut, int32_t rows, int32_t k, int32_t n,
                                      int32_t k_pad, int8_t *scratch, void *y, int32_t out16,
                                      int32_t core, int32_t n_cores)
 {
@@ -250,9 +322,11 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
     r.shift = shift;
     r.n_out = n;
     r.k = k_pad;
+    r.grouped = 1;
     r.y_zp = y_zp;
     r.qmin = qmin;
     r.qmax = qmax;
+    r.lut = lut;
     r.out_stride = 1;
     ddnd_split(rows, core, n_cores, &begin, &end);
     for (row = begin; row < end; row += 2) {
@@ -270,11 +344,11 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
 DDND_KERNEL void ddnd_matmul_s8_y8(const int8_t *a, const int8_t *weight_t,
                                      const int32_t *bias_fold, const int32_t *multiplier,
                                      const int32_t *shift, int32_t y_zp, int32_t qmin,
-                                     int32_t qmax, int32_t rows, int32_t k, int32_t n,
+                                     int32_t qmax, const int8_t *lut, int32_t rows, int32_t k, int32_t n,
                                      int32_t k_pad, int8_t *scratch, int8_t *y, int32_t core,
                                      int32_t n_cores)
 {
-    ddnd_matmul_s8_body(a, weight_t, bias_fold, multiplier, shift, y_zp, qmin, qmax, rows, k,
+    ddnd_matmul_s8_body(a, weight_t, bias_fold, multiplier, shift, y_zp, qmin, qmax, lut, rows, k,
                         n, k_pad, scratch, y, 0, core, n_cores);
 }
 
@@ -282,11 +356,11 @@ DDND_KERNEL void ddnd_matmul_s8_y8(const int8_t *a, const int8_t *weight_t,
 DDND_KERNEL void ddnd_matmul_s8_y16(const int8_t *a, const int8_t *weight_t,
                                       const int32_t *bias_fold, const int32_t *multiplier,
                                       const int32_t *shift, int32_t y_zp, int32_t qmin,
-                                      int32_t qmax, int32_t rows, int32_t k, int32_t n,
+                                      int32_t qmax, const int8_t *lut, int32_t rows, int32_t k, int32_t n,
                                       int32_t k_pad, int8_t *scratch, int16_t *y, int32_t core,
                                       int32_t n_cores)
 {
-    ddnd_matmul_s8_body(a, weight_t, bias_fold, multiplier, shift, y_zp, qmin, qmax, rows, k,
+    ddnd_matmul_s8_body(a, weight_t, bias_fold, multiplier, shift, y_zp, qmin, qmax, lut, rows, k,
                         n, k_pad, scratch, y, 1, core, n_cores);
 }
 

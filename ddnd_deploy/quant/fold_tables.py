@@ -1,0 +1,197 @@
+"""Fold per-element chains of 8-bit integer nodes into one table lookup.
+
+A node whose every output element is a function of the same-position element of one 8-bit
+input (a 1x1 convolution with one input and one output channel, a requantization, an add or
+multiply with a scalar constant, a table) is a map of at most 256 input values. This pass
+tabulates such a node by running its own oracle kernel on every input value, so the table is
+the node's exact result by construction (in the graph's rounding, whatever it is), and then
+composes consecutive tables (t2[t1[q] - in_min2]) when the first one's output feeds nothing
+else. On the shipped model it turns the camera-pixel quantization and the encoder's input
+normalisation (a 1x1 convolution, ``(x - 0.45) / 0.225``) into one pass over the frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ddnd_deploy.quant.intgraph import DTYPES, IntGraph, IntNode, dtype_range
+from ddnd_deploy.quant.oracle import _call
+
+BYTE_TYPES = ("int8", "uint8")
+
+
+def _is_elementwise(node: IntNode, graph: IntGraph) -> bool:
+    """True where each output element depends on the same-position element of input 0 only."""
+    t = graph.tensors
+    if len(node.inputs) != 1 or len(node.outputs) != 1:
+        return False
+    x, y = t[node.inputs[0]], t[node.outputs[0]]
+    if tuple(x.shape) != tuple(y.shape):
+        return False
+    if node.op in ("lut", "requant"):
+        return True
+    if node.op == "pointwise":
+        return np.asarray(node.params["weight"]).shape[:2] == (1, 1)
+    if node.op in ("add", "mul"):
+        return "const" in node.params and np.asarray(node.params["const"]).size == 1
+    return False
+
+
+def _table(node: IntNode, graph: IntGraph) -> tuple[np.ndarray, int]:
+    """(table over every input value in order, the smallest input value) from the oracle."""
+    x = graph.tensors[node.inputs[0]]
+    lo, hi = dtype_range(x.dtype)
+    values = np.arange(lo, hi + 1, dtype=DTYPES[x.dtype])
+    shape = (1, 1, 1, values.size) if len(x.shape) == 4 else (values.size,)
+    view = IntGraph(nodes=[node], tensors={
+        node.inputs[0]: replace(x, shape=shape),
+        node.outputs[0]: replace(graph.tensors[node.outputs[0]], shape=shape)},
+        inputs=[node.inputs[0]], outputs=[node.outputs[0]], meta=graph.meta)
+    out = _call(node, view, {node.inputs[0]: values.reshape(shape)})
+    return np.asarray(out).reshape(-1), lo
+
+
+def _consumers(graph: IntGraph, tensor: str) -> list[IntNode]:
+    return [n for n in graph.nodes if tensor in n.inputs]
+
+
+def fold_tables(graph: IntGraph) -> IntGraph:
+    """The graph with per-element 8-bit nodes as tables and chains of tables composed."""
+    nodes = []
+    for node in graph.nodes:
+        x = graph.tensors[node.inputs[0]] if node.inputs else None
+        if (node.op != "lut" and x is not None and x.dtype in BYTE_TYPES
+                and _is_elementwise(node, graph)):
+            table, lo = _table(node, graph)
+            y = graph.tensors[node.outputs[0]]
+            node = IntNode(node.name, "lut", list(node.inputs), list(node.outputs),
+                           {"in_min": lo}, {"lut": table.astype(DTYPES[y.dtype])})
+        nodes.append(node)
+    graph = replace(graph, nodes=nodes)
+    changed = True
+    while changed:
+        changed = False
+        for i, first in enumerate(graph.nodes):
+            if first.op != "lut" or first.outputs[0] in graph.outputs:
+                continue
+            users = _consumers(graph, first.outputs[0])
+            if len(users) != 1 or users[0].op != "lut" or len(users[0].inputs) != 1:
+                continue
+            second = users[0]
+            t1 = np.asarray(first.params["lut"]).astype(np.int64)
+            t2 = np.asarray(second.params["lut"])
+            composed = IntNode(second.name, "lut", list(first.inputs), list(second.outputs),
+                               {"in_min": first.attrs["in_min"]},
+                               {"lut": t2[t1 - second.attrs["in_min"]]})
+            nodes = [n for n in graph.nodes if n is not first]
+            nodes[nodes.index(second)] = composed
+            tensors = {k: v for k, v in graph.tensors.items() if k != first.outputs[0]}
+            graph = replace(graph, nodes=nodes, tensors=tensors)
+            changed = True
+            break
+    return graph
+
+
+# ---- activation tables fused into the producing layer's output stage ---------------------
+
+FUSABLE = ("conv2d", "pointwise", "dwconv2d", "matmul")
+MAX_K_PAD = 1 << 16     # the fast kernels' int32 dot products: k_pad 2^14 < 2^31
+KALIGN = 16             # their weight rows are padded to a multiple of this
+
+
+def _fits_int32(v: np.ndarray) -> bool:
+    return bool(v.min(initial=0) >= -(1 << 31) and v.max(initial=0) < (1 << 31))
+
+
+def int8_fast_kernel(node: IntNode, graph: IntGraph) -> bool:
+    """Whether the C takes the int8 fast kernel (ddnd_kernels_fast.h) for a conv2d, pointwise,
+    dwconv2d or weight matmul: int8 input, int8/int16 output, the input zero point foldable
+    into an int32 bias (bias - x_zp sum(w)), padded rows within MAX_K_PAD. emit/calls.py asks
+    this, so the layers fuse_output_tables fuses are exactly those whose kernel can apply a table."""
+    t, p = graph.tensors, node.params
+    if node.op not in FUSABLE or (node.op == "matmul" and "weight" not in p):
+        return False
+    xi, yi = t[node.inputs[0]], t[node.outputs[0]]
+    if xi.dtype != "int8" or node.attrs.get("mid_dtype", yi.dtype) not in ("int8", "int16"):
+        return False
+    w = np.asarray(p["weight"]).astype(np.int64)
+    if node.op == "matmul":
+        rows = w.T
+    else:
+        cout, cin_g = w.shape[:2]
+        if node.op == "dwconv2d" and (cin_g != 1 or cout != xi.shape[1]):
+            return False
+        if node.op == "conv2d" and node.attrs.get("groups", 1) != 1:
+            return False
+        rows = w.reshape(cout, -1)
+    bias = np.broadcast_to(np.asarray(p["bias"]).reshape(-1).astype(np.int64), (rows.shape[0],))
+    k_pad = -(-rows.shape[1] // KALIGN) * KALIGN
+    return _fits_int32(bias - int(xi.zero_point) * rows.sum(axis=1)) and (
+        node.op == "dwconv2d" or k_pad <= MAX_K_PAD)
+
+
+def fuse_output_tables(graph: IntGraph) -> IntGraph:
+    """Each int8 table (an activation, or a requantization into a concat's scale) that is the
+    only reader of a fast-kernel layer's int8 output moves into that layer: the layer keeps its
+    own output quantization as ``mid_zero_point`` / ``mid_dtype`` and stores
+    ``out_lut[v + 128]`` of each requantized v (the oracle and ddnd_store do the same), and the
+    table's output becomes the layer's. One pass over memory and one activation buffer fewer."""
+    t = graph.tensors
+    nodes, dropped, fused = list(graph.nodes), set(), {}
+    for node in graph.nodes:
+        if node.op not in FUSABLE or "out_lut" in node.params:
+            continue
+        mid = t[node.outputs[0]]
+        users = _consumers(graph, mid.name)
+        if (mid.dtype != "int8" or mid.name in graph.outputs or len(users) != 1
+                or users[0].op != "lut" or t[users[0].outputs[0]].dtype != "int8"
+                or not int8_fast_kernel(node, graph)):
+            continue
+        table_node = users[0]
+        table = np.asarray(table_node.params["lut"]).reshape(-1)
+        lo = int(table_node.attrs["in_min"])
+        full = table[np.arange(-128, 128) - lo].astype(np.int8)     # indexed by v + 128
+        new = IntNode(node.name, node.op, list(node.inputs), list(table_node.outputs),
+                      {**node.attrs, "mid_zero_point": mid.zero_point, "mid_dtype": mid.dtype},
+                      {**node.params, "out_lut": full}, node.macs)
+        fused[id(node)] = new
+        dropped.add(id(table_node))
+    if not fused:
+        return graph
+    nodes = [fused.get(id(n), n) for n in nodes if id(n) not in dropped]
+    live = {x for n in nodes for x in (*n.inputs, *n.outputs)} | set(graph.inputs) | set(graph.outputs)
+    return replace(graph, nodes=nodes, tensors={k: v for k, v in t.items() if k in live})
+
+
+def fuse_reflect_pads(graph: IntGraph) -> IntGraph:
+    """A reflection pad read only by an unpadded convolution on the int8 fast kernel becomes
+    that convolution's own padding (``pad_mode`` reflect): its im2col reads the mirrored rows
+    and columns instead of a padded copy (the oracle pads, then convolves, as before)."""
+    t = graph.tensors
+    fused, dropped = {}, set()
+    for pad in graph.nodes:
+        if pad.op != "pad_reflect" or pad.outputs[0] in graph.outputs:
+            continue
+        users = _consumers(graph, pad.outputs[0])
+        if len(users) != 1 or users[0].op != "conv2d" or any(users[0].attrs["pads"]):
+            continue
+        conv = users[0]
+        x = t[pad.inputs[0]]
+        pt, pl, pb, pr = pad.attrs["pads"]
+        if max(pt, pb) >= x.shape[-2] or max(pl, pr) >= x.shape[-1]:
+            continue
+        new = IntNode(conv.name, conv.op, [pad.inputs[0], *conv.inputs[1:]], list(conv.outputs),
+                      {**conv.attrs, "pads": (pt, pl, pb, pr), "pad_mode": "reflect"},
+                      dict(conv.params), conv.macs)
+        view = replace(graph, tensors={**t, pad.outputs[0]: replace(t[pad.outputs[0]], zero_point=x.zero_point)})
+        if not int8_fast_kernel(new, view) or x.dtype != t[pad.outputs[0]].dtype:
+            continue
+        fused[id(conv)] = new
+        dropped.add(id(pad))
+    if not fused:
+        return graph
+    nodes = [fused.get(id(n), n) for n in graph.nodes if id(n) not in dropped]
+    live = {x for n in nodes for x in (*n.inputs, *n.outputs)} | set(graph.inputs) | set(graph.outputs)
+    return replace(graph, nodes=nodes, tensors={k: v for k, v in t.items() if k in live})
