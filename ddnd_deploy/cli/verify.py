@@ -33,22 +33,27 @@ REPO = Path(__file__).resolve().parents[2]
 @click.option("--min-within-1lsb", type=float, default=0.995, show_default=True)
 @click.option("--no-figures", is_flag=True, help="Skip the per-frame PNG figures.")
 @click.option("--no-peer", is_flag=True, help="Skip ONNX Runtime's quantize_static peer.")
+@click.option("--variant", "variants", multiple=True, metavar="NAME=QDQ",
+              help="Another QDQ file of the same float model (e.g. quantize --auto-int16) to compare side by side "
+                   "through the oracle (repeatable).")
 @click.option("--cpu-dependent", is_flag=True,
               help="Also write ort_qdq_default (ORT default options: depends on the CPU) into the reports.")
 @json_option
 def verify(float_onnx, qdq_onnx, frames_src, calib_src, output, c_build, rv32_frames, gvsoc_frames, limit, max_abs_rel,
-           min_a1, min_sqnr, min_within_1lsb, no_figures, no_peer, cpu_dependent, as_json):
+           min_a1, min_sqnr, min_within_1lsb, no_figures, no_peer, variants, cpu_dependent, as_json):
     """Depth, SQNR, LSB and steering agreement of int8 against float; exits 4 when a threshold fails."""
     from ddnd_deploy.fileio import check_output, output_set
     from ddnd_deploy.verify.run import Thresholds, raise_on_failure, verify_models
 
-    check_output(output, [float_onnx, qdq_onnx, frames_src, calib_src, c_build])
+    named = parse_variants(variants)
+    check_output(output, [float_onnx, qdq_onnx, frames_src, calib_src, c_build, *named.values()])
     with output_set(output):  # verify.md, verify.json and the figures appear together or not at all
         summary = verify_models(
             float_onnx, qdq_onnx, frames_src, output, calib_src=None if no_peer else calib_src, c_build=c_build,
             rv32_frames=rv32_frames, gvsoc_frames=gvsoc_frames, limit=limit,
             thresholds=Thresholds(max_abs_rel, min_a1, min_sqnr, min_within_1lsb),
             figures=not no_figures, peer=not no_peer, progress=log, cpu_dependent=cpu_dependent,
+            variants=named,
         )
     if as_json:
         emit_json({k: v for k, v in summary.items() if k not in ("per_layer_sqnr_db", "steering_oracle")})
@@ -61,5 +66,36 @@ def verify(float_onnx, qdq_onnx, frames_src, calib_src, output, c_build, rv32_fr
             click.echo(f"{name:22s} {row['frames']:6d} {row['abs_rel']:8.5f} {row['a1']:7.4f} {sq:>8s} "
                        f"{row['max_lsb']:8.2f}{note}")
         click.echo(f"oracle vs ORT QDQ within 1 LSB: {100 * summary['oracle_vs_ort_within_1lsb']:.3f}%")
+        echo_variants(summary["variants"])
         click.echo(f"wrote {output / 'verify.md'} and {output / 'verify.json'}")
     raise_on_failure(summary)
+
+
+def parse_variants(specs) -> dict:
+    """``NAME=PATH`` options as {name: Path}; a bad one is a usage error naming it."""
+    out = {}
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path or name == "ours" or name in out:
+            raise click.BadParameter(f"{spec!r}: needs NAME=QDQ.onnx with a new NAME other than 'ours'",
+                                     param_hint="--variant")
+        if not Path(path).is_file():
+            raise click.BadParameter(f"{path!r}: no such file", param_hint="--variant")
+        out[name] = Path(path)
+    return out
+
+
+def echo_variants(variants: dict) -> None:
+    """The variants side by side (oracle figures, GAP8 bytes and estimated cycles)."""
+    click.echo(f"{'variant (oracle)':32s} {'abs_rel':>8s} {'SQNR dB':>8s} {'turn':>7s} {'params B':>9s} "
+               f"{'acts B':>9s} {'est. cycles':>12s}")
+    for name, r in variants.items():
+        if "error" in r:
+            click.echo(f"{name:32s} does not lower: {r['error']}")
+            continue
+        sq = "exact" if r["sqnr_db"] is None else f"{r['sqnr_db']:.2f}"
+        turn = "-" if r["same_direction_clear_fraction"] is None else \
+            f"{round(r['same_direction_clear_fraction'] * r['clear_turn_frames'])}/{r['clear_turn_frames']}"
+        cyc = "no fit" if r["cycles"] is None else f"{r['cycles']:,}"
+        click.echo(f"{name:32s} {r['abs_rel']:8.5f} {sq:>8s} {turn:>7s} {r['param_bytes']:9,} "
+                   f"{r['activation_bytes']:9,} {cyc:>12s}")

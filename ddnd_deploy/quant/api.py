@@ -60,10 +60,14 @@ def qdq_bytes(
     extra_meta: dict | None = None,
     snap: bool = DEFAULT_SNAP,
     int16_head: bool = DEFAULT_INT16_HEAD,
+    auto_int16: int | None = None,
+    auto_frames: int = 4,
 ) -> tuple[bytes, dict]:
     """Calibrate on ``frames`` (N x H x W uint8, already model-sized) and return (QDQ bytes, info).
 
     ``snap``: int8 scales widened to 1/n so that integers (ELU's -1) are exact (see qdq.py).
+    ``auto_int16``: a byte budget; the tensors that buy the most disparity error per byte within it
+    are kept at int16 as well (``quant.mixed``; its report is ``info["auto_int16"]``).
     """
     if method not in METHODS:
         raise DDNDError(f"unknown calibration method {method!r}; choose one of {', '.join(METHODS)}")
@@ -71,6 +75,13 @@ def qdq_bytes(
     head = head_sigmoid_input(graph) if int16_head else None
     int16 = tuple(int16) + ((head,) if head and head not in int16 else ())
     ranges, info = calibrate(graph, frames, method, percentile, symmetric, cache_dir, use_cache, progress)
+    mixed = None
+    if auto_int16 is not None:
+        from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
+
+        chosen, mixed = choose_int16(graph, ranges, frames, auto_int16, int16, symmetric, snap, auto_frames,
+                                     progress=progress)
+        int16 = int16 + tuple(chosen)
     qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap)
     source = Path(float_onnx).read_bytes() if not isinstance(float_onnx, (bytes, onnx.ModelProto)) else b""
     meta = {
@@ -81,6 +92,7 @@ def qdq_bytes(
         "ddnd.quant.snap": str(bool(snap)).lower(),
         "ddnd.quant.int16": ",".join(int16),
         "ddnd.quant.calib_frames": str(len(frames)),
+        **({"ddnd.quant.auto_int16": str(int(auto_int16))} if auto_int16 is not None else {}),
         "ddnd.quant.source_sha256": hashlib.sha256(source).hexdigest() if source else "",
         **(extra_meta or {}),
     }
@@ -101,6 +113,8 @@ def qdq_bytes(
         "parameters": graph.param_count(),
         "passes": graph.meta.get("ddnd.passes", ""),
     })
+    if mixed is not None:
+        info["auto_int16"] = mixed
     return data, info
 
 
@@ -118,6 +132,8 @@ def quantize_model(
     progress: bool = True,
     snap: bool = DEFAULT_SNAP,
     int16_head: bool = DEFAULT_INT16_HEAD,
+    auto_int16: int | None = None,
+    auto_frames: int = 4,
 ) -> dict:
     """Quantize ``float_onnx`` on frames from ``calib_src`` and write the QDQ ONNX atomically to ``out``.
 
@@ -132,7 +148,7 @@ def quantize_model(
     _, channels, height, width = graph.tensors[graph.inputs[0]].shape
     frames, names = load_frames(calib_src, height, width, limit=limit, channels=channels)
     data, info = qdq_bytes(float_onnx, frames, method, percentile, symmetric, int16, cache_dir, use_cache, progress,
-                           snap=snap, int16_head=int16_head)
+                           snap=snap, int16_head=int16_head, auto_int16=auto_int16, auto_frames=auto_frames)
     write_bytes(out, data)
     return {
         "output": str(out),

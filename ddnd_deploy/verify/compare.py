@@ -9,6 +9,7 @@ from ddnd_deploy.control.obstacle_map import disp_to_depth
 from ddnd_deploy.train.metrics import depth_errors
 
 MIN_DEPTH, MAX_DEPTH = 0.1, 100.0
+CLEAR_YAW = 0.05  # rad/s: a float yaw rate beyond this is a clear turn (issue 15's steering goal)
 
 
 def sqnr_db(ref: np.ndarray, test: np.ndarray) -> float:
@@ -35,8 +36,13 @@ def lsb_errors(ref_disp: np.ndarray, test_q: np.ndarray, scale: float, zero_poin
     return np.asarray(test_q, np.float64) - ref_q
 
 
-def steering(ref_disp: np.ndarray, test_disp: np.ndarray, cfg: ControlConfig) -> dict:
-    """Obstacle maps and yaw rates from float and test depth, per frame and summarised."""
+def steering(ref_disp: np.ndarray, test_disp: np.ndarray, cfg: ControlConfig, clear_yaw: float = CLEAR_YAW) -> dict:
+    """Obstacle maps and yaw rates from float and test depth, per frame and summarised.
+
+    ``same_direction_clear_fraction``: the fraction of frames whose float yaw rate exceeds
+    ``clear_yaw`` in magnitude (``clear_turn_frames`` of them) on which the test turns the same
+    way (None when there is no such frame).
+    """
     rows = []
     for r, t in zip(ref_disp, test_disp):
         omap_r, yaw_r = steer_from_disparity(r, cfg)
@@ -48,11 +54,16 @@ def steering(ref_disp: np.ndarray, test_disp: np.ndarray, cfg: ControlConfig) ->
                 "yaw_abs_diff": abs(yaw_t - yaw_r),
                 "same_direction": bool(np.sign(yaw_t) == np.sign(yaw_r)),
                 "omap_max_rel_diff": float(np.max(np.abs(omap_t - omap_r) / omap_r)),
+                "clear_turn": bool(abs(yaw_r) > clear_yaw),
             }
         )
+    clear = [r["same_direction"] for r in rows if r["clear_turn"]]
     return {
         "max_yaw_abs_diff": max(r["yaw_abs_diff"] for r in rows),
         "max_omap_rel_diff": max(r["omap_max_rel_diff"] for r in rows),
         "same_direction_fraction": float(np.mean([r["same_direction"] for r in rows])),
+        "clear_yaw": clear_yaw,
+        "clear_turn_frames": len(clear),
+        "same_direction_clear_fraction": float(np.mean(clear)) if clear else None,
         "frames": rows,
     }

@@ -107,8 +107,19 @@ def run_oracle_all(graph, frames: np.ndarray) -> tuple[ExecutorResult, list[dict
     return ExecutorResult("oracle", disp, q), envs
 
 
-def ort_quantize_static(float_onnx, calib_frames: np.ndarray) -> bytes:
-    """ONNX Runtime's own static quantizer: QDQ, per-channel, MinMax, otherwise default options."""
+# ORT quantize_static variants verify compares (name -> options); ORT's defaults are per tensor, full range
+ORT_STATIC_VARIANTS = {
+    "ort_qs_default": {"per_channel": False, "reduce_range": False},
+    "ort_qs_per_channel": {"per_channel": True, "reduce_range": False},
+    "ort_qs_per_channel_reduce_range": {"per_channel": True, "reduce_range": True},
+}
+
+
+def ort_quantize_static(float_onnx, calib_frames: np.ndarray, per_channel: bool = True,
+                        reduce_range: bool = False) -> bytes:
+    """ONNX Runtime's own static quantizer: QDQ, MinMax, per channel unless told otherwise, its
+    other options at their defaults (``reduce_range``: 7-bit weights, as ORT advises for AVX2/AVX512
+    CPUs without VNNI)."""
     from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod, QuantFormat, quantize_static
 
     first = session(float_onnx).get_inputs()[0].name
@@ -131,7 +142,8 @@ def ort_quantize_static(float_onnx, calib_frames: np.ndarray) -> bytes:
                 str(out),
                 Reader(),
                 quant_format=QuantFormat.QDQ,
-                per_channel=True,
+                per_channel=per_channel,
+                reduce_range=reduce_range,
                 calibrate_method=CalibrationMethod.MinMax,
             )
         finally:

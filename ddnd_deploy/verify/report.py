@@ -67,6 +67,7 @@ def markdown(s: dict, out_dir: Path) -> str:
         "|---:|---:|",
     ]
     lines += [f"| {k} | {v:,} |" for k, v in sorted(s["oracle_vs_ort_lsb_histogram"].items(), key=lambda kv: int(kv[0]))]
+    lines += variants_markdown(s.get("variants") or {})
     so = s["steering_oracle"]
     lines += [
         "",
@@ -74,7 +75,9 @@ def markdown(s: dict, out_dir: Path) -> str:
         "",
         f"Largest obstacle-map difference {100 * so['max_omap_rel_diff']:.2f}% (relative), largest yaw-rate "
         f"difference {so['max_yaw_abs_diff']:.4g} rad/s, same turn direction on "
-        f"{100 * so['same_direction_fraction']:.0f}% of frames.",
+        f"{100 * so['same_direction_fraction']:.0f}% of frames"
+        + (f" ({_clear(so)} of the {so['clear_turn_frames']} frames whose float yaw rate exceeds "
+           f"{so['clear_yaw']:g} rad/s)." if "clear_turn_frames" in so else "."),
         "",
         "| frame | yaw float | yaw int8 | diff |",
         "|---|---:|---:|---:|",
@@ -89,3 +92,35 @@ def markdown(s: dict, out_dir: Path) -> str:
             rel = os.path.relpath(f, out_dir)
             lines.append(f"![{Path(f).stem}]({rel})")
     return "\n".join(lines) + "\n"
+
+
+def _clear(st: dict) -> str:
+    """Same turn direction on the clear turns, as a percentage (or '-' without any)."""
+    v = st.get("same_direction_clear_fraction")
+    return "-" if v is None else f"{100 * v:.0f}%"
+
+
+def variants_markdown(variants: dict) -> list[str]:
+    """The variants table: each QDQ file through the oracle, with its bytes and estimated cycles."""
+    if not variants:
+        return []
+    base = variants.get("ours", {})
+    lines = ["", "## Variants side by side (each QDQ file through the numpy oracle; bytes and cycles from its GAP8 plan)",
+             "", "Cycles are `budget`'s estimate; 'same turn' counts the frames whose float yaw rate is clearly "
+             "non-zero. Percentages are against `ours`.", "",
+             "| variant | source | abs_rel | a1 | SQNR dB | same turn (clear) | param bytes | activation bytes | "
+             "est. cycles | int16 tensors |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, r in variants.items():
+        if "error" in r:
+            lines.append(f"| {name} | {r['source']} | does not lower: {r['error']} |" + " |" * 7)
+            continue
+
+        def rel(key):
+            b, v = base.get(key), r.get(key)
+            if v is None:
+                return "-"
+            return f"{v:,}" + (f" ({100 * (v - b) / b:+.1f}%)" if b and name != "ours" else "")
+        clear = _clear(r) + f" of {r['clear_turn_frames']}"
+        lines.append(f"| {name} | {r['source']} | {r['abs_rel']:.4f} | {r['a1']:.4f} | {_fmt(r['sqnr_db'])} | {clear} | "
+                     f"{rel('param_bytes')} | {rel('activation_bytes')} | {rel('cycles')} | {len(r['int16_tensors'])} |")
+    return lines

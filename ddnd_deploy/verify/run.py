@@ -14,7 +14,8 @@ from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import CheckFailed, DDNDError
 from ddnd_deploy.fileio import write_text
 from ddnd_deploy.verify import compare
-from ddnd_deploy.verify.executors import OUTPUT, FloatProbe, run_oracle_all, run_ort, ort_quantize_static
+from ddnd_deploy.verify.executors import (ORT_STATIC_VARIANTS, OUTPUT, FloatProbe, ort_quantize_static, run_oracle_all,
+                                          run_ort)
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,7 @@ def verify_models(
     peer: bool = True,
     progress=None,
     cpu_dependent: bool = False,
+    variants: dict | None = None,
 ) -> dict:
     """Run every executor, compare each with float, write verify.{md,json} and figures; return the summary.
 
@@ -63,6 +65,11 @@ def verify_models(
     ``summary["cpu_dependent"]`` (the CLI prints it), but enters the report files only with
     ``cpu_dependent=True``, labelled as such, so that the shipped reports are the same on
     every machine.
+
+    ``variants`` ({name: QDQ path}) are further QDQ files of the same float model (other options
+    of ``quantize``); with ``peer`` the ORT ``quantize_static`` variants join them. All of them,
+    and ``ours`` (``qdq_onnx``), run through the oracle side by side (``summary["variants"]``, see
+    verify/variants.py) with their bytes and estimated cycles.
     """
     from ddnd_deploy.quant.lower import lower_qdq
 
@@ -85,12 +92,23 @@ def verify_models(
     say("numpy integer oracle")
     oracle, envs = run_oracle_all(graph, frames)
     results.append(oracle)
+    from ddnd_deploy.verify.variants import run_variant, variant_row
+
+    variant_rows = {"ours": variant_row(f"ddnd-deploy quantize ({Path(str(qdq_onnx)).name})", graph, oracle.disp, ref, control)}
+    for vname, vpath in (variants or {}).items():
+        say(f"variant {vname}: {vpath} through the oracle")
+        variant_rows[vname] = run_variant(f"ddnd-deploy quantize ({Path(str(vpath)).name})", vpath, frames, ref, control)
     if peer:
         if calib_src is None:
             raise DDNDError("the ort_quantize_static peer needs calibration frames: pass --calib DIR (or --no-peer)")
-        say("ONNX Runtime quantize_static peer (QDQ, per-channel, MinMax)")
+        say("ONNX Runtime quantize_static peers (QDQ, MinMax: per tensor, per channel, per channel + reduce_range)")
         calib, _ = load_frames(calib_src, height, width)
-        peer_bytes = ort_quantize_static(float_onnx, calib)
+        for vname, opts in ORT_STATIC_VARIANTS.items():
+            peer_variant = ort_quantize_static(float_onnx, calib, **opts)
+            if opts == {"per_channel": True, "reduce_range": False}:
+                peer_bytes = peer_variant
+            label = ", ".join(f"{k}={v}" for k, v in opts.items())
+            variant_rows[vname] = run_variant(f"onnxruntime quantize_static ({label})", peer_variant, frames, ref, control)
         results.append(run_ort("ort_quantize_static", peer_bytes, frames, int8_kernels=True))
     if c_build is not None:
         from ddnd_deploy.verify.c_exec import run_c_executors
@@ -152,6 +170,7 @@ def verify_models(
         "oracle_vs_ort_lsb_histogram": hist,
         "per_layer_sqnr_db": layers,
         "steering_oracle": steer,
+        "variants": variant_rows,
         "thresholds": thresholds.__dict__,
         "figures": [str(p) for p in fig_paths],
     }

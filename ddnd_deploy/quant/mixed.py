@@ -1,0 +1,192 @@
+"""Sensitivity-driven mixed precision: which activations to keep at int16 within a byte budget.
+
+``auto_int16`` measures, for every candidate activation tensor, the disparity error that keeping
+only that tensor at int16 removes, and greedily keeps the tensors that remove the most error per
+byte until the budget is spent:
+
+- **candidates**: every quantized activation that owns its scale (a Transpose/Reshape/Resize/Pad
+  output shares its input's, so it goes with it), except the graph input and the tensors already
+  int16. A tensor is a candidate only if the model with it at int16 lowers to the integer graph
+  *and* the GAP8 program of that graph plans (``budget``: every layer's smallest tile fits L1,
+  the arena fits L2): an int16 input of a 256-entry LUT (GELU) becomes a 65536-entry table,
+  which no L1 tile holds, so such tensors drop out here, with the reason in the report;
+- **price**: bytes the choice adds to the all-int8 (default) integer graph, parameters plus
+  activations: ``param_bytes`` (weights, biases, multipliers, tables of the lowered graph) and
+  the sum of every activation tensor's bytes (int16 ones count twice). Cycles come from the same
+  plan (``budget``'s estimate) and are reported, not budgeted;
+- **sensitivity**: measured with the numpy integer oracle (the executor the C equals bit for
+  bit), not a float fake-quant: the error is the summed squared difference of ``disp_0`` against
+  the float model (ONNX Runtime, float) on a few calibration frames (``frames``, picked evenly
+  from the calibration set, so it is deterministic); the gain of a tensor is the default model's
+  error minus the error with that tensor alone at int16;
+- **greedy**: candidates in order of gain per byte (a candidate that costs nothing first, by
+  gain; ties by name), each kept if its gain is positive and the price of the whole choice so
+  far, measured again on the lowered graph (prices are not additive: a Concat's requantizing
+  tables may disappear), stays within ``budget_bytes`` and the program still plans.
+
+Budget 0 keeps the default model (nothing is measured).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.quant.calibrate import quantized_tensors
+from ddnd_deploy.quant.qdq import KEEP_SCALE, choose_qparams, write_qdq
+
+OUTPUT = "disp_0"
+MEASURE = "numpy integer oracle, summed squared disp_0 error against float ONNX Runtime"
+
+
+@dataclass(frozen=True)
+class Cost:
+    """What one int16 set costs on the target: bytes of the integer graph and estimated cycles."""
+
+    param_bytes: int
+    activation_bytes: int
+    cycles: int
+    arena_bytes: int
+
+    @property
+    def bytes(self) -> int:
+        return self.param_bytes + self.activation_bytes
+
+    def minus(self, base: "Cost") -> dict:
+        return {"bytes": self.bytes - base.bytes, "param_bytes": self.param_bytes - base.param_bytes,
+                "activation_bytes": self.activation_bytes - base.activation_bytes,
+                "cycles": self.cycles - base.cycles, "arena_bytes": self.arena_bytes - base.arena_bytes}
+
+
+class Trial:
+    """Builds, lowers, plans and runs the model for one set of int16 tensors."""
+
+    def __init__(self, graph, ranges, symmetric: bool, snap: bool, target: str = "gap8"):
+        from ddnd_deploy.targets import load_target
+
+        self.graph, self.ranges, self.symmetric, self.snap = graph, ranges, symmetric, snap
+        self.profile = load_target(target)
+
+    def lower(self, int16):
+        from ddnd_deploy.quant.lower import lower_qdq
+
+        qparams = choose_qparams(self.graph, self.ranges, self.symmetric, tuple(int16), self.snap)
+        return lower_qdq(write_qdq(self.graph, qparams, {}))
+
+    def cost(self, intgraph) -> Cost:
+        """The plan of ``intgraph``; raises DDNDError (DoesNotFit included) when it does not plan."""
+        from ddnd_deploy.budget.budget import compute_budget
+
+        b = compute_budget(intgraph, self.profile)
+        acts = sum(t.nbytes for n, t in intgraph.tensors.items() if n not in intgraph.inputs)
+        return Cost(int(b["param_bytes"]["int8"]), int(acts), int(b["latency"]["cycles"]), int(b["arena_bytes"]))
+
+    def error(self, intgraph, frames, ref) -> float:
+        from ddnd_deploy.quant.oracle import dequantize, run_oracle
+
+        total = 0.0
+        for f, r in zip(frames, ref):
+            d = dequantize(intgraph, OUTPUT, run_oracle(intgraph, f)[OUTPUT]).astype(np.float64)
+            total += float(np.sum((d.reshape(r.shape) - r) ** 2))
+        return total
+
+
+def candidate_roots(graph, exclude=()) -> list[str]:
+    """Activations that own their scale, in graph order, less the input and ``exclude``."""
+    out = []
+    for n in quantized_tensors(graph):
+        prod = graph.producer(n)
+        if n in graph.inputs or n in exclude or (prod is not None and prod.op in KEEP_SCALE):
+            continue
+        out.append(n)
+    return out
+
+
+def pick_frames(frames: np.ndarray, n: int) -> np.ndarray:
+    """``n`` frames spread evenly over the calibration set (all when it has fewer)."""
+    if n >= len(frames):
+        return frames
+    idx = np.unique(np.linspace(0, len(frames) - 1, n).round().astype(int))
+    return frames[idx]
+
+
+def float_disp(graph, frames: np.ndarray) -> np.ndarray:
+    """disp_0 of the float IR graph (ONNX Runtime) on ``frames``."""
+    from ddnd_deploy.data.frames import frame_to_input
+    from ddnd_deploy.ir import to_onnx
+    from ddnd_deploy.ortsession import ort_session
+
+    sess = ort_session(to_onnx(graph).SerializeToString(), 1)
+    name = graph.inputs[0]
+    return np.stack([sess.run([OUTPUT], {name: frame_to_input(f)})[0].reshape(f.shape[-2:]).astype(np.float64)
+                     for f in frames])
+
+
+def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, base_int16=(), symmetric: bool = False,
+               snap: bool = True, n_frames: int = 4, target: str = "gap8", progress: bool = False,
+               candidates=None) -> tuple[list, dict]:
+    """The int16 tensors to add to ``base_int16`` within ``budget_bytes``, and the report of the choice.
+
+    ``candidates``: measure only these tensors (default: every ``candidate_roots`` tensor).
+    """
+    if budget_bytes < 0:
+        raise DDNDError(f"--auto-int16 {budget_bytes}: the byte budget must be >= 0")
+    if OUTPUT not in graph.outputs:
+        raise DDNDError(f"--auto-int16 measures the output {OUTPUT!r}, which the model does not have "
+                        f"(outputs: {', '.join(graph.outputs)})")
+    trial = Trial(graph, ranges, symmetric, snap, target)
+    base_graph = trial.lower(base_int16)
+    base = trial.cost(base_graph)
+    report = {"budget_bytes": int(budget_bytes), "measure": MEASURE, "target": target,
+              "default": {**base.__dict__, "bytes": base.bytes}, "chosen": [], "candidates": [], "rejected": {}}
+    if budget_bytes == 0:
+        report["price"] = base.minus(base)
+        return [], report
+    sample = pick_frames(frames, n_frames)
+    ref = float_disp(graph, sample)
+    base_err = trial.error(base_graph, sample, ref)
+    report.update({"frames": int(len(sample)), "default_error": base_err})
+    from tqdm import tqdm
+
+    roots = candidate_roots(graph, exclude=set(base_int16))
+    if candidates is not None:
+        roots = [r for r in roots if r in set(candidates)]
+    cands = []
+    for name in tqdm(roots, desc="int16 sensitivity", unit="tensor", disable=not progress, leave=False):
+        try:
+            ig = trial.lower([*base_int16, name])
+            cost = trial.cost(ig)
+        except DDNDError as exc:
+            report["rejected"][name] = str(exc).splitlines()[0][:160]
+            continue
+        gain = base_err - trial.error(ig, sample, ref)
+        cands.append({"tensor": name, "op": graph.producer(name).op, "gain": gain, **cost.minus(base)})
+    report["candidates"] = sorted(cands, key=lambda c: c["tensor"])
+
+    def order(c):
+        return (0, -c["gain"], c["tensor"]) if c["bytes"] <= 0 else (1, -c["gain"] / c["bytes"], c["tensor"])
+
+    chosen: list[str] = []
+    price = base.minus(base)
+    for c in sorted((c for c in cands if c["gain"] > 0), key=order):
+        if c["bytes"] > budget_bytes:
+            continue
+        try:
+            cost = trial.cost(trial.lower([*base_int16, *chosen, c["tensor"]]))
+        except DDNDError:
+            continue
+        d = cost.minus(base)
+        if d["bytes"] <= budget_bytes:
+            chosen.append(c["tensor"])
+            price = d
+            report["chosen"].append(c)
+    report["price"] = price
+    if chosen:
+        report["chosen_error"] = trial.error(trial.lower([*base_int16, *chosen]), sample, ref)
+    else:
+        report["chosen_error"] = base_err
+    report["price"]["cycles_pct"] = round(100.0 * price["cycles"] / base.cycles, 3) if base.cycles else 0.0
+    report["price"]["param_bytes_pct"] = round(100.0 * price["param_bytes"] / base.param_bytes, 3) if base.param_bytes else 0.0
+    return chosen, report
