@@ -48,7 +48,7 @@ def test_the_choice_stays_within_the_budget_and_is_repeatable(calibrated):
 
     graph, ranges, frames, head = calibrated
     cands = _decoder_candidates(graph)
-    runs = [auto_int16(graph, ranges, frames, 600, head, n_frames=2, candidates=cands) for _ in range(2)]
+    runs = [auto_int16(graph, ranges, frames, 600, head, n_frames=2, candidates=cands, measure="oracle") for _ in range(2)]
     (chosen, rep), (again, rep2) = runs
     assert chosen == again and rep == rep2  # deterministic: same frames, same order, same prices
     assert rep["candidates"] and rep["price"]["bytes"] <= 600
@@ -59,16 +59,40 @@ def test_the_choice_stays_within_the_budget_and_is_repeatable(calibrated):
     assert rep["chosen_error"] <= rep["default_error"] or not chosen
 
 
-def test_a_gelu_input_at_int16_is_no_candidate(calibrated):
-    """A 256-entry LUT fed at int16 needs a 65536-entry table: no L1 tile holds it, so it is rejected."""
-    from ddnd_deploy.quant.mixed import auto_int16, candidate_roots
+def test_a_tensor_whose_program_does_not_plan_is_no_candidate(calibrated, monkeypatch):
+    """A tensor whose int16 form does not plan on the GAP8 (e.g. a 256-entry LUT fed at int16 becomes a
+    65536-entry table no L1 tile holds) is rejected, with the reason, and never chosen."""
+    import ddnd_deploy.budget.budget as budget
+    from ddnd_deploy.errors import DoesNotFit
+    from ddnd_deploy.quant import mixed
+    from ddnd_deploy.quant.mixed import auto_int16
 
     graph, ranges, frames, head = calibrated
-    gelu_in = [n.inputs[0] for n in graph.nodes if n.op == "Gelu" and n.inputs[0] in candidate_roots(graph)][:1]
-    if not gelu_in:
-        pytest.skip("the tiny student has no Gelu whose input owns its scale")
-    _, rep = auto_int16(graph, ranges, frames, 10 ** 6, head, n_frames=1, candidates=gelu_in)
-    assert gelu_in[0] in rep["rejected"] and rep["chosen"] == []
+    cands = _decoder_candidates(graph)[:2]
+    real = budget.compute_budget
+
+    def fake(g, profile, *a, **k):
+        if getattr(g.tensors.get(cands[0]), "dtype", None) == "int16":
+            raise DoesNotFit("L1: layer 'x' (lut) needs 65568 B for its smallest tile")
+        return real(g, profile, *a, **k)
+
+    monkeypatch.setattr(budget, "compute_budget", fake)
+    monkeypatch.setattr(mixed.Trial, "error", lambda self, int16, frames, ref: 1.0 - 0.1 * len(int16))  # all help
+    _, rep = auto_int16(graph, ranges, frames, 10 ** 6, head, n_frames=1, candidates=cands)
+    assert "65568" in rep["rejected"][cands[0]] and cands[0] not in [c["tensor"] for c in rep["chosen"]]
+    assert [c["tensor"] for c in rep["candidates"]] == [cands[1]]
+
+
+def test_fakequant_measure_is_repeatable_and_close_to_the_oracle(calibrated):
+    from ddnd_deploy.quant.mixed import Trial, float_disp, pick_frames
+
+    graph, ranges, frames, head = calibrated
+    sample = pick_frames(frames, 2)
+    ref = float_disp(graph, sample)
+    fq, orc = Trial(graph, ranges, False, True, measure="fakequant"), Trial(graph, ranges, False, True, measure="oracle")
+    a, b = fq.error(head, sample, ref), fq.error(head, sample, ref)
+    assert a == b and 0 < a < 0.5
+    assert orc.error(head, sample, ref) == pytest.approx(a, rel=0.5)
 
 
 def test_quantize_auto_int16_cli(tiny, cli_run, tmp_path, monkeypatch):

@@ -28,10 +28,13 @@ from ddnd_deploy.quant.observers import METHODS
               help="Keep the input of the Sigmoid that makes the first output (disp_0) in int16.")
 @click.option("--int16", "int16", multiple=True, metavar="NAME", help="Keep this tensor in int16 (repeatable), e.g. disp_0.")
 @click.option("--auto-int16", "auto_int16", type=click.IntRange(0), default=None, metavar="BYTES",
-              help="Also keep at int16 the activations that remove the most disparity error (measured with the "
-                   "integer oracle) per byte added, within BYTES of parameters + activations; 0 keeps the default.")
-@click.option("--auto-int16-frames", "auto_frames", type=click.IntRange(1), default=4, show_default=True,
+              help="Also keep at int16 the activations that remove the most depth error per byte added, within "
+                   "BYTES of parameters + activations (the GAP8 plan must still fit); 0 keeps the default.")
+@click.option("--auto-int16-frames", "auto_frames", type=click.IntRange(1), default=8, show_default=True,
               help="Calibration frames (spread evenly) on which --auto-int16 measures each tensor.")
+@click.option("--auto-int16-measure", "auto_measure", type=click.Choice(["fakequant", "oracle"]), default="fakequant",
+              show_default=True, help="What runs each trial: the QDQ file's Q/DQ in float (ONNX Runtime), or the "
+                                      "integer oracle (what the C computes; about ten times slower).")
 @click.option("--limit", type=click.IntRange(1), default=None, help="Use at most N calibration frames.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Output QDQ ONNX [default: MODEL.int8.onnx beside MODEL].")
@@ -39,7 +42,7 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
               help="Calibration cache folder [default: $DDND_DEPLOY_CACHE or ~/.cache/ddnd-deploy].")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, auto_int16, auto_frames, limit, output,
+def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, auto_int16, auto_frames, auto_measure, limit, output,
              no_cache, cache_dir, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
     from ddnd_deploy.fileio import check_output
@@ -50,7 +53,8 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
         no_cache = True
     summary = quantize_model(model, calib, output, method=method, percentile=percentile, symmetric=symmetric,
                              int16=int16, int16_head=int16_head, limit=limit, cache_dir=cache_dir, use_cache=not no_cache, progress=True,
-                             snap=snap, auto_int16=auto_int16, auto_frames=auto_frames)
+                             snap=snap, auto_int16=auto_int16, auto_frames=auto_frames,
+                             auto_measure=auto_measure)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
         return
@@ -72,10 +76,11 @@ def echo_auto_int16(rep: dict) -> None:
     """The --auto-int16 choice: each tensor with its measured gain and price, and the total."""
     p = rep["price"]
     click.echo(f"auto-int16: budget {rep['budget_bytes']:,} B; {len(rep['chosen'])} tensor(s) kept at int16 of "
-               f"{len(rep['candidates'])} candidates ({len(rep['rejected'])} do not lower or plan at int16)")
+               f"{len(rep['candidates'])} helpful candidates ({len(rep['rejected'])} do not lower or plan at int16, "
+               f"{len(rep['not_helping'])} do not help)")
     if "frames" in rep:
-        click.echo(f"  measured with the {rep['measure']} on {rep['frames']} calibration frames: "
-                   f"{rep['default_error']:.6g} -> {rep['chosen_error']:.6g}")
+        click.echo(f"  {rep['error']} by {rep['measure_means']} on {rep['frames']} calibration frames: "
+                   f"{rep['default_error']:.5f} -> {rep['chosen_error']:.5f}")
     for c in rep["chosen"]:
         click.echo(f"  {c['tensor']} ({c['op']}): gain {c['gain']:.4g}, +{c['bytes']:,} B "
                    f"(params {c['param_bytes']:+,}, activations {c['activation_bytes']:+,}), cycles {c['cycles']:+,}")

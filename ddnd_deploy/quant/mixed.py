@@ -1,28 +1,32 @@
 """Sensitivity-driven mixed precision: which activations to keep at int16 within a byte budget.
 
-``auto_int16`` measures, for every candidate activation tensor, the disparity error that keeping
-only that tensor at int16 removes, and greedily keeps the tensors that remove the most error per
-byte until the budget is spent:
+``auto_int16`` measures, for every candidate activation tensor, the depth error that keeping only
+that tensor at int16 removes, and greedily keeps the tensors that remove the most error per byte
+until the budget is spent:
 
 - **candidates**: every quantized activation that owns its scale (a Transpose/Reshape/Resize/Pad
   output shares its input's, so it goes with it), except the graph input and the tensors already
-  int16. A tensor is a candidate only if the model with it at int16 lowers to the integer graph
-  *and* the GAP8 program of that graph plans (``budget``: every layer's smallest tile fits L1,
-  the arena fits L2): an int16 input of a 256-entry LUT (GELU) becomes a 65536-entry table,
-  which no L1 tile holds, so such tensors drop out here, with the reason in the report;
-- **price**: bytes the choice adds to the all-int8 (default) integer graph, parameters plus
-  activations: ``param_bytes`` (weights, biases, multipliers, tables of the lowered graph) and
-  the sum of every activation tensor's bytes (int16 ones count twice). Cycles come from the same
-  plan (``budget``'s estimate) and are reported, not budgeted;
-- **sensitivity**: measured with the numpy integer oracle (the executor the C equals bit for
-  bit), not a float fake-quant: the error is the summed squared difference of ``disp_0`` against
-  the float model (ONNX Runtime, float) on a few calibration frames (``frames``, picked evenly
-  from the calibration set, so it is deterministic); the gain of a tensor is the default model's
-  error minus the error with that tensor alone at int16;
-- **greedy**: candidates in order of gain per byte (a candidate that costs nothing first, by
-  gain; ties by name), each kept if its gain is positive and the price of the whole choice so
-  far, measured again on the lowered graph (prices are not additive: a Concat's requantizing
-  tables may disappear), stays within ``budget_bytes`` and the program still plans.
+  int16. A tensor is kept only if the model with it at int16 lowers to the integer graph *and*
+  the GAP8 program of that graph plans (``budget``: every layer's smallest tile fits L1, the
+  arena fits L2). An int16 input of a non-monotone 256-entry LUT (GELU) becomes a 65536-entry
+  table that no L1 tile holds, so such tensors drop out, with the reason in the report;
+- **price**: bytes the choice adds to the default integer graph, parameters plus activations:
+  ``param_bytes`` of the plan (weights, biases, multipliers, tables) and the sum of every
+  activation tensor's bytes (an int16 one counts twice). Estimated cycles come from the same
+  plan (``budget``) and are reported, not budgeted;
+- **error**: abs_rel of the depth (1 / disp_0) against the float model (ONNX Runtime, float) on a
+  few calibration frames picked evenly (deterministic), measured by one of two executors:
+  ``fakequant`` (the default): ONNX Runtime runs the QDQ file with its graph optimisations off,
+  so every QuantizeLinear/DequantizeLinear is evaluated in float32 (the QDQ model's own
+  semantics: a float simulation of the integer graph, which the oracle follows to within its
+  integer LayerNorm/L2-norm/softmax kernels); ``oracle``: the numpy integer interpreter on the
+  lowered graph (exactly what the C computes, about ten times slower). The gain of a tensor is
+  the default model's error minus the error with that tensor alone at int16;
+- **greedy**: candidates in order of gain per byte (one that costs nothing first, by gain; ties
+  by name), each kept if its gain is positive, the price of the whole choice so far, measured
+  again on the lowered graph (prices are not additive: a Concat's requantizing tables may go),
+  stays within ``budget_bytes``, the program still plans, and the measured error of the whole
+  choice goes down (gains are not additive either).
 
 Budget 0 keeps the default model (nothing is measured).
 """
@@ -38,7 +42,10 @@ from ddnd_deploy.quant.calibrate import quantized_tensors
 from ddnd_deploy.quant.qdq import KEEP_SCALE, choose_qparams, write_qdq
 
 OUTPUT = "disp_0"
-MEASURE = "numpy integer oracle, summed squared disp_0 error against float ONNX Runtime"
+MEASURES = {
+    "fakequant": "ONNX Runtime running the QDQ file with Q/DQ in float32 (fake quantization)",
+    "oracle": "the numpy integer oracle on the lowered graph",
+}
 
 
 @dataclass(frozen=True)
@@ -63,17 +70,23 @@ class Cost:
 class Trial:
     """Builds, lowers, plans and runs the model for one set of int16 tensors."""
 
-    def __init__(self, graph, ranges, symmetric: bool, snap: bool, target: str = "gap8"):
+    def __init__(self, graph, ranges, symmetric: bool, snap: bool, target: str = "gap8", measure: str = "fakequant"):
         from ddnd_deploy.targets import load_target
 
+        if measure not in MEASURES:
+            raise DDNDError(f"unknown sensitivity measure {measure!r}; choose one of {', '.join(MEASURES)}")
         self.graph, self.ranges, self.symmetric, self.snap = graph, ranges, symmetric, snap
         self.profile = load_target(target)
+        self.measure = measure
+
+    def qdq(self, int16):
+        qparams = choose_qparams(self.graph, self.ranges, self.symmetric, tuple(int16), self.snap)
+        return write_qdq(self.graph, qparams, {})
 
     def lower(self, int16):
         from ddnd_deploy.quant.lower import lower_qdq
 
-        qparams = choose_qparams(self.graph, self.ranges, self.symmetric, tuple(int16), self.snap)
-        return lower_qdq(write_qdq(self.graph, qparams, {}))
+        return lower_qdq(self.qdq(int16))
 
     def cost(self, intgraph) -> Cost:
         """The plan of ``intgraph``; raises DDNDError (DoesNotFit included) when it does not plan."""
@@ -83,14 +96,24 @@ class Trial:
         acts = sum(t.nbytes for n, t in intgraph.tensors.items() if n not in intgraph.inputs)
         return Cost(int(b["param_bytes"]["int8"]), int(acts), int(b["latency"]["cycles"]), int(b["arena_bytes"]))
 
-    def error(self, intgraph, frames, ref) -> float:
-        from ddnd_deploy.quant.oracle import dequantize, run_oracle
+    def error(self, int16, frames, ref) -> float:
+        """abs_rel of the depth of the model with ``int16`` tensors, against float ``ref``."""
+        from ddnd_deploy.verify.compare import depth_metrics
 
-        total = 0.0
-        for f, r in zip(frames, ref):
-            d = dequantize(intgraph, OUTPUT, run_oracle(intgraph, f)[OUTPUT]).astype(np.float64)
-            total += float(np.sum((d.reshape(r.shape) - r) ** 2))
-        return total
+        if self.measure == "oracle":
+            from ddnd_deploy.quant.oracle import dequantize, run_oracle
+
+            g = self.lower(int16)
+            disp = [dequantize(g, OUTPUT, run_oracle(g, f)[OUTPUT]) for f in frames]
+        else:
+            from ddnd_deploy.data.frames import frame_to_input
+            from ddnd_deploy.ortsession import ort_session
+
+            sess = ort_session(self.qdq(int16).SerializeToString(), 1, optimize=False)
+            name = self.graph.inputs[0]
+            disp = [sess.run([OUTPUT], {name: frame_to_input(f)})[0] for f in frames]
+        disp = np.stack([d.reshape(r.shape) for d, r in zip(disp, ref)]).astype(np.float64)
+        return float(depth_metrics(ref, disp)["abs_rel"])
 
 
 def candidate_roots(graph, exclude=()) -> list[str]:
@@ -125,8 +148,8 @@ def float_disp(graph, frames: np.ndarray) -> np.ndarray:
 
 
 def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, base_int16=(), symmetric: bool = False,
-               snap: bool = True, n_frames: int = 4, target: str = "gap8", progress: bool = False,
-               candidates=None) -> tuple[list, dict]:
+               snap: bool = True, n_frames: int = 8, target: str = "gap8", progress: bool = False,
+               candidates=None, measure: str = "fakequant") -> tuple[list, dict]:
     """The int16 tensors to add to ``base_int16`` within ``budget_bytes``, and the report of the choice.
 
     ``candidates``: measure only these tensors (default: every ``candidate_roots`` tensor).
@@ -136,17 +159,19 @@ def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, base_int16=
     if OUTPUT not in graph.outputs:
         raise DDNDError(f"--auto-int16 measures the output {OUTPUT!r}, which the model does not have "
                         f"(outputs: {', '.join(graph.outputs)})")
-    trial = Trial(graph, ranges, symmetric, snap, target)
-    base_graph = trial.lower(base_int16)
-    base = trial.cost(base_graph)
-    report = {"budget_bytes": int(budget_bytes), "measure": MEASURE, "target": target,
-              "default": {**base.__dict__, "bytes": base.bytes}, "chosen": [], "candidates": [], "rejected": {}}
+    base_int16 = list(base_int16)
+    trial = Trial(graph, ranges, symmetric, snap, target, measure)
+    base = trial.cost(trial.lower(base_int16))
+    report = {"budget_bytes": int(budget_bytes), "measure": measure, "measure_means": MEASURES[measure],
+              "error": "abs_rel of depth against float", "target": target,
+              "default": {**base.__dict__, "bytes": base.bytes}, "chosen": [], "candidates": [], "rejected": {},
+              "not_helping": []}
     if budget_bytes == 0:
-        report["price"] = base.minus(base)
+        report["price"] = {**base.minus(base), "cycles_pct": 0.0, "param_bytes_pct": 0.0}
         return [], report
     sample = pick_frames(frames, n_frames)
     ref = float_disp(graph, sample)
-    base_err = trial.error(base_graph, sample, ref)
+    base_err = trial.error(base_int16, sample, ref)
     report.update({"frames": int(len(sample)), "default_error": base_err})
     from tqdm import tqdm
 
@@ -154,14 +179,16 @@ def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, base_int16=
     if candidates is not None:
         roots = [r for r in roots if r in set(candidates)]
     cands = []
-    for name in tqdm(roots, desc="int16 sensitivity", unit="tensor", disable=not progress, leave=False):
+    for name in tqdm(roots, desc=f"int16 sensitivity ({measure})", unit="tensor", disable=not progress, leave=False):
         try:
-            ig = trial.lower([*base_int16, name])
-            cost = trial.cost(ig)
+            gain = base_err - trial.error([*base_int16, name], sample, ref)
+            if gain <= 0:  # never chosen: not lowered or planned
+                report["not_helping"].append(name)
+                continue
+            cost = trial.cost(trial.lower([*base_int16, name]))
         except DDNDError as exc:
             report["rejected"][name] = str(exc).splitlines()[0][:160]
             continue
-        gain = base_err - trial.error(ig, sample, ref)
         cands.append({"tensor": name, "op": graph.producer(name).op, "gain": gain, **cost.minus(base)})
     report["candidates"] = sorted(cands, key=lambda c: c["tensor"])
 
@@ -169,24 +196,26 @@ def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, base_int16=
         return (0, -c["gain"], c["tensor"]) if c["bytes"] <= 0 else (1, -c["gain"] / c["bytes"], c["tensor"])
 
     chosen: list[str] = []
-    price = base.minus(base)
-    for c in sorted((c for c in cands if c["gain"] > 0), key=order):
+    price, err = base.minus(base), base_err
+    for c in sorted(cands, key=order):
         if c["bytes"] > budget_bytes:
             continue
+        trial_set = [*base_int16, *chosen, c["tensor"]]
         try:
-            cost = trial.cost(trial.lower([*base_int16, *chosen, c["tensor"]]))
+            d = trial.cost(trial.lower(trial_set)).minus(base)
         except DDNDError:
             continue
-        d = cost.minus(base)
-        if d["bytes"] <= budget_bytes:
-            chosen.append(c["tensor"])
-            price = d
-            report["chosen"].append(c)
-    report["price"] = price
-    if chosen:
-        report["chosen_error"] = trial.error(trial.lower([*base_int16, *chosen]), sample, ref)
-    else:
-        report["chosen_error"] = base_err
-    report["price"]["cycles_pct"] = round(100.0 * price["cycles"] / base.cycles, 3) if base.cycles else 0.0
-    report["price"]["param_bytes_pct"] = round(100.0 * price["param_bytes"] / base.param_bytes, 3) if base.param_bytes else 0.0
+        if d["bytes"] > budget_bytes:
+            continue
+        e = trial.error(trial_set, sample, ref)
+        if e >= err:
+            continue
+        chosen.append(c["tensor"])
+        price, err = d, e
+        report["chosen"].append({**c, "error_after": e})
+    report["chosen_error"] = err
+    report["price"] = {**price,
+                       "cycles_pct": round(100.0 * price["cycles"] / base.cycles, 3) if base.cycles else 0.0,
+                       "param_bytes_pct": round(100.0 * price["param_bytes"] / base.param_bytes, 3)
+                       if base.param_bytes else 0.0}
     return chosen, report
