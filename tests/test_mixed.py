@@ -160,10 +160,10 @@ def test_verify_shows_variants_side_by_side(tiny, cli_run, tmp_path):
         assert row["frames"] == 2 and row["param_bytes"] > 0 and row["activation_bytes"] > 0
         assert row["fits"] and row["cycles"] > 0
         assert "same_direction_clear_fraction" in row and "clear_turn_frames" in row
-    assert len(v["ours"]["int16_tensors"]) == len(v["int8head"]["int16_tensors"]) + 1
+    assert v["ours"]["int16_tensors"] and v["int8head"]["int16_tensors"] == []  # the int16 head and its Resize
     assert v["ort_qs_default"]["int16_tensors"] == []
-    assert "clear_turn_frames" in s["steering_oracle"]
     md = (out / "verify.md").read_text()
     assert "## Variants side by side" in md and "ort_qs_per_channel_reduce_range" in md
     saved = json.loads((out / "verify.json").read_text())
     assert list(saved["variants"]) == list(v)
+    assert "clear_turn_frames" in saved["steering_oracle"] and "clear_turn" in saved["steering_oracle"]["frames"][0]
