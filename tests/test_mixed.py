@@ -56,6 +56,8 @@ def test_the_choice_stays_within_the_budget_and_is_repeatable(calibrated):
     base, mixed = trial.cost(trial.lower(head)), trial.cost(trial.lower([*head, *chosen]))
     assert mixed.bytes - base.bytes == rep["price"]["bytes"] <= 600  # measured again from the lowered graph
     assert all(c["gain"] > 0 for c in rep["chosen"])
+    _, rep_t = auto_int16(graph, ranges, frames, 600, head, n_frames=2, candidates=cands, pricing="tensors")
+    assert rep_t["price"]["bytes"] == rep_t["price"]["param_bytes"] + rep_t["price"]["activation_bytes"] <= 600
     assert rep["chosen_error"] <= rep["default_error"] or not chosen
 
 

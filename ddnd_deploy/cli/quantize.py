@@ -35,6 +35,9 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--auto-int16-measure", "auto_measure", type=click.Choice(["fakequant", "oracle"]), default="fakequant",
               show_default=True, help="What runs each trial: the QDQ file's Q/DQ in float (ONNX Runtime), or the "
                                       "integer oracle (what the C computes; about ten times slower).")
+@click.option("--auto-int16-price", "auto_pricing", type=click.Choice(["plan", "tensors"]), default="plan",
+              show_default=True, help="Bytes --auto-int16 spends: parameters + the GAP8 plan's activation arena, or "
+                                      "parameters + every activation tensor's bytes.")
 @click.option("--limit", type=click.IntRange(1), default=None, help="Use at most N calibration frames.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Output QDQ ONNX [default: MODEL.int8.onnx beside MODEL].")
@@ -42,7 +45,8 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
               help="Calibration cache folder [default: $DDND_DEPLOY_CACHE or ~/.cache/ddnd-deploy].")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, auto_int16, auto_frames, auto_measure, limit, output,
+def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, auto_int16, auto_frames, auto_measure,
+             auto_pricing, limit, output,
              no_cache, cache_dir, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
     from ddnd_deploy.fileio import check_output
@@ -54,7 +58,7 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
     summary = quantize_model(model, calib, output, method=method, percentile=percentile, symmetric=symmetric,
                              int16=int16, int16_head=int16_head, limit=limit, cache_dir=cache_dir, use_cache=not no_cache, progress=True,
                              snap=snap, auto_int16=auto_int16, auto_frames=auto_frames,
-                             auto_measure=auto_measure)
+                             auto_measure=auto_measure, auto_pricing=auto_pricing)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
         return
@@ -75,7 +79,7 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
 def echo_auto_int16(rep: dict) -> None:
     """The --auto-int16 choice: each tensor with its measured gain and price, and the total."""
     p = rep["price"]
-    click.echo(f"auto-int16: budget {rep['budget_bytes']:,} B; {len(rep['chosen'])} tensor(s) kept at int16 of "
+    click.echo(f"auto-int16: budget {rep['budget_bytes']:,} B of {rep['pricing_means']}; {len(rep['chosen'])} tensor(s) kept at int16 of "
                f"{len(rep['candidates'])} helpful candidates ({len(rep['rejected'])} do not lower or plan at int16, "
                f"{len(rep['not_helping'])} do not help)")
     if "frames" in rep:

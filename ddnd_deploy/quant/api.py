@@ -63,6 +63,7 @@ def qdq_bytes(
     auto_int16: int | None = None,
     auto_frames: int = 8,
     auto_measure: str = "fakequant",
+    auto_pricing: str = "plan",
 ) -> tuple[bytes, dict]:
     """Calibrate on ``frames`` (N x H x W uint8, already model-sized) and return (QDQ bytes, info).
 
@@ -81,7 +82,7 @@ def qdq_bytes(
         from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
 
         chosen, mixed = choose_int16(graph, ranges, frames, auto_int16, int16, symmetric, snap, auto_frames,
-                                     progress=progress, measure=auto_measure)
+                                     progress=progress, measure=auto_measure, pricing=auto_pricing)
         int16 = int16 + tuple(chosen)
     qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap)
     source = Path(float_onnx).read_bytes() if not isinstance(float_onnx, (bytes, onnx.ModelProto)) else b""
@@ -136,6 +137,7 @@ def quantize_model(
     auto_int16: int | None = None,
     auto_frames: int = 8,
     auto_measure: str = "fakequant",
+    auto_pricing: str = "plan",
 ) -> dict:
     """Quantize ``float_onnx`` on frames from ``calib_src`` and write the QDQ ONNX atomically to ``out``.
 
@@ -151,7 +153,7 @@ def quantize_model(
     frames, names = load_frames(calib_src, height, width, limit=limit, channels=channels)
     data, info = qdq_bytes(float_onnx, frames, method, percentile, symmetric, int16, cache_dir, use_cache, progress,
                            snap=snap, int16_head=int16_head, auto_int16=auto_int16, auto_frames=auto_frames,
-                           auto_measure=auto_measure)
+                           auto_measure=auto_measure, auto_pricing=auto_pricing)
     write_bytes(out, data)
     return {
         "output": str(out),

@@ -10,10 +10,13 @@ until the budget is spent:
   the GAP8 program of that graph plans (``budget``: every layer's smallest tile fits L1, the
   arena fits L2). An int16 input of a non-monotone 256-entry LUT (GELU) becomes a 65536-entry
   table that no L1 tile holds, so such tensors drop out, with the reason in the report;
-- **price**: bytes the choice adds to the default integer graph, parameters plus activations:
-  ``param_bytes`` of the plan (weights, biases, multipliers, tables) and the sum of every
-  activation tensor's bytes (an int16 one counts twice). Estimated cycles come from the same
-  plan (``budget``) and are reported, not budgeted;
+- **price**: bytes the choice adds to the default model on the target, parameters plus
+  activations. ``pricing="plan"`` (the default): ``param_bytes`` of the plan (weights, biases,
+  multipliers, tables) plus its activation arena (the L2 the activations really take: an int16
+  tensor that is not live at the peak costs no arena). ``pricing="tensors"``: parameters plus the
+  sum of every activation tensor's bytes (an int16 one counts twice; what the tiles move).
+  Both are reported. Estimated cycles come from the same plan (``budget``) and are reported,
+  not budgeted;
 - **error**: abs_rel of the depth (1 / disp_0) against the float model (ONNX Runtime, float) on a
   few calibration frames picked evenly (deterministic), measured by one of two executors:
   ``fakequant`` (the default): ONNX Runtime runs the QDQ file with its graph optimisations off,
@@ -42,6 +45,10 @@ from ddnd_deploy.quant.calibrate import quantized_tensors
 from ddnd_deploy.quant.qdq import KEEP_SCALE, choose_qparams, write_qdq
 
 OUTPUT = "disp_0"
+PRICINGS = {
+    "plan": "parameter bytes + activation arena bytes of the GAP8 plan",
+    "tensors": "parameter bytes + the bytes of every activation tensor",
+}
 MEASURES = {
     "fakequant": "ONNX Runtime running the QDQ file with Q/DQ in float32 (fake quantization)",
     "oracle": "the numpy integer oracle on the lowered graph",
@@ -56,10 +63,12 @@ class Cost:
     activation_bytes: int
     cycles: int
     arena_bytes: int
+    pricing: str = "plan"
 
     @property
     def bytes(self) -> int:
-        return self.param_bytes + self.activation_bytes
+        """The priced bytes: parameters plus the arena (``plan``) or plus every activation (``tensors``)."""
+        return self.param_bytes + (self.arena_bytes if self.pricing == "plan" else self.activation_bytes)
 
     def minus(self, base: "Cost") -> dict:
         return {"bytes": self.bytes - base.bytes, "param_bytes": self.param_bytes - base.param_bytes,
@@ -70,14 +79,17 @@ class Cost:
 class Trial:
     """Builds, lowers, plans and runs the model for one set of int16 tensors."""
 
-    def __init__(self, graph, ranges, symmetric: bool, snap: bool, target: str = "gap8", measure: str = "fakequant"):
+    def __init__(self, graph, ranges, symmetric: bool, snap: bool, target: str = "gap8", measure: str = "fakequant",
+                 pricing: str = "plan"):
         from ddnd_deploy.targets import load_target
 
         if measure not in MEASURES:
             raise DDNDError(f"unknown sensitivity measure {measure!r}; choose one of {', '.join(MEASURES)}")
         self.graph, self.ranges, self.symmetric, self.snap = graph, ranges, symmetric, snap
         self.profile = load_target(target)
-        self.measure = measure
+        if pricing not in PRICINGS:
+            raise DDNDError(f"unknown pricing {pricing!r}; choose one of {', '.join(PRICINGS)}")
+        self.measure, self.pricing = measure, pricing
 
     def qdq(self, int16):
         qparams = choose_qparams(self.graph, self.ranges, self.symmetric, tuple(int16), self.snap)
@@ -94,7 +106,8 @@ class Trial:
 
         b = compute_budget(intgraph, self.profile)
         acts = sum(t.nbytes for n, t in intgraph.tensors.items() if n not in intgraph.inputs)
-        return Cost(int(b["param_bytes"]["int8"]), int(acts), int(b["latency"]["cycles"]), int(b["arena_bytes"]))
+        return Cost(int(b["param_bytes"]["int8"]), int(acts), int(b["latency"]["cycles"]), int(b["arena_bytes"]),
+                    self.pricing)
 
     def error(self, int16, frames, ref) -> float:
         """abs_rel of the depth of the model with ``int16`` tensors, against float ``ref``."""
@@ -149,7 +162,7 @@ def float_disp(graph, frames: np.ndarray) -> np.ndarray:
 
 def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, base_int16=(), symmetric: bool = False,
                snap: bool = True, n_frames: int = 8, target: str = "gap8", progress: bool = False,
-               candidates=None, measure: str = "fakequant") -> tuple[list, dict]:
+               candidates=None, measure: str = "fakequant", pricing: str = "plan") -> tuple[list, dict]:
     """The int16 tensors to add to ``base_int16`` within ``budget_bytes``, and the report of the choice.
 
     ``candidates``: measure only these tensors (default: every ``candidate_roots`` tensor).
@@ -160,10 +173,11 @@ def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, base_int16=
         raise DDNDError(f"--auto-int16 measures the output {OUTPUT!r}, which the model does not have "
                         f"(outputs: {', '.join(graph.outputs)})")
     base_int16 = list(base_int16)
-    trial = Trial(graph, ranges, symmetric, snap, target, measure)
+    trial = Trial(graph, ranges, symmetric, snap, target, measure, pricing)
     base = trial.cost(trial.lower(base_int16))
     report = {"budget_bytes": int(budget_bytes), "measure": measure, "measure_means": MEASURES[measure],
               "error": "abs_rel of depth against float", "target": target,
+              "pricing": pricing, "pricing_means": PRICINGS[pricing],
               "default": {**base.__dict__, "bytes": base.bytes}, "chosen": [], "candidates": [], "rejected": {},
               "not_helping": []}
     if budget_bytes == 0:
