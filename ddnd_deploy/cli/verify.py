@@ -88,7 +88,7 @@ def parse_variants(specs) -> dict:
 def echo_variants(variants: dict) -> None:
     """The variants side by side (oracle figures, GAP8 bytes and estimated cycles)."""
     click.echo(f"{'variant (oracle)':32s} {'abs_rel':>8s} {'SQNR dB':>8s} {'turn':>7s} {'params B':>9s} "
-               f"{'acts B':>9s} {'est. cycles':>12s}")
+               f"{'acts B':>9s} {'arena B':>8s} {'est. cycles':>12s}")
     for name, r in variants.items():
         if "error" in r:
             click.echo(f"{name:32s} does not lower: {r['error']}")
@@ -97,5 +97,6 @@ def echo_variants(variants: dict) -> None:
         turn = "-" if r["same_direction_clear_fraction"] is None else \
             f"{round(r['same_direction_clear_fraction'] * r['clear_turn_frames'])}/{r['clear_turn_frames']}"
         cyc = "no fit" if r["cycles"] is None else f"{r['cycles']:,}"
+        arena = "-" if r["arena_bytes"] is None else f"{r['arena_bytes']:,}"
         click.echo(f"{name:32s} {r['abs_rel']:8.5f} {sq:>8s} {turn:>7s} {r['param_bytes']:9,} "
-                   f"{r['activation_bytes']:9,} {cyc:>12s}")
+                   f"{r['activation_bytes']:9,} {arena:>8s} {cyc:>12s}")

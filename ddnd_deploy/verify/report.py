@@ -109,10 +109,10 @@ def variants_markdown(variants: dict) -> list[str]:
              "", "Cycles are `budget`'s estimate; 'same turn' counts the frames whose float yaw rate is clearly "
              "non-zero. Percentages are against `ours`.", "",
              "| variant | source | abs_rel | a1 | SQNR dB | same turn (clear) | param bytes | activation bytes | "
-             "est. cycles | int16 tensors |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "arena bytes | est. cycles | int16 tensors |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, r in variants.items():
         if "error" in r:
-            lines.append(f"| {name} | {r['source']} | does not lower: {r['error']} |" + " |" * 7)
+            lines.append(f"| {name} | {r['source']} | does not lower: {r['error']} |" + " |" * 8)
             continue
 
         def rel(key):
@@ -122,5 +122,6 @@ def variants_markdown(variants: dict) -> list[str]:
             return f"{v:,}" + (f" ({100 * (v - b) / b:+.1f}%)" if b and name != "ours" else "")
         clear = _clear(r) + f" of {r['clear_turn_frames']}"
         lines.append(f"| {name} | {r['source']} | {r['abs_rel']:.4f} | {r['a1']:.4f} | {_fmt(r['sqnr_db'])} | {clear} | "
-                     f"{rel('param_bytes')} | {rel('activation_bytes')} | {rel('cycles')} | {len(r['int16_tensors'])} |")
+                     f"{rel('param_bytes')} | {rel('activation_bytes')} | {rel('arena_bytes')} | {rel('cycles')} | "
+                     f"{len(r['int16_tensors'])} |")
     return lines
