@@ -86,7 +86,7 @@ def echo_auto_int16(rep: dict) -> None:
         click.echo(f"  {rep['error']} by {rep['measure_means']} on {rep['frames']} calibration frames: "
                    f"{rep['default_error']:.5f} -> {rep['chosen_error']:.5f}")
     for c in rep["chosen"]:
-        click.echo(f"  {c['tensor']} ({c['op']}): gain {c['gain']:.4g}, +{c['bytes']:,} B "
+        click.echo(f"  {c['tensor']} ({c['op']}): gain {c['gain']:.4g}, {c['bytes']:+,} B "
                    f"(params {c['param_bytes']:+,}, activations {c['activation_bytes']:+,}), cycles {c['cycles']:+,}")
     click.echo(f"  price: {p['bytes']:+,} B (params {p['param_bytes']:+,}, activations {p['activation_bytes']:+,}, "
                f"arena {p['arena_bytes']:+,}), estimated cycles {p['cycles']:+,} ({p.get('cycles_pct', 0.0):+.2f}%) "
