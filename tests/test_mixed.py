@@ -29,69 +29,73 @@ def calibrated(tiny):
     return graph, ranges, frames, (head_sigmoid_input(graph),)
 
 
+@pytest.fixture(scope="module")
+def cost():
+    from ddnd_deploy.budget.price import plan_cost
+
+    return plan_cost("gap8")
+
+
 def _decoder_candidates(graph):
     from ddnd_deploy.quant.mixed import candidate_roots
 
     return [n for n in candidate_roots(graph) if "decoder" in n][:6]
 
 
-def test_budget_zero_is_the_default(calibrated):
+def test_budget_zero_is_the_default(calibrated, cost):
     from ddnd_deploy.quant.mixed import auto_int16
 
     graph, ranges, frames, head = calibrated
-    chosen, rep = auto_int16(graph, ranges, frames, 0, head)
+    chosen, rep = auto_int16(graph, ranges, frames, 0, cost, head)
     assert chosen == [] and rep["chosen"] == [] and rep["price"]["bytes"] == 0 and rep["price"]["cycles"] == 0
 
 
-def test_the_choice_stays_within_the_budget_and_is_repeatable(calibrated):
+def test_the_choice_stays_within_the_budget_and_is_repeatable(calibrated, cost):
     from ddnd_deploy.quant.mixed import Trial, auto_int16
 
     graph, ranges, frames, head = calibrated
     cands = _decoder_candidates(graph)
-    runs = [auto_int16(graph, ranges, frames, 600, head, n_frames=2, candidates=cands, measure="oracle") for _ in range(2)]
+    runs = [auto_int16(graph, ranges, frames, 600, cost, head, n_frames=2, candidates=cands, measure="oracle") for _ in range(2)]
     (chosen, rep), (again, rep2) = runs
     assert chosen == again and rep == rep2  # deterministic: same frames, same order, same prices
     assert rep["candidates"] and rep["price"]["bytes"] <= 600
-    trial = Trial(graph, ranges, False, True)
+    trial = Trial(graph, ranges, False, True, cost)
     base, mixed = trial.cost(trial.lower(head)), trial.cost(trial.lower([*head, *chosen]))
     assert mixed.bytes - base.bytes == rep["price"]["bytes"] <= 600  # measured again from the lowered graph
     assert all(c["gain"] > 0 for c in rep["chosen"])
-    _, rep_t = auto_int16(graph, ranges, frames, 600, head, n_frames=2, candidates=cands, pricing="tensors")
+    _, rep_t = auto_int16(graph, ranges, frames, 600, cost, head, n_frames=2, candidates=cands, pricing="tensors")
     assert rep_t["price"]["bytes"] == rep_t["price"]["param_bytes"] + rep_t["price"]["activation_bytes"] <= 600
     assert rep["chosen_error"] <= rep["default_error"] or not chosen
 
 
-def test_a_tensor_whose_program_does_not_plan_is_no_candidate(calibrated, monkeypatch):
+def test_a_tensor_whose_program_does_not_plan_is_no_candidate(calibrated, cost, monkeypatch):
     """A tensor whose int16 form does not plan on the GAP8 (e.g. a 256-entry LUT fed at int16 becomes a
     65536-entry table no L1 tile holds) is rejected, with the reason, and never chosen."""
-    import ddnd_deploy.budget.budget as budget
     from ddnd_deploy.errors import DoesNotFit
     from ddnd_deploy.quant import mixed
     from ddnd_deploy.quant.mixed import auto_int16
 
     graph, ranges, frames, head = calibrated
     cands = _decoder_candidates(graph)[:2]
-    real = budget.compute_budget
-
-    def fake(g, profile, *a, **k):
+    def fake(g):
         if getattr(g.tensors.get(cands[0]), "dtype", None) == "int16":
             raise DoesNotFit("L1: layer 'x' (lut) needs 65568 B for its smallest tile")
-        return real(g, profile, *a, **k)
+        return cost(g)
 
-    monkeypatch.setattr(budget, "compute_budget", fake)
     monkeypatch.setattr(mixed.Trial, "error", lambda self, int16, frames, ref: 1.0 - 0.1 * len(int16))  # all help
-    _, rep = auto_int16(graph, ranges, frames, 10 ** 6, head, n_frames=1, candidates=cands)
+    _, rep = auto_int16(graph, ranges, frames, 10 ** 6, fake, head, n_frames=1, candidates=cands)
     assert "65568" in rep["rejected"][cands[0]] and cands[0] not in [c["tensor"] for c in rep["chosen"]]
     assert [c["tensor"] for c in rep["candidates"]] == [cands[1]]
 
 
-def test_fakequant_measure_is_repeatable_and_close_to_the_oracle(calibrated):
+def test_fakequant_measure_is_repeatable_and_close_to_the_oracle(calibrated, cost):
     from ddnd_deploy.quant.mixed import Trial, float_disp, pick_frames
 
     graph, ranges, frames, head = calibrated
     sample = pick_frames(frames, 2)
     ref = float_disp(graph, sample)
-    fq, orc = Trial(graph, ranges, False, True, measure="fakequant"), Trial(graph, ranges, False, True, measure="oracle")
+    fq = Trial(graph, ranges, False, True, cost, measure="fakequant")
+    orc = Trial(graph, ranges, False, True, cost, measure="oracle")
     a, b = fq.error(head, sample, ref), fq.error(head, sample, ref)
     assert a == b and 0 < a < 0.5
     assert orc.error(head, sample, ref) == pytest.approx(a, rel=0.5)

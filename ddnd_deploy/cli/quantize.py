@@ -49,6 +49,7 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
              auto_pricing, limit, output,
              no_cache, cache_dir, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
+    from ddnd_deploy.budget.price import plan_cost
     from ddnd_deploy.fileio import check_output
     from ddnd_deploy.quant.api import default_output, quantize_model
 
@@ -58,7 +59,8 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
     summary = quantize_model(model, calib, output, method=method, percentile=percentile, symmetric=symmetric,
                              int16=int16, int16_head=int16_head, limit=limit, cache_dir=cache_dir, use_cache=not no_cache, progress=True,
                              snap=snap, auto_int16=auto_int16, auto_frames=auto_frames,
-                             auto_measure=auto_measure, auto_pricing=auto_pricing)
+                             auto_measure=auto_measure, auto_pricing=auto_pricing,
+                             plan_cost=plan_cost("gap8") if auto_int16 is not None else None)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
         return

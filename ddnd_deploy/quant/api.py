@@ -15,6 +15,7 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import write_bytes
 from ddnd_deploy.ir import load_graph
 from ddnd_deploy.quant.calibrate import calibrate, ort_session
+from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
 from ddnd_deploy.quant.observers import METHODS
 from ddnd_deploy.quant.qdq import choose_qparams, write_qdq
 
@@ -64,12 +65,14 @@ def qdq_bytes(
     auto_frames: int = 8,
     auto_measure: str = "fakequant",
     auto_pricing: str = "plan",
+    plan_cost=None,
 ) -> tuple[bytes, dict]:
     """Calibrate on ``frames`` (N x H x W uint8, already model-sized) and return (QDQ bytes, info).
 
     ``snap``: int8 scales widened to 1/n so that integers (ELU's -1) are exact (see qdq.py).
     ``auto_int16``: a byte budget; the tensors that buy the most disparity error per byte within it
-    are kept at int16 as well (``quant.mixed``; its report is ``info["auto_int16"]``).
+    are kept at int16 as well (``quant.mixed``; its report is ``info["auto_int16"]``), priced by
+    ``plan_cost`` (``budget.price.plan_cost(target)``, which quant does not import).
     """
     if method not in METHODS:
         raise DDNDError(f"unknown calibration method {method!r}; choose one of {', '.join(METHODS)}")
@@ -79,10 +82,10 @@ def qdq_bytes(
     ranges, info = calibrate(graph, frames, method, percentile, symmetric, cache_dir, use_cache, progress)
     mixed = None
     if auto_int16 is not None:
-        from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
-
-        chosen, mixed = choose_int16(graph, ranges, frames, auto_int16, int16, symmetric, snap, auto_frames,
-                                     progress=progress, measure=auto_measure, pricing=auto_pricing)
+        if plan_cost is None:
+            raise DDNDError("--auto-int16 needs the target's plan cost (budget.price.plan_cost)")
+        chosen, mixed = choose_int16(graph, ranges, frames, auto_int16, plan_cost, int16, symmetric, snap,
+                                     auto_frames, progress=progress, measure=auto_measure, pricing=auto_pricing)
         int16 = int16 + tuple(chosen)
     qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap)
     source = Path(float_onnx).read_bytes() if not isinstance(float_onnx, (bytes, onnx.ModelProto)) else b""
@@ -138,6 +141,7 @@ def quantize_model(
     auto_frames: int = 8,
     auto_measure: str = "fakequant",
     auto_pricing: str = "plan",
+    plan_cost=None,
 ) -> dict:
     """Quantize ``float_onnx`` on frames from ``calib_src`` and write the QDQ ONNX atomically to ``out``.
 
@@ -153,7 +157,7 @@ def quantize_model(
     frames, names = load_frames(calib_src, height, width, limit=limit, channels=channels)
     data, info = qdq_bytes(float_onnx, frames, method, percentile, symmetric, int16, cache_dir, use_cache, progress,
                            snap=snap, int16_head=int16_head, auto_int16=auto_int16, auto_frames=auto_frames,
-                           auto_measure=auto_measure, auto_pricing=auto_pricing)
+                           auto_measure=auto_measure, auto_pricing=auto_pricing, plan_cost=plan_cost)
     write_bytes(out, data)
     return {
         "output": str(out),

@@ -37,12 +37,25 @@ Budget 0 keeps the default model (nothing is measured).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
+from tqdm import tqdm
 
+from ddnd_deploy.control.obstacle_map import disp_to_depth
+from ddnd_deploy.data.frames import frame_to_input
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.ir import to_onnx
+from ddnd_deploy.ortsession import ort_session
 from ddnd_deploy.quant.calibrate import quantized_tensors
+from ddnd_deploy.quant.lower import lower_qdq
+from ddnd_deploy.quant.oracle import dequantize, run_oracle
 from ddnd_deploy.quant.qdq import KEEP_SCALE, choose_qparams, write_qdq
+
+# the plan of an integer graph on the target: {"param_bytes", "arena_bytes", "cycles"}; raises
+# DDNDError (DoesNotFit) when it does not plan. The caller supplies it (budget.price.plan_price),
+# so that quant imports no budget (budget reads quant).
+PlanCost = Callable[[object], dict]
 
 OUTPUT = "disp_0"
 PRICINGS = {
@@ -79,14 +92,12 @@ class Cost:
 class Trial:
     """Builds, lowers, plans and runs the model for one set of int16 tensors."""
 
-    def __init__(self, graph, ranges, symmetric: bool, snap: bool, target: str = "gap8", measure: str = "fakequant",
+    def __init__(self, graph, ranges, symmetric: bool, snap: bool, plan_cost: PlanCost, measure: str = "fakequant",
                  pricing: str = "plan"):
-        from ddnd_deploy.targets import load_target
-
         if measure not in MEASURES:
             raise DDNDError(f"unknown sensitivity measure {measure!r}; choose one of {', '.join(MEASURES)}")
         self.graph, self.ranges, self.symmetric, self.snap = graph, ranges, symmetric, snap
-        self.profile = load_target(target)
+        self.plan_cost = plan_cost
         if pricing not in PRICINGS:
             raise DDNDError(f"unknown pricing {pricing!r}; choose one of {', '.join(PRICINGS)}")
         self.measure, self.pricing = measure, pricing
@@ -96,37 +107,25 @@ class Trial:
         return write_qdq(self.graph, qparams, {})
 
     def lower(self, int16):
-        from ddnd_deploy.quant.lower import lower_qdq
-
         return lower_qdq(self.qdq(int16))
 
     def cost(self, intgraph) -> Cost:
         """The plan of ``intgraph``; raises DDNDError (DoesNotFit included) when it does not plan."""
-        from ddnd_deploy.budget.budget import compute_budget
-
-        b = compute_budget(intgraph, self.profile)
+        b = self.plan_cost(intgraph)
         acts = sum(t.nbytes for n, t in intgraph.tensors.items() if n not in intgraph.inputs)
-        return Cost(int(b["param_bytes"]["int8"]), int(acts), int(b["latency"]["cycles"]), int(b["arena_bytes"]),
-                    self.pricing)
+        return Cost(int(b["param_bytes"]), int(acts), int(b["cycles"]), int(b["arena_bytes"]), self.pricing)
 
     def error(self, int16, frames, ref) -> float:
         """abs_rel of the depth of the model with ``int16`` tensors, against float ``ref``."""
-        from ddnd_deploy.verify.compare import depth_metrics
-
         if self.measure == "oracle":
-            from ddnd_deploy.quant.oracle import dequantize, run_oracle
-
             g = self.lower(int16)
             disp = [dequantize(g, OUTPUT, run_oracle(g, f)[OUTPUT]) for f in frames]
         else:
-            from ddnd_deploy.data.frames import frame_to_input
-            from ddnd_deploy.ortsession import ort_session
-
             sess = ort_session(self.qdq(int16).SerializeToString(), 1, optimize=False)
             name = self.graph.inputs[0]
             disp = [sess.run([OUTPUT], {name: frame_to_input(f)})[0] for f in frames]
         disp = np.stack([d.reshape(r.shape) for d, r in zip(disp, ref)]).astype(np.float64)
-        return float(depth_metrics(ref, disp)["abs_rel"])
+        return abs_rel(ref, disp)
 
 
 def candidate_roots(graph, exclude=()) -> list[str]:
@@ -148,23 +147,28 @@ def pick_frames(frames: np.ndarray, n: int) -> np.ndarray:
     return frames[idx]
 
 
+def abs_rel(ref_disp: np.ndarray, test_disp: np.ndarray) -> float:
+    """abs_rel of the depth (0.1 to 100 m, as verify computes it) of ``test_disp`` against ``ref_disp``."""
+    ref = disp_to_depth(ref_disp)
+    test = disp_to_depth(np.clip(test_disp, 0.0, 1.0))
+    return float(np.mean(np.abs(ref - test) / ref))
+
+
 def float_disp(graph, frames: np.ndarray) -> np.ndarray:
     """disp_0 of the float IR graph (ONNX Runtime) on ``frames``."""
-    from ddnd_deploy.data.frames import frame_to_input
-    from ddnd_deploy.ir import to_onnx
-    from ddnd_deploy.ortsession import ort_session
-
     sess = ort_session(to_onnx(graph).SerializeToString(), 1)
     name = graph.inputs[0]
     return np.stack([sess.run([OUTPUT], {name: frame_to_input(f)})[0].reshape(f.shape[-2:]).astype(np.float64)
                      for f in frames])
 
 
-def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, base_int16=(), symmetric: bool = False,
-               snap: bool = True, n_frames: int = 8, target: str = "gap8", progress: bool = False,
-               candidates=None, measure: str = "fakequant", pricing: str = "plan") -> tuple[list, dict]:
+def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, plan_cost: PlanCost, base_int16=(),
+               symmetric: bool = False, snap: bool = True, n_frames: int = 8, target: str = "gap8",
+               progress: bool = False, candidates=None, measure: str = "fakequant",
+               pricing: str = "plan") -> tuple[list, dict]:
     """The int16 tensors to add to ``base_int16`` within ``budget_bytes``, and the report of the choice.
 
+    ``plan_cost``: see ``PlanCost``; ``target`` names its target in the report.
     ``candidates``: measure only these tensors (default: every ``candidate_roots`` tensor).
     """
     if budget_bytes < 0:
@@ -173,7 +177,7 @@ def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, base_int16=
         raise DDNDError(f"--auto-int16 measures the output {OUTPUT!r}, which the model does not have "
                         f"(outputs: {', '.join(graph.outputs)})")
     base_int16 = list(base_int16)
-    trial = Trial(graph, ranges, symmetric, snap, target, measure, pricing)
+    trial = Trial(graph, ranges, symmetric, snap, plan_cost, measure, pricing)
     base = trial.cost(trial.lower(base_int16))
     report = {"budget_bytes": int(budget_bytes), "measure": measure, "measure_means": MEASURES[measure],
               "error": "abs_rel of depth against float", "target": target,
@@ -187,8 +191,6 @@ def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, base_int16=
     ref = float_disp(graph, sample)
     base_err = trial.error(base_int16, sample, ref)
     report.update({"frames": int(len(sample)), "default_error": base_err})
-    from tqdm import tqdm
-
     roots = candidate_roots(graph, exclude=set(base_int16))
     if candidates is not None:
         roots = [r for r in roots if r in set(candidates)]

@@ -14,6 +14,7 @@ from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import CheckFailed, DDNDError
 from ddnd_deploy.fileio import write_text
 from ddnd_deploy.verify import compare
+from ddnd_deploy.verify.variants import run_variant, variant_row
 from ddnd_deploy.verify.executors import (ORT_STATIC_VARIANTS, OUTPUT, FloatProbe, ort_quantize_static, run_oracle_all,
                                           run_ort)
 
@@ -92,8 +93,6 @@ def verify_models(
     say("numpy integer oracle")
     oracle, envs = run_oracle_all(graph, frames)
     results.append(oracle)
-    from ddnd_deploy.verify.variants import run_variant, variant_row
-
     variant_rows = {"ours": variant_row(f"ddnd-deploy quantize ({Path(str(qdq_onnx)).name})", graph, oracle.disp, ref, control)}
     for vname, vpath in (variants or {}).items():
         say(f"variant {vname}: {vpath} through the oracle")

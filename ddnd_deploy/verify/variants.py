@@ -9,26 +9,28 @@ activation bytes and estimated cycles come from the same plan ``budget`` reports
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
+import numpy as np
+import onnx
+
+from ddnd_deploy.budget.price import plan_price
 from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.verify import compare
+from ddnd_deploy.verify.executors import run_oracle_all
 
 
 def price(graph, target: str = "gap8") -> dict:
     """Parameter, activation and arena bytes and estimated cycles of ``graph`` on ``target``."""
-    from ddnd_deploy.budget.budget import compute_budget
-    from ddnd_deploy.targets import load_target
-
     acts = sum(t.nbytes for n, t in graph.tensors.items() if n not in graph.inputs)
     row = {"param_bytes": graph.param_bytes, "activation_bytes": int(acts),
            "int16_tensors": sorted(n for n, t in graph.tensors.items() if t.dtype == "int16")}
     try:
-        b = compute_budget(graph, load_target(target))
+        b = plan_price(graph, target)
     except DDNDError as exc:
         return {**row, "fits": False, "why": str(exc).splitlines()[0], "cycles": None, "arena_bytes": None}
-    return {**row, "fits": True, "param_bytes": int(b["param_bytes"]["int8"]),
-            "cycles": int(b["latency"]["cycles"]), "arena_bytes": int(b["arena_bytes"])}
+    return {**row, "fits": True, **b}
 
 
 def variant_row(source: str, graph, disp: np.ndarray, ref: np.ndarray, control) -> dict:
@@ -49,11 +51,6 @@ def variant_row(source: str, graph, disp: np.ndarray, ref: np.ndarray, control) 
 
 def run_variant(source: str, qdq, frames: np.ndarray, ref: np.ndarray, control) -> dict:
     """Lower ``qdq`` (path or bytes), run the oracle on ``frames``, and return its row."""
-    import onnx
-
-    from ddnd_deploy.quant.lower import lower_qdq
-    from ddnd_deploy.verify.executors import run_oracle_all
-
     try:
         graph = lower_qdq(onnx.load_from_string(qdq) if isinstance(qdq, bytes) else qdq)
     except DDNDError as exc:  # a variant the integer graph cannot express is a row that says so
@@ -63,6 +60,4 @@ def run_variant(source: str, qdq, frames: np.ndarray, ref: np.ndarray, control) 
 
 
 def _finite(x: float):
-    import math
-
     return None if not math.isfinite(x) else round(float(x), 4)
