@@ -31,6 +31,17 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--rounding", type=click.Choice(["gap8", "ort"]), default="gap8", show_default=True,
               help="The rounding the model is lowered with (stored as metadata ddnd.rounding, which emit, "
                    "verify, budget, simulate and pipeline follow). " + ROUNDING_HELP)
+@click.option("--auto-int16", "auto_int16", type=click.IntRange(0), default=None, metavar="BYTES",
+              help="Also keep at int16 the activations that remove the most depth error per byte added, within "
+                   "BYTES of parameters + activations (the GAP8 plan must still fit); 0 keeps the default.")
+@click.option("--auto-int16-frames", "auto_frames", type=click.IntRange(1), default=8, show_default=True,
+              help="Calibration frames (spread evenly) on which --auto-int16 measures each tensor.")
+@click.option("--auto-int16-measure", "auto_measure", type=click.Choice(["fakequant", "oracle"]), default="fakequant",
+              show_default=True, help="What runs each trial: the QDQ file's Q/DQ in float (ONNX Runtime), or the "
+                                      "integer oracle (what the C computes; about ten times slower).")
+@click.option("--auto-int16-price", "auto_pricing", type=click.Choice(["plan", "tensors"]), default="plan",
+              show_default=True, help="Bytes --auto-int16 spends: parameters + the GAP8 plan's activation arena, or "
+                                      "parameters + every activation tensor's bytes.")
 @click.option("--limit", type=click.IntRange(1), default=None, help="Use at most N calibration frames.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Output QDQ ONNX [default: MODEL.int8.onnx beside MODEL].")
@@ -43,10 +54,13 @@ from ddnd_deploy.quant.observers import METHODS
 @click.option("--adaround-iters", type=click.IntRange(1, 100000), default=300, show_default=True, help="AdaRound steps per layer.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of AdaRound's batches.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, rounding, limit, output, no_cache,
-             cache_dir, cle, adaround, bias_correction, adaround_iters, seed, as_json):
+def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, rounding, auto_int16, auto_frames,
+             auto_measure, auto_pricing, limit, output, no_cache, cache_dir, cle, adaround, bias_correction,
+             adaround_iters, seed, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
     # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
+    from ddnd_deploy.budget.price import plan_cost
+    from ddnd_deploy.emit.writer import build_program
     from ddnd_deploy.quant.api import default_output, quantize_model
 
     check_output(output or default_output(model), [model, calib], file=True)
@@ -56,7 +70,10 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
                              int16=int16, int16_head=int16_head, limit=limit, cache_dir=cache_dir, use_cache=not no_cache, progress=True,
                              snap=snap, rounding=rounding,
                              weight_rounding={"cle": cle, "adaround": adaround, "bias_correction": bias_correction,
-                                              "iters": adaround_iters, "seed": seed})
+                                              "iters": adaround_iters, "seed": seed},
+                             auto_int16=auto_int16, auto_frames=auto_frames,
+                             auto_measure=auto_measure, auto_pricing=auto_pricing,
+                             plan_cost=plan_cost(build_program, "gap8") if auto_int16 is not None else None)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
         return
@@ -71,6 +88,25 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
     click.echo(f"tensors quantized: {summary['tensors_quantized']} ({dts})")
     click.echo(f"QuantizeLinear {q.get('QuantizeLinear', 0)}, DequantizeLinear {q.get('DequantizeLinear', 0)}")
     click.echo("float ops: " + ", ".join(f"{k} {v}" for k, v in summary["float_ops"].items()))
+    if "auto_int16" in summary:
+        echo_auto_int16(summary["auto_int16"])
+
+
+def echo_auto_int16(rep: dict) -> None:
+    """The --auto-int16 choice: each tensor with its measured gain and price, and the total."""
+    p = rep["price"]
+    click.echo(f"auto-int16: budget {rep['budget_bytes']:,} B of {rep['pricing_means']}; {len(rep['chosen'])} tensor(s) kept at int16 of "
+               f"{len(rep['candidates'])} helpful candidates ({len(rep['rejected'])} do not lower or plan at int16, "
+               f"{len(rep['not_helping'])} do not help)")
+    if "frames" in rep:
+        click.echo(f"  {rep['error']} by {rep['measure_means']} on {rep['frames']} calibration frames: "
+                   f"{rep['default_error']:.5f} -> {rep['chosen_error']:.5f}")
+    for c in rep["chosen"]:
+        click.echo(f"  {c['tensor']} ({c['op']}): gain {c['gain']:.4g}, {c['bytes']:+,} B "
+                   f"(params {c['param_bytes']:+,}, activations {c['activation_bytes']:+,}), cycles {c['cycles']:+,}")
+    click.echo(f"  price: {p['bytes']:+,} B (params {p['param_bytes']:+,}, activations {p['activation_bytes']:+,}, "
+               f"arena {p['arena_bytes']:+,}), estimated cycles {p['cycles']:+,} ({p.get('cycles_pct', 0.0):+.2f}%) "
+               f"on {rep['target']}")
 
 
 def usable_cache(cache_dir) -> bool:

@@ -17,9 +17,11 @@ from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.quant.oracle import dequantize
 from ddnd_deploy.verify import compare
 from ddnd_deploy.verify.c_exec import check_c_rounding, run_c_executors
-from ddnd_deploy.verify.executors import OUTPUT, FloatProbe, run_oracle_all, run_ort, ort_quantize_static
+from ddnd_deploy.verify.executors import (ORT_STATIC_VARIANTS, OUTPUT, FloatProbe, ort_quantize_static, run_oracle_all,
+                                          run_ort)
 from ddnd_deploy.verify.figures import frame_figure, histogram_figure
 from ddnd_deploy.verify.report import markdown
+from ddnd_deploy.verify.variants import run_variant, variant_row
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,7 @@ def verify_models(
     progress=None,
     cpu_dependent: bool = False,
     rounding: str | None = None,
+    variants: dict | None = None,
 ) -> dict:
     """Run every executor, compare each with float, write verify.{md,json} and figures; return the summary.
 
@@ -70,6 +73,12 @@ def verify_models(
     ``cpu_dependent=True``, labelled as such, so that the shipped reports are the same on
     every machine. ``rounding`` (gap8 / ort; None: the QDQ model's ddnd.rounding metadata, else
     gap8) is the oracle's; an emitted C folder must have been emitted with the same.
+    every machine.
+
+    ``variants`` ({name: QDQ path}) are further QDQ files of the same float model (other options
+    of ``quantize``); with ``peer`` the ORT ``quantize_static`` variants join them. All of them,
+    and ``ours`` (``qdq_onnx``), run through the oracle side by side (``summary["variants"]``, see
+    verify/variants.py) with their bytes and estimated cycles.
     """
     say = progress or (lambda msg: None)
     graph = lower_qdq(qdq_onnx, rounding=rounding)
@@ -89,6 +98,8 @@ def verify_models(
     ort_qdq, ort_default, oracle = results[0], results[1], results[2]
     executors = executor_rows(results, ref, oracle, grid, control)
     diffs = (oracle.q - ort_qdq.q).ravel()
+    variant_rows = variant_table(graph, qdq_onnx, float_onnx, oracle, frames, ref, control,
+                                 variants, calib_src if peer else None, say)
     within = float(np.mean(np.abs(diffs) <= 1))
     out_dir = Path(out_dir)
     fig_paths = write_figures(out_dir / "figures" / "verify", names, frames, ref, oracle.disp, diffs,
@@ -108,6 +119,7 @@ def verify_models(
         "oracle_vs_ort_lsb_histogram": {str(int(v)): int(c) for v, c in zip(*np.unique(diffs, return_counts=True))},
         "per_layer_sqnr_db": per_layer_sqnr(float_onnx, graph, frames, envs),
         "steering_oracle": compare.steering(ref, oracle.disp, control),
+        "variants": variant_rows,
         "thresholds": thresholds.__dict__,
         "figures": [str(p) for p in fig_paths],
     }
@@ -118,6 +130,24 @@ def verify_models(
     write_text(out_dir / "verify.json", json.dumps(shipped, indent=2, sort_keys=False) + "\n")
     write_text(out_dir / "verify.md", markdown(shipped, out_dir))
     return summary
+
+
+def variant_table(graph, qdq_onnx, float_onnx, oracle, frames, ref, control, variants, calib_src, say) -> dict:
+    """``ours`` (the QDQ model's oracle run), every ``variants`` QDQ file and, with calibration
+    frames, ORT's ``quantize_static`` variants, each through the oracle (verify/variants.py)."""
+    rows = {"ours": variant_row(f"ddnd-deploy quantize ({Path(str(qdq_onnx)).name})", graph, oracle.disp, ref, control)}
+    for vname, vpath in (variants or {}).items():
+        say(f"variant {vname}: {vpath} through the oracle")
+        rows[vname] = run_variant(f"ddnd-deploy quantize ({Path(str(vpath)).name})", vpath, frames, ref, control)
+    if calib_src is not None:
+        say("ONNX Runtime quantize_static variants (per tensor, per channel, per channel + reduce_range)")
+        inp = graph.tensors[graph.inputs[0]]
+        calib, _ = load_frames(calib_src, inp.shape[2], inp.shape[3])
+        for vname, opts in ORT_STATIC_VARIANTS.items():
+            label = ", ".join(f"{k}={v}" for k, v in opts.items())
+            rows[vname] = run_variant(f"onnxruntime quantize_static ({label})",
+                                      ort_quantize_static(float_onnx, calib, **opts), frames, ref, control)
+    return rows
 
 
 def run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src, c_build, rv32_frames, gvsoc_frames,
