@@ -131,6 +131,7 @@ def test_qat_fake_quant_weights_are_the_qdq_weights(tmp_path, oakd_dir):
     from ddnd_deploy.export.onnx_export import onnx_bytes
     from ddnd_deploy.nn.checkpoint import load_model
     from ddnd_deploy.quant.api import qdq_bytes
+    from ddnd_deploy.quant.qat_targets import activation_targets
     from ddnd_deploy.train.qat import fake_quant_weight, prepare_qat
 
     _checkpoint(tmp_path / "s.pt")
@@ -138,7 +139,7 @@ def test_qat_fake_quant_weights_are_the_qdq_weights(tmp_path, oakd_dir):
     frames, _ = load_frames(oakd_dir, H, W, limit=4)
     data, _ = qdq_bytes(onnx.load_from_string(onnx_bytes(model, cfg)), frames, use_cache=False)
     inits = {i.name: numpy_helper.to_array(i) for i in onnx.load_from_string(data).graph.initializer}
-    report = prepare_qat(model, cfg, frames)
+    report = prepare_qat(model, activation_targets(model, cfg, frames))
     assert report["weights_fake_quantized"] >= 30 and report["activations_fake_quantized"] > 40
     # a conv with no BatchNorm: the fake-quantized weights are the DQ weights of the file, exactly
     for mod, node in [("decoder.decoder.0.conv.conv", "/model/decoder/decoder.0/conv/conv/Conv"),
@@ -157,13 +158,15 @@ def test_qat_fake_quant_weights_are_the_qdq_weights(tmp_path, oakd_dir):
 def test_qat_two_steps_write_a_loadable_checkpoint(tmp_path, oakd_dir):
     from ddnd_deploy.export.onnx_export import export_onnx
     from ddnd_deploy.nn.checkpoint import load_model
+    from ddnd_deploy.quant.qat_targets import activation_targets
     from ddnd_deploy.train.loop import TrainOptions, train
 
     _checkpoint(tmp_path / "s.pt")
     out = tmp_path / "qat.pt"
     result = train(TrainOptions(out=str(out), init_from=str(tmp_path / "s.pt"), qat=True, qat_calib=str(oakd_dir),
                                 height=H, width=W, steps=2, batch_size=2, train_scenes=2, frames_per_scene=4,
-                                eval_scenes=1, pose_source="gt", threads=1, eval_every=0), progress=False)
+                                eval_scenes=1, pose_source="gt", threads=1, eval_every=0), progress=False,
+                   qat_targets=activation_targets)
     assert result["steps"] == 2
     model, cfg = load_model(out)  # strict: plain keys, no parametrizations
     before, _ = load_model(tmp_path / "s.pt")

@@ -11,6 +11,8 @@ import click
 from ddnd_deploy.cli.options import ROUNDING_HELP, FiniteFloat, log
 from ddnd_deploy.fileio import check_output
 from ddnd_deploy.quant.observers import METHODS
+from ddnd_deploy.budget.price import plan_cost
+from ddnd_deploy.emit.writer import build_program
 
 
 @click.command()
@@ -59,8 +61,6 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
              adaround_iters, seed, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
     # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
-    from ddnd_deploy.budget.price import plan_cost
-    from ddnd_deploy.emit.writer import build_program
     from ddnd_deploy.quant.api import default_output, quantize_model
 
     check_output(output or default_output(model), [model, calib], file=True)

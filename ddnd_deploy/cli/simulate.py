@@ -13,6 +13,8 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import output_set
 from ddnd_deploy.sim.report import law_line
 from ddnd_deploy.control.law import FLYING_LAW
+from ddnd_deploy.control.arbitration import ControlConfig
+from ddnd_deploy.sim.world import FlightConfig
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -69,11 +71,8 @@ def simulate(checkpoint, preset, qdq, calib, scenes, seed, steps, speed, dt, blo
              tie_sharpness, alpha, center_deg, executors, oracle, tune, output, no_figures, rounding, as_json):
     """Fly float, int8 and exact depth through seeded held-out scenes; collisions, clearance, distance, stalls."""
     # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
-    from ddnd_deploy.control.arbitration import ControlConfig
     from ddnd_deploy.nn.checkpoint import load_model
     from ddnd_deploy.sim.estimators import FloatEstimator, TruthEstimator, int8_estimator
-    from ddnd_deploy.sim.world import FlightConfig
-
     if scenes < 1:
         raise DDNDError("--scenes must be at least 1")
     if steps < 1 or blockers < 0:

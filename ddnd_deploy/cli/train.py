@@ -76,7 +76,10 @@ def train(as_json, no_augment, force, **kwargs):
     if kwargs["min_depth"] >= kwargs["max_depth"]:
         raise click.BadParameter("--min-depth must be below --max-depth", param_hint="--min-depth")
     opts = TrainOptions(augment=not no_augment, **kwargs)
-    result = run_training(opts)
+    qat_targets = None
+    if opts.qat:  # the ONNX side (export, quantize, match) the trainer must not import
+        from ddnd_deploy.quant.qat_targets import activation_targets as qat_targets
+    result = run_training(opts, qat_targets=qat_targets)
     if "out" not in result:  # not rank 0
         return
     losses = result.pop("losses")

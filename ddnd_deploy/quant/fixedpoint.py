@@ -24,6 +24,8 @@ import math
 
 import numpy as np
 
+from ddnd_deploy.errors import DDNDError
+
 SHIFT_MIN = -31
 SHIFT_MAX = 30
 
@@ -37,8 +39,6 @@ GAP8_EXACT = 1 << 27           # gap8 rounds exactly (no clamp engages) while |a
 def check_rounding(rounding) -> str:
     """``rounding`` itself when it names a rounding mode, else one clear error."""
     if rounding not in ROUNDINGS:
-        from ddnd_deploy.errors import DDNDError
-
         raise DDNDError(f"unknown rounding {rounding!r}; choose one of {', '.join(ROUNDINGS)}")
     return rounding
 

@@ -14,6 +14,7 @@ from ddnd_deploy.quant.fixedpoint import (INT32_LIM, bit_length, dequantize_int,
                                           quantize_multiplier_shared, quantize_real,
                                           round_shift_even)
 from ddnd_deploy.quant.intgraph import TensorInfo, dtype_range
+from ddnd_deploy.quant import kernels as K
 
 TABLE_BITS = 26   # gap8 upsample2x_table: |table| <= 2^26, so 16 |table| fits int32
 
@@ -408,8 +409,6 @@ def add_table_fit(a: TensorInfo, b_codes, y: TensorInfo, ort, b_scalar: bool):
     with the fewest mismatching a, counted in ``mismatches``. |a_mult a| + |table| <= 2^31 - 1
     keeps the sum an int32. None when no slope fits int32.
     """
-    from ddnd_deploy.quant import kernels as K
-
     ma_o, mb_o, sa_o, sb_o, fixed, right = ort
     qmin, qmax = dtype_range(y.dtype)
     codes_a = np.arange(dtype_range(a.dtype)[0], dtype_range(a.dtype)[1] + 1, dtype=np.int64)

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import tempfile
 
 import numpy as np
 
 from ddnd_deploy.emit.build import rv32_missing
 from ddnd_deploy.emit.check import run_emitted
+from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.quant.oracle import dequantize
 from ddnd_deploy.verify.executors import OUTPUT, ExecutorResult
 from ddnd_deploy.verify.gvsoc import gvsoc_outputs
@@ -16,11 +20,6 @@ from ddnd_deploy.verify.gvsoc import gvsoc_outputs
 def check_c_rounding(c_build, rounding: str) -> None:
     """Refuse an emitted C folder whose ddnd_rounding.h names another rounding than the graph's
     (its C could only differ from the oracle)."""
-    import re
-    from pathlib import Path
-
-    from ddnd_deploy.errors import DDNDError
-
     header = Path(c_build) / "ddnd_rounding.h"
     m = re.search(r'#define DDND_ROUNDING_NAME "(\w+)"', header.read_text()) if header.is_file() else None
     if m is None:
