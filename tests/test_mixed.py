@@ -40,7 +40,7 @@ def cost():
 def _decoder_candidates(graph):
     from ddnd_deploy.quant.mixed import candidate_roots
 
-    return [n for n in candidate_roots(graph) if "decoder" in n][:6]
+    return [n for n in candidate_roots(graph) if "decoder" in n]
 
 
 def test_budget_zero_is_the_default(calibrated, cost):
