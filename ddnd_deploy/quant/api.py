@@ -164,7 +164,7 @@ def qdq_like(float_onnx, qdq: onnx.ModelProto) -> bytes:
     if missing:
         raise DDNDError(f"the QDQ model has no scale for activation {missing[0]!r} of the float model "
                         f"({len(missing)} missing): they are not the same network")
-    quant_meta = {k: v for k, v in meta.items() if k.startswith("ddnd.quant.")}
+    quant_meta = {k: v for k, v in meta.items() if k.startswith("ddnd.quant.") or k == ROUNDING_KEY}
     if not isinstance(float_onnx, (bytes, onnx.ModelProto)):
         float_onnx = Path(float_onnx).read_bytes()
     if isinstance(float_onnx, bytes):
