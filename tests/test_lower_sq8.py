@@ -71,8 +71,11 @@ def test_every_student_op_lowers(tiny):
     _, graph, _, _, _ = tiny
     counts = graph.op_counts()
     for op in ("conv2d", "dwconv2d", "pointwise", "matmul", "lut", "add", "concat", "avgpool",
-               "upsample2x", "pad_reflect", "layernorm", "softmax", "l2norm"):
+               "upsample2x", "layernorm", "softmax", "l2norm"):
         assert counts.get(op, 0) >= 1, f"no {op} in {counts}"
+    # the reflection pads are lowered, then read by their convolutions (fold_tables.fuse_reflect_pads)
+    assert "pad_reflect" not in counts
+    assert any(n.attrs.get("pad_mode") == "reflect" for n in graph.nodes if n.op == "conv2d")
     assert graph.outputs == ["disp_0", "disp_1", "disp_2"]
     assert graph.tensors[graph.inputs[0]].dtype == "uint8"
 
