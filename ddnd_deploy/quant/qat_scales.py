@@ -1,0 +1,75 @@
+"""The ONNX side of ``train --qat``: the default quantization's scales, matched to PyTorch modules.
+
+See ``ddnd_deploy/train/qat.py`` (the fake quantization itself, torch only).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+from onnx import numpy_helper
+from torch import nn
+
+from ddnd_deploy.data.frames import frame_to_input
+from ddnd_deploy.export.onnx_export import onnx_bytes
+from ddnd_deploy.ir import load_graph, to_onnx
+from ddnd_deploy.ortsession import ort_session
+from ddnd_deploy.quant.api import qdq_bytes
+from ddnd_deploy.train.qat import install, module_outputs
+
+
+def qdq_activation_params(qdq_model) -> dict[str, tuple[float, int, int, int]]:
+    """{tensor: (scale, zero point, qmin, qmax)} of every QuantizeLinear in a QDQ model."""
+    inits = {i.name: numpy_helper.to_array(i) for i in qdq_model.graph.initializer}
+    out = {}
+    for n in qdq_model.graph.node:
+        if n.op_type != "QuantizeLinear":
+            continue
+        zp = inits[n.input[2]]
+        info = np.iinfo(zp.dtype)
+        name = n.output[0][: -len("_q")] if n.output[0].endswith("_q") else n.output[0]
+        out[name] = (float(inits[n.input[1]]), int(zp), int(info.min), int(info.max))
+    return out
+
+
+def _match_modules(model: nn.Module, float_onnx: bytes, frame: np.ndarray, tensors: list[str]):
+    """{(module name, call index): tensor} for module outputs equal (up to layout) to ONNX tensors."""
+    graph = load_graph(float_onnx)
+    names = [t for t in tensors if t in graph.tensors and t not in graph.inputs]
+    x = frame_to_input(frame)
+    values = dict(zip(names, ort_session(to_onnx(graph, extra_outputs=names).SerializeToString())
+                      .run(names, {graph.inputs[0]: x})))
+    calls = module_outputs(model, x)
+    by_size: dict[int, list] = {}
+    for mname, outs in calls.items():
+        for i, v in enumerate(outs):
+            by_size.setdefault(v.size, []).append((mname, i, v))
+    match = {}
+    for t in names:
+        ref = np.sort(np.asarray(values[t], np.float64).ravel())
+        tol = 1e-4 * (np.abs(ref).max() + 1e-6)
+        for mname, i, v in by_size.get(ref.size, []):
+            if (mname, i) not in match and np.abs(v - ref).max() <= tol:
+                match[(mname, i)] = t
+                break
+    return match
+
+
+def prepare_qat(model: nn.Module, cfg, calib_frames: np.ndarray) -> dict:
+    """Fake-quantize ``model`` in place (see the module docstring); returns a report."""
+    was_training = model.training
+    model.eval()
+    float_onnx = onnx_bytes(model, cfg)
+    data, _ = qdq_bytes(onnx.load_from_string(float_onnx), calib_frames, use_cache=False)
+    params = qdq_activation_params(onnx.load_from_string(data))
+    graph_input = "image"
+    match = _match_modules(model, float_onnx, calib_frames[0], [t for t in params if t != graph_input])
+    by_module: dict[str, dict[int, tuple]] = {}
+    for (mname, i), t in match.items():
+        by_module.setdefault(mname, {})[i] = params[t]
+    n_weights = install(model, by_module, params.get(graph_input))
+    model.train(was_training)
+    return {"weights_fake_quantized": n_weights, "activations_fake_quantized": len(match) + (graph_input in params),
+            "activations_in_qdq": len(params), "not_fake_quantized": sorted(set(params) - set(match.values()) - {graph_input})}
+
+
