@@ -131,8 +131,7 @@ def test_qat_fake_quant_weights_are_the_qdq_weights(tmp_path, oakd_dir):
     from ddnd_deploy.export.onnx_export import onnx_bytes
     from ddnd_deploy.nn.checkpoint import load_model
     from ddnd_deploy.quant.api import qdq_bytes
-    from ddnd_deploy.quant.qat_scales import prepare_qat
-    from ddnd_deploy.train.qat import fake_quant_weight
+    from ddnd_deploy.train.qat import fake_quant_weight, prepare_qat
 
     _checkpoint(tmp_path / "s.pt")
     model, cfg = load_model(tmp_path / "s.pt")
@@ -158,14 +157,13 @@ def test_qat_fake_quant_weights_are_the_qdq_weights(tmp_path, oakd_dir):
 def test_qat_two_steps_write_a_loadable_checkpoint(tmp_path, oakd_dir):
     from ddnd_deploy.export.onnx_export import export_onnx
     from ddnd_deploy.nn.checkpoint import load_model
-    from ddnd_deploy.quant.qat_scales import prepare_qat
     from ddnd_deploy.train.loop import TrainOptions, train
 
     _checkpoint(tmp_path / "s.pt")
     out = tmp_path / "qat.pt"
     result = train(TrainOptions(out=str(out), init_from=str(tmp_path / "s.pt"), qat=True, qat_calib=str(oakd_dir),
                                 height=H, width=W, steps=2, batch_size=2, train_scenes=2, frames_per_scene=4,
-                                eval_scenes=1, pose_source="gt", threads=1, eval_every=0), progress=False, qat_prepare=prepare_qat)
+                                eval_scenes=1, pose_source="gt", threads=1, eval_every=0), progress=False)
     assert result["steps"] == 2
     model, cfg = load_model(out)  # strict: plain keys, no parametrizations
     before, _ = load_model(tmp_path / "s.pt")

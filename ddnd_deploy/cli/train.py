@@ -76,10 +76,7 @@ def train(as_json, no_augment, force, **kwargs):
     if kwargs["min_depth"] >= kwargs["max_depth"]:
         raise click.BadParameter("--min-depth must be below --max-depth", param_hint="--min-depth")
     opts = TrainOptions(augment=not no_augment, **kwargs)
-    qat_prepare = None
-    if opts.qat:
-        from ddnd_deploy.quant.qat_scales import prepare_qat as qat_prepare  # torch + onnx: seconds
-    result = run_training(opts, qat_prepare=qat_prepare)
+    result = run_training(opts)
     if "out" not in result:  # not rank 0
         return
     losses = result.pop("losses")

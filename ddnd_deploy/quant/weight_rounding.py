@@ -38,7 +38,6 @@ from onnx import helper
 from ddnd_deploy.data.frames import frame_to_input
 from ddnd_deploy.ir import Graph, to_onnx
 from ddnd_deploy.ortsession import ort_session
-from ddnd_deploy.quant.qdq import quantize_weight
 
 # ops between P and C across which a per-channel positive scale commutes exactly
 HOMOGENEOUS = {"Relu"}
@@ -57,6 +56,8 @@ def weight_axis(node) -> int:
 
 def weight_scale(w: np.ndarray, axis: int) -> np.ndarray:
     """The scheme's per-channel scale (as qdq.quantize_weight computes it), shaped to broadcast."""
+    from ddnd_deploy.quant.qdq import quantize_weight
+
     _, scale = quantize_weight(w, axis)
     shape = [1] * w.ndim
     shape[axis] = -1
@@ -279,6 +280,8 @@ def improve_rounding(graph: Graph, frames: np.ndarray, build_qdq, adaround: bool
 
 def _improve(graph, frames, build_qdq, adaround, bias_correction, iters, seed, log):
     import torch
+
+    from ddnd_deploy.quant.qdq import quantize_weight
 
     nodes = weighted_nodes(graph)
     ref = float_io(graph, nodes, frames)

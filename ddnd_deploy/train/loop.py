@@ -27,7 +27,6 @@ from torch import nn
 from tqdm import tqdm
 
 from ddnd_deploy.data import scenes
-from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.data.sources import evaluation_set, training_sequences
 from ddnd_deploy.data.triplets import TripletDataset, scene_sequences
 from ddnd_deploy.errors import DDNDError
@@ -37,11 +36,10 @@ from ddnd_deploy.nn.depthnet import build_model, disp_to_depth
 from ddnd_deploy.nn.posenet import PoseNet, load_imagenet_resnet18
 from ddnd_deploy.nn.presets import get_preset
 from ddnd_deploy.nn.state import safe_torch_load
-from ddnd_deploy.train.distill import DecoderTap, Distiller, output_l1_loss, run_with_features
+from ddnd_deploy.train.distill import DecoderTap, Distiller, run_with_features
 from ddnd_deploy.train.evaluation import evaluate_depths
 from ddnd_deploy.train.geometry import intrinsics_to_pixels
 from ddnd_deploy.train.losses import SMOOTHNESS_WEIGHT, self_supervised_loss
-from ddnd_deploy.train.qat import plain_state_dict
 from ddnd_deploy.train.posepretrain import pose_agreement, predict_relative_poses, pretrain_posenet
 from ddnd_deploy.train.validate import check_options
 
@@ -119,6 +117,8 @@ class SelfSupervisedModel(nn.Module):
         to_depth = partial(disp_to_depth, min_depth=self.opts.min_depth, max_depth=self.opts.max_depth)
         losses = self_supervised_loss(disps, target, [prev, nxt], [t_prev, t_next], k, to_depth, self.opts.smoothness)
         if self.float_ref is not None and self.opts.qat_distill > 0:
+            from ddnd_deploy.train.distill import output_l1_loss
+
             self.float_ref.eval()  # its BatchNorm on running statistics, whatever mode the rest is in
             with torch.no_grad():
                 ref = run_with_features(self.float_ref, a_target, None)[2]
@@ -207,21 +207,24 @@ class _Networks:
     qat: dict | None = None  # what --qat fake-quantized (train/qat.py)
 
 
-def _networks(opts: TrainOptions, device, qat_prepare=None) -> _Networks:
+def _networks(opts: TrainOptions, device) -> _Networks:
     """The student, PoseNet, the teacher and distiller when asked for, and their training module."""
     cfg = get_preset(opts.preset, in_chans=opts.in_chans, height=opts.height, width=opts.width)
     depthnet = build_model(cfg)
     if opts.init_from:
+        from ddnd_deploy.nn.checkpoint import load_model
+
         depthnet, cfg = load_model(opts.init_from, height=opts.height, width=opts.width)
     qat_report = None
     if opts.qat:
-        if qat_prepare is None:
-            raise DDNDError("--qat needs the QDQ scales: run it through ddnd-deploy train (qat_prepare)")
+        from ddnd_deploy.data.frames import load_frames
+        from ddnd_deploy.train.qat import prepare_qat
+
         calib, _ = load_frames(opts.qat_calib, cfg.height, cfg.width, channels=cfg.in_chans)
         float_ref = copy.deepcopy(depthnet).eval()
         for p in float_ref.parameters():
             p.requires_grad_(False)
-        qat_report = qat_prepare(depthnet, cfg, calib)
+        qat_report = prepare_qat(depthnet, cfg, calib)
         if _dist_info()[0] == 0:
             print(f"qat: {qat_report['weights_fake_quantized']} weights and {qat_report['activations_fake_quantized']}"
                   f" of {qat_report['activations_in_qdq']} QDQ activations fake-quantized", file=sys.stderr)
@@ -338,6 +341,8 @@ def _evaluation_data(opts: TrainOptions):
 def _save(opts: TrainOptions, nets: _Networks, optimizer, meta: dict) -> None:
     """The checkpoint (config, DepthNet weights, ``meta``) and its .resume, each atomically."""
     if nets.qat is not None:
+        from ddnd_deploy.train.qat import plain_state_dict
+
         meta = {**meta, "qat": nets.qat}
     state = plain_state_dict(nets.depthnet) if nets.qat is not None else nets.depthnet.state_dict()
     save_checkpoint(opts.out, nets.cfg, state, meta)
@@ -380,7 +385,7 @@ def _train_steps(opts: TrainOptions, nets: _Networks, ddp_model, optimizer, data
     return step, step_losses
 
 
-def train(opts: TrainOptions, progress: bool = True, qat_prepare=None) -> dict:
+def train(opts: TrainOptions, progress: bool = True) -> dict:
     """Run the training described by ``opts``; returns the final metadata (metrics, timings)."""
     rank, world = _dist_info()
     _check_environment(opts, world)      # before any work: a bad option costs no dataset
@@ -394,7 +399,7 @@ def train(opts: TrainOptions, progress: bool = True, qat_prepare=None) -> dict:
     np.random.seed(opts.seed)
     t_start = time.time()
 
-    nets = _networks(opts, device, qat_prepare)
+    nets = _networks(opts, device)
     data = _training_data(opts, rank, world, progress and main)
     total = data.total
     pose_pretrained = _pretrain_pose(opts, nets.posenet, data.dataset, device, main, progress and main)

@@ -1,8 +1,6 @@
 """Quantization-aware fine-tuning: fake quantization of the ``sq8`` scheme on a PyTorch DepthNet.
 
-This module is torch only; the scales come from ``ddnd_deploy.quant.qat_scales.prepare_qat``
-(the ONNX side: export, the default quantize, the tensors matched to modules), which calls
-``install`` here and puts on ``model``:
+``prepare_qat(model, calib_frames)`` puts on ``model``:
 
 - weights: every Conv2d and Linear weight is replaced, in the forward, by its per-output-channel
   symmetric int8 grid, ``round(w / s) * s`` with ``s = absmax / 127`` and q in [-127, 127], the
@@ -58,17 +56,86 @@ def fake_quant_act(x: torch.Tensor, scale: float, zero_point: int, qmin: int, qm
     return xc + (q - xc).detach()
 
 
-def install(model: nn.Module, by_module: dict[str, dict[int, tuple]], input_qparams: tuple | None) -> int:
-    """Fake quantization on ``model`` in place: weights of every Conv2d/Linear, the input at
-    ``input_qparams``, and call ``i`` of module ``name`` at ``by_module[name][i]`` (scale, zero
-    point, qmin, qmax); BatchNorm frozen. Returns the number of weights fake-quantized."""
+def qdq_activation_params(qdq_model) -> dict[str, tuple[float, int, int, int]]:
+    """{tensor: (scale, zero point, qmin, qmax)} of every QuantizeLinear in a QDQ model."""
+    from onnx import numpy_helper
+
+    inits = {i.name: numpy_helper.to_array(i) for i in qdq_model.graph.initializer}
+    out = {}
+    for n in qdq_model.graph.node:
+        if n.op_type != "QuantizeLinear":
+            continue
+        zp = inits[n.input[2]]
+        info = np.iinfo(zp.dtype)
+        name = n.output[0][: -len("_q")] if n.output[0].endswith("_q") else n.output[0]
+        out[name] = (float(inits[n.input[1]]), int(zp), int(info.min), int(info.max))
+    return out
+
+
+def _match_modules(model: nn.Module, float_onnx: bytes, frame: np.ndarray, tensors: list[str]):
+    """{(module name, call index): tensor} for module outputs equal (up to layout) to ONNX tensors."""
+    from ddnd_deploy.data.frames import frame_to_input
+    from ddnd_deploy.ir import load_graph, to_onnx
+    from ddnd_deploy.ortsession import ort_session
+
+    graph = load_graph(float_onnx)
+    names = [t for t in tensors if t in graph.tensors and t not in graph.inputs]
+    x = frame_to_input(frame)
+    values = dict(zip(names, ort_session(to_onnx(graph, extra_outputs=names).SerializeToString())
+                      .run(names, {graph.inputs[0]: x})))
+    calls: dict[str, list] = {}
+    hooks = []
+    for mname, mod in model.named_modules():
+        if mname == "":
+            continue
+
+        def hook(m, args, out, mname=mname):
+            if isinstance(out, torch.Tensor):
+                calls.setdefault(mname, []).append(out.detach().double().flatten().sort().values.numpy())
+        hooks.append(mod.register_forward_hook(hook))
+    with torch.no_grad():
+        model(torch.from_numpy(x))
+    for h in hooks:
+        h.remove()
+    by_size: dict[int, list] = {}
+    for mname, outs in calls.items():
+        for i, v in enumerate(outs):
+            by_size.setdefault(v.size, []).append((mname, i, v))
+    match = {}
+    for t in names:
+        ref = np.sort(np.asarray(values[t], np.float64).ravel())
+        tol = 1e-4 * (np.abs(ref).max() + 1e-6)
+        for mname, i, v in by_size.get(ref.size, []):
+            if (mname, i) not in match and np.abs(v - ref).max() <= tol:
+                match[(mname, i)] = t
+                break
+    return match
+
+
+def prepare_qat(model: nn.Module, cfg, calib_frames: np.ndarray) -> dict:
+    """Fake-quantize ``model`` in place (see the module docstring); returns a report."""
+    from ddnd_deploy.export.onnx_export import onnx_bytes
+    from ddnd_deploy.quant.api import qdq_bytes
+
+    import onnx
+
+    was_training = model.training
+    model.eval()
+    float_onnx = onnx_bytes(model, cfg)
+    data, _ = qdq_bytes(onnx.load_from_string(float_onnx), calib_frames, use_cache=False)
+    params = qdq_activation_params(onnx.load_from_string(data))
+    graph_input = "image"
+    match = _match_modules(model, float_onnx, calib_frames[0], [t for t in params if t != graph_input])
+    by_module: dict[str, dict[int, tuple]] = {}
+    for (mname, i), t in match.items():
+        by_module.setdefault(mname, {})[i] = params[t]
     modules = dict(model.named_modules())
     counter = {"n": {}}
 
     def reset(m, args):
         counter["n"] = {}
-        if input_qparams is not None:
-            return (fake_quant_act(args[0], *input_qparams),) + tuple(args[1:])
+        if graph_input in params:
+            return (fake_quant_act(args[0], *params[graph_input]),) + tuple(args[1:])
         return None
 
     model.register_forward_pre_hook(reset)
@@ -85,26 +152,9 @@ def install(model: nn.Module, by_module: dict[str, dict[int, tuple]], input_qpar
             n_weights += 1
         if isinstance(mod, nn.modules.batchnorm._BatchNorm):
             mod.train = lambda mode=True, mod=mod: nn.Module.train(mod, False)  # frozen, as export folds it
-    return n_weights
-
-
-def module_outputs(model: nn.Module, x: np.ndarray) -> dict[str, list[np.ndarray]]:
-    """{module name: [sorted flattened output of each call]} of one forward of ``x``."""
-    calls: dict[str, list] = {}
-    hooks = []
-    for mname, mod in model.named_modules():
-        if mname == "":
-            continue
-
-        def hook(m, args, out, mname=mname):
-            if isinstance(out, torch.Tensor):
-                calls.setdefault(mname, []).append(out.detach().double().flatten().sort().values.numpy())
-        hooks.append(mod.register_forward_hook(hook))
-    with torch.no_grad():
-        model(torch.from_numpy(x))
-    for h in hooks:
-        h.remove()
-    return calls
+    model.train(was_training)
+    return {"weights_fake_quantized": n_weights, "activations_fake_quantized": len(match) + (graph_input in params),
+            "activations_in_qdq": len(params), "not_fake_quantized": sorted(set(params) - set(match.values()) - {graph_input})}
 
 
 def plain_state_dict(model: nn.Module) -> dict:
