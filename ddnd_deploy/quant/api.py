@@ -17,6 +17,7 @@ from ddnd_deploy.ir import load_graph
 from ddnd_deploy.quant.calibrate import calibrate, ort_session, quantized_tensors
 from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, check_rounding
 from ddnd_deploy.quant.lower import ROUNDING_KEY
+from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
 from ddnd_deploy.quant.observers import METHODS
 from ddnd_deploy.quant.qdq import choose_qparams, read_qparams, write_qdq
 from ddnd_deploy.quant.weight_rounding import equalize, improve_rounding, stderr_log
@@ -65,6 +66,11 @@ def qdq_bytes(
     int16_head: bool = DEFAULT_INT16_HEAD,
     rounding: str = DEFAULT_ROUNDING,
     weight_rounding: dict | None = None,
+    auto_int16: int | None = None,
+    auto_frames: int = 8,
+    auto_measure: str = "fakequant",
+    auto_pricing: str = "plan",
+    plan_cost=None,
 ) -> tuple[bytes, dict]:
     """Calibrate on ``frames`` (N x H x W uint8, already model-sized) and return (QDQ bytes, info).
 
@@ -73,6 +79,9 @@ def qdq_bytes(
     model unless told otherwise (gap8, or ort for ONNX Runtime's float32 arithmetic).
     ``weight_rounding``: {"cle": bool, "adaround": bool, "bias_correction": bool, "iters": int, "seed": int}
     (quant/weight_rounding.py); the scheme and the file's layout stay the same.
+    ``auto_int16``: a byte budget; the tensors that buy the most disparity error per byte within it
+    are kept at int16 as well (``quant.mixed``; its report is ``info["auto_int16"]``), priced by
+    ``plan_cost`` (``budget.price.plan_cost(target)``, which quant does not import).
     """
     check_rounding(rounding)
     if method not in METHODS:
@@ -84,6 +93,13 @@ def qdq_bytes(
     log = stderr_log if progress else None
     cle = equalize(graph, frames, log) if r["cle"] else []
     ranges, info = calibrate(graph, frames, method, percentile, symmetric, cache_dir, use_cache, progress)
+    mixed = None
+    if auto_int16 is not None:
+        if plan_cost is None:
+            raise DDNDError("--auto-int16 needs the target's plan cost (budget.price.plan_cost)")
+        chosen, mixed = choose_int16(graph, ranges, frames, auto_int16, plan_cost, int16, symmetric, snap,
+                                     auto_frames, progress=progress, measure=auto_measure, pricing=auto_pricing)
+        int16 = int16 + tuple(chosen)
     qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap)
     weights, rinfo = None, {}
     if r["adaround"] or r["bias_correction"]:
@@ -98,6 +114,7 @@ def qdq_bytes(
         "ddnd.quant.snap": str(bool(snap)).lower(),
         "ddnd.quant.int16": ",".join(int16),
         "ddnd.quant.calib_frames": str(len(frames)),
+        **({"ddnd.quant.auto_int16": str(int(auto_int16))} if auto_int16 is not None else {}),
         "ddnd.quant.source_sha256": hashlib.sha256(source).hexdigest() if source else "",
         ROUNDING_KEY: rounding,
         **({"ddnd.quant.weight_rounding": ",".join(k for k in ("cle", "adaround", "bias_correction") if r[k])
@@ -124,6 +141,8 @@ def qdq_bytes(
         "cle_pairs": cle,
         "weight_rounding": rinfo,
     })
+    if mixed is not None:
+        info["auto_int16"] = mixed
     return data, info
 
 
@@ -145,7 +164,7 @@ def qdq_like(float_onnx, qdq: onnx.ModelProto) -> bytes:
     if missing:
         raise DDNDError(f"the QDQ model has no scale for activation {missing[0]!r} of the float model "
                         f"({len(missing)} missing): they are not the same network")
-    quant_meta = {k: v for k, v in meta.items() if k.startswith("ddnd.quant.")}
+    quant_meta = {k: v for k, v in meta.items() if k.startswith("ddnd.quant.") or k == ROUNDING_KEY}
     if not isinstance(float_onnx, (bytes, onnx.ModelProto)):
         float_onnx = Path(float_onnx).read_bytes()
     if isinstance(float_onnx, bytes):
@@ -170,6 +189,11 @@ def quantize_model(
     int16_head: bool = DEFAULT_INT16_HEAD,
     rounding: str = DEFAULT_ROUNDING,
     weight_rounding: dict | None = None,
+    auto_int16: int | None = None,
+    auto_frames: int = 8,
+    auto_measure: str = "fakequant",
+    auto_pricing: str = "plan",
+    plan_cost=None,
 ) -> dict:
     """Quantize ``float_onnx`` on frames from ``calib_src`` and write the QDQ ONNX atomically to ``out``.
 
@@ -185,7 +209,8 @@ def quantize_model(
     frames, names = load_frames(calib_src, height, width, limit=limit, channels=channels)
     data, info = qdq_bytes(float_onnx, frames, method, percentile, symmetric, int16, cache_dir, use_cache, progress,
                            snap=snap, int16_head=int16_head, rounding=rounding,
-                           weight_rounding=weight_rounding)
+                           weight_rounding=weight_rounding, auto_int16=auto_int16, auto_frames=auto_frames,
+                           auto_measure=auto_measure, auto_pricing=auto_pricing, plan_cost=plan_cost)
     write_bytes(out, data)
     return {
         "output": str(out),
