@@ -206,7 +206,10 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
     for (ch = ch_begin; ch < ch_end; ++ch) {
         const int8_t *xp = x + (int64_t)ch * h * w;
         const int8_t *wk = weight + (int64_t)ch * kh * kw;
-        const int64_t bias = bias_fold[ch];
+        /* the channel's requantization constants made once; bias_fold + acc is the oracle's
+         * accumulator, an int32 (|acc| <= kh kw 2^14 + |bias|, below 2^31: the lowering's bound) */
+        const int32_t bias = bias_fold[ch];
+        const ddnd_rq_t q = ddnd_rq_make(multiplier[ch], shift[ch]);
         const int32_t k3 = kh == 3 && kw == 3;
         const int32_t w0 = wk[0], w1 = k3 ? wk[1] : 0, w2 = k3 ? wk[2] : 0, w3 = k3 ? wk[3] : 0;
         const int32_t w4 = k3 ? wk[4] : 0, w5 = k3 ? wk[5] : 0, w6 = k3 ? wk[6] : 0;
@@ -218,10 +221,10 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
             const int64_t yrow = ((int64_t)ch * ho + oy) * wo;
             if (k3) {  /* 3x3: the nine weights in registers */
                 for (ox = 0; ox < lo; ++ox) {
-                    ddnd_store(y, yrow + ox, out16,
-                               bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w,
-                                                     iy0, ox * stride_w - pad_l),
-                               multiplier[ch], shift[ch], y_zp, qmin, qmax, lut);
+                    ddnd_put(y, yrow + ox, out16,
+                             ddnd_rq_apply(&q, bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h,
+                                                                      dil_w, iy0, ox * stride_w - pad_l),
+                                           y_zp, qmin, qmax), lut);
                 }
                 for (; ox < hi; ++ox) {
                     const int8_t *r0 = xp + (int64_t)iy0 * w + ox * stride_w - pad_l;
@@ -229,14 +232,13 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                     const int32_t acc = w0 * r0[0] + w1 * r0[dil_w] + w2 * r0[2 * dil_w]
                                         + w3 * r1[0] + w4 * r1[dil_w] + w5 * r1[2 * dil_w]
                                         + w6 * r2[0] + w7 * r2[dil_w] + w8 * r2[2 * dil_w];
-                    ddnd_store(y, yrow + ox, out16, bias + acc, multiplier[ch], shift[ch], y_zp,
-                               qmin, qmax, lut);
+                    ddnd_put(y, yrow + ox, out16, ddnd_rq_apply(&q, bias + acc, y_zp, qmin, qmax), lut);
                 }
                 for (; ox < wo; ++ox) {
-                    ddnd_store(y, yrow + ox, out16,
-                               bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w,
-                                                     iy0, ox * stride_w - pad_l),
-                               multiplier[ch], shift[ch], y_zp, qmin, qmax, lut);
+                    ddnd_put(y, yrow + ox, out16,
+                             ddnd_rq_apply(&q, bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h,
+                                                                      dil_w, iy0, ox * stride_w - pad_l),
+                                           y_zp, qmin, qmax), lut);
                 }
                 continue;
             }
@@ -253,8 +255,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                     acc = ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w, iy0,
                                          ox * stride_w - pad_l);
                 }
-                ddnd_store(y, yrow + ox, out16, bias + acc, multiplier[ch], shift[ch], y_zp,
-                           qmin, qmax, lut);
+                ddnd_put(y, yrow + ox, out16, ddnd_rq_apply(&q, bias + acc, y_zp, qmin, qmax), lut);
             }
         }
     }
