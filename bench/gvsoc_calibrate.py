@@ -22,26 +22,8 @@ from ddnd_deploy.emit.writer import build_program, emit
 from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.targets.profile import load_target
 from ddnd_deploy.verify.gvsoc import compare_gvsoc_with_oracle
+from gvsoc_layers import qdq_model
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-def random_student(tmp: Path, h: int, w: int) -> Path:
-    import torch
-
-    from ddnd_deploy.data.frames import load_frames
-    from ddnd_deploy.export.onnx_export import export_onnx
-    from ddnd_deploy.nn.depthnet import build_model
-    from ddnd_deploy.nn.presets import get_preset
-    from ddnd_deploy.quant.api import qdq_bytes
-
-    torch.manual_seed(0)
-    cfg = get_preset("ddnd", height=h, width=w)
-    export_onnx(build_model(cfg).eval(), cfg, tmp / "m.onnx")
-    frames, _ = load_frames(REPO / "calib", h, w, limit=4)
-    data, _ = qdq_bytes(tmp / "m.onnx", frames, use_cache=False)
-    (tmp / "m.int8.onnx").write_bytes(data)
-    return tmp / "m.int8.onnx"
 
 
 def main() -> None:
@@ -54,7 +36,7 @@ def main() -> None:
     profile = load_target(args.target)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        model = args.model or random_student(tmp, args.height, args.width)
+        model = args.model or qdq_model(tmp, None, args.height, args.width)   # the seeded random student
         graph = lower_qdq(model)
         _, _, h, w = graph.tensors[graph.inputs[0]].shape
         emit(graph, tmp / "gap8", profile=profile)

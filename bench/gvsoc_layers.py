@@ -38,7 +38,8 @@ PAPER_FPS = 1.24              # DDND on the GAP8 at 128x160 (paper)
 
 
 def qdq_model(tmp: Path, checkpoint: Path | None, h: int, w: int) -> Path:
-    """The checkpoint (None: the seeded random student) exported at h x w and quantized."""
+    """The checkpoint (None: the seeded random student the tests build) exported at h x w and
+    quantized on the calibration frames (bench/gvsoc_calibrate.py uses it too)."""
     import torch
 
     from ddnd_deploy.export.onnx_export import export_onnx

@@ -53,6 +53,16 @@ def _table(node: IntNode, graph: IntGraph) -> tuple[np.ndarray, int]:
     return np.asarray(out).reshape(-1), lo
 
 
+def _rebuilt(graph: IntGraph, fused: dict, dropped: set) -> IntGraph:
+    """graph with the nodes fused[id(node)] in place of theirs, the dropped ones gone, and the
+    tensors nothing reads or writes any more removed."""
+    if not fused:
+        return graph
+    nodes = [fused.get(id(n), n) for n in graph.nodes if id(n) not in dropped]
+    live = {x for n in nodes for x in (*n.inputs, *n.outputs)} | set(graph.inputs) | set(graph.outputs)
+    return replace(graph, nodes=nodes, tensors={k: v for k, v in graph.tensors.items() if k in live})
+
+
 def _consumers(graph: IntGraph, tensor: str) -> list[IntNode]:
     return [n for n in graph.nodes if tensor in n.inputs]
 
@@ -139,7 +149,7 @@ def fuse_output_tables(graph: IntGraph) -> IntGraph:
     ``out_lut[v + 128]`` of each requantized v (the oracle and ddnd_store do the same), and the
     table's output becomes the layer's. One pass over memory and one activation buffer fewer."""
     t = graph.tensors
-    nodes, dropped, fused = list(graph.nodes), set(), {}
+    dropped, fused = set(), {}
     for node in graph.nodes:
         if node.op not in FUSABLE or "out_lut" in node.params:
             continue
@@ -158,11 +168,7 @@ def fuse_output_tables(graph: IntGraph) -> IntGraph:
                       {**node.params, "out_lut": full}, node.macs)
         fused[id(node)] = new
         dropped.add(id(table_node))
-    if not fused:
-        return graph
-    nodes = [fused.get(id(n), n) for n in nodes if id(n) not in dropped]
-    live = {x for n in nodes for x in (*n.inputs, *n.outputs)} | set(graph.inputs) | set(graph.outputs)
-    return replace(graph, nodes=nodes, tensors={k: v for k, v in t.items() if k in live})
+    return _rebuilt(graph, fused, dropped)
 
 
 def fuse_reflect_pads(graph: IntGraph) -> IntGraph:
@@ -190,8 +196,4 @@ def fuse_reflect_pads(graph: IntGraph) -> IntGraph:
             continue
         fused[id(conv)] = new
         dropped.add(id(pad))
-    if not fused:
-        return graph
-    nodes = [fused.get(id(n), n) for n in graph.nodes if id(n) not in dropped]
-    live = {x for n in nodes for x in (*n.inputs, *n.outputs)} | set(graph.inputs) | set(graph.outputs)
-    return replace(graph, nodes=nodes, tensors={k: v for k, v in t.items() if k in live})
+    return _rebuilt(graph, fused, dropped)

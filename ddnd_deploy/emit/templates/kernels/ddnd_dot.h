@@ -74,10 +74,9 @@ static inline void ddnd_interior(int32_t n_out, int32_t n_in, int32_t stride, in
     *lo = *lo > *hi ? *hi : *lo;
 }
 
-/* Requantize and store y[i] as int8 or int16 (out16 is a constant once inlined); with a
- * table (an activation fused into this layer, fold_tables.fuse_output_tables), the stored
- * value is lut[v + 128] of the int8 requantized v. */
-/* Store the requantized v (through the fused table, if any) as int8 or int16. */
+/* Store the requantized v as int8 or int16 (out16 is a constant once inlined); with a table
+ * (an activation fused into this layer, fold_tables.fuse_output_tables), the stored value is
+ * lut[v + 128] of the int8 v. */
 DDND_INLINE void ddnd_put(void *y, int64_t i, int32_t out16, int32_t v, const int8_t *lut)
 {
     if (lut != NULL) {
@@ -90,19 +89,12 @@ DDND_INLINE void ddnd_put(void *y, int64_t i, int32_t out16, int32_t v, const in
     }
 }
 
+/* Requantize acc (the multiplier's constants made here) and store it: ddnd_put. */
 DDND_INLINE void ddnd_store(void *y, int64_t i, int32_t out16, int64_t acc, int32_t m,
                             int32_t s, int32_t zp, int32_t qmin, int32_t qmax,
                             const int8_t *lut)
 {
-    int32_t v = ddnd_requantize(acc, m, s, zp, qmin, qmax);
-    if (lut != NULL) {
-        v = lut[v + 128];
-    }
-    if (out16) {
-        ((int16_t *)y)[i] = (int16_t)v;
-    } else {
-        ((int8_t *)y)[i] = (int8_t)v;
-    }
+    ddnd_put(y, i, out16, ddnd_requantize(acc, m, s, zp, qmin, qmax), lut);
 }
 
 /* s = {c0.w0, c0.w1, c1.w0, c1.w1} over k int8 (k a multiple of DDND_KALIGN).

@@ -131,6 +131,16 @@ static int32_t is_dense(const int32_t dims[4], const int32_t strides[4])
            && strides[0] == dims[1] * dims[2] * dims[3];
 }
 
+/* Core's share [*begin, *end) of an element-wise binary op's output (dims), with b's running
+ * position at *begin; returns whether b is dense (its index is then the output's). */
+static int32_t bcast_share(const int32_t dims[4], const int32_t b_strides[4], int32_t core,
+                           int32_t n_cores, ddnd_pos_t *pos, int32_t *begin, int32_t *end)
+{
+    ddnd_share(dims[0] * dims[1] * dims[2] * dims[3], 4, core, n_cores, begin, end);
+    pos_at(pos, *begin, dims, b_strides);
+    return is_dense(dims, b_strides);
+}
+
 /* ---- convolutions and matmuls (the generic types; ddnd_kernels_fast.h has the hot ones) --- */
 
 void ddnd_conv2d(const void *x, int32_t x_zp, const int8_t *weight, const int32_t *bias,
@@ -366,11 +376,9 @@ DDND_BODY void add_body(const void *a, const void *b, int32_t a_mant, int32_t b_
      * y = round_shift_even(round_sig24(a a_mant 2^a_shift + u), right).
      * Overflow: |a|, |b| <= 2^16, mantissas < 2^24, shifts <= 22: terms < 2^62; |fixed| < 2^61.
      * Core's share: output elements i, b's element bi = i (dense) or by its strides. */
-    const int32_t dense = is_dense(dims, b_strides);
     int32_t begin, end, i;
     ddnd_pos_t pos;
-    ddnd_share(dims[0] * dims[1] * dims[2] * dims[3], 4, core, n_cores, &begin, &end);
-    pos_at(&pos, begin, dims, b_strides);
+    const int32_t dense = bcast_share(dims, b_strides, core, n_cores, &pos, &begin, &end);
     for (i = begin; i < end; ++i) {
         const int64_t bi = dense ? i : pos.si;
         const int64_t tb = (int64_t)ld(b, b_dtype, bi) * b_mant
@@ -412,11 +420,9 @@ DDND_BODY void mul_body(const void *a, int32_t a_zp, const void *b, int32_t b_zp
                         int32_t n_cores)
 {
     /* Overflow: |acc| <= 255 * 255 < 2^16 (int16 x int8: < 2^24). Share: as ddnd_add. */
-    const int32_t dense = is_dense(dims, b_strides);
     int32_t begin, end, i;
     ddnd_pos_t pos;
-    ddnd_share(dims[0] * dims[1] * dims[2] * dims[3], 4, core, n_cores, &begin, &end);
-    pos_at(&pos, begin, dims, b_strides);
+    const int32_t dense = bcast_share(dims, b_strides, core, n_cores, &pos, &begin, &end);
     for (i = begin; i < end; ++i) {
         const int64_t bi = dense ? i : pos.si;
         const int64_t acc = (int64_t)(ld(a, a_dtype, i) - a_zp) * (ld(b, b_dtype, bi) - b_zp);
@@ -998,11 +1004,9 @@ DDND_BODY void add_gap8_body(const void *a, int32_t a_zp, const void *b, int32_t
      * (D: the largest |x - zp| of each operand): int32 throughout. Core's share: output
      * elements i, b's element by its strides (add_body's walk). */
     const int32_t rnd = (int32_t)1 << (shift - 1);
-    const int32_t dense = is_dense(dims, b_strides);
     int32_t begin, end, i;
     ddnd_pos_t pos;
-    ddnd_share(dims[0] * dims[1] * dims[2] * dims[3], 4, core, n_cores, &begin, &end);
-    pos_at(&pos, begin, dims, b_strides);
+    const int32_t dense = bcast_share(dims, b_strides, core, n_cores, &pos, &begin, &end);
     for (i = begin; i < end; ++i) {
         const int32_t bi = dense ? i : (int32_t)pos.si;
         const int32_t acc = a_mult * (ld(a, a_dtype, i) - a_zp) + b_mult * (ld(b, b_dtype, bi) - b_zp);
@@ -1038,11 +1042,9 @@ DDND_BODY void add_table_gap8_body(const void *a, const void *b, int32_t a_mult,
     /* y = (a_mult a + table[b - b_min]) >> shift, saturated: ORT's QLinearAdd tabulated per b
      * code (kernels.add_table_gap8). Overflow: the fit keeps |a_mult a| + |table| <= 2^31 - 1.
      * Core's share as add_gap8_body. */
-    const int32_t dense = is_dense(dims, b_strides);
     int32_t begin, end, i;
     ddnd_pos_t pos;
-    ddnd_share(dims[0] * dims[1] * dims[2] * dims[3], 4, core, n_cores, &begin, &end);
-    pos_at(&pos, begin, dims, b_strides);
+    const int32_t dense = bcast_share(dims, b_strides, core, n_cores, &pos, &begin, &end);
     for (i = begin; i < end; ++i) {
         const int32_t bi = dense ? i : (int32_t)pos.si;
         const int32_t tb = table[ld(b, b_dtype, bi) - b_min];
