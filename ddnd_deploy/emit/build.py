@@ -1,6 +1,6 @@
 """Compile and run the emitted C: host gcc (plain and ASan/UBSan) and rv32imc under qemu.
 
-Host: ``gcc -std=c99 -Wall -Wextra -Werror -pedantic -O2`` (sanitized builds add
+Host: ``gcc -std=c99 -Wall -Wextra -Werror -pedantic -O2 -ffp-contract=off`` (sanitized builds add
 ``-fsanitize=address,undefined -fno-sanitize-recover=all``).
 
 rv32: Debian's ``riscv64-unknown-elf-gcc -march=rv32imc -mabi=ilp32`` with picolibc
@@ -38,10 +38,10 @@ RV32_LD = "riscv64-unknown-elf-ld"
 RV32_SIZE = "riscv64-unknown-elf-size"
 QEMU_RV32 = "qemu-riscv32"
 
-HOST_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
+HOST_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-ffp-contract=off")
 SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g",
                   "-fno-omit-frame-pointer")
-RV32_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2",
+RV32_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-ffp-contract=off",
               "-march=rv32imc", "-mabi=ilp32", "--specs=picolibc.specs", "-nostartfiles",
               "-static", "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections",
               "-Wl,--no-warn-rwx-segments")

@@ -19,7 +19,9 @@ maps every value of its type to itself (checked on the oracle's own concat) is c
 
 The graph's rounding (``graph.rounding``) picks the kernel of the ops that have a gap8 form
 (add, upsample2x, layernorm, softmax, l2norm: ``ddnd_<op>_gap8``); every other requantization
-follows the network's DDND_ROUNDING_ORT macro (ddnd_rounding.h, written by ``emit``).
+follows the network's DDND_ROUNDING_ORT macro (ddnd_rounding.h, written by ``emit``). The ort
+LayerNorm of a DQ -> LayerNormalization -> Q (attrs form "f32") is ``ddnd_layernorm_f32``, ORT's
+float32 arithmetic (the one kernel with floats, soft float on the GAP8).
 """
 
 from __future__ import annotations
@@ -370,6 +372,10 @@ def generic_call(node, graph, ptr, consts) -> str:
     if op in ("layernorm", "softmax", "l2norm"):
         cdim = int(xi.shape[-1])
         rows = _prod(xi.shape) // cdim
+        if op == "layernorm" and a.get("form") == "f32":
+            return _kernel("ddnd_layernorm_f32", None, x, zx, c("gamma", _per(p["gamma"], cdim)),
+                           c("beta", _per(p["beta"], cdim)), c("scales", _per(p["scales"], 3)), zy,
+                           sat, xd, rows, cdim, y, yd)
         if op == "layernorm" and gap8:
             return _kernel("ddnd_layernorm_gap8", None, x, zx, c("gamma", _per(p["gamma"], cdim)),
                            c("beta", _per(p["beta"], cdim)), c_int(a["eps_q"]), a["q"],

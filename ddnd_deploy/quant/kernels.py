@@ -23,12 +23,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from ddnd_deploy.quant.f32ops import bits_f32, dequantize_f32, fma32, quantize_f32
 from ddnd_deploy.quant.fixedpoint import (DEFAULT_ROUNDING, compose_multiplier, f32_div_rint,
                                           isqrt, multiply_gap8, reciprocal, requantize,
                                           requantize_gap8, round_shift, round_shift_even,
                                           round_sig24)
 
 I64 = np.int64
+F32 = np.float32
 
 
 def _windows(d, kh, kw, stride, dilation, ho, wo):
@@ -357,6 +359,51 @@ def layernorm(x, x_zp, gamma, beta, eps_q, shift, y_zp, qmin, qmax):
     acc = gamma.astype(I64) * n + (beta.astype(I64) << k)
     return np.clip(round_shift_even(acc, 16 + k) + y_zp, qmin, qmax)
 
+
+
+def layernorm_f32(x, x_zp, gamma, beta, scales, y_zp, qmin, qmax):
+    """DequantizeLinear -> LayerNormalization -> QuantizeLinear exactly as ONNX Runtime 1.32 runs
+    it on x86 (MLAS ``MlasLayerNormKernelAvx2``, rows of C >= 8): the ort form of a DQ -> LN -> Q.
+
+    gamma, beta: int32 bit patterns of the float32 scale and bias (C); scales: the bit patterns
+    of (s_x, s_y, epsilon). All float32 unless said. Per row (C loop nest, ddnd_layernorm_f32):
+    x_i = float(q_i - x_zp) * s_x (DQ);
+    mean: four float64 lanes, lane j += x_{4k+j} for 4k + 4 <= C, dsum = (l0 + l2) + (l1 + l3),
+    then dsum += x_i for the C % 4 tail; mean = float(dsum / C) (float64 division);
+    variance: eight float32 lanes, lane j = fma(d, d, lane j) with d = x_{8k+j} - mean for
+    8k + 8 <= C, var = ((l0 + l4) + (l2 + l6)) + ((l1 + l5) + (l3 + l7)); the C % 8 tail adds
+    d^2 in order, its first four terms (when the tail has four or more) as var + d*d (two
+    roundings) and the rest as fma(d, d, var) (how ORT's compiled tail rounds; measured);
+    inv = 1 / sqrt(var / C + epsilon);
+    y_i = fma((x_i - mean) * inv, gamma_i, beta_i); q = rint(y_i / s_y) + y_zp, saturated (Q).
+    Bit-exact with ORT's float outputs and codes (tests/test_layernorm_f32.py); on a CPU without
+    AVX2, or for C < 8, ORT takes another path (the lowering keeps the integer form there).
+    """
+    s_x, s_y, eps = (F32(v) for v in bits_f32(scales))
+    g, b = bits_f32(gamma), bits_f32(beta)
+    xf = dequantize_f32(x, s_x, x_zp)
+    n = xf.shape[-1]
+    n4, n8 = n // 4 * 4, n // 8 * 8
+    lanes = np.zeros(xf.shape[:-1] + (4,), np.float64)
+    for i in range(0, n4, 4):
+        lanes = lanes + xf[..., i:i + 4].astype(np.float64)
+    dsum = (lanes[..., 0] + lanes[..., 2]) + (lanes[..., 1] + lanes[..., 3])
+    for i in range(n4, n):
+        dsum = dsum + xf[..., i].astype(np.float64)
+    mean = (dsum / np.float64(n)).astype(F32)
+    v = np.zeros(xf.shape[:-1] + (8,), F32)
+    for i in range(0, n8, 8):
+        d = xf[..., i:i + 8] - mean[..., None]
+        v = fma32(d, d, v)
+    var = ((v[..., 0] + v[..., 4]) + (v[..., 2] + v[..., 6])) + \
+        ((v[..., 1] + v[..., 5]) + (v[..., 3] + v[..., 7]))
+    tail = n - n8
+    for j in range(tail):
+        d = xf[..., n8 + j] - mean
+        var = var + d * d if j < tail // 4 * 4 else fma32(d, d, var)
+    inv = F32(1) / np.sqrt(var / F32(n) + eps)
+    y = fma32((xf - mean[..., None]) * inv[..., None], g, b)
+    return quantize_f32(y, s_y, y_zp, qmin, qmax)
 
 
 def layernorm_gap8(x, x_zp, gamma, beta, eps_q, q_bits, shift, y_zp, qmin, qmax):

@@ -13,9 +13,13 @@ from ddnd_deploy.quant.fixedpoint import (INT32_LIM, bit_length, dequantize_int,
                                           quantize_multiplier_array,
                                           quantize_multiplier_shared, quantize_real,
                                           round_shift_even)
+from ddnd_deploy.quant.f32ops import f32_bits
 from ddnd_deploy.quant.intgraph import TensorInfo, dtype_range
 from ddnd_deploy.quant import kernels as K
 
+# ORT 1.32 runs a LayerNormalization row of C >= 8 floats with MLAS's AVX2 kernel on x86, which
+# the ort form emulates (kernels.layernorm_f32); shorter rows take the integer ort form
+LN_F32_MIN_C = 8
 TABLE_BITS = 26   # gap8 upsample2x_table: |table| <= 2^26, so 16 |table| fits int32
 
 
@@ -224,6 +228,8 @@ class OtherHandlers:
         eps_q = min(int(round(eps * c**4 / x.scale**2)), 2**62)
         if self.gap8:
             return self._layernorm_gap8(node, acts, out, axis, gamma, np.broadcast_to(beta, (c,)), eps_q)
+        if c >= LN_F32_MIN_C and node.input[0] in qm.dq_source:
+            return self._layernorm_f32(node, acts, out, axis, gamma, np.broadcast_to(beta, (c,)), eps)
         # gamma / s_y on int32 with k fraction bits, k as large as fits (at most 30)
         gy = gamma / y.scale
         top = float(np.abs(gy).max())
@@ -238,6 +244,15 @@ class OtherHandlers:
         self.emit(node.name, "layernorm", acts, [out], {"axis": axis, "eps_q": eps_q},
                   {"gamma": gamma_q.astype(np.int32), "beta": beta_q.astype(np.int32),
                    "shift": np.array([k], dtype=np.int32)},
+                  4 * int(np.prod(x.shape)))
+
+    def _layernorm_f32(self, node, acts, out, axis, gamma, beta, eps):
+        """ort, DQ -> LayerNormalization -> Q: ORT's float32 arithmetic itself
+        (kernels.layernorm_f32), its float32 constants as int32 bit patterns."""
+        x, y = self.t(acts[0]), self.t(out)
+        self.emit(node.name, "layernorm", acts, [out], {"axis": axis, "form": "f32"},
+                  {"gamma": f32_bits(gamma), "beta": f32_bits(beta),
+                   "scales": f32_bits([x.scale, y.scale, eps])},
                   4 * int(np.prod(x.shape)))
 
     def _layernorm_gap8(self, node, acts, out, axis, gamma, beta, eps_q):

@@ -102,6 +102,8 @@ def _kernel_call(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> 
     if op == "layernorm" and gap8:
         return K.layernorm_gap8(x, zx, p["gamma"], p["beta"], a["eps_q"], a["q"], p["shift"][0],
                                 zy, qmin, qmax)
+    if op == "layernorm" and a.get("form") == "f32":
+        return K.layernorm_f32(x, zx, p["gamma"], p["beta"], p["scales"], zy, qmin, qmax)
     if op == "layernorm":
         return K.layernorm(x, zx, p["gamma"], p["beta"], a["eps_q"], p["shift"][0], zy, qmin,
                            qmax)

@@ -5,7 +5,7 @@
 APP = ddnd
 APP_SRCS += main.c ddnd_app.c ddnd_network.c ddnd_tiles.c ddnd_kernels.c ddnd_control.c ddnd_pgm.c \
             ddnd_port_gap8.c
-APP_CFLAGS += -O3 -std=gnu99 -DDDND_TARGET_GAP8 -I$(CURDIR)
+APP_CFLAGS += -O3 -std=gnu99 -ffp-contract=off -DDDND_TARGET_GAP8 -I$(CURDIR)
 PMSIS_OS ?= freertos
 platform ?= gvsoc
 ifdef FRAMES_DIR

@@ -1,7 +1,7 @@
 # Host harness of the emitted network: make (plain), make asan, make run FRAMES="a.pgm b.pgm".
 # The sources are the ones of the GAP8 application one folder up; only the port differs.
 CC ?= gcc
-CFLAGS ?= -std=c99 -Wall -Wextra -Werror -pedantic -O2
+CFLAGS ?= -std=c99 -Wall -Wextra -Werror -pedantic -O2 -ffp-contract=off
 SRC_DIR := ..
 SRCS := $(SRC_DIR)/ddnd_kernels.c $(SRC_DIR)/ddnd_network.c $(SRC_DIR)/ddnd_tiles.c \
         $(SRC_DIR)/ddnd_port_mem.c $(SRC_DIR)/ddnd_l3_image.c $(SRC_DIR)/ddnd_control.c \
