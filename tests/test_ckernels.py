@@ -20,6 +20,7 @@ from ddnd_deploy.emit import build
 from ddnd_deploy.emit.calls import fold_bias, interleave4, padded_rows
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_array
 from ddnd_deploy.quant import kernels as K
+from ddnd_deploy.quant.f32ops import f32_bits
 from ddnd_deploy.quant.fixedpoint import (float32_parts, quantize_multiplier,
                                           quantize_multiplier_array, quantize_multiplier_shared)
 from ddnd_deploy.quant.lower_other import add_table_fit, float32_add_params, ln_q_bits
@@ -274,8 +275,50 @@ def gap8_cases(d, rnd):
            f"{{y}}, {{yd}}, {{core}}, {{n}})")
 
 
+def layernorm_f32_cases(d):
+    """ORT's float32 DQ -> LayerNorm -> Q (kernels.layernorm_f32): row lengths with every tail
+    shape of the eight-lane variance (none, 1 to 3, 4, 5 to 7 elements), 8-bit and 16-bit
+    codes, constant rows (variance 0, a subnormal epsilon), a row per core and fewer rows than
+    cores."""
+    for c, rows, xd, yd, eps in ((8, 5, "int8", "int8", 1e-5), (9, 3, "uint8", "int8", 1e-6),
+                                 (12, 4, "int8", "int16", 1e-5), (15, 9, "int8", "int8", 1e-3),
+                                 (32, 2, "int8", "uint8", 1e-6), (100, 3, "int16", "int8", 1e-5),
+                                 (20, 6, "int8", "int8", 1e-40)):
+        x = rand((1, rows, c), xd)
+        if eps < 1e-30:
+            x[0, :3] = x[0, :3, :1]
+        sx, sy = float(RNG.uniform(0.002, 0.3)), float(RNG.uniform(0.002, 0.1))
+        zx, zy = int(RNG.integers(-5, 6)), int(RNG.integers(-5, 6))
+        if yd == "int16":
+            sy /= 300
+        if xd == "int16":
+            sx /= 200
+        g = f32_bits(RNG.normal(1.0, 0.5, c)); b = f32_bits(RNG.normal(0.0, 0.3, c))
+        sc = f32_bits([sx, sy, eps])
+        lo, hi = dtype_range(yd)
+        name = f"lnf_{c}_{xd}_{yd}"
+        d.case(name, K.layernorm_f32(x, zx, g, b, sc, zy, lo, hi), yd,
+               f"ddnd_layernorm_f32({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_g', g)}, "
+               f"{d.arr(name + '_b', b)}, {d.arr(name + '_s', sc)}, {zy}, {lo}, {hi}, "
+               f"{DTYPE_CODES[xd]}, {rows}, {c}, {{y}}, {{yd}}, {{core}}, {{n}})")
+
+
+    # codes that keep (almost) every bit of the float32 output: s_y = 2^-22, 25-bit range
+    for c in (8, 9, 12, 15, 100):
+        x = rand((1, 64, c), "int8")
+        g = f32_bits(RNG.normal(0.0, 0.4, c)); b = f32_bits(RNG.normal(0.0, 0.2, c))
+        sc = f32_bits([float(RNG.uniform(0.002, 0.3)), 2.0**-22, 1e-5])
+        name = f"lnf_bits_{c}"
+        d.case(name, K.layernorm_f32(x, 1, g, b, sc, 0, -2**24, 2**24), "int32",
+               f"ddnd_layernorm_f32({d.arr(name + '_x', x)}, 1, {d.arr(name + '_g', g)}, "
+               f"{d.arr(name + '_b', b)}, {d.arr(name + '_s', sc)}, 0, -16777216, 16777216, "
+               f"DDND_INT8, 64, {c}, {{y}}, {{yd}}, {{core}}, {{n}})")
+
+
 def build_driver(rnd: str) -> str:
     d = Driver()
+    if rnd == "ort":
+        layernorm_f32_cases(d)
     fast_cases(d, rnd)
     conv_case(d, "conv_g2", "int8", "int8", 4, 7, 9, 6, 3, 3, (2, 1), (1, 2), (1, 2, 0, 1), 2, rnd)
     conv_case(d, "conv_u8_i16", "uint8", "int16", 1, 8, 10, 5, 3, 3, (2, 2), (1, 1), (1, 1, 1, 1), 1, rnd)
