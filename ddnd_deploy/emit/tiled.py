@@ -124,6 +124,13 @@ class _TileConsts:
         return "in_ptrs"
 
 
+def _row_const(node, y) -> bool:
+    """Whether an add/mul's constant operand is one value per element of the last axis (it
+    broadcasts over rows of that axis, so its tiles are whole rows, not flat runs)."""
+    const = node.params.get("const")
+    return const is not None and np.size(const) > 1 and np.size(const) == y.shape[-1] == np.shape(const)[-1]
+
+
 def _operands(node, graph):
     """(inputs, output, c_total, r_total, chunkable, bandable) of a node as box views."""
     t, op, a = graph.tensors, node.op, node.attrs
@@ -166,8 +173,14 @@ def _operands(node, graph):
         return ([Operand(node.inputs[0], 1, rows, c * ITEMSIZE[x.dtype])],
                 Operand(node.outputs[0], 1, rows, c * iy), 1, rows, False, True)
     flat_in = [x for x in node.inputs]
+    same = op in ("add", "mul") and all(tuple(t[n].shape) == tuple(y.shape) for n in flat_in)
+    if same and _row_const(node, y):   # a constant along the last axis: whole rows per tile
+        cl = y.shape[-1]
+        rows = y.numel // cl
+        return ([Operand(nm, 1, rows, cl * ITEMSIZE[t[nm].dtype]) for nm in node.inputs],
+                Operand(node.outputs[0], 1, rows, cl * iy), 1, rows, False, True)
     if op in ("lut", "lut_steps", "requant", "reshape") or (
-            op in ("add", "mul") and all(tuple(t[n].shape) == tuple(y.shape) for n in flat_in)):
+            same and np.size(node.params.get("const", 0)) == 1):
         n = y.numel
         return ([Operand(nm, 1, n, ITEMSIZE[t[nm].dtype]) for nm in node.inputs],
                 Operand(node.outputs[0], 1, n, iy), 1, n, False, True)
@@ -250,6 +263,9 @@ def _sub_node(node, graph, lt: LayerTiles, tile):
         y = replace(y, shape=(nr, *y.shape[-2:]))
     elif op in ("layernorm", "softmax", "l2norm"):
         xs = [replace(xs[0], shape=(nr, xs[0].shape[-1]))]
+        y = replace(y, shape=(nr, y.shape[-1]))
+    elif op in ("add", "mul") and _row_const(node, y):
+        xs = [replace(x, shape=(nr, y.shape[-1])) for x in xs]
         y = replace(y, shape=(nr, y.shape[-1]))
     elif lt.r_total > 1 and op in ("lut", "lut_steps", "requant", "reshape", "add", "mul"):
         xs = [replace(x, shape=(nr,)) for x in xs]
