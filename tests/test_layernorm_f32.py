@@ -9,7 +9,6 @@ form does not reproduce, so the comparison with ORT runs only where ORT takes th
 
 from __future__ import annotations
 
-import platform
 from fractions import Fraction
 
 import numpy as np
@@ -20,25 +19,9 @@ from ddnd_deploy.emit import build
 from ddnd_deploy.emit.carray import c_array
 from ddnd_deploy.quant import kernels as K
 from ddnd_deploy.quant.f32ops import f32_bits, fma32
+from tests.ort_cpu import needs_ort_avx2_layernorm
 
 F32 = np.float32
-
-
-def _cpu_flags() -> set[str]:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("flags"):
-                return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
-
-
-ORT_AVX2_LAYERNORM = platform.machine().lower() in ("x86_64", "amd64") and {"avx2", "fma"} <= _cpu_flags()
-needs_ort_avx2_layernorm = pytest.mark.skipif(
-    not ORT_AVX2_LAYERNORM,
-    reason="ONNX Runtime runs LayerNormalization with MLAS's AVX2+FMA kernel only on x86 with AVX2 "
-           "and FMA; this CPU takes another path, which the ort form does not reproduce")
 
 
 def _exact_fma(a, b, c) -> np.float32:

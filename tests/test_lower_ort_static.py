@@ -3,8 +3,9 @@
 The shipped student (models/ddnd.pt) exported to ONNX, quantized by ORT's quantize_static
 (QDQ, MinMax, per tensor and per channel) on calib/, lowered, and run by the oracle on the
 held-out frames, against ORT running the same file with its int8 kernels. The bit-exactness
-tests lower with the ``ort`` rounding (ORT's float32 arithmetic reproduced); the depth quality
-holds in both roundings.
+tests lower with the ``ort`` rounding (ORT's float32 arithmetic reproduced, the two float32
+LayerNormalizations included: kernels.layernorm_f32, which is ORT's x86 AVX2 kernel, so those
+tests skip on CPUs where ORT takes another path); the depth quality holds in both roundings.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from ddnd_deploy.quant.oracle import _call, run_oracle
 from ddnd_deploy.verify import compare
 from ddnd_deploy.verify.executors import OUTPUT, run_oracle_all, run_ort
 from tests.conftest import REPO
-from tests.ort_cpu import needs_exact_int8_kernels
+from tests.ort_cpu import needs_exact_int8_kernels, needs_ort_avx2_layernorm
 
 pytestmark = needs_exact_int8_kernels
 
@@ -84,8 +85,9 @@ def test_oracle_is_the_network_ort_runs(shipped, per_channel, rounding):
     gap8 rounds the x2 upsample's exact ties (1 output in 16 where s_x = s_y: M = 1/16) to even,
     exactly; ORT's float32 Resize lands on those ties only about 3 times in 4, so 1.3% to 2.6% of
     each such upsample differs by 1 LSB from ORT, and these files' disparity heads (three
-    sigmoid -> Resize) carry it to disp_0: 95.9% within 1 LSB instead of the ort rounding's 96.9%
-    (ORT's float32 LayerNorm ties cost the rest in both)."""
+    sigmoid -> Resize) carry it to disp_0 (about 96% within 1 LSB; the integer gap8 LayerNorm's
+    rounding-tie flips against ORT's float32 one are part of it). The ort rounding gives ORT's
+    disp_0 itself (test_within_one_lsb_of_ort_on_999_per_mille)."""
     f32, files, hold = shipped
     ref = run_ort("float", f32, hold).disp
     _, ort, oracle, within = _agreement(files[per_channel], hold, rounding)
@@ -97,8 +99,8 @@ def test_oracle_is_the_network_ort_runs(shipped, per_channel, rounding):
 
 @pytest.mark.parametrize("per_channel", [False, True], ids=["per-tensor", "per-channel"])
 def test_every_node_fed_orts_inputs_gives_orts_output(shipped, per_channel):
-    """Node by node (each fed ORT's own int8 inputs) the integer graph is ORT's: bit-exact
-    everywhere except LayerNormalization, which ORT runs in float32 (rare rounding ties)."""
+    """Node by node (each fed ORT's own int8 inputs) the integer graph is ORT's, bit for bit,
+    the float32 LayerNormalizations (the ort form kernels.layernorm_f32) included."""
     _, files, hold = shipped
     path = files[per_channel]
     g = _agreement(path, hold)[0]
@@ -119,13 +121,35 @@ def test_every_node_fed_orts_inputs_gives_orts_output(shipped, per_channel):
             exact = float(np.mean(got.reshape(-1) == ref[n.outputs[0]].reshape(-1)))
             checked[n.name] = (n.op, exact)
     assert len(checked) >= 100
+    assert sum(op == "layernorm" for op, _ in checked.values()) == 2
     for name, (op, exact) in checked.items():
-        assert exact >= (0.998 if op == "layernorm" else 1.0), (name, op, exact)
+        assert exact == 1.0, (name, op, exact)
 
 
-@pytest.mark.xfail(strict=True, reason="ORT's float32 LayerNormalization is not emulated yet: "
-                   "its rounding-tie flips (0.12% of its outputs) grow to ~3% of disp_0 off by >1 LSB")
+@needs_ort_avx2_layernorm
 @pytest.mark.parametrize("per_channel", [False, True], ids=["per-tensor", "per-channel"])
 def test_within_one_lsb_of_ort_on_999_per_mille(shipped, per_channel):
+    """With ORT's float32 LayerNorm reproduced (before it: 96.9% per tensor, 97.3% per channel
+    within 1 LSB) the oracle's disp_0 is ORT's: measured 100% equal on calib/holdout."""
     _, files, hold = shipped
     assert _agreement(files[per_channel], hold)[3] >= 0.999
+
+
+@pytest.mark.parametrize("per_channel", [False, True], ids=["per-tensor", "per-channel"])
+def test_layernorm_lowers_to_orts_float32_form_in_ort_only(shipped, per_channel):
+    """ort: both LayerNorms take the float32 form, fused or not the graph computes the same
+    bits; gap8 keeps its integer LayerNorm (no float anywhere)."""
+    _, files, hold = shipped
+    path = files[per_channel]
+    g = _agreement(path, hold)[0]
+    lns = [n for n in g.nodes if n.op == "layernorm"]
+    assert len(lns) == 2 and all(n.attrs.get("form") == "f32" for n in lns)
+    unfused = lower_qdq(path, rounding="ort", fuse=False)
+    assert all(n.attrs.get("form") == "f32" for n in unfused.nodes if n.op == "layernorm")
+    for frame in hold[:2]:
+        a, b = run_oracle(g, frame), run_oracle(unfused, frame)
+        assert np.array_equal(a[OUTPUT], b[OUTPUT])
+        for n in lns:
+            assert np.array_equal(a[n.outputs[0]], b[n.outputs[0]])
+    gap8 = lower_qdq(path, rounding="gap8")
+    assert all("form" not in n.attrs and "q" in n.attrs for n in gap8.nodes if n.op == "layernorm")
