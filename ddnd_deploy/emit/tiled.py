@@ -390,8 +390,11 @@ def _upsample_call(tl: TiledLayer, graph) -> str:
                   f"{x.zero_point}, {tab}, {c_int(np.asarray(p['multiplier']).reshape(-1)[0])}, "
                   f"{c_int(np.asarray(p['shift']).reshape(-1)[0])}, ")
     elif "in_table" in p:
-        raise DDNDError(f"node {node.name!r} (upsample2x): the tiled C has no ort-rounding form of "
-                        "the table upsample; emit with --rounding gap8")
+        table = next(q for q in tl.params if q.key == "in_table")
+        ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("out_mant", "exp"))
+        kernel = (f"ddnd_upsample2x_table_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
+                  f"(const int64_t *)(const void *)((const uint8_t *)t->par + {table.l1}), "
+                  f"{node.attrs['in_min']}, {ups}, ")
     else:
         ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
         kernel = f"ddnd_upsample2x_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, {x.zero_point}, {ups}, "

@@ -602,25 +602,40 @@ void ddnd_upsample2x_table(const void *x, const int64_t *table, int32_t in_min,
                            int32_t qmax, int32_t x_dtype, int32_t planes, int32_t h, int32_t w,
                            void *y, int32_t y_dtype)
 {
-    /* ddnd_upsample2x with A = table[x - in_min]: the float32 values (on one 2^ex grid) of the
-     * elementwise ops ORT runs before the Resize in float32 (kernels.upsample2x, ``table``).
-     * Overflow: |A| < 2^40 (the lowering checks), |k A| <= 2^44, sums < 2^46. */
+    ddnd_upsample2x_table_rows(x, table, in_min, out_mant, exp, y_zp, qmin, qmax, x_dtype,
+                               planes, h, w, 0, h, 0, 2 * h, 0, 2 * h, y, y_dtype);
+}
+
+void ddnd_upsample2x_table_rows(const void *x, const int64_t *table, int32_t in_min,
+                                int32_t out_mant, int32_t exp, int32_t y_zp, int32_t qmin,
+                                int32_t qmax, int32_t x_dtype, int32_t planes, int32_t band_h,
+                                int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
+                                int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype)
+{
+    /* ddnd_upsample2x_rows with A = table[x - in_min]: the float32 values (on one 2^ex grid) of
+     * the elementwise ops ORT runs before the Resize in float32 (kernels.upsample2x, ``table``),
+     * banded as ddnd_upsample2x_rows. The table may sit at any 4-byte boundary (an L1 buffer):
+     * its entries are read by memcpy. Overflow: |A| < 2^40 (the lowering checks), |k A| <= 2^44,
+     * sums < 2^46. */
     int32_t p, oy, ox, y1, y2, wy1, wy2, x1, x2, wx1, wx2;
     for (p = 0; p < planes; ++p) {
-        const int64_t base = (int64_t)p * h * w;
-        for (oy = 0; oy < 2 * h; ++oy) {
+        const int64_t base = (int64_t)p * band_h * w;
+        const int64_t obase = (int64_t)p * y_rows * 2 * w;
+        for (oy = oy0; oy < oy1; ++oy) {
             bilinear_taps(oy, h, &y1, &y2, &wy1, &wy2);
+            y1 -= row0;
+            y2 -= row0;
             for (ox = 0; ox < 2 * w; ++ox) {
                 int64_t a11, a21, a12, a22, v;
                 bilinear_taps(ox, w, &x1, &x2, &wx1, &wx2);
-                a11 = table[ld(x, x_dtype, base + (int64_t)y1 * w + x1) - in_min];
-                a21 = table[ld(x, x_dtype, base + (int64_t)y1 * w + x2) - in_min];
-                a12 = table[ld(x, x_dtype, base + (int64_t)y2 * w + x1) - in_min];
-                a22 = table[ld(x, x_dtype, base + (int64_t)y2 * w + x2) - in_min];
+                memcpy(&a11, table + (ld(x, x_dtype, base + (int64_t)y1 * w + x1) - in_min), sizeof a11);
+                memcpy(&a21, table + (ld(x, x_dtype, base + (int64_t)y1 * w + x2) - in_min), sizeof a21);
+                memcpy(&a12, table + (ld(x, x_dtype, base + (int64_t)y2 * w + x1) - in_min), sizeof a12);
+                memcpy(&a22, table + (ld(x, x_dtype, base + (int64_t)y2 * w + x2) - in_min), sizeof a22);
                 v = ddnd_round_sig24(ddnd_round_sig24(wy1 * wx1 * a11) + ddnd_round_sig24(wy1 * wx2 * a21));
                 v = ddnd_round_sig24(v + ddnd_round_sig24(wy2 * wx1 * a12));
                 v = ddnd_round_sig24(v + ddnd_round_sig24(wy2 * wx2 * a22));
-                st(y, y_dtype, base * 4 + (int64_t)oy * 2 * w + ox,
+                st(y, y_dtype, obase + (int64_t)(oy - y_row0) * 2 * w + ox,
                    ddnd_sat(ddnd_f32_div_rint(v, out_mant, exp) + y_zp, qmin, qmax));
             }
         }

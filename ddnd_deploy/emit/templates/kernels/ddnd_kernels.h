@@ -179,6 +179,13 @@ void ddnd_upsample2x_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t 
                           int32_t row0, int32_t h, int32_t oy0, int32_t oy1, int32_t y_row0,
                           int32_t y_rows, void *y, int32_t y_dtype);
 
+/* The table form banded as ddnd_upsample2x_rows (the tiled program's ort table upsample). */
+void ddnd_upsample2x_table_rows(const void *x, const int64_t *table, int32_t in_min,
+                                int32_t out_mant, int32_t exp, int32_t y_zp, int32_t qmin,
+                                int32_t qmax, int32_t x_dtype, int32_t planes, int32_t band_h,
+                                int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
+                                int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype);
+
 /* Reflection padding of planes x h x w; y has the same type as x (_b8: any 8-bit type). */
 void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
                       int32_t pad_r, int32_t dtype, int32_t planes, int32_t h, int32_t w,
