@@ -35,9 +35,13 @@ upsample2x     [x]; bilinear x2, half-pixel. ort: in_mant, out_mant, exp (1): fl
                gap8: multiplier/shift (1) of s_x / (16 s_y) (in_table int32, on its own scale)
 pad_reflect    [x]; attrs pads (t,l,b,r)
 avgpool        [x]; attrs kernel_shape, stride, pads, count_include_pad; multiplier/shift
-layernorm      [x]; last axis; attrs axis, eps_q. ort: params gamma int32 (2^shift gamma /
-               s_y), beta int32 (2^16 beta / s_y), shift (1). gap8: gamma int32
-               (2^(32+shift-q) gamma / s_y), beta int32 (2^shift beta / s_y), shift (1); attrs q
+layernorm      [x]; last axis; attrs axis. ort, a DQ -> LayerNormalization -> Q of C >= 8
+               (always, from a QDQ file): attrs form "f32"; params gamma, beta (C), scales
+               (3: s_x, s_y, epsilon), all int32 bit patterns of float32: ORT's float32
+               DQ, LayerNorm (MLAS AVX2 kernel) and Q emulated (kernels.layernorm_f32).
+               ort otherwise: attrs eps_q; params gamma int32 (2^shift gamma / s_y), beta
+               int32 (2^16 beta / s_y), shift (1). gap8: attrs eps_q, q; gamma int32
+               (2^(32+shift-q) gamma / s_y), beta int32 (2^shift beta / s_y), shift (1)
 softmax        [x]; last axis; params exp_lut int32 (Q20), multiplier/shift; attrs axis
 l2norm         [x]; last axis; params multiplier/shift; attrs axis, eps_q
 transpose      [x]; attrs perm

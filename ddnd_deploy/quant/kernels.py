@@ -12,7 +12,9 @@ Rounding modes (``IntGraph.rounding``): kernels that end in one requantization t
 rounding); in C the network's DDND_ROUNDING_ORT macro makes that choice (ddnd_arith.h). Ops whose
 ORT form emulates float32 arithmetic (add, upsample2x, and the per-element steps of softmax, L2
 norm and LayerNorm) have a separate ``*_gap8`` kernel with its own parameters: exact integer
-sums and one 32-bit requantization per element, no 64-bit work per element.
+sums and one 32-bit requantization per element, no 64-bit work per element. The one kernel
+with floats is ``layernorm_f32``, the ort form of DQ -> LayerNormalization -> Q: ORT's float32
+arithmetic in its order (f32ops.py), bit-exact with ORT; its C runs in soft float on the GAP8.
 
 The numpy bodies vectorise, but each docstring states the C loop nest it stands for.
 Overflow arguments assume int8/uint8 activations (|x - zp| <= 255 < 2^8) and int8 weights
