@@ -397,6 +397,16 @@ def build_driver(rnd: str) -> str:
     d.case("upsample2x_rows", K.upsample2x(x, 5, im, om, ex - 4 - ey, -1, -128, 127), "int8",
            f"ddnd_upsample2x_rows(up_x, 5, {im}, {om}, {ex - 4 - ey}, -1, -128, 127, DDND_INT8, "
            f"3, 4, 5, 0, 4, 8 * {{core}} / {{n}}, 8 * ({{core}} + 1) / {{n}}, 0, 8, {{y}}, {{yd}})")
+    # ORT's float32 ELU -> Resize: the taps' float32 values from a table (24-bit integers on 2^ex)
+    xt = rand((1, 3, 4, 5), "int8")
+    tab = (RNG.integers(-(1 << 23), 1 << 23, 256) << RNG.integers(0, 3, 256)).astype(np.int64)
+    want = K.upsample2x(xt, 0, im, om, 1, 3, -128, 127, tab, -128)
+    d.case("upsample2x_table", want, "int8",
+           f"ddnd_upsample2x_table({d.arr('upt_x', xt)}, {d.arr('upt_t', tab)}, -128, {om}, 1, 3, -128, 127, "
+           f"DDND_INT8, 3, 4, 5, {{y}}, {{yd}})", splits=(1,))
+    d.case("upsample2x_table_rows", want, "int8",
+           f"ddnd_upsample2x_table_rows(upt_x, upt_t, -128, {om}, 1, 3, -128, 127, DDND_INT8, "
+           f"3, 4, 5, 0, 4, 8 * {{core}} / {{n}}, 8 * ({{core}} + 1) / {{n}}, 0, 8, {{y}}, {{yd}})")
     x1 = rand((1, 2, 1, 3), "int16")
     d.case("upsample2x_i16", K.upsample2x(x1, 0, im, om, ex - 4 - ey + 8, 0, -32768, 32767), "int16",
            f"ddnd_upsample2x({d.arr('up_x16', x1)}, 0, {im}, {om}, {ex - 4 - ey + 8}, 0, -32768, 32767, "
