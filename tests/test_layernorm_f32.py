@@ -4,7 +4,9 @@ kernels.layernorm_f32 (numpy) against ORT on tiny ONNX graphs, its float32 primi
 the C's fma_f32 and sqrt_f32) against exact arithmetic, host and rv32. ORT 1.32 runs a row of
 C >= 8 floats with MLAS's AVX2+FMA kernel on x86, whatever else the CPU has (AVX-512 machines
 take the same kernel); without AVX2, on other CPUs, or for C < 8 it takes a scalar path this
-form does not reproduce, so the comparison with ORT runs only where ORT takes the AVX2 kernel.
+form does not reproduce (nor does it the scalar float32 loop of ORT versions before that kernel),
+so the comparisons with ORT run only where a probe finds ORT computing as the form does
+(tests/ort_cpu.py).
 """
 
 from __future__ import annotations
@@ -13,13 +15,13 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from onnx import TensorProto, helper, numpy_helper
+from onnx import TensorProto
 
 from ddnd_deploy.emit import build
 from ddnd_deploy.emit.carray import c_array
 from ddnd_deploy.quant import kernels as K
 from ddnd_deploy.quant.f32ops import f32_bits, fma32
-from tests.ort_cpu import needs_ort_avx2_layernorm
+from tests.ort_cpu import dq_ln_q, needs_ort_avx2_layernorm, ort_layernorm_is_emulated  # noqa: F401 (the skip's condition)
 
 F32 = np.float32
 
@@ -60,24 +62,6 @@ def test_fma32_is_correctly_rounded_where_float64_rounds_twice():
     assert np.sum(naive != want) >= 40   # the traps are real
 
 
-def _dq_ln_q(c, sx, zx, gamma, beta, eps, sy, zy, dtype=TensorProto.INT8):
-    """DequantizeLinear -> LayerNormalization -> QuantizeLinear with the float output too."""
-    npdt = np.int8 if dtype == TensorProto.INT8 else np.uint8
-    nodes = [helper.make_node("DequantizeLinear", ["xq", "sx", "zx"], ["x"]),
-             helper.make_node("LayerNormalization", ["x", "g", "b"], ["y"], axis=-1, epsilon=eps),
-             helper.make_node("QuantizeLinear", ["y", "sy", "zy"], ["yq"])]
-    inits = [numpy_helper.from_array(np.array(sx, F32), "sx"),
-             numpy_helper.from_array(np.array(zx, npdt), "zx"),
-             numpy_helper.from_array(gamma.astype(F32), "g"), numpy_helper.from_array(beta.astype(F32), "b"),
-             numpy_helper.from_array(np.array(sy, F32), "sy"), numpy_helper.from_array(np.array(zy, npdt), "zy")]
-    g = helper.make_graph(nodes, "dq_ln_q", [helper.make_tensor_value_info("xq", dtype, [None, c])],
-                          [helper.make_tensor_value_info("yq", dtype, [None, c]),
-                           helper.make_tensor_value_info("y", TensorProto.FLOAT, [None, c])], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
-    m.ir_version = 8
-    return m
-
-
 @needs_ort_avx2_layernorm
 @pytest.mark.parametrize("c", [8, 9, 11, 12, 13, 15, 16, 20, 32, 48, 100, 255, 320])
 def test_numpy_emulation_is_orts_float32_layernorm(c):
@@ -91,7 +75,7 @@ def test_numpy_emulation_is_orts_float32_layernorm(c):
         sx, sy = float(F32(rng.uniform(0.001, 0.5))), float(F32(rng.uniform(0.003, 0.1)))
         zx, zy = int(rng.integers(-20, 20)) + (128 if lo == 0 else 0), int(rng.integers(-20, 20)) + (128 if lo == 0 else 0)
         gamma, beta = rng.normal(1, 0.5, c).astype(F32), rng.normal(0, 0.3, c).astype(F32)
-        sess = ort_session(_dq_ln_q(c, sx, zx, gamma, beta, eps, sy, zy, dtype).SerializeToString(),
+        sess = ort_session(dq_ln_q(c, sx, zx, gamma, beta, eps, sy, zy, dtype).SerializeToString(),
                            optimize=False)
         xq = rng.integers(lo, hi + 1, (400, c)).astype(np.int8 if lo else np.uint8)
         xq[:20] = xq[:20, :1]                      # constant rows: variance 0

@@ -25,7 +25,8 @@ from ddnd_deploy.quant.oracle import _call, run_oracle
 from ddnd_deploy.verify import compare
 from ddnd_deploy.verify.executors import OUTPUT, run_oracle_all, run_ort
 from tests.conftest import REPO
-from tests.ort_cpu import needs_exact_int8_kernels, needs_ort_avx2_layernorm
+from tests.ort_cpu import (needs_exact_int8_kernels, needs_ort_avx2_layernorm,  # noqa: F401
+                           ort_layernorm_is_emulated)
 
 pytestmark = needs_exact_int8_kernels
 
