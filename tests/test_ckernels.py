@@ -565,7 +565,7 @@ def kernel_dir(request, tmp_path_factory):
     return d, [f"DDND_ROUNDING_ORT={int(request.param == 'ort')}"]
 
 
-SOURCES = ["ddnd_kernels.c", "ddnd_test_kernels.c"]
+SOURCES = ["ddnd_kernels.c", "ddnd_kernels_f32.c", "ddnd_test_kernels.c"]
 
 
 @pytest.mark.parametrize("target", ["host", "asan", "plain", "rv32"])

@@ -51,6 +51,11 @@ def test_inference_path_has_no_float_and_no_malloc(emitted):
                  "ddnd_app.c", "ddnd_weights.h"):
         text = re.sub(r"/\*.*?\*/", "", (emitted / name).read_text(), flags=re.S)
         assert not re.search(r"\b(float|double|malloc|free)\b", text), name
+    # the ort form's float32 LayerNorm: compiled only when DDND_ROUNDING_ORT is 1
+    text = re.sub(r"/\*.*?\*/", "", (emitted / "ddnd_kernels_f32.c").read_text(), flags=re.S)
+    assert "#define DDND_ROUNDING_ORT 0" in (emitted / "ddnd_rounding.h").read_text()
+    outside = re.sub(r"#if DDND_ROUNDING_ORT\n.*?\n#else\n", "", text, flags=re.S)
+    assert "ddnd_layernorm_f32" in text and not re.search(r"\b(float|double|malloc|free)\b", outside)
 
 
 def test_weights_are_static_const_with_comments(emitted, tiny):
@@ -232,7 +237,8 @@ def emitted_ort(tiny, tmp_path_factory):
 
 def test_rounding_header_and_kernels_follow_the_graph(emitted, emitted_ort, tiny):
     """ddnd_rounding.h fixes DDND_ROUNDING_ORT; gap8 networks call the *_gap8 kernels and none of
-    the float32-emulating ones, ort networks the reverse."""
+    the float32-emulating ones, ort networks the reverse (their DQ -> LayerNorm -> Q: the float32
+    ddnd_layernorm_f32)."""
     gap8_h = (emitted / "ddnd_rounding.h").read_text()
     ort_h = (emitted_ort[0] / "ddnd_rounding.h").read_text()
     assert "#define DDND_ROUNDING_ORT 0" in gap8_h and "#define DDND_ROUNDING_ORT 1" in ort_h
@@ -243,7 +249,7 @@ def test_rounding_header_and_kernels_follow_the_graph(emitted, emitted_ort, tiny
     for k in ("ddnd_add_table_gap8(", "ddnd_upsample2x_gap8_rows(", "ddnd_layernorm_gap8(",
               "ddnd_l2norm_gap8(", "ddnd_softmax_gap8("):
         assert k in net and k not in net_ort, k
-    for k in (r"ddnd_add(_s8_y8)?\(", r"ddnd_upsample2x_rows\(", r"ddnd_layernorm(_s8_y8)?\("):
+    for k in (r"ddnd_add(_s8_y8)?\(", r"ddnd_upsample2x_rows\(", r"ddnd_layernorm_f32\("):
         assert re.search(k, net_ort) and not re.search(k, net), k
 
 

@@ -88,7 +88,7 @@ def test_numpy_emulation_is_orts_float32_layernorm(c):
 
 
 PRIMITIVES_MAIN = r"""
-#include "ddnd_kernels.c"
+#include "ddnd_kernels_f32.c"
 #include <stdio.h>
 
 int main(void)
@@ -123,7 +123,7 @@ int main(void)
 
 @pytest.fixture(scope="module")
 def primitives_dir(tmp_path_factory):
-    """ddnd_kernels.c's fma_f32 and sqrt_f32 against fma32 and numpy's (IEEE) float32 sqrt."""
+    """ddnd_kernels_f32.c's fma_f32 and sqrt_f32 against fma32 and numpy's (IEEE) float32 sqrt."""
     rng = np.random.default_rng(11)
     a, b, c = _fma_cases(rng, 2000)
     s = np.concatenate([
@@ -149,9 +149,10 @@ def test_c_float32_primitives_are_correctly_rounded(primitives_dir, target):
     if target == "rv32":
         if build.rv32_missing():
             pytest.skip(f"rv32 toolchain missing: {build.rv32_missing()}")
-        exe = build.build_rv32(primitives_dir, primitives_dir / "p_rv32", sources + ["ddnd_port_rv32.c"])
+        exe = build.build_rv32(primitives_dir, primitives_dir / "p_rv32", sources + ["ddnd_port_rv32.c"],
+                               defines=["DDND_ROUNDING_ORT=1"])
     else:
         exe = build.build_host(primitives_dir, primitives_dir / f"p_{target}", sources + ["ddnd_port_host.c"],
-                               sanitize=target == "asan")
+                               sanitize=target == "asan", defines=["DDND_ROUNDING_ORT=1"])
     res = build.run(exe, rv32=target == "rv32")
     assert res.returncode == 0 and res.stdout.strip().endswith("OK"), res.stdout[-2000:] + res.stderr

@@ -30,7 +30,7 @@ int main(int argc, char **argv) {
     return 0;
 }
 """
-SOURCES = ["ddnd_kernels.c", "ddnd_network.c", "ddnd_tiles.c", "ddnd_port_mem.c", "ddnd_l3_image.c",
+SOURCES = ["ddnd_kernels.c", "ddnd_kernels_f32.c", "ddnd_network.c", "ddnd_tiles.c", "ddnd_port_mem.c", "ddnd_l3_image.c",
            "ddnd_port_host.c", "traffic_main.c"]
 
 

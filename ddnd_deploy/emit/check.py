@@ -23,7 +23,7 @@ from ddnd_deploy.quant.intgraph import DTYPES
 from ddnd_deploy.quant import oracle
 
 # the network alone (kernels, layers, tile executor, host memory hierarchy, L3 image)
-NETWORK_SOURCES = ["ddnd_kernels.c", "ddnd_network.c", "ddnd_tiles.c", "ddnd_port_mem.c", "ddnd_l3_image.c"]
+NETWORK_SOURCES = ["ddnd_kernels.c", "ddnd_kernels_f32.c", "ddnd_network.c", "ddnd_tiles.c", "ddnd_port_mem.c", "ddnd_l3_image.c"]
 HARNESS_SOURCES = [*NETWORK_SOURCES, "ddnd_control.c", "ddnd_pgm.c",
                    "ddnd_app.c", "ddnd_port_files.c", "host/host_main.c"]
 

@@ -6,7 +6,7 @@ and its reductions sum pairwise. ``fma32`` is a correctly rounded float32 fma (o
 a b + c): the product of two float32 is exact in float64, the float64 sum s and its exact error
 e (TwoSum) give s rounded to odd (its last bit forced to 1 when e != 0), and float64 rounded to
 odd then rounded to float32 is the correctly rounded result (53 >= 24 + 2 bits). The C does the
-same (ddnd_kernels.c ``fma_f32``), so neither depends on an fmaf of the platform's libm.
+same (ddnd_kernels_f32.c ``fma_f32``), so neither depends on an fmaf of the platform's libm.
 
 Parameters that are float32 in ORT travel in the integer graph as their bit patterns (int32):
 ``f32_bits`` / ``bits_f32``.

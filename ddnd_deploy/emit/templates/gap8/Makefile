@@ -3,7 +3,7 @@
 #       make all run FRAMES_DIR=/abs/dir N_FRAMES=2      (frames: frame_000.raw, ...)
 #   AI deck (GAP SDK configs/ai_deck.sh), camera and UART:  make all flash run platform=board
 APP = ddnd
-APP_SRCS += main.c ddnd_app.c ddnd_network.c ddnd_tiles.c ddnd_kernels.c ddnd_control.c ddnd_pgm.c \
+APP_SRCS += main.c ddnd_app.c ddnd_network.c ddnd_tiles.c ddnd_kernels.c ddnd_kernels_f32.c ddnd_control.c ddnd_pgm.c \
             ddnd_port_gap8.c
 APP_CFLAGS += -O3 -std=gnu99 -ffp-contract=off -DDDND_TARGET_GAP8 -I$(CURDIR)
 PMSIS_OS ?= freertos

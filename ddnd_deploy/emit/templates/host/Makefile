@@ -3,7 +3,7 @@
 CC ?= gcc
 CFLAGS ?= -std=c99 -Wall -Wextra -Werror -pedantic -O2 -ffp-contract=off
 SRC_DIR := ..
-SRCS := $(SRC_DIR)/ddnd_kernels.c $(SRC_DIR)/ddnd_network.c $(SRC_DIR)/ddnd_tiles.c \
+SRCS := $(SRC_DIR)/ddnd_kernels.c $(SRC_DIR)/ddnd_kernels_f32.c $(SRC_DIR)/ddnd_network.c $(SRC_DIR)/ddnd_tiles.c \
         $(SRC_DIR)/ddnd_port_mem.c $(SRC_DIR)/ddnd_l3_image.c $(SRC_DIR)/ddnd_control.c \
         $(SRC_DIR)/ddnd_pgm.c $(SRC_DIR)/ddnd_app.c $(SRC_DIR)/ddnd_port_host.c \
         $(SRC_DIR)/ddnd_port_files.c host_main.c

@@ -218,7 +218,7 @@ void ddnd_layernorm_s8_y8(const int8_t *x, int32_t x_zp, const int32_t *gamma,
 
 /* ORT's float32 DequantizeLinear -> LayerNormalization -> QuantizeLinear over the last axis of
  * (rows, c) (the ort form): gamma, beta and scales (s_x, s_y, epsilon) are float32 bit patterns.
- * Float arithmetic (soft float on the GAP8). */
+ * Float arithmetic (soft float on the GAP8), in ddnd_kernels_f32.c: ort builds only. */
 void ddnd_layernorm_f32(const void *x, int32_t x_zp, const int32_t *gamma, const int32_t *beta,
                         const int32_t *scales, int32_t y_zp, int32_t qmin, int32_t qmax,
                         int32_t x_dtype, int32_t rows, int32_t c, void *y, int32_t y_dtype,
