@@ -18,7 +18,8 @@ from ddnd_deploy.quant.intgraph import TensorInfo, dtype_range
 from ddnd_deploy.quant import kernels as K
 
 # ORT 1.32 runs a LayerNormalization row of C >= 8 floats with MLAS's AVX2 kernel on x86, which
-# the ort form emulates (kernels.layernorm_f32); shorter rows take the integer ort form
+# the ort form emulates (kernels.layernorm_f32); shorter rows (ORT: another loop), epsilon <= 0
+# (ORT: NaN on a constant row) and a LayerNorm after an elementwise prefix take the integer form
 LN_F32_MIN_C = 8
 TABLE_BITS = 26   # gap8 upsample2x_table: |table| <= 2^26, so 16 |table| fits int32
 
@@ -228,7 +229,7 @@ class OtherHandlers:
         eps_q = min(int(round(eps * c**4 / x.scale**2)), 2**62)
         if self.gap8:
             return self._layernorm_gap8(node, acts, out, axis, gamma, np.broadcast_to(beta, (c,)), eps_q)
-        if c >= LN_F32_MIN_C and node.input[0] in qm.dq_source:
+        if c >= LN_F32_MIN_C and eps > 0 and node.input[0] in qm.dq_source:
             return self._layernorm_f32(node, acts, out, axis, gamma, np.broadcast_to(beta, (c,)), eps)
         # gamma / s_y on int32 with k fraction bits, k as large as fits (at most 30)
         gy = gamma / y.scale
