@@ -3,7 +3,9 @@
  * One to one with ddnd_deploy/quant/kernels.py: the same name with a ddnd_ prefix and the
  * numpy arguments in the same order; the shapes, the element types (DDND_INT8...) and the
  * output follow, then (core, n_cores). All arithmetic is integer (int32 and int64), rounding
- * is in ddnd_arith.h, every result is saturated to [qmin, qmax]. Tensors are contiguous
+ * is in ddnd_arith.h, every result is saturated to [qmin, qmax]; the one exception is the ort
+ * form's ddnd_layernorm_f32 (ORT's float32 LayerNorm, ddnd_kernels_f32.c, ort builds only,
+ * soft float on the GAP8). Tensors are contiguous
  * row-major (NCHW with batch 1). The overflow argument of each accumulator is in
  * ddnd_kernels.c (ddnd_requantize follows the network's DDND_ROUNDING_ORT; the *_gap8 kernels
  * are the gap8 forms of the ops whose ort form emulates float32).
