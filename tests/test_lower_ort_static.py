@@ -154,3 +154,20 @@ def test_layernorm_lowers_to_orts_float32_form_in_ort_only(shipped, per_channel)
             assert np.array_equal(a[n.outputs[0]], b[n.outputs[0]])
     gap8 = lower_qdq(path, rounding="gap8")
     assert all("form" not in n.attrs and "q" in n.attrs for n in gap8.nodes if n.op == "layernorm")
+
+
+@pytest.mark.parametrize("target", ["host", "rv32"])
+def test_c_of_orts_file_in_the_ort_rounding_equals_the_oracle(shipped, target, tmp_path):
+    """The tiled C of ORT's per-channel file (its float32 LayerNorms, its ELU -> Resize tables
+    by output rows, its Adds of a per-channel constant by whole rows) is the oracle's, so ORT's."""
+    from ddnd_deploy.emit import build
+    from ddnd_deploy.emit.check import compare_with_oracle
+    from ddnd_deploy.emit.writer import emit
+
+    if target == "rv32" and build.rv32_missing():
+        pytest.skip(f"rv32 toolchain missing: {build.rv32_missing()}")
+    _, files, hold = shipped
+    g = _agreement(files[True], hold)[0]
+    emit(g, tmp_path / "gap8")
+    entry = compare_with_oracle(tmp_path / "gap8", g, hold[:1], target)
+    assert entry["bit_exact"], entry["mismatched_elements"]
