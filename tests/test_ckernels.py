@@ -20,6 +20,7 @@ from ddnd_deploy.emit import build
 from ddnd_deploy.emit.calls import fold_bias, interleave4, padded_rows
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_array
 from ddnd_deploy.quant import kernels as K
+from ddnd_deploy.quant.f32ops import f32_bits
 from ddnd_deploy.quant.fixedpoint import (float32_parts, quantize_multiplier,
                                           quantize_multiplier_array, quantize_multiplier_shared)
 from ddnd_deploy.quant.lower_other import add_table_fit, float32_add_params, ln_q_bits
@@ -274,8 +275,50 @@ def gap8_cases(d, rnd):
            f"{{y}}, {{yd}}, {{core}}, {{n}})")
 
 
+def layernorm_f32_cases(d):
+    """ORT's float32 DQ -> LayerNorm -> Q (kernels.layernorm_f32): row lengths with every tail
+    shape of the eight-lane variance (none, 1 to 3, 4, 5 to 7 elements), 8-bit and 16-bit
+    codes, constant rows (variance 0, a subnormal epsilon), a row per core and fewer rows than
+    cores."""
+    for c, rows, xd, yd, eps in ((8, 5, "int8", "int8", 1e-5), (9, 3, "uint8", "int8", 1e-6),
+                                 (12, 4, "int8", "int16", 1e-5), (15, 9, "int8", "int8", 1e-3),
+                                 (32, 2, "int8", "uint8", 1e-6), (100, 3, "int16", "int8", 1e-5),
+                                 (20, 6, "int8", "int8", 1e-40)):
+        x = rand((1, rows, c), xd)
+        if eps < 1e-30:
+            x[0, :3] = x[0, :3, :1]
+        sx, sy = float(RNG.uniform(0.002, 0.3)), float(RNG.uniform(0.002, 0.1))
+        zx, zy = int(RNG.integers(-5, 6)), int(RNG.integers(-5, 6))
+        if yd == "int16":
+            sy /= 300
+        if xd == "int16":
+            sx /= 200
+        g = f32_bits(RNG.normal(1.0, 0.5, c)); b = f32_bits(RNG.normal(0.0, 0.3, c))
+        sc = f32_bits([sx, sy, eps])
+        lo, hi = dtype_range(yd)
+        name = f"lnf_{c}_{xd}_{yd}"
+        d.case(name, K.layernorm_f32(x, zx, g, b, sc, zy, lo, hi), yd,
+               f"ddnd_layernorm_f32({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_g', g)}, "
+               f"{d.arr(name + '_b', b)}, {d.arr(name + '_s', sc)}, {zy}, {lo}, {hi}, "
+               f"{DTYPE_CODES[xd]}, {rows}, {c}, {{y}}, {{yd}}, {{core}}, {{n}})")
+
+
+    # codes that keep (almost) every bit of the float32 output: s_y = 2^-22, 25-bit range
+    for c in (8, 9, 12, 15, 100):
+        x = rand((1, 64, c), "int8")
+        g = f32_bits(RNG.normal(0.0, 0.4, c)); b = f32_bits(RNG.normal(0.0, 0.2, c))
+        sc = f32_bits([float(RNG.uniform(0.002, 0.3)), 2.0**-22, 1e-5])
+        name = f"lnf_bits_{c}"
+        d.case(name, K.layernorm_f32(x, 1, g, b, sc, 0, -2**24, 2**24), "int32",
+               f"ddnd_layernorm_f32({d.arr(name + '_x', x)}, 1, {d.arr(name + '_g', g)}, "
+               f"{d.arr(name + '_b', b)}, {d.arr(name + '_s', sc)}, 0, -16777216, 16777216, "
+               f"DDND_INT8, 64, {c}, {{y}}, {{yd}}, {{core}}, {{n}})")
+
+
 def build_driver(rnd: str) -> str:
     d = Driver()
+    if rnd == "ort":
+        layernorm_f32_cases(d)
     fast_cases(d, rnd)
     conv_case(d, "conv_g2", "int8", "int8", 4, 7, 9, 6, 3, 3, (2, 1), (1, 2), (1, 2, 0, 1), 2, rnd)
     conv_case(d, "conv_u8_i16", "uint8", "int16", 1, 8, 10, 5, 3, 3, (2, 2), (1, 1), (1, 1, 1, 1), 1, rnd)
@@ -353,6 +396,16 @@ def build_driver(rnd: str) -> str:
     # the tiled program's split: each core its run of output rows of every plane
     d.case("upsample2x_rows", K.upsample2x(x, 5, im, om, ex - 4 - ey, -1, -128, 127), "int8",
            f"ddnd_upsample2x_rows(up_x, 5, {im}, {om}, {ex - 4 - ey}, -1, -128, 127, DDND_INT8, "
+           f"3, 4, 5, 0, 4, 8 * {{core}} / {{n}}, 8 * ({{core}} + 1) / {{n}}, 0, 8, {{y}}, {{yd}})")
+    # ORT's float32 ELU -> Resize: the taps' float32 values from a table (24-bit integers on 2^ex)
+    xt = rand((1, 3, 4, 5), "int8")
+    tab = (RNG.integers(-(1 << 23), 1 << 23, 256) << RNG.integers(0, 3, 256)).astype(np.int64)
+    want = K.upsample2x(xt, 0, im, om, 1, 3, -128, 127, tab, -128)
+    d.case("upsample2x_table", want, "int8",
+           f"ddnd_upsample2x_table({d.arr('upt_x', xt)}, {d.arr('upt_t', tab)}, -128, {om}, 1, 3, -128, 127, "
+           f"DDND_INT8, 3, 4, 5, {{y}}, {{yd}})", splits=(1,))
+    d.case("upsample2x_table_rows", want, "int8",
+           f"ddnd_upsample2x_table_rows(upt_x, upt_t, -128, {om}, 1, 3, -128, 127, DDND_INT8, "
            f"3, 4, 5, 0, 4, 8 * {{core}} / {{n}}, 8 * ({{core}} + 1) / {{n}}, 0, 8, {{y}}, {{yd}})")
     x1 = rand((1, 2, 1, 3), "int16")
     d.case("upsample2x_i16", K.upsample2x(x1, 0, im, om, ex - 4 - ey + 8, 0, -32768, 32767), "int16",
@@ -512,7 +565,7 @@ def kernel_dir(request, tmp_path_factory):
     return d, [f"DDND_ROUNDING_ORT={int(request.param == 'ort')}"]
 
 
-SOURCES = ["ddnd_kernels.c", "ddnd_test_kernels.c"]
+SOURCES = ["ddnd_kernels.c", "ddnd_kernels_f32.c", "ddnd_test_kernels.c"]
 
 
 @pytest.mark.parametrize("target", ["host", "asan", "plain", "rv32"])

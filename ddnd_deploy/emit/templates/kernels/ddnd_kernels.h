@@ -3,7 +3,9 @@
  * One to one with ddnd_deploy/quant/kernels.py: the same name with a ddnd_ prefix and the
  * numpy arguments in the same order; the shapes, the element types (DDND_INT8...) and the
  * output follow, then (core, n_cores). All arithmetic is integer (int32 and int64), rounding
- * is in ddnd_arith.h, every result is saturated to [qmin, qmax]. Tensors are contiguous
+ * is in ddnd_arith.h, every result is saturated to [qmin, qmax]; the one exception is the ort
+ * form's ddnd_layernorm_f32 (ORT's float32 LayerNorm, ddnd_kernels_f32.c, ort builds only,
+ * soft float on the GAP8). Tensors are contiguous
  * row-major (NCHW with batch 1). The overflow argument of each accumulator is in
  * ddnd_kernels.c (ddnd_requantize follows the network's DDND_ROUNDING_ORT; the *_gap8 kernels
  * are the gap8 forms of the ops whose ort form emulates float32).
@@ -179,6 +181,13 @@ void ddnd_upsample2x_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t 
                           int32_t row0, int32_t h, int32_t oy0, int32_t oy1, int32_t y_row0,
                           int32_t y_rows, void *y, int32_t y_dtype);
 
+/* The table form banded as ddnd_upsample2x_rows (the tiled program's ort table upsample). */
+void ddnd_upsample2x_table_rows(const void *x, const int64_t *table, int32_t in_min,
+                                int32_t out_mant, int32_t exp, int32_t y_zp, int32_t qmin,
+                                int32_t qmax, int32_t x_dtype, int32_t planes, int32_t band_h,
+                                int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
+                                int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype);
+
 /* Reflection padding of planes x h x w; y has the same type as x (_b8: any 8-bit type). */
 void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
                       int32_t pad_r, int32_t dtype, int32_t planes, int32_t h, int32_t w,
@@ -208,6 +217,14 @@ void ddnd_layernorm_s8_y8(const int8_t *x, int32_t x_zp, const int32_t *gamma,
                           const int32_t *beta, int64_t eps_q, int32_t shift, int32_t y_zp,
                           int32_t qmin, int32_t qmax, int32_t rows, int32_t c, int8_t *y,
                           int32_t core, int32_t n_cores);
+
+/* ORT's float32 DequantizeLinear -> LayerNormalization -> QuantizeLinear over the last axis of
+ * (rows, c) (the ort form): gamma, beta and scales (s_x, s_y, epsilon) are float32 bit patterns.
+ * Float arithmetic (soft float on the GAP8), in ddnd_kernels_f32.c: ort builds only. */
+void ddnd_layernorm_f32(const void *x, int32_t x_zp, const int32_t *gamma, const int32_t *beta,
+                        const int32_t *scales, int32_t y_zp, int32_t qmin, int32_t qmax,
+                        int32_t x_dtype, int32_t rows, int32_t c, void *y, int32_t y_dtype,
+                        int32_t core, int32_t n_cores);
 
 /* Softmax over the last axis of (rows, c), exp by the int32 table exp_lut. */
 void ddnd_softmax(const void *x, const int32_t *exp_lut, int32_t multiplier, int32_t shift,
