@@ -34,7 +34,7 @@ from ddnd_deploy.nn.checkpoint import load_model
 from ddnd_deploy.nn.presets import get_preset
 from ddnd_deploy.quant.api import qdq_bytes
 from ddnd_deploy.quant.lower import lower_qdq
-from ddnd_deploy.quant.oracle import run_oracle
+from ddnd_deploy.intops.oracle import run_oracle
 
 
 def load_frames(folder: Path, h: int, w: int) -> list[np.ndarray]:

@@ -129,7 +129,7 @@ def test_a_nan_metric_fails_its_check():
 
 
 def test_emit_check_mismatch_exits_4_and_keeps_the_sources(cli_run, tiny, tmp_path, monkeypatch):
-    import ddnd_deploy.quant.oracle as oracle
+    import ddnd_deploy.intops.oracle as oracle
 
     real = oracle.run_oracle
 

@@ -1,4 +1,4 @@
-"""The C kernels equal their numpy twins (quant/kernels.py) bit for bit: host, ASan/UBSan, rv32,
+"""The C kernels equal their numpy twins (intops/kernels.py) bit for bit: host, ASan/UBSan, rv32,
 in both roundings.
 
 One generated C driver per rounding holds every case's inputs and the numpy outputs as static
@@ -19,11 +19,11 @@ import pytest
 from ddnd_deploy.emit import build
 from ddnd_deploy.emit.calls import fold_bias, interleave4, padded_rows
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_array
-from ddnd_deploy.quant import kernels as K
-from ddnd_deploy.quant.fixedpoint import (float32_parts, quantize_multiplier,
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.fixedpoint import (float32_parts, quantize_multiplier,
                                           quantize_multiplier_array, quantize_multiplier_shared)
 from ddnd_deploy.quant.lower_other import add_table_fit, float32_add_params, ln_q_bits
-from ddnd_deploy.quant.intgraph import TensorInfo, dtype_range
+from ddnd_deploy.intops.intgraph import TensorInfo, dtype_range
 
 RNG = np.random.default_rng(1234)
 
@@ -436,7 +436,7 @@ def typed_cases(d, rnd):
     x0, x1, x2 = rand((3, 5, 1), "int8"), rand((3, 5, 7), "int8"), rand((3, 5, 9), "int8")
     m, s = quantize_multiplier_array([1.0, 0.7, 1.0])
     from ddnd_deploy.emit.calls import concat_copies
-    from ddnd_deploy.quant.intgraph import TensorInfo
+    from ddnd_deploy.intops.intgraph import TensorInfo
     infos = [TensorInfo(f"x{i}", v.shape, "int8", 1.0, zp) for i, (v, zp) in enumerate(((x0, 5), (x1, -3), (x2, 5)))]
     copies = concat_copies(infos, m, s, TensorInfo("y", (3, 5, 17), "int8", 1.0, 5))
     assert copies == [1, 0, 1]

@@ -129,8 +129,8 @@ def test_hot_ops_take_the_fast_kernels(emitted, tiny):
 def test_split_over_cores_is_bit_exact(emitted, tiny, tmp_path, n_cores):
     """-DDDND_SIM_CORES=n runs each layer as n slices one after another: same output."""
     from ddnd_deploy.emit.check import HARNESS_SOURCES, write_pgm
-    from ddnd_deploy.quant.intgraph import DTYPES
-    from ddnd_deploy.quant.oracle import run_oracle
+    from ddnd_deploy.intops.intgraph import DTYPES
+    from ddnd_deploy.intops.oracle import run_oracle
 
     graph, frame = tiny[1], tiny[2][0]
     exe = build.build_host(emitted, tmp_path / "split", HARNESS_SOURCES + ["ddnd_port_host.c"],
@@ -202,8 +202,8 @@ def test_concat_copies_exactly_the_identity_inputs(tiny):
     lowering puts every 8-bit input of the tiny network on the output's scale; another zero
     point, another scale or another type is requantized."""
     from ddnd_deploy.emit.calls import concat_copies
-    from ddnd_deploy.quant.fixedpoint import quantize_multiplier_array
-    from ddnd_deploy.quant.intgraph import TensorInfo
+    from ddnd_deploy.intops.fixedpoint import quantize_multiplier_array
+    from ddnd_deploy.intops.intgraph import TensorInfo
 
     graph = tiny[1]
     concats = [n for n in graph.nodes if n.op == "concat"]
@@ -274,7 +274,7 @@ def test_host_harness_sends_the_flying_laws_setpoint(tiny, tmp_path):
     from ddnd_deploy.control.arbitration import ControlConfig, steer_from_quantized
     from ddnd_deploy.control.law import command_sequence
     from ddnd_deploy.emit.check import run_emitted
-    from ddnd_deploy.quant.oracle import run_oracle
+    from ddnd_deploy.intops.oracle import run_oracle
 
     cfg = ControlConfig(hfov_deg=80.0, c_avoid=1.0, lambda_avoid=5.0, speed_law=True, tie_break=True, lowpass=True,
                         commit=True, stop_depth=0.2, slow_depth=200.0, tie_depth=3.0, release_depth=0.3,

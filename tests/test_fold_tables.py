@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddnd_deploy.quant.fixedpoint import quantize_multiplier
+from ddnd_deploy.intops.fixedpoint import quantize_multiplier
 from ddnd_deploy.quant.fold_tables import fold_tables
-from ddnd_deploy.quant.intgraph import IntGraph, IntNode, TensorInfo
-from ddnd_deploy.quant.oracle import run_oracle
+from ddnd_deploy.intops.intgraph import IntGraph, IntNode, TensorInfo
+from ddnd_deploy.intops.oracle import run_oracle
 
 
 def _t(name, dtype, zp, c=1):

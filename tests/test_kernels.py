@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from ddnd_deploy.quant import kernels as K
-from ddnd_deploy.quant.fixedpoint import (isqrt, multiply_by_quantized_multiplier,
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.fixedpoint import (isqrt, multiply_by_quantized_multiplier,
                                           quantize_multiplier, quantize_multiplier_pair,
                                           float32_parts, reciprocal, requantize,
                                           round_shift_even)

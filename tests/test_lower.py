@@ -13,7 +13,7 @@ from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantT
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ortsession import ort_session
 from ddnd_deploy.quant.lower import lower_qdq
-from ddnd_deploy.quant.oracle import dequantize, run_oracle
+from ddnd_deploy.intops.oracle import dequantize, run_oracle
 
 H, W = 8, 10
 RNG = np.random.default_rng(0)
@@ -74,7 +74,7 @@ def _compare(q8, exact_ops=("lut",), end_to_end=0.99):
     res = sess.run([q_of[t] for t in names], {"image": (img.astype(np.float32) / 255)[None, None]})
     ref = dict(zip(names, res))
     env = run_oracle(g, img)
-    from ddnd_deploy.quant.oracle import _call
+    from ddnd_deploy.intops.oracle import _call
     ref[g.inputs[0]] = env[g.inputs[0]]
     for n in g.nodes:
         if n.outputs[0] not in ref or not all(i in ref for i in n.inputs):

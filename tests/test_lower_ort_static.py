@@ -18,9 +18,9 @@ from onnx import helper
 
 from ddnd_deploy.data.frames import frame_to_input, load_frames
 from ddnd_deploy.ortsession import ort_session
-from ddnd_deploy.quant.intgraph import DTYPES
+from ddnd_deploy.intops.intgraph import DTYPES
 from ddnd_deploy.quant.lower import lower_qdq
-from ddnd_deploy.quant.oracle import _call, run_oracle
+from ddnd_deploy.intops.oracle import _call, run_oracle
 from ddnd_deploy.verify import compare
 from ddnd_deploy.verify.executors import OUTPUT, run_oracle_all, run_ort
 from tests.conftest import REPO

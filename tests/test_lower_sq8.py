@@ -14,9 +14,9 @@ from ddnd_deploy.data.frames import frame_to_input
 from ddnd_deploy.export.onnx_export import onnx_bytes
 from ddnd_deploy.nn.depthnet import build_model
 from ddnd_deploy.quant.api import qdq_bytes
-from ddnd_deploy.quant.intgraph import DTYPES
+from ddnd_deploy.intops.intgraph import DTYPES
 from ddnd_deploy.quant.lower import lower_qdq
-from ddnd_deploy.quant.oracle import _call, run_oracle
+from ddnd_deploy.intops.oracle import _call, run_oracle
 from ddnd_deploy.verify.executors import session
 
 H, W = 32, 64

@@ -9,10 +9,10 @@ from onnx import TensorProto, helper, numpy_helper
 from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
 
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.intgraph import DTYPES
+from ddnd_deploy.intops.intgraph import DTYPES
 from ddnd_deploy.ortsession import ort_session
 from ddnd_deploy.quant.lower import lower_qdq
-from ddnd_deploy.quant.oracle import dequantize, run_oracle
+from ddnd_deploy.intops.oracle import dequantize, run_oracle
 
 H, W = 6, 8
 

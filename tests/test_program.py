@@ -103,8 +103,8 @@ def test_tiled_bits_do_not_depend_on_the_core_count(tiny, tight, tmp_path):
     under ASan/UBSan, so a core that read another's share of an output would show) writes the
     same bytes, the oracle's."""
     from ddnd_deploy.emit.check import HARNESS_SOURCES, write_pgm
-    from ddnd_deploy.quant.intgraph import DTYPES
-    from ddnd_deploy.quant.oracle import run_oracle
+    from ddnd_deploy.intops.intgraph import DTYPES
+    from ddnd_deploy.intops.oracle import run_oracle
 
     out, _, _ = tight
     graph, frame = tiny[1], tiny[2][1]

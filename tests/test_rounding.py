@@ -14,11 +14,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant import kernels as K
-from ddnd_deploy.quant.fixedpoint import (INT32_LIM, compose_multiplier, multiply_gap8, normalize31,
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.fixedpoint import (INT32_LIM, compose_multiplier, multiply_gap8, normalize31,
                                           quantize_multiplier, quantize_multiplier_shared,
                                           requantize, requantize_gap8)
-from ddnd_deploy.quant.intgraph import IntGraph, TensorInfo
+from ddnd_deploy.intops.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant.lower_other import add_table_fit, float32_add_params, ln_q_bits
 
 I32 = st.integers(-(2**31), 2**31 - 1)

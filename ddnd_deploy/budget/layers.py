@@ -163,7 +163,7 @@ def matmul_geometry(a_shape, out_shape, b_const: bool) -> MatmulGeometry:
 
 
 def layers_from_intgraph(graph) -> LayerGraph:
-    """Adapter: ``ddnd_deploy.quant.intgraph.IntGraph`` -> LayerGraph (same order, same names)."""
+    """Adapter: ``ddnd_deploy.intops.intgraph.IntGraph`` -> LayerGraph (same order, same names)."""
     tensors = {name: Tensor(name, tuple(int(d) for d in t.shape), int(t.nbytes // max(t.numel, 1)))
                for name, t in graph.tensors.items()}
     layers = []

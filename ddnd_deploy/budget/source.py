@@ -30,7 +30,7 @@ from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.nn.presets import get_preset
 from ddnd_deploy.quant.api import qdq_bytes, qdq_like
-from ddnd_deploy.quant.intgraph import IntGraph
+from ddnd_deploy.intops.intgraph import IntGraph
 from ddnd_deploy.quant.lower import lower_qdq, model_rounding
 
 

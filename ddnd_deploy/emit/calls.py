@@ -30,9 +30,9 @@ import numpy as np
 
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_int
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant import kernels as K
+from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.quant.fold_tables import FUSABLE, int8_fast_kernel
-from ddnd_deploy.quant.intgraph import DTYPES, dtype_range
+from ddnd_deploy.intops.intgraph import DTYPES, dtype_range
 
 
 def _prod(shape) -> int:

@@ -19,8 +19,8 @@ import numpy as np
 
 from ddnd_deploy.emit import build
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.intgraph import DTYPES
-from ddnd_deploy.quant import oracle
+from ddnd_deploy.intops.intgraph import DTYPES
+from ddnd_deploy.intops import oracle
 
 # the network alone (kernels, layers, tile executor, host memory hierarchy, L3 image)
 NETWORK_SOURCES = ["ddnd_kernels.c", "ddnd_network.c", "ddnd_tiles.c", "ddnd_port_mem.c", "ddnd_l3_image.c"]

@@ -23,7 +23,7 @@ from ddnd_deploy.emit.calls import node_call
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_int
 from ddnd_deploy.emit.cnames import c_comment
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.intgraph import dtype_range
+from ddnd_deploy.intops.intgraph import dtype_range
 
 MAX_IN = 4
 WHOLE_PARAMS = ("in_table",)   # tables indexed by a code, never split with the channels

@@ -15,7 +15,7 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import write_bytes
 from ddnd_deploy.ir import load_graph
 from ddnd_deploy.quant.calibrate import calibrate, ort_session, quantized_tensors
-from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, check_rounding
+from ddnd_deploy.intops.fixedpoint import DEFAULT_ROUNDING, check_rounding
 from ddnd_deploy.quant.lower import ROUNDING_KEY
 from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
 from ddnd_deploy.quant.observers import METHODS

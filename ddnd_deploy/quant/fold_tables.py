@@ -16,8 +16,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from ddnd_deploy.quant.intgraph import DTYPES, IntGraph, IntNode, dtype_range
-from ddnd_deploy.quant.oracle import _call
+from ddnd_deploy.intops.intgraph import DTYPES, IntGraph, IntNode, dtype_range
+from ddnd_deploy.intops.oracle import _call
 
 BYTE_TYPES = ("int8", "uint8")
 

@@ -30,8 +30,8 @@ from onnx import numpy_helper
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ir.lowerable import OpView, check_op
 from ddnd_deploy.onnx_static import evaluate_node, infer_shapes, shape_slice, static_shapes
-from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, ROUNDINGS, check_rounding
-from ddnd_deploy.quant.intgraph import IntGraph, TensorInfo
+from ddnd_deploy.intops.fixedpoint import DEFAULT_ROUNDING, ROUNDINGS, check_rounding
+from ddnd_deploy.intops.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant import lower_ops
 from ddnd_deploy.quant.fold_tables import fold_tables, fuse_output_tables, fuse_reflect_pads
 from ddnd_deploy.quant.lower_tables import SHAPE_OPS

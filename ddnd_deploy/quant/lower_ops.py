@@ -14,10 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.fixedpoint import (DEFAULT_ROUNDING, INT32_LIM, quantize_multiplier_array,
+from ddnd_deploy.intops.fixedpoint import (DEFAULT_ROUNDING, INT32_LIM, quantize_multiplier_array,
                                           quantize_real)
-from ddnd_deploy.quant import kernels as K
-from ddnd_deploy.quant.intgraph import IntNode, TensorInfo, dtype_range
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.intgraph import IntNode, TensorInfo, dtype_range
 from ddnd_deploy.quant.lower_other import OtherHandlers, span
 from ddnd_deploy.quant.lower_tables import SHAPE_OPS, float32_grid, run_chain, wide_qparams
 

@@ -9,12 +9,12 @@ import math
 import numpy as np
 
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.fixedpoint import (INT32_LIM, bit_length, dequantize_int, float32_parts,
+from ddnd_deploy.intops.fixedpoint import (INT32_LIM, bit_length, dequantize_int, float32_parts,
                                           quantize_multiplier_array,
                                           quantize_multiplier_shared, quantize_real,
                                           round_shift_even)
-from ddnd_deploy.quant.intgraph import TensorInfo, dtype_range
-from ddnd_deploy.quant import kernels as K
+from ddnd_deploy.intops.intgraph import TensorInfo, dtype_range
+from ddnd_deploy.intops import kernels as K
 
 TABLE_BITS = 26   # gap8 upsample2x_table: |table| <= 2^26, so 16 |table| fits int32
 

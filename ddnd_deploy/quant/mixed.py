@@ -49,7 +49,7 @@ from ddnd_deploy.ir import to_onnx
 from ddnd_deploy.ortsession import ort_session
 from ddnd_deploy.quant.calibrate import quantized_tensors
 from ddnd_deploy.quant.lower import lower_qdq
-from ddnd_deploy.quant.oracle import dequantize, run_oracle
+from ddnd_deploy.intops.oracle import dequantize, run_oracle
 from ddnd_deploy.quant.qdq import KEEP_SCALE, choose_qparams, write_qdq
 
 # the plan of an integer graph on the target: {"param_bytes", "arena_bytes", "cycles"}; raises

@@ -21,8 +21,8 @@ from ddnd_deploy.emit import build
 from ddnd_deploy.emit.check import NETWORK_SOURCES
 from ddnd_deploy.emit.writer import emit
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.intgraph import DTYPES
-from ddnd_deploy.quant.oracle import dequantize, run_oracle
+from ddnd_deploy.intops.intgraph import DTYPES
+from ddnd_deploy.intops.oracle import dequantize, run_oracle
 
 
 class FloatEstimator:

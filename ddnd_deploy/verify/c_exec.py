@@ -12,7 +12,7 @@ import numpy as np
 from ddnd_deploy.emit.build import rv32_missing
 from ddnd_deploy.emit.check import run_emitted
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.oracle import dequantize
+from ddnd_deploy.intops.oracle import dequantize
 from ddnd_deploy.verify.executors import OUTPUT, ExecutorResult
 from ddnd_deploy.verify.gvsoc import gvsoc_outputs
 

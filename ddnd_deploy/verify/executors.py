@@ -19,7 +19,7 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ir import load_graph, to_onnx
 from ddnd_deploy.onnx_static import infer_shapes
 from ddnd_deploy.ortsession import ort_session as session
-from ddnd_deploy.quant.oracle import dequantize, run_oracle
+from ddnd_deploy.intops.oracle import dequantize, run_oracle
 
 OUTPUT = "disp_0"
 

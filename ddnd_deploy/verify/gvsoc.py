@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant.intgraph import DTYPES
-from ddnd_deploy.quant.oracle import run_oracle
+from ddnd_deploy.intops.intgraph import DTYPES
+from ddnd_deploy.intops.oracle import run_oracle
 
 SDK_ENV = Path(os.environ.get("DDND_GAP_SDK", Path.home() / ".cache" / "ddnd-gap-sdk")) / "env.sh"
 

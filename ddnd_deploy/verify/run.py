@@ -14,7 +14,7 @@ from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import CheckFailed, DDNDError
 from ddnd_deploy.fileio import write_text
 from ddnd_deploy.quant.lower import lower_qdq
-from ddnd_deploy.quant.oracle import dequantize
+from ddnd_deploy.intops.oracle import dequantize
 from ddnd_deploy.verify import compare
 from ddnd_deploy.verify.c_exec import check_c_rounding, run_c_executors
 from ddnd_deploy.verify.executors import (ORT_STATIC_VARIANTS, OUTPUT, FloatProbe, ort_quantize_static, run_oracle_all,

@@ -1,6 +1,6 @@
 /* ddnd_arith.h: the rounding arithmetic of the sq8 scheme, in one place.
  *
- * Mirrors ddnd_deploy/quant/fixedpoint.py step for step. Header-only, C99, integer-only.
+ * Mirrors ddnd_deploy/intops/fixedpoint.py step for step. Header-only, C99, integer-only.
  *
  * A real multiplier M >= 0 is an int32 m in [2^30, 2^31) and a shift in [-31, 30] with
  * M = m * 2^(shift - 31) (m = 0: M = 0). Two roundings apply it (IntGraph.rounding):

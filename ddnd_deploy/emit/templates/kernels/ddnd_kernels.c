@@ -1,4 +1,4 @@
-/* ddnd_kernels.c: the integer kernels; see ddnd_kernels.h and quant/kernels.py.
+/* ddnd_kernels.c: the integer kernels; see ddnd_kernels.h and intops/kernels.py.
  *
  * Overflow arguments assume 8-bit activations (|x - zp| <= 255 < 2^8) and int8 weights
  * (|w| <= 127); int16 activations widen each bound by 2^8, still inside int64 wherever an
@@ -983,7 +983,7 @@ void ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y, int32_t core
 
 
 /* ---- the gap8 kernels: exact integer sums, one 32-bit requantization per element ---------
- * Each is the numpy kernel of the same name in quant/kernels.py. The element loops are written
+ * Each is the numpy kernel of the same name in intops/kernels.py. The element loops are written
  * once in an always-inline body and instantiated for int8 in and out, so that the compiler
  * drops the per-element type switch of ld/st there; other types take the general instance. */
 

@@ -1,6 +1,6 @@
 /* ddnd_kernels.h: the integer kernels of the sq8 scheme, one per IntGraph op.
  *
- * One to one with ddnd_deploy/quant/kernels.py: the same name with a ddnd_ prefix and the
+ * One to one with ddnd_deploy/intops/kernels.py: the same name with a ddnd_ prefix and the
  * numpy arguments in the same order; the shapes, the element types (DDND_INT8...) and the
  * output follow, then (core, n_cores). All arithmetic is integer (int32 and int64), rounding
  * is in ddnd_arith.h, every result is saturated to [qmin, qmax]. Tensors are contiguous
@@ -109,7 +109,7 @@ void ddnd_lut(const void *x, const void *table, int32_t in_min,
 void ddnd_lut_s8_y8(const int8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y,
                     int32_t core, int32_t n_cores);
 
-/* A monotone 16-bit-input table kept as its n_steps sorted thresholds (see quant/kernels.py
+/* A monotone 16-bit-input table kept as its n_steps sorted thresholds (see intops/kernels.py
  * lut_steps): y = y0 + number of thresholds <= x. */
 void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, int32_t y0,
                     int32_t x_dtype, int32_t n, void *y, int32_t y_dtype, int32_t core,
@@ -117,7 +117,7 @@ void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, i
 void ddnd_lut_steps_s16_y8(const int16_t *x, const int16_t *thresholds, int32_t n_steps,
                            int32_t y0, int32_t n, int8_t *y, int32_t core, int32_t n_cores);
 
-/* Elementwise add on raw operands (zero points folded into fixed, see quant/kernels.py add);
+/* Elementwise add on raw operands (zero points folded into fixed, see intops/kernels.py add);
  * a has the output's 4-D shape dims, b is read with b_strides (0 where it broadcasts). */
 void ddnd_add(const void *a, const void *b, int32_t a_mant, int32_t b_mant, int32_t a_shift,
               int32_t b_shift, int64_t fixed, int32_t right, int32_t qmin, int32_t qmax,
@@ -240,7 +240,7 @@ void ddnd_gather(const void *x, const int32_t *indices, int32_t n_indices, int32
 void ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y, int32_t core,
                   int32_t n_cores);
 
-/* ---- the gap8 forms (quant/kernels.py *_gap8): exact integer sums, one 32-bit
+/* ---- the gap8 forms (intops/kernels.py *_gap8): exact integer sums, one 32-bit
  * requantization per element; emitted for graphs lowered with the gap8 rounding. ---------- */
 
 /* acc = a_mult (a - a_zp) + b_mult (b - b_zp), y = round(acc / 2^shift) + y_zp (b broadcast as in

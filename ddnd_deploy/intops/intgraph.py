@@ -1,7 +1,7 @@
 """The integer graph: what lowering produces and what the oracle, budget and emit read.
 
 Every activation tensor is an integer tensor with one scale and zero point (real value =
-``scale * (q - zero_point)``). Every node names one kernel of ``ddnd_deploy.quant.kernels``
+``scale * (q - zero_point)``). Every node names one kernel of ``ddnd_deploy.intops.kernels``
 (the C kernels mirror them one to one with a ``ddnd_`` prefix); its constant integer
 arrays (weights, biases, multipliers, shifts, LUTs) are in ``params``, its plain-integer
 settings in ``attrs``.
@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, check_rounding
+from ddnd_deploy.intops.fixedpoint import DEFAULT_ROUNDING, check_rounding
 
 DTYPES = {"int8": np.int8, "uint8": np.uint8, "int16": np.int16, "int32": np.int32}
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddnd_deploy.quant.fixedpoint import (DEFAULT_ROUNDING, compose_multiplier, f32_div_rint,
+from ddnd_deploy.intops.fixedpoint import (DEFAULT_ROUNDING, compose_multiplier, f32_div_rint,
                                           isqrt, multiply_gap8, reciprocal, requantize,
                                           requantize_gap8, round_shift, round_shift_even,
                                           round_sig24)

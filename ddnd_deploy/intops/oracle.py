@@ -11,8 +11,8 @@ from dataclasses import replace
 import numpy as np
 
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.quant import kernels as K
-from ddnd_deploy.quant.intgraph import DTYPES, IntGraph, IntNode, dtype_range
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.intgraph import DTYPES, IntGraph, IntNode, dtype_range
 
 
 def _call(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> np.ndarray:
