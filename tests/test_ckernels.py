@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ddnd_deploy.emit import build
-from ddnd_deploy.emit.calls import fold_bias, interleave4, padded_rows
+from ddnd_deploy.intops.layouts import fold_bias, interleave4, padded_rows
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_array
 from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.fixedpoint import (float32_parts, quantize_multiplier,
@@ -435,7 +435,7 @@ def typed_cases(d, rnd):
     # channels (outer 1) and along the last axis (outer 3 * 5: segments of 1, 7 and 9 elements)
     x0, x1, x2 = rand((3, 5, 1), "int8"), rand((3, 5, 7), "int8"), rand((3, 5, 9), "int8")
     m, s = quantize_multiplier_array([1.0, 0.7, 1.0])
-    from ddnd_deploy.emit.calls import concat_copies
+    from ddnd_deploy.intops.layouts import concat_copies
     from ddnd_deploy.intops.intgraph import TensorInfo
     infos = [TensorInfo(f"x{i}", v.shape, "int8", 1.0, zp) for i, (v, zp) in enumerate(((x0, 5), (x1, -3), (x2, 5)))]
     copies = concat_copies(infos, m, s, TensorInfo("y", (3, 5, 17), "int8", 1.0, 5))

@@ -118,11 +118,11 @@ def test_hot_ops_take_the_fast_kernels(emitted, tiny):
     # each layer's compute function (one call per distinct tile geometry) takes a fast kernel
     bodies = {int(m[1]): m[2] for m in re.finditer(r"static void L(\d{3})_compute(.*?)\n}\n", text, re.S)}
     fast = [i for i, body in bodies.items()
-            if re.search(r"ddnd_(?:conv2d|dwconv2d|matmul)_s8_y(?:8|16)\(", body)]
+            if re.search(r"ddnd_(?:conv2d|dwconv2d|matmul)_s8_y(?:8|16)_run\(", body)]
     assert len(hot) > 10 and fast == hot
     hot = [graph.nodes[i] for i in hot]
     assert sum(n.macs for n in hot) > 0.9 * graph.macs
-    assert "ddnd_conv2d(" not in text
+    assert "ddnd_conv2d_run(" not in text
 
 
 @pytest.mark.parametrize("n_cores", [3, 8])
@@ -161,16 +161,18 @@ def test_a_weights_header_symbol_names_one_array():
 
 
 GAP8_FORMS = ("add", "layernorm", "softmax", "l2norm")   # (upsample2x is checked above)
+TYPED_OPS = ("lut", "add", "mul", "avgpool", "layernorm", "softmax", "l2norm", "concat", "pad_reflect",
+             "transpose")
 
 
 def test_every_layer_runs_on_every_core_through_its_typed_kernel(emitted, tiny):
-    """No compute function leaves the work to core 0: every kernel call takes (core, n_cores)
-    (upsample splits its tile's plane rows by ddnd_share); the int8 nodes of the hot generic
-    ops call their typed entry point, which has no element-type arguments."""
-    from ddnd_deploy.emit.calls import typed_suffix
+    """No compute function leaves the work to core 0: every kernel call goes through its
+    generated wrapper with the tile and (core, n_cores) (upsample splits its tile's plane rows by
+    ddnd_share); the int8 nodes of the hot generic ops call their typed entry point, which has
+    no element-type arguments, and every kernel's struct carries the spec's values."""
+    from ddnd_deploy.intops.registry import spec_of
 
     graph = tiny[1]
-    t = graph.tensors
     text = (emitted / "ddnd_network.c").read_text()
     bodies = {int(m[1]): m[2] for m in re.finditer(r"static void L(\d{3})_compute(.*?)\n}\n", text, re.S)}
     typed = 0
@@ -185,14 +187,18 @@ def test_every_layer_runs_on_every_core_through_its_typed_kernel(emitted, tiny):
                                              ["ddnd_share", "ddnd_upsample2x_gap8_rows"]), node.name
             assert calls[0][1].endswith("core, n_cores, &u, &e"), node.name
             continue
+        names = set()
         for name, args in calls:
-            assert args.endswith("core, n_cores"), (node.name, name)
-        suffix = typed_suffix(node.op, tuple(t[n].dtype for n in node.inputs), t[node.outputs[0]].dtype)
+            assert name.endswith("_run") and re.fullmatch(rf"&L{i:03d}_a\d+, t, core, n_cores", args), (node.name, name)
+            names.add(name[:-4])
+        kernels = {k.name for k in spec_of(node.op).kernels}
+        assert names <= kernels, (node.name, names)
         if graph.rounding == "gap8" and node.op in GAP8_FORMS:     # their own gap8 kernels
-            assert all(name.endswith("_gap8") for name, _ in calls), node.name
+            assert all(name.endswith("_gap8") for name in names), node.name
             continue
-        if suffix and node.op not in ("conv2d", "dwconv2d", "pointwise", "matmul"):
-            assert {name for name, _ in calls} == {f"ddnd_{node.op}_{suffix}"}, node.name
+        int8 = all(graph.tensors[n].dtype == "int8" for n in [*node.inputs, *node.outputs])
+        if node.op in TYPED_OPS and int8:
+            assert all(name.endswith(("_s8_y8", "_b8")) for name in names), (node.name, names)
             typed += 1
     assert typed > 20       # (tables after convolutions are fused; add and the row-wise ops take gap8 kernels)
 
@@ -201,7 +207,7 @@ def test_concat_copies_exactly_the_identity_inputs(tiny):
     """An input is copied when the oracle's concat maps every value of its type to itself: the
     lowering puts every 8-bit input of the tiny network on the output's scale; another zero
     point, another scale or another type is requantized."""
-    from ddnd_deploy.emit.calls import concat_copies
+    from ddnd_deploy.intops.layouts import concat_copies
     from ddnd_deploy.intops.fixedpoint import quantize_multiplier_array
     from ddnd_deploy.intops.intgraph import TensorInfo
 
@@ -240,10 +246,10 @@ def test_rounding_header_and_kernels_follow_the_graph(emitted, emitted_ort, tiny
     net, net_ort = (emitted / "ddnd_network.c").read_text(), (emitted_ort[0] / "ddnd_network.c").read_text()
     ops = tiny[1].op_counts()
     assert ops.get("add") and ops.get("upsample2x") and ops.get("layernorm")
-    for k in ("ddnd_add_table_gap8(", "ddnd_upsample2x_gap8_rows(", "ddnd_layernorm_gap8(",
-              "ddnd_l2norm_gap8(", "ddnd_softmax_gap8("):
+    for k in ("ddnd_add_table_gap8_run(", "ddnd_upsample2x_gap8_rows(", "ddnd_layernorm_gap8_run(",
+              "ddnd_l2norm_gap8_run(", "ddnd_softmax_gap8_run("):
         assert k in net and k not in net_ort, k
-    for k in (r"ddnd_add(_s8_y8)?\(", r"ddnd_upsample2x_rows\(", r"ddnd_layernorm(_s8_y8)?\("):
+    for k in (r"ddnd_add(_s8_y8)?_run\(", r"ddnd_upsample2x_rows\(", r"ddnd_layernorm(_s8_y8)?_run\("):
         assert re.search(k, net_ort) and not re.search(k, net), k
 
 

@@ -11,16 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# kernel class of each integer-graph op: what tiler and latency model do with it
-KIND_OF_OP = {
-    "dwconv2d": "depthwise",
-    "matmul": "matmul",
-    "avgpool": "pool",
-    "lut": "elementwise", "lut_steps": "elementwise", "add": "elementwise", "mul": "elementwise", "requant": "elementwise",
-    "layernorm": "reduction", "softmax": "reduction", "l2norm": "reduction",
-    "concat": "movement", "upsample2x": "movement", "pad_reflect": "movement",
-    "transpose": "movement", "reshape": "movement",
-}
+from ddnd_deploy.intops.registry import spec_of
+
 # params the float model also has (4 bytes each there); the rest (multipliers, shifts, LUTs)
 # exist only in the integer form
 FLOAT_PARAMS = ("weight", "bias", "gamma", "beta", "const")
@@ -116,13 +108,6 @@ class LayerGraph:
         return sum(l.macs for l in self.layers)
 
 
-def kind_of(op: str, kh: int = 0, kw: int = 0, groups: int = 1) -> str:
-    """Kernel class: conv / pointwise / depthwise / matmul / elementwise / reduction / movement / pool."""
-    if op == "conv2d":
-        return "pointwise" if (kh, kw, groups) == (1, 1, 1) else "conv"
-    return KIND_OF_OP.get(op, "elementwise")
-
-
 def pair(v, default: int = 1) -> tuple[int, int]:
     """An int or a 1-/2-sequence attribute as (h, w)."""
     if v is None:
@@ -180,7 +165,7 @@ def layers_from_intgraph(graph) -> LayerGraph:
             mm = matmul_geometry(tensors[acts[0]].shape, out.shape, b_const=len(acts) == 1)
         elif node.op in ("layernorm", "softmax", "l2norm"):
             reduce_len = int(out.shape[-1])
-        kind = kind_of(node.op, *( (conv.kh, conv.kw, conv.groups) if conv and node.op == "conv2d" else (0, 0, 1)))
+        kind = spec_of(node.op, f"budget: node {node.name!r}: ").layer_kind(node)
         layers.append(Layer(
             name=node.name, op=node.op, kind=kind, inputs=tuple(acts), outputs=tuple(node.outputs),
             macs=int(node.macs), param_bytes={k: int(np.asarray(v).nbytes) for k, v in sorted(node.params.items())},

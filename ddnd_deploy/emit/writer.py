@@ -19,6 +19,7 @@ import numpy as np
 
 from ddnd_deploy.control.arbitration import ControlConfig
 from ddnd_deploy.control.fixedpoint import control_params
+from ddnd_deploy.emit.abi import kernel_args_header
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_array
 from ddnd_deploy.emit.cnames import c_comment, c_string
 from ddnd_deploy.emit.tiled import layer_source, tiled_layers
@@ -178,7 +179,8 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
                     output: str | None = None, model_name: str = "ddnd", profile=None,
                     program: Program | None = None) -> dict[str, str]:
     """{file name: text} of ddnd_network.h, ddnd_network.c, ddnd_weights.h, ddnd_l3_image.c and
-    ddnd_rounding.h (the graph's rounding as the DDND_ROUNDING_ORT macro)."""
+    ddnd_rounding.h (the graph's rounding as the DDND_ROUNDING_ORT macro) and ddnd_kernel_args.h
+    (the kernel ABI, emit/abi.py)."""
     prog = program or build_program(graph, profile, plan_strategy, placement)
     plan = prog.plan
     out_name = output or graph.outputs[0]
@@ -254,6 +256,7 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
                                arrays="\n".join(arrays)),
         "ddnd_l3_image.c": l3_c,
         "ddnd_rounding.h": rounding_h,
+        "ddnd_kernel_args.h": kernel_args_header(),
     }
 
 

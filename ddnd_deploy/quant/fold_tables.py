@@ -17,7 +17,8 @@ from dataclasses import replace
 import numpy as np
 
 from ddnd_deploy.intops.intgraph import DTYPES, IntGraph, IntNode, dtype_range
-from ddnd_deploy.intops.oracle import _call
+from ddnd_deploy.intops.layouts import FUSABLE, int8_fast_kernel
+from ddnd_deploy.intops.oracle import node_output
 
 BYTE_TYPES = ("int8", "uint8")
 
@@ -49,7 +50,7 @@ def _table(node: IntNode, graph: IntGraph) -> tuple[np.ndarray, int]:
         node.inputs[0]: replace(x, shape=shape),
         node.outputs[0]: replace(graph.tensors[node.outputs[0]], shape=shape)},
         inputs=[node.inputs[0]], outputs=[node.outputs[0]], meta=graph.meta)
-    out = _call(node, view, {node.inputs[0]: values.reshape(shape)})
+    out = node_output(node, view, {node.inputs[0]: values.reshape(shape)})
     return np.asarray(out).reshape(-1), lo
 
 
@@ -105,42 +106,6 @@ def fold_tables(graph: IntGraph) -> IntGraph:
 
 
 # ---- activation tables fused into the producing layer's output stage ---------------------
-
-FUSABLE = ("conv2d", "pointwise", "dwconv2d", "matmul")
-MAX_K_PAD = 1 << 16     # the fast kernels' int32 dot products: k_pad 2^14 < 2^31
-KALIGN = 16             # their weight rows are padded to a multiple of this
-
-
-def _fits_int32(v: np.ndarray) -> bool:
-    return bool(v.min(initial=0) >= -(1 << 31) and v.max(initial=0) < (1 << 31))
-
-
-def int8_fast_kernel(node: IntNode, graph: IntGraph) -> bool:
-    """Whether the C takes the int8 fast kernel (ddnd_kernels_fast.h) for a conv2d, pointwise,
-    dwconv2d or weight matmul: int8 input, int8/int16 output, the input zero point foldable
-    into an int32 bias (bias - x_zp sum(w)), padded rows within MAX_K_PAD. emit/calls.py asks
-    this, so the layers fuse_output_tables fuses are exactly those whose kernel can apply a table."""
-    t, p = graph.tensors, node.params
-    if node.op not in FUSABLE or (node.op == "matmul" and "weight" not in p):
-        return False
-    xi, yi = t[node.inputs[0]], t[node.outputs[0]]
-    if xi.dtype != "int8" or node.attrs.get("mid_dtype", yi.dtype) not in ("int8", "int16"):
-        return False
-    w = np.asarray(p["weight"]).astype(np.int64)
-    if node.op == "matmul":
-        rows = w.T
-    else:
-        cout, cin_g = w.shape[:2]
-        if node.op == "dwconv2d" and (cin_g != 1 or cout != xi.shape[1]):
-            return False
-        if node.op == "conv2d" and node.attrs.get("groups", 1) != 1:
-            return False
-        rows = w.reshape(cout, -1)
-    bias = np.broadcast_to(np.asarray(p["bias"]).reshape(-1).astype(np.int64), (rows.shape[0],))
-    k_pad = -(-rows.shape[1] // KALIGN) * KALIGN
-    return _fits_int32(bias - int(xi.zero_point) * rows.sum(axis=1)) and (
-        node.op == "dwconv2d" or k_pad <= MAX_K_PAD)
-
 
 def fuse_output_tables(graph: IntGraph) -> IntGraph:
     """Each int8 table (an activation, or a requantization into a concat's scale) that is the

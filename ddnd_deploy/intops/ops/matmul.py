@@ -1,0 +1,124 @@
+"""matmul: an activation times an int8 weight (with bias), or two activations."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.intgraph import dtype_range
+from ddnd_deploy.intops.fixedpoint import quantize_multiplier, quantize_multiplier_array
+from ddnd_deploy.intops.layouts import FAST_OUT, MAX_K_ACT, fold_bias, int8_fast_kernel, interleave4, padded_rows
+from ddnd_deploy.intops.spec import (DTYPE_CODE, CKernel, Case, Const, In, NULL, OpSpec, first,
+                                     one_node_graph, per, prod, qrange, rand, tensor)
+
+_W = "const int32_t *multiplier, const int32_t *shift, int32_t y_zp, int32_t qmin, int32_t qmax"
+
+
+class Matmul(OpSpec):
+    op = "matmul"
+    kind = "matmul"
+    lowered_by = ("matmul", "matmul_bias", "gemm")
+    kernels = (
+        CKernel.of(f"ddnd_matmul(const void *a, int32_t a_zp, const int8_t *weight, const int32_t *bias, {_W}, "
+                   "int32_t a_dtype, int32_t rows, int32_t k, int32_t n, void *y, int32_t y_dtype, "
+                   "int32_t core, int32_t n_cores)"),
+        CKernel.of("ddnd_matmul_act(const void *a, int32_t a_zp, const void *b, int32_t b_zp, int32_t multiplier, "
+                   "int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax, int32_t a_dtype, int32_t b_dtype, "
+                   "int32_t batch, int32_t m, int32_t k, int32_t n, void *y, int32_t y_dtype, int32_t core, "
+                   "int32_t n_cores)"),
+        *(CKernel.of(f"ddnd_matmul_s8_{yt}(const int8_t *a, const int8_t *weight_t, const int32_t *bias_fold, "
+                     f"{_W}, const int8_t *lut, int32_t rows, int32_t k, int32_t n, int32_t k_pad, "
+                     f"int8_t *scratch, {ct} *y, int32_t core, int32_t n_cores)")
+          for yt, ct in (("y8", "int8_t"), ("y16", "int16_t"))),
+        CKernel.of("ddnd_matmul_act_s8_y8(const int8_t *a, int32_t a_zp, const int8_t *b, int32_t b_zp, "
+                   "int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax, int32_t batch, "
+                   "int32_t m, int32_t k, int32_t n, int8_t *y, int32_t core, int32_t n_cores)"),
+    )
+
+    @property
+    def throughput(self):
+        return ("mac_per_cycle", self.kind)
+
+    def run(self, node, graph, env):
+        t, p = graph.tensors, node.params
+        x, zx, zy = env[node.inputs[0]], t[node.inputs[0]].zero_point, t[node.outputs[0]].zero_point
+        qmin, qmax = qrange(graph, node)
+        if "weight" in p:
+            return K.matmul(x, zx, p["weight"], p["bias"], p["multiplier"], p["shift"], zy,
+                            qmin, qmax, graph.rounding)
+        b, bi = env[node.inputs[1]], t[node.inputs[1]]
+        return K.matmul_act(x, zx, b, bi.zero_point, p["multiplier"][0], p["shift"][0], zy,
+                            qmin, qmax, graph.rounding)
+
+    def c_call(self, node, graph, ctx):
+        t, p, a = graph.tensors, node.params, node.attrs
+        xi, yi = t[node.inputs[0]], t[node.outputs[0]]
+        if "weight" in p:
+            w = np.asarray(p["weight"])
+            k, n = w.shape
+            rows = prod(xi.shape[:-1])
+            if int8_fast_kernel(node, graph):
+                zy, ydt = a.get("mid_zero_point", yi.zero_point), a.get("mid_dtype", yi.dtype)
+                qmin, qmax = dtype_range(ydt)
+                lut = (Const("out_lut", np.asarray(p["out_lut"]).reshape(1, -1), "int8",
+                             "fused output table, indexed by v + 128") if "out_lut" in p else NULL)
+                wrows, k_pad = padded_rows(w.T)
+                ctx.need_scratch(2 * k_pad)
+                return self.call(
+                    f"ddnd_matmul_s8_{FAST_OUT[ydt]}", a=In(0), lut=lut,
+                    weight_t=Const("weight", interleave4(wrows), "int8",
+                                   f"transposed (n, k) rows zero-padded to {k_pad}, interleaved by 4"),
+                    bias_fold=Const("bias_fold", fold_bias(per(p["bias"], n), wrows, xi.zero_point), "int32",
+                                    "bias - a_zp * sum(w)"),
+                    multiplier=Const("multiplier", per(p["multiplier"], n)),
+                    shift=Const("shift", per(p["shift"], n)), y_zp=zy, qmin=qmin, qmax=qmax,
+                    rows=rows, k=k, n=n, k_pad=k_pad)
+            qmin, qmax = qrange(graph, node)
+            return self.call("ddnd_matmul", a=In(0), a_zp=xi.zero_point, weight=Const("weight", w, "int8"),
+                             bias=Const("bias", per(p["bias"], n)),
+                             multiplier=Const("multiplier", per(p["multiplier"], n)),
+                             shift=Const("shift", per(p["shift"], n)), y_zp=yi.zero_point, qmin=qmin,
+                             qmax=qmax, a_dtype=DTYPE_CODE[xi.dtype], rows=rows, k=k, n=n,
+                             y_dtype=DTYPE_CODE[yi.dtype])
+        bi = t[node.inputs[1]]
+        qmin, qmax = qrange(graph, node)
+        v = dict(a=In(0), a_zp=xi.zero_point, b=In(1), b_zp=bi.zero_point, multiplier=first(p["multiplier"]),
+                 shift=first(p["shift"]), y_zp=yi.zero_point, qmin=qmin, qmax=qmax,
+                 batch=prod(xi.shape[:-2]), m=int(xi.shape[-2]), k=int(xi.shape[-1]), n=int(bi.shape[-1]))
+        if prod(xi.shape[:-2]) != prod(bi.shape[:-2]):
+            raise DDNDError(f"node {node.name}: batched matmul with broadcast batch is not supported in C")
+        if xi.dtype == bi.dtype == yi.dtype == "int8" and int(xi.shape[-1]) <= MAX_K_ACT:
+            return self.call("ddnd_matmul_act_s8_y8", **v)
+        return self.call("ddnd_matmul_act", **v, a_dtype=DTYPE_CODE[xi.dtype], b_dtype=DTYPE_CODE[bi.dtype],
+                         y_dtype=DTYPE_CODE[yi.dtype])
+
+    def cases(self, rng, rounding):
+        out = []
+        for rows, k, n, xd, yd, lut in ((11, 24, 5, "int8", "int8", False), (6, 32, 4, "int8", "int16", False),
+                                        (7, 40, 15, "int8", "int8", True), (5, 9, 6, "uint8", "int8", False),
+                                        (4, 7, 3, "int16", "int16", False)):
+            x, wt = rand(rng, (1, rows, k), xd), rand(rng, (k, n), "int8")
+            m, s = quantize_multiplier_array(rng.uniform(0.5, 2, n) / (40.0 * k))
+            params = {"weight": wt, "bias": rng.integers(-900, 900, n).astype(np.int32), "multiplier": m, "shift": s}
+            attrs, zy = {}, int(rng.integers(-5, 5))
+            if lut:
+                attrs = {"mid_zero_point": zy, "mid_dtype": yd}
+                params["out_lut"] = rng.integers(-128, 128, 256).astype(np.int8)
+            zx = int(rng.integers(-9, 9)) if xd != "uint8" else 3
+            g = one_node_graph("matmul", [tensor("x", x.shape, xd, zx)], tensor("y", (1, rows, n), yd, zy),
+                               attrs, params, rounding)
+            out.append(Case(f"matmul_{xd}_{yd}_{rows}x{k}x{n}" + ("_lut" if lut else ""), g, {"x": x}))
+        for bt, mm, kk, nn, xd, yd in ((2, 5, 7, 37, "int8", "int8"), (1, 3, 40, 8, "int8", "int8"),
+                                       (2, 3, 5, 4, "uint8", "int16")):
+            a, b = rand(rng, (bt, mm, kk), xd), rand(rng, (bt, kk, nn), "int8")
+            m, s = quantize_multiplier(1.0 / (60.0 * kk))
+            g = one_node_graph("matmul", [tensor("a", a.shape, xd, -5 if xd == "int8" else 5),
+                                          tensor("b", b.shape, "int8", 7)],
+                               tensor("y", (bt, mm, nn), yd, 1), {},
+                               {"multiplier": np.array([m], np.int32), "shift": np.array([s], np.int32)}, rounding)
+            out.append(Case(f"matmul_act_{xd}_{yd}_{bt}x{mm}x{kk}x{nn}", g, {"a": a, "b": b}))
+        return out
+
+
+SPECS = (Matmul(),)

@@ -1,0 +1,268 @@
+"""concat, upsample2x, pad_reflect, transpose, reshape, gather: the data-movement ops."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.fixedpoint import float32_parts, quantize_multiplier, quantize_multiplier_array
+from ddnd_deploy.intops.layouts import concat_copies
+from ddnd_deploy.intops.spec import (DTYPE_CODE, CKernel, Case, Const, In, OpSpec, first,
+                                     one_node_graph, per, prod, qrange, rand, tensor)
+
+_N = "int32_t core, int32_t n_cores"
+BYTE_TYPES = ("int8", "uint8")
+
+
+class Concat(OpSpec):
+    op = "concat"
+    kind = "movement"
+    lowered_by = ("concat",)
+    _H = ("const void *const *xs, const int32_t *x_zps, const int32_t *multipliers, const int32_t *shifts, "
+          "const int32_t *copy, int32_t y_zp, int32_t qmin, int32_t qmax, int32_t n_inputs")
+    kernels = (
+        CKernel.of(f"ddnd_concat({_H}, const int32_t *x_dtypes, int32_t outer, const int32_t *inner, void *y, "
+                   f"int32_t y_dtype, {_N})"),
+        CKernel.of(f"ddnd_concat_s8_y8({_H}, int32_t outer, const int32_t *inner, int8_t *y, {_N})"))
+
+    def run(self, node, graph, env):
+        t, p = graph.tensors, node.params
+        qmin, qmax = qrange(graph, node)
+        return K.concat([env[n] for n in node.inputs], [t[n].zero_point for n in node.inputs], p["multiplier"],
+                        p["shift"], t[node.outputs[0]].zero_point, node.attrs["axis"], qmin, qmax, graph.rounding)
+
+    def c_call(self, node, graph, ctx):
+        t = graph.tensors
+        yi = t[node.outputs[0]]
+        axis = node.attrs["axis"] % len(yi.shape)
+        ins = [t[n] for n in node.inputs]
+        mult, shift = per(node.params["multiplier"], len(ins)), per(node.params["shift"], len(ins))
+        typed = yi.dtype == "int8" and all(i.dtype == "int8" for i in ins)
+        v = {} if typed else {"x_dtypes": Const("x_dtypes", np.array([list(DTYPE_CODE).index(i.dtype) for i in ins]))}
+        qmin, qmax = qrange(graph, node)
+        v.update(x_zps=Const("x_zps", np.array([i.zero_point for i in ins])), multipliers=Const("multiplier", mult),
+                 shifts=Const("shift", shift), copy=Const("copy", np.array(concat_copies(ins, mult, shift, yi))),
+                 y_zp=yi.zero_point, qmin=qmin, qmax=qmax, n_inputs=len(ins), outer=prod(yi.shape[:axis]),
+                 inner=Const("inner", np.array([prod(i.shape[axis:]) for i in ins])))
+        if typed:
+            return self.call("ddnd_concat_s8_y8", **v)
+        return self.call("ddnd_concat", **v, y_dtype=DTYPE_CODE[yi.dtype])
+
+    def cases(self, rng, rounding):
+        out = []
+        for i, (dts, yd, axis) in enumerate(((("int8", "int8"), "int8", 1), (("int8", "int16", "uint8"), "int16", 1),
+                                             (("int8", "int8", "int8"), "int8", 2), (("uint8", "int8"), "int8", -1))):
+            shapes = [(1, 2 + k, 3, 4) if axis == 1 else (1, 3, 2 + k, 4) if axis == 2 else (1, 2, 3, 2 + k)
+                      for k in range(len(dts))]
+            xs = [rand(rng, s, d) for s, d in zip(shapes, dts)]
+            ysh = list(shapes[0])
+            ysh[axis] = sum(s[axis] for s in shapes)
+            reals = [1.0 if k == 0 and i == 0 else rng.uniform(0.3, 2.0) for k in range(len(dts))]
+            m, s = quantize_multiplier_array(np.array(reals))
+            zps = [0 if i == 0 else int(rng.integers(-5, 5)) if d != "uint8" else 3 for d in dts]
+            ins = [tensor(f"x{k}", sh, d, z) for k, (sh, d, z) in enumerate(zip(shapes, dts, zps))]
+            g = one_node_graph("concat", ins, tensor("y", ysh, yd, 0 if i == 0 else 2), {"axis": axis},
+                               {"multiplier": m, "shift": s}, rounding)
+            out.append(Case(f"concat_{i}_{'_'.join(dts)}_{yd}", g, {f"x{k}": x for k, x in enumerate(xs)}))
+        return out
+
+
+class Upsample2x(OpSpec):
+    op = "upsample2x"
+    kind = "movement"
+    lowered_by = ("resize",)
+    tiled_by_hand = True       # emit/tiled.py splits its (plane, row) pairs itself (the _rows kernels)
+    _T = "int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t planes"
+    _B = "int32_t band_h, int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1, int32_t y_row0, int32_t y_rows"
+    kernels = (
+        CKernel.of(f"ddnd_upsample2x(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant, int32_t exp, "
+                   f"{_T}, int32_t h, int32_t w, void *y, int32_t y_dtype)"),
+        CKernel.of(f"ddnd_upsample2x_table(const void *x, const int64_t *table, int32_t in_min, int32_t out_mant, "
+                   f"int32_t exp, {_T}, int32_t h, int32_t w, void *y, int32_t y_dtype)"),
+        CKernel.of(f"ddnd_upsample2x_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant, "
+                   f"int32_t exp, {_T}, {_B}, void *y, int32_t y_dtype)"),
+        CKernel.of(f"ddnd_upsample2x_gap8(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift, {_T}, "
+                   f"int32_t h, int32_t w, void *y, int32_t y_dtype, {_N})"),
+        CKernel.of(f"ddnd_upsample2x_table_gap8(const void *x, const int32_t *table, int32_t in_min, "
+                   f"int32_t multiplier, int32_t shift, {_T}, int32_t h, int32_t w, void *y, int32_t y_dtype, {_N})"),
+        CKernel.of(f"ddnd_upsample2x_gap8_rows(const void *x, int32_t x_zp, const int32_t *table, int32_t in_min, "
+                   f"int32_t multiplier, int32_t shift, {_T}, {_B}, void *y, int32_t y_dtype)"))
+
+    def run(self, node, graph, env):
+        t, p, a = graph.tensors, node.params, node.attrs
+        x, zx, zy = env[node.inputs[0]], t[node.inputs[0]].zero_point, t[node.outputs[0]].zero_point
+        qmin, qmax = qrange(graph, node)
+        if graph.rounding == "gap8":
+            return K.upsample2x_gap8(x, zx, p["multiplier"][0], p["shift"][0], zy, qmin, qmax,
+                                     p.get("in_table"), a.get("in_min", 0))
+        return K.upsample2x(x, zx, p["in_mant"][0], p["out_mant"][0], p["exp"][0], zy, qmin, qmax,
+                            p.get("in_table"), a.get("in_min", 0))
+
+    def c_call(self, node, graph, ctx):
+        p, a = node.params, node.attrs
+        xi, yi = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        qmin, qmax = qrange(graph, node)
+        geo = dict(y_zp=yi.zero_point, qmin=qmin, qmax=qmax, x_dtype=DTYPE_CODE[xi.dtype],
+                   planes=prod(xi.shape[:-2]), h=int(xi.shape[-2]), w=int(xi.shape[-1]), y_dtype=DTYPE_CODE[yi.dtype])
+        if graph.rounding == "gap8":
+            rq = dict(multiplier=first(p["multiplier"]), shift=first(p["shift"]))
+            if "in_table" in p:
+                return self.call("ddnd_upsample2x_table_gap8", x=In(0),
+                                 table=Const("in_table", np.asarray(p["in_table"]), "int32"), in_min=a["in_min"],
+                                 **rq, **geo)
+            return self.call("ddnd_upsample2x_gap8", x=In(0), x_zp=xi.zero_point, **rq, **geo)
+        if "in_table" in p:
+            return self.call("ddnd_upsample2x_table", x=In(0), table=Const("in_table", np.asarray(p["in_table"]), "int64"),
+                             in_min=a["in_min"], out_mant=first(p["out_mant"]), exp=first(p["exp"]), **geo)
+        # one core (the tiled program calls ddnd_upsample2x_rows, split by rows: emit/tiled.py)
+        return self.call("ddnd_upsample2x", x=In(0), x_zp=xi.zero_point, in_mant=first(p["in_mant"]),
+                         out_mant=first(p["out_mant"]), exp=first(p["exp"]), **geo)
+
+    def cases(self, rng, rounding):
+        out = []
+        for i, (xd, yd, shape, table) in enumerate((("int8", "int8", (1, 3, 4, 5), False),
+                                                    ("int16", "int16", (1, 2, 3, 3), False),
+                                                    ("int8", "int8", (1, 2, 1, 3), False),
+                                                    ("int8", "int8", (1, 3, 4, 5), True))):
+            x = rand(rng, shape, xd)
+            attrs, params = {}, {}
+            if rounding == "gap8":
+                m, s = quantize_multiplier((3e-7 if table else 1.13 / 16 if xd == "int8" else 0.9 / 16))
+                params = {"multiplier": np.array([m], np.int32), "shift": np.array([s], np.int32)}
+                if table:
+                    params["in_table"] = rng.integers(-(1 << 26), (1 << 26) + 1, 256).astype(np.int32)
+                    attrs["in_min"] = -128
+            else:
+                (im, ex), (om, ey) = float32_parts(1 / 68), float32_parts(1 / 69)
+                e = ex - 4 - ey + (8 if xd == "int16" else 0)
+                params = {"in_mant": np.array([im]), "out_mant": np.array([om]), "exp": np.array([e])}
+                if table:
+                    params["in_table"] = (rng.integers(-(1 << 30), 1 << 30, 256).astype(np.int64) >> 6) << 6
+                    attrs["in_min"] = -128
+            zx = 0 if table else 5
+            g = one_node_graph("upsample2x", [tensor("x", shape, xd, zx)],
+                               tensor("y", (*shape[:2], 2 * shape[2], 2 * shape[3]), yd, -1), attrs, params, rounding)
+            out.append(Case(f"upsample2x_{i}_{xd}" + ("_table" if table else ""), g, {"x": x}))
+        return out
+
+
+class PadReflect(OpSpec):
+    op = "pad_reflect"
+    kind = "movement"
+    lowered_by = ("pad",)
+    _P = "const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r"
+    kernels = (CKernel.of(f"ddnd_pad_reflect({_P}, int32_t dtype, int32_t planes, int32_t h, int32_t w, void *y, {_N})"),
+               CKernel.of(f"ddnd_pad_reflect_b8({_P}, int32_t planes, int32_t h, int32_t w, void *y, {_N})"))
+
+    def run(self, node, graph, env):
+        return K.pad_reflect(env[node.inputs[0]], node.attrs["pads"])
+
+    def c_call(self, node, graph, ctx):
+        xi, yi = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        pt, pl, pb, pr = node.attrs["pads"]
+        v = dict(x=In(0), pad_t=pt, pad_l=pl, pad_b=pb, pad_r=pr, planes=prod(xi.shape[:-2]), h=int(xi.shape[-2]),
+                 w=int(xi.shape[-1]))
+        if yi.dtype in BYTE_TYPES:
+            return self.call("ddnd_pad_reflect_b8", **v)
+        return self.call("ddnd_pad_reflect", **v, dtype=DTYPE_CODE[xi.dtype])
+
+    def cases(self, rng, rounding):
+        out = []
+        for xd, shape, pads in (("int8", (1, 3, 4, 5), (1, 2, 2, 1)), ("int16", (1, 2, 5, 4), (2, 1, 1, 3)),
+                                ("uint8", (1, 1, 3, 3), (1, 1, 1, 1))):
+            x = rand(rng, shape, xd)
+            ysh = (*shape[:2], shape[2] + pads[0] + pads[2], shape[3] + pads[1] + pads[3])
+            g = one_node_graph("pad_reflect", [tensor("x", shape, xd, 0)], tensor("y", ysh, xd, 0), {"pads": pads},
+                               {}, rounding)
+            out.append(Case(f"pad_reflect_{xd}", g, {"x": x}))
+        return out
+
+
+class Transpose(OpSpec):
+    op = "transpose"
+    kind = "movement"
+    lowered_by = ("movement",)
+    kernels = (CKernel.of(f"ddnd_transpose(const void *x, const int32_t *perm, int32_t dtype, int32_t rank, "
+                          f"const int32_t *dims, void *y, {_N})"),
+               CKernel.of(f"ddnd_transpose_b8(const void *x, const int32_t *perm, int32_t rank, const int32_t *dims, "
+                          f"void *y, {_N})"))
+
+    def run(self, node, graph, env):
+        return K.transpose(env[node.inputs[0]], node.attrs["perm"])
+
+    def c_call(self, node, graph, ctx):
+        xi, yi = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        shape, perm = list(xi.shape), list(node.attrs["perm"])
+        while len(shape) > 4 and shape[0] == 1 and perm[0] == 0:
+            shape, perm = shape[1:], [q - 1 for q in perm[1:]]
+        v = dict(x=In(0), perm=Const("perm", np.array(perm + [0] * (4 - len(perm)))), rank=len(shape),
+                 dims=Const("dims", np.array(shape + [1] * (4 - len(shape)))))
+        if yi.dtype in BYTE_TYPES:
+            return self.call("ddnd_transpose_b8", **v)
+        return self.call("ddnd_transpose", **v, dtype=DTYPE_CODE[xi.dtype])
+
+    def cases(self, rng, rounding):
+        out = []
+        for xd, shape, perm in (("int8", (1, 3, 4, 5), (0, 2, 3, 1)), ("int16", (2, 3, 4), (2, 0, 1)),
+                                ("uint8", (1, 1, 6, 7), (0, 1, 3, 2)), ("int8", (1, 1, 2, 3, 4), (0, 1, 4, 2, 3))):
+            x = rand(rng, shape, xd)
+            g = one_node_graph("transpose", [tensor("x", shape, xd, 0)],
+                               tensor("y", tuple(shape[p] for p in perm), xd, 0), {"perm": perm}, {}, rounding)
+            out.append(Case(f"transpose_{xd}_{len(shape)}d", g, {"x": x}))
+        return out
+
+
+class Reshape(OpSpec):
+    op = "reshape"
+    kind = "movement"
+    lowered_by = ("movement",)
+    kernels = (CKernel.of(f"ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y, {_N})"),)
+
+    def run(self, node, graph, env):
+        return K.reshape(env[node.inputs[0]], node.attrs["shape"])
+
+    def c_call(self, node, graph, ctx):
+        xi = graph.tensors[node.inputs[0]]
+        return self.call("ddnd_reshape", x=In(0), dtype=DTYPE_CODE[xi.dtype], n=prod(xi.shape))
+
+    def cases(self, rng, rounding):
+        out = []
+        for xd, shape, new in (("int8", (1, 3, 4, 5), (1, 12, 5)), ("int16", (2, 6), (3, 4))):
+            g = one_node_graph("reshape", [tensor("x", shape, xd, 0)], tensor("y", new, xd, 0), {"shape": new}, {},
+                               rounding)
+            out.append(Case(f"reshape_{xd}", g, {"x": rand(rng, shape, xd)}))
+        return out
+
+
+class Gather(OpSpec):
+    op = "gather"
+    kind = "elementwise"     # not in budget/layers.py's table: its default class
+    lowered_by = ("movement",)
+    kernels = (CKernel.of(f"ddnd_gather(const void *x, const int32_t *indices, int32_t n_indices, int32_t dtype, "
+                          f"int32_t outer, int32_t axis_len, int32_t inner, void *y, {_N})"),)
+
+    def run(self, node, graph, env):
+        a = node.attrs
+        return K.gather(env[node.inputs[0]], a["axis"], a["indices"], a["keep_axis"])
+
+    def c_call(self, node, graph, ctx):
+        xi = graph.tensors[node.inputs[0]]
+        axis = node.attrs["axis"] % len(xi.shape)
+        idx = np.array(node.attrs["indices"]).reshape(-1)
+        return self.call("ddnd_gather", x=In(0), indices=Const("indices", idx), n_indices=idx.size,
+                         dtype=DTYPE_CODE[xi.dtype], outer=prod(xi.shape[:axis]), axis_len=int(xi.shape[axis]),
+                         inner=prod(xi.shape[axis + 1:]))
+
+    def cases(self, rng, rounding):
+        out = []
+        for xd, shape, axis, idx, keep in (("int8", (3, 6, 5), 1, (4, 0, -1), 1), ("int16", (2, 4, 3), 2, (1,), 0),
+                                           ("uint8", (5, 2), 0, (2, 2, 0), 1)):
+            x = rand(rng, shape, xd)
+            y = K.gather(x, axis, idx, keep)
+            g = one_node_graph("gather", [tensor("x", shape, xd, 0)], tensor("y", y.shape, xd, 0),
+                               {"axis": axis, "indices": idx, "keep_axis": keep}, {}, rounding)
+            out.append(Case(f"gather_{xd}_ax{axis}", g, {"x": x}))
+        return out
+
+
+SPECS = (Concat(), Upsample2x(), PadReflect(), Transpose(), Reshape(), Gather())

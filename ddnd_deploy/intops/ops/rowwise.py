@@ -1,0 +1,162 @@
+"""layernorm, softmax, l2norm: the row-wise ops over the last axis (gap8 and ort forms)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.fixedpoint import quantize_multiplier
+from ddnd_deploy.intops.spec import (DTYPE_CODE, CKernel, Case, Const, In, OpSpec, first,
+                                     one_node_graph, per, prod, qrange, rand, tensor)
+
+_N = "int32_t core, int32_t n_cores"
+
+
+def _protos(name, head, gap8_head=None, typed=True):
+    """The ort entry point, its _s8_y8 form and the gap8 one of a row-wise kernel."""
+    tail = "int32_t rows, int32_t c"
+    ks = [CKernel.of(f"ddnd_{name}(const void *x, {head}, int32_t x_dtype, {tail}, void *y, int32_t y_dtype, {_N})")]
+    if typed:
+        ks.append(CKernel.of(f"ddnd_{name}_s8_y8(const int8_t *x, {head}, {tail}, int8_t *y, {_N})"))
+    ks.append(CKernel.of(f"ddnd_{name}_gap8(const void *x, {gap8_head or head}, int32_t x_dtype, {tail}, void *y, "
+                         f"int32_t y_dtype, {_N})"))
+    return tuple(ks)
+
+
+def _rows(graph, node):
+    xi = graph.tensors[node.inputs[0]]
+    c = int(xi.shape[-1])
+    return xi, graph.tensors[node.outputs[0]], prod(xi.shape) // c, c
+
+
+class RowOp(OpSpec):
+    kind = "reduction"
+
+    def entry(self, graph, xi, yi) -> tuple[str, dict]:
+        """(kernel name, its type values) for the graph's rounding and the node's types."""
+        types = dict(x_dtype=DTYPE_CODE[xi.dtype], y_dtype=DTYPE_CODE[yi.dtype])
+        if graph.rounding == "gap8":
+            return f"ddnd_{self.op}_gap8", types
+        if (xi.dtype, yi.dtype) == ("int8", "int8"):
+            return f"ddnd_{self.op}_s8_y8", {}
+        return f"ddnd_{self.op}", types
+
+
+class LayerNorm(RowOp):
+    op = "layernorm"
+    lowered_by = ("layernorm", "_layernorm_gap8")
+    _H = "int32_t x_zp, const int32_t *gamma, const int32_t *beta, int64_t eps_q"
+    _R = "int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax"
+    kernels = _protos("layernorm", f"{_H}, {_R}", f"{_H}, int32_t q_bits, {_R}")
+
+    def run(self, node, graph, env):
+        t, p, a = graph.tensors, node.params, node.attrs
+        x, zx, zy = env[node.inputs[0]], t[node.inputs[0]].zero_point, t[node.outputs[0]].zero_point
+        qmin, qmax = qrange(graph, node)
+        if graph.rounding == "gap8":
+            return K.layernorm_gap8(x, zx, p["gamma"], p["beta"], a["eps_q"], a["q"], p["shift"][0], zy, qmin, qmax)
+        return K.layernorm(x, zx, p["gamma"], p["beta"], a["eps_q"], p["shift"][0], zy, qmin, qmax)
+
+    def c_call(self, node, graph, ctx):
+        xi, yi, rows, c = _rows(graph, node)
+        p = node.params
+        qmin, qmax = qrange(graph, node)
+        name, types = self.entry(graph, xi, yi)
+        extra = {"q_bits": node.attrs["q"]} if graph.rounding == "gap8" else {}
+        return self.call(name, x=In(0), x_zp=xi.zero_point, gamma=Const("gamma", per(p["gamma"], c)),
+                         beta=Const("beta", per(p["beta"], c)), eps_q=int(node.attrs["eps_q"]), **extra,
+                         shift=first(p["shift"]), y_zp=yi.zero_point, qmin=qmin, qmax=qmax, rows=rows, c=c, **types)
+
+    def cases(self, rng, rounding):
+        out = []
+        for xd, yd, rows, c in (("int8", "int8", 6, 16), ("int8", "int8", 3, 40), ("int16", "int16", 4, 5),
+                                ("int8", "int16", 1, 9)):
+            x = rand(rng, (1, rows, c), xd)
+            attrs = {"axis": -1, "eps_q": int(rng.integers(0, 1 << 20))}
+            if rounding == "gap8":
+                attrs["q"] = 25 - (math.ceil(math.log2(c) / 2) if c > 1 else 0)
+                g, be, sh = (rng.integers(-(2**31 - 1), 2**31, c), rng.integers(-(2**30 - 1), 2**30, c), 27)
+            else:
+                g, be, sh = rng.integers(-(1 << 24), 1 << 24, c), rng.integers(-(1 << 20), 1 << 20, c), 22
+            params = {"gamma": g.astype(np.int32), "beta": be.astype(np.int32), "shift": np.array([sh], np.int32)}
+            gr = one_node_graph("layernorm", [tensor("x", x.shape, xd, 2)], tensor("y", x.shape, yd, -3), attrs,
+                                params, rounding)
+            out.append(Case(f"layernorm_{xd}_{yd}_{rows}x{c}", gr, {"x": x}))
+        return out
+
+
+class Softmax(RowOp):
+    op = "softmax"
+    lowered_by = ("softmax",)
+    kernels = _protos("softmax", "const int32_t *exp_lut, int32_t multiplier, int32_t shift, int32_t y_zp, "
+                      "int32_t qmin, int32_t qmax")
+
+    def run(self, node, graph, env):
+        p = node.params
+        qmin, qmax = qrange(graph, node)
+        fn = K.softmax_gap8 if graph.rounding == "gap8" else K.softmax
+        return fn(env[node.inputs[0]], p["exp_lut"], p["multiplier"][0], p["shift"][0],
+                  graph.tensors[node.outputs[0]].zero_point, qmin, qmax)
+
+    def c_call(self, node, graph, ctx):
+        xi, yi, rows, c = _rows(graph, node)
+        p = node.params
+        qmin, qmax = qrange(graph, node)
+        name, types = self.entry(graph, xi, yi)
+        return self.call(name, x=In(0), exp_lut=Const("exp_lut", np.asarray(p["exp_lut"]).astype(np.int32)),
+                         multiplier=first(p["multiplier"]), shift=first(p["shift"]), y_zp=yi.zero_point,
+                         qmin=qmin, qmax=qmax, rows=rows, c=c, **types)
+
+    def cases(self, rng, rounding):
+        out = []
+        for xd, rows, c in (("int8", 4, 9), ("int8", 1, 33), ("uint8", 3, 7)):
+            x = rand(rng, (1, rows, c), xd)
+            lut = np.round(2**20 * np.exp(-0.05 * np.arange(256))).astype(np.int32)
+            m, s = quantize_multiplier(255.0 / 2**30)
+            g = one_node_graph("softmax", [tensor("x", x.shape, xd, 0)], tensor("y", x.shape, "int8", -128),
+                               {"axis": -1}, {"exp_lut": lut, "multiplier": np.array([m], np.int32),
+                                              "shift": np.array([s], np.int32)}, rounding)
+            out.append(Case(f"softmax_{xd}_{rows}x{c}", g, {"x": x}))
+        return out
+
+
+class L2Norm(RowOp):
+    op = "l2norm"
+    lowered_by = ("l2norm",)
+    kernels = _protos("l2norm", "int32_t x_zp, int64_t eps_q, int32_t multiplier, int32_t shift, int32_t y_zp, "
+                      "int32_t qmin, int32_t qmax")
+
+    def run(self, node, graph, env):
+        t, p = graph.tensors, node.params
+        qmin, qmax = qrange(graph, node)
+        fn = K.l2norm_gap8 if graph.rounding == "gap8" else K.l2norm
+        return fn(env[node.inputs[0]], t[node.inputs[0]].zero_point, node.attrs["eps_q"], p["multiplier"][0],
+                  p["shift"][0], t[node.outputs[0]].zero_point, qmin, qmax)
+
+    def c_call(self, node, graph, ctx):
+        xi, yi, rows, c = _rows(graph, node)
+        p = node.params
+        qmin, qmax = qrange(graph, node)
+        name, types = self.entry(graph, xi, yi)
+        return self.call(name, x=In(0), x_zp=xi.zero_point, eps_q=int(node.attrs["eps_q"]),
+                         multiplier=first(p["multiplier"]), shift=first(p["shift"]), y_zp=yi.zero_point,
+                         qmin=qmin, qmax=qmax, rows=rows, c=c, **types)
+
+    def cases(self, rng, rounding):
+        out = []
+        for xd, rows, c, eps in (("int8", 5, 12, 300), ("int8", 2, 12, 0), ("int16", 3, 6, 10)):
+            x = rand(rng, (1, rows, c), xd)
+            if eps == 0:
+                x[:] = 0
+                x[0, 1, 3] = 1          # a zero row (eps only) and a tiny one
+            m, s = quantize_multiplier(127.0 / 2**30)
+            g = one_node_graph("l2norm", [tensor("x", x.shape, xd, 1 if eps else 0)], tensor("y", x.shape, "int8", 0),
+                               {"axis": -1, "eps_q": eps},
+                               {"multiplier": np.array([m], np.int32), "shift": np.array([s], np.int32)}, rounding)
+            out.append(Case(f"l2norm_{xd}_{rows}x{c}_eps{eps}", g, {"x": x}))
+        return out
+
+
+SPECS = (LayerNorm(), Softmax(), L2Norm())

@@ -1,0 +1,35 @@
+"""The registry of integer op specs: op name -> its ``OpSpec`` (intops/ops/), looked up by the
+oracle, the budget's layer classes, the emitter's C calls and the generated C kernel tests.
+
+Adding an op means its spec (a class in intops/ops/ added to its module's ``SPECS``), its numpy
+kernel (intops/kernels.py) and its C kernel (ddnd_kernels.{h,c}); nothing else dispatches on
+op names.
+"""
+
+from __future__ import annotations
+
+from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.intops.ops import conv, elementwise, matmul, movement, rowwise
+from ddnd_deploy.intops.spec import CKernel, OpSpec
+
+SPECS: dict[str, OpSpec] = {s.op: s for mod in (conv, matmul, elementwise, rowwise, movement)
+                            for s in mod.SPECS}
+
+
+def spec_of(op: str, where: str = "") -> OpSpec:
+    """The spec of ``op`` (a one-line DDNDError naming ``where`` when there is none)."""
+    spec = SPECS.get(op)
+    if spec is None:
+        raise DDNDError(f"{where}unknown integer op {op!r}; the registry has {', '.join(sorted(SPECS))}")
+    return spec
+
+
+def c_kernels() -> list[CKernel]:
+    """Every C entry point of every spec, once each, in registry order (deterministic)."""
+    seen, out = set(), []
+    for spec in SPECS.values():
+        for k in spec.kernels:
+            if k.name not in seen:
+                seen.add(k.name)
+                out.append(k)
+    return out

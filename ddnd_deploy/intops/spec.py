@@ -1,0 +1,214 @@
+"""What an integer op spec is: its numpy kernel as the oracle calls it, its C entry points and their
+argument fields, its budget class and throughput key, the lowering handlers that make it, and a
+generator of test cases. One ``OpSpec`` subclass per op lives in ``intops/ops/``; ``registry``
+collects them.
+
+A C entry point (``CKernel``) is written as its C prototype, the one in ddnd_kernels.h or
+ddnd_kernels_fast.h (a test checks that they agree); its fields are the parameters in order,
+each with its C type and where its value comes from:
+
+- ``out``: the output buffer (in the tiled program ``t->out``);
+- ``scratch``: the core's scratch buffer (``t->scratch + core * scratch_bytes``);
+- ``inputs``: the array of every input's pointer (``t->in[0..]``);
+- ``arg``: a value the spec's ``c_values`` gives for the node: an ``int``, an ``In(i)`` (input i's
+  buffer), a ``Const`` (a constant array, placed by the emitter) or ``NULL``;
+- ``core`` and ``n_cores`` close the list of every kernel that splits its work over the cores.
+
+``c_call(node, graph, ctx)`` returns the entry point and the values of its ``arg`` fields; the
+emitter (emit/calls.py, emit/abi.py) only walks the fields, so no argument order is spelled out
+anywhere but in the prototype. ``ctx`` is the emitter's constants interface: the spec asks it for
+a per-core scratch (``need_scratch``), channel alignment (``align_channels``) and reads
+``plain_rows``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.intops.intgraph import IntGraph, IntNode, TensorInfo, dtype_range
+
+TILE_SOURCES = {"y": "out", "scratch": "scratch", "xs": "inputs"}
+
+
+@dataclass(frozen=True)
+class Field:
+    """One parameter of a C entry point: name, C type, where its value comes from."""
+
+    name: str
+    ctype: str
+    src: str = "arg"        # arg | out | scratch | inputs | core | n_cores
+
+    @property
+    def is_pointer(self) -> bool:
+        return "*" in self.ctype
+
+
+def _parse_prototype(proto: str) -> tuple[str, tuple[Field, ...]]:
+    m = re.fullmatch(r"\s*(?:void\s+)?(\w+)\s*\((.*)\)\s*;?\s*", proto, flags=re.S)
+    if m is None:
+        raise DDNDError(f"not a C prototype: {proto!r}")
+    fields = []
+    for p in m.group(2).split(","):
+        p = " ".join(p.split())
+        pm = re.fullmatch(r"(.*?)(\w+)(\[\d+\])?", p)
+        ctype, pname = pm.group(1).strip(), pm.group(2)
+        if pm.group(3):
+            ctype += " *"
+        ctype = re.sub(r"\s*\*\s*", " *", ctype).replace("* const", "*const").strip()
+        src = pname if pname in ("core", "n_cores") else TILE_SOURCES.get(pname, "arg")
+        fields.append(Field(pname, ctype, src))
+    return m.group(1), tuple(fields)
+
+
+@dataclass(frozen=True)
+class CKernel:
+    """A C entry point: name and fields (its prototype)."""
+
+    name: str
+    fields: tuple[Field, ...]
+
+    @classmethod
+    def of(cls, proto: str) -> "CKernel":
+        return cls(*_parse_prototype(proto))
+
+    @property
+    def split(self) -> bool:
+        """Whether it takes (core, n_cores) and computes one core's share."""
+        return bool(self.fields) and self.fields[-1].src == "n_cores"
+
+    @property
+    def args(self) -> tuple[Field, ...]:
+        return tuple(f for f in self.fields if f.src == "arg")
+
+
+@dataclass(frozen=True)
+class In:
+    """The buffer of the node's input i."""
+
+    index: int
+
+
+@dataclass
+class Const:
+    """A constant array argument: its key among the layer's parameters, values and element type."""
+
+    key: str
+    array: np.ndarray
+    dtype: str = "int32"
+    note: str = ""
+
+
+NULL = None
+
+
+@dataclass
+class CCall:
+    """One kernel call of a node: the entry point and the values of its ``arg`` fields."""
+
+    kernel: CKernel
+    values: dict
+
+
+@dataclass
+class Case:
+    """A generated test case: a one-node graph and its input arrays (by tensor name)."""
+
+    name: str
+    graph: IntGraph
+    inputs: dict = field(default_factory=dict)
+
+    @property
+    def node(self) -> IntNode:
+        return self.graph.nodes[0]
+
+
+class OpSpec:
+    """The base of every op spec (one subclass per op, in ``intops/ops/``)."""
+
+    op: str = ""
+    kind: str = "elementwise"        # the budget's kernel class (budget/layers.py)
+    lowered_by: tuple[str, ...] = ()  # the lowering's handlers (quant Builder methods) emitting it
+    kernels: tuple[CKernel, ...] = ()  # every C entry point of the op
+    tiled_by_hand: bool = False      # emit/tiled.py writes its tiled call itself (upsample2x)
+
+    @property
+    def throughput(self) -> tuple[str, str]:
+        """The target profile's key of this op's throughput: (table, key)."""
+        return ("elements_per_cycle", self.op)
+
+    def layer_kind(self, node: IntNode) -> str:
+        return self.kind
+
+    def run(self, node: IntNode, graph: IntGraph, env: dict) -> np.ndarray:
+        """The node's output from its numpy kernel (the oracle's call)."""
+        raise NotImplementedError
+
+    def c_call(self, node: IntNode, graph: IntGraph, ctx) -> CCall:
+        """The C entry point and argument values of the node."""
+        raise DDNDError(f"emit: node {node.name!r} has op {self.op!r}, which has no C kernel")
+
+    def cases(self, rng: np.random.Generator, rounding: str) -> list[Case]:
+        """Test cases for the C kernels against the numpy kernel (shapes, types, zero points)."""
+        return []
+
+    def kernel(self, name: str) -> CKernel:
+        for k in self.kernels:
+            if k.name == name:
+                return k
+        raise DDNDError(f"op {self.op!r} has no C entry point {name!r}")
+
+    def call(self, name: str, **values) -> CCall:
+        k = self.kernel(name)
+        missing = {f.name for f in k.args} - set(values)
+        extra = set(values) - {f.name for f in k.args}
+        if missing or extra:
+            raise DDNDError(f"{name}: values missing {sorted(missing)}, unknown {sorted(extra)}")
+        return CCall(k, values)
+
+
+# ---- helpers the specs share -------------------------------------------------------------------
+
+def qrange(graph: IntGraph, node: IntNode) -> tuple[int, int]:
+    return dtype_range(graph.tensors[node.outputs[0]].dtype)
+
+
+def first(arr) -> int:
+    """The first value of a parameter array, as a Python int."""
+    return int(np.asarray(arr).reshape(-1)[0])
+
+
+def per(arr, n: int) -> np.ndarray:
+    """A per-channel int32 parameter of length n (a single value is repeated)."""
+    a = np.asarray(arr).reshape(-1)
+    return np.broadcast_to(a, (n,)).astype(np.int32) if a.size in (1, n) else a.astype(np.int32)
+
+
+def prod(shape) -> int:
+    n = 1
+    for d in shape:
+        n *= int(d)
+    return n
+
+
+DTYPE_CODE = {"int8": 0, "uint8": 1, "int16": 2, "int32": 3}   # DDND_INT8 ... of ddnd_kernels.h
+
+
+def rand(rng, shape, dtype) -> np.ndarray:
+    lo, hi = dtype_range(dtype)
+    return rng.integers(lo, hi + 1, size=shape).astype(dtype)
+
+
+def one_node_graph(op: str, inputs: list[TensorInfo], output: TensorInfo, attrs=None, params=None,
+                   rounding: str = "gap8") -> IntGraph:
+    """A graph of one node reading ``inputs`` and writing ``output``."""
+    node = IntNode(op, op, [t.name for t in inputs], [output.name], dict(attrs or {}), dict(params or {}))
+    tensors = {t.name: t for t in [*inputs, output]}
+    return IntGraph([node], tensors, [inputs[0].name], [output.name], rounding=rounding)
+
+
+def tensor(name, shape, dtype, zp, scale=0.05) -> TensorInfo:
+    return TensorInfo(name, tuple(int(d) for d in shape), dtype, float(scale), int(zp))
