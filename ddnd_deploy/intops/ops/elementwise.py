@@ -194,9 +194,9 @@ class Add(OpSpec):
                           "shift": np.array([n], np.int32),
                           "table": rng.integers(-(1 << 23), 1 << 23, 256).astype(np.int32)}
                 attrs = {"b_min": -128 if bd == "int8" else 0, "ort_mismatch": 0}
-            elif rounding == "gap8":
-                n = 20
-                params = {"multiplier": np.array(rng.integers(1 << 17, 1 << 20, 2), np.int32),
+            elif rounding == "gap8":      # the kernel's contract: a_mult D_a + b_mult D_b + 2^(n-1) < 2^31
+                n = 12 if "int16" in (xd, bd) else 20
+                params = {"multiplier": np.array(rng.integers(1 << (n - 3), 1 << n, 2), np.int32),
                           "shift": np.array([n], np.int32)}
             else:
                 params = {"multiplier": np.array(rng.integers(1 << 22, 1 << 23, 2), np.int32),
