@@ -74,12 +74,12 @@ def _compare(q8, exact_ops=("lut",), end_to_end=0.99):
     res = sess.run([q_of[t] for t in names], {"image": (img.astype(np.float32) / 255)[None, None]})
     ref = dict(zip(names, res))
     env = run_oracle(g, img)
-    from ddnd_deploy.intops.oracle import _call
+    from ddnd_deploy.intops.oracle import node_output
     ref[g.inputs[0]] = env[g.inputs[0]]
     for n in g.nodes:
         if n.outputs[0] not in ref or not all(i in ref for i in n.inputs):
             continue
-        d = np.abs(_call(n, g, ref).astype(np.int64) - ref[n.outputs[0]].astype(np.int64))
+        d = np.abs(node_output(n, g, ref).astype(np.int64) - ref[n.outputs[0]].astype(np.int64))
         frac = np.mean(d <= 1)
         assert frac >= 0.99, f"{n.op} {n.name}: within 1 LSB on {frac:.4f}"
         if n.op in exact_ops:

@@ -20,7 +20,7 @@ from ddnd_deploy.data.frames import frame_to_input, load_frames
 from ddnd_deploy.ortsession import ort_session
 from ddnd_deploy.intops.intgraph import DTYPES
 from ddnd_deploy.quant.lower import lower_qdq
-from ddnd_deploy.intops.oracle import _call, run_oracle
+from ddnd_deploy.intops.oracle import node_output, run_oracle
 from ddnd_deploy.verify import compare
 from ddnd_deploy.verify.executors import OUTPUT, run_oracle_all, run_ort
 from tests.conftest import REPO
@@ -115,7 +115,7 @@ def test_every_node_fed_orts_inputs_gives_orts_output(shipped, per_channel):
     checked = {}
     for n in g.nodes:
         if n.outputs[0] in ref and all(i in ref for i in n.inputs):
-            got = _call(n, g, ref).astype(DTYPES[g.tensors[n.outputs[0]].dtype])
+            got = node_output(n, g, ref).astype(DTYPES[g.tensors[n.outputs[0]].dtype])
             exact = float(np.mean(got.reshape(-1) == ref[n.outputs[0]].reshape(-1)))
             checked[n.name] = (n.op, exact)
     assert len(checked) >= 100

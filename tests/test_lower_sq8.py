@@ -16,7 +16,7 @@ from ddnd_deploy.nn.depthnet import build_model
 from ddnd_deploy.quant.api import qdq_bytes
 from ddnd_deploy.intops.intgraph import DTYPES
 from ddnd_deploy.quant.lower import lower_qdq
-from ddnd_deploy.intops.oracle import _call, run_oracle
+from ddnd_deploy.intops.oracle import node_output, run_oracle
 from ddnd_deploy.verify.executors import session
 
 H, W = 32, 64
@@ -113,7 +113,7 @@ def test_each_node_fed_orts_inputs_is_within_one_lsb(tiny):
             out = node.outputs[0]
             feed = {i: ort_env[i].reshape(graph.tensors[i].shape) if i in ort_env else iso[i]
                     for i in node.inputs}
-            iso[out] = _call(node, graph, feed)
+            iso[out] = node_output(node, graph, feed)
             if out not in ort_env:
                 continue
             d = np.abs(iso[out].astype(np.int64) - ort_env[out].reshape(-1).reshape(

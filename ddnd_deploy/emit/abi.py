@@ -50,7 +50,7 @@ def _struct(kernel: CKernel) -> str:
             members.append(f"    {f.ctype} {f.name};")
     if _has_scratch(kernel):
         members.append("    uint32_t scratch_bytes;")
-    return f"typedef struct {{\n" + "\n".join(members) + f"\n}} {args_type(kernel)};\n"
+    return "typedef struct {\n" + "\n".join(members) + f"\n}} {args_type(kernel)};\n"
 
 
 def _wrapper(kernel: CKernel) -> str:

@@ -1,7 +1,8 @@
 """What an integer op spec is: its numpy kernel as the oracle calls it, its C entry points and their
 argument fields, its budget class and throughput key, the lowering handlers that make it, and a
-generator of test cases. One ``OpSpec`` subclass per op lives in ``intops/ops/``; ``registry``
-collects them.
+generator of test cases, and the check of the ONNX nodes the lowering turns into it (``onnx_rules``,
+applied by ir/lowerable.py when a model is loaded). One ``OpSpec`` subclass per op lives in
+``intops/ops/``; ``registry`` collects them.
 
 A C entry point (``CKernel``) is written as its C prototype, the one in ddnd_kernels.h or
 ddnd_kernels_fast.h (a test checks that they agree); its fields are the parameters in order,
@@ -134,6 +135,9 @@ class OpSpec:
     lowered_by: tuple[str, ...] = ()  # the lowering's handlers (quant Builder methods) emitting it
     kernels: tuple[CKernel, ...] = ()  # every C entry point of the op
     tiled_by_hand: bool = False      # emit/tiled.py writes its tiled call itself (upsample2x)
+    # what the lowering supports of the ONNX ops that become this op: ONNX op -> (check of a node
+    # view returning what is wrong or None, what is supported); ir/lowerable.py applies them
+    onnx_rules: dict = {}
 
     @property
     def throughput(self) -> tuple[str, str]:

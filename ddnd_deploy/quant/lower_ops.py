@@ -267,8 +267,6 @@ class Builder(OtherHandlers):
         cout, cin_g, kh, kw = w.shape
         sw = np.broadcast_to(sw, (cout,))
         bias = self._bias(node.input[2] if len(node.input) > 2 else "", x.scale * sw, cout)
-        if qm.attr(node, "auto_pad", b"NOTSET") not in (b"NOTSET", "NOTSET"):
-            raise DDNDError(f"node {node.name!r}: auto_pad is not supported; export explicit pads")
         stride = tuple(qm.attr(node, "strides", [1, 1]))
         dil = tuple(qm.attr(node, "dilations", [1, 1]))
         pads = tuple(qm.attr(node, "pads", [0, 0, 0, 0]))
@@ -313,10 +311,7 @@ class Builder(OtherHandlers):
         self._matmul_weight(mm, acts, out, mm.input[1], False, bias)
 
     def gemm(self, node, acts, out):
-        qm = self.qm
-        if qm.attr(node, "transA", 0) or qm.attr(node, "alpha", 1.0) != 1.0 \
-                or qm.attr(node, "beta", 1.0) != 1.0:
-            raise DDNDError(f"node {node.name!r} (Gemm): only transA=0, alpha=beta=1 supported")
+        qm = self.qm           # (transA 0, alpha = beta = 1: matmul's onnx_rules)
         bias = node.input[2] if len(node.input) > 2 else ""
         self._matmul_weight(node, acts, out, node.input[1], bool(qm.attr(node, "transB", 0)), bias)
 

@@ -35,10 +35,6 @@ def _mq(reals):
     return quantize_multiplier_array(np.atleast_1d(np.asarray(reals, dtype=np.float64)))
 
 
-def _s(v) -> str:
-    return v.decode() if isinstance(v, bytes) else str(v)
-
-
 class OtherHandlers:
     """Handlers that need only the Builder's ``qm``, ``t``, ``emit`` and ``tensors``."""
 
@@ -147,15 +143,7 @@ class OtherHandlers:
     def resize(self, node, acts, out, table=None):
         """Bilinear x2 of DQ(x), or with ``table`` = (A, in_min, ex) of the float32 values that
         elementwise ops before the Resize make of each code (``lower_tables.float32_grid``)."""
-        qm = self.qm
-        x, y = self.t(acts[0]), self.t(out)
-        mode = _s(qm.attr(node, "mode", "nearest"))
-        ctm = _s(qm.attr(node, "coordinate_transformation_mode", "half_pixel"))
-        if mode != "linear" or ctm not in ("half_pixel", "pytorch_half_pixel") \
-                or y.shape[:2] != x.shape[:2] or y.shape[2:] != (2 * x.shape[2], 2 * x.shape[3]):
-            raise DDNDError(f"node {node.name!r} (Resize): only bilinear x2 with half_pixel "
-                            f"coordinates is supported, got mode={mode} {ctm} "
-                            f"{x.shape}->{y.shape}")
+        x, y = self.t(acts[0]), self.t(out)     # (mode, coordinates, x2: upsample2x's onnx_rules)
         attrs = {"scale": 2}
         if self.gap8:
             # one exact integer sum of the four weighted taps (weights k / 16), one requantization
@@ -183,13 +171,7 @@ class OtherHandlers:
         self.emit(node.name, "upsample2x", acts, [out], attrs, params, 4 * int(np.prod(y.shape)))
 
     def pad(self, node, acts, out):
-        qm = self.qm
-        mode = _s(qm.attr(node, "mode", "constant"))
-        pads = [int(p) for p in qm.const[node.input[1]]]
-        r = len(pads) // 2
-        if mode != "reflect" or r != 4 or any(pads[i] or pads[r + i] for i in (0, 1)):
-            raise DDNDError(f"node {node.name!r} (Pad): only reflect padding of H and W is "
-                            f"supported, got mode={mode} pads={pads}; fold constant pads into Conv")
+        pads = [int(p) for p in self.qm.const[node.input[1]]]     # (reflect, H and W: pad_reflect's onnx_rules)
         x = self.t(acts[0])
         inner = out if self._same_q(x, self.t(out)) else self._tmp(out, x)
         self.emit(node.name, "pad_reflect", acts, [inner],
@@ -201,10 +183,7 @@ class OtherHandlers:
         x, y = self.t(acts[0]), self.t(out)
         k = tuple(qm.attr(node, "kernel_shape"))
         stride = tuple(qm.attr(node, "strides", [1, 1]))
-        pads = tuple(qm.attr(node, "pads", [0, 0, 0, 0]))
-        if qm.attr(node, "ceil_mode", 0) or (any(pads) and not qm.attr(node, "count_include_pad", 0)):
-            raise DDNDError(f"node {node.name!r} (AveragePool): needs ceil_mode=0 and "
-                            "count_include_pad=1 when padded")
+        pads = tuple(qm.attr(node, "pads", [0, 0, 0, 0]))     # (ceil_mode 0, padding counted: avgpool's onnx_rules)
         m, s = _mq(x.scale / (k[0] * k[1] * y.scale))
         self.emit(node.name, "avgpool", acts, [out],
                   {"kernel_shape": k, "stride": stride, "pads": pads, "count_include_pad": 1},
@@ -213,9 +192,7 @@ class OtherHandlers:
     def layernorm(self, node, acts, out):
         qm = self.qm
         x, y = self.t(acts[0]), self.t(out)
-        axis = int(qm.attr(node, "axis", -1)) % len(x.shape)
-        if axis != len(x.shape) - 1:
-            raise DDNDError(f"node {node.name!r} (LayerNormalization): only the last axis")
+        axis = int(qm.attr(node, "axis", -1)) % len(x.shape)     # the last one (layernorm's onnx_rules)
         eps = float(qm.attr(node, "epsilon", 1e-5))
         c = x.shape[-1]
         gamma = np.broadcast_to(self._real_const(node.input[1]), (c,))
@@ -265,9 +242,7 @@ class OtherHandlers:
 
     def softmax(self, node, acts, out):
         x, y = self.t(acts[0]), self.t(out)
-        axis = int(self.qm.attr(node, "axis", -1)) % len(x.shape)
-        if axis != len(x.shape) - 1:
-            raise DDNDError(f"node {node.name!r} (Softmax): only the last axis is supported")
+        axis = int(self.qm.attr(node, "axis", -1)) % len(x.shape)     # the last one (softmax's onnx_rules)
         lo, hi = dtype_range(x.dtype)
         k = np.arange(hi - lo + 1, dtype=np.float64)
         exp_lut = np.round(2.0**20 * np.exp(-x.scale * k)).astype(np.int32)
@@ -282,13 +257,7 @@ class OtherHandlers:
     def l2norm(self, body, acts, out):
         qm = self.qm
         x, y = self.t(acts[0]), self.t(out)
-        red = next(n for n in body if n.op_type == "ReduceL2")
-        axes = qm.attr(red, "axes")
-        if axes is None and len(red.input) > 1:
-            axes = [int(a) for a in qm.const[red.input[1]]]
-        if axes is None or [a % len(x.shape) for a in axes] != [len(x.shape) - 1]:
-            raise DDNDError(f"node {red.name!r} (ReduceL2): only normalisation over the last "
-                            f"axis is supported, got axes={axes}")
+        red = next(n for n in body if n.op_type == "ReduceL2")   # over the last axis (l2norm's onnx_rules)
         eps = 0.0
         for n in body:
             if n.op_type in ("Clip", "Max"):
@@ -310,9 +279,7 @@ class OtherHandlers:
             perm = qm.attr(node, "perm") or list(range(len(x.shape)))[::-1]
             self.emit(node.name, "transpose", [src], [inner], {"perm": tuple(perm)}, {}, 0)
         elif node.op_type == "Gather":
-            idx = qm.const.get(node.input[1])
-            if idx is None:
-                raise DDNDError(f"node {node.name!r} (Gather): indices must be constant")
+            idx = qm.const[node.input[1]]     # a constant (gather's onnx_rules)
             axis = int(qm.attr(node, "axis", 0)) % len(x.shape)
             self.emit(node.name, "gather", [src], [inner],
                       {"axis": axis, "indices": tuple(int(i) for i in idx.reshape(-1)),

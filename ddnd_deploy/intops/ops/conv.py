@@ -304,4 +304,30 @@ def _io(node, graph, env):
             qrange(graph, node), node.params, node.attrs)
 
 
+# ---- what the lowering supports of the ONNX ops it lowers to these (ir/lowerable.py applies it) ----
+
+def _avgpool(v) -> str | None:
+    if len(v.attr("kernel_shape", ())) != 2:
+        return "only 2-D average pooling is supported"
+    if v.attr("auto_pad", "NOTSET") != "NOTSET" or v.attr("ceil_mode", 0):
+        return "auto_pad and ceil_mode=1 are not supported"
+    if any(v.attr("pads", ())) and not v.attr("count_include_pad", 0):
+        return "a padded pool must count the padding (count_include_pad=1)"
+    return None
+
+
+def _conv(v) -> str | None:
+    if v.attr("auto_pad", "NOTSET") != "NOTSET":
+        return "auto_pad is not supported; export with explicit pads"
+    return None
+
+
+AvgPool.onnx_rules = {
+    "AveragePool": (_avgpool, "AveragePool runs 2-D, ceil_mode=0, counting the padding"),
+}
+Conv2d.onnx_rules = {
+    "Conv": (_conv, "Conv runs with explicit pads"),
+}
+
+
 SPECS = (Conv2d(), DwConv2d(), Pointwise(), AvgPool())

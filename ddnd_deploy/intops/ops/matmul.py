@@ -121,4 +121,17 @@ class Matmul(OpSpec):
         return out
 
 
+# ---- what the lowering supports of the ONNX ops it lowers to these (ir/lowerable.py applies it) ----
+
+def _gemm(v) -> str | None:
+    if v.attr("transA", 0) or v.attr("alpha", 1.0) != 1.0 or v.attr("beta", 1.0) != 1.0:
+        return "only transA=0, alpha=1, beta=1 is supported"
+    return None
+
+
+Matmul.onnx_rules = {
+    "Gemm": (_gemm, "Gemm runs as a matmul with bias"),
+}
+
+
 SPECS = (Matmul(),)

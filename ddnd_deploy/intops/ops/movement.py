@@ -265,4 +265,50 @@ class Gather(OpSpec):
         return out
 
 
+# ---- what the lowering supports of the ONNX ops it lowers to these (ir/lowerable.py applies it) ----
+
+def _gather(v) -> str | None:
+    return "the indices must be a constant" if len(v.consts) < 2 or v.consts[1] is None else None
+
+
+def _pad(v) -> str | None:
+    mode = v.attr("mode", "constant")
+    if mode != "reflect":
+        return f"mode {mode!r} is left as its own op (a zero pad folds into the Conv after it only)"
+    pads = v.consts[1] if len(v.consts) > 1 else None
+    if pads is None:
+        return "the pads must be a constant"
+    if len(v.inputs) > 3 and v.inputs[3]:
+        return "the axes input of Pad is not supported"
+    pads = [int(p) for p in np.asarray(pads).reshape(-1)]
+    r = len(pads) // 2
+    if r != 4 or any(pads[i] or pads[r + i] for i in (0, 1)) or min(pads) < 0:
+        return f"pads {pads} are not a padding of H and W of an N x C x H x W tensor"
+    return None
+
+
+def _resize(v) -> str | None:
+    mode = v.attr("mode", "nearest")
+    ctm = v.attr("coordinate_transformation_mode", "half_pixel")
+    if mode != "linear":
+        return f"mode {mode!r} is not supported"
+    if ctm not in ("half_pixel", "pytorch_half_pixel"):
+        return f"coordinate_transformation_mode {ctm!r} is not supported (align_corners=False gives half_pixel)"
+    x, y = v.in_shapes[0], v.out_shapes[0]
+    if x is not None and y is not None and (len(x) != 4 or tuple(y) != (*x[:2], 2 * x[2], 2 * x[3])):
+        return f"resizes {tuple(x)} to {tuple(y)}, not x2 in H and W"
+    return None
+
+
+Upsample2x.onnx_rules = {
+    "Resize": (_resize, "Resize runs as bilinear x2 (mode linear, half_pixel coordinates) of N x C x H x W"),
+}
+PadReflect.onnx_rules = {
+    "Pad": (_pad, "Pad runs as reflect padding of H and W"),
+}
+Gather.onnx_rules = {
+    "Gather": (_gather, "Gather runs with constant indices"),
+}
+
+
 SPECS = (Concat(), Upsample2x(), PadReflect(), Transpose(), Reshape(), Gather())

@@ -159,4 +159,31 @@ class L2Norm(RowOp):
         return out
 
 
+# ---- what the lowering supports of the ONNX ops it lowers to these (ir/lowerable.py applies it) ----
+
+def _last_axis(key: str, default):
+    def check(v) -> str | None:
+        x = v.in_shapes[0]
+        axes = v.attr(key, default)
+        if axes is None and len(v.consts) > 1:           # ReduceL2's axes as an input (opset 18)
+            axes = None if v.consts[1] is None else [int(a) for a in np.asarray(v.consts[1]).reshape(-1)]
+        axes = [axes] if isinstance(axes, (int, np.integer)) else axes
+        if x is None or axes is None or [int(a) % len(x) for a in axes] != [len(x) - 1]:
+            return f"{key}={axes} is not the last axis"
+        return None
+    return check
+
+
+LayerNorm.onnx_rules = {
+    "LayerNormalization": (_last_axis("axis", -1), "LayerNormalization runs over the last axis"),
+}
+Softmax.onnx_rules = {
+    "Softmax": (_last_axis("axis", -1), "Softmax runs over the last axis"),
+}
+L2Norm.onnx_rules = {
+    "L2Norm": (_last_axis("axis", -1), "L2 normalisation runs over the last axis"),
+    "ReduceL2": (_last_axis("axes", None), "L2 normalisation (ReduceL2) runs over the last axis"),
+}
+
+
 SPECS = (LayerNorm(), Softmax(), L2Norm())
