@@ -1,5 +1,9 @@
 """The C kernels equal their numpy twins (intops/kernels.py) bit for bit: host, ASan/UBSan, rv32,
-in both roundings.
+in both roundings, on the hand-made edge cases that the op specs' generated cases
+(tests/test_spec_kernels.py: every op, every entry point, random shapes, types and zero points)
+do not reach: requantization edges, extreme values, the fast kernels' channel-group tails and
+plain rows, the gap8 add's fitted table, the tiled upsample's row bands, the typed kernels'
+shares cut at awkward places.
 
 One generated C driver per rounding holds every case's inputs and the numpy outputs as static
 arrays; its main() runs each kernel, compares, prints the mismatching cases and returns the
@@ -278,33 +282,6 @@ def build_driver(rnd: str) -> str:
     d = Driver()
     fast_cases(d, rnd)
     conv_case(d, "conv_g2", "int8", "int8", 4, 7, 9, 6, 3, 3, (2, 1), (1, 2), (1, 2, 0, 1), 2, rnd)
-    conv_case(d, "conv_u8_i16", "uint8", "int16", 1, 8, 10, 5, 3, 3, (2, 2), (1, 1), (1, 1, 1, 1), 1, rnd)
-    conv_case(d, "dw_dil", "int8", "int8", 5, 6, 6, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2), 5, rnd)
-
-    x = rand((1, 8, 4, 5), "int8"); wt = rand((6, 8, 1, 1), "int8")
-    b = RNG.integers(-900, 900, 6).astype(np.int32); m, s = mults(6, 1.0 / 2000)
-    d.case("pointwise", K.pointwise(x, -3, wt, b, m, s, 5, -128, 127, rnd), "int8",
-           f"ddnd_pointwise({d.arr('pw_x', x)}, -3, {d.arr('pw_w', wt)}, {d.arr('pw_b', b)}, "
-           f"{d.arr('pw_m', m)}, {d.arr('pw_s', s)}, 5, -128, 127, DDND_INT8, 8, 20, 6, {{y}}, {{yd}}, {{core}}, {{n}})")
-
-    a = rand((1, 10, 12), "int8"); wt = rand((12, 7), "int8")
-    b = RNG.integers(-900, 900, 7).astype(np.int32); m, s = mults(7, 1.0 / 2000)
-    d.case("matmul", K.matmul(a, 4, wt, b, m, s, -2, -128, 127, rnd), "int8",
-           f"ddnd_matmul({d.arr('mm_a', a)}, 4, {d.arr('mm_w', wt)}, {d.arr('mm_b', b)}, "
-           f"{d.arr('mm_m', m)}, {d.arr('mm_s', s)}, -2, -128, 127, DDND_INT8, 10, 12, 7, {{y}}, {{yd}}, {{core}}, {{n}})")
-
-    a, bb = rand((2, 5, 6), "int8"), rand((2, 6, 4), "int8")
-    mm, ss = quantize_multiplier(1.0 / 3000)
-    d.case("matmul_act", K.matmul_act(a, 2, bb, -1, mm, ss, 0, -128, 127, rnd), "int8",
-           f"ddnd_matmul_act({d.arr('ma_a', a)}, 2, {d.arr('ma_b', bb)}, -1, {mm}, {ss}, 0, -128, 127, "
-           f"DDND_INT8, DDND_INT8, 2, 5, 6, 4, {{y}}, {{yd}}, {{core}}, {{n}})")
-
-    x = rand((1, 3, 4, 5), "uint8"); table = rand((256,), "int16")
-    d.case("lut", K.lut(x, table, 0), "int16",
-           f"ddnd_lut({d.arr('lut_x', x)}, {d.arr('lut_t', table)}, 0, DDND_UINT8, 60, {{y}}, {{yd}}, {{core}}, {{n}})")
-    x = rand((1, 3, 4, 5), "int8"); table = rand((256,), "int8")
-    d.case("lut_i8", K.lut(x, table, -128), "int8",
-           f"ddnd_lut({d.arr('lut8_x', x)}, {d.arr('lut8_t', table)}, -128, DDND_INT8, 60, {{y}}, {{yd}}, {{core}}, {{n}})")
 
     x = rand((1, 3, 4, 50), "int16")
     table = np.clip(np.cumsum(np.random.default_rng(5).integers(0, 3, 65536)) // 300 - 128, -128, 127)
@@ -328,70 +305,17 @@ def build_driver(rnd: str) -> str:
            f"ddnd_mul(add_a, 3, add_c, -2, {mm}, {ss}, 1, -128, 127, DDND_INT8, DDND_INT8, "
            f"add_dims, add_bs, {{y}}, {{yd}}, {{core}}, {{n}})")
 
-    x = rand((1, 2, 3, 4), "int16"); mm, ss = quantize_multiplier(1.0 / 300)
-    d.case("requant", K.requant(x, -7, mm, ss, 4, -128, 127, rnd), "int8",
-           f"ddnd_requant({d.arr('rq_x', x)}, -7, {mm}, {ss}, 4, -128, 127, DDND_INT16, 24, {{y}}, {{yd}}, {{core}}, {{n}})")
-
     x = rand((1, 2, 3, 4), "int8"); mm, ss = quantize_multiplier(0.5)  # every odd value a tie
     d.case("requant_ties", K.requant(x, 0, mm, ss, 0, -128, 127, rnd), "int8",
            f"ddnd_requant({d.arr('rqt_x', x)}, 0, {mm}, {ss}, 0, -128, 127, DDND_INT8, 24, {{y}}, {{yd}}, {{core}}, {{n}})")
 
-    x0, x1 = rand((1, 2, 3, 4), "int8"), rand((1, 3, 3, 4), "int8")
-    m, s = quantize_multiplier_array([0.7, 1.3])
-    d.arr("cc_x0", x0), d.arr("cc_x1", x1)
-    d.decls.append("static const void *const cc_xs[2] = {cc_x0, cc_x1};\n")
-    d.case("concat", K.concat([x0, x1], [1, -4], m, s, 2, 1, -128, 127, rnd), "int8",
-           f"ddnd_concat(cc_xs, "
-           f"{d.arr('cc_zp', [1, -4], 'int32')}, {d.arr('cc_m', m)}, {d.arr('cc_s', s)}, "
-           f"{d.arr('cc_copy', [0, 0], 'int32')}, 2, -128, 127, 2, "
-           f"{d.arr('cc_dt', [0, 0], 'int32')}, 1, {d.arr('cc_in', [24, 36], 'int32')}, {{y}}, {{yd}}, {{core}}, {{n}})")
-
     x = rand((1, 3, 4, 5), "int8"); (im, ex), (om, ey) = float32_parts(1 / 68), float32_parts(1 / 69)
-    d.case("upsample2x", K.upsample2x(x, 5, im, om, ex - 4 - ey, -1, -128, 127), "int8",
-           f"ddnd_upsample2x({d.arr('up_x', x)}, 5, {im}, {om}, {ex - 4 - ey}, -1, -128, 127, DDND_INT8, "
-           f"3, 4, 5, {{y}}, {{yd}})", splits=(1,))
+    d.arr('up_x', x)
     # the tiled program's split: each core its run of output rows of every plane
     d.case("upsample2x_rows", K.upsample2x(x, 5, im, om, ex - 4 - ey, -1, -128, 127), "int8",
            f"ddnd_upsample2x_rows(up_x, 5, {im}, {om}, {ex - 4 - ey}, -1, -128, 127, DDND_INT8, "
            f"3, 4, 5, 0, 4, 8 * {{core}} / {{n}}, 8 * ({{core}} + 1) / {{n}}, 0, 8, {{y}}, {{yd}})")
-    x1 = rand((1, 2, 1, 3), "int16")
-    d.case("upsample2x_i16", K.upsample2x(x1, 0, im, om, ex - 4 - ey + 8, 0, -32768, 32767), "int16",
-           f"ddnd_upsample2x({d.arr('up_x16', x1)}, 0, {im}, {om}, {ex - 4 - ey + 8}, 0, -32768, 32767, "
-           f"DDND_INT16, 2, 1, 3, {{y}}, {{yd}})", splits=(1,))
-    d.case("pad_reflect", K.pad_reflect(x, (1, 2, 2, 1)), "int8",
-           f"ddnd_pad_reflect(up_x, 1, 2, 2, 1, DDND_INT8, 3, 4, 5, {{y}}, {{core}}, {{n}})")
-
-    x = rand((1, 3, 7, 8), "uint8"); mm, ss = quantize_multiplier(1.0 / 9)
-    d.case("avgpool", K.avgpool(x, 0, (3, 3), (2, 2), (1, 1, 1, 1), mm, ss, -128, -128, 127, rnd), "int8",
-           f"ddnd_avgpool({d.arr('ap_x', x)}, 0, 3, 3, 2, 2, 1, 1, 1, 1, {mm}, {ss}, -128, -128, 127, "
-           f"DDND_UINT8, 3, 7, 8, {{y}}, {{yd}}, {{core}}, {{n}})")
-
-    x = rand((1, 6, 16), "int8"); g = RNG.integers(-(1 << 24), 1 << 24, 16).astype(np.int32)
-    be = RNG.integers(-(1 << 20), 1 << 20, 16).astype(np.int32)
-    eps = int(RNG.integers(0, 1 << 20))
-    d.case("layernorm", K.layernorm(x, 2, g, be, eps, 22, 0, -128, 127), "int8",
-           f"ddnd_layernorm({d.arr('ln_x', x)}, 2, {d.arr('ln_g', g)}, {d.arr('ln_b', be)}, {eps}, "
-           f"22, 0, -128, 127, DDND_INT8, 6, 16, {{y}}, {{yd}}, {{core}}, {{n}})")
-
-    x = rand((1, 4, 9), "int8")
-    lut = np.round(2**20 * np.exp(-0.05 * np.arange(256))).astype(np.int32); mm, ss = quantize_multiplier(255.0 / 2**30)
-    d.case("softmax", K.softmax(x, lut, mm, ss, -128, -128, 127), "int8",
-           f"ddnd_softmax({d.arr('sm_x', x)}, {d.arr('sm_lut', lut)}, {mm}, {ss}, -128, -128, 127, "
-           f"DDND_INT8, 4, 9, {{y}}, {{yd}}, {{core}}, {{n}})")
-
-    x = rand((1, 5, 12), "int8"); mm, ss = quantize_multiplier(127.0 / 2**30)
-    d.case("l2norm", K.l2norm(x, 1, 300, mm, ss, 0, -128, 127), "int8",
-           f"ddnd_l2norm({d.arr('l2_x', x)}, 1, 300, {mm}, {ss}, 0, -128, 127, DDND_INT8, 5, 12, {{y}}, {{yd}}, {{core}}, {{n}})")
-
     gap8_cases(d, rnd)
-
-    x = rand((1, 3, 4, 5), "int8")
-    d.case("transpose", K.transpose(x, (0, 2, 3, 1)), "int8",
-           f"ddnd_transpose({d.arr('tr_x', x)}, {d.arr('tr_p', [0, 2, 3, 1], 'int32')}, DDND_INT8, 4, "
-           f"{d.arr('tr_d', [1, 3, 4, 5], 'int32')}, {{y}}, {{core}}, {{n}})")
-    x = rand((3, 6, 5), "int8")
-    d.case("gather", K.gather(x, 1, (4, 0, -1), 1), "int8",
-           f"ddnd_gather({d.arr('ga_x', x)}, {d.arr('ga_i', [4, 0, -1], 'int32')}, 3, DDND_INT8, 3, 6, 5, {{y}}, {{core}}, {{n}})")
     typed_cases(d, rnd)
     return d.source()
 
