@@ -1,10 +1,14 @@
 """The integer graph: what lowering produces and what the oracle, budget and emit read.
 
 Every activation tensor is an integer tensor with one scale and zero point (real value =
-``scale * (q - zero_point)``). Every node names one kernel of ``ddnd_deploy.intops.kernels``
-(the C kernels mirror them one to one with a ``ddnd_`` prefix); its constant integer
-arrays (weights, biases, multipliers, shifts, LUTs) are in ``params``, its plain-integer
-settings in ``attrs``.
+``scale * (q - zero_point)``). Every node's op has one spec in the registry
+(``intops/registry.py``; the classes are in ``intops/ops/``: conv.py, matmul.py, elementwise.py,
+rowwise.py, movement.py) that says which numpy kernel of ``intops/kernels.py`` computes it, which
+C entry points (``ddnd_`` + the kernel's name, with _s8_y8 / _b8 / _gap8 / fast forms) and with
+which arguments, its budget class, the lowering handlers that make it and its test cases; its
+constant integer arrays (weights, biases, multipliers, shifts, LUTs) are in ``params``, its
+plain-integer settings in ``attrs``. ``OPS`` lists the ops; tests/test_spec_kernels.py checks
+that it is the registry's.
 
 Ops (``IntNode.op``), their inputs, params and attrs (zero points and qmin/qmax come from
 the TensorInfo of the input/output tensors; see kernels.py for the arithmetic):
@@ -19,6 +23,8 @@ matmul         [a] with params weight int8 (K,N), bias int32 (N), multiplier/shi
                -> kernels.matmul_act
 lut            [x]; params lut (256 entries for 8-bit x, 65536 for int16 x; dtype of the
                output) indexed by x - in_min; attrs in_min
+lut_steps      [x] (int16); params thresholds (sorted, <= 255): y = y0 + #{thresholds <= x},
+               a monotone 65536-entry table kept as its steps; attrs y0
 add            [a, b] or [a] + params const (broadcast) with attrs const_zp. ort: params
                multiplier (2: float32 mantissas of s_a/s_y, s_b/s_y), shift (3: a_shift,
                b_shift, right), fixed (1): ORT's float32 QLinearAdd, emulated in integers.
@@ -45,6 +51,11 @@ reshape        [x]; attrs shape (also Squeeze/Unsqueeze/Flatten)
 gather         [x]; attrs axis, indices, keep_axis (constant-index Gather)
 requant        [x]; params multiplier/shift (1): change scale/zero point/dtype
 =============  =====================================================================
+
+Fusions (quant/fold_tables.py) add to conv2d, pointwise, dwconv2d and weight matmul nodes that
+take the int8 fast kernels: params out_lut (256 int8, indexed by v + 128) with attrs
+mid_zero_point, mid_dtype (the activation table applied in the output stage), and attrs
+pad_mode "reflect" (a conv2d that reads its reflection pad itself).
 
 ``IntGraph.rounding`` says how every requantization rounds (fixedpoint.py): "gap8" (32-bit,
 the default) or "ort" (ONNX Runtime's float32 rounding, bit-exact with its integer kernels). It is
