@@ -76,7 +76,7 @@ def _wrapper(kernel: CKernel) -> str:
             line = "        "
         line += piece
     lines.append(line)
-    return (f"DDND_INLINE void {kernel.name}_run(const {args_type(kernel)} *a, const ddnd_tile_t *t,\n"
+    return (f"DDND_ARGS_INLINE void {kernel.name}_run(const {args_type(kernel)} *a, const ddnd_tile_t *t,\n"
             f"    int32_t core, int32_t n_cores)\n{{\n" + "\n".join(lines) + "\n}\n")
 
 
@@ -94,13 +94,15 @@ def kernel_args_header() -> str:
         " * offset in the tile's parameter buffer, the core's scratch) and calls the kernel, whose\n"
         " * body keeps its positional parameters. A pointer member's _at says where it points:\n"
         " * DDND_AT_PTR the member itself (an L2 array or NULL), DDND_AT_IN0 + i the tile's input i,\n"
-        " * else a byte offset in t->par. The wrappers are always inlined (DDND_INLINE, ddnd_dot.h), so\n"
+        " * else a byte offset in t->par. The wrappers are always inlined (DDND_ARGS_INLINE), so\n"
         " * that the compiler reads each layer's struct as constants before it propagates them into\n"
         " * the kernels: the calls are those of positional arguments. */\n"
         "#ifndef DDND_KERNEL_ARGS_H\n#define DDND_KERNEL_ARGS_H\n\n#include <stddef.h>\n#include <stdint.h>\n\n"
         "#include \"ddnd_kernels.h\"\n#include \"ddnd_kernels_fast.h\"\n#include \"ddnd_tiles.h\"\n\n"
+        "#if defined(__GNUC__)\n#define DDND_ARGS_INLINE static inline __attribute__((always_inline))\n"
+        "#else\n#define DDND_ARGS_INLINE static inline\n#endif\n\n"
         f"#define DDND_AT_PTR 0x{AT_PTR:08x}u\n#define DDND_AT_IN0 0x{AT_IN0:08x}u\n\n"
-        "DDND_INLINE const void *ddnd_arg(const ddnd_tile_t *t, uint32_t at, const void *p)\n{\n"
+        "DDND_ARGS_INLINE const void *ddnd_arg(const ddnd_tile_t *t, uint32_t at, const void *p)\n{\n"
         "    if (at == DDND_AT_PTR) {\n        return p;\n    }\n"
         "    if (at >= DDND_AT_IN0) {\n        return t->in[at - DDND_AT_IN0];\n    }\n"
         "    return (const uint8_t *)t->par + at;\n}\n"]
