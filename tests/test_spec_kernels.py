@@ -26,6 +26,7 @@ from ddnd_deploy.intops.intgraph import DTYPES, OPS
 from ddnd_deploy.intops.oracle import node_output
 from ddnd_deploy.intops.registry import SPECS, c_kernels
 from ddnd_deploy.intops.spec import CKernel
+from ddnd_deploy.ir.lowerable import RULES
 from ddnd_deploy.quant.lower_ops import Builder
 from ddnd_deploy.targets.profile import load_target
 
@@ -215,3 +216,14 @@ def test_generated_driver_detects_a_wrong_kernel(spec_dir):
     exe = build.build_host(broken, broken / "s_broken", SOURCES + ["ddnd_port_host.c"], defines=defines)
     res = build.run(exe)
     assert res.returncode > 0 and "mismatch conv2d_uint8_int8" in res.stdout
+
+
+def test_the_lowering_check_is_the_specs_rules():
+    """ir/lowerable.py applies exactly the rules the op specs own (one check, no second copy in
+    the lowering's handlers)."""
+    owned = {onnx: rule for spec in SPECS.values() for onnx, rule in spec.onnx_rules.items()}
+    assert RULES == owned and {"Resize", "Pad", "AveragePool", "Softmax", "Gather"} <= set(RULES)
+    lowering = "".join((build.TEMPLATES.parents[1] / "quant" / f).read_text() for f in ("lower_ops.py", "lower_other.py"))
+    for phrase in ("only bilinear x2", "only reflect padding", "ceil_mode=0", "only the last axis", "auto_pad is not",
+                   "indices must be constant", "transA=0"):
+        assert phrase not in lowering, phrase
