@@ -72,8 +72,8 @@ def ort_layernorm_is_emulated() -> bool:
     import numpy as np
 
     from ddnd_deploy.ortsession import ort_session
-    from ddnd_deploy.quant import kernels as K
-    from ddnd_deploy.quant.f32ops import f32_bits
+    from ddnd_deploy.intops import kernels as K
+    from ddnd_deploy.intops.f32ops import f32_bits
 
     rng = np.random.default_rng(0)
     for c in (13, 48):

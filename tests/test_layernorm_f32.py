@@ -19,8 +19,8 @@ from onnx import TensorProto
 
 from ddnd_deploy.emit import build
 from ddnd_deploy.emit.carray import c_array
-from ddnd_deploy.quant import kernels as K
-from ddnd_deploy.quant.f32ops import f32_bits, fma32
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.f32ops import f32_bits, fma32
 from tests.ort_cpu import dq_ln_q, needs_ort_avx2_layernorm, ort_layernorm_is_emulated  # noqa: F401 (the skip's condition)
 
 F32 = np.float32

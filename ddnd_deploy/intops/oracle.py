@@ -1,0 +1,65 @@
+"""The oracle: executes an IntGraph with the numpy integer kernels, node by node.
+
+``run_oracle`` returns every tensor (graph input, intermediates, outputs) as an integer
+array of its TensorInfo dtype; the C code must reproduce each of them bit for bit. Each node
+runs through its op's spec (``registry.spec_of(op).run``), which calls the numpy kernel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ddnd_deploy.errors import DDNDError
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.intgraph import DTYPES, IntGraph, IntNode
+from ddnd_deploy.intops.registry import spec_of
+
+
+def node_output(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> np.ndarray:
+    """One node's output: its spec's kernel (after its reflection padding, if it pads by
+    reflection), then the fused output table if it has one."""
+    if node.attrs.get("pad_mode") == "reflect":
+        src = node.inputs[0]
+        padded = K.pad_reflect(env[src], node.attrs["pads"])
+        node = replace(node, inputs=["_reflected", *node.inputs[1:]],
+                       attrs={**node.attrs, "pads": (0, 0, 0, 0), "pad_mode": "zeros"})
+        graph = replace(graph, tensors={**graph.tensors, "_reflected": replace(
+            graph.tensors[src], name="_reflected", shape=padded.shape)})
+        env = {**env, "_reflected": padded}
+    spec = spec_of(node.op, f"oracle: node {node.name!r}: ")
+    if "out_lut" not in node.params:
+        return spec.run(node, graph, env)
+    out = node.outputs[0]
+    mid = replace(graph.tensors[out], zero_point=node.attrs["mid_zero_point"],
+                  dtype=node.attrs["mid_dtype"])
+    y = spec.run(node, replace(graph, tensors={**graph.tensors, out: mid}), env)
+    return np.asarray(node.params["out_lut"]).reshape(-1)[np.asarray(y, np.int64) + 128]
+
+
+def run_oracle(graph: IntGraph, image_u8: np.ndarray) -> dict[str, np.ndarray]:
+    """Run ``graph`` on one H x W uint8 frame; every tensor name -> integer array."""
+    image = np.asarray(image_u8)
+    inp = graph.tensors[graph.inputs[0]]
+    if image.ndim == 2:
+        image = image[None, None]
+    if image.dtype != np.uint8 or tuple(image.shape) != tuple(inp.shape):
+        raise DDNDError(f"oracle input must be a uint8 frame of shape {inp.shape[2:]}, got "
+                        f"{image.dtype} {tuple(image.shape)}")
+    env: dict[str, np.ndarray] = {graph.inputs[0]: image}
+    for node in graph.nodes:
+        y = node_output(node, graph, env)
+        info = graph.tensors[node.outputs[0]]
+        if tuple(y.shape) != tuple(info.shape):
+            raise DDNDError(f"oracle: node {node.name!r} ({node.op}) produced shape "
+                            f"{tuple(y.shape)}, graph says {info.shape}")
+        env[node.outputs[0]] = y.astype(DTYPES[info.dtype])
+    return env
+
+
+def dequantize(graph: IntGraph, name: str, array: np.ndarray) -> np.ndarray:
+    """Real values (float32) of the integer tensor ``name``: scale * (q - zero_point)."""
+    info = graph.tensors[name]
+    return (np.asarray(array, dtype=np.int64) - info.zero_point).astype(np.float32) * \
+        np.float32(info.scale)
