@@ -14,6 +14,7 @@ import numpy as np
 # kernel class of each integer-graph op: what tiler and latency model do with it
 KIND_OF_OP = {
     "dwconv2d": "depthwise",
+    "pointwise": "pointwise",      # a MatMul over channels lowered to the 1x1 conv kernel
     "matmul": "matmul",
     "avgpool": "pool",
     "lut": "elementwise", "lut_steps": "elementwise", "add": "elementwise", "mul": "elementwise", "requant": "elementwise",

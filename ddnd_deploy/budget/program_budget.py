@@ -5,7 +5,8 @@ Per layer, from the program (``emit.writer.build_program``): the cluster DMA mov
 input boxes and parameters L2 -> L1 and the output boxes L1 -> L2, double-buffered, so
 ``max(compute, dma)`` plus the per-tile and per-layer overheads; parameters placed in L3 come
 through the L2 staging buffer by blocking HyperRAM reads, whose time adds. compute is the
-layer's MACs (or output elements) at the profile's throughput of its class.
+layer's MACs (or output elements) at the profile's throughput of its class; for the im2col
+convolutions (conv2d, pointwise) the busiest core's work tile by tile (budget/conv_cost.py).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import math
 from pathlib import Path
 
 from ddnd_deploy.budget.codesize import code_size_estimate, code_size_from_elf, memory_use
+from ddnd_deploy.budget.conv_cost import im2col_cycles, im2col_work
 from ddnd_deploy.budget.latency import compute_cycles, cycles_to_ms, fps, roofline_cycles
 from ddnd_deploy.budget.layers import layers_from_intgraph, param_bytes
 from ddnd_deploy.errors import DoesNotFit
@@ -32,7 +34,9 @@ def layer_latency(layer, g, tl, tr: dict, profile) -> dict:
     lt = tl.tiles
     if lt.alias:
         return {"compute": 0, "dma": 0, "l3": 0, "overhead": 0, "total": 0, "bound": "-"}
-    comp = compute_cycles(layer, g, profile)
+    work = im2col_work(tl.node, g.tensors, lt, profile.cores) if profile.im2col_cost else None
+    comp = compute_cycles(layer, g, profile) if work is None else \
+        im2col_cycles(work, profile.im2col_cost, profile.macs_per_cycle(layer.kind), profile.cores)
     dma = math.ceil((tr["l2_to_l1"] + tr["l1_to_l2"] + tr["param_to_l1"]) / profile.l2_l1_bytes_per_cycle)
     l3_bytes = tl.param_frame_bytes("L3")
     l3_reads = sum(lt.n_chunks if p.chunked else min(lt.n_chunks, 2) for p in tl.params if p.where == "L3")

@@ -41,6 +41,7 @@ class TargetProfile:
     tile_cycles: int
     layer_cycles: int
     compute_scale: float = 1.0
+    im2col_cost: dict[str, float] = field(default_factory=dict)   # budget/conv_cost.py
     source: str = ""
     raw: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -137,6 +138,7 @@ SCHEMA: dict[str, tuple[str, object, bool]] = {
     "compute.peak_mac_per_cycle": ("num", "pos", True),
     "compute.mac_per_cycle": ("table:num", "pos", True),
     "compute.elements_per_cycle": ("table:num", "pos", True),
+    "compute.im2col_cost": ("table:num", 0, False),
     "overhead.tile_cycles": ("int", 1, True),
     "overhead.layer_cycles": ("int", 1, True),
     "calibration.compute_scale": ("num", "pos", False),
@@ -231,6 +233,7 @@ def profile_from_dict(data: dict, source: str = "") -> TargetProfile:
         tile_cycles=int(ovh["tile_cycles"]),
         layer_cycles=int(ovh["layer_cycles"]),
         compute_scale=float(data.get("calibration", {}).get("compute_scale", 1.0)),
+        im2col_cost={k: float(v) for k, v in comp.get("im2col_cost", {}).items()},
         source=source,
         raw=data,
     )
