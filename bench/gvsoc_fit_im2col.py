@@ -8,7 +8,7 @@ to GVSoC's per-layer cycles, and print the budget's estimate against GVSoC per n
 Each JSON is bench/gvsoc_layers.py's (--layers); its network is rebuilt as that script built it
 (the seeded random student, or the checkpoint, at its size, quantized on calib/). --verify adds
 the c_gvsoc layers of a verify report of the shipped model at 128x160. The fit: for every
-conv2d / pointwise layer, GVSoC's cycles less the profile's tile and layer overheads =
+conv2d / pointwise layer, GVSoC's cycles less the budget's overheads and L3 waits =
 (cores / MAC rate) x (block MACs + sum of cost x work) over budget/conv_cost.py's work terms,
 least squares on the relative error. GVSoC is cycle-approximate.
 """
@@ -56,11 +56,14 @@ def main() -> None:
     nets = list(runs(args))
     xs, ys = [], []
     for _, graph, cycles, _ in nets:
-        for tl in build_program(graph, profile).layers:
+        prog = build_program(graph, profile)
+        rows = {r["name"]: r["cycles"] for r in compute_budget(graph, profile, program=prog)["layers"]}
+        for tl in prog.layers:
             work = im2col_work(tl.node, graph.tensors, tl.tiles, profile.cores)
             if work is not None and tl.node.name in cycles:
                 xs.append([work["macs"]] + [work[k] for k in COST_KEYS])
-                ys.append(cycles[tl.node.name] - tl.tiles.n_tiles * profile.tile_cycles - profile.layer_cycles)
+                row = rows[tl.node.name]
+                ys.append(cycles[tl.node.name] - row["overhead"] - row["l3"])
     x, y = np.array(xs), np.array(ys, float)
     coef, *_ = np.linalg.lstsq(x / y[:, None], np.ones_like(y), rcond=None)
     pred = x @ coef

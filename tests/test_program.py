@@ -89,6 +89,19 @@ def test_host_moves_the_planned_bytes_per_layer(tiny, tight, tmp_path):
     assert multi >= 5       # the small L1 really cuts layers into several tiles (8 here)
 
 
+def test_l3_reads_stream_through_a_double_buffered_staging(tight):
+    """The frame's L3 reads (one started while the one before it is used) are every L3 byte the
+    plan moves, each inside the staging buffer and never over the read before it."""
+    _, prog, _ = tight
+    reads = prog.l3_reads
+    assert len(reads) > 2
+    assert sum(n for _, n, _ in reads) == sum(tl.param_frame_bytes("L3") for tl in prog.layers)
+    assert all(o % 8 == 0 and o + n <= prog.staging_bytes for _, n, o in reads)
+    for (_, n0, o0), (_, n1, o1) in zip(reads, reads[1:]):
+        assert o1 + n1 <= o0 or o0 + n0 <= o1
+    assert prog.staging_bytes <= 2 * max(n for _, n, _ in reads) + 16
+
+
 def test_tiled_program_is_bit_exact_with_small_l1(tiny, tight):
     from ddnd_deploy.emit.check import compare_with_oracle
 

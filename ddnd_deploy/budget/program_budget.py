@@ -4,7 +4,8 @@ latency of its schedule.
 Per layer, from the program (``emit.writer.build_program``): the cluster DMA moves the tiles'
 input boxes and parameters L2 -> L1 and the output boxes L1 -> L2, double-buffered, so
 ``max(compute, dma)`` plus the per-tile and per-layer overheads; parameters placed in L3 come
-through the L2 staging buffer by blocking HyperRAM reads, whose time adds. compute is the
+through the L2 staging buffer by HyperRAM reads, each started when the one before it is taken,
+so that a read's time adds only where the compute before it does not cover it. compute is the
 layer's MACs (or output elements) at the profile's throughput of its class; for the im2col
 convolutions (conv2d, pointwise) the busiest core's work tile by tile (budget/conv_cost.py).
 """
@@ -29,21 +30,46 @@ def tile_dict(lt) -> dict:
             "n_tiles": lt.n_tiles, "l1_bytes": lt.l1_bytes, "grid": [lt.c_total, lt.r_total]}
 
 
-def layer_latency(layer, g, tl, tr: dict, profile) -> dict:
-    """Cycles of one layer of the program (``tr``: its traffic) and their parts."""
+def l3_wait_cycles(tl, comp: int, before: int, profile) -> tuple[int, int]:
+    """The cycles the layer waits for its L3 reads, and the compute since its last read.
+
+    The reads form one stream (ddnd_tiles.c): each starts when the one before it is taken, so
+    the first read of a channel chunk runs while the cores compute what came before it (the
+    previous chunk, or the layers since the previous read: ``before`` cycles), and the other
+    reads of the chunk, taken one after another, are waited for in full."""
+    lt = tl.tiles
+    l3 = [p for p in tl.params if p.where == "L3"]
+    if not l3 or lt.alias:
+        return 0, before + comp
+    per_chunk = comp / max(lt.n_chunks, 1)
+    wait, hide = 0, before
+    for chunk, c0 in enumerate(range(0, lt.c_total, lt.c_chunk)):
+        nc = min(lt.c_chunk, lt.c_total - c0)
+        times = [math.ceil((p.nbytes // lt.c_total * nc if p.chunked else p.nbytes) / profile.l3_bytes_per_cycle)
+                 + profile.l3_latency_cycles for p in l3 if p.chunked or chunk < 2]
+        if times:
+            wait += max(times[0] - int(hide), 0) + sum(times[1:])
+            hide = 0
+        hide += per_chunk
+    return wait, int(hide)
+
+
+def layer_latency(layer, g, tl, tr: dict, profile, before: int = 0) -> dict:
+    """Cycles of one layer of the program (``tr``: its traffic) and their parts; ``before``: the
+    compute cycles since the program's last L3 read (l3_wait_cycles), which the result carries
+    on as "since_l3"."""
     lt = tl.tiles
     if lt.alias:
-        return {"compute": 0, "dma": 0, "l3": 0, "overhead": 0, "total": 0, "bound": "-"}
+        return {"compute": 0, "dma": 0, "l3": 0, "overhead": 0, "total": 0, "bound": "-", "since_l3": before}
     work = im2col_work(tl.node, g.tensors, lt, profile.cores) if profile.im2col_cost else None
     comp = compute_cycles(layer, g, profile) if work is None else \
         im2col_cycles(work, profile.im2col_cost, profile.macs_per_cycle(layer.kind), profile.cores)
     dma = math.ceil((tr["l2_to_l1"] + tr["l1_to_l2"] + tr["param_to_l1"]) / profile.l2_l1_bytes_per_cycle)
-    l3_bytes = tl.param_frame_bytes("L3")
-    l3_reads = sum(lt.n_chunks if p.chunked else min(lt.n_chunks, 2) for p in tl.params if p.where == "L3")
-    l3 = math.ceil(l3_bytes / profile.l3_bytes_per_cycle) + l3_reads * profile.l3_latency_cycles if l3_bytes else 0
+    l3, since = l3_wait_cycles(tl, max(comp, dma), before, profile)
     overhead = lt.n_tiles * profile.tile_cycles + profile.layer_cycles
     return {"compute": comp, "dma": dma, "l3": l3, "overhead": overhead,
-            "total": max(comp, dma) + l3 + overhead, "bound": "compute" if comp >= dma else "dma"}
+            "total": max(comp, dma) + l3 + overhead, "bound": "compute" if comp >= dma else "dma",
+            "since_l3": since}
 
 
 GAP8_L2 = (0x1C000000, 0x80000)     # the GAP8's L2 in the SDK's linker script (GAP8.ld)
@@ -65,10 +91,12 @@ def program_budget(graph, profile, prog, elf: str | None = None, gap8_elf: str |
     code = code_size_from_elf(elf) if elf else code_size_estimate(g)
     rows, total = [], 0
     traffic = {"l3_to_l2": 0, "l2_to_l1": 0, "l1_to_l2": 0}
+    since_l3 = 0
     for layer, tl in zip(g.layers, prog.layers):
         lt = tl.tiles
         tr = lt.traffic()
-        cyc = layer_latency(layer, g, tl, tr, profile)
+        cyc = layer_latency(layer, g, tl, tr, profile, since_l3)
+        since_l3 = cyc.pop("since_l3")
         total += cyc["total"]
         l3b = tl.param_frame_bytes("L3")
         traffic["l3_to_l2"] += l3b

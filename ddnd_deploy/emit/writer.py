@@ -135,6 +135,40 @@ class Program:
     camera_offset: int
     arena_bytes: int
     l3_image: bytes
+    l3_reads: list = None       # (L3 address, bytes, staging offset) in the order the program reads
+
+
+def l3_reads(layers) -> list[tuple[int, int]]:
+    """Every L3 -> L2 read of a frame in program order (ddnd_tiles.c params_in): per layer and
+    channel chunk, its L3 parameters in order, the chunked ones' rows of the chunk and the
+    whole ones into the first two chunks' buffers."""
+    reads = []
+    for tl in layers:
+        lt = tl.tiles
+        if lt.alias:
+            continue
+        for chunk, c0 in enumerate(range(0, lt.c_total, lt.c_chunk)):
+            nc = min(lt.c_chunk, lt.c_total - c0)
+            for p in tl.params:
+                if p.where != "L3" or (not p.chunked and chunk >= 2):
+                    continue
+                per = p.nbytes // lt.c_total
+                reads.append((p.l3_addr + per * c0, per * nc) if p.chunked else (p.l3_addr, p.nbytes))
+    return reads
+
+
+def staging_layout(reads: list[tuple[int, int]]) -> tuple[list[int], int]:
+    """Staging offsets of the reads and the staging size: read k + 1 (started as soon as read k
+    arrived, while k moves on to L1 and the cores compute) never overlaps read k; it goes to
+    the start when it fits below read k, else right after it."""
+    offsets, top, prev_off, prev_end = [], 8, 0, 0
+    for _, nbytes in reads:
+        size = align_up(nbytes, 8)
+        off = 0 if size <= prev_off or not offsets else prev_end
+        offsets.append(off)
+        prev_off, prev_end = off, off + size
+        top = max(top, prev_end)
+    return offsets, top
 
 
 L3_PARAM_THRESHOLD = 256     # layers with more parameter bytes keep them in L3 (HyperRAM)
@@ -157,21 +191,22 @@ def build_program(graph, profile=None, plan_strategy: str = "greedy",
     plan = _plan(graph, plan_strategy)
     placement = default_placement(graph) if placement is None else placement
     layers = tiled_layers(graph, profile.l1_usable, placement, plan.aliases)
-    l3, staging = bytearray(), 8
+    l3 = bytearray()
     for tl in layers:
         for p in tl.params:
             if p.where == "L3":
                 p.l3_addr = len(l3)
                 l3 += p.array.tobytes()
                 l3 += bytes(-len(l3) % 8)
-                chunk = p.nbytes // tl.tiles.c_total * tl.tiles.c_chunk if p.chunked else p.nbytes
-                staging = max(staging, align_up(chunk, 8))
+    reads = l3_reads(layers)
+    offsets, staging = staging_layout(reads)
     inp = graph.tensors[graph.inputs[0]]
     in_off = plan.offsets[graph.inputs[0]]
     cam_off = 0 if in_off >= camera_bytes else align_up(in_off + inp.nbytes, 8)
     arena = max(plan.arena_bytes, cam_off + camera_bytes, 8)
     l1 = max([tl.tiles.l1_bytes for tl in layers] + [8])
-    return Program(plan, layers, l1, len(l3), staging, cam_off, arena, bytes(l3))
+    return Program(plan, layers, l1, len(l3), staging, cam_off, arena, bytes(l3),
+                   [(a, n, o) for (a, n), o in zip(reads, offsets)])
 
 
 def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, str] | None = None,
@@ -220,6 +255,8 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         tensor_comments="\n".join(comments) + "\n", layer_sources="\n".join(sources),
         layer_table="\n".join(table), n_tiles=n_tiles, l1_bytes=prog.l1_bytes,
         l3_bytes=prog.l3_bytes, staging_bytes=prog.staging_bytes, camera_offset=prog.camera_offset,
+        n_l3_reads=len(prog.l3_reads), l3_reads="\n".join(f"    {{{a}u, {n}u, {o}u}}," for a, n, o in prog.l3_reads)
+        or "    {0u, 0u, 0u},",
         camera_bytes=CAMERA_BYTES,
         in_offset=plan.offsets[graph.inputs[0]], in_bytes=inp.nbytes,
         out_offset=plan.offsets[out_name], out_bytes=out.nbytes,

@@ -58,17 +58,23 @@ static inline int32_t ddnd_sdot4(int32_t acc, uint32_t a, uint32_t b)
  *                            line_bytes bytes, `stride` bytes apart in L2 and packed in L1;
  *   ddnd_port_dma_wait       waits for one of them;
  *   ddnd_port_l3_read        copies bytes of the L3 image (HyperRAM) into L2 (blocking);
+ *   ddnd_port_l3_read_start  starts such a copy (on the GAP8 the FC's HyperRAM driver runs it
+ *                            while the cluster computes), ddnd_port_l3_read_wait waits for it
+ *                            and counts its bytes (in the layer that uses them);
  *   ddnd_port_traffic        bytes moved: [0] L3 -> L2, [1] L2 -> L1, [2] L1 -> L2.
  * The GAP8 uses the cluster DMA and the HyperRAM driver; the host and qemu copy with memcpy
  * (ddnd_port_mem.c), so the same tiled program runs everywhere. DDND_FOR_MY_CORES runs the
  * compute step of a tile for the calling core on the GAP8, for every core in turn elsewhere
  * (last to first with -DDDND_SIM_REVERSE). */
 #if defined(DDND_TARGET_GAP8)
+#include "bsp/ram.h"
 typedef pi_cl_dma_cmd_t ddnd_dma_t;
+typedef struct { pi_cl_ram_req_t req; uint32_t bytes; } ddnd_l3_req_t;
 #define DDND_CYCLES() ((uint32_t)pi_perf_read(PI_PERF_CYCLES))
 #define DDND_FOR_MY_CORES(core) for (int32_t ddnd_k_ = (core); ddnd_k_ <= (core); ++ddnd_k_)
 #else
 typedef struct { uint32_t bytes; } ddnd_dma_t;
+typedef struct { uint32_t bytes; } ddnd_l3_req_t;
 #define DDND_CYCLES() 0u
 #define DDND_CORE_ID() 0
 #if defined(DDND_SIM_REVERSE)
@@ -89,6 +95,8 @@ void ddnd_port_dma_out(ddnd_dma_t *d, void *l2, const void *l1, uint32_t lines,
                        uint32_t line_bytes, uint32_t stride);
 void ddnd_port_dma_wait(ddnd_dma_t *d);
 void ddnd_port_l3_read(void *l2, uint32_t l3_addr, uint32_t bytes);
+void ddnd_port_l3_read_start(ddnd_l3_req_t *r, void *l2, uint32_t l3_addr, uint32_t bytes);
+void ddnd_port_l3_read_wait(ddnd_l3_req_t *r);
 extern uint32_t ddnd_port_traffic[3];
 
 /* Write a NUL-terminated string to the console (stdout). */

@@ -49,3 +49,18 @@ void ddnd_port_l3_read(void *l2, uint32_t l3_addr, uint32_t bytes)
     }
     ddnd_port_traffic[0] += bytes;
 }
+
+/* Synchronous here: the copy is done when it starts; its bytes count when it is waited for. */
+void ddnd_port_l3_read_start(ddnd_l3_req_t *r, void *l2, uint32_t l3_addr, uint32_t bytes)
+{
+    if (l3_addr + bytes <= ddnd_l3_image_bytes) {
+        memcpy(l2, ddnd_l3_image + l3_addr, bytes);
+    }
+    r->bytes = bytes;
+}
+
+void ddnd_port_l3_read_wait(ddnd_l3_req_t *r)
+{
+    ddnd_port_traffic[0] += r->bytes;
+    r->bytes = 0;
+}

@@ -96,12 +96,51 @@ static void box_in(ddnd_dma_t *d, const ddnd_operand_t *op, uint8_t *arena, uint
     ddnd_port_dma_in(d, l1, src, (uint32_t)nc, line, (uint32_t)(op->h * op->wb));
 }
 
+/* The frame's L3 read stream (core 0 only): read g_l3_next is under way in request
+ * g_l3_req[g_l3_next & 1]. */
+static const ddnd_l3_read_t *g_l3_reads;
+static int32_t g_l3_n, g_l3_next;
+static uint8_t *g_l3_staging;
+static DDND_SHARED ddnd_l3_req_t g_l3_req[2];
+
+static void l3_start(int32_t k)
+{
+    if (k < g_l3_n) {
+        const ddnd_l3_read_t *r = &g_l3_reads[k];
+        ddnd_port_l3_read_start(&g_l3_req[k & 1], g_l3_staging + r->staging, r->l3_addr, r->bytes);
+    }
+}
+
+void ddnd_l3_stream_begin(const ddnd_l3_read_t *reads, int32_t n, uint8_t *staging)
+{
+    g_l3_reads = reads;
+    g_l3_n = n;
+    g_l3_next = 0;
+    g_l3_staging = staging;
+    l3_start(0);
+}
+
+/* The next read of the stream, which must be (l3_addr, bytes): waits for it, starts the one
+ * after it (its staging place does not overlap this one's) and returns where it is in L2. */
+static const uint8_t *l3_take(uint32_t l3_addr, uint32_t bytes)
+{
+    const int32_t k = g_l3_next;
+    if (k >= g_l3_n || g_l3_reads[k].l3_addr != l3_addr || g_l3_reads[k].bytes != bytes) {
+        __builtin_trap();      /* the program and its read stream disagree: a generator bug */
+    }
+    ddnd_port_l3_read_wait(&g_l3_req[k & 1]);
+    g_l3_next = k + 1;
+    l3_start(k + 1);
+    return g_l3_staging + g_l3_reads[k].staging;
+}
+
 /* The parameters of channel chunk `chunk` into its buffer: the chunked ones' rows, and the
  * whole ones for the first two chunks only (each of the two buffers keeps its copy). */
 static int32_t params_in(const ddnd_layer_t *L, ddnd_dma_t *d, uint8_t *par, uint8_t *staging,
                          int32_t chunk, int32_t c0, int32_t nc)
 {
     int32_t i, n = 0;
+    (void)staging;              /* the L3 stream keeps its own pointer to it */
     for (i = 0; i < L->n_params; ++i) {
         const ddnd_param_t *p = &L->params[i];
         if (!p->chunked && chunk >= 2) {
@@ -112,10 +151,11 @@ static int32_t params_in(const ddnd_layer_t *L, ddnd_dma_t *d, uint8_t *par, uin
         if (p->src != NULL) {
             ddnd_port_dma_in(&d[n++], par + p->l1, (const uint8_t *)p->src + skip, 1, bytes, bytes);
         } else {
-            /* L3: HyperRAM -> L2 staging (the micro-DMA, blocking), then L2 -> L1 */
-            ddnd_port_l3_read(staging, p->l3_addr + skip, bytes);
-            ddnd_port_dma_in(&d[0], par + p->l1, staging, 1, bytes, bytes);
-            ddnd_port_dma_wait(&d[0]);
+            /* L3: HyperRAM -> L2 staging (started by the read before), then L2 -> L1; its
+             * staging place is free again once this DMA is done */
+            const uint8_t *l2 = l3_take(p->l3_addr + skip, bytes);
+            ddnd_port_dma_in(&d[n], par + p->l1, l2, 1, bytes, bytes);
+            ddnd_port_dma_wait(&d[n]);
         }
         if (n == DDND_MAX_XFER) {
             while (n > 0) {

@@ -6,7 +6,7 @@
  * chunk; rows: all, the same, a conv window's halo band, or the rows a bilinear x2 reads).
  * A box is one 2-D DMA into a packed L1 buffer. Parameters move into L1 once per layer, or
  * per channel chunk (rows of per-channel arrays), from L2 or, through an L2 staging buffer,
- * from L3. Tiles are double-buffered: while the cores compute tile t, tile t+1's inputs
+ * from L3 (each L3 read started while the previous one is used: ddnd_l3_stream_begin). Tiles are double-buffered: while the cores compute tile t, tile t+1's inputs
  * arrive and tile t-1's output leaves. Kernels read and write L1 only.
  */
 #ifndef DDND_TILES_H
@@ -62,6 +62,17 @@ typedef struct {
     uint32_t scratch_bytes;   /* per core */
     ddnd_compute_fn compute;
 } ddnd_layer_t;
+
+/* One L3 -> L2 read of the frame's stream (writer.l3_reads): where in the L3 image, how many
+ * bytes, where in the staging buffer. */
+typedef struct {
+    uint32_t l3_addr, bytes, staging;
+} ddnd_l3_read_t;
+
+/* The frame's L3 reads, in the order the layers take them (core 0, before the first layer):
+ * starts the first. Each read the layers take waits for its data and starts the next one, so
+ * that the HyperRAM transfer runs while the cores compute (double-buffered staging). */
+void ddnd_l3_stream_begin(const ddnd_l3_read_t *reads, int32_t n, uint8_t *staging);
 
 /* Input rows of output rows [r0, r1) through a window (program.band). */
 void ddnd_band(int32_t r0, int32_t r1, int32_t stride, int32_t pad_t, int32_t keff, int32_t h,

@@ -3,7 +3,7 @@
  * L2 <-> L1: the cluster DMA (pi_cl_dma_cmd / _2d, issued by cluster core 0). L3: the L3
  * image (ddnd_l3.bin) sits in HyperRAM at ddnd_port_l3_base, where main.c copied it at boot;
  * the cluster reaches it through the FC's HyperRAM driver (pi_cl_ram_read, into an L2
- * staging buffer: the micro-DMA writes L2 only). Byte counters as on the host. */
+ * staging buffer: the micro-DMA writes L2 only), started one read ahead (ddnd_tiles.c). Byte counters as on the host. */
 #include "pmsis.h"
 #include "bsp/ram.h"
 
@@ -51,6 +51,20 @@ void ddnd_port_l3_read(void *l2, uint32_t l3_addr, uint32_t bytes)
     pi_cl_ram_read(ddnd_port_ram, ddnd_port_l3_base + l3_addr, l2, bytes, &req);
     pi_cl_ram_read_wait(&req);
     ddnd_port_traffic[0] += bytes;
+}
+
+/* The cluster's remote call to the FC's HyperRAM driver: queued, it runs while the cluster
+ * goes on (the FC waits for the cluster task and serves it). */
+void ddnd_port_l3_read_start(ddnd_l3_req_t *r, void *l2, uint32_t l3_addr, uint32_t bytes)
+{
+    pi_cl_ram_read(ddnd_port_ram, ddnd_port_l3_base + l3_addr, l2, bytes, &r->req);
+    r->bytes = bytes;
+}
+
+void ddnd_port_l3_read_wait(ddnd_l3_req_t *r)
+{
+    pi_cl_ram_read_wait(&r->req);
+    ddnd_port_traffic[0] += r->bytes;
 }
 
 void ddnd_port_print(const char *text)
