@@ -27,6 +27,7 @@ from ddnd_deploy.quant.intgraph import dtype_range
 
 MAX_IN = 4
 WHOLE_PARAMS = ("in_table",)   # tables indexed by a code, never split with the channels
+LOCAL_DESCRIPTOR_MAX = 16      # a tile's descriptor arrays up to this many entries live on the stack
 
 
 def _prod(xs) -> int:
@@ -109,7 +110,14 @@ class _TileConsts:
         if p is None or not (np.array_equal(arr, p.array) or
                              (p.chunked and arr.shape[1:] == p.array.shape[1:]
                               and np.array_equal(arr, p.array[:arr.shape[0]]))):
-            # a shape descriptor of this tile (dims, inner sizes): a small constant of its own
+            # a shape descriptor of this tile (dims, strides, inner sizes): a local array of
+            # the compute function, so that the kernel reads it from the core's stack (L1 on
+            # the GAP8's cluster), not from L2; a large one a constant of its own
+            if arr.size <= LOCAL_DESCRIPTOR_MAX:
+                local = f"d_{key}"
+                vals = ", ".join(c_int(v) for v in arr.reshape(-1).tolist())
+                self.blocks.append(f"const {CTYPES[dtype]} {local}[{arr.size}] = {{{vals}}};")
+                return local
             digest = hashlib.sha256(arr.tobytes() + str(arr.shape).encode()).hexdigest()[:8]
             name = f"{self.layer_prefix}_{key}_{digest}"
             self.extra[name] = (arr, dtype)
