@@ -16,6 +16,7 @@ from ddnd_deploy.budget.budget import compute_budget
 from ddnd_deploy.budget.report import write_reports
 from ddnd_deploy.data.frames import frame_to_input, load_frames
 from ddnd_deploy.emit.writer import MARKER as EMIT_MARKER
+from ddnd_deploy.emit.link import sdk_missing
 from ddnd_deploy.emit.writer import build_program, default_placement, emit
 from ddnd_deploy.export.onnx_export import export_onnx
 from ddnd_deploy.fileio import check_output, check_replaceable, output_set, planned_files, resolve_output_dir, write_text
@@ -41,6 +42,13 @@ class PipelineResult:
     verify: dict | None = None
     budget: dict | None = None
 
+
+
+def _link_wanted() -> bool:
+    """Link the GAP8 image at the emit stage (emit.link): where the GAP SDK is set up, unless
+    DDND_EMIT_LINK says no (as for ``emit --no-link``)."""
+    off = os.environ.get("DDND_EMIT_LINK", "").strip().lower() in ("0", "false", "no", "off", "n", "f")
+    return sdk_missing() is None and not off
 
 def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/holdout", target="gap8",
                  build_dir="build", reports="reports", rv32_frames: int | None = None, method: str | None = None,
@@ -90,8 +98,11 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     profile = load_target(target)
     placement = default_placement(graph)        # what `ddnd-deploy emit` uses too
     c_dir = build_dir / target
-    emit(graph, c_dir, target=target)
-    stage("emit", c_dir, t, f"{len(graph.nodes)} kernels, {len(placement)} layers' weights in L3")
+    memory = {}
+    emit(graph, c_dir, target=target, link=memory if _link_wanted() else None)
+    linked = (f"; linked image: L2 {memory['l2_free_bytes']:,} B free beside the runtime heap, "
+              f"L1 {memory['l1_free_bytes']:,} B free" if memory.get("kind") == "linked" else "")
+    stage("emit", c_dir, t, f"{len(graph.nodes)} kernels, {len(placement)} layers' weights in L3{linked}")
 
     t = time.perf_counter()
     program = build_program(graph, profile)     # the plan the C was emitted with

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -12,6 +13,9 @@ from ddnd_deploy.cli import cli
 from ddnd_deploy.errors import DDNDError
 
 REPO = Path(__file__).resolve().parents[1]
+# emit and pipeline link the GAP8 image where the GAP SDK is set up (about 25 s a time): the
+# suite does that only where a test asks for it (tests/test_emit.py, emit --link)
+os.environ.setdefault("DDND_EMIT_LINK", "0")
 SHARED = REPO.parent / "shared"
 OAKD = SHARED / "data" / "oakd-indoor"
 

@@ -309,3 +309,50 @@ def test_cli_emit_flying_law_writes_simulates_law(cli_run, tiny, tmp_path):
     paper = (tmp_path / "paper").as_posix()
     assert cli_run("emit", tiny[0], "-o", paper).exit_code == 0
     assert "options 0:" in (tmp_path / "paper" / "ddnd_control_params.h").read_text()
+
+
+def test_emit_link_checks_the_real_l2_and_l1(monkeypatch, tiny, tmp_path):
+    """The linked image's L2 and L1 decide: too little heap left beside it, or an L1 block that
+    does not fit beside its static L1 and the stacks, is DoesNotFit (exit 3) naming the memory
+    and the bytes over; a linker's region overflow likewise."""
+    import dataclasses
+
+    from ddnd_deploy.emit import link
+    from ddnd_deploy.errors import DoesNotFit
+    from ddnd_deploy.targets.profile import load_target
+
+    gap8 = load_target("gap8")
+    use = {"l2_static_bytes": 500_000, "l1_static_bytes": 2_000}
+    monkeypatch.setattr(link, "gap8_elf_use", lambda elf: dict(use))
+    with pytest.raises(DoesNotFit, match=r"^L2: .* 8,000 bytes over"):
+        link.check_linked("x.elf", dataclasses.replace(gap8, l2_reserved={"runtime_heap": 32_288}), 1000)
+    with pytest.raises(DoesNotFit, match=r"^L1: .* 1,000 bytes over"):
+        link.check_linked("x.elf", dataclasses.replace(gap8, l1_reserved={"cluster_stacks": 9_000}), 55_536)
+    ok = link.check_linked("x.elf", gap8, 1000)
+    assert ok["kind"] == "linked" and ok["l2_free_bytes"] == 524_288 - 500_000 - gap8.l2_reserved["runtime_heap"]
+    assert link.OVERFLOW.search("ld: region `L2' overflowed by 385864 bytes").groups() == ("L2", "385864")
+
+
+@pytest.mark.skipif(__import__("ddnd_deploy.emit.link", fromlist=["x"]).sdk_missing() is not None,
+                    reason="no GAP SDK (../shared/gvsoc/setup)")
+def test_cli_emit_links_the_gap8_image_where_the_sdk_is(cli_run, tiny, tmp_path):
+    import json
+
+    out = tmp_path / "linked"
+    res = cli_run("emit", tiny[0], "-o", out, "--link", "--json")
+    assert res.exit_code == 0, res.output
+    memory = json.loads(res.stdout)["memory"]
+    assert memory["kind"] == "linked" and memory["l2_free_bytes"] > 0 and memory["l1_free_bytes"] > 0
+    assert 100_000 < memory["l2_static_bytes"] < 524_288
+    assert "linked GAP8 image" in res.stderr
+
+
+def test_emit_without_the_sdk_says_its_l2_check_is_the_estimate(monkeypatch, tiny, tmp_path):
+    from ddnd_deploy.emit import writer
+
+    monkeypatch.setattr(writer, "sdk_missing", lambda: "no GAP SDK (test)")
+    memory = {}
+    emit(tiny[1], tmp_path / "est", link=memory)
+    assert memory["kind"] == "estimate" and memory["why"] == "no GAP SDK (test)"
+    assert memory["l2_used_bytes"] + memory["l2_free_bytes"] == 524_288
+    assert not (tmp_path / "est" / "BUILD").exists()

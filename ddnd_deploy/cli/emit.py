@@ -36,14 +36,18 @@ from ddnd_deploy.fileio import check_output, check_replaceable, resolve_output_d
 @click.option("--frames", type=click.Path(path_type=Path, exists=True), default=None,
               help="Image folder for --check (frames resized to the model input).")
 @rounding_option
+@click.option("--link/--no-link", default=None, envvar="DDND_EMIT_LINK",
+              help="Link the GAP8 image with the GAP SDK and check its real L2 and L1 use (exit 3 when it "
+                   "does not fit) [default: when the SDK is set up; without it the budget's estimate].")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_avoid, flying_law, cruise_speed,
-         window, check, frames, rounding, as_json):
+         window, check, frames, rounding, link, as_json):
     """Write integer-only C for MODEL (a QDQ ONNX) into OUTPUT_DIR: weights, ddnd_network.{c,h},
     ddnd_control, the GAP8 PMSIS application and the host harness (host/)."""
     # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
     from ddnd_deploy.control.arbitration import ControlConfig
     from ddnd_deploy.control.law import FLYING_LAW
+    from ddnd_deploy.emit.link import sdk_missing
     from ddnd_deploy.emit.writer import MARKER, emit as emit_c
     from ddnd_deploy.quant.lower import lower_qdq
 
@@ -56,11 +60,24 @@ def emit(model, target, output_dir, planner, output_name, hfov, c_avoid, lambda_
     law = dict(FLYING_LAW) if flying_law else dict(c_avoid=0.1, lambda_avoid=1.0)
     law.update({k: v for k, v in (("c_avoid", c_avoid), ("lambda_avoid", lambda_avoid)) if v is not None})
     cfg = ControlConfig(hfov_deg=hfov, window=window, cruise_speed=cruise_speed, **law)
+    if link and sdk_missing():
+        raise DDNDError(f"emit --link: {sdk_missing()}")
+    memory = {}
     files = emit_c(graph, output_dir, target, cfg, planner, output=output_name,
-                   model_name=model.name)
+                   model_name=model.name, link=memory if link is not False else None)
     summary = {"output_dir": str(output_dir), "files": [str(f) for f in files],
                "nodes": len(graph.nodes), "macs": graph.macs, "param_bytes": graph.param_bytes,
                "rounding": graph.rounding}
+    if memory:
+        summary["memory"] = memory
+        if memory["kind"] == "linked":
+            click.echo(f"linked GAP8 image: L2 {memory['l2_static_bytes']:,} B static + {memory['l2_runtime_heap_bytes']:,} B "
+                       f"runtime heap, {memory['l2_free_bytes']:,} B free; L1 {memory['l1_static_bytes']:,} B static + "
+                       f"{memory['l1_block_bytes']:,} B block + {memory['l1_stacks_bytes']:,} B stacks/runtime, "
+                       f"{memory['l1_free_bytes']:,} B free", err=True)
+        else:
+            click.echo(f"L2 check: the budget's estimate ({memory['l2_used_bytes']:,} B used, "
+                       f"{memory['l2_free_bytes']:,} B free), not a linked image: {memory['why']}", err=True)
     if checks:
         import numpy as np
 

@@ -21,6 +21,7 @@ from ddnd_deploy.control.arbitration import ControlConfig
 from ddnd_deploy.control.fixedpoint import control_params
 from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_array
 from ddnd_deploy.emit.cnames import c_comment, c_string
+from ddnd_deploy.emit.link import check_linked, link_gap8, sdk_missing
 from ddnd_deploy.emit.tiled import layer_source, tiled_layers
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.budget.layers import as_layer_graph
@@ -308,15 +309,20 @@ def control_source(graph, cfg: ControlConfig, output: str | None = None) -> str:
 
 def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = ControlConfig(),
          plan_strategy: str = "greedy", placement: dict[str, str] | None = None,
-         output: str | None = None, model_name: str = "ddnd", profile=None) -> list[Path]:
-    """Write the whole C application for ``graph`` into out_dir (atomically); the file list."""
+         output: str | None = None, model_name: str = "ddnd", profile=None,
+         link: dict | None = None) -> list[Path]:
+    """Write the whole C application for ``graph`` into out_dir (atomically); the file list.
+
+    ``link``: a dict to fill with the L2 / L1 check of the application: the linked image's
+    (emit.link, where the GAP SDK is set up: it is built in the folder before it replaces the
+    old one, DoesNotFit when it does not fit) or else the budget's estimate, marked so."""
     if target != "gap8":
         raise DDNDError(f"unknown emit target {target!r}; the supported target is gap8")
     out_dir = resolve_output_dir(out_dir)
     check_replaceable(out_dir, MARKER)
     profile = profile or load_target("gap8")
     prog = build_program(graph, profile, plan_strategy, placement)
-    program_budget(graph, profile, prog)     # exits 3 when L2 cannot hold it
+    budget = program_budget(graph, profile, prog)     # exits 3 when L2 cannot hold it
     generated = network_sources(graph, plan_strategy, placement, output, model_name, profile, prog)
     generated["ddnd_control_params.h"] = control_source(graph, cfg, output)
     with atomic_dir(out_dir, MARKER) as tmp:
@@ -329,4 +335,12 @@ def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = 
         for name, text in generated.items():
             (tmp / name).write_text(text)
         (tmp / "ddnd_l3.bin").write_bytes(prog.l3_image)
-    return sorted(p for p in out_dir.rglob("*") if p.is_file() and p.name != MARKER)
+        if link is not None:
+            reason = sdk_missing()
+            if reason is None:
+                link.update(check_linked(link_gap8(tmp), profile, prog.l1_bytes))
+            else:
+                link.update({"kind": "estimate", "why": reason, "l2_used_bytes": budget["l2_used_bytes"],
+                             "l2_free_bytes": budget["l2"]["free"], "l1_block_bytes": prog.l1_bytes})
+    return sorted(p for p in out_dir.rglob("*") if p.is_file() and p.name != MARKER
+                  and "BUILD" not in p.relative_to(out_dir).parts)
