@@ -197,3 +197,66 @@ def test_concat_inputs_are_written_in_place(tiny):
     assert {tl.node.name for tl in prog.layers if tl.node.op == "concat" and tl.tiles.alias} == \
         {n.name for n in alone}
     assert prog.plan.conflicts() == []
+
+
+@pytest.fixture(scope="module")
+def spilled(tmp_path_factory, oakd_dir):
+    """The seeded student at 64x80 emitted for a target TOML whose L2 is 40 B short of what the
+    program needs without spills: the plan spills activations to L3."""
+    from ddnd_deploy.emit.writer import l2_need
+    from ddnd_deploy.quant.lower import lower_qdq
+    from ddnd_deploy.targets.profile import TARGETS_DIR, load_target
+    from tests.conftest import tiny_student
+
+    d = tmp_path_factory.mktemp("spill")
+    _, qdq, frames = tiny_student(d, oakd_dir, 64, 80, n_frames=6)
+    graph = lower_qdq(qdq)
+    gap8 = load_target("gap8")
+    whole = build_program(graph, gap8)
+    need = l2_need(graph, gap8, whole.plan, whole.layers, whole.staging_bytes)
+    toml = d / "small_l2.toml"
+    toml.write_text((TARGETS_DIR / "gap8.toml").read_text().replace("size = 524_288 ", f"size = {need - 40} ", 1))
+    small = load_target(toml)
+    assert small.l2_size == need - 40 and not whole.spills
+    out = d / "gap8"
+    emit(graph, out, profile=small)
+    return graph, [np.squeeze(f) for f in frames[4:6]], out, build_program(graph, small), small
+
+
+def test_a_short_l2_spills_activations_to_l3(spilled):
+    from ddnd_deploy.budget.budget import compute_budget
+    from ddnd_deploy.budget.memory import RELOAD
+
+    graph, _, _, prog, small = spilled
+    assert prog.spills and prog.l3_act_bytes >= sum(s.nbytes for s in prog.spills)
+    b = compute_budget(graph, small, program=prog)          # fits (it raised before the spill)
+    assert b["l2_used_bytes"] <= small.l2_size
+    assert b["l3"]["activation_tensors"] == [s.tensor for s in prog.spills]
+    assert b["traffic"]["l2_to_l3"] == sum(s.nbytes for s in prog.spills)
+    for s in prog.spills:       # out after its producer, back before its first reader
+        assert s.producer + 1 < s.reload and s.l3_addr >= prog.l3_bytes
+        first, last = prog.plan.lifetimes[s.tensor]
+        assert first == last == s.producer and prog.plan.lifetimes[s.tensor + RELOAD][0] == s.reload
+    assert not prog.plan.conflicts()
+
+
+def test_spilled_program_is_bit_exact_and_moves_the_planned_bytes(spilled, tmp_path):
+    from ddnd_deploy.emit.check import compare_with_oracle
+
+    graph, frames, out, prog, _ = spilled
+    entry = compare_with_oracle(out, graph, frames, "asan")
+    assert entry["bit_exact"], entry["mismatched_elements"]
+    (out / "traffic_main.c").write_text(DUMP_MAIN)
+    exe = build.build_host(out, tmp_path / "traffic", SOURCES, sanitize=True)
+    img = tmp_path / "img.raw"
+    img.write_bytes(np.ascontiguousarray(frames[0], np.uint8).tobytes())
+    res = build.run(exe, [img])
+    assert res.returncode == 0, res.stderr
+    measured = {int(a): (int(b), int(c), int(d)) for a, b, c, d in
+                (ln.split() for ln in res.stdout.splitlines())}
+    for tl in prog.layers:
+        tr = tl.tiles.traffic()
+        l3 = tl.param_frame_bytes("L3")
+        back, _ = prog.spill_bytes(tl.tiles.index)
+        assert measured[tl.tiles.index] == (l3 + back, tr["l2_to_l1"] + tl.param_frame_bytes("L2") + l3,
+                                            tr["l1_to_l2"]), tl.tiles.name

@@ -196,15 +196,20 @@ def resolve_slots(slots: dict[str, tuple[str, int]]) -> dict[str, tuple[str, int
     return out
 
 
+RELOAD = "@reload"      # the buffer of a tensor spilled to L3 after its producer, read back for its consumers
+
+
 def tensor_buffers(graph, exclude: set[str] = frozenset(), include: set[str] | None = None,
                    inplace: bool = True, slots: dict[str, tuple[str, int]] | None = None,
-                   ) -> tuple[list[Buffer], dict[str, str]]:
+                   splits: dict[str, int] | None = None) -> tuple[list[Buffer], dict[str, str]]:
     """Lifetimes of the graph's activation buffers (aliases folded into their roots).
 
     ``exclude`` names root tensors placed elsewhere (e.g. spilled to L3); ``include``, when
     given, keeps only those roots; ``slots`` places tensors inside another tensor's buffer at
     a byte offset (a concat's inputs written straight into their part of its output), so they
-    share its lifetime. Returns the buffers and the alias map (tensor -> root).
+    share its lifetime; ``splits`` (root -> step) spills a root to L3 after the step that writes it
+    and reads it back before that step: two buffers, the root's over its producer's step and
+    ``root + RELOAD`` from the step on. Returns the buffers and the alias map (tensor -> root).
     """
     g: LayerGraph = as_layer_graph(graph)
     last_step = max(len(g.layers) - 1, 0)
@@ -225,6 +230,10 @@ def tensor_buffers(graph, exclude: set[str] = frozenset(), include: set[str] | N
     for name, f in first.items():
         if name in exclude or name not in g.tensors or (include is not None and name not in include):
             continue
+        if splits and name in splits:
+            buffers.append(Buffer(name, g.tensors[name].nbytes, f, f))
+            buffers.append(Buffer(name + RELOAD, g.tensors[name].nbytes, splits[name], last.get(name, f)))
+            continue
         buffers.append(Buffer(name, g.tensors[name].nbytes, f, last.get(name, f)))
     return sorted(buffers, key=lambda b: (b.first, b.name)), aliases
 
@@ -240,18 +249,20 @@ def live_bytes_per_step(buffers: list[Buffer], steps: int, alignment: int = 1) -
 
 def plan_memory(graph, strategy: str = "greedy", alignment: int = 8, exclude: set[str] = frozenset(),
                 include: set[str] | None = None, inplace: bool = True,
-                slots: dict[str, tuple[str, int]] | None = None) -> MemoryPlan:
+                slots: dict[str, tuple[str, int]] | None = None,
+                splits: dict[str, int] | None = None) -> MemoryPlan:
     """Plan the activation arena of ``graph`` (IntGraph or LayerGraph).
 
     Returns a MemoryPlan with per-tensor offsets and the arena size, beside the naive sum, the
     live-set lower bound and the step/layer where the live set peaks. ``exclude``/``include``
     select root tensors (L2 arena without the L3-spilled ones, or an L3 plan of those alone);
-    ``inplace`` lets lut/requant write over a dying input (see ``alias_map``).
+    ``inplace`` lets lut/requant write over a dying input (see ``alias_map``); ``splits``: tensors
+    spilled to L3 and read back (tensor_buffers).
     """
     g = as_layer_graph(graph)
     if strategy not in PLANNERS:
         raise ValueError(f"unknown planner '{strategy}': choose one of {sorted(PLANNERS)}")
-    buffers, aliases = tensor_buffers(g, exclude, include, inplace, slots)
+    buffers, aliases = tensor_buffers(g, exclude, include, inplace, slots, splits)
     slot_at = resolve_slots(slots or {})
     offsets = PLANNERS[strategy]().place(buffers, alignment)
     sizes = {b.name: b.size for b in buffers}

@@ -97,8 +97,15 @@ def program_budget(graph, profile, prog, elf: str | None = None, gap8_elf: str |
         tr = lt.traffic()
         cyc = layer_latency(layer, g, tl, tr, profile, since_l3)
         since_l3 = cyc.pop("since_l3")
+        back, out_l3 = prog.spill_bytes(lt.index) if prog.spills else (0, 0)
+        if back or out_l3:      # spilled activations, moved between layers (blocking)
+            moves = sum(math.ceil(b / profile.l3_bytes_per_cycle) + profile.l3_latency_cycles
+                        for b in (back, out_l3) if b)
+            cyc["l3"] += moves
+            cyc["total"] += moves
+            traffic["l2_to_l3"] = traffic.get("l2_to_l3", 0) + out_l3
         total += cyc["total"]
-        l3b = tl.param_frame_bytes("L3")
+        l3b = tl.param_frame_bytes("L3") + back
         traffic["l3_to_l2"] += l3b
         traffic["l2_to_l1"] += tr["l2_to_l1"] + tr["param_to_l1"]
         traffic["l1_to_l2"] += tr["l1_to_l2"]
@@ -110,7 +117,8 @@ def program_budget(graph, profile, prog, elf: str | None = None, gap8_elf: str |
             "activation_bytes": sum(g.tensors[x].nbytes for x in (*layer.inputs, *layer.outputs)),
             "placement": {"weights": "/".join(sorted(w_where)) if w_where else "-", "activations": "L2"},
             "tile": tile_dict(lt), "l3_bytes": l3b,
-            "traffic": {"l3_to_l2": l3b, "l2_to_l1": tr["l2_to_l1"] + tr["param_to_l1"], "l1_to_l2": tr["l1_to_l2"]},
+            "traffic": {"l3_to_l2": l3b, "l2_to_l1": tr["l2_to_l1"] + tr["param_to_l1"], "l1_to_l2": tr["l1_to_l2"],
+                        **({"l2_to_l3": out_l3} if out_l3 else {})},
             "cycles": cyc,
         })
     weights_l2 = sum(p.nbytes for tl in prog.layers for p in tl.params if p.where == "L2")
@@ -142,9 +150,10 @@ def program_budget(graph, profile, prog, elf: str | None = None, gap8_elf: str |
                "weights": weights_l2, "arena": prog.arena_bytes, "staging": prog.staging_bytes,
                "free": profile.l2_size - l2_used},
         "l3_bytes": weights_l3,
-        "l3": {"size": profile.l3_size, "weights": weights_l3, "activations": 0,
+        "l3": {"size": profile.l3_size, "weights": weights_l3, "activations": prog.l3_act_bytes,
                "weights_layers": [tl.node.name for tl in prog.layers if any(p.where == "L3" for p in tl.params)],
-               "activation_tensors": [], "traffic_bytes_per_inference": traffic["l3_to_l2"]},
+               "activation_tensors": [sp.tensor for sp in prog.spills or ()],
+               "traffic_bytes_per_inference": traffic["l3_to_l2"] + traffic.get("l2_to_l3", 0)},
         "l1": {"size": profile.l1_size, "usable": profile.l1_usable, "max_tile_bytes": prog.l1_bytes,
                "tiles": sum(tl.tiles.n_tiles for tl in prog.layers)},
         "traffic": traffic,
@@ -166,7 +175,7 @@ def program_budget(graph, profile, prog, elf: str | None = None, gap8_elf: str |
         # the linked image is the truth: its static L2 is what is used, the rest is heap
         budget["l2_used_bytes"] = use["l2_static_bytes"]
         budget["l2"]["free"] = use["l2_heap_free_bytes"]
-    if weights_l3 > profile.l3_size:
+    if weights_l3 + prog.l3_act_bytes > profile.l3_size:
         biggest = max(prog.layers, key=lambda tl: sum(p.nbytes for p in tl.params if p.where == "L3"))
         raise DoesNotFit(f"L3: the weights placed in L3 take {weights_l3:,} B of {profile.l3_size:,} B "
                          f"({weights_l3 - profile.l3_size:,} bytes over; the largest is layer {biggest.node.name!r})")

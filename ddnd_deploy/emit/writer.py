@@ -25,7 +25,7 @@ from ddnd_deploy.emit.link import check_linked, link_gap8, sdk_missing
 from ddnd_deploy.emit.tiled import layer_source, tiled_layers
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.budget.layers import as_layer_graph
-from ddnd_deploy.budget.memory import alias_map, align_up, plan_memory
+from ddnd_deploy.budget.memory import RELOAD, alias_map, align_up, plan_memory
 from ddnd_deploy.budget.program_budget import program_budget
 from ddnd_deploy.fileio import atomic_dir, check_replaceable, resolve_output_dir
 from ddnd_deploy.targets.profile import load_target
@@ -91,8 +91,8 @@ def concat_slots(graph) -> dict[str, tuple[str, int]]:
     return slots
 
 
-def _plan(graph, strategy: str):
-    plan = plan_memory(graph, strategy=strategy, alignment=8, slots=concat_slots(graph))
+def _plan(graph, strategy: str, splits: dict[str, int] | None = None):
+    plan = plan_memory(graph, strategy=strategy, alignment=8, slots=concat_slots(graph), splits=splits)
     missing = [t for t in graph.tensors if t not in plan.offsets]
     if missing or plan.conflicts():
         raise DDNDError(f"memory plan is unusable: missing {missing[:3]}, conflicts {plan.conflicts()[:3]}")
@@ -137,6 +137,78 @@ class Program:
     arena_bytes: int
     l3_image: bytes
     l3_reads: list = None       # (L3 address, bytes, staging offset) in the order the program reads
+    spills: list = None         # Spill: activations moved to L3 after their producer and back
+    l3_act_bytes: int = 0       # HyperRAM after the L3 image that holds them
+
+    def layer_offsets(self, step: int) -> dict[str, int]:
+        """Arena offsets as layer ``step`` sees them: a spilled tensor at its reload buffer
+        from its reload step on."""
+        offs = self.plan.offsets
+        moved = {s.tensor: offs[s.tensor + RELOAD] for s in self.spills or () if step >= s.reload}
+        return {**offs, **moved} if moved else offs
+
+    def spill_bytes(self, step: int) -> tuple[int, int]:
+        """(L3 -> L2, L2 -> L3) activation bytes moved at layer ``step`` (before / after it)."""
+        return (sum(s.nbytes for s in self.spills or () if s.reload == step),
+                sum(s.nbytes for s in self.spills or () if s.producer == step))
+
+
+@dataclass(frozen=True)
+class Spill:
+    """An activation tensor the plan keeps in L3 (HyperRAM) between its producer and its first
+    consumer: written there after step ``producer``, read back into its reload buffer before
+    step ``reload``."""
+
+    tensor: str
+    producer: int
+    reload: int
+    l3_addr: int
+    nbytes: int
+
+
+def l2_need(graph, profile, plan, layers, staging: int, camera_bytes: int = CAMERA_BYTES) -> int:
+    """The L2 bytes of a program (program_budget's sum): reserved entries but the camera frame
+    (it lives in the arena), weights kept in L2, the arena, the staging buffer."""
+    inp = graph.tensors[graph.inputs[0]]
+    in_off = plan.offsets[graph.inputs[0]]
+    cam_off = 0 if in_off >= camera_bytes else align_up(in_off + inp.nbytes, 8)
+    reserved = sum(v for k, v in profile.l2_reserved.items() if k != "camera_frame")
+    weights = sum(p.nbytes for tl in layers for p in tl.params if p.where == "L2")
+    return reserved + weights + max(plan.arena_bytes, cam_off + camera_bytes, 8) + staging
+
+
+def choose_spills(graph, profile, plan, layers, staging: int, strategy: str) -> tuple[object, dict[str, int]]:
+    """When L2 is short: spill, one at a time, the largest tensor that is live but idle (written
+    before, first read after) at the arena's peak step, until the program fits or none is left.
+    The plan and {tensor: reload step}."""
+    splits: dict[str, int] = {}
+    if l2_need(graph, profile, plan, layers, staging) <= profile.l2_size:
+        return plan, splits
+    g = as_layer_graph(graph)
+    aliased = set(plan.aliases) | set(plan.aliases.values()) | set(concat_slots(graph))
+    aliased |= {root for root, _ in concat_slots(graph).values()}
+    fixed = set(graph.inputs) | set(graph.outputs) | aliased
+    readers: dict[str, list[int]] = {}
+    writer: dict[str, int] = {}
+    for step, layer in enumerate(g.layers):
+        for t in layer.inputs:
+            readers.setdefault(t, []).append(step)
+        for t in layer.outputs:
+            writer.setdefault(t, step)
+    need, tried = l2_need(graph, profile, plan, layers, staging), set()
+    while need > profile.l2_size:
+        peak = plan.peak_step
+        idle = [t for t, p in writer.items() if t not in fixed and t not in splits and t not in tried
+                and t in readers and not layers[p].tiles.alias and p < peak < min(readers[t])]
+        if not idle:
+            break
+        t = max(idle, key=lambda n: (graph.tensors[n].nbytes, n))
+        tried.add(t)
+        trial = _plan(graph, strategy, {**splits, t: min(readers[t])})
+        trial_need = l2_need(graph, profile, trial, layers, staging)
+        if trial_need < need:        # (the camera frame may hold the arena up: then it does not help)
+            splits[t], plan, need = min(readers[t]), trial, trial_need
+    return plan, splits
 
 
 def l3_reads(layers) -> list[tuple[int, int]]:
@@ -201,13 +273,20 @@ def build_program(graph, profile=None, plan_strategy: str = "greedy",
                 l3 += bytes(-len(l3) % 8)
     reads = l3_reads(layers)
     offsets, staging = staging_layout(reads)
+    plan, splits = choose_spills(graph, profile, plan, layers, staging, plan_strategy)
+    spills, act = [], 0
+    for t, step in sorted(splits.items(), key=lambda kv: (kv[1], kv[0])):
+        producer = plan.lifetimes[t][0]
+        nbytes = graph.tensors[t].nbytes
+        spills.append(Spill(t, producer, step, align_up(len(l3), 8) + act, nbytes))
+        act += align_up(nbytes, 8)
     inp = graph.tensors[graph.inputs[0]]
     in_off = plan.offsets[graph.inputs[0]]
     cam_off = 0 if in_off >= camera_bytes else align_up(in_off + inp.nbytes, 8)
     arena = max(plan.arena_bytes, cam_off + camera_bytes, 8)
     l1 = max([tl.tiles.l1_bytes for tl in layers] + [8])
     return Program(plan, layers, l1, len(l3), staging, cam_off, arena, bytes(l3),
-                   [(a, n, o) for (a, n), o in zip(reads, offsets)])
+                   [(a, n, o) for (a, n), o in zip(reads, offsets)], spills, act)
 
 
 def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, str] | None = None,
@@ -228,7 +307,7 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         if tl.tiles.alias:
             table.append(f"    NULL, /* {tl.tiles.index:03d} {tl.node.op}: written in place, no work */")
             continue
-        sources.append(layer_source(tl, graph, plan.offsets, extra))
+        sources.append(layer_source(tl, graph, prog.layer_offsets(tl.tiles.index), extra))
         table.append(f"    &L{tl.tiles.index:03d},")
         n_tiles += tl.tiles.n_tiles
         for p in tl.params:
@@ -256,6 +335,12 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         tensor_comments="\n".join(comments) + "\n", layer_sources="\n".join(sources),
         layer_table="\n".join(table), n_tiles=n_tiles, l1_bytes=prog.l1_bytes,
         l3_bytes=prog.l3_bytes, staging_bytes=prog.staging_bytes, camera_offset=prog.camera_offset,
+        n_moves=2 * len(prog.spills),
+        moves="\n".join(f"    {{{s.producer}, 1, {plan.offsets[s.tensor]}u, {s.l3_addr}u, {s.nbytes}u}}, "
+                         f"/* {c_comment(s.tensor, 50)} to L3 */\n"
+                         f"    {{{s.reload}, 0, {plan.offsets[s.tensor + RELOAD]}u, {s.l3_addr}u, {s.nbytes}u}}, "
+                         f"/* and back */" for s in prog.spills) or "    {0, 0, 0u, 0u, 0u},",
+        l3_act_bytes=prog.l3_act_bytes,
         n_l3_reads=len(prog.l3_reads), l3_reads="\n".join(f"    {{{a}u, {n}u, {o}u}}," for a, n, o in prog.l3_reads)
         or "    {0u, 0u, 0u},",
         camera_bytes=CAMERA_BYTES,
@@ -284,6 +369,9 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
     l3_c = ("/* ddnd_l3_image.c: the L3 image (ddnd_l3.bin) for host and qemu builds (generated);\n"
             " * the GAP8 application loads ddnd_l3.bin into HyperRAM instead. */\n#include <stdint.h>\n\n"
             f"const uint32_t ddnd_l3_image_bytes = {prog.l3_bytes}u;\n"
+            "/* the activations the plan spills to L3, after the image */\n"
+            f"uint8_t ddnd_l3_act[{max(prog.l3_act_bytes, 8)}];\n"
+            f"const uint32_t ddnd_l3_act_bytes = {prog.l3_act_bytes}u;\n\n"
             + c_array("ddnd_l3_image", np.frombuffer(image, dtype=np.uint8), "uint8", qualifiers="const"))
     return {
         "ddnd_network.h": fill("network/ddnd_network.h.tmpl", **fields),

@@ -61,7 +61,9 @@ static inline int32_t ddnd_sdot4(int32_t acc, uint32_t a, uint32_t b)
  *   ddnd_port_l3_read_start  starts such a copy (on the GAP8 the FC's HyperRAM driver runs it
  *                            while the cluster computes), ddnd_port_l3_read_wait waits for it
  *                            and counts its bytes (in the layer that uses them);
- *   ddnd_port_traffic        bytes moved: [0] L3 -> L2, [1] L2 -> L1, [2] L1 -> L2.
+ *   ddnd_port_l3_write       copies bytes of L2 to L3 after the image (an activation the plan
+ *                            spills there; blocking);
+ *   ddnd_port_traffic        bytes moved: [0] L3 -> L2, [1] L2 -> L1, [2] L1 -> L2, [3] L2 -> L3.
  * The GAP8 uses the cluster DMA and the HyperRAM driver; the host and qemu copy with memcpy
  * (ddnd_port_mem.c), so the same tiled program runs everywhere. DDND_FOR_MY_CORES runs the
  * compute step of a tile for the calling core on the GAP8, for every core in turn elsewhere
@@ -97,7 +99,8 @@ void ddnd_port_dma_wait(ddnd_dma_t *d);
 void ddnd_port_l3_read(void *l2, uint32_t l3_addr, uint32_t bytes);
 void ddnd_port_l3_read_start(ddnd_l3_req_t *r, void *l2, uint32_t l3_addr, uint32_t bytes);
 void ddnd_port_l3_read_wait(ddnd_l3_req_t *r);
-extern uint32_t ddnd_port_traffic[3];
+void ddnd_port_l3_write(uint32_t l3_addr, const void *l2, uint32_t bytes);
+extern uint32_t ddnd_port_traffic[4];
 
 /* Write a NUL-terminated string to the console (stdout). */
 void ddnd_port_print(const char *text);

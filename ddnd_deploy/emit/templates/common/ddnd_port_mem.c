@@ -9,8 +9,22 @@
 
 extern const uint8_t ddnd_l3_image[];
 extern const uint32_t ddnd_l3_image_bytes;
+extern uint8_t ddnd_l3_act[];            /* L3 after the image: spilled activations */
+extern const uint32_t ddnd_l3_act_bytes;
 
-uint32_t ddnd_port_traffic[3];
+uint32_t ddnd_port_traffic[4];
+
+/* L3 bytes [l3_addr, l3_addr + bytes) for reading: in the image or in the activations after it */
+static const uint8_t *l3_at(uint32_t l3_addr, uint32_t bytes)
+{
+    if (l3_addr + bytes <= ddnd_l3_image_bytes) {
+        return ddnd_l3_image + l3_addr;
+    }
+    if (l3_addr >= ddnd_l3_image_bytes && l3_addr - ddnd_l3_image_bytes + bytes <= ddnd_l3_act_bytes) {
+        return ddnd_l3_act + (l3_addr - ddnd_l3_image_bytes);
+    }
+    return NULL;
+}
 
 /* lines x line_bytes bytes from src (lines src_stride apart) to dst (dst_stride apart) */
 static uint32_t copy_2d(uint8_t *dst, uint32_t dst_stride, const uint8_t *src, uint32_t src_stride,
@@ -44,17 +58,27 @@ void ddnd_port_dma_wait(ddnd_dma_t *d)
 
 void ddnd_port_l3_read(void *l2, uint32_t l3_addr, uint32_t bytes)
 {
-    if (l3_addr + bytes <= ddnd_l3_image_bytes) {
-        memcpy(l2, ddnd_l3_image + l3_addr, bytes);
+    const uint8_t *src = l3_at(l3_addr, bytes);
+    if (src != NULL) {
+        memcpy(l2, src, bytes);
     }
     ddnd_port_traffic[0] += bytes;
+}
+
+void ddnd_port_l3_write(uint32_t l3_addr, const void *l2, uint32_t bytes)
+{
+    if (l3_addr >= ddnd_l3_image_bytes && l3_addr - ddnd_l3_image_bytes + bytes <= ddnd_l3_act_bytes) {
+        memcpy(ddnd_l3_act + (l3_addr - ddnd_l3_image_bytes), l2, bytes);
+    }
+    ddnd_port_traffic[3] += bytes;
 }
 
 /* Synchronous here: the copy is done when it starts; its bytes count when it is waited for. */
 void ddnd_port_l3_read_start(ddnd_l3_req_t *r, void *l2, uint32_t l3_addr, uint32_t bytes)
 {
-    if (l3_addr + bytes <= ddnd_l3_image_bytes) {
-        memcpy(l2, ddnd_l3_image + l3_addr, bytes);
+    const uint8_t *src = l3_at(l3_addr, bytes);
+    if (src != NULL) {
+        memcpy(l2, src, bytes);
     }
     r->bytes = bytes;
 }

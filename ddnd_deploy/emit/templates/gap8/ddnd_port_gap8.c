@@ -9,7 +9,7 @@
 
 #include "ddnd_port.h"
 
-uint32_t ddnd_port_traffic[3];
+uint32_t ddnd_port_traffic[4];
 struct pi_device *ddnd_port_ram;
 uint32_t ddnd_port_l3_base;
 
@@ -65,6 +65,15 @@ void ddnd_port_l3_read_wait(ddnd_l3_req_t *r)
 {
     pi_cl_ram_read_wait(&r->req);
     ddnd_port_traffic[0] += r->bytes;
+}
+
+/* A spilled activation into HyperRAM after the L3 image (blocking). */
+void ddnd_port_l3_write(uint32_t l3_addr, const void *l2, uint32_t bytes)
+{
+    pi_cl_ram_req_t req;
+    pi_cl_ram_write(ddnd_port_ram, ddnd_port_l3_base + l3_addr, (void *)l2, bytes, &req);
+    pi_cl_ram_write_wait(&req);
+    ddnd_port_traffic[3] += bytes;
 }
 
 void ddnd_port_print(const char *text)

@@ -285,7 +285,7 @@ static void ddnd_main(void)
     pi_freq_set(PI_FREQ_DOMAIN_FC, DDND_FC_FREQ_HZ);
     pi_hyperram_conf_init(&ram_conf);
     pi_open_from_conf(&g_ram, &ram_conf);
-    if (pi_ram_open(&g_ram) != 0 || pi_ram_alloc(&g_ram, &ddnd_port_l3_base, DDND_L3_BYTES + 8) != 0) {
+    if (pi_ram_open(&g_ram) != 0 || pi_ram_alloc(&g_ram, &ddnd_port_l3_base, DDND_L3_BYTES + DDND_L3_ACT_BYTES + 8) != 0) {
         printf("ddnd: HyperRAM failed to open\n");
         pmsis_exit(-1);
     }
