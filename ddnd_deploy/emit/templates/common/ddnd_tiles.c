@@ -253,13 +253,8 @@ void ddnd_run_layer(const ddnd_layer_t *L, uint8_t *arena, uint8_t *l1, uint8_t 
 #if defined(DDND_L1_GUARD)
         guard_tile(L, &g_tiles[b], l1);
 #endif
-        {
-            /* the core's own copy of the tile's geometry and pointers, on its stack (L1 on
-             * the GAP8's cluster), so that the compute function reads none of it from L2 */
-            const ddnd_tile_t tile = g_tiles[b];
-            DDND_FOR_MY_CORES(core) {
-                L->compute(&tile, DDND_LOOP_CORE(core), DDND_N_CORES);
-            }
+        DDND_FOR_MY_CORES(core) {
+            L->compute(&g_tiles[b], DDND_LOOP_CORE(core), DDND_N_CORES);
         }
 #if defined(DDND_L1_GUARD)
         ASAN_UNPOISON_MEMORY_REGION(l1, ddnd_l1_bytes);
