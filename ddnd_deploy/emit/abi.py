@@ -33,6 +33,11 @@ class ParAt(int):
     """A constant array at this byte offset of the tile's parameter buffer."""
 
 
+class LocalArr(str):
+    """A tile's small descriptor array declared in its compute function (on the core's stack:
+    L1 on the GAP8's cluster): NULL in the static struct, set in the compute function's copy."""
+
+
 def args_type(kernel: CKernel) -> str:
     return f"{kernel.name}_args_t"
 
@@ -123,7 +128,7 @@ def args_initializer(name: str, call: CCall, values: dict, scratch_bytes: int) -
                 at, p = f"DDND_AT_IN0 + {v.index}u", "NULL"
             elif isinstance(v, ParAt):
                 at, p = f"{int(v)}u", "NULL"
-            elif v is None:
+            elif v is None or isinstance(v, LocalArr):
                 at, p = "DDND_AT_PTR", "NULL"
             else:
                 at, p = "DDND_AT_PTR", v

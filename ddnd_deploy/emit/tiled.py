@@ -20,9 +20,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ddnd_deploy.budget.program import ITEMSIZE, DoesNotFit, LayerTiles, Operand, align, choose_tiles
-from ddnd_deploy.emit.abi import ParAt, args_initializer
+from ddnd_deploy.emit.abi import LocalArr, ParAt, args_initializer
 from ddnd_deploy.emit.calls import node_call, placed, spec_call
-from ddnd_deploy.emit.carray import DTYPE_CODES, c_int
+from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_int
 from ddnd_deploy.emit.cnames import c_comment
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.intops.intgraph import dtype_range
@@ -30,6 +30,7 @@ from ddnd_deploy.intops.registry import spec_of
 
 MAX_IN = 4
 WHOLE_PARAMS = ("in_table",)   # tables indexed by a code, never split with the channels
+LOCAL_DESCRIPTOR_MAX = 16      # a tile's descriptor arrays up to this many entries live on the stack
 
 
 def _prod(xs) -> int:
@@ -102,7 +103,7 @@ class _TileConsts:
     parameter buffer (``ParAt``), a tile's shape descriptor an L2 constant of its own."""
 
     def __init__(self, layer: TiledLayer, extra: dict):
-        self.layer, self.extra = layer, extra
+        self.layer, self.extra, self.blocks = layer, extra, []
         self.plain_rows = layer.plain_rows
         self.by_key = {p.key: p for p in layer.params}
         self.layer_prefix = f"n{layer.tiles.index:03d}"
@@ -113,7 +114,14 @@ class _TileConsts:
         if p is None or not (np.array_equal(arr, p.array) or
                              (p.chunked and arr.shape[1:] == p.array.shape[1:]
                               and np.array_equal(arr, p.array[:arr.shape[0]]))):
-            # a shape descriptor of this tile (dims, inner sizes): a small constant of its own
+            # a shape descriptor of this tile (dims, strides, inner sizes): a local array of
+            # the compute function, so that the kernel reads it from the core's stack (L1 on
+            # the GAP8's cluster), not from L2; a large one a constant of its own
+            if arr.size <= LOCAL_DESCRIPTOR_MAX:
+                local = f"d_{key}"
+                vals = ", ".join(c_int(v) for v in arr.reshape(-1).tolist())
+                self.blocks.append(f"const {CTYPES[dtype]} {local}[{arr.size}] = {{{vals}}};")
+                return LocalArr(local)
             digest = hashlib.sha256(arr.tobytes() + str(arr.shape).encode()).hexdigest()[:8]
             name = f"{self.layer_prefix}_{key}_{digest}"
             self.extra[name] = (arr, dtype)
@@ -434,12 +442,19 @@ def layer_source(tl: TiledLayer, graph, offsets: dict[str, int], extra: dict) ->
             consts = _TileConsts(tl, extra)
             call = spec_call(sub, view, consts)
             struct = f"{tag}_a{k}"
-            structs.append(args_initializer(struct, call, placed(call, sub, consts), lt.scratch_per_core))
+            values = placed(call, sub, consts)
+            structs.append(args_initializer(struct, call, values, lt.scratch_per_core))
+            run = f"{call.kernel.name}_run(&{struct}, t, core, n_cores);"
+            locals_ = [(f.name, values[f.name]) for f in call.kernel.args if isinstance(values[f.name], LocalArr)]
+            if locals_:     # the tile's descriptors on the stack, in a copy of the static struct
+                run = ("\n        ".join(consts.blocks) + f"\n        {call.kernel.name}_args_t a = {struct};\n        "
+                       + "".join(f"a.{name} = {local};\n        " for name, local in locals_)
+                       + f"{call.kernel.name}_run(&a, t, core, n_cores);")
             conds = [f"t->c1 - t->c0 == {key[0]}", f"t->r1 - t->r0 == {key[1]}"]
             for i in range(len(lt.inputs)):
                 conds += [f"t->in_nc[{i}] == {key[2 + 3 * i]}", f"t->in_rows[{i}] == {key[3 + 3 * i]}",
                           f"t->in_pt[{i}] == {key[4 + 3 * i]}"]
-            body.append(f"    if ({' && '.join(conds)}) {{\n        {call.kernel.name}_run(&{struct}, t, core, n_cores);\n"
+            body.append(f"    if ({' && '.join(conds)}) {{\n        {run}\n"
                         "        return;\n    }\n")
         body.append("}\n")
     params = []

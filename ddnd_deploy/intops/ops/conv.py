@@ -214,7 +214,7 @@ class DwConv2d(Conv2d):
 
 class Pointwise(Conv2d):
     op = "pointwise"
-    kind = "elementwise"     # what budget/layers.py has always given it (see the issue 13 note)
+    kind = "pointwise"       # the im2col kernel's 1x1 form, priced as MACs (budget/conv_cost.py)
     kernels = (CKernel.of(
         f"ddnd_pointwise(const void *x, int32_t x_zp, const int8_t *weight, const int32_t *bias, {_RQ}, "
         "int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t cin, int32_t hw, int32_t cout, void *y, "
@@ -222,10 +222,6 @@ class Pointwise(Conv2d):
 
     def layer_kind(self, node):
         return self.kind
-
-    @property
-    def throughput(self):
-        return ("elements_per_cycle", self.op)
 
     def run(self, node, graph, env):
         x, zx, zy, (qmin, qmax), p, a = _io(node, graph, env)
