@@ -11,6 +11,8 @@ import click
 from ddnd_deploy.cli.options import ROUNDING_HELP, FiniteFloat, log
 from ddnd_deploy.fileio import check_output
 from ddnd_deploy.quant.observers import METHODS
+
+QUANT_METHODS = (*METHODS, "search")  # quant.api.QUANT_METHODS, without importing torch / onnx for --help
 from ddnd_deploy.budget.price import plan_cost
 from ddnd_deploy.emit.writer import build_program
 
@@ -19,14 +21,20 @@ from ddnd_deploy.emit.writer import build_program
 @click.argument("model", type=click.Path(dir_okay=False))
 @click.option("--calib", "calib", required=True, type=click.Path(),
               help="Calibration frames: an image folder, a video, or a text list of image paths.")
-@click.option("--method", type=click.Choice(list(METHODS)), default="mixed", show_default=True,
+@click.option("--method", type=click.Choice(list(QUANT_METHODS)), default="mixed", show_default=True,
               help="How each activation's range is chosen; mixed: minmax on the outputs and Sigmoid inputs, "
-                   "percentile elsewhere.")
+                   "percentile elsewhere; search: per tensor, the range (mixed, minmax, percentile 99.999, mse; "
+                   "snapped or not) that gives the lowest depth error on the calibration frames (minutes).")
+@click.option("--search-frames", "search_frames", type=click.IntRange(1), default=16, show_default=True,
+              help="Calibration frames (spread evenly) on which --method search measures each choice.")
 @click.option("--percentile", type=FiniteFloat(50.0, 100.0), default=99.99, show_default=True,
               help="Percentile for --method percentile or mixed.")
 @click.option("--symmetric", is_flag=True, help="Symmetric int8 activations (zero point 0).")
 @click.option("--snap/--no-snap", default=True, show_default=True,
               help="Widen int8 scales to 1/n so that integers such as ELU's -1 are exact.")
+@click.option("--exact-input/--no-exact-input", "exact_input", default=True, show_default=True,
+              help="Give the input's normalisation (a per-channel affine map of the uint8 pixel) the input's exact "
+                   "grid: the whole input range, scale not snapped, lossless.")
 @click.option("--int16-head/--int8-head", "int16_head", default=True, show_default=True,
               help="Keep the input of the Sigmoid that makes the first output (disp_0) in int16.")
 @click.option("--int16", "int16", multiple=True, metavar="NAME", help="Keep this tensor in int16 (repeatable), e.g. disp_0.")
@@ -56,7 +64,7 @@ from ddnd_deploy.emit.writer import build_program
 @click.option("--adaround-iters", type=click.IntRange(1, 100000), default=300, show_default=True, help="AdaRound steps per layer.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of AdaRound's batches.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int16, rounding, auto_int16, auto_frames,
+def quantize(model, calib, method, search_frames, percentile, symmetric, snap, exact_input, int16_head, int16, rounding, auto_int16, auto_frames,
              auto_measure, auto_pricing, limit, output, no_cache, cache_dir, cle, adaround, bias_correction,
              adaround_iters, seed, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
@@ -73,7 +81,8 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
                                               "iters": adaround_iters, "seed": seed},
                              auto_int16=auto_int16, auto_frames=auto_frames,
                              auto_measure=auto_measure, auto_pricing=auto_pricing,
-                             plan_cost=plan_cost(build_program, "gap8") if auto_int16 is not None else None)
+                             plan_cost=plan_cost(build_program, "gap8") if auto_int16 is not None else None,
+                             search_frames=search_frames, exact_input=exact_input)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
         return
@@ -88,6 +97,12 @@ def quantize(model, calib, method, percentile, symmetric, snap, int16_head, int1
     click.echo(f"tensors quantized: {summary['tensors_quantized']} ({dts})")
     click.echo(f"QuantizeLinear {q.get('QuantizeLinear', 0)}, DequantizeLinear {q.get('DequantizeLinear', 0)}")
     click.echo("float ops: " + ", ".join(f"{k} {v}" for k, v in summary["float_ops"].items()))
+    if "range_search" in summary:
+        r = summary["range_search"]
+        changed = sum(1 for c in r["chosen"].values() if c != r["candidates"][0])
+        click.echo(f"range search: {changed} of {r['tensors']} tensors changed from {r['candidates'][0]}; abs_rel on "
+                   f"{r['frames']} calibration frames {r['start_error']:.5f} -> {r['error']:.5f}"
+                   + (" (cache)" if r.get("cached") else ""))
     if "auto_int16" in summary:
         echo_auto_int16(summary["auto_int16"])
 

@@ -14,12 +14,13 @@ from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import write_bytes
 from ddnd_deploy.ir import load_graph
-from ddnd_deploy.quant.calibrate import calibrate, ort_session, quantized_tensors
+from ddnd_deploy.quant.calibrate import calibrate, input_affine_ranges, ort_session, quantized_tensors
 from ddnd_deploy.quant.fixedpoint import DEFAULT_ROUNDING, check_rounding
 from ddnd_deploy.quant.lower import ROUNDING_KEY
 from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
 from ddnd_deploy.quant.observers import METHODS
 from ddnd_deploy.quant.qdq import choose_qparams, read_qparams, write_qdq
+from ddnd_deploy.quant.range_search import searched_ranges
 from ddnd_deploy.quant.weight_rounding import equalize, improve_rounding, stderr_log
 
 # The default: minmax on the outputs and Sigmoid inputs, percentile 99.99 elsewhere, int8 scales
@@ -33,6 +34,12 @@ DEFAULT_SNAP = True
 # sigmoid's slope turns one int8 logit step into about three disparity steps). Its 65536-entry
 # table is kept as its <= 255 steps (kernels.lut_steps), so it costs 510 bytes, not 64 KiB.
 DEFAULT_INT16_HEAD = True
+# The encoder's input normalisation (x - 0.45) / 0.225 on the input's exact grid, range and unsnapped
+# scale (s_in * 1/0.225): lossless. Held-out frames: oracle abs_rel 0.00938 -> 0.00901 (calib/ 0.00835
+# -> 0.00828, the 24 oakd-indoor frames 0.00869 -> 0.00853).
+DEFAULT_EXACT_INPUT = True
+# every way ``quantize`` chooses ranges: the observers (and mixed), and ``search`` (quant/range_search.py)
+QUANT_METHODS: tuple[str, ...] = (*METHODS, "search")
 
 
 def head_sigmoid_input(graph) -> str | None:
@@ -42,7 +49,7 @@ def head_sigmoid_input(graph) -> str | None:
 
 
 def uses_percentile(method: str) -> bool:
-    return method in ("percentile", "mixed")
+    return method in ("percentile", "mixed", "search")
 
 
 def default_output(float_onnx) -> Path:
@@ -71,6 +78,8 @@ def qdq_bytes(
     auto_measure: str = "fakequant",
     auto_pricing: str = "plan",
     plan_cost=None,
+    search_frames: int = 16,
+    exact_input: bool = DEFAULT_EXACT_INPUT,
 ) -> tuple[bytes, dict]:
     """Calibrate on ``frames`` (N x H x W uint8, already model-sized) and return (QDQ bytes, info).
 
@@ -82,25 +91,42 @@ def qdq_bytes(
     ``auto_int16``: a byte budget; the tensors that buy the most disparity error per byte within it
     are kept at int16 as well (``quant.mixed``; its report is ``info["auto_int16"]``), priced by
     ``plan_cost`` (``budget.price.plan_cost(target)``, which quant does not import).
+    ``exact_input``: the per-channel affine map of the input (its normalisation) gets the whole input
+    range and an unsnapped scale, so that it is lossless (``calibrate.input_affine_ranges``).
+    ``method="search"``: each activation's range and snapping chosen by the depth error on
+    ``search_frames`` calibration frames (``quant.range_search``; its report is ``info["range_search"]``).
     """
     check_rounding(rounding)
-    if method not in METHODS:
-        raise DDNDError(f"unknown calibration method {method!r}; choose one of {', '.join(METHODS)}")
+    if method not in QUANT_METHODS:
+        raise DDNDError(f"unknown calibration method {method!r}; choose one of {', '.join(QUANT_METHODS)}")
     graph = load_graph(float_onnx)
     head = head_sigmoid_input(graph) if int16_head else None
     int16 = tuple(int16) + ((head,) if head and head not in int16 else ())
     r = {"cle": False, "adaround": False, "bias_correction": False, "iters": 300, "seed": 0, **(weight_rounding or {})}
     log = stderr_log if progress else None
     cle = equalize(graph, frames, log) if r["cle"] else []
-    ranges, info = calibrate(graph, frames, method, percentile, symmetric, cache_dir, use_cache, progress)
+    # the input's normalisation keeps the input's exact grid (lossless; calibrate.input_affine_ranges)
+    affine = input_affine_ranges(graph) if exact_input else {}
+    affine = {t: r for t, r in affine.items() if t not in int16}
+    exact, search = (), None
+    if method == "search":
+        ranges, exact, search = searched_ranges(graph, frames, percentile, int16, symmetric, snap, search_frames,
+                                                fixed=affine, cache_dir=cache_dir, use_cache=use_cache,
+                                                progress=progress)
+        info = {"cached": search["cached"], "tensors": len(ranges), "frames": int(len(frames))}
+    else:
+        ranges, info = calibrate(graph, frames, method, percentile, symmetric, cache_dir, use_cache, progress)
+    ranges = {**ranges, **affine}
+    exact = tuple(sorted(set(exact) | set(affine)))
     mixed = None
     if auto_int16 is not None:
         if plan_cost is None:
             raise DDNDError("--auto-int16 needs the target's plan cost (budget.price.plan_cost)")
         chosen, mixed = choose_int16(graph, ranges, frames, auto_int16, plan_cost, int16, symmetric, snap,
-                                     auto_frames, progress=progress, measure=auto_measure, pricing=auto_pricing)
+                                     auto_frames, progress=progress, measure=auto_measure, pricing=auto_pricing,
+                                     exact=exact)
         int16 = int16 + tuple(chosen)
-    qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap)
+    qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap, exact=exact)
     weights, rinfo = None, {}
     if r["adaround"] or r["bias_correction"]:
         weights, rinfo = improve_rounding(graph, frames, lambda w: write_qdq(graph, qparams, None, w),
@@ -112,6 +138,9 @@ def qdq_bytes(
         "ddnd.quant.percentile": f"{percentile:g}" if uses_percentile(method) else "",
         "ddnd.quant.symmetric": str(bool(symmetric)).lower(),
         "ddnd.quant.snap": str(bool(snap)).lower(),
+        "ddnd.quant.exact_input": ",".join(sorted(affine)),
+        **({"ddnd.quant.search": f"frames={min(search_frames, len(frames))};unsnapped={len(exact)}"}
+           if method == "search" else {}),
         "ddnd.quant.int16": ",".join(int16),
         "ddnd.quant.calib_frames": str(len(frames)),
         **({"ddnd.quant.auto_int16": str(int(auto_int16))} if auto_int16 is not None else {}),
@@ -143,6 +172,8 @@ def qdq_bytes(
     })
     if mixed is not None:
         info["auto_int16"] = mixed
+    if search is not None:
+        info["range_search"] = search
     return data, info
 
 
@@ -194,6 +225,8 @@ def quantize_model(
     auto_measure: str = "fakequant",
     auto_pricing: str = "plan",
     plan_cost=None,
+    search_frames: int = 16,
+    exact_input: bool = DEFAULT_EXACT_INPUT,
 ) -> dict:
     """Quantize ``float_onnx`` on frames from ``calib_src`` and write the QDQ ONNX atomically to ``out``.
 
@@ -210,7 +243,8 @@ def quantize_model(
     data, info = qdq_bytes(float_onnx, frames, method, percentile, symmetric, int16, cache_dir, use_cache, progress,
                            snap=snap, int16_head=int16_head, rounding=rounding,
                            weight_rounding=weight_rounding, auto_int16=auto_int16, auto_frames=auto_frames,
-                           auto_measure=auto_measure, auto_pricing=auto_pricing, plan_cost=plan_cost)
+                           auto_measure=auto_measure, auto_pricing=auto_pricing, plan_cost=plan_cost,
+                           search_frames=search_frames, exact_input=exact_input)
     write_bytes(out, data)
     return {
         "output": str(out),
@@ -219,6 +253,7 @@ def quantize_model(
         "percentile": percentile if uses_percentile(method) else None,
         "symmetric": bool(symmetric),
         "snap": bool(snap),
+        "exact_input": bool(exact_input),
         "rounding": rounding,
         "frames": len(names),
         "input": [1, channels, height, width],

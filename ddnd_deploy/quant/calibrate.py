@@ -55,6 +55,29 @@ def range_critical_tensors(graph: Graph) -> set[str]:
     return critical
 
 
+def input_affine_ranges(graph: Graph, input_range: tuple[float, float] = (0.0, 1.0)) -> dict[str, tuple[float, float]]:
+    """{tensor: (lo, hi)} for the per-channel affine maps of the graph input (the encoder's folded
+    ``(x - 0.45) / 0.225``: a 1x1 Conv with one weight per channel), over the whole input range.
+
+    Such a tensor takes the input's 256 levels: with this range and an unsnapped scale
+    (s_in * |w|, one channel) every level lands on its own int8 step, so its quantization loses
+    nothing on any frame (snapping it to 1/n cost 0.0004 abs_rel on the held-out frames).
+    """
+    out = {}
+    for node in graph.nodes:
+        if node.op != "Conv" or not node.inputs or node.inputs[0] not in graph.inputs:
+            continue
+        w = graph.params.get(node.inputs[1]) if len(node.inputs) > 1 else None
+        a = node.attrs
+        if w is None or w.ndim != 4 or w.shape[1:] != (1, 1, 1) or int(a.get("group", 1)) != w.shape[0] \
+                or tuple(a.get("kernel_shape", w.shape[2:])) != (1, 1) or any(a.get("pads", (0,) * 4)):
+            continue
+        b = graph.params[node.inputs[2]] if len(node.inputs) > 2 and node.inputs[2] else np.zeros(w.shape[0])
+        ends = np.stack([w.reshape(-1) * v + b.reshape(-1) for v in input_range]).astype(np.float64)
+        out[node.outputs[0]] = (float(ends.min()), float(ends.max()))
+    return out
+
+
 def default_cache_dir() -> Path:
     """``$DDND_DEPLOY_CACHE`` or ``~/.cache/ddnd-deploy``, with a ``calib`` subfolder."""
     root = os.environ.get("DDND_DEPLOY_CACHE") or Path.home() / ".cache" / "ddnd-deploy"

@@ -93,7 +93,7 @@ class Trial:
     """Builds, lowers, plans and runs the model for one set of int16 tensors."""
 
     def __init__(self, graph, ranges, symmetric: bool, snap: bool, plan_cost: PlanCost, measure: str = "fakequant",
-                 pricing: str = "plan"):
+                 pricing: str = "plan", exact=()):
         if measure not in MEASURES:
             raise DDNDError(f"unknown sensitivity measure {measure!r}; choose one of {', '.join(MEASURES)}")
         self.graph, self.ranges, self.symmetric, self.snap = graph, ranges, symmetric, snap
@@ -101,9 +101,10 @@ class Trial:
         if pricing not in PRICINGS:
             raise DDNDError(f"unknown pricing {pricing!r}; choose one of {', '.join(PRICINGS)}")
         self.measure, self.pricing = measure, pricing
+        self.exact = tuple(exact)  # tensors whose int8 scale is not snapped (``--method search``)
 
     def qdq(self, int16):
-        qparams = choose_qparams(self.graph, self.ranges, self.symmetric, tuple(int16), self.snap)
+        qparams = choose_qparams(self.graph, self.ranges, self.symmetric, tuple(int16), self.snap, exact=self.exact)
         return write_qdq(self.graph, qparams, {})
 
     def lower(self, int16):
@@ -165,11 +166,12 @@ def float_disp(graph, frames: np.ndarray) -> np.ndarray:
 def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, plan_cost: PlanCost, base_int16=(),
                symmetric: bool = False, snap: bool = True, n_frames: int = 8, target: str = "gap8",
                progress: bool = False, candidates=None, measure: str = "fakequant",
-               pricing: str = "plan") -> tuple[list, dict]:
+               pricing: str = "plan", exact=()) -> tuple[list, dict]:
     """The int16 tensors to add to ``base_int16`` within ``budget_bytes``, and the report of the choice.
 
     ``plan_cost``: see ``PlanCost``; ``target`` names its target in the report.
     ``candidates``: measure only these tensors (default: every ``candidate_roots`` tensor).
+    ``exact``: tensors whose int8 scale is not snapped (``--method search``).
     """
     if budget_bytes < 0:
         raise DDNDError(f"--auto-int16 {budget_bytes}: the byte budget must be >= 0")
@@ -177,7 +179,7 @@ def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, plan_cost: 
         raise DDNDError(f"--auto-int16 measures the output {OUTPUT!r}, which the model does not have "
                         f"(outputs: {', '.join(graph.outputs)})")
     base_int16 = list(base_int16)
-    trial = Trial(graph, ranges, symmetric, snap, plan_cost, measure, pricing)
+    trial = Trial(graph, ranges, symmetric, snap, plan_cost, measure, pricing, exact)
     base = trial.cost(trial.lower(base_int16))
     report = {"budget_bytes": int(budget_bytes), "measure": measure, "measure_means": MEASURES[measure],
               "error": "abs_rel of depth against float", "target": target,

@@ -78,8 +78,10 @@ def activation_qparams(lo: float, hi: float, dtype: str = "int8", symmetric: boo
 
 
 def choose_qparams(graph: Graph, ranges: dict, symmetric: bool = False, int16=(),
-                   snap: bool = False) -> dict[str, QParams]:
-    """QParams of every quantized tensor: input uint8 1/255, KEEP_SCALE ops inherit, int16 on request."""
+                   snap: bool = False, exact=()) -> dict[str, QParams]:
+    """QParams of every quantized tensor: input uint8 1/255, KEEP_SCALE ops inherit, int16 on request.
+
+    ``exact``: tensors whose int8 scale is not snapped even with ``snap`` (``--method search``)."""
     names = quantized_tensors(graph)
     root = {n: n for n in names}
     for node in graph.nodes:
@@ -101,7 +103,8 @@ def choose_qparams(graph: Graph, ranges: dict, symmetric: bool = False, int16=()
             if src not in ranges:
                 raise DDNDError(f"no calibration range for tensor {src!r}; recalibrate (the cache may be stale)")
             lo, hi = ranges[src]
-            qp[name] = activation_qparams(lo, hi, "int16" if src in wide else "int8", symmetric, snap)
+            qp[name] = activation_qparams(lo, hi, "int16" if src in wide else "int8", symmetric,
+                                          snap and src not in exact)
     return qp
 
 
