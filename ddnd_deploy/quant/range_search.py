@@ -1,19 +1,22 @@
 """Range search: each activation's int8 range chosen by what it does to the depth (``--method search``).
 
-No single observer suits every tensor of the student: on the held-out frames, with every other
-activation at int16, the stem's conv outputs lose 2 to 18x less depth accuracy with the MSE range
-than with the 99.99 percentile, its GELU outputs 2 to 8x less with the percentile than with the
-MSE range, and the normalised input ``(x - 0.45) / 0.225`` is lossless only with its exact
-min/max scale (the camera's 256 levels on 256 steps), which snapping to 1/n breaks.
+No single observer suits every tensor of the student. On the held-out frames, with every other
+activation at int16, the stem's second and third conv outputs cost 6 to 8x less depth abs_rel
+with the MSE range than with the 99.99 percentile, while its first GELU output costs 8x less with
+the percentile than with the MSE range.
 
-So the search tries, for every activation that owns its scale (graph order; int16 ones and the
-graph input excluded), a few candidate ranges, each from a calibration observer over the same
-frames (``CANDIDATES``), with the scale snapped to 1/n and not, and keeps the candidate that
-gives the lowest depth abs_rel against float on the search frames, every other tensor at its
-current choice (coordinate descent from the ``mixed`` default, one pass). Each trial is the
-QDQ file run by ONNX Runtime with Q/DQ in float32 (``mixed.Trial``'s fake quantization).
-Deterministic: fixed frames, single-threaded float runs, candidates in a fixed order, and a
-candidate replaces the current one only if it lowers the error.
+So the search tries, for every activation that owns its scale (graph order; not the int16 ones,
+the graph input, the range-critical outputs and Sigmoid inputs, nor ``fixed`` ones), the ranges
+of a few calibration observers over the same frames (``CANDIDATES``), each with the scale snapped
+to 1/n and not, and keeps a candidate only if it lowers the depth abs_rel against float on the
+search frames, on average and on at least ``agree`` of them, every other tensor at its current
+choice (coordinate descent from the ``mixed`` default, one pass). Each trial is the QDQ file run
+by ONNX Runtime with Q/DQ in float32 (fake quantization, as ``mixed.Trial``). Deterministic: fixed
+frames, single-threaded float runs, candidates in a fixed order, strict improvement only.
+
+What it buys is small and partly the calibration scenes': one tensor's better range alone is often
+worse among int8 neighbours, and without the agreement rule the search fitted the calibration
+scenes (0.0085 -> 0.0060 there) and gained nothing on held-out ones (README, issue 15).
 """
 
 from __future__ import annotations
