@@ -107,7 +107,7 @@ def qdq_bytes(
     cle = equalize(graph, frames, log) if r["cle"] else []
     # the input's normalisation keeps the input's exact grid (lossless; calibrate.input_affine_ranges)
     affine = input_affine_ranges(graph) if exact_input else {}
-    affine = {t: r for t, r in affine.items() if t not in int16}
+    affine = {t: rng for t, rng in affine.items() if t not in int16}
     exact, search = (), None
     if method == "search":
         ranges, exact, search = searched_ranges(graph, frames, percentile, int16, symmetric, snap, search_frames,
