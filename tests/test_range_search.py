@@ -45,9 +45,12 @@ def test_input_normalisation_is_lossless_by_default_and_snapped_without(tiny):
     off, _ = qdq_bytes(f32, frames[:4], use_cache=False, exact_input=False)
     snapped = _qparams(off)[NORM]
     assert snapped.scale != p.scale and float(np.float32(1.0 / round(1.0 / snapped.scale))) == snapped.scale
-    # a model with no such input map is left alone
     meta = {m.key: m.value for m in onnx.load(str(q8)).metadata_props}
     assert meta["ddnd.quant.exact_input"] == NORM
+    # a padded (or wider) conv on the input is no per-pixel map: left to the calibration
+    node = graph.producer(NORM)
+    node.attrs = {**node.attrs, "pads": (1, 1, 1, 1)}
+    assert input_affine_ranges(graph) == {}
 
 
 def test_exact_tensors_keep_their_unsnapped_scale():
