@@ -135,7 +135,24 @@ DDND_INLINE void ddnd_dot2x1(const int8_t *c0, const int8_t *c1, const int8_t *w
                              int32_t s[2])
 {
     int32_t s0 = 0, s1 = 0;
-#if defined(DDND_DOT_BY4)
+#if defined(DDND_TARGET_GAP8)
+    /* a hardware loop of k / 4 steps: 3 p.lw and 2 pv.sdotsp.b (end offset (4 * 4 + 4) / 2) */
+    uint32_t a0, a1, b0;
+    const uint32_t steps = (uint32_t)k >> 2;
+    __asm__ volatile(
+        ".option push\n.option norvc\n"
+        ".insn i 0x7B, 4, x0, %[n], 10\n"
+        ".insn i 0x0B, 2, %[b0], 4(%[w])\n"
+        ".insn i 0x0B, 2, %[a0], 4(%[c0])\n"
+        ".insn i 0x0B, 2, %[a1], 4(%[c1])\n"
+        ".insn r 0x57, 1, 0x5C, %[s0], %[a0], %[b0]\n"
+        ".insn r 0x57, 1, 0x5C, %[s1], %[a1], %[b0]\n"
+        ".option pop\n"
+        : [s0] "+r"(s0), [s1] "+r"(s1), [a0] "=&r"(a0), [a1] "=&r"(a1), [b0] "=&r"(b0),
+          [c0] "+r"(c0), [c1] "+r"(c1), [w] "+r"(w0)
+        : [n] "r"(steps)
+        : "memory");
+#elif defined(DDND_DOT_BY4)
     int32_t i;
     for (i = 0; i < k; i += 4) {
         s0 = DDND_SDOT4(s0, c0 + i, w0 + i);
@@ -162,7 +179,38 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
                              int32_t s[8])
 {
     int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0, s4 = 0, s5 = 0, s6 = 0, s7 = 0;
-#if defined(DDND_DOT_BY4)
+#if defined(DDND_TARGET_GAP8)
+    /* RI5CY: one hardware loop (lp.setup) of k / 4 steps, each 6 post-increment loads
+     * (p.lw: a word of each column, the 4 rows' words) and 8 pv.sdotsp.b, no branch or
+     * pointer update; .option norvc keeps every instruction 4 bytes, so the loop's end is
+     * 14 instructions after lp.setup (offset field (13 * 4 + 4) / 2 = 28). k >= 16. */
+    uint32_t a0, a1, b0, b1, b2, b3;
+    const uint32_t steps = (uint32_t)k >> 2;
+    __asm__ volatile(
+        ".option push\n.option norvc\n"
+        ".insn i 0x7B, 4, x0, %[n], 28\n"
+        ".insn i 0x0B, 2, %[a0], 4(%[c0])\n"
+        ".insn i 0x0B, 2, %[a1], 4(%[c1])\n"
+        ".insn i 0x0B, 2, %[b0], 4(%[w])\n"
+        ".insn i 0x0B, 2, %[b1], 4(%[w])\n"
+        ".insn i 0x0B, 2, %[b2], 4(%[w])\n"
+        ".insn i 0x0B, 2, %[b3], 4(%[w])\n"
+        ".insn r 0x57, 1, 0x5C, %[s0], %[a0], %[b0]\n"
+        ".insn r 0x57, 1, 0x5C, %[s1], %[a0], %[b1]\n"
+        ".insn r 0x57, 1, 0x5C, %[s2], %[a0], %[b2]\n"
+        ".insn r 0x57, 1, 0x5C, %[s3], %[a0], %[b3]\n"
+        ".insn r 0x57, 1, 0x5C, %[s4], %[a1], %[b0]\n"
+        ".insn r 0x57, 1, 0x5C, %[s5], %[a1], %[b1]\n"
+        ".insn r 0x57, 1, 0x5C, %[s6], %[a1], %[b2]\n"
+        ".insn r 0x57, 1, 0x5C, %[s7], %[a1], %[b3]\n"
+        ".option pop\n"
+        : [s0] "+r"(s0), [s1] "+r"(s1), [s2] "+r"(s2), [s3] "+r"(s3), [s4] "+r"(s4),
+          [s5] "+r"(s5), [s6] "+r"(s6), [s7] "+r"(s7), [a0] "=&r"(a0), [a1] "=&r"(a1),
+          [b0] "=&r"(b0), [b1] "=&r"(b1), [b2] "=&r"(b2), [b3] "=&r"(b3), [c0] "+r"(c0),
+          [c1] "+r"(c1), [w] "+r"(w)
+        : [n] "r"(steps)
+        : "memory");
+#elif defined(DDND_DOT_BY4)
     const int8_t *const end = c0 + k;
     for (; c0 < end; c0 += 8, c1 += 8, w += 32) {
         s0 = DDND_SDOT4(s0, c0, w);
@@ -254,59 +302,87 @@ typedef struct {
                             * n_out % 4 last rows plain; else every row plain */
     const int32_t *bias;   /* bias_fold: the input zero point folded in */
     const int32_t *multiplier, *shift;
-    const int8_t *lut;     /* NULL, or the fused activation's table (ddnd_store) */
+    const int8_t *lut;     /* NULL, or the fused activation's table (ddnd_put) */
     int32_t n_out, k, grouped, y_zp, qmin, qmax;
-    int64_t out_stride;    /* distance in y between consecutive output rows (channels) */
+    int32_t out_stride;    /* distance in y between consecutive output rows (channels); the
+                            * kernels' outputs are L1 tiles or arena tensors, < 2^31 elements */
 } ddnd_rows_t;
+
+/* Channel o's one or two accumulators requantized (its constants made once) and stored at
+ * yo0 and, when two, yo1 (element offsets in y). out16 and has_lut are constants where this
+ * is inlined (ddnd_rows_body), so the store is one instruction. The int32 sum bias_fold + dot
+ * is the oracle's accumulator (|acc| < 2^31: the lowering's bound), so it does not overflow. */
+DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int32_t a1,
+                               int32_t two, void *y, int32_t yo0, int32_t yo1, int32_t out16,
+                               int32_t has_lut)
+{
+    const ddnd_rq_t q = ddnd_rq_make(r->multiplier[o], r->shift[o]);
+    const int32_t b = r->bias[o];
+    int32_t v0 = ddnd_rq_apply(&q, b + a0, r->y_zp, r->qmin, r->qmax);
+    int32_t v1 = two ? ddnd_rq_apply(&q, b + a1, r->y_zp, r->qmin, r->qmax) : 0;
+    if (has_lut) {
+        v0 = r->lut[v0 + 128];
+        v1 = r->lut[v1 + 128];  /* v1 = 0 when not two: an index in range, never stored */
+    }
+    if (out16) {
+        ((int16_t *)y)[yo0] = (int16_t)v0;
+        if (two) {
+            ((int16_t *)y)[yo1] = (int16_t)v1;
+        }
+    } else {
+        ((int8_t *)y)[yo0] = (int8_t)v0;
+        if (two) {
+            ((int8_t *)y)[yo1] = (int8_t)v1;
+        }
+    }
+}
+
+/* ddnd_rows_apply for one output type and table use (constants once inlined). */
+DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
+                                void *y, int32_t i0, int32_t i1, int32_t out16, int32_t has_lut)
+{
+    const int32_t two = i1 >= 0, st = r->out_stride, k = r->k;
+    const int8_t *wo = r->weight;
+    int32_t o, j, s[8];
+    for (o = 0; r->grouped && o + 3 < r->n_out; o += 4, wo += 4 * k) {
+        const int32_t y0 = o * st;
+        ddnd_dot4x2(c0, c1, wo, k, s);
+        for (j = 0; j < 4; ++j) {
+            ddnd_rows_put(r, o + j, s[j], s[4 + j], two, y, y0 + j * st + i0, y0 + j * st + i1,
+                          out16, has_lut);
+        }
+    }
+    for (; o + 1 < r->n_out; o += 2, wo += 2 * k) {
+        const int32_t y0 = o * st;
+        ddnd_dot2x2(c0, c1, wo, wo + k, k, s);
+        ddnd_rows_put(r, o, s[0], s[2], two, y, y0 + i0, y0 + i1, out16, has_lut);
+        ddnd_rows_put(r, o + 1, s[1], s[3], two, y, y0 + st + i0, y0 + st + i1, out16, has_lut);
+    }
+    if (o < r->n_out) {
+        const int32_t y0 = o * st;
+        ddnd_dot2x1(c0, c1, wo, k, s);
+        ddnd_rows_put(r, o, s[0], s[1], two, y, y0 + i0, y0 + i1, out16, has_lut);
+    }
+}
 
 /* Columns c0, c1 times every weight row: y[o * out_stride + i0] and [... + i1] (i1 < 0: c1
  * is a stand-in, nothing stored). The accumulator bias_fold + dot is the oracle's acc. One
- * copy (not inlined) for every caller: its output stage is the larger part of the kernels'
- * code, and the GAP8's L2 holds the code beside the activation arena. */
+ * copy (not inlined) for every caller, with one inlined body per output type and table use:
+ * its output stage is the larger part of the kernels' code, and the GAP8's L2 holds the code
+ * beside the activation arena. */
 DDND_KERNEL void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
-                                 void *y, int64_t i0, int64_t i1, int32_t out16)
+                                 void *y, int32_t i0, int32_t i1, int32_t out16)
 {
-    int32_t o, j, s[8];
-    for (o = 0; r->grouped && o + 3 < r->n_out; o += 4) {
-        const int64_t y0 = (int64_t)o * r->out_stride;
-        ddnd_dot4x2(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
-        for (j = 0; j < 4; ++j) {
-            /* each channel's requantization constants made once for its two outputs; the
-             * int32 sum bias_fold + dot is the oracle's accumulator (|acc| < 2^31: the
-             * lowering's bound), so it does not overflow */
-            const ddnd_rq_t q = ddnd_rq_make(r->multiplier[o + j], r->shift[o + j]);
-            const int64_t yj = y0 + j * r->out_stride;
-            ddnd_put(y, yj + i0, out16, ddnd_rq_apply(&q, r->bias[o + j] + s[j], r->y_zp, r->qmin, r->qmax), r->lut);
-            if (i1 >= 0) {
-                ddnd_put(y, yj + i1, out16,
-                         ddnd_rq_apply(&q, r->bias[o + j] + s[4 + j], r->y_zp, r->qmin, r->qmax), r->lut);
-            }
+    if (r->lut != NULL) {  /* a fused table (fold_tables: int8 out) */
+        if (out16) {
+            ddnd_rows_body(r, c0, c1, y, i0, i1, 1, 1);
+        } else {
+            ddnd_rows_body(r, c0, c1, y, i0, i1, 0, 1);
         }
-    }
-    for (; o + 1 < r->n_out; o += 2) {
-        const int8_t *w0 = r->weight + (int64_t)o * r->k;
-        const int64_t y0 = (int64_t)o * r->out_stride;
-        ddnd_dot2x2(c0, c1, w0, w0 + r->k, r->k, s);
-        ddnd_store(y, y0 + i0, out16, (int64_t)r->bias[o] + s[0], r->multiplier[o],
-                   r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
-        ddnd_store(y, y0 + r->out_stride + i0, out16, (int64_t)r->bias[o + 1] + s[1],
-                   r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax, r->lut);
-        if (i1 >= 0) {
-            ddnd_store(y, y0 + i1, out16, (int64_t)r->bias[o] + s[2], r->multiplier[o],
-                       r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
-            ddnd_store(y, y0 + r->out_stride + i1, out16, (int64_t)r->bias[o + 1] + s[3],
-                       r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax, r->lut);
-        }
-    }
-    if (o < r->n_out) {
-        const int64_t y0 = (int64_t)o * r->out_stride;
-        ddnd_dot2x1(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
-        ddnd_store(y, y0 + i0, out16, (int64_t)r->bias[o] + s[0], r->multiplier[o],
-                   r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
-        if (i1 >= 0) {
-            ddnd_store(y, y0 + i1, out16, (int64_t)r->bias[o] + s[1], r->multiplier[o],
-                       r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
-        }
+    } else if (out16) {
+        ddnd_rows_body(r, c0, c1, y, i0, i1, 1, 0);
+    } else {
+        ddnd_rows_body(r, c0, c1, y, i0, i1, 0, 0);
     }
 }
 

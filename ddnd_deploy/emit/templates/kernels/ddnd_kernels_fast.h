@@ -106,7 +106,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     r.qmin = qmin;
     r.qmax = qmax;
     r.lut = lut;
-    r.out_stride = (int64_t)ho * wo;
+    r.out_stride = ho * wo;
     /* the core's share: a run of output pixel pairs in raster order (pairs may straddle two
      * rows), so that every core has work even when a tile holds a single output row */
     ddnd_split((int32_t)((r.out_stride + 1) / 2), core, n_cores, &p_begin, &p_end);
@@ -334,9 +334,9 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
         const int8_t *c0 = ddnd_padded_row(a, row, k, k_pad, scratch);
         if (row + 1 < end) {
             const int8_t *c1 = ddnd_padded_row(a, row + 1, k, k_pad, scratch + k_pad);
-            ddnd_rows_apply(&r, c0, c1, y, (int64_t)row * n, (int64_t)(row + 1) * n, out16);
+            ddnd_rows_apply(&r, c0, c1, y, row * n, (row + 1) * n, out16);
         } else {
-            ddnd_rows_apply(&r, c0, c0, y, (int64_t)row * n, -1, out16);
+            ddnd_rows_apply(&r, c0, c0, y, row * n, -1, out16);
         }
     }
 }
