@@ -106,13 +106,13 @@ def conv_case(d, name, xd, yd, cin, h, w, cout, kh, kw, stride, dil, pads, group
 
 def fast_conv_case(d, name, op, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=(1, 1),
                    pads=(0, 0, 0, 0), x=None, wt=None, zx=None, grouped=True, table=None,
-                   reflect=False, rnd="gap8"):
+                   reflect=False, rnd="gap8", ms=None):
     """conv2d / pointwise / dwconv2d through its fast kernel, as the emitter lays it out
     (weights in interleaved groups of 4 rows, or plain rows where grouped is False)."""
     x = rand((1, cin, h, w), "int8") if x is None else x
     wt = rand((cout, 1 if op == "dw" else cin, kh, kw), "int8") if wt is None else wt
     bias = RNG.integers(-5000, 5000, cout).astype(np.int32)
-    m, s = mults(cout, 40.0 / (255 * 127 * np.sqrt(wt[0].size)))
+    m, s = mults(cout, 40.0 / (255 * 127 * np.sqrt(wt[0].size))) if ms is None else ms
     zx = int(RNG.integers(-20, 20)) if zx is None else zx
     zy = -2
     lo, hi = dtype_range(yd)
@@ -168,6 +168,14 @@ def fast_cases(d, rnd):
                    reflect=True, rnd=rnd)
     fast_conv_case(d, "f_conv_lut", "conv", "int8", 6, 4, 7, 9, 3, 3, pads=(1, 1, 1, 1),
                    table=RNG.integers(-128, 128, 256).astype(np.int8), rnd=rnd)
+    # per-channel multipliers off the output stage's usual form (M >= 1/2, powers of two,
+    # tiny M with shift -32 and below, M = 0) beside usual ones, in every block of rows
+    edge = [2.0**-13, 0.75, 1 / 9, 2.0**-40, 2.0**-12 * 1.3, 1.0, 0.0, 2.0**-33 * 3, 1.5 * 2.0**-2,
+            2.0**-14 * 1.9, 2.0**-31, 2.0**-12]
+    for name, yd, table in (("f_conv_rq", "int8", None), ("f_conv_rq16", "int16", None),
+                            ("f_conv_rqlut", "int8", RNG.integers(-128, 128, 256).astype(np.int8))):
+        fast_conv_case(d, name, "conv", yd, 3, 5, 6, len(edge), 3, 3, pads=(1, 1, 1, 1),
+                       ms=quantize_multiplier_array(np.array(edge)), table=table, rnd=rnd)
     fast_conv_case(d, "f_dw_dil", "dw", "int8", 5, 7, 9, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2), rnd=rnd)
     fast_conv_case(d, "f_dw_s2", "dw", "int16", 6, 8, 7, 6, 3, 3, (2, 2), (1, 1), (1, 1, 0, 1), rnd=rnd)
     fast_conv_case(d, "f_dw_k5", "dw", "int8", 4, 9, 10, 4, 5, 5, pads=(2, 2, 2, 2), rnd=rnd)  # not 3x3
@@ -515,10 +523,11 @@ def kernel_dir(request, tmp_path_factory):
 SOURCES = ["ddnd_kernels.c", "ddnd_test_kernels.c"]
 
 
-@pytest.mark.parametrize("target", ["host", "asan", "plain", "rv32"])
+@pytest.mark.parametrize("target", ["host", "asan", "plain", "sse2", "rv32"])
 def test_c_kernels_equal_numpy(kernel_dir, target):
-    """host: the x86 SSE2 dot products; plain: the portable loops (DDND_NO_SIMD); rv32: the
-    4-bytes-a-step path the GAP8 takes with its dot-product instruction."""
+    """host: the x86 dot products (AVX2 where the CPU has it, else SSE2); sse2: SSE2 only
+    (DDND_NO_AVX2); plain: the portable loops (DDND_NO_SIMD); rv32: the 4-bytes-a-step path
+    the GAP8 takes with its dot-product instruction."""
     kernel_dir, defines = kernel_dir
     if target == "rv32":
         if build.rv32_missing():
@@ -528,7 +537,7 @@ def test_c_kernels_equal_numpy(kernel_dir, target):
     else:
         exe = build.build_host(kernel_dir, kernel_dir / f"k_{target}", SOURCES + ["ddnd_port_host.c"],
                                sanitize=target == "asan",
-                               defines=defines + (["DDND_NO_SIMD"] if target == "plain" else []))
+                               defines=defines + {"plain": ["DDND_NO_SIMD"], "sse2": ["DDND_NO_AVX2"]}.get(target, []))
     res = build.run(exe, rv32=target == "rv32")
     assert res.returncode == 0 and res.stdout.strip().endswith("OK"), res.stdout + res.stderr
 

@@ -35,6 +35,10 @@
 #include <emmintrin.h>
 #include <string.h>
 #define DDND_DOT_SSE2 1 /* x86 hosts: ddnd_dot4x2 by SSE2 intrinsics (exact integer sums) */
+#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && !defined(DDND_NO_AVX2)
+#include <immintrin.h>
+#define DDND_DOT_AVX2 1 /* and by AVX2 where the CPU has it (run-time check, same bits) */
+#endif
 #endif
 
 #define DDND_KALIGN 16 /* weight rows and im2col columns are padded to a multiple of this */
@@ -170,6 +174,46 @@ DDND_INLINE void ddnd_dot2x1(const int8_t *c0, const int8_t *c1, const int8_t *w
     s[1] = s1;
 }
 
+#if defined(DDND_DOT_AVX2)
+/* ddnd_dot4x2 by AVX2 (compiled for it here, called only where the CPU has it): per 4-byte
+ * step the 16 weight bytes (4 rows x 4) widened to int16 and vpmaddwd by the step's 4 column
+ * bytes, broadcast and widened: lane pairs of row r sum to its dot. Exact integer sums (each
+ * product pair <= 2^15, the sums as ddnd_dot2x2's), so the bits are every other path's. */
+__attribute__((target("avx2"), noinline, unused)) static void
+ddnd_dot4x2_avx2(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k, int32_t s[8])
+{
+    const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
+    __m256i p0 = _mm256_setzero_si256(), p1 = p0, q0 = p0, q1 = p0;
+    int32_t t[8];
+    uint32_t i;
+    for (i = 0; i < n; i += 8) {
+        const __m256i wv = _mm256_loadu_si256((const __m256i *)(const void *)(w + 4 * i));
+        const __m256i wa = _mm256_cvtepi8_epi16(_mm256_castsi256_si128(wv));
+        const __m256i wb = _mm256_cvtepi8_epi16(_mm256_extracti128_si256(wv, 1));
+        int32_t u0, u1, v0, v1;
+        memcpy(&u0, c0 + i, 4);
+        memcpy(&v0, c0 + i + 4, 4);
+        memcpy(&u1, c1 + i, 4);
+        memcpy(&v1, c1 + i + 4, 4);
+        p0 = _mm256_add_epi32(p0, _mm256_madd_epi16(wa, _mm256_cvtepi8_epi16(_mm_set1_epi32(u0))));
+        p1 = _mm256_add_epi32(p1, _mm256_madd_epi16(wb, _mm256_cvtepi8_epi16(_mm_set1_epi32(v0))));
+        q0 = _mm256_add_epi32(q0, _mm256_madd_epi16(wa, _mm256_cvtepi8_epi16(_mm_set1_epi32(u1))));
+        q1 = _mm256_add_epi32(q1, _mm256_madd_epi16(wb, _mm256_cvtepi8_epi16(_mm_set1_epi32(v1))));
+    }
+    /* lanes (r0, r0, r1, r1 | r2, r2, r3, r3); hadd: (c0 r0, c0 r1, c1 r0, c1 r1 | c0 r2, c0 r3, c1 r2, c1 r3) */
+    _mm256_storeu_si256((__m256i *)(void *)t,
+                        _mm256_hadd_epi32(_mm256_add_epi32(p0, p1), _mm256_add_epi32(q0, q1)));
+    s[0] = t[0];
+    s[1] = t[1];
+    s[2] = t[4];
+    s[3] = t[5];
+    s[4] = t[2];
+    s[5] = t[3];
+    s[6] = t[6];
+    s[7] = t[7];
+}
+#endif
+
 /* s[4 * p + r] = column p . weight row r, for columns c0, c1 and four weight rows stored
  * interleaved (ddnd_interleave4: 4 bytes of row 0, of row 1, of row 2, of row 3, then the next
  * 4 bytes of each), over k int8 (a multiple of DDND_KALIGN). Eight accumulators: each 4-byte
@@ -231,6 +275,12 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
         s7 = DDND_SDOT4(s7, c1 + 4, w + 28);
     }
 #elif defined(DDND_DOT_SSE2)
+#if defined(DDND_DOT_AVX2)
+    if (__builtin_cpu_supports("avx2")) {
+        ddnd_dot4x2_avx2(c0, c1, w, k, s);
+        return;
+    }
+#endif
     /* x86 hosts: per 4-byte step the 16 weight bytes (4 rows x 4) widened to int16 and
      * multiplied by the step's 4 column bytes broadcast (pmaddwd: pairs summed into int32) */
     const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
@@ -316,13 +366,35 @@ DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int3
                                int32_t two, void *y, int32_t yo0, int32_t yo1, int32_t out16,
                                int32_t has_lut)
 {
-    const ddnd_rq_t q = ddnd_rq_make(r->multiplier[o], r->shift[o]);
     const int32_t b = r->bias[o];
-    int32_t v0 = ddnd_rq_apply(&q, b + a0, r->y_zp, r->qmin, r->qmax);
-    int32_t v1 = two ? ddnd_rq_apply(&q, b + a1, r->y_zp, r->qmin, r->qmax) : 0;
+    int32_t v0, v1;
+#if !DDND_ROUNDING_ORT
+    const int32_t m = r->multiplier[o], sh = r->shift[o];
+    if (sh <= -2 && sh >= -31 && m != (int32_t)1 << 30) {
+        /* the usual multiplier (M < 1/2, not a power of two): ddnd_rq_make gives lsh = 0
+         * (no pre-shift, lim = 2^31 - 1) and rsh = -1 - shift in [1, 30], so ddnd_rq_gap8
+         * is y = (mulh(max(acc, -lim), m) + 2^(rsh - 1)) >> rsh: the same operations with
+         * the constants known, an upper clamp of an int32 to 2^31 - 1 being none */
+        const int32_t rsh = -1 - sh, rnd = (int32_t)1 << (rsh - 1);
+        int32_t t0 = b + a0, t1 = b + a1;
+        t0 = t0 < -DDND_INT32_LIM ? -DDND_INT32_LIM : t0;
+        t1 = t1 < -DDND_INT32_LIM ? -DDND_INT32_LIM : t1;
+        v0 = ((int32_t)(((int64_t)t0 * m) >> 32) + rnd) >> rsh;
+        v1 = ((int32_t)(((int64_t)t1 * m) >> 32) + rnd) >> rsh;
+        v0 += r->y_zp;
+        v1 += r->y_zp;
+        v0 = v0 < r->qmin ? r->qmin : (v0 > r->qmax ? r->qmax : v0);
+        v1 = v1 < r->qmin ? r->qmin : (v1 > r->qmax ? r->qmax : v1);
+    } else
+#endif
+    {
+        const ddnd_rq_t q = ddnd_rq_make(r->multiplier[o], r->shift[o]);
+        v0 = ddnd_rq_apply(&q, b + a0, r->y_zp, r->qmin, r->qmax);
+        v1 = two ? ddnd_rq_apply(&q, b + a1, r->y_zp, r->qmin, r->qmax) : 0;
+    }
     if (has_lut) {
         v0 = r->lut[v0 + 128];
-        v1 = r->lut[v1 + 128];  /* v1 = 0 when not two: an index in range, never stored */
+        v1 = two ? r->lut[v1 + 128] : 0;
     }
     if (out16) {
         ((int16_t *)y)[yo0] = (int16_t)v0;
