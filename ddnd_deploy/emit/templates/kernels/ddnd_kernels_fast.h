@@ -6,8 +6,59 @@
 #define DDND_KERNELS_FAST_H
 
 #include <stdint.h>
+#include <string.h>
 
 #include "ddnd_dot.h"
+
+/* Zero [p, end): the padded tail of an im2col column (end is 4-byte aligned where the
+ * column is: k_pad is a multiple of DDND_KALIGN). */
+static inline void ddnd_zero_tail(int8_t *p, int8_t *end)
+{
+    while (p < end && ((uintptr_t)p & 3u) != 0) {
+        *p++ = 0;
+    }
+    for (; p + 4 <= end; p += 4) {
+        const uint32_t z = 0;
+        memcpy(p, &z, 4);
+    }
+    while (p < end) {
+        *p++ = 0;
+    }
+}
+
+/* The im2col columns c0, c1 of two pixels of one output row, ix1 = ix0 + sx (sx 1 or 2),
+ * both windows 3x3 (dilation 1) inside the image: as two ddnd_im2col calls, each input byte
+ * the two windows share read once. */
+static inline void ddnd_im2col3_pair(const int8_t *x, int32_t cin, int32_t h, int32_t w,
+                                     int32_t iy0, int32_t ix0, int32_t sx, int32_t k_pad,
+                                     int8_t *c0, int8_t *c1)
+{
+    const int64_t plane = (int64_t)h * w;
+    const int8_t *r0 = x + (int64_t)iy0 * w + ix0, *r1 = r0 + w, *r2 = r1 + w;
+    int8_t *p = c0, *q = c1;
+    int32_t ci;
+    if (sx == 1) {
+        for (ci = 0; ci < cin; ++ci, r0 += plane, r1 += plane, r2 += plane, p += 9, q += 9) {
+            int8_t a = r0[0], b = r0[1], c = r0[2], d = r0[3];
+            p[0] = a; p[1] = b; p[2] = c; q[0] = b; q[1] = c; q[2] = d;
+            a = r1[0]; b = r1[1]; c = r1[2]; d = r1[3];
+            p[3] = a; p[4] = b; p[5] = c; q[3] = b; q[4] = c; q[5] = d;
+            a = r2[0]; b = r2[1]; c = r2[2]; d = r2[3];
+            p[6] = a; p[7] = b; p[8] = c; q[6] = b; q[7] = c; q[8] = d;
+        }
+    } else {
+        for (ci = 0; ci < cin; ++ci, r0 += plane, r1 += plane, r2 += plane, p += 9, q += 9) {
+            int8_t a = r0[0], b = r0[1], c = r0[2], d = r0[3], e = r0[4];
+            p[0] = a; p[1] = b; p[2] = c; q[0] = c; q[1] = d; q[2] = e;
+            a = r1[0]; b = r1[1]; c = r1[2]; d = r1[3]; e = r1[4];
+            p[3] = a; p[4] = b; p[5] = c; q[3] = c; q[4] = d; q[5] = e;
+            a = r2[0]; b = r2[1]; c = r2[2]; d = r2[3]; e = r2[4];
+            p[6] = a; p[7] = b; p[8] = c; q[6] = c; q[7] = d; q[8] = e;
+        }
+    }
+    ddnd_zero_tail(p, c0 + k_pad);
+    ddnd_zero_tail(q, c1 + k_pad);
+}
 
 /* The im2col column of output pixel (iy0, ix0) = its window's top-left input position, in
  * weight order (ci, ky, kx): x inside the image, on padded taps x_zp or, when reflect, the
@@ -24,7 +75,20 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
     if (iy0 >= 0 && iy0 + (kh - 1) * dil_h < h && ix0 >= 0 && ix0 + (kw - 1) * dil_w < w) {
         const int8_t *win = x + (int64_t)iy0 * w + ix0; /* interior: no checks */
         const int64_t step = (int64_t)dil_h * w;
-        if (kw == 3 && dil_w == 1) {  /* the common 3-wide window: one unrolled run per row */
+        if (kh == 3 && kw == 3 && dil_w == 1) {  /* the common 3x3 window, unrolled */
+            const int8_t *r0 = win, *r1 = win + step, *r2 = win + 2 * step;
+            for (ci = 0; ci < cin; ++ci, r0 += plane, r1 += plane, r2 += plane, p += 9) {
+                p[0] = r0[0];
+                p[1] = r0[1];
+                p[2] = r0[2];
+                p[3] = r1[0];
+                p[4] = r1[1];
+                p[5] = r1[2];
+                p[6] = r2[0];
+                p[7] = r2[1];
+                p[8] = r2[2];
+            }
+        } else if (kw == 3 && dil_w == 1) {  /* 3-wide: one unrolled run per row */
             for (ci = 0; ci < cin; ++ci, win += plane) {
                 const int8_t *row = win;
                 for (ky = 0; ky < kh; ++ky, row += step, p += 3) {
@@ -71,9 +135,7 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
             }
         }
     }
-    while (p < col + k_pad) {
-        *p++ = 0;
-    }
+    ddnd_zero_tail(p, col + k_pad);
 }
 
 /* conv2d (groups = 1; pointwise is the 1x1 case) by im2col over pairs of output pixels.
@@ -115,8 +177,19 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     oy = p_begin / wo;
     ox = p_begin % wo;
     for (i = p_begin; i < p_end; i += 2) {
-        ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
-                    ox * stride_w - pad_l, k_pad, reflect, c0);
+        const int32_t iy0 = oy * stride_h - pad_t, ix0 = ox * stride_w - pad_l;
+        if (i + 1 < p_end && ox + 1 < wo && kh == 3 && kw == 3 && dil_h == 1 && dil_w == 1
+            && stride_w <= 2 && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0 && ix0 + stride_w + 2 < w) {
+            /* two interior 3x3 windows of one row: one pass over their input */
+            ddnd_im2col3_pair(x, cin, h, w, iy0, ix0, stride_w, k_pad, c0, c1);
+            ddnd_rows_apply(&r, c0, c1, y, i, i + 1, out16);
+            if ((ox += 2) >= wo) {
+                ox -= wo;
+                ++oy;
+            }
+            continue;
+        }
+        ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0, ix0, k_pad, reflect, c0);
         if (++ox == wo) {
             ox = 0;
             ++oy;
