@@ -358,6 +358,17 @@ typedef struct {
                             * kernels' outputs are L1 tiles or arena tensors, < 2^31 elements */
 } ddnd_rows_t;
 
+/* v clamped to [-(hi + 1), hi]: p.clipr on the GAP8 (one instruction), else two compares. */
+DDND_INLINE int32_t ddnd_clip_sym(int32_t v, int32_t hi)
+{
+#if defined(DDND_TARGET_GAP8)
+    __asm__(".insn r 0x33, 5, 0x0A, %0, %1, %2" : "=r"(v) : "r"(v), "r"(hi));
+    return v;
+#else
+    return v < -hi - 1 ? -hi - 1 : (v > hi ? hi : v);
+#endif
+}
+
 /* Channel o's one or two accumulators requantized (its constants made once) and stored at
  * yo0 and, when two, yo1 (element offsets in y). out16 and has_lut are constants where this
  * is inlined (ddnd_rows_body), so the store is one instruction. The int32 sum bias_fold + dot
@@ -370,7 +381,7 @@ DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int3
     int32_t v0, v1;
 #if !DDND_ROUNDING_ORT
     const int32_t m = r->multiplier[o], sh = r->shift[o];
-    if (sh <= -2 && sh >= -31 && m != (int32_t)1 << 30) {
+    if (sh <= -2 && sh >= -31 && m != (int32_t)1 << 30 && r->qmin == -r->qmax - 1) {
         /* the usual multiplier (M < 1/2, not a power of two): ddnd_rq_make gives lsh = 0
          * (no pre-shift, lim = 2^31 - 1) and rsh = -1 - shift in [1, 30], so ddnd_rq_gap8
          * is y = (mulh(max(acc, -lim), m) + 2^(rsh - 1)) >> rsh: the same operations with
@@ -381,10 +392,8 @@ DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int3
         t1 = t1 < -DDND_INT32_LIM ? -DDND_INT32_LIM : t1;
         v0 = ((int32_t)(((int64_t)t0 * m) >> 32) + rnd) >> rsh;
         v1 = ((int32_t)(((int64_t)t1 * m) >> 32) + rnd) >> rsh;
-        v0 += r->y_zp;
-        v1 += r->y_zp;
-        v0 = v0 < r->qmin ? r->qmin : (v0 > r->qmax ? r->qmax : v0);
-        v1 = v1 < r->qmin ? r->qmin : (v1 > r->qmax ? r->qmax : v1);
+        v0 = ddnd_clip_sym(v0 + r->y_zp, r->qmax);  /* [qmin, qmax] = [-(qmax + 1), qmax] */
+        v1 = ddnd_clip_sym(v1 + r->y_zp, r->qmax);
     } else
 #endif
     {
@@ -413,27 +422,28 @@ DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int3
 DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
                                 void *y, int32_t i0, int32_t i1, int32_t out16, int32_t has_lut)
 {
-    const int32_t two = i1 >= 0, st = r->out_stride, k = r->k;
-    const int8_t *wo = r->weight;
+    const ddnd_rows_t rl = *r;  /* a local copy: the stores to y cannot alias it */
+    const int32_t two = i1 >= 0, st = rl.out_stride, k = rl.k;
+    const int8_t *wo = rl.weight;
     int32_t o, j, s[8];
-    for (o = 0; r->grouped && o + 3 < r->n_out; o += 4, wo += 4 * k) {
+    for (o = 0; rl.grouped && o + 3 < rl.n_out; o += 4, wo += 4 * k) {
         const int32_t y0 = o * st;
         ddnd_dot4x2(c0, c1, wo, k, s);
         for (j = 0; j < 4; ++j) {
-            ddnd_rows_put(r, o + j, s[j], s[4 + j], two, y, y0 + j * st + i0, y0 + j * st + i1,
+            ddnd_rows_put(&rl, o + j, s[j], s[4 + j], two, y, y0 + j * st + i0, y0 + j * st + i1,
                           out16, has_lut);
         }
     }
-    for (; o + 1 < r->n_out; o += 2, wo += 2 * k) {
+    for (; o + 1 < rl.n_out; o += 2, wo += 2 * k) {
         const int32_t y0 = o * st;
         ddnd_dot2x2(c0, c1, wo, wo + k, k, s);
-        ddnd_rows_put(r, o, s[0], s[2], two, y, y0 + i0, y0 + i1, out16, has_lut);
-        ddnd_rows_put(r, o + 1, s[1], s[3], two, y, y0 + st + i0, y0 + st + i1, out16, has_lut);
+        ddnd_rows_put(&rl, o, s[0], s[2], two, y, y0 + i0, y0 + i1, out16, has_lut);
+        ddnd_rows_put(&rl, o + 1, s[1], s[3], two, y, y0 + st + i0, y0 + st + i1, out16, has_lut);
     }
-    if (o < r->n_out) {
+    if (o < rl.n_out) {
         const int32_t y0 = o * st;
         ddnd_dot2x1(c0, c1, wo, k, s);
-        ddnd_rows_put(r, o, s[0], s[1], two, y, y0 + i0, y0 + i1, out16, has_lut);
+        ddnd_rows_put(&rl, o, s[0], s[1], two, y, y0 + i0, y0 + i1, out16, has_lut);
     }
 }
 
