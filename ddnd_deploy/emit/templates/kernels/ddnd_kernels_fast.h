@@ -10,6 +10,8 @@
 
 #include "ddnd_dot.h"
 
+#define DDND_MAX_TAPS 8 /* windows up to 8x8 take the border path of tap offsets */
+
 /* Zero [p, end): the padded tail of an im2col column (end is 4-byte aligned where the
  * column is: k_pad is a multiple of DDND_KALIGN). */
 static inline void ddnd_zero_tail(int8_t *p, int8_t *end)
@@ -108,6 +110,33 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
                     for (kx = 0; kx < kw; ++kx) {
                         *p++ = row[kx * dil_w];
                     }
+                }
+            }
+        }
+    } else if (kh <= DDND_MAX_TAPS && kw <= DDND_MAX_TAPS) {
+        /* a border window: each tap's row and column offset (mirrored when reflect, -1 on a
+         * zero-point tap) found once, then the same taps read in every channel plane */
+        int32_t oy[DDND_MAX_TAPS], ox[DDND_MAX_TAPS];
+        const int8_t *base = x;
+        for (ky = 0; ky < kh; ++ky) {
+            int32_t iy = iy0 + ky * dil_h;
+            if (reflect) {
+                iy = iy < 0 ? -iy : (iy >= h ? 2 * h - 2 - iy : iy);
+            }
+            oy[ky] = iy >= 0 && iy < h ? iy * w : -1;
+        }
+        for (kx = 0; kx < kw; ++kx) {
+            int32_t ix = ix0 + kx * dil_w;
+            if (reflect) {
+                ix = ix < 0 ? -ix : (ix >= w ? 2 * w - 2 - ix : ix);
+            }
+            ox[kx] = ix >= 0 && ix < w ? ix : -1;
+        }
+        for (ci = 0; ci < cin; ++ci, base += plane) {
+            for (ky = 0; ky < kh; ++ky) {
+                const int8_t *row = base + (oy[ky] >= 0 ? oy[ky] : 0);
+                for (kx = 0; kx < kw; ++kx) {
+                    *p++ = (oy[ky] >= 0 && ox[kx] >= 0) ? row[ox[kx]] : x_zp;
                 }
             }
         }
