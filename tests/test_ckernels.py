@@ -172,6 +172,11 @@ def fast_cases(d, rnd):
     fast_conv_case(d, "f_conv_s2_wide", "conv", "int8", 4, 7, 14, 6, 3, 3, (2, 2), pads=(1, 1, 1, 1), rnd=rnd)
     fast_conv_case(d, "f_conv_c1_s2", "conv", "int8", 1, 9, 17, 5, 3, 3, (2, 2), pads=(0, 0, 1, 1), rnd=rnd)
     fast_conv_case(d, "f_conv_wide", "conv", "int16", 3, 4, 15, 5, 3, 3, pads=(1, 1, 1, 1), reflect=True, rnd=rnd)
+    # one output channel (the heads): interior windows read straight from x on RISC-V
+    fast_conv_case(d, "f_conv_head", "conv", "int8", 5, 6, 11, 1, 3, 3, pads=(1, 1, 1, 1), reflect=True, rnd=rnd)
+    fast_conv_case(d, "f_conv_head16", "conv", "int16", 16, 5, 12, 1, 3, 3, pads=(1, 1, 1, 1), rnd=rnd)
+    fast_conv_case(d, "f_conv_headlut", "conv", "int8", 3, 4, 9, 1, 3, 3, pads=(0, 1, 1, 1),
+                   table=RNG.integers(-128, 128, 256).astype(np.int8), rnd=rnd)
     # per-channel multipliers off the output stage's usual form (M >= 1/2, powers of two,
     # tiny M with shift -32 and below, M = 0) beside usual ones, in every block of rows
     edge = [2.0**-13, 0.75, 1 / 9, 2.0**-40, 2.0**-12 * 1.3, 1.0, 0.0, 2.0**-33 * 3, 1.5 * 2.0**-2,

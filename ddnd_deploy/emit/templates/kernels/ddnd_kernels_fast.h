@@ -167,6 +167,37 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
     ddnd_zero_tail(p, col + k_pad);
 }
 
+#if defined(__riscv)
+/* *s0, *s1 = the dots of one weight row (cin x 3 x 3, plain) with two interior 3x3 windows
+ * of one row, stride 1, read straight from x (no im2col: a layer of one output channel has
+ * nothing to share a column with). The GAP8 takes each window row as one (possibly
+ * misaligned) word, the 4th byte times a weight byte masked to 0, and pv.sdotsp.b; the row's
+ * last word reads one byte past the weights, inside the L1 parameter buffer (the bias follows).
+ * Scalar RISC-V cores multiply bytes. The same int32 sums as the im2col path's dot. */
+static inline void ddnd_dot3x3_pair(const int8_t *win, int64_t plane, int32_t w,
+                                    const int8_t *wt, int32_t cin, int32_t *s0, int32_t *s1)
+{
+    int32_t a0 = 0, a1 = 0, ci, ky;
+    for (ci = 0; ci < cin; ++ci, win += plane, wt += 9) {
+        const int8_t *r = win;
+        for (ky = 0; ky < 3; ++ky, r += w) {
+#if defined(DDND_TARGET_GAP8)
+            const uint32_t wv = *(const uint32_t *)(const void *)(wt + 3 * ky) & 0x00FFFFFFu;
+            a0 = ddnd_sdot4(a0, *(const uint32_t *)(const void *)r, wv);
+            a1 = ddnd_sdot4(a1, *(const uint32_t *)(const void *)(r + 1), wv);
+#else
+            const int32_t w0 = wt[3 * ky], w1 = wt[3 * ky + 1], w2 = wt[3 * ky + 2];
+            const int32_t x1 = r[1], x2 = r[2];
+            a0 += r[0] * w0 + x1 * w1 + x2 * w2;
+            a1 += x1 * w0 + x2 * w1 + r[3] * w2;
+#endif
+        }
+    }
+    *s0 = a0;
+    *s1 = a1;
+}
+#endif
+
 /* conv2d (groups = 1; pointwise is the 1x1 case) by im2col over pairs of output pixels.
  * Core's slice: a run of output pixels. weight is (cout, k_pad) rows, in groups of 4
  * interleaved when grouped (ddnd_rows_t). Overflow: ddnd_dot2x2; the int64 sum
@@ -205,8 +236,26 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     p_end = 2 * p_end < r.out_stride ? 2 * p_end : (int32_t)r.out_stride;
     oy = p_begin / wo;
     ox = p_begin % wo;
+#if defined(__riscv)
+    const int32_t direct = cout == 1 && kh == 3 && kw == 3 && dil_h == 1 && dil_w == 1
+                           && stride_w == 1;
+#endif
     for (i = p_begin; i < p_end; i += 2) {
         const int32_t iy0 = oy * stride_h - pad_t, ix0 = ox * stride_w - pad_l;
+#if defined(__riscv)
+        if (direct && i + 1 < p_end && ox + 1 < wo && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0
+            && ix0 + 4 < w) {
+            /* one output channel, two interior windows: dot products straight from x */
+            int32_t a0, a1;
+            ddnd_dot3x3_pair(x + (int64_t)iy0 * w + ix0, (int64_t)h * w, w, weight, cin, &a0, &a1);
+            ddnd_rows_put(&r, 0, a0, a1, 1, y, i, i + 1, out16, lut != NULL);
+            if ((ox += 2) >= wo) {
+                ox -= wo;
+                ++oy;
+            }
+            continue;
+        }
+#endif
         if (i + 1 < p_end && ox + 1 < wo && kh == 3 && kw == 3 && dil_h == 1 && dil_w == 1
             && stride_w <= 2 && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0 && ix0 + stride_w + 2 < w) {
             /* two interior 3x3 windows of one row: one pass over their input */
