@@ -108,13 +108,23 @@ DDND_INLINE void ddnd_dot2x2(const int8_t *c0, const int8_t *c1, const int8_t *w
                              const int8_t *w1, int32_t k, int32_t s[4])
 {
     int32_t s00 = 0, s01 = 0, s10 = 0, s11 = 0;
-#if defined(DDND_DOT_BY4)
+#if defined(DDND_TARGET_GAP8)
     int32_t i;
     for (i = 0; i < k; i += 4) {
         s00 = DDND_SDOT4(s00, c0 + i, w0 + i);
         s01 = DDND_SDOT4(s01, c0 + i, w1 + i);
         s10 = DDND_SDOT4(s10, c1 + i, w0 + i);
         s11 = DDND_SDOT4(s11, c1 + i, w1 + i);
+    }
+#elif defined(DDND_DOT_BY4)
+    /* scalar RISC-V: each byte loaded once for its two products */
+    int32_t i;
+    for (i = 0; i < k; ++i) {
+        const int32_t a0 = c0[i], a1 = c1[i], b0 = w0[i], b1 = w1[i];
+        s00 += a0 * b0;
+        s01 += a0 * b1;
+        s10 += a1 * b0;
+        s11 += a1 * b1;
     }
 #else
     /* n is k, spelled so that gcc -O2 sees a multiple of 16 and vectorises the whole loop */
@@ -157,10 +167,12 @@ DDND_INLINE void ddnd_dot2x1(const int8_t *c0, const int8_t *c1, const int8_t *w
         : [n] "r"(steps)
         : "memory");
 #elif defined(DDND_DOT_BY4)
+    /* scalar RISC-V: each weight byte loaded once for its two products */
     int32_t i;
-    for (i = 0; i < k; i += 4) {
-        s0 = DDND_SDOT4(s0, c0 + i, w0 + i);
-        s1 = DDND_SDOT4(s1, c1 + i, w0 + i);
+    for (i = 0; i < k; ++i) {
+        const int32_t b = w0[i];
+        s0 += c0[i] * b;
+        s1 += c1[i] * b;
     }
 #else
     const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
@@ -255,24 +267,29 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
         : [n] "r"(steps)
         : "memory");
 #elif defined(DDND_DOT_BY4)
+    /* scalar RISC-V: per 4-byte step the 8 column bytes loaded once, then each of the 16
+     * weight bytes once for its two products (2.75 instructions a MAC, not 4) */
     const int8_t *const end = c0 + k;
-    for (; c0 < end; c0 += 8, c1 += 8, w += 32) {
-        s0 = DDND_SDOT4(s0, c0, w);
-        s1 = DDND_SDOT4(s1, c0, w + 4);
-        s2 = DDND_SDOT4(s2, c0, w + 8);
-        s3 = DDND_SDOT4(s3, c0, w + 12);
-        s4 = DDND_SDOT4(s4, c1, w);
-        s5 = DDND_SDOT4(s5, c1, w + 4);
-        s6 = DDND_SDOT4(s6, c1, w + 8);
-        s7 = DDND_SDOT4(s7, c1, w + 12);
-        s0 = DDND_SDOT4(s0, c0 + 4, w + 16);
-        s1 = DDND_SDOT4(s1, c0 + 4, w + 20);
-        s2 = DDND_SDOT4(s2, c0 + 4, w + 24);
-        s3 = DDND_SDOT4(s3, c0 + 4, w + 28);
-        s4 = DDND_SDOT4(s4, c1 + 4, w + 16);
-        s5 = DDND_SDOT4(s5, c1 + 4, w + 20);
-        s6 = DDND_SDOT4(s6, c1 + 4, w + 24);
-        s7 = DDND_SDOT4(s7, c1 + 4, w + 28);
+    for (; c0 < end; c0 += 4, c1 += 4, w += 16) {
+        const int32_t a0 = c0[0], a1 = c0[1], a2 = c0[2], a3 = c0[3];
+        const int32_t b0 = c1[0], b1 = c1[1], b2 = c1[2], b3 = c1[3];
+        int32_t v;
+        v = w[0]; s0 += a0 * v; s4 += b0 * v;
+        v = w[1]; s0 += a1 * v; s4 += b1 * v;
+        v = w[2]; s0 += a2 * v; s4 += b2 * v;
+        v = w[3]; s0 += a3 * v; s4 += b3 * v;
+        v = w[4]; s1 += a0 * v; s5 += b0 * v;
+        v = w[5]; s1 += a1 * v; s5 += b1 * v;
+        v = w[6]; s1 += a2 * v; s5 += b2 * v;
+        v = w[7]; s1 += a3 * v; s5 += b3 * v;
+        v = w[8]; s2 += a0 * v; s6 += b0 * v;
+        v = w[9]; s2 += a1 * v; s6 += b1 * v;
+        v = w[10]; s2 += a2 * v; s6 += b2 * v;
+        v = w[11]; s2 += a3 * v; s6 += b3 * v;
+        v = w[12]; s3 += a0 * v; s7 += b0 * v;
+        v = w[13]; s3 += a1 * v; s7 += b1 * v;
+        v = w[14]; s3 += a2 * v; s7 += b2 * v;
+        v = w[15]; s3 += a3 * v; s7 += b3 * v;
     }
 #elif defined(DDND_DOT_SSE2)
 #if defined(DDND_DOT_AVX2)
