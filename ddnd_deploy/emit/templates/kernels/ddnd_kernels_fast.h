@@ -210,7 +210,8 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
                                      int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
                                      int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch, void *y,
-                                     int32_t out16, int32_t core, int32_t n_cores)
+                                     int32_t out16, int32_t has_lut, int32_t core,
+                                     int32_t n_cores)
 {
     const int32_t ho = (h + pad_t + pad_b - dil_h * (kh - 1) - 1) / stride_h + 1;
     const int32_t wo = (w + pad_l + pad_r - dil_w * (kw - 1) - 1) / stride_w + 1;
@@ -248,7 +249,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
             /* one output channel, two interior windows: dot products straight from x */
             int32_t a0, a1;
             ddnd_dot3x3_pair(x + (int64_t)iy0 * w + ix0, (int64_t)h * w, w, weight, cin, &a0, &a1);
-            ddnd_rows_put(&r, 0, a0, a1, 1, y, i, i + 1, out16, lut != NULL);
+            ddnd_rows_put(&r, 0, a0, a1, 1, y, i, i + 1, out16, has_lut);
             if ((ox += 2) >= wo) {
                 ox -= wo;
                 ++oy;
@@ -260,7 +261,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
             && stride_w <= 2 && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0 && ix0 + stride_w + 2 < w) {
             /* two interior 3x3 windows of one row: one pass over their input */
             ddnd_im2col3_pair(x, cin, h, w, iy0, ix0, stride_w, k_pad, c0, c1);
-            ddnd_rows_apply(&r, c0, c1, y, i, i + 1, out16);
+            ddnd_rows_body(&r, c0, c1, y, i, i + 1, out16, has_lut);
             if ((ox += 2) >= wo) {
                 ox -= wo;
                 ++oy;
@@ -275,13 +276,13 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
         if (i + 1 < p_end) {
             ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
                         ox * stride_w - pad_l, k_pad, reflect, c1);
-            ddnd_rows_apply(&r, c0, c1, y, i, i + 1, out16);
+            ddnd_rows_body(&r, c0, c1, y, i, i + 1, out16, has_lut);
             if (++ox == wo) {
                 ox = 0;
                 ++oy;
             }
         } else {
-            ddnd_rows_apply(&r, c0, c0, y, i, -1, out16);
+            ddnd_rows_body(&r, c0, c0, y, i, -1, out16, has_lut);
         }
     }
 }
@@ -298,9 +299,19 @@ DDND_KERNEL void ddnd_conv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *
                                      int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch, int8_t *y,
                                      int32_t core, int32_t n_cores)
 {
-    ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
-                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
-                        kh, kw, k_pad, grouped, reflect, scratch, y, 0, core, n_cores);
+    /* one inlined loop with and one without the fused table: the output stage's stores and
+     * constants are the loop's own */
+    if (lut != NULL) {
+        ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
+                            stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut,
+                            cin, h, w, cout, kh, kw, k_pad, grouped, reflect, scratch, y, 0, 1,
+                            core, n_cores);
+    } else {
+        ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
+                            stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, NULL,
+                            cin, h, w, cout, kh, kw, k_pad, grouped, reflect, scratch, y, 0, 0,
+                            core, n_cores);
+    }
 }
 
 /* ddnd_conv2d_s8_y8 with int16 output. */
@@ -314,9 +325,19 @@ DDND_KERNEL void ddnd_conv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t 
                                       int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch,
                                       int16_t *y, int32_t core, int32_t n_cores)
 {
-    ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
-                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
-                        kh, kw, k_pad, grouped, reflect, scratch, y, 1, core, n_cores);
+    /* one inlined loop with and one without the fused table: the output stage's stores and
+     * constants are the loop's own */
+    if (lut != NULL) {
+        ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
+                            stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut,
+                            cin, h, w, cout, kh, kw, k_pad, grouped, reflect, scratch, y, 1, 1,
+                            core, n_cores);
+    } else {
+        ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
+                            stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, NULL,
+                            cin, h, w, cout, kh, kw, k_pad, grouped, reflect, scratch, y, 1, 0,
+                            core, n_cores);
+    }
 }
 
 /* One border output of a depthwise window at (iy0, ix0): x inside, x_zp on padded taps. */
