@@ -58,6 +58,15 @@
 #define DDND_KERNEL static
 #endif
 
+/* The length of the dot products over rows of k bytes zero-padded to k_pad: k rounded up
+ * to 4 where they go 4 bytes a step (the zero bytes past it add nothing), else k_pad (the
+ * vectorised loops take multiples of DDND_KALIGN). Rows stay k_pad apart. */
+#if defined(DDND_DOT_BY4)
+#define DDND_KDOT(k, k_pad) (((k) + 3) / 4 * 4)
+#else
+#define DDND_KDOT(k, k_pad) (k_pad)
+#endif
+
 /* [*begin, *end): core's share of n items split into n_cores nearly equal runs. */
 static inline void ddnd_split(int32_t n, int32_t core, int32_t n_cores, int32_t *begin,
                               int32_t *end)
@@ -239,7 +248,7 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
     /* RI5CY: one hardware loop (lp.setup) of k / 4 steps, each 6 post-increment loads
      * (p.lw: a word of each column, the 4 rows' words) and 8 pv.sdotsp.b, no branch or
      * pointer update; .option norvc keeps every instruction 4 bytes, so the loop's end is
-     * 14 instructions after lp.setup (offset field (13 * 4 + 4) / 2 = 28). k >= 16. */
+     * 14 instructions after lp.setup (offset field (13 * 4 + 4) / 2 = 28). k >= 4. */
     uint32_t a0, a1, b0, b1, b2, b3;
     const uint32_t steps = (uint32_t)k >> 2;
     __asm__ volatile(
@@ -371,6 +380,7 @@ typedef struct {
     const int32_t *multiplier, *shift;
     const int8_t *lut;     /* NULL, or the fused activation's table (ddnd_put) */
     int32_t n_out, k, grouped, y_zp, qmin, qmax;
+    int32_t k_dot;         /* the bytes the dot products run over: DDND_KDOT(k, k_pad) */
     int32_t out_stride;    /* distance in y between consecutive output rows (channels); the
                             * kernels' outputs are L1 tiles or arena tensors, < 2^31 elements */
 } ddnd_rows_t;
@@ -440,12 +450,12 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
                                 void *y, int32_t i0, int32_t i1, int32_t out16, int32_t has_lut)
 {
     const ddnd_rows_t rl = *r;  /* a local copy: the stores to y cannot alias it */
-    const int32_t two = i1 >= 0, st = rl.out_stride, k = rl.k;
+    const int32_t two = i1 >= 0, st = rl.out_stride, k = rl.k, kd = rl.k_dot;
     const int8_t *wo = rl.weight;
     int32_t o, j, s[8];
     for (o = 0; rl.grouped && o + 3 < rl.n_out; o += 4, wo += 4 * k) {
         const int32_t y0 = o * st;
-        ddnd_dot4x2(c0, c1, wo, k, s);
+        ddnd_dot4x2(c0, c1, wo, kd, s);
         for (j = 0; j < 4; ++j) {
             ddnd_rows_put(&rl, o + j, s[j], s[4 + j], two, y, y0 + j * st + i0, y0 + j * st + i1,
                           out16, has_lut);
@@ -453,13 +463,13 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
     }
     for (; o + 1 < rl.n_out; o += 2, wo += 2 * k) {
         const int32_t y0 = o * st;
-        ddnd_dot2x2(c0, c1, wo, wo + k, k, s);
+        ddnd_dot2x2(c0, c1, wo, wo + k, kd, s);
         ddnd_rows_put(&rl, o, s[0], s[2], two, y, y0 + i0, y0 + i1, out16, has_lut);
         ddnd_rows_put(&rl, o + 1, s[1], s[3], two, y, y0 + st + i0, y0 + st + i1, out16, has_lut);
     }
     if (o < rl.n_out) {
         const int32_t y0 = o * st;
-        ddnd_dot2x1(c0, c1, wo, k, s);
+        ddnd_dot2x1(c0, c1, wo, kd, s);
         ddnd_rows_put(&rl, o, s[0], s[1], two, y, y0 + i0, y0 + i1, out16, has_lut);
     }
 }

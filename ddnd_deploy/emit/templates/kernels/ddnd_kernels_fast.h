@@ -224,6 +224,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     r.shift = shift;
     r.n_out = cout;
     r.k = k_pad;
+    r.k_dot = DDND_KDOT(cin * kh * kw, k_pad);
     r.grouped = grouped;
     r.y_zp = y_zp;
     r.qmin = qmin;
@@ -260,7 +261,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
         if (i + 1 < p_end && ox + 1 < wo && kh == 3 && kw == 3 && dil_h == 1 && dil_w == 1
             && stride_w <= 2 && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0 && ix0 + stride_w + 2 < w) {
             /* two interior 3x3 windows of one row: one pass over their input */
-            ddnd_im2col3_pair(x, cin, h, w, iy0, ix0, stride_w, k_pad, c0, c1);
+            ddnd_im2col3_pair(x, cin, h, w, iy0, ix0, stride_w, r.k_dot, c0, c1);
             ddnd_rows_body(&r, c0, c1, y, i, i + 1, out16, has_lut);
             if ((ox += 2) >= wo) {
                 ox -= wo;
@@ -268,14 +269,14 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
             }
             continue;
         }
-        ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0, ix0, k_pad, reflect, c0);
+        ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0, ix0, r.k_dot, reflect, c0);
         if (++ox == wo) {
             ox = 0;
             ++oy;
         }
         if (i + 1 < p_end) {
             ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
-                        ox * stride_w - pad_l, k_pad, reflect, c1);
+                        ox * stride_w - pad_l, r.k_dot, reflect, c1);
             ddnd_rows_body(&r, c0, c1, y, i, i + 1, out16, has_lut);
             if (++ox == wo) {
                 ox = 0;
@@ -495,6 +496,7 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
     r.shift = shift;
     r.n_out = n;
     r.k = k_pad;
+    r.k_dot = DDND_KDOT(k, k_pad);
     r.grouped = 1;
     r.y_zp = y_zp;
     r.qmin = qmin;
