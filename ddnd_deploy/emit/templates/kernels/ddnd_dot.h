@@ -452,14 +452,17 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
     const ddnd_rows_t rl = *r;  /* a local copy: the stores to y cannot alias it */
     const int32_t two = i1 >= 0, st = rl.out_stride, k = rl.k, kd = rl.k_dot;
     const int8_t *wo = rl.weight;
-    int32_t o, j, s[8];
+    int32_t o, s[8];
     for (o = 0; rl.grouped && o + 3 < rl.n_out; o += 4, wo += 4 * k) {
         const int32_t y0 = o * st;
         ddnd_dot4x2(c0, c1, wo, kd, s);
-        for (j = 0; j < 4; ++j) {
-            ddnd_rows_put(&rl, o + j, s[j], s[4 + j], two, y, y0 + j * st + i0, y0 + j * st + i1,
-                          out16, has_lut);
-        }
+        /* unrolled, so that s[] stays in registers */
+        ddnd_rows_put(&rl, o, s[0], s[4], two, y, y0 + i0, y0 + i1, out16, has_lut);
+        ddnd_rows_put(&rl, o + 1, s[1], s[5], two, y, y0 + st + i0, y0 + st + i1, out16, has_lut);
+        ddnd_rows_put(&rl, o + 2, s[2], s[6], two, y, y0 + 2 * st + i0, y0 + 2 * st + i1, out16,
+                      has_lut);
+        ddnd_rows_put(&rl, o + 3, s[3], s[7], two, y, y0 + 3 * st + i0, y0 + 3 * st + i1, out16,
+                      has_lut);
     }
     for (; o + 1 < rl.n_out; o += 2, wo += 2 * k) {
         const int32_t y0 = o * st;
