@@ -447,22 +447,34 @@ DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int3
 
 /* ddnd_rows_apply for one output type and table use (constants once inlined). */
 DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
-                                void *y, int32_t i0, int32_t i1, int32_t out16, int32_t has_lut)
+                                void *y, int32_t i0, int32_t i1, int32_t out16, int32_t has_lut,
+                                int32_t unroll)
 {
     const ddnd_rows_t rl = *r;  /* a local copy: the stores to y cannot alias it */
     const int32_t two = i1 >= 0, st = rl.out_stride, k = rl.k, kd = rl.k_dot;
     const int8_t *wo = rl.weight;
-    int32_t o, s[8];
+    int32_t o, j, s[8];
+    (void)unroll;
     for (o = 0; rl.grouped && o + 3 < rl.n_out; o += 4, wo += 4 * k) {
         const int32_t y0 = o * st;
         ddnd_dot4x2(c0, c1, wo, kd, s);
-        /* unrolled, so that s[] stays in registers */
+#if defined(DDND_TARGET_GAP8)
+        if (unroll) {
+        /* unrolled, so that s[] stays in registers (the conv loop's own copy only: L2 holds
+         * the code; the scalar dot products of other RISC-V cores need those registers) */
         ddnd_rows_put(&rl, o, s[0], s[4], two, y, y0 + i0, y0 + i1, out16, has_lut);
         ddnd_rows_put(&rl, o + 1, s[1], s[5], two, y, y0 + st + i0, y0 + st + i1, out16, has_lut);
         ddnd_rows_put(&rl, o + 2, s[2], s[6], two, y, y0 + 2 * st + i0, y0 + 2 * st + i1, out16,
                       has_lut);
         ddnd_rows_put(&rl, o + 3, s[3], s[7], two, y, y0 + 3 * st + i0, y0 + 3 * st + i1, out16,
                       has_lut);
+            continue;
+        }
+#endif
+        for (j = 0; j < 4; ++j) {
+            ddnd_rows_put(&rl, o + j, s[j], s[4 + j], two, y, y0 + j * st + i0, y0 + j * st + i1,
+                          out16, has_lut);
+        }
     }
     for (; o + 1 < rl.n_out; o += 2, wo += 2 * k) {
         const int32_t y0 = o * st;
@@ -485,16 +497,14 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
 DDND_KERNEL void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
                                  void *y, int32_t i0, int32_t i1, int32_t out16)
 {
-    if (r->lut != NULL) {  /* a fused table (fold_tables: int8 out) */
-        if (out16) {
-            ddnd_rows_body(r, c0, c1, y, i0, i1, 1, 1);
-        } else {
-            ddnd_rows_body(r, c0, c1, y, i0, i1, 0, 1);
-        }
-    } else if (out16) {
-        ddnd_rows_body(r, c0, c1, y, i0, i1, 1, 0);
+    /* int8 out with and without a fused table (fold_tables: int8 only) specialised; int16 out
+     * (the heads' borders, the rarer layers) in one general copy */
+    if (out16) {
+        ddnd_rows_body(r, c0, c1, y, i0, i1, out16, r->lut != NULL, 0);
+    } else if (r->lut != NULL) {
+        ddnd_rows_body(r, c0, c1, y, i0, i1, 0, 1, 0);
     } else {
-        ddnd_rows_body(r, c0, c1, y, i0, i1, 0, 0);
+        ddnd_rows_body(r, c0, c1, y, i0, i1, 0, 0, 0);
     }
 }
 

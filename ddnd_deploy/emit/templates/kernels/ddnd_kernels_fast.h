@@ -198,6 +198,18 @@ static inline void ddnd_dot3x3_pair(const int8_t *win, int64_t plane, int32_t w,
 }
 #endif
 
+/* The conv loop's rows step where inline_rows (the int8-output kernels): inlined into it on
+ * the GAP8 (the output stage's constants and stores the loop's own; one call site, so one
+ * copy per kernel variant in L2), the one shared copy elsewhere (shorter code; on scalar
+ * RISC-V the inlined form spills registers). */
+#if defined(DDND_TARGET_GAP8)
+#define DDND_CONV_ROWS(r, c0, c1, y, i0, i1, out16, has_lut) \
+    ddnd_rows_body((r), (c0), (c1), (y), (i0), (i1), (out16), (has_lut), 1)
+#else
+#define DDND_CONV_ROWS(r, c0, c1, y, i0, i1, out16, has_lut) \
+    ((void)(has_lut), ddnd_rows_apply((r), (c0), (c1), (y), (i0), (i1), (out16)))
+#endif
+
 /* conv2d (groups = 1; pointwise is the 1x1 case) by im2col over pairs of output pixels.
  * Core's slice: a run of output pixels. weight is (cout, k_pad) rows, in groups of 4
  * interleaved when grouped (ddnd_rows_t). Overflow: ddnd_dot2x2; the int64 sum
@@ -210,8 +222,8 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
                                      int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
                                      int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch, void *y,
-                                     int32_t out16, int32_t has_lut, int32_t core,
-                                     int32_t n_cores)
+                                     int32_t out16, int32_t has_lut, int32_t inline_rows,
+                                     int32_t core, int32_t n_cores)
 {
     const int32_t ho = (h + pad_t + pad_b - dil_h * (kh - 1) - 1) / stride_h + 1;
     const int32_t wo = (w + pad_l + pad_r - dil_w * (kw - 1) - 1) / stride_w + 1;
@@ -244,6 +256,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
 #endif
     for (i = p_begin; i < p_end; i += 2) {
         const int32_t iy0 = oy * stride_h - pad_t, ix0 = ox * stride_w - pad_l;
+        int32_t i1 = -1;
 #if defined(__riscv)
         if (direct && i + 1 < p_end && ox + 1 < wo && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0
             && ix0 + 4 < w) {
@@ -262,28 +275,33 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
             && stride_w <= 2 && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0 && ix0 + stride_w + 2 < w) {
             /* two interior 3x3 windows of one row: one pass over their input */
             ddnd_im2col3_pair(x, cin, h, w, iy0, ix0, stride_w, r.k_dot, c0, c1);
-            ddnd_rows_body(&r, c0, c1, y, i, i + 1, out16, has_lut);
+            i1 = i + 1;
             if ((ox += 2) >= wo) {
                 ox -= wo;
                 ++oy;
             }
-            continue;
-        }
-        ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0, ix0, r.k_dot, reflect, c0);
-        if (++ox == wo) {
-            ox = 0;
-            ++oy;
-        }
-        if (i + 1 < p_end) {
-            ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
-                        ox * stride_w - pad_l, r.k_dot, reflect, c1);
-            ddnd_rows_body(&r, c0, c1, y, i, i + 1, out16, has_lut);
+        } else {
+            ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0, ix0, r.k_dot,
+                        reflect, c0);
             if (++ox == wo) {
                 ox = 0;
                 ++oy;
             }
+            if (i + 1 < p_end) {
+                ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w,
+                            oy * stride_h - pad_t, ox * stride_w - pad_l, r.k_dot, reflect, c1);
+                i1 = i + 1;
+                if (++ox == wo) {
+                    ox = 0;
+                    ++oy;
+                }
+            }
+        }
+        /* one call site: the rows step is inlined here once per kernel variant */
+        if (inline_rows) {
+            DDND_CONV_ROWS(&r, c0, i1 >= 0 ? c1 : c0, y, i, i1, out16, has_lut);
         } else {
-            ddnd_rows_body(&r, c0, c0, y, i, -1, out16, has_lut);
+            ddnd_rows_apply(&r, c0, i1 >= 0 ? c1 : c0, y, i, i1, out16);
         }
     }
 }
@@ -300,19 +318,10 @@ DDND_KERNEL void ddnd_conv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *
                                      int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch, int8_t *y,
                                      int32_t core, int32_t n_cores)
 {
-    /* one inlined loop with and one without the fused table: the output stage's stores and
-     * constants are the loop's own */
-    if (lut != NULL) {
-        ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
-                            stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut,
-                            cin, h, w, cout, kh, kw, k_pad, grouped, reflect, scratch, y, 0, 1,
-                            core, n_cores);
-    } else {
-        ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
-                            stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, NULL,
-                            cin, h, w, cout, kh, kw, k_pad, grouped, reflect, scratch, y, 0, 0,
-                            core, n_cores);
-    }
+    ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
+                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
+                        kh, kw, k_pad, grouped, reflect, scratch, y, 0, lut != NULL, 1, core,
+                        n_cores);
 }
 
 /* ddnd_conv2d_s8_y8 with int16 output. */
@@ -326,19 +335,10 @@ DDND_KERNEL void ddnd_conv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t 
                                       int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch,
                                       int16_t *y, int32_t core, int32_t n_cores)
 {
-    /* one inlined loop with and one without the fused table: the output stage's stores and
-     * constants are the loop's own */
-    if (lut != NULL) {
-        ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
-                            stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut,
-                            cin, h, w, cout, kh, kw, k_pad, grouped, reflect, scratch, y, 1, 1,
-                            core, n_cores);
-    } else {
-        ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h,
-                            stride_w, dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, NULL,
-                            cin, h, w, cout, kh, kw, k_pad, grouped, reflect, scratch, y, 1, 0,
-                            core, n_cores);
-    }
+    ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
+                        dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
+                        kh, kw, k_pad, grouped, reflect, scratch, y, 1, lut != NULL, 0, core,
+                        n_cores);
 }
 
 /* One border output of a depthwise window at (iy0, ix0): x inside, x_zp on padded taps. */
