@@ -35,6 +35,10 @@
 #include <emmintrin.h>
 #include <string.h>
 #define DDND_DOT_SSE2 1 /* x86 hosts: ddnd_dot4x2 by SSE2 intrinsics (exact integer sums) */
+#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && !defined(DDND_NO_AVX2)
+#include <immintrin.h>
+#define DDND_DOT_AVX2 1 /* and by AVX2 where the CPU has it (run-time check, same bits) */
+#endif
 #endif
 
 #define DDND_KALIGN 16 /* weight rows and im2col columns are padded to a multiple of this */
@@ -52,6 +56,15 @@
 #define DDND_KERNEL static __attribute__((noinline, noclone, unused))
 #else
 #define DDND_KERNEL static
+#endif
+
+/* The length of the dot products over rows of k bytes zero-padded to k_pad: k rounded up
+ * to 4 where they go 4 bytes a step (the zero bytes past it add nothing), else k_pad (the
+ * vectorised loops take multiples of DDND_KALIGN). Rows stay k_pad apart. */
+#if defined(DDND_DOT_BY4)
+#define DDND_KDOT(k, k_pad) (((k) + 3) / 4 * 4)
+#else
+#define DDND_KDOT(k, k_pad) (k_pad)
 #endif
 
 /* [*begin, *end): core's share of n items split into n_cores nearly equal runs. */
@@ -104,13 +117,23 @@ DDND_INLINE void ddnd_dot2x2(const int8_t *c0, const int8_t *c1, const int8_t *w
                              const int8_t *w1, int32_t k, int32_t s[4])
 {
     int32_t s00 = 0, s01 = 0, s10 = 0, s11 = 0;
-#if defined(DDND_DOT_BY4)
+#if defined(DDND_TARGET_GAP8)
     int32_t i;
     for (i = 0; i < k; i += 4) {
         s00 = DDND_SDOT4(s00, c0 + i, w0 + i);
         s01 = DDND_SDOT4(s01, c0 + i, w1 + i);
         s10 = DDND_SDOT4(s10, c1 + i, w0 + i);
         s11 = DDND_SDOT4(s11, c1 + i, w1 + i);
+    }
+#elif defined(DDND_DOT_BY4)
+    /* scalar RISC-V: each byte loaded once for its two products */
+    int32_t i;
+    for (i = 0; i < k; ++i) {
+        const int32_t a0 = c0[i], a1 = c1[i], b0 = w0[i], b1 = w1[i];
+        s00 += a0 * b0;
+        s01 += a0 * b1;
+        s10 += a1 * b0;
+        s11 += a1 * b1;
     }
 #else
     /* n is k, spelled so that gcc -O2 sees a multiple of 16 and vectorises the whole loop */
@@ -135,11 +158,30 @@ DDND_INLINE void ddnd_dot2x1(const int8_t *c0, const int8_t *c1, const int8_t *w
                              int32_t s[2])
 {
     int32_t s0 = 0, s1 = 0;
-#if defined(DDND_DOT_BY4)
+#if defined(DDND_TARGET_GAP8)
+    /* a hardware loop of k / 4 steps: 3 p.lw and 2 pv.sdotsp.b (end offset (4 * 4 + 4) / 2) */
+    uint32_t a0, a1, b0;
+    const uint32_t steps = (uint32_t)k >> 2;
+    __asm__ volatile(
+        ".option push\n.option norvc\n"
+        ".insn i 0x7B, 4, x0, %[n], 10\n"
+        ".insn i 0x0B, 2, %[b0], 4(%[w])\n"
+        ".insn i 0x0B, 2, %[a0], 4(%[c0])\n"
+        ".insn i 0x0B, 2, %[a1], 4(%[c1])\n"
+        ".insn r 0x57, 1, 0x5C, %[s0], %[a0], %[b0]\n"
+        ".insn r 0x57, 1, 0x5C, %[s1], %[a1], %[b0]\n"
+        ".option pop\n"
+        : [s0] "+r"(s0), [s1] "+r"(s1), [a0] "=&r"(a0), [a1] "=&r"(a1), [b0] "=&r"(b0),
+          [c0] "+r"(c0), [c1] "+r"(c1), [w] "+r"(w0)
+        : [n] "r"(steps)
+        : "memory");
+#elif defined(DDND_DOT_BY4)
+    /* scalar RISC-V: each weight byte loaded once for its two products */
     int32_t i;
-    for (i = 0; i < k; i += 4) {
-        s0 = DDND_SDOT4(s0, c0 + i, w0 + i);
-        s1 = DDND_SDOT4(s1, c1 + i, w0 + i);
+    for (i = 0; i < k; ++i) {
+        const int32_t b = w0[i];
+        s0 += c0[i] * b;
+        s1 += c1[i] * b;
     }
 #else
     const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
@@ -153,6 +195,46 @@ DDND_INLINE void ddnd_dot2x1(const int8_t *c0, const int8_t *c1, const int8_t *w
     s[1] = s1;
 }
 
+#if defined(DDND_DOT_AVX2)
+/* ddnd_dot4x2 by AVX2 (compiled for it here, called only where the CPU has it): per 4-byte
+ * step the 16 weight bytes (4 rows x 4) widened to int16 and vpmaddwd by the step's 4 column
+ * bytes, broadcast and widened: lane pairs of row r sum to its dot. Exact integer sums (each
+ * product pair <= 2^15, the sums as ddnd_dot2x2's), so the bits are every other path's. */
+__attribute__((target("avx2"), noinline, unused)) static void
+ddnd_dot4x2_avx2(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k, int32_t s[8])
+{
+    const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
+    __m256i p0 = _mm256_setzero_si256(), p1 = p0, q0 = p0, q1 = p0;
+    int32_t t[8];
+    uint32_t i;
+    for (i = 0; i < n; i += 8) {
+        const __m256i wv = _mm256_loadu_si256((const __m256i *)(const void *)(w + 4 * i));
+        const __m256i wa = _mm256_cvtepi8_epi16(_mm256_castsi256_si128(wv));
+        const __m256i wb = _mm256_cvtepi8_epi16(_mm256_extracti128_si256(wv, 1));
+        int32_t u0, u1, v0, v1;
+        memcpy(&u0, c0 + i, 4);
+        memcpy(&v0, c0 + i + 4, 4);
+        memcpy(&u1, c1 + i, 4);
+        memcpy(&v1, c1 + i + 4, 4);
+        p0 = _mm256_add_epi32(p0, _mm256_madd_epi16(wa, _mm256_cvtepi8_epi16(_mm_set1_epi32(u0))));
+        p1 = _mm256_add_epi32(p1, _mm256_madd_epi16(wb, _mm256_cvtepi8_epi16(_mm_set1_epi32(v0))));
+        q0 = _mm256_add_epi32(q0, _mm256_madd_epi16(wa, _mm256_cvtepi8_epi16(_mm_set1_epi32(u1))));
+        q1 = _mm256_add_epi32(q1, _mm256_madd_epi16(wb, _mm256_cvtepi8_epi16(_mm_set1_epi32(v1))));
+    }
+    /* lanes (r0, r0, r1, r1 | r2, r2, r3, r3); hadd: (c0 r0, c0 r1, c1 r0, c1 r1 | c0 r2, c0 r3, c1 r2, c1 r3) */
+    _mm256_storeu_si256((__m256i *)(void *)t,
+                        _mm256_hadd_epi32(_mm256_add_epi32(p0, p1), _mm256_add_epi32(q0, q1)));
+    s[0] = t[0];
+    s[1] = t[1];
+    s[2] = t[4];
+    s[3] = t[5];
+    s[4] = t[2];
+    s[5] = t[3];
+    s[6] = t[6];
+    s[7] = t[7];
+}
+#endif
+
 /* s[4 * p + r] = column p . weight row r, for columns c0, c1 and four weight rows stored
  * interleaved (ddnd_interleave4: 4 bytes of row 0, of row 1, of row 2, of row 3, then the next
  * 4 bytes of each), over k int8 (a multiple of DDND_KALIGN). Eight accumulators: each 4-byte
@@ -162,27 +244,69 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
                              int32_t s[8])
 {
     int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0, s4 = 0, s5 = 0, s6 = 0, s7 = 0;
-#if defined(DDND_DOT_BY4)
+#if defined(DDND_TARGET_GAP8)
+    /* RI5CY: one hardware loop (lp.setup) of k / 4 steps, each 6 post-increment loads
+     * (p.lw: a word of each column, the 4 rows' words) and 8 pv.sdotsp.b, no branch or
+     * pointer update; .option norvc keeps every instruction 4 bytes, so the loop's end is
+     * 14 instructions after lp.setup (offset field (13 * 4 + 4) / 2 = 28). k >= 4. */
+    uint32_t a0, a1, b0, b1, b2, b3;
+    const uint32_t steps = (uint32_t)k >> 2;
+    __asm__ volatile(
+        ".option push\n.option norvc\n"
+        ".insn i 0x7B, 4, x0, %[n], 28\n"
+        ".insn i 0x0B, 2, %[a0], 4(%[c0])\n"
+        ".insn i 0x0B, 2, %[a1], 4(%[c1])\n"
+        ".insn i 0x0B, 2, %[b0], 4(%[w])\n"
+        ".insn i 0x0B, 2, %[b1], 4(%[w])\n"
+        ".insn i 0x0B, 2, %[b2], 4(%[w])\n"
+        ".insn i 0x0B, 2, %[b3], 4(%[w])\n"
+        ".insn r 0x57, 1, 0x5C, %[s0], %[a0], %[b0]\n"
+        ".insn r 0x57, 1, 0x5C, %[s1], %[a0], %[b1]\n"
+        ".insn r 0x57, 1, 0x5C, %[s2], %[a0], %[b2]\n"
+        ".insn r 0x57, 1, 0x5C, %[s3], %[a0], %[b3]\n"
+        ".insn r 0x57, 1, 0x5C, %[s4], %[a1], %[b0]\n"
+        ".insn r 0x57, 1, 0x5C, %[s5], %[a1], %[b1]\n"
+        ".insn r 0x57, 1, 0x5C, %[s6], %[a1], %[b2]\n"
+        ".insn r 0x57, 1, 0x5C, %[s7], %[a1], %[b3]\n"
+        ".option pop\n"
+        : [s0] "+r"(s0), [s1] "+r"(s1), [s2] "+r"(s2), [s3] "+r"(s3), [s4] "+r"(s4),
+          [s5] "+r"(s5), [s6] "+r"(s6), [s7] "+r"(s7), [a0] "=&r"(a0), [a1] "=&r"(a1),
+          [b0] "=&r"(b0), [b1] "=&r"(b1), [b2] "=&r"(b2), [b3] "=&r"(b3), [c0] "+r"(c0),
+          [c1] "+r"(c1), [w] "+r"(w)
+        : [n] "r"(steps)
+        : "memory");
+#elif defined(DDND_DOT_BY4)
+    /* scalar RISC-V: per 4-byte step the 8 column bytes loaded once, then each of the 16
+     * weight bytes once for its two products (2.75 instructions a MAC, not 4) */
     const int8_t *const end = c0 + k;
-    for (; c0 < end; c0 += 8, c1 += 8, w += 32) {
-        s0 = DDND_SDOT4(s0, c0, w);
-        s1 = DDND_SDOT4(s1, c0, w + 4);
-        s2 = DDND_SDOT4(s2, c0, w + 8);
-        s3 = DDND_SDOT4(s3, c0, w + 12);
-        s4 = DDND_SDOT4(s4, c1, w);
-        s5 = DDND_SDOT4(s5, c1, w + 4);
-        s6 = DDND_SDOT4(s6, c1, w + 8);
-        s7 = DDND_SDOT4(s7, c1, w + 12);
-        s0 = DDND_SDOT4(s0, c0 + 4, w + 16);
-        s1 = DDND_SDOT4(s1, c0 + 4, w + 20);
-        s2 = DDND_SDOT4(s2, c0 + 4, w + 24);
-        s3 = DDND_SDOT4(s3, c0 + 4, w + 28);
-        s4 = DDND_SDOT4(s4, c1 + 4, w + 16);
-        s5 = DDND_SDOT4(s5, c1 + 4, w + 20);
-        s6 = DDND_SDOT4(s6, c1 + 4, w + 24);
-        s7 = DDND_SDOT4(s7, c1 + 4, w + 28);
+    for (; c0 < end; c0 += 4, c1 += 4, w += 16) {
+        const int32_t a0 = c0[0], a1 = c0[1], a2 = c0[2], a3 = c0[3];
+        const int32_t b0 = c1[0], b1 = c1[1], b2 = c1[2], b3 = c1[3];
+        int32_t v;
+        v = w[0]; s0 += a0 * v; s4 += b0 * v;
+        v = w[1]; s0 += a1 * v; s4 += b1 * v;
+        v = w[2]; s0 += a2 * v; s4 += b2 * v;
+        v = w[3]; s0 += a3 * v; s4 += b3 * v;
+        v = w[4]; s1 += a0 * v; s5 += b0 * v;
+        v = w[5]; s1 += a1 * v; s5 += b1 * v;
+        v = w[6]; s1 += a2 * v; s5 += b2 * v;
+        v = w[7]; s1 += a3 * v; s5 += b3 * v;
+        v = w[8]; s2 += a0 * v; s6 += b0 * v;
+        v = w[9]; s2 += a1 * v; s6 += b1 * v;
+        v = w[10]; s2 += a2 * v; s6 += b2 * v;
+        v = w[11]; s2 += a3 * v; s6 += b3 * v;
+        v = w[12]; s3 += a0 * v; s7 += b0 * v;
+        v = w[13]; s3 += a1 * v; s7 += b1 * v;
+        v = w[14]; s3 += a2 * v; s7 += b2 * v;
+        v = w[15]; s3 += a3 * v; s7 += b3 * v;
     }
 #elif defined(DDND_DOT_SSE2)
+#if defined(DDND_DOT_AVX2)
+    if (__builtin_cpu_supports("avx2")) {
+        ddnd_dot4x2_avx2(c0, c1, w, k, s);
+        return;
+    }
+#endif
     /* x86 hosts: per 4-byte step the 16 weight bytes (4 rows x 4) widened to int16 and
      * multiplied by the step's 4 column bytes broadcast (pmaddwd: pairs summed into int32) */
     const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;
@@ -254,59 +378,133 @@ typedef struct {
                             * n_out % 4 last rows plain; else every row plain */
     const int32_t *bias;   /* bias_fold: the input zero point folded in */
     const int32_t *multiplier, *shift;
-    const int8_t *lut;     /* NULL, or the fused activation's table (ddnd_store) */
+    const int8_t *lut;     /* NULL, or the fused activation's table (ddnd_put) */
     int32_t n_out, k, grouped, y_zp, qmin, qmax;
-    int64_t out_stride;    /* distance in y between consecutive output rows (channels) */
+    int32_t k_dot;         /* the bytes the dot products run over: DDND_KDOT(k, k_pad) */
+    int32_t out_stride;    /* distance in y between consecutive output rows (channels); the
+                            * kernels' outputs are L1 tiles or arena tensors, < 2^31 elements */
 } ddnd_rows_t;
+
+/* v clamped to [-(hi + 1), hi]: p.clipr on the GAP8 (one instruction), else two compares. */
+DDND_INLINE int32_t ddnd_clip_sym(int32_t v, int32_t hi)
+{
+#if defined(DDND_TARGET_GAP8)
+    __asm__(".insn r 0x33, 5, 0x0A, %0, %1, %2" : "=r"(v) : "r"(v), "r"(hi));
+    return v;
+#else
+    return v < -hi - 1 ? -hi - 1 : (v > hi ? hi : v);
+#endif
+}
+
+/* Channel o's one or two accumulators requantized (its constants made once) and stored at
+ * yo0 and, when two, yo1 (element offsets in y). out16 and has_lut are constants where this
+ * is inlined (ddnd_rows_body), so the store is one instruction. The int32 sum bias_fold + dot
+ * is the oracle's accumulator (|acc| < 2^31: the lowering's bound), so it does not overflow. */
+DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int32_t a1,
+                               int32_t two, void *y, int32_t yo0, int32_t yo1, int32_t out16,
+                               int32_t has_lut)
+{
+    const int32_t b = r->bias[o];
+    int32_t v0, v1;
+#if !DDND_ROUNDING_ORT
+    const int32_t m = r->multiplier[o], sh = r->shift[o];
+    if (sh <= -2 && sh >= -31 && m != (int32_t)1 << 30 && r->qmin == -r->qmax - 1) {
+        /* the usual multiplier (M < 1/2, not a power of two): ddnd_rq_make gives lsh = 0
+         * (no pre-shift, lim = 2^31 - 1) and rsh = -1 - shift in [1, 30], so ddnd_rq_gap8
+         * is y = (mulh(max(acc, -lim), m) + 2^(rsh - 1)) >> rsh: the same operations with
+         * the constants known, an upper clamp of an int32 to 2^31 - 1 being none */
+        const int32_t rsh = -1 - sh, rnd = (int32_t)1 << (rsh - 1);
+        int32_t t0 = b + a0, t1 = b + a1;
+        t0 = t0 < -DDND_INT32_LIM ? -DDND_INT32_LIM : t0;
+        t1 = t1 < -DDND_INT32_LIM ? -DDND_INT32_LIM : t1;
+        v0 = ((int32_t)(((int64_t)t0 * m) >> 32) + rnd) >> rsh;
+        v1 = ((int32_t)(((int64_t)t1 * m) >> 32) + rnd) >> rsh;
+        v0 = ddnd_clip_sym(v0 + r->y_zp, r->qmax);  /* [qmin, qmax] = [-(qmax + 1), qmax] */
+        v1 = ddnd_clip_sym(v1 + r->y_zp, r->qmax);
+    } else
+#endif
+    {
+        const ddnd_rq_t q = ddnd_rq_make(r->multiplier[o], r->shift[o]);
+        v0 = ddnd_rq_apply(&q, b + a0, r->y_zp, r->qmin, r->qmax);
+        v1 = two ? ddnd_rq_apply(&q, b + a1, r->y_zp, r->qmin, r->qmax) : 0;
+    }
+    if (has_lut) {
+        v0 = r->lut[v0 + 128];
+        v1 = two ? r->lut[v1 + 128] : 0;
+    }
+    if (out16) {
+        ((int16_t *)y)[yo0] = (int16_t)v0;
+        if (two) {
+            ((int16_t *)y)[yo1] = (int16_t)v1;
+        }
+    } else {
+        ((int8_t *)y)[yo0] = (int8_t)v0;
+        if (two) {
+            ((int8_t *)y)[yo1] = (int8_t)v1;
+        }
+    }
+}
+
+/* ddnd_rows_apply for one output type and table use (constants once inlined). */
+DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
+                                void *y, int32_t i0, int32_t i1, int32_t out16, int32_t has_lut,
+                                int32_t unroll)
+{
+    const ddnd_rows_t rl = *r;  /* a local copy: the stores to y cannot alias it */
+    const int32_t two = i1 >= 0, st = rl.out_stride, k = rl.k, kd = rl.k_dot;
+    const int8_t *wo = rl.weight;
+    int32_t o, j, s[8];
+    (void)unroll;
+    for (o = 0; rl.grouped && o + 3 < rl.n_out; o += 4, wo += 4 * k) {
+        const int32_t y0 = o * st;
+        ddnd_dot4x2(c0, c1, wo, kd, s);
+#if defined(DDND_TARGET_GAP8)
+        if (unroll) {
+        /* unrolled, so that s[] stays in registers (the conv loop's own copy only: L2 holds
+         * the code; the scalar dot products of other RISC-V cores need those registers) */
+        ddnd_rows_put(&rl, o, s[0], s[4], two, y, y0 + i0, y0 + i1, out16, has_lut);
+        ddnd_rows_put(&rl, o + 1, s[1], s[5], two, y, y0 + st + i0, y0 + st + i1, out16, has_lut);
+        ddnd_rows_put(&rl, o + 2, s[2], s[6], two, y, y0 + 2 * st + i0, y0 + 2 * st + i1, out16,
+                      has_lut);
+        ddnd_rows_put(&rl, o + 3, s[3], s[7], two, y, y0 + 3 * st + i0, y0 + 3 * st + i1, out16,
+                      has_lut);
+            continue;
+        }
+#endif
+        for (j = 0; j < 4; ++j) {
+            ddnd_rows_put(&rl, o + j, s[j], s[4 + j], two, y, y0 + j * st + i0, y0 + j * st + i1,
+                          out16, has_lut);
+        }
+    }
+    for (; o + 1 < rl.n_out; o += 2, wo += 2 * k) {
+        const int32_t y0 = o * st;
+        ddnd_dot2x2(c0, c1, wo, wo + k, kd, s);
+        ddnd_rows_put(&rl, o, s[0], s[2], two, y, y0 + i0, y0 + i1, out16, has_lut);
+        ddnd_rows_put(&rl, o + 1, s[1], s[3], two, y, y0 + st + i0, y0 + st + i1, out16, has_lut);
+    }
+    if (o < rl.n_out) {
+        const int32_t y0 = o * st;
+        ddnd_dot2x1(c0, c1, wo, kd, s);
+        ddnd_rows_put(&rl, o, s[0], s[1], two, y, y0 + i0, y0 + i1, out16, has_lut);
+    }
+}
 
 /* Columns c0, c1 times every weight row: y[o * out_stride + i0] and [... + i1] (i1 < 0: c1
  * is a stand-in, nothing stored). The accumulator bias_fold + dot is the oracle's acc. One
- * copy (not inlined) for every caller: its output stage is the larger part of the kernels'
- * code, and the GAP8's L2 holds the code beside the activation arena. */
+ * copy (not inlined) for every caller, with one inlined body per output type and table use:
+ * its output stage is the larger part of the kernels' code, and the GAP8's L2 holds the code
+ * beside the activation arena. */
 DDND_KERNEL void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
-                                 void *y, int64_t i0, int64_t i1, int32_t out16)
+                                 void *y, int32_t i0, int32_t i1, int32_t out16)
 {
-    int32_t o, j, s[8];
-    for (o = 0; r->grouped && o + 3 < r->n_out; o += 4) {
-        const int64_t y0 = (int64_t)o * r->out_stride;
-        ddnd_dot4x2(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
-        for (j = 0; j < 4; ++j) {
-            /* each channel's requantization constants made once for its two outputs; the
-             * int32 sum bias_fold + dot is the oracle's accumulator (|acc| < 2^31: the
-             * lowering's bound), so it does not overflow */
-            const ddnd_rq_t q = ddnd_rq_make(r->multiplier[o + j], r->shift[o + j]);
-            const int64_t yj = y0 + j * r->out_stride;
-            ddnd_put(y, yj + i0, out16, ddnd_rq_apply(&q, r->bias[o + j] + s[j], r->y_zp, r->qmin, r->qmax), r->lut);
-            if (i1 >= 0) {
-                ddnd_put(y, yj + i1, out16,
-                         ddnd_rq_apply(&q, r->bias[o + j] + s[4 + j], r->y_zp, r->qmin, r->qmax), r->lut);
-            }
-        }
-    }
-    for (; o + 1 < r->n_out; o += 2) {
-        const int8_t *w0 = r->weight + (int64_t)o * r->k;
-        const int64_t y0 = (int64_t)o * r->out_stride;
-        ddnd_dot2x2(c0, c1, w0, w0 + r->k, r->k, s);
-        ddnd_store(y, y0 + i0, out16, (int64_t)r->bias[o] + s[0], r->multiplier[o],
-                   r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
-        ddnd_store(y, y0 + r->out_stride + i0, out16, (int64_t)r->bias[o + 1] + s[1],
-                   r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax, r->lut);
-        if (i1 >= 0) {
-            ddnd_store(y, y0 + i1, out16, (int64_t)r->bias[o] + s[2], r->multiplier[o],
-                       r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
-            ddnd_store(y, y0 + r->out_stride + i1, out16, (int64_t)r->bias[o + 1] + s[3],
-                       r->multiplier[o + 1], r->shift[o + 1], r->y_zp, r->qmin, r->qmax, r->lut);
-        }
-    }
-    if (o < r->n_out) {
-        const int64_t y0 = (int64_t)o * r->out_stride;
-        ddnd_dot2x1(c0, c1, r->weight + (int64_t)o * r->k, r->k, s);
-        ddnd_store(y, y0 + i0, out16, (int64_t)r->bias[o] + s[0], r->multiplier[o],
-                   r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
-        if (i1 >= 0) {
-            ddnd_store(y, y0 + i1, out16, (int64_t)r->bias[o] + s[1], r->multiplier[o],
-                       r->shift[o], r->y_zp, r->qmin, r->qmax, r->lut);
-        }
+    /* int8 out with and without a fused table (fold_tables: int8 only) specialised; int16 out
+     * (the heads' borders, the rarer layers) in one general copy */
+    if (out16) {
+        ddnd_rows_body(r, c0, c1, y, i0, i1, out16, r->lut != NULL, 0);
+    } else if (r->lut != NULL) {
+        ddnd_rows_body(r, c0, c1, y, i0, i1, 0, 1, 0);
+    } else {
+        ddnd_rows_body(r, c0, c1, y, i0, i1, 0, 0, 0);
     }
 }
 

@@ -6,8 +6,61 @@
 #define DDND_KERNELS_FAST_H
 
 #include <stdint.h>
+#include <string.h>
 
 #include "ddnd_dot.h"
+
+#define DDND_MAX_TAPS 8 /* windows up to 8x8 take the border path of tap offsets */
+
+/* Zero [p, end): the padded tail of an im2col column (end is 4-byte aligned where the
+ * column is: k_pad is a multiple of DDND_KALIGN). */
+static inline void ddnd_zero_tail(int8_t *p, int8_t *end)
+{
+    while (p < end && ((uintptr_t)p & 3u) != 0) {
+        *p++ = 0;
+    }
+    for (; p + 4 <= end; p += 4) {
+        const uint32_t z = 0;
+        memcpy(p, &z, 4);
+    }
+    while (p < end) {
+        *p++ = 0;
+    }
+}
+
+/* The im2col columns c0, c1 of two pixels of one output row, ix1 = ix0 + sx (sx 1 or 2),
+ * both windows 3x3 (dilation 1) inside the image: as two ddnd_im2col calls, each input byte
+ * the two windows share read once. */
+static inline void ddnd_im2col3_pair(const int8_t *x, int32_t cin, int32_t h, int32_t w,
+                                     int32_t iy0, int32_t ix0, int32_t sx, int32_t k_pad,
+                                     int8_t *c0, int8_t *c1)
+{
+    const int64_t plane = (int64_t)h * w;
+    const int8_t *r0 = x + (int64_t)iy0 * w + ix0, *r1 = r0 + w, *r2 = r1 + w;
+    int8_t *p = c0, *q = c1;
+    int32_t ci;
+    if (sx == 1) {
+        for (ci = 0; ci < cin; ++ci, r0 += plane, r1 += plane, r2 += plane, p += 9, q += 9) {
+            int8_t a = r0[0], b = r0[1], c = r0[2], d = r0[3];
+            p[0] = a; p[1] = b; p[2] = c; q[0] = b; q[1] = c; q[2] = d;
+            a = r1[0]; b = r1[1]; c = r1[2]; d = r1[3];
+            p[3] = a; p[4] = b; p[5] = c; q[3] = b; q[4] = c; q[5] = d;
+            a = r2[0]; b = r2[1]; c = r2[2]; d = r2[3];
+            p[6] = a; p[7] = b; p[8] = c; q[6] = b; q[7] = c; q[8] = d;
+        }
+    } else {
+        for (ci = 0; ci < cin; ++ci, r0 += plane, r1 += plane, r2 += plane, p += 9, q += 9) {
+            int8_t a = r0[0], b = r0[1], c = r0[2], d = r0[3], e = r0[4];
+            p[0] = a; p[1] = b; p[2] = c; q[0] = c; q[1] = d; q[2] = e;
+            a = r1[0]; b = r1[1]; c = r1[2]; d = r1[3]; e = r1[4];
+            p[3] = a; p[4] = b; p[5] = c; q[3] = c; q[4] = d; q[5] = e;
+            a = r2[0]; b = r2[1]; c = r2[2]; d = r2[3]; e = r2[4];
+            p[6] = a; p[7] = b; p[8] = c; q[6] = c; q[7] = d; q[8] = e;
+        }
+    }
+    ddnd_zero_tail(p, c0 + k_pad);
+    ddnd_zero_tail(q, c1 + k_pad);
+}
 
 /* The im2col column of output pixel (iy0, ix0) = its window's top-left input position, in
  * weight order (ci, ky, kx): x inside the image, on padded taps x_zp or, when reflect, the
@@ -24,7 +77,20 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
     if (iy0 >= 0 && iy0 + (kh - 1) * dil_h < h && ix0 >= 0 && ix0 + (kw - 1) * dil_w < w) {
         const int8_t *win = x + (int64_t)iy0 * w + ix0; /* interior: no checks */
         const int64_t step = (int64_t)dil_h * w;
-        if (kw == 3 && dil_w == 1) {  /* the common 3-wide window: one unrolled run per row */
+        if (kh == 3 && kw == 3 && dil_w == 1) {  /* the common 3x3 window, unrolled */
+            const int8_t *r0 = win, *r1 = win + step, *r2 = win + 2 * step;
+            for (ci = 0; ci < cin; ++ci, r0 += plane, r1 += plane, r2 += plane, p += 9) {
+                p[0] = r0[0];
+                p[1] = r0[1];
+                p[2] = r0[2];
+                p[3] = r1[0];
+                p[4] = r1[1];
+                p[5] = r1[2];
+                p[6] = r2[0];
+                p[7] = r2[1];
+                p[8] = r2[2];
+            }
+        } else if (kw == 3 && dil_w == 1) {  /* 3-wide: one unrolled run per row */
             for (ci = 0; ci < cin; ++ci, win += plane) {
                 const int8_t *row = win;
                 for (ky = 0; ky < kh; ++ky, row += step, p += 3) {
@@ -44,6 +110,33 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
                     for (kx = 0; kx < kw; ++kx) {
                         *p++ = row[kx * dil_w];
                     }
+                }
+            }
+        }
+    } else if (kh <= DDND_MAX_TAPS && kw <= DDND_MAX_TAPS) {
+        /* a border window: each tap's row and column offset (mirrored when reflect, -1 on a
+         * zero-point tap) found once, then the same taps read in every channel plane */
+        int32_t oy[DDND_MAX_TAPS], ox[DDND_MAX_TAPS];
+        const int8_t *base = x;
+        for (ky = 0; ky < kh; ++ky) {
+            int32_t iy = iy0 + ky * dil_h;
+            if (reflect) {
+                iy = iy < 0 ? -iy : (iy >= h ? 2 * h - 2 - iy : iy);
+            }
+            oy[ky] = iy >= 0 && iy < h ? iy * w : -1;
+        }
+        for (kx = 0; kx < kw; ++kx) {
+            int32_t ix = ix0 + kx * dil_w;
+            if (reflect) {
+                ix = ix < 0 ? -ix : (ix >= w ? 2 * w - 2 - ix : ix);
+            }
+            ox[kx] = ix >= 0 && ix < w ? ix : -1;
+        }
+        for (ci = 0; ci < cin; ++ci, base += plane) {
+            for (ky = 0; ky < kh; ++ky) {
+                const int8_t *row = base + (oy[ky] >= 0 ? oy[ky] : 0);
+                for (kx = 0; kx < kw; ++kx) {
+                    *p++ = (oy[ky] >= 0 && ox[kx] >= 0) ? row[ox[kx]] : x_zp;
                 }
             }
         }
@@ -71,10 +164,51 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
             }
         }
     }
-    while (p < col + k_pad) {
-        *p++ = 0;
-    }
+    ddnd_zero_tail(p, col + k_pad);
 }
+
+#if defined(__riscv)
+/* *s0, *s1 = the dots of one weight row (cin x 3 x 3, plain) with two interior 3x3 windows
+ * of one row, stride 1, read straight from x (no im2col: a layer of one output channel has
+ * nothing to share a column with). The GAP8 takes each window row as one (possibly
+ * misaligned) word, the 4th byte times a weight byte masked to 0, and pv.sdotsp.b; the row's
+ * last word reads one byte past the weights, inside the L1 parameter buffer (the bias follows).
+ * Scalar RISC-V cores multiply bytes. The same int32 sums as the im2col path's dot. */
+static inline void ddnd_dot3x3_pair(const int8_t *win, int64_t plane, int32_t w,
+                                    const int8_t *wt, int32_t cin, int32_t *s0, int32_t *s1)
+{
+    int32_t a0 = 0, a1 = 0, ci, ky;
+    for (ci = 0; ci < cin; ++ci, win += plane, wt += 9) {
+        const int8_t *r = win;
+        for (ky = 0; ky < 3; ++ky, r += w) {
+#if defined(DDND_TARGET_GAP8)
+            const uint32_t wv = *(const uint32_t *)(const void *)(wt + 3 * ky) & 0x00FFFFFFu;
+            a0 = ddnd_sdot4(a0, *(const uint32_t *)(const void *)r, wv);
+            a1 = ddnd_sdot4(a1, *(const uint32_t *)(const void *)(r + 1), wv);
+#else
+            const int32_t w0 = wt[3 * ky], w1 = wt[3 * ky + 1], w2 = wt[3 * ky + 2];
+            const int32_t x1 = r[1], x2 = r[2];
+            a0 += r[0] * w0 + x1 * w1 + x2 * w2;
+            a1 += x1 * w0 + x2 * w1 + r[3] * w2;
+#endif
+        }
+    }
+    *s0 = a0;
+    *s1 = a1;
+}
+#endif
+
+/* The conv loop's rows step where inline_rows (the int8-output kernels): inlined into it on
+ * the GAP8 (the output stage's constants and stores the loop's own; one call site, so one
+ * copy per kernel variant in L2), the one shared copy elsewhere (shorter code; on scalar
+ * RISC-V the inlined form spills registers). */
+#if defined(DDND_TARGET_GAP8)
+#define DDND_CONV_ROWS(r, c0, c1, y, i0, i1, out16, has_lut) \
+    ddnd_rows_body((r), (c0), (c1), (y), (i0), (i1), (out16), (has_lut), 1)
+#else
+#define DDND_CONV_ROWS(r, c0, c1, y, i0, i1, out16, has_lut) \
+    ((void)(has_lut), ddnd_rows_apply((r), (c0), (c1), (y), (i0), (i1), (out16)))
+#endif
 
 /* conv2d (groups = 1; pointwise is the 1x1 case) by im2col over pairs of output pixels.
  * Core's slice: a run of output pixels. weight is (cout, k_pad) rows, in groups of 4
@@ -88,7 +222,8 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
                                      int32_t qmin, int32_t qmax, const int8_t *lut, int32_t cin, int32_t h,
                                      int32_t w, int32_t cout, int32_t kh, int32_t kw,
                                      int32_t k_pad, int32_t grouped, int32_t reflect, int8_t *scratch, void *y,
-                                     int32_t out16, int32_t core, int32_t n_cores)
+                                     int32_t out16, int32_t has_lut, int32_t inline_rows,
+                                     int32_t core, int32_t n_cores)
 {
     const int32_t ho = (h + pad_t + pad_b - dil_h * (kh - 1) - 1) / stride_h + 1;
     const int32_t wo = (w + pad_l + pad_r - dil_w * (kw - 1) - 1) / stride_w + 1;
@@ -101,12 +236,13 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     r.shift = shift;
     r.n_out = cout;
     r.k = k_pad;
+    r.k_dot = DDND_KDOT(cin * kh * kw, k_pad);
     r.grouped = grouped;
     r.y_zp = y_zp;
     r.qmin = qmin;
     r.qmax = qmax;
     r.lut = lut;
-    r.out_stride = (int64_t)ho * wo;
+    r.out_stride = ho * wo;
     /* the core's share: a run of output pixel pairs in raster order (pairs may straddle two
      * rows), so that every core has work even when a tile holds a single output row */
     ddnd_split((int32_t)((r.out_stride + 1) / 2), core, n_cores, &p_begin, &p_end);
@@ -114,23 +250,58 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     p_end = 2 * p_end < r.out_stride ? 2 * p_end : (int32_t)r.out_stride;
     oy = p_begin / wo;
     ox = p_begin % wo;
+#if defined(__riscv)
+    const int32_t direct = cout == 1 && kh == 3 && kw == 3 && dil_h == 1 && dil_w == 1
+                           && stride_w == 1;
+#endif
     for (i = p_begin; i < p_end; i += 2) {
-        ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
-                    ox * stride_w - pad_l, k_pad, reflect, c0);
-        if (++ox == wo) {
-            ox = 0;
-            ++oy;
+        const int32_t iy0 = oy * stride_h - pad_t, ix0 = ox * stride_w - pad_l;
+        int32_t i1 = -1;
+#if defined(__riscv)
+        if (direct && i + 1 < p_end && ox + 1 < wo && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0
+            && ix0 + 4 < w) {
+            /* one output channel, two interior windows: dot products straight from x */
+            int32_t a0, a1;
+            ddnd_dot3x3_pair(x + (int64_t)iy0 * w + ix0, (int64_t)h * w, w, weight, cin, &a0, &a1);
+            ddnd_rows_put(&r, 0, a0, a1, 1, y, i, i + 1, out16, has_lut);
+            if ((ox += 2) >= wo) {
+                ox -= wo;
+                ++oy;
+            }
+            continue;
         }
-        if (i + 1 < p_end) {
-            ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, oy * stride_h - pad_t,
-                        ox * stride_w - pad_l, k_pad, reflect, c1);
-            ddnd_rows_apply(&r, c0, c1, y, i, i + 1, out16);
+#endif
+        if (i + 1 < p_end && ox + 1 < wo && kh == 3 && kw == 3 && dil_h == 1 && dil_w == 1
+            && stride_w <= 2 && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0 && ix0 + stride_w + 2 < w) {
+            /* two interior 3x3 windows of one row: one pass over their input */
+            ddnd_im2col3_pair(x, cin, h, w, iy0, ix0, stride_w, r.k_dot, c0, c1);
+            i1 = i + 1;
+            if ((ox += 2) >= wo) {
+                ox -= wo;
+                ++oy;
+            }
+        } else {
+            ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0, ix0, r.k_dot,
+                        reflect, c0);
             if (++ox == wo) {
                 ox = 0;
                 ++oy;
             }
+            if (i + 1 < p_end) {
+                ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w,
+                            oy * stride_h - pad_t, ox * stride_w - pad_l, r.k_dot, reflect, c1);
+                i1 = i + 1;
+                if (++ox == wo) {
+                    ox = 0;
+                    ++oy;
+                }
+            }
+        }
+        /* one call site: the rows step is inlined here once per kernel variant */
+        if (inline_rows) {
+            DDND_CONV_ROWS(&r, c0, i1 >= 0 ? c1 : c0, y, i, i1, out16, has_lut);
         } else {
-            ddnd_rows_apply(&r, c0, c0, y, i, -1, out16);
+            ddnd_rows_apply(&r, c0, i1 >= 0 ? c1 : c0, y, i, i1, out16);
         }
     }
 }
@@ -149,7 +320,8 @@ DDND_KERNEL void ddnd_conv2d_s8_y8(const int8_t *x, int32_t x_zp, const int8_t *
 {
     ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
                         dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
-                        kh, kw, k_pad, grouped, reflect, scratch, y, 0, core, n_cores);
+                        kh, kw, k_pad, grouped, reflect, scratch, y, 0, lut != NULL, 1, core,
+                        n_cores);
 }
 
 /* ddnd_conv2d_s8_y8 with int16 output. */
@@ -165,7 +337,8 @@ DDND_KERNEL void ddnd_conv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t 
 {
     ddnd_conv2d_s8_body(x, x_zp, weight, bias_fold, multiplier, shift, y_zp, stride_h, stride_w,
                         dil_h, dil_w, pad_t, pad_l, pad_b, pad_r, qmin, qmax, lut, cin, h, w, cout,
-                        kh, kw, k_pad, grouped, reflect, scratch, y, 1, core, n_cores);
+                        kh, kw, k_pad, grouped, reflect, scratch, y, 1, lut != NULL, 0, core,
+                        n_cores);
 }
 
 /* One border output of a depthwise window at (iy0, ix0): x inside, x_zp on padded taps. */
@@ -323,6 +496,7 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
     r.shift = shift;
     r.n_out = n;
     r.k = k_pad;
+    r.k_dot = DDND_KDOT(k, k_pad);
     r.grouped = 1;
     r.y_zp = y_zp;
     r.qmin = qmin;
@@ -334,9 +508,9 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
         const int8_t *c0 = ddnd_padded_row(a, row, k, k_pad, scratch);
         if (row + 1 < end) {
             const int8_t *c1 = ddnd_padded_row(a, row + 1, k, k_pad, scratch + k_pad);
-            ddnd_rows_apply(&r, c0, c1, y, (int64_t)row * n, (int64_t)(row + 1) * n, out16);
+            ddnd_rows_apply(&r, c0, c1, y, row * n, (row + 1) * n, out16);
         } else {
-            ddnd_rows_apply(&r, c0, c0, y, (int64_t)row * n, -1, out16);
+            ddnd_rows_apply(&r, c0, c0, y, row * n, -1, out16);
         }
     }
 }
