@@ -65,7 +65,15 @@ def main() -> None:
                 row = rows[tl.node.name]
                 ys.append(cycles[tl.node.name] - row["overhead"] - row["l3"])
     x, y = np.array(xs), np.array(ys, float)
-    coef, *_ = np.linalg.lstsq(x / y[:, None], np.ones_like(y), rcond=None)
+    # least squares with every cost >= 0 (a term that comes out negative is dropped and the rest
+    # refitted: a cost that the kernels no longer pay is 0, not a credit)
+    keep = np.ones(x.shape[1], bool)
+    while True:
+        coef = np.zeros(x.shape[1])
+        coef[keep], *_ = np.linalg.lstsq(x[:, keep] / y[:, None], np.ones_like(y), rcond=None)
+        if (coef >= 0).all():
+            break
+        keep &= coef > 0
     pred = x @ coef
     print(f"{len(y)} layers: conv = pointwise = {profile.cores / coef[0]:.2f} MAC/cycle; "
           + ", ".join(f"{k} = {c / coef[0]:.2f}" for k, c in zip(COST_KEYS, coef[1:]))

@@ -145,10 +145,17 @@ def test_gvsoc_runs_the_gap8_application_bit_exact(tiny, tmp_path):
     gives the oracle's outputs on 2 frames and measures cycles per layer; the element-wise and
     data-movement layers run on all 8 cores (one core took 46 cycles per LUT output and over
     500 per concat output)."""
+    from ddnd_deploy.budget.price import layer_cycles
+
     out = tmp_path / "gap8"
     emit(tiny[1], out)
-    entry = compare_gvsoc_with_oracle(out, tiny[1], tiny[2], tmp_path / "gvsoc")
+    estimated = layer_cycles(tiny[1], build_program)
+    entry = compare_gvsoc_with_oracle(out, tiny[1], tiny[2], tmp_path / "gvsoc", estimated)
     assert entry["bit_exact"], entry["mismatched_elements"]
+    # the budget's estimate beside every layer, and the frame's within 30% of GVSoC's (issue 12)
+    assert [r["estimated_cycles"] for r in entry["layers"]] == [estimated[n.name] for n in tiny[1].nodes]
+    assert abs(sum(estimated.values()) / entry["cycles_per_frame"] - 1) < 0.30, \
+        (sum(estimated.values()), entry["cycles_per_frame"])
     assert entry["frames"] == 2 and entry["cluster_hz"] == 175_000_000
     assert len(entry["layers"]) == len(tiny[1].nodes)
     assert entry["cycles_per_frame"] > sum(1 for _ in tiny[1].nodes)

@@ -51,6 +51,6 @@ def test_bad_profiles(tmp_path):
     with pytest.raises(DDNDError, match="lacks the entry"):
         load_target(bad)
     broken = tmp_path / "broken.toml"
-    broken.write_text((TARGETS_DIR / "gap8.toml").read_text().replace("conv = 15.72 ", "conv = -1.0"))
+    broken.write_text((TARGETS_DIR / "gap8.toml").read_text().replace("conv = 19.17 ", "conv = -1.0"))
     with pytest.raises(DDNDError, match="positive"):
         load_target(broken)

@@ -27,3 +27,11 @@ def plan_cost(build_program, target: str = "gap8"):
                 "cycles": int(b["latency"]["cycles"])}
 
     return cost
+
+
+def layer_cycles(graph, build_program, target: str = "gap8") -> dict[str, int]:
+    """The budget's estimated cycles of every layer of ``graph`` planned on ``target`` (by layer
+    name; what verify's c_gvsoc prints beside GVSoC's measured cycles)."""
+    profile = load_target(target)
+    b = compute_budget(graph, profile, program=build_program(graph, profile))
+    return {r["name"]: int(r["cycles"]["total"]) for r in b["layers"]}
