@@ -22,7 +22,8 @@ from ddnd_deploy.emit import build
 from ddnd_deploy.emit.abi import args_initializer, kernel_args_header, tiled_kernels
 from ddnd_deploy.emit.calls import node_call, placed, spec_call
 from ddnd_deploy.emit.carray import c_array
-from ddnd_deploy.intops.intgraph import DTYPES, OPS
+from ddnd_deploy.intops import intgraph
+from ddnd_deploy.intops.intgraph import DTYPES
 from ddnd_deploy.intops.oracle import node_output
 from ddnd_deploy.intops.registry import SPECS, c_kernels
 from ddnd_deploy.intops.spec import CKernel
@@ -50,7 +51,9 @@ def _header_prototypes() -> dict[str, CKernel]:
 
 
 def test_every_op_has_one_spec():
-    assert sorted(SPECS) == sorted(OPS)
+    # the registry is the one list of ops; the integer graph's op table documents each of them
+    table = {m for m in re.findall(r"^([a-z0-9_]+)\s{2,}", intgraph.__doc__, re.M)}
+    assert set(SPECS) <= table, set(SPECS) - table
     assert all(spec.op == op for op, spec in SPECS.items())
 
 

@@ -7,8 +7,8 @@ rowwise.py, movement.py) that says which numpy kernel of ``intops/kernels.py`` c
 C entry points (``ddnd_`` + the kernel's name, with _s8_y8 / _b8 / _gap8 / fast forms) and with
 which arguments, its budget class, the lowering handlers that make it and its test cases; its
 constant integer arrays (weights, biases, multipliers, shifts, LUTs) are in ``params``, its
-plain-integer settings in ``attrs``. ``OPS`` lists the ops; tests/test_spec_kernels.py checks
-that it is the registry's.
+plain-integer settings in ``attrs``. The registry is the list of ops; tests/test_spec_kernels.py
+checks that the table below documents each of them.
 
 Ops (``IntNode.op``), their inputs, params and attrs (zero points and qmin/qmax come from
 the TensorInfo of the input/output tensors; see kernels.py for the arithmetic):
@@ -81,11 +81,6 @@ from ddnd_deploy.intops.fixedpoint import DEFAULT_ROUNDING, check_rounding
 
 DTYPES = {"int8": np.int8, "uint8": np.uint8, "int16": np.int16, "int32": np.int32}
 
-OPS = (
-    "conv2d", "dwconv2d", "matmul", "lut", "lut_steps", "add", "mul", "concat", "upsample2x",
-    "pad_reflect", "avgpool", "layernorm", "softmax", "l2norm", "transpose", "reshape",
-    "requant", "pointwise", "gather",
-)
 
 
 def dtype_range(dtype: str) -> tuple[int, int]:
