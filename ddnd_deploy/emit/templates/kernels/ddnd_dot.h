@@ -235,6 +235,19 @@ ddnd_dot4x2_avx2(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k,
 }
 #endif
 
+#if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
+/* rv32imc asm pieces: weight byte at OFF(wp) times the column bytes a and b into SA, SB */
+#define DDND_RV_MAC2(off, wp, sa, sb) \
+    "lb %[v], " #off "(%[" #wp "])\n" \
+    "mul %[t], %[a], %[v]\n" "add %[" #sa "], %[" #sa "], %[t]\n" \
+    "mul %[t], %[b], %[v]\n" "add %[" #sb "], %[" #sb "], %[t]\n"
+/* byte j of the 4-byte step: the two column bytes, then rows 0..3 of the group at w */
+#define DDND_RV_STEP4(j, p0, p1, p2, p3, q0, q1, q2, q3) \
+    "lb %[a], " #j "(%[c0])\n" "lb %[b], " #j "(%[c1])\n" \
+    DDND_RV_MAC2(j, w, p0, q0) DDND_RV_MAC2(4 + j, w, p1, q1) \
+    DDND_RV_MAC2(8 + j, w, p2, q2) DDND_RV_MAC2(12 + j, w, p3, q3)
+#endif
+
 /* s[4 * p + r] = column p . weight row r, for columns c0, c1 and four weight rows stored
  * interleaved (ddnd_interleave4: 4 bytes of row 0, of row 1, of row 2, of row 3, then the next
  * 4 bytes of each), over k int8 (a multiple of DDND_KALIGN). Eight accumulators: each 4-byte
@@ -276,30 +289,26 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
         : [n] "r"(steps)
         : "memory");
 #elif defined(DDND_DOT_BY4)
-    /* scalar RISC-V: per 4-byte step the 8 column bytes loaded once, then each of the 16
-     * weight bytes once for its two products (2.75 instructions a MAC, not 4) */
+    /* scalar RISC-V (rv32imc): one asm loop (the compiler's schedule of the C spilled
+     * accumulators), per 4-byte step each of the 8 column bytes and 16 weight bytes loaded
+     * once: 24 lb, 32 mul, 32 add and 4 loop instructions for 32 MACs. k >= 4. */
+    int32_t a, b, v, t;
     const int8_t *const end = c0 + k;
-    for (; c0 < end; c0 += 4, c1 += 4, w += 16) {
-        const int32_t a0 = c0[0], a1 = c0[1], a2 = c0[2], a3 = c0[3];
-        const int32_t b0 = c1[0], b1 = c1[1], b2 = c1[2], b3 = c1[3];
-        int32_t v;
-        v = w[0]; s0 += a0 * v; s4 += b0 * v;
-        v = w[1]; s0 += a1 * v; s4 += b1 * v;
-        v = w[2]; s0 += a2 * v; s4 += b2 * v;
-        v = w[3]; s0 += a3 * v; s4 += b3 * v;
-        v = w[4]; s1 += a0 * v; s5 += b0 * v;
-        v = w[5]; s1 += a1 * v; s5 += b1 * v;
-        v = w[6]; s1 += a2 * v; s5 += b2 * v;
-        v = w[7]; s1 += a3 * v; s5 += b3 * v;
-        v = w[8]; s2 += a0 * v; s6 += b0 * v;
-        v = w[9]; s2 += a1 * v; s6 += b1 * v;
-        v = w[10]; s2 += a2 * v; s6 += b2 * v;
-        v = w[11]; s2 += a3 * v; s6 += b3 * v;
-        v = w[12]; s3 += a0 * v; s7 += b0 * v;
-        v = w[13]; s3 += a1 * v; s7 += b1 * v;
-        v = w[14]; s3 += a2 * v; s7 += b2 * v;
-        v = w[15]; s3 += a3 * v; s7 += b3 * v;
-    }
+    __asm__ volatile(
+        "1:\n"
+        DDND_RV_STEP4(0, s0, s1, s2, s3, s4, s5, s6, s7)
+        DDND_RV_STEP4(1, s0, s1, s2, s3, s4, s5, s6, s7)
+        DDND_RV_STEP4(2, s0, s1, s2, s3, s4, s5, s6, s7)
+        DDND_RV_STEP4(3, s0, s1, s2, s3, s4, s5, s6, s7)
+        "addi %[c0], %[c0], 4\n"
+        "addi %[c1], %[c1], 4\n"
+        "addi %[w], %[w], 16\n"
+        "bltu %[c0], %[end], 1b\n"
+        : [s0] "+r"(s0), [s1] "+r"(s1), [s2] "+r"(s2), [s3] "+r"(s3), [s4] "+r"(s4),
+          [s5] "+r"(s5), [s6] "+r"(s6), [s7] "+r"(s7), [a] "=&r"(a), [b] "=&r"(b),
+          [v] "=&r"(v), [t] "=&r"(t), [c0] "+r"(c0), [c1] "+r"(c1), [w] "+r"(w)
+        : [end] "r"(end)
+        : "memory");
 #elif defined(DDND_DOT_SSE2)
 #if defined(DDND_DOT_AVX2)
     if (__builtin_cpu_supports("avx2")) {
