@@ -380,6 +380,49 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
     s[7] = s7;
 }
 
+#if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
+/* rv32imc: ddnd_dot4x2 for two groups of 4 interleaved rows at once (w and v, eight rows):
+ * s[p * 8 + r] = column p . row r (rows 4..7 the group at v). Each column byte feeds eight
+ * dot products: per 4-byte step 40 lb, 64 mul, 64 add, 5 loop instructions for 64 MACs.
+ * The same int32 sums as ddnd_dot4x2. k >= 4. */
+DDND_INLINE void ddnd_dot8x2(const int8_t *c0, const int8_t *c1, const int8_t *w,
+                             const int8_t *v, int32_t k, int32_t s[16])
+{
+    int32_t s0, s1, s2, s3, s4, s5, s6, s7, u0, u1, u2, u3, u4, u5, u6, u7, a, b, x, t;
+    const int8_t *const end = c0 + k;
+#define DDND_RV_STEP8(j) \
+    "lb %[a], " #j "(%[c0])\n" "lb %[b], " #j "(%[c1])\n" \
+    DDND_RV_MAC2(j, w, s0, u0) DDND_RV_MAC2(4 + j, w, s1, u1) \
+    DDND_RV_MAC2(8 + j, w, s2, u2) DDND_RV_MAC2(12 + j, w, s3, u3) \
+    DDND_RV_MAC2(j, wv, s4, u4) DDND_RV_MAC2(4 + j, wv, s5, u5) \
+    DDND_RV_MAC2(8 + j, wv, s6, u6) DDND_RV_MAC2(12 + j, wv, s7, u7)
+    /* the accumulators zeroed in the asm (outputs only: an asm takes at most 30 operands) */
+    __asm__ volatile(
+        "li %[s0], 0\n" "li %[s1], 0\n" "li %[s2], 0\n" "li %[s3], 0\n"
+        "li %[s4], 0\n" "li %[s5], 0\n" "li %[s6], 0\n" "li %[s7], 0\n"
+        "li %[u0], 0\n" "li %[u1], 0\n" "li %[u2], 0\n" "li %[u3], 0\n"
+        "li %[u4], 0\n" "li %[u5], 0\n" "li %[u6], 0\n" "li %[u7], 0\n"
+        "1:\n"
+        DDND_RV_STEP8(0) DDND_RV_STEP8(1) DDND_RV_STEP8(2) DDND_RV_STEP8(3)
+        "addi %[c0], %[c0], 4\n"
+        "addi %[c1], %[c1], 4\n"
+        "addi %[w], %[w], 16\n"
+        "addi %[wv], %[wv], 16\n"
+        "bltu %[c0], %[end], 1b\n"
+        : [s0] "=&r"(s0), [s1] "=&r"(s1), [s2] "=&r"(s2), [s3] "=&r"(s3), [s4] "=&r"(s4),
+          [s5] "=&r"(s5), [s6] "=&r"(s6), [s7] "=&r"(s7), [u0] "=&r"(u0), [u1] "=&r"(u1),
+          [u2] "=&r"(u2), [u3] "=&r"(u3), [u4] "=&r"(u4), [u5] "=&r"(u5), [u6] "=&r"(u6),
+          [u7] "=&r"(u7), [a] "=&r"(a), [b] "=&r"(b), [v] "=&r"(x), [t] "=&r"(t),
+          [c0] "+r"(c0), [c1] "+r"(c1), [w] "+r"(w), [wv] "+r"(v)
+        : [end] "r"(end)
+        : "memory");
+#undef DDND_RV_STEP8
+    s[0] = s0; s[1] = s1; s[2] = s2; s[3] = s3; s[4] = s4; s[5] = s5; s[6] = s6; s[7] = s7;
+    s[8] = u0; s[9] = u1; s[10] = u2; s[11] = u3; s[12] = u4; s[13] = u5; s[14] = u6;
+    s[15] = u7;
+}
+#endif
+
 /* The weight rows of one layer and their requantization. */
 typedef struct {
     const int8_t *weight;  /* (n_out, k) int8 rows, k a multiple of DDND_KALIGN; grouped:
@@ -464,7 +507,20 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
     const int8_t *wo = rl.weight;
     int32_t o, j, s[8];
     (void)unroll;
+#if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
+    /* rv32imc: eight rows (two interleaved groups) per pass over the columns */
+    for (o = 0; rl.grouped && o + 7 < rl.n_out; o += 8, wo += 8 * k) {
+        int32_t s16[16];
+        ddnd_dot8x2(c0, c1, wo, wo + 4 * k, kd, s16);
+        for (j = 0; j < 8; ++j) {
+            ddnd_rows_put(&rl, o + j, s16[j], s16[8 + j], two, y, (o + j) * st + i0,
+                          (o + j) * st + i1, out16, has_lut);
+        }
+    }
+    for (; rl.grouped && o + 3 < rl.n_out; o += 4, wo += 4 * k) {
+#else
     for (o = 0; rl.grouped && o + 3 < rl.n_out; o += 4, wo += 4 * k) {
+#endif
         const int32_t y0 = o * st;
         ddnd_dot4x2(c0, c1, wo, kd, s);
 #if defined(DDND_TARGET_GAP8)
