@@ -383,15 +383,15 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
 #if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
 /* rv32imc: ddnd_dot4x2 for two groups of 4 interleaved rows at once (w and v, eight rows):
  * s[p * 8 + r] = column p . row r (rows 4..7 the group at v). Each column byte feeds eight
- * dot products: per 4-byte step 40 lb, 64 mul, 64 add, 5 loop instructions for 64 MACs.
- * The same int32 sums as ddnd_dot4x2. k >= 4. */
+ * dot products: per 4-byte step 40 lb, 64 mul, 64 add for 64 MACs, the loop's 5 instructions
+ * per 8 bytes. The same int32 sums as ddnd_dot4x2. k >= 4, a multiple of 4. */
 DDND_INLINE void ddnd_dot8x2(const int8_t *c0, const int8_t *c1, const int8_t *w,
                              const int8_t *v, int32_t k, int32_t s[16])
 {
     int32_t s0, s1, s2, s3, s4, s5, s6, s7, u0, u1, u2, u3, u4, u5, u6, u7, a, b, x, t;
     const int8_t *const end = c0 + k;
-#define DDND_RV_STEP8(j) \
-    "lb %[a], " #j "(%[c0])\n" "lb %[b], " #j "(%[c1])\n" \
+#define DDND_RV_STEP8(jc, j) \
+    "lb %[a], " #jc "(%[c0])\n" "lb %[b], " #jc "(%[c1])\n" \
     DDND_RV_MAC2(j, w, s0, u0) DDND_RV_MAC2(4 + j, w, s1, u1) \
     DDND_RV_MAC2(8 + j, w, s2, u2) DDND_RV_MAC2(12 + j, w, s3, u3) \
     DDND_RV_MAC2(j, wv, s4, u4) DDND_RV_MAC2(4 + j, wv, s5, u5) \
@@ -402,12 +402,23 @@ DDND_INLINE void ddnd_dot8x2(const int8_t *c0, const int8_t *c1, const int8_t *w
         "li %[s4], 0\n" "li %[s5], 0\n" "li %[s6], 0\n" "li %[s7], 0\n"
         "li %[u0], 0\n" "li %[u1], 0\n" "li %[u2], 0\n" "li %[u3], 0\n"
         "li %[u4], 0\n" "li %[u5], 0\n" "li %[u6], 0\n" "li %[u7], 0\n"
+        /* 8 bytes a loop step; an odd 4-byte step (k = 4 mod 8) enters at its second half */
+        "sub %[t], %[end], %[c0]\n"
+        "andi %[t], %[t], 4\n"
+        "beqz %[t], 1f\n"
+        "addi %[c0], %[c0], -4\n"
+        "addi %[c1], %[c1], -4\n"
+        "addi %[w], %[w], -16\n"
+        "addi %[wv], %[wv], -16\n"
+        "j 2f\n"
         "1:\n"
-        DDND_RV_STEP8(0) DDND_RV_STEP8(1) DDND_RV_STEP8(2) DDND_RV_STEP8(3)
-        "addi %[c0], %[c0], 4\n"
-        "addi %[c1], %[c1], 4\n"
-        "addi %[w], %[w], 16\n"
-        "addi %[wv], %[wv], 16\n"
+        DDND_RV_STEP8(0, 0) DDND_RV_STEP8(1, 1) DDND_RV_STEP8(2, 2) DDND_RV_STEP8(3, 3)
+        "2:\n"
+        DDND_RV_STEP8(4, 16) DDND_RV_STEP8(5, 17) DDND_RV_STEP8(6, 18) DDND_RV_STEP8(7, 19)
+        "addi %[c0], %[c0], 8\n"
+        "addi %[c1], %[c1], 8\n"
+        "addi %[w], %[w], 32\n"
+        "addi %[wv], %[wv], 32\n"
         "bltu %[c0], %[end], 1b\n"
         : [s0] "=&r"(s0), [s1] "=&r"(s1), [s2] "=&r"(s2), [s3] "=&r"(s3), [s4] "=&r"(s4),
           [s5] "=&r"(s5), [s6] "=&r"(s6), [s7] "=&r"(s7), [u0] "=&r"(u0), [u1] "=&r"(u1),
