@@ -523,6 +523,7 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
     for (o = 0; rl.grouped && o + 7 < rl.n_out; o += 8, wo += 8 * k) {
         int32_t s16[16];
         ddnd_dot8x2(c0, c1, wo, wo + 4 * k, kd, s16);
+        __asm__("" : : "r"(s16) : "memory"); /* s16 read from memory below: no rotation */
         for (j = 0; j < 8; ++j) {
             ddnd_rows_put(&rl, o + j, s16[j], s16[8 + j], two, y, (o + j) * st + i0,
                           (o + j) * st + i1, out16, has_lut);
