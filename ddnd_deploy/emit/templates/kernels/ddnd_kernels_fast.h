@@ -132,6 +132,33 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
             }
             ox[kx] = ix >= 0 && ix < w ? ix : -1;
         }
+#if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
+        if (kh == 3 && kw == 3) {
+            /* rv32imc: the nine taps' offsets (-1: x_zp) in registers, one step a channel */
+            const int32_t o0 = oy[0] >= 0 && ox[0] >= 0 ? oy[0] + ox[0] : -1;
+            const int32_t o1 = oy[0] >= 0 && ox[1] >= 0 ? oy[0] + ox[1] : -1;
+            const int32_t o2 = oy[0] >= 0 && ox[2] >= 0 ? oy[0] + ox[2] : -1;
+            const int32_t o3 = oy[1] >= 0 && ox[0] >= 0 ? oy[1] + ox[0] : -1;
+            const int32_t o4 = oy[1] >= 0 && ox[1] >= 0 ? oy[1] + ox[1] : -1;
+            const int32_t o5 = oy[1] >= 0 && ox[2] >= 0 ? oy[1] + ox[2] : -1;
+            const int32_t o6 = oy[2] >= 0 && ox[0] >= 0 ? oy[2] + ox[0] : -1;
+            const int32_t o7 = oy[2] >= 0 && ox[1] >= 0 ? oy[2] + ox[1] : -1;
+            const int32_t o8 = oy[2] >= 0 && ox[2] >= 0 ? oy[2] + ox[2] : -1;
+            for (ci = 0; ci < cin; ++ci, base += plane, p += 9) {
+                p[0] = o0 >= 0 ? base[o0] : x_zp;
+                p[1] = o1 >= 0 ? base[o1] : x_zp;
+                p[2] = o2 >= 0 ? base[o2] : x_zp;
+                p[3] = o3 >= 0 ? base[o3] : x_zp;
+                p[4] = o4 >= 0 ? base[o4] : x_zp;
+                p[5] = o5 >= 0 ? base[o5] : x_zp;
+                p[6] = o6 >= 0 ? base[o6] : x_zp;
+                p[7] = o7 >= 0 ? base[o7] : x_zp;
+                p[8] = o8 >= 0 ? base[o8] : x_zp;
+            }
+            ddnd_zero_tail(p, col + k_pad);
+            return;
+        }
+#endif
         for (ci = 0; ci < cin; ++ci, base += plane) {
             for (ky = 0; ky < kh; ++ky) {
                 const int8_t *row = base + (oy[ky] >= 0 ? oy[ky] : 0);
