@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 
 
 from ddnd_deploy.errors import DoesNotFit
+from ddnd_deploy.intops.spec import ITEMSIZE  # noqa: F401  (the element sizes, one table)
 
 ALIGN = 8
-ITEMSIZE = {"int8": 1, "uint8": 1, "int16": 2, "int32": 4}
 
 
 def align(n: int, a: int = ALIGN) -> int:

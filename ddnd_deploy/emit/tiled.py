@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -27,17 +27,11 @@ from ddnd_deploy.emit.cnames import c_comment
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.intops.intgraph import dtype_range
 from ddnd_deploy.intops.registry import spec_of
+from ddnd_deploy.intops.spec import TileView
 
 MAX_IN = 4
 WHOLE_PARAMS = ("in_table",)   # tables indexed by a code, never split with the channels
 LOCAL_DESCRIPTOR_MAX = 16      # a tile's descriptor arrays up to this many entries live on the stack
-
-
-def _prod(xs) -> int:
-    n = 1
-    for x in xs:
-        n *= int(x)
-    return n
 
 
 @dataclass
@@ -132,170 +126,25 @@ class _TileConsts:
         pass
 
 
-def _row_const(node, y) -> bool:
-    """Whether an add/mul's constant operand is one value per element of the last axis (it
-    broadcasts over rows of that axis, so its tiles are whole rows, not flat runs)."""
-    const = node.params.get("const")
-    return const is not None and np.size(const) > 1 and np.size(const) == y.shape[-1] == np.shape(const)[-1]
-
-
 def _operands(node, graph):
-    """(inputs, output, c_total, r_total, chunkable, bandable) of a node as box views."""
-    t, op, a = graph.tensors, node.op, node.attrs
-    xs = [t[n] for n in node.inputs]
-    y = t[node.outputs[0]]
-    iy = ITEMSIZE[y.dtype]
-    if op in ("conv2d", "dwconv2d", "avgpool"):
-        x = xs[0]
-        _, c, h, w = x.shape
-        _, co, ho, wo = y.shape
-        kh = a["kernel_shape"][0] if "kernel_shape" in a else node.params["weight"].shape[2]
-        dil = a.get("dilation", (1, 1))[0]
-        coupled = op != "conv2d"
-        chunkable = coupled or a.get("groups", 1) == 1
-        inp = Operand(node.inputs[0], c, h, w * ITEMSIZE[x.dtype], "chunk" if coupled else "all",
-                      "conv", a["stride"][0], a["pads"][0], dil * (kh - 1) + 1)
-        out = Operand(node.outputs[0], co, ho, wo * iy, "chunk", "same")
-        return [inp], out, co, ho, chunkable, True
-    if op == "pointwise":           # row bands, so that the fast kernel splits rows over cores
-        x = xs[0]
-        _, c, h, w = x.shape
-        co = y.shape[1]
-        return ([Operand(node.inputs[0], c, h, w * ITEMSIZE[x.dtype], "all", "same")],
-                Operand(node.outputs[0], co, h, w * iy, "chunk", "same"), co, h, True, True)
-    if op == "matmul" and "weight" in node.params:
-        x = xs[0]
-        rows, k, n = _prod(x.shape[:-1]), x.shape[-1], y.shape[-1]
-        return ([Operand(node.inputs[0], 1, rows, k * ITEMSIZE[x.dtype])],
-                Operand(node.outputs[0], 1, rows, n * iy), 1, rows, False, True)
-    if op == "matmul":
-        a_, b_ = xs
-        batch = _prod(a_.shape[:-2])
-        return ([Operand(node.inputs[0], 1, batch, _prod(a_.shape[-2:]) * ITEMSIZE[a_.dtype]),
-                 Operand(node.inputs[1], 1, batch, _prod(b_.shape[-2:]) * ITEMSIZE[b_.dtype])],
-                Operand(node.outputs[0], 1, batch, _prod(y.shape[-2:]) * iy), 1, batch, False, True)
-    if op in ("layernorm", "softmax", "l2norm"):
-        x = xs[0]
-        c = x.shape[-1]
-        rows = _prod(x.shape) // c
-        return ([Operand(node.inputs[0], 1, rows, c * ITEMSIZE[x.dtype])],
-                Operand(node.outputs[0], 1, rows, c * iy), 1, rows, False, True)
-    flat_in = [x for x in node.inputs]
-    same = op in ("add", "mul") and all(tuple(t[n].shape) == tuple(y.shape) for n in flat_in)
-    if same and _row_const(node, y):   # a constant along the last axis: whole rows per tile
-        cl = y.shape[-1]
-        rows = y.numel // cl
-        return ([Operand(nm, 1, rows, cl * ITEMSIZE[t[nm].dtype]) for nm in node.inputs],
-                Operand(node.outputs[0], 1, rows, cl * iy), 1, rows, False, True)
-    if op in ("lut", "lut_steps", "requant", "reshape") or (
-            same and np.size(node.params.get("const", 0)) == 1):
-        n = y.numel
-        return ([Operand(nm, 1, n, ITEMSIZE[t[nm].dtype]) for nm in node.inputs],
-                Operand(node.outputs[0], 1, n, iy), 1, n, False, True)
-    if op == "upsample2x":
-        x = xs[0]
-        planes, h, w = _prod(x.shape[:-2]), x.shape[-2], x.shape[-1]
-        return ([Operand(node.inputs[0], planes, h, w * ITEMSIZE[x.dtype], "chunk", "up2")],
-                Operand(node.outputs[0], planes, 2 * h, 2 * w * iy, "chunk", "same"),
-                planes, 2 * h, True, True)
-    if op == "pad_reflect":
-        x = xs[0]
-        planes = _prod(x.shape[:-2])
-        return ([Operand(node.inputs[0], planes, x.shape[-2], x.shape[-1] * ITEMSIZE[x.dtype], "chunk", "all")],
-                Operand(node.outputs[0], planes, y.shape[-2], y.shape[-1] * iy, "chunk", "all"),
-                planes, y.shape[-2], True, False)
-    if op == "concat":
-        ax = a["axis"] % len(y.shape)
-        pre = _prod(y.shape[:ax])
-        if pre == 1 and ax + 1 < len(y.shape):
-            r = y.shape[ax + 1]
-            ins = [Operand(nm, t[nm].shape[ax], r, _prod(t[nm].shape[ax + 2:]) * ITEMSIZE[t[nm].dtype])
-                   for nm in node.inputs]
-            return ins, Operand(node.outputs[0], y.shape[ax], r, _prod(y.shape[ax + 2:]) * iy), 1, r, False, True
-        ins = [Operand(nm, 1, pre, _prod(t[nm].shape[ax:]) * ITEMSIZE[t[nm].dtype]) for nm in node.inputs]
-        return ins, Operand(node.outputs[0], 1, pre, _prod(y.shape[ax:]) * iy), 1, pre, False, True
-    if op == "transpose":
-        perm = list(a["perm"])
-        x = xs[0]
-        ax = next((i for i, d in enumerate(y.shape) if d > 1), len(y.shape) - 1)
-        p = perm[ax]
-        inp = Operand(node.inputs[0], _prod(x.shape[:p]), x.shape[p], _prod(x.shape[p + 1:]) * ITEMSIZE[x.dtype])
-        return ([inp], Operand(node.outputs[0], 1, y.shape[ax], _prod(y.shape[ax + 1:]) * iy),
-                1, y.shape[ax], False, True)
-    # anything else: one tile holding the whole layer
-    ins = [Operand(nm, 1, 1, t[nm].nbytes, "all", "all") for nm in node.inputs]
-    return ins, Operand(node.outputs[0], 1, 1, y.nbytes, "all", "same"), 1, 1, False, False
+    """(inputs, output, c_total, r_total, chunkable, bandable) of a node as box views (Operands),
+    from its spec's geometry (``OpSpec.operands``)."""
+    geo = spec_of(node.op).operands(node, graph)
+    return ([Operand(**asdict(b)) for b in geo.inputs], Operand(**asdict(geo.output)), geo.c_total, geo.r_total,
+            geo.chunkable, geo.bandable)
 
 
 def _sub_node(node, graph, lt: LayerTiles, tile):
-    """A copy of node (and tensor infos) with the shapes, pads and parameters of one tile."""
+    """A copy of node (and tensor infos) with the shapes, pads and parameters of one tile
+    (``OpSpec.tile_node``), its tensors renamed in0.. and out."""
     c0, c1, r0, r1 = tile
-    nc, nr = c1 - c0, r1 - r0
-    t = graph.tensors
+    boxes = [op.box(c0, c1, r0, r1) for op in lt.inputs]
+    view = TileView(c0, c1, r0, r1, list(lt.inputs), boxes, lt.c_total, lt.r_total)
+    attrs, params, xs, y = spec_of(node.op).tile_node(node, graph, view)
     sub = copy.copy(node)
-    sub.attrs, sub.params = dict(node.attrs), dict(node.params)
+    sub.attrs, sub.params = attrs, params
     names = [f"in{i}" for i in range(len(node.inputs))]
     sub.inputs, sub.outputs = names, ["out"]
-    xs = [t[n] for n in node.inputs]
-    y = t[node.outputs[0]]
-    boxes = [op.box(c0, c1, r0, r1) for op in lt.inputs]
-    op = node.op
-    if op in ("conv2d", "dwconv2d", "avgpool"):
-        _, bc, lo, brows, pt = boxes[0]
-        x = xs[0]
-        rows = brows
-        stride, keff = lt.inputs[0].stride, lt.inputs[0].keff
-        pb = (r1 - 1) * stride - lt.inputs[0].pad_t + keff - (lo + rows)
-        pads = list(node.attrs["pads"])
-        sub.attrs["pads"] = (pt, pads[1], pb, pads[3])
-        xs = [replace(x, shape=(1, bc, brows, x.shape[3]))]
-        y = replace(y, shape=(1, nc, nr, y.shape[3]))
-        for k in ("weight", "bias", "multiplier", "shift"):
-            v = node.params.get(k)
-            if v is not None and np.asarray(v).ndim >= 1 and np.asarray(v).shape[0] == lt.c_total and lt.c_total > 1:
-                sub.params[k] = np.asarray(v)[:nc]
-        if op == "dwconv2d":
-            sub.attrs["groups"] = nc
-    elif op == "pointwise":
-        xs = [replace(xs[0], shape=(1, xs[0].shape[1], nr, xs[0].shape[3]))]
-        y = replace(y, shape=(1, nc, nr, y.shape[3]))
-        for k in ("weight", "bias", "multiplier", "shift"):
-            v = np.asarray(node.params[k])
-            if v.ndim >= 1 and v.shape[0] == lt.c_total and lt.c_total > 1:
-                sub.params[k] = v[:nc]
-    elif op == "matmul" and "weight" in node.params:
-        xs = [replace(xs[0], shape=(nr, xs[0].shape[-1]))]
-        y = replace(y, shape=(nr, y.shape[-1]))
-    elif op == "matmul":
-        xs = [replace(xs[0], shape=(nr, *xs[0].shape[-2:])), replace(xs[1], shape=(nr, *xs[1].shape[-2:]))]
-        y = replace(y, shape=(nr, *y.shape[-2:]))
-    elif op in ("layernorm", "softmax", "l2norm"):
-        xs = [replace(xs[0], shape=(nr, xs[0].shape[-1]))]
-        y = replace(y, shape=(nr, y.shape[-1]))
-    elif op in ("add", "mul") and _row_const(node, y):
-        xs = [replace(x, shape=(nr, y.shape[-1])) for x in xs]
-        y = replace(y, shape=(nr, y.shape[-1]))
-    elif lt.r_total > 1 and op in ("lut", "lut_steps", "requant", "reshape", "add", "mul"):
-        xs = [replace(x, shape=(nr,)) for x in xs]
-        y = replace(y, shape=(nr,))
-    elif op == "pad_reflect":
-        xs = [replace(xs[0], shape=(1, nc, *xs[0].shape[-2:]))]
-        y = replace(y, shape=(1, nc, *y.shape[-2:]))
-    elif op == "concat":
-        ax = node.attrs["axis"] % len(y.shape)
-        if _prod(y.shape[:ax]) == 1 and ax + 1 < len(y.shape):
-            xs = [replace(x, shape=(*x.shape[:ax + 1], nr, *x.shape[ax + 2:])) for x in xs]
-            y = replace(y, shape=(*y.shape[:ax + 1], nr, *y.shape[ax + 2:]))
-        else:
-            xs = [replace(x, shape=(nr, *x.shape[ax:])) for x in xs]
-            y = replace(y, shape=(nr, *y.shape[ax:]))
-            sub.attrs["axis"] = 1
-    elif op == "transpose":
-        ax = next((i for i, d in enumerate(y.shape) if d > 1), len(y.shape) - 1)
-        p = node.attrs["perm"][ax]
-        x = xs[0]
-        xs = [replace(x, shape=(*x.shape[:p], nr, *x.shape[p + 1:]))]
-        y = replace(y, shape=(*y.shape[:ax], nr, *y.shape[ax + 1:]))
     tensors = {n: replace(x, name=n) for n, x in zip(names, xs)}
     tensors["out"] = replace(y, name="out")
     return sub, _View(tensors, graph.rounding)
@@ -329,9 +178,7 @@ def tiled_layers(graph, l1_usable: int, placement: dict[str, str] | None = None,
             raise DDNDError(f"node {node.name!r} ({node.op}) has {len(ins)} inputs; the tiled C takes at most {MAX_IN}")
         lt = LayerTiles(i, node.name, node.op, ins, out, c_total, r_total)
         lt.chunkable, lt.bandable = chunkable, bandable
-        out_root = aliases.get(node.outputs[0], node.outputs[0])
-        lt.alias = (node.op == "reshape" and aliases.get(node.outputs[0]) == aliases.get(node.inputs[0], node.inputs[0])) \
-            or (node.op == "concat" and all(aliases.get(i) == out_root for i in node.inputs))
+        lt.alias = spec_of(node.op).output_aliases(node, aliases)
         tl = TiledLayer(node, lt)
         if not lt.alias:
             try:

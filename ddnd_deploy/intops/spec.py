@@ -25,7 +25,7 @@ a per-core scratch (``need_scratch``), channel alignment (``align_channels``) an
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -33,6 +33,7 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.intops.intgraph import IntGraph, IntNode, TensorInfo, dtype_range
 
 TILE_SOURCES = {"y": "out", "scratch": "scratch", "xs": "inputs"}
+ITEMSIZE = {"int8": 1, "uint8": 1, "int16": 2, "int32": 4}
 
 
 @dataclass(frozen=True)
@@ -127,6 +128,60 @@ class Case:
         return self.graph.nodes[0]
 
 
+@dataclass(frozen=True)
+class Box:
+    """One operand of a tiled layer as a 3-D box view ``(c, h, wb)`` of its tensor (channels, rows,
+    bytes per row) and how a tile's box follows (the fields of budget/program.Operand, which
+    documents the modes)."""
+
+    tensor: str
+    c: int
+    h: int
+    wb: int
+    c_mode: str = "all"     # all | chunk
+    r_mode: str = "same"    # all | same | conv | up2
+    stride: int = 1
+    pad_t: int = 0
+    keff: int = 1
+
+
+@dataclass
+class Geometry:
+    """A node's tiling: its inputs and output as boxes, the output's channel and row totals, and
+    whether its channels may be chunked and its rows banded."""
+
+    inputs: list
+    output: Box
+    c_total: int
+    r_total: int
+    chunkable: bool
+    bandable: bool
+
+
+@dataclass
+class TileView:
+    """One tile of a layer as ``OpSpec.tile_node`` sees it: output channels [c0, c1) and rows
+    [r0, r1), the layer's input operands (boxes, with their modes), each input's box for the tile
+    (channel first, channels, row first, rows, pad_t) and the layer's channel and row totals."""
+
+    c0: int
+    c1: int
+    r0: int
+    r1: int
+    inputs: list
+    boxes: list
+    c_total: int
+    r_total: int
+
+    @property
+    def nc(self) -> int:
+        return self.c1 - self.c0
+
+    @property
+    def nr(self) -> int:
+        return self.r1 - self.r0
+
+
 class OpSpec:
     """The base of every op spec (one subclass per op, in ``intops/ops/``)."""
 
@@ -146,6 +201,24 @@ class OpSpec:
 
     def layer_kind(self, node: IntNode) -> str:
         return self.kind
+
+    def operands(self, node: IntNode, graph: IntGraph) -> Geometry:
+        """The node's tiling (emit/tiled.py): by default one tile holding the whole layer."""
+        t = graph.tensors
+        ins = [Box(nm, 1, 1, t[nm].nbytes, "all", "all") for nm in node.inputs]
+        return Geometry(ins, Box(node.outputs[0], 1, 1, t[node.outputs[0]].nbytes, "all", "same"), 1, 1, False, False)
+
+    def tile_node(self, node: IntNode, graph: IntGraph, tile: TileView) -> tuple[dict, dict, list, TensorInfo]:
+        """(attrs, params, input tensor infos, output tensor info) of the node on one tile: its
+        shapes, pads and sliced per-channel parameters (the C call of the tile is ``c_call`` of
+        a node so made). By default the node's own (the whole layer)."""
+        t = graph.tensors
+        return dict(node.attrs), dict(node.params), [t[n] for n in node.inputs], t[node.outputs[0]]
+
+    def output_aliases(self, node: IntNode, aliases: dict) -> bool:
+        """Whether the node writes nothing: its output shares its input's buffer (``aliases``:
+        tensor -> the root of its buffer, from the memory plan)."""
+        return False
 
     def run(self, node: IntNode, graph: IntGraph, env: dict) -> np.ndarray:
         """The node's output from its numpy kernel (the oracle's call)."""
@@ -212,6 +285,34 @@ def one_node_graph(op: str, inputs: list[TensorInfo], output: TensorInfo, attrs=
     node = IntNode(op, op, [t.name for t in inputs], [output.name], dict(attrs or {}), dict(params or {}))
     tensors = {t.name: t for t in [*inputs, output]}
     return IntGraph([node], tensors, [inputs[0].name], [output.name], rounding=rounding)
+
+
+def flat_operands(node: IntNode, graph: IntGraph) -> Geometry:
+    """Every input and the output as one row of n elements, tiled in runs of elements."""
+    t = graph.tensors
+    y = t[node.outputs[0]]
+    n = y.numel
+    return Geometry([Box(nm, 1, n, ITEMSIZE[t[nm].dtype]) for nm in node.inputs],
+                    Box(node.outputs[0], 1, n, ITEMSIZE[y.dtype]), 1, n, False, True)
+
+
+def flat_tile(node: IntNode, graph: IntGraph, tile: TileView) -> tuple[dict, dict, list, TensorInfo]:
+    """The tile of ``flat_operands``: every tensor a run of ``tile.nr`` elements (when banded)."""
+    t = graph.tensors
+    attrs, params, xs, y = dict(node.attrs), dict(node.params), [t[n] for n in node.inputs], t[node.outputs[0]]
+    if tile.r_total > 1:
+        xs, y = [replace(x, shape=(tile.nr,)) for x in xs], replace(y, shape=(tile.nr,))
+    return attrs, params, xs, y
+
+
+class FlatTiles:
+    """Mixin of the ops tiled as flat runs of elements (``flat_operands``)."""
+
+    def operands(self, node, graph):
+        return flat_operands(node, graph)
+
+    def tile_node(self, node, graph, tile):
+        return flat_tile(node, graph, tile)
 
 
 def tensor(name, shape, dtype, zp, scale=0.05) -> TensorInfo:

@@ -7,6 +7,8 @@ reflection pad) where ``layouts.int8_fast_kernel`` says so.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ddnd_deploy.intops import kernels as K
@@ -14,8 +16,8 @@ from ddnd_deploy.intops.layouts import (CHANNEL_ALIGN, FAST_OUT, fold_bias, int8
                                         interleave4, padded_rows)
 from ddnd_deploy.intops.intgraph import dtype_range
 from ddnd_deploy.intops.fixedpoint import quantize_multiplier_array
-from ddnd_deploy.intops.spec import (DTYPE_CODE, NULL, CKernel, Case, Const, In, OpSpec, first,
-                                     one_node_graph, per, qrange, rand, tensor)
+from ddnd_deploy.intops.spec import (DTYPE_CODE, ITEMSIZE, NULL, Box, CKernel, Case, Const, Geometry, In, OpSpec,
+                                     first, one_node_graph, per, qrange, rand, tensor)
 
 _GEO = ("int32_t stride_h, int32_t stride_w, int32_t dil_h, int32_t dil_w, int32_t pad_t, "
         "int32_t pad_l, int32_t pad_b, int32_t pad_r")
@@ -124,9 +126,58 @@ def conv_case(rng, op, rounding, xd, yd, cin, h, w, cout, kh, kw, stride=(1, 1),
     return Case(name or f"{op}_{xd}_{yd}_{cin}x{h}x{w}_{cout}k{kh}{kw}", g, {"x": x})
 
 
+# ---- tile geometry (emit/tiled.py) ----------------------------------------------------------------
+
+_PER_CHANNEL = ("weight", "bias", "multiplier", "shift")
+
+
+def window_operands(node, graph, coupled: bool) -> Geometry:
+    """A window op (conv2d, dwconv2d, avgpool): its input rows through the window (a halo band);
+    the input's channels follow the output's chunk where they are coupled (depthwise, pool)."""
+    t, a = graph.tensors, node.attrs
+    x, y = t[node.inputs[0]], t[node.outputs[0]]
+    _, c, h, w = x.shape
+    _, co, ho, wo = y.shape
+    kh = a["kernel_shape"][0] if "kernel_shape" in a else node.params["weight"].shape[2]
+    dil = a.get("dilation", (1, 1))[0]
+    chunkable = coupled or a.get("groups", 1) == 1
+    inp = Box(node.inputs[0], c, h, w * ITEMSIZE[x.dtype], "chunk" if coupled else "all",
+              "conv", a["stride"][0], a["pads"][0], dil * (kh - 1) + 1)
+    out = Box(node.outputs[0], co, ho, wo * ITEMSIZE[y.dtype], "chunk", "same")
+    return Geometry([inp], out, co, ho, chunkable, True)
+
+
+def _chunk_params(params: dict, node, tile, optional: bool) -> None:
+    """The per-channel parameters cut to the tile's channels (when the layer's are chunked)."""
+    for k in _PER_CHANNEL:
+        v = node.params.get(k) if optional else node.params[k]
+        if v is None:
+            continue
+        v = np.asarray(v)
+        if v.ndim >= 1 and v.shape[0] == tile.c_total and tile.c_total > 1:
+            params[k] = v[:tile.nc]
+
+
+def window_tile(node, graph, tile):
+    """A window op's tile: the band's rows, the pads that fall outside the image, the chunk's
+    channels and per-channel parameters."""
+    t = graph.tensors
+    x, y = t[node.inputs[0]], t[node.outputs[0]]
+    attrs, params = dict(node.attrs), dict(node.params)
+    _, bc, lo, brows, pt = tile.boxes[0]
+    op0 = tile.inputs[0]
+    pb = (tile.r1 - 1) * op0.stride - op0.pad_t + op0.keff - (lo + brows)
+    pads = list(node.attrs["pads"])
+    attrs["pads"] = (pt, pads[1], pb, pads[3])
+    _chunk_params(params, node, tile, optional=True)
+    return (attrs, params, [replace(x, shape=(1, bc, brows, x.shape[3]))],
+            replace(y, shape=(1, tile.nc, tile.nr, y.shape[3])))
+
+
 class Conv2d(OpSpec):
     op = "conv2d"
     kind = "conv"
+    coupled = False       # an input channel per output channel (its tiles chunk the input's channels)
     lowered_by = ("conv",)
     kernels = (CKernel.of(
         f"ddnd_conv2d(const void *x, int32_t x_zp, const int8_t *weight, const int32_t *bias, {_RQ}, {_GEO}, "
@@ -142,6 +193,12 @@ class Conv2d(OpSpec):
     @property
     def throughput(self):
         return ("mac_per_cycle", self.kind)
+
+    def operands(self, node, graph):
+        return window_operands(node, graph, self.coupled)
+
+    def tile_node(self, node, graph, tile):
+        return window_tile(node, graph, tile)
 
     def run(self, node, graph, env):
         x, zx, zy, (qmin, qmax), p, a = _io(node, graph, env)
@@ -176,6 +233,12 @@ class Conv2d(OpSpec):
 class DwConv2d(Conv2d):
     op = "dwconv2d"
     kind = "depthwise"
+    coupled = True
+
+    def tile_node(self, node, graph, tile):
+        attrs, params, xs, y = window_tile(node, graph, tile)
+        attrs["groups"] = tile.nc
+        return attrs, params, xs, y
     kernels = (CKernel.of(
         f"ddnd_dwconv2d(const void *x, int32_t x_zp, const int8_t *weight, const int32_t *bias, {_RQ}, {_GEO}, "
         "int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t c, int32_t h, int32_t w, int32_t kh, int32_t kw, "
@@ -223,6 +286,22 @@ class Pointwise(Conv2d):
     def layer_kind(self, node):
         return self.kind
 
+    def operands(self, node, graph):    # row bands, so that the fast kernel splits rows over cores
+        t = graph.tensors
+        x, y = t[node.inputs[0]], t[node.outputs[0]]
+        _, c, h, w = x.shape
+        co = y.shape[1]
+        return Geometry([Box(node.inputs[0], c, h, w * ITEMSIZE[x.dtype], "all", "same")],
+                        Box(node.outputs[0], co, h, w * ITEMSIZE[y.dtype], "chunk", "same"), co, h, True, True)
+
+    def tile_node(self, node, graph, tile):
+        t = graph.tensors
+        x, y = t[node.inputs[0]], t[node.outputs[0]]
+        params = dict(node.params)
+        _chunk_params(params, node, tile, optional=False)
+        return (dict(node.attrs), params, [replace(x, shape=(1, x.shape[1], tile.nr, x.shape[3]))],
+                replace(y, shape=(1, tile.nc, tile.nr, y.shape[3])))
+
     def run(self, node, graph, env):
         x, zx, zy, (qmin, qmax), p, a = _io(node, graph, env)
         return K.pointwise(x, zx, p["weight"], p["bias"], p["multiplier"], p["shift"], zy,
@@ -249,7 +328,14 @@ class Pointwise(Conv2d):
 class AvgPool(OpSpec):
     op = "avgpool"
     kind = "pool"
+    coupled = True
     lowered_by = ("avgpool",)
+
+    def operands(self, node, graph):
+        return window_operands(node, graph, self.coupled)
+
+    def tile_node(self, node, graph, tile):
+        return window_tile(node, graph, tile)
     kernels = tuple(CKernel.of(
         f"ddnd_avgpool{sfx}(const {xt} *x, int32_t x_zp, int32_t kh, int32_t kw, int32_t stride_h, "
         "int32_t stride_w, int32_t pad_t, int32_t pad_l, int32_t pad_b, int32_t pad_r, int32_t multiplier, "

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.fixedpoint import quantize_multiplier
-from ddnd_deploy.intops.spec import (DTYPE_CODE, CKernel, Case, Const, In, OpSpec, first,
-                                     one_node_graph, prod, qrange, rand, tensor)
+from ddnd_deploy.intops.spec import (DTYPE_CODE, ITEMSIZE, Box, CKernel, Case, Const, FlatTiles, Geometry, In,
+                                     OpSpec, first, flat_operands, one_node_graph, prod, qrange, rand, tensor)
 
 _N = "int32_t core, int32_t n_cores"
 
@@ -35,7 +37,7 @@ def broadcast_strides(b_shape, y_shape) -> list[int]:
     return strides
 
 
-class Lut(OpSpec):
+class Lut(FlatTiles, OpSpec):
     op = "lut"
     lowered_by = ("lut", "_prefix_lut", "_emit_requant_lut")
     kernels = (
@@ -67,7 +69,7 @@ class Lut(OpSpec):
         return out
 
 
-class LutSteps(OpSpec):
+class LutSteps(FlatTiles, OpSpec):
     op = "lut_steps"
     lowered_by = ("lut",)
     kernels = (
@@ -106,6 +108,13 @@ class LutSteps(OpSpec):
 _BIN_TAIL = "const int32_t *dims, const int32_t *b_strides"
 
 
+def _row_const(node, y) -> bool:
+    """Whether an add/mul's constant operand is one value per element of the last axis (it
+    broadcasts over rows of that axis, so its tiles are whole rows, not flat runs)."""
+    const = node.params.get("const")
+    return const is not None and np.size(const) > 1 and np.size(const) == y.shape[-1] == np.shape(const)[-1]
+
+
 class Add(OpSpec):
     op = "add"
     lowered_by = ("binary", "_add_gap8")
@@ -122,6 +131,29 @@ class Add(OpSpec):
         CKernel.of("ddnd_add_table_gap8(const void *a, const void *b, int32_t a_mult, const int32_t *table, "
                    "int32_t b_min, int32_t shift, int32_t qmin, int32_t qmax, int32_t a_dtype, int32_t b_dtype, "
                    f"{_BIN_TAIL}, void *y, int32_t y_dtype, {_N})"))
+
+    def operands(self, node, graph):
+        t = graph.tensors
+        y = t[node.outputs[0]]
+        same = all(tuple(t[n].shape) == tuple(y.shape) for n in node.inputs)
+        if same and _row_const(node, y):   # a constant along the last axis: whole rows per tile
+            cl = y.shape[-1]
+            rows = y.numel // cl
+            return Geometry([Box(nm, 1, rows, cl * ITEMSIZE[t[nm].dtype]) for nm in node.inputs],
+                            Box(node.outputs[0], 1, rows, cl * ITEMSIZE[y.dtype]), 1, rows, False, True)
+        if same and np.size(node.params.get("const", 0)) == 1:
+            return flat_operands(node, graph)
+        return super().operands(node, graph)   # a broadcast b: one tile holding the whole layer
+
+    def tile_node(self, node, graph, tile):
+        t = graph.tensors
+        attrs, params, xs, y = dict(node.attrs), dict(node.params), [t[n] for n in node.inputs], t[node.outputs[0]]
+        if _row_const(node, y):
+            return attrs, params, [replace(x, shape=(tile.nr, y.shape[-1])) for x in xs], \
+                replace(y, shape=(tile.nr, y.shape[-1]))
+        if tile.r_total > 1:
+            return attrs, params, [replace(x, shape=(tile.nr,)) for x in xs], replace(y, shape=(tile.nr,))
+        return attrs, params, xs, y
 
     def b_operand(self, node, graph, env):
         if "const" in node.params:
@@ -263,7 +295,7 @@ class Mul(Add):
         return out
 
 
-class Requant(OpSpec):
+class Requant(FlatTiles, OpSpec):
     op = "requant"
     lowered_by = ("_requant_to",)
     kernels = (CKernel.of("ddnd_requant(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift, "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ddnd_deploy.errors import DDNDError
@@ -9,7 +11,7 @@ from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.intgraph import dtype_range
 from ddnd_deploy.intops.fixedpoint import quantize_multiplier, quantize_multiplier_array
 from ddnd_deploy.intops.layouts import FAST_OUT, MAX_K_ACT, fold_bias, int8_fast_kernel, interleave4, padded_rows
-from ddnd_deploy.intops.spec import (DTYPE_CODE, CKernel, Case, Const, In, NULL, OpSpec, first,
+from ddnd_deploy.intops.spec import (DTYPE_CODE, ITEMSIZE, Box, CKernel, Case, Const, Geometry, In, NULL, OpSpec, first,
                                      one_node_graph, per, prod, qrange, rand, tensor)
 
 _W = "const int32_t *multiplier, const int32_t *shift, int32_t y_zp, int32_t qmin, int32_t qmax"
@@ -39,6 +41,32 @@ class Matmul(OpSpec):
     @property
     def throughput(self):
         return ("mac_per_cycle", self.kind)
+
+    def operands(self, node, graph):
+        """By weights: bands of rows of a; of two activations: bands of the batch."""
+        t = graph.tensors
+        xs, y = [t[n] for n in node.inputs], t[node.outputs[0]]
+        iy = ITEMSIZE[y.dtype]
+        if "weight" in node.params:
+            x = xs[0]
+            rows, k, n = prod(x.shape[:-1]), x.shape[-1], y.shape[-1]
+            return Geometry([Box(node.inputs[0], 1, rows, k * ITEMSIZE[x.dtype])],
+                            Box(node.outputs[0], 1, rows, n * iy), 1, rows, False, True)
+        a_, b_ = xs
+        batch = prod(a_.shape[:-2])
+        return Geometry([Box(node.inputs[0], 1, batch, prod(a_.shape[-2:]) * ITEMSIZE[a_.dtype]),
+                         Box(node.inputs[1], 1, batch, prod(b_.shape[-2:]) * ITEMSIZE[b_.dtype])],
+                        Box(node.outputs[0], 1, batch, prod(y.shape[-2:]) * iy), 1, batch, False, True)
+
+    def tile_node(self, node, graph, tile):
+        t = graph.tensors
+        xs, y, nr = [t[n] for n in node.inputs], t[node.outputs[0]], tile.nr
+        if "weight" in node.params:
+            xs, y = [replace(xs[0], shape=(nr, xs[0].shape[-1]))], replace(y, shape=(nr, y.shape[-1]))
+        else:
+            xs = [replace(xs[0], shape=(nr, *xs[0].shape[-2:])), replace(xs[1], shape=(nr, *xs[1].shape[-2:]))]
+            y = replace(y, shape=(nr, *y.shape[-2:]))
+        return dict(node.attrs), dict(node.params), xs, y
 
     def run(self, node, graph, env):
         t, p = graph.tensors, node.params

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.fixedpoint import float32_parts, quantize_multiplier, quantize_multiplier_array
 from ddnd_deploy.intops.layouts import concat_copies
-from ddnd_deploy.intops.spec import (DTYPE_CODE, CKernel, Case, Const, In, OpSpec, first,
+from ddnd_deploy.intops.spec import (DTYPE_CODE, ITEMSIZE, Box, CKernel, Case, Const, FlatTiles, Geometry, In,
+                                     OpSpec, first,
                                      one_node_graph, per, prod, qrange, rand, tensor)
 
 _N = "int32_t core, int32_t n_cores"
@@ -24,6 +27,39 @@ class Concat(OpSpec):
         CKernel.of(f"ddnd_concat({_H}, const int32_t *x_dtypes, int32_t outer, const int32_t *inner, void *y, "
                    f"int32_t y_dtype, {_N})"),
         CKernel.of(f"ddnd_concat_s8_y8({_H}, int32_t outer, const int32_t *inner, int8_t *y, {_N})"))
+
+    def operands(self, node, graph):
+        """Along the channels of a batch-1 tensor: bands of the next axis (each input's channels
+        whole); else bands of the outer index."""
+        t = graph.tensors
+        y = t[node.outputs[0]]
+        iy = ITEMSIZE[y.dtype]
+        ax = node.attrs["axis"] % len(y.shape)
+        pre = prod(y.shape[:ax])
+        if pre == 1 and ax + 1 < len(y.shape):
+            r = y.shape[ax + 1]
+            ins = [Box(nm, t[nm].shape[ax], r, prod(t[nm].shape[ax + 2:]) * ITEMSIZE[t[nm].dtype])
+                   for nm in node.inputs]
+            return Geometry(ins, Box(node.outputs[0], y.shape[ax], r, prod(y.shape[ax + 2:]) * iy), 1, r, False, True)
+        ins = [Box(nm, 1, pre, prod(t[nm].shape[ax:]) * ITEMSIZE[t[nm].dtype]) for nm in node.inputs]
+        return Geometry(ins, Box(node.outputs[0], 1, pre, prod(y.shape[ax:]) * iy), 1, pre, False, True)
+
+    def tile_node(self, node, graph, tile):
+        t = graph.tensors
+        attrs, params, xs, y = dict(node.attrs), dict(node.params), [t[n] for n in node.inputs], t[node.outputs[0]]
+        ax, nr = node.attrs["axis"] % len(y.shape), tile.nr
+        if prod(y.shape[:ax]) == 1 and ax + 1 < len(y.shape):
+            xs = [replace(x, shape=(*x.shape[:ax + 1], nr, *x.shape[ax + 2:])) for x in xs]
+            y = replace(y, shape=(*y.shape[:ax + 1], nr, *y.shape[ax + 2:]))
+        else:
+            xs = [replace(x, shape=(nr, *x.shape[ax:])) for x in xs]
+            y = replace(y, shape=(nr, *y.shape[ax:]))
+            attrs["axis"] = 1
+        return attrs, params, xs, y
+
+    def output_aliases(self, node, aliases):     # every input written in place into the output
+        out_root = aliases.get(node.outputs[0], node.outputs[0])
+        return all(aliases.get(i) == out_root for i in node.inputs)
 
     def run(self, node, graph, env):
         t, p = graph.tensors, node.params
@@ -89,6 +125,13 @@ class Upsample2x(OpSpec):
                    f"int32_t multiplier, int32_t shift, {_T}, int32_t h, int32_t w, void *y, int32_t y_dtype, {_N})"),
         CKernel.of(f"ddnd_upsample2x_gap8_rows(const void *x, int32_t x_zp, const int32_t *table, int32_t in_min, "
                    f"int32_t multiplier, int32_t shift, {_T}, {_B}, void *y, int32_t y_dtype)"))
+
+    def operands(self, node, graph):     # planes chunked, output rows banded (the input rows they read)
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        planes, h, w = prod(x.shape[:-2]), x.shape[-2], x.shape[-1]
+        return Geometry([Box(node.inputs[0], planes, h, w * ITEMSIZE[x.dtype], "chunk", "up2")],
+                        Box(node.outputs[0], planes, 2 * h, 2 * w * ITEMSIZE[y.dtype], "chunk", "same"),
+                        planes, 2 * h, True, True)
 
     def run(self, node, graph, env):
         t, p, a = graph.tensors, node.params, node.attrs
@@ -156,6 +199,18 @@ class PadReflect(OpSpec):
     kernels = (CKernel.of(f"ddnd_pad_reflect({_P}, int32_t dtype, int32_t planes, int32_t h, int32_t w, void *y, {_N})"),
                CKernel.of(f"ddnd_pad_reflect_b8({_P}, int32_t planes, int32_t h, int32_t w, void *y, {_N})"))
 
+    def operands(self, node, graph):     # chunks of whole planes
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        planes = prod(x.shape[:-2])
+        return Geometry([Box(node.inputs[0], planes, x.shape[-2], x.shape[-1] * ITEMSIZE[x.dtype], "chunk", "all")],
+                        Box(node.outputs[0], planes, y.shape[-2], y.shape[-1] * ITEMSIZE[y.dtype], "chunk", "all"),
+                        planes, y.shape[-2], True, False)
+
+    def tile_node(self, node, graph, tile):
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, tile.nc, *x.shape[-2:]))],
+                replace(y, shape=(1, tile.nc, *y.shape[-2:])))
+
     def run(self, node, graph, env):
         return K.pad_reflect(env[node.inputs[0]], node.attrs["pads"])
 
@@ -189,6 +244,25 @@ class Transpose(OpSpec):
                CKernel.of(f"ddnd_transpose_b8(const void *x, const int32_t *perm, int32_t rank, const int32_t *dims, "
                           f"void *y, {_N})"))
 
+    @staticmethod
+    def _band_axes(node, y) -> tuple[int, int]:
+        """(the output's first axis longer than 1, the input axis it comes from): banded."""
+        ax = next((i for i, d in enumerate(y.shape) if d > 1), len(y.shape) - 1)
+        return ax, list(node.attrs["perm"])[ax]
+
+    def operands(self, node, graph):
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        ax, p = self._band_axes(node, y)
+        inp = Box(node.inputs[0], prod(x.shape[:p]), x.shape[p], prod(x.shape[p + 1:]) * ITEMSIZE[x.dtype])
+        return Geometry([inp], Box(node.outputs[0], 1, y.shape[ax], prod(y.shape[ax + 1:]) * ITEMSIZE[y.dtype]),
+                        1, y.shape[ax], False, True)
+
+    def tile_node(self, node, graph, tile):
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        ax, p = self._band_axes(node, y)
+        return (dict(node.attrs), dict(node.params), [replace(x, shape=(*x.shape[:p], tile.nr, *x.shape[p + 1:]))],
+                replace(y, shape=(*y.shape[:ax], tile.nr, *y.shape[ax + 1:])))
+
     def run(self, node, graph, env):
         return K.transpose(env[node.inputs[0]], node.attrs["perm"])
 
@@ -214,11 +288,14 @@ class Transpose(OpSpec):
         return out
 
 
-class Reshape(OpSpec):
+class Reshape(FlatTiles, OpSpec):
     op = "reshape"
     kind = "movement"
     lowered_by = ("movement",)
     kernels = (CKernel.of(f"ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y, {_N})"),)
+
+    def output_aliases(self, node, aliases):     # the output is its input's buffer
+        return aliases.get(node.outputs[0]) == aliases.get(node.inputs[0], node.inputs[0])
 
     def run(self, node, graph, env):
         return K.reshape(env[node.inputs[0]], node.attrs["shape"])

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
 from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.f32ops import f32_bits
 from ddnd_deploy.intops.fixedpoint import quantize_multiplier
-from ddnd_deploy.intops.spec import (DTYPE_CODE, CKernel, Case, Const, In, OpSpec, first,
-                                     one_node_graph, per, prod, qrange, rand, tensor)
+from ddnd_deploy.intops.spec import (DTYPE_CODE, ITEMSIZE, Box, CKernel, Case, Const, Geometry, In, OpSpec,
+                                     first, one_node_graph, per, prod, qrange, rand, tensor)
 
 _N = "int32_t core, int32_t n_cores"
 
@@ -34,6 +35,16 @@ def _rows(graph, node):
 
 class RowOp(OpSpec):
     kind = "reduction"
+
+    def operands(self, node, graph):     # tiles of whole rows of the last axis
+        xi, yi, rows, c = _rows(graph, node)
+        return Geometry([Box(node.inputs[0], 1, rows, c * ITEMSIZE[xi.dtype])],
+                        Box(node.outputs[0], 1, rows, c * ITEMSIZE[yi.dtype]), 1, rows, False, True)
+
+    def tile_node(self, node, graph, tile):
+        xi, yi, _, _ = _rows(graph, node)
+        return (dict(node.attrs), dict(node.params), [replace(xi, shape=(tile.nr, xi.shape[-1]))],
+                replace(yi, shape=(tile.nr, yi.shape[-1])))
 
     def entry(self, graph, xi, yi) -> tuple[str, dict]:
         """(kernel name, its type values) for the graph's rounding and the node's types."""
