@@ -1,9 +1,9 @@
 """Latency model: cycles = max(compute, DMA) + per-tile and per-layer overhead, cluster cycles.
 
 compute: MAC kernels take macs / (MAC per cycle of their class); the others take output elements
-/ (elements per cycle of their op). DMA: L2<->L1 bytes / cluster-DMA bytes per cycle, plus L3
-bytes / HyperBus bytes per cycle and a setup latency per L3 transfer (the L3 -> L2 -> L1 path is
-chained, so its time adds). Double buffering overlaps compute and DMA, hence the max.
+/ (elements per cycle of their op); which table and key is the op spec's ``throughput``. DMA:
+L2<->L1 bytes / cluster-DMA bytes per cycle, plus L3 bytes / HyperBus bytes per cycle and a setup
+latency per L3 transfer (the L3 -> L2 -> L1 path is chained, so its time adds). Double buffering overlaps compute and DMA, hence the max.
 """
 
 from __future__ import annotations
@@ -13,8 +13,7 @@ from dataclasses import dataclass
 
 from ddnd_deploy.budget.layers import Layer, LayerGraph
 from ddnd_deploy.budget.tiling import Tile
-
-MAC_KINDS = ("conv", "pointwise", "depthwise", "matmul")
+from ddnd_deploy.intops.registry import spec_of
 
 
 @dataclass(frozen=True)
@@ -32,12 +31,13 @@ def compute_cycles(layer: Layer, g: LayerGraph, profile) -> int:
     """Cycles of the kernel's arithmetic alone at the profile's throughput."""
     if layer.is_alias:
         return 0
-    if layer.kind in MAC_KINDS and layer.macs > 0:
-        return math.ceil(layer.macs / profile.macs_per_cycle(layer.kind))
+    table, key = spec_of(layer.op, f"budget: layer {layer.name!r}: ").throughput_of(layer.kind)
+    if table == "mac_per_cycle" and layer.macs > 0:
+        return math.ceil(layer.macs / profile.macs_per_cycle(key))
     out_elems = sum(g.tensors[t].numel for t in layer.outputs)
     if layer.kind == "pool" and layer.conv is not None:
         out_elems *= layer.conv.kh * layer.conv.kw / 9.0        # the avgpool figure is for 3x3 windows
-    return math.ceil(out_elems / profile.elems_per_cycle(layer.op))
+    return math.ceil(out_elems / profile.elems_per_cycle(layer.op if table == "mac_per_cycle" else key))
 
 
 def layer_cycles(layer: Layer, g: LayerGraph, tile: Tile, l3_bytes: int, l3_transfers: int, profile) -> LayerCycles:

@@ -196,8 +196,16 @@ class OpSpec:
 
     @property
     def throughput(self) -> tuple[str, str]:
-        """The target profile's key of this op's throughput: (table, key)."""
+        """The target profile's key of this op's throughput: (table, key); table
+        ``mac_per_cycle`` (MACs per cycle of a kernel class) or ``elements_per_cycle`` (output
+        elements per cycle of an op, the profile's ``default`` where it has no entry)."""
         return ("elements_per_cycle", self.op)
+
+    def throughput_of(self, kind: str) -> tuple[str, str]:
+        """``throughput`` for a node whose budget class (``layer_kind``) is ``kind``: a MAC op's
+        key is the node's class (a 1x1 conv2d is priced as pointwise)."""
+        table, key = self.throughput
+        return (table, kind) if table == "mac_per_cycle" else (table, key)
 
     def layer_kind(self, node: IntNode) -> str:
         return self.kind
@@ -214,6 +222,12 @@ class OpSpec:
         a node so made). By default the node's own (the whole layer)."""
         t = graph.tensors
         return dict(node.attrs), dict(node.params), [t[n] for n in node.inputs], t[node.outputs[0]]
+
+    def per_element(self, node: IntNode) -> bool:
+        """Whether each output element is a function of the same-position element of input 0
+        alone (given one input and an output of its shape), so that quant/fold_tables.py may
+        tabulate the node over the input's values."""
+        return False
 
     def output_aliases(self, node: IntNode, aliases: dict) -> bool:
         """Whether the node writes nothing: its output shares its input's buffer (``aliases``:

@@ -19,6 +19,7 @@ import numpy as np
 from ddnd_deploy.intops.intgraph import DTYPES, IntGraph, IntNode, dtype_range
 from ddnd_deploy.intops.layouts import FUSABLE, int8_fast_kernel
 from ddnd_deploy.intops.oracle import node_output
+from ddnd_deploy.intops.registry import SPECS
 
 BYTE_TYPES = ("int8", "uint8")
 
@@ -31,13 +32,8 @@ def _is_elementwise(node: IntNode, graph: IntGraph) -> bool:
     x, y = t[node.inputs[0]], t[node.outputs[0]]
     if tuple(x.shape) != tuple(y.shape):
         return False
-    if node.op in ("lut", "requant"):
-        return True
-    if node.op == "pointwise":
-        return np.asarray(node.params["weight"]).shape[:2] == (1, 1)
-    if node.op in ("add", "mul"):
-        return "const" in node.params and np.asarray(node.params["const"]).size == 1
-    return False
+    spec = SPECS.get(node.op)
+    return spec is not None and spec.per_element(node)
 
 
 def _table(node: IntNode, graph: IntGraph) -> tuple[np.ndarray, int]:

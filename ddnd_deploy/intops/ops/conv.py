@@ -302,6 +302,9 @@ class Pointwise(Conv2d):
         return (dict(node.attrs), params, [replace(x, shape=(1, x.shape[1], tile.nr, x.shape[3]))],
                 replace(y, shape=(1, tile.nc, tile.nr, y.shape[3])))
 
+    def per_element(self, node):      # one input and one output channel
+        return np.asarray(node.params["weight"]).shape[:2] == (1, 1)
+
     def run(self, node, graph, env):
         x, zx, zy, (qmin, qmax), p, a = _io(node, graph, env)
         return K.pointwise(x, zx, p["weight"], p["bias"], p["multiplier"], p["shift"], zy,

@@ -45,6 +45,9 @@ class Lut(FlatTiles, OpSpec):
                    f"void *y, int32_t y_dtype, {_N})"),
         CKernel.of(f"ddnd_lut_s8_y8(const int8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y, {_N})"))
 
+    def per_element(self, node):
+        return True
+
     def run(self, node, graph, env):
         return K.lut(env[node.inputs[0]], node.params["lut"], node.attrs["in_min"])
 
@@ -154,6 +157,9 @@ class Add(OpSpec):
         if tile.r_total > 1:
             return attrs, params, [replace(x, shape=(tile.nr,)) for x in xs], replace(y, shape=(tile.nr,))
         return attrs, params, xs, y
+
+    def per_element(self, node):      # with a scalar constant b
+        return "const" in node.params and np.asarray(node.params["const"]).size == 1
 
     def b_operand(self, node, graph, env):
         if "const" in node.params:
@@ -301,6 +307,9 @@ class Requant(FlatTiles, OpSpec):
     kernels = (CKernel.of("ddnd_requant(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift, "
                           "int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t n, void *y, "
                           f"int32_t y_dtype, {_N})"),)
+
+    def per_element(self, node):
+        return True
 
     def run(self, node, graph, env):
         t, p = graph.tensors, node.params
