@@ -4,22 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ddnd_deploy.intops.spec import C_DTYPE as DTYPE_CODES, c_int  # noqa: F401  (the op specs' spellings)
+
 CTYPES = {"int8": "int8_t", "uint8": "uint8_t", "int16": "int16_t", "int32": "int32_t",
           "int64": "int64_t"}
-DTYPE_CODES = {"int8": "DDND_INT8", "uint8": "DDND_UINT8", "int16": "DDND_INT16",
-               "int32": "DDND_INT32"}
-
-
-def c_int(v: int) -> str:
-    """An integer literal valid in C99 for any int64 (INT32_MIN / INT64_MIN spelled safely)."""
-    v = int(v)
-    if v == -(1 << 63):
-        return "INT64_MIN"
-    if v < -(1 << 31) or v >= (1 << 31):
-        return f"INT64_C({v})"
-    if v == -(1 << 31):
-        return "INT32_MIN"
-    return str(v)
 
 
 def c_values(arr, per_line: int = 16, indent: str = "    ") -> str:

@@ -19,13 +19,12 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from ddnd_deploy.budget.program import ITEMSIZE, DoesNotFit, LayerTiles, Operand, align, choose_tiles
+from ddnd_deploy.budget.program import DoesNotFit, LayerTiles, Operand, align, choose_tiles
 from ddnd_deploy.emit.abi import LocalArr, ParAt, args_initializer
 from ddnd_deploy.emit.calls import node_call, placed, spec_call
-from ddnd_deploy.emit.carray import CTYPES, DTYPE_CODES, c_int
+from ddnd_deploy.emit.carray import CTYPES, c_int
 from ddnd_deploy.emit.cnames import c_comment
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.intops.intgraph import dtype_range
 from ddnd_deploy.intops.registry import spec_of
 from ddnd_deploy.intops.spec import TileView
 
@@ -231,41 +230,6 @@ def _operand_c(op: Operand, offset: int, l1: dict, prefix: str) -> str:
             f"{op.stride}, {op.pad_t}, {op.keff}, {{{b0}u, {b1}u}}}}")
 
 
-def _upsample_call(tl: TiledLayer, graph) -> str:
-    node = tl.node
-    x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
-    p = node.params
-    qmin, qmax = dtype_range(y.dtype)
-    w, xb, yb = x.shape[-1], ITEMSIZE[x.dtype], ITEMSIZE[y.dtype]
-    if graph.rounding == "gap8":
-        table = next((q for q in tl.params if q.key == "in_table"), None)
-        tab = "NULL, 0" if table is None else \
-            f"(const int32_t *)((const uint8_t *)t->par + {table.l1}), {node.attrs['in_min']}"
-        kernel = (f"ddnd_upsample2x_gap8_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
-                  f"{x.zero_point}, {tab}, {c_int(np.asarray(p['multiplier']).reshape(-1)[0])}, "
-                  f"{c_int(np.asarray(p['shift']).reshape(-1)[0])}, ")
-    elif "in_table" in p:
-        table = next(q for q in tl.params if q.key == "in_table")
-        ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("out_mant", "exp"))
-        kernel = (f"ddnd_upsample2x_table_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
-                  f"(const int64_t *)(const void *)((const uint8_t *)t->par + {table.l1}), "
-                  f"{node.attrs['in_min']}, {ups}, ")
-    else:
-        ups = ", ".join(c_int(np.asarray(p[k]).reshape(-1)[0]) for k in ("in_mant", "out_mant", "exp"))
-        kernel = f"ddnd_upsample2x_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, {x.zero_point}, {ups}, "
-    # the tile's (plane, output row) pairs split over the cores (ddnd_share), so that a tile of
-    # few rows and many planes keeps every core busy: one call per plane of the core's run
-    return ("{\n        const int32_t n = t->r1 - t->r0;\n        int32_t u, e;\n"
-            "        ddnd_share((t->c1 - t->c0) * n, 1, core, n_cores, &u, &e);\n"
-            "        while (u < e) {\n"
-            "            const int32_t pl = u / n, a = u - pl * n, b = e - pl * n < n ? e - pl * n : n;\n"
-            f"            {kernel}"
-            f"{y.zero_point}, {qmin}, {qmax}, {DTYPE_CODES[x.dtype]}, 1, "
-            f"t->in_rows[0], {w}, t->in_r0[0], {x.shape[-2]}, t->r0 + a, t->r0 + b, t->r0, n, "
-            f"(uint8_t *)t->out + pl * n * {2 * w * yb}, {DTYPE_CODES[y.dtype]});\n"
-            "            u += b - a;\n        }\n    }")
-
-
 def layer_source(tl: TiledLayer, graph, offsets: dict[str, int], extra: dict) -> str:
     """The C of one tiled layer: compute function, parameter table, layer descriptor."""
     lt, node = tl.tiles, tl.node
@@ -275,8 +239,9 @@ def layer_source(tl: TiledLayer, graph, offsets: dict[str, int], extra: dict) ->
             f"L1 {lt.l1_bytes} B */\n")
     structs: list[str] = []
     body = [f"static void {tag}_compute(const ddnd_tile_t *t, int32_t core, int32_t n_cores)\n{{\n"]
-    if spec_of(node.op).tiled_by_hand:       # upsample2x: its (plane, row) pairs over the cores
-        body.append(f"    {_upsample_call(tl, graph)}\n}}\n")
+    by_hand = spec_of(node.op).tiled_body(node, graph, {p.key: p.l1 for p in tl.params})
+    if by_hand is not None:       # the spec's own C of a tile (upsample2x: its (plane, row) pairs over the cores)
+        body.append(f"    {by_hand}\n}}\n")
     else:
         variants, seen = [], set()
         for tile in lt.tiles():

@@ -189,7 +189,6 @@ class OpSpec:
     kind: str = "elementwise"        # the budget's kernel class (budget/layers.py)
     lowered_by: tuple[str, ...] = ()  # the lowering's handlers (quant Builder methods) emitting it
     kernels: tuple[CKernel, ...] = ()  # every C entry point of the op
-    tiled_by_hand: bool = False      # emit/tiled.py writes its tiled call itself (upsample2x)
     # what the lowering supports of the ONNX ops that become this op: ONNX op -> (check of a node
     # view returning what is wrong or None, what is supported); ir/lowerable.py applies them
     onnx_rules: dict = {}
@@ -222,6 +221,13 @@ class OpSpec:
         a node so made). By default the node's own (the whole layer)."""
         t = graph.tensors
         return dict(node.attrs), dict(node.params), [t[n] for n in node.inputs], t[node.outputs[0]]
+
+    def tiled_body(self, node: IntNode, graph: IntGraph, param_l1: dict) -> str | None:
+        """The C statement of a tile's compute function where the op writes it itself (on
+        ``const ddnd_tile_t *t``, ``core``, ``n_cores``; ``param_l1``: parameter key -> its offset
+        in the tile's L1 parameter buffer ``t->par``), or None: emit/tiled.py calls ``c_call``
+        of ``tile_node`` for every tile geometry (the default)."""
+        return None
 
     def per_element(self, node: IntNode) -> bool:
         """Whether each output element is a function of the same-position element of input 0
@@ -286,6 +292,19 @@ def prod(shape) -> int:
 
 
 DTYPE_CODE = {"int8": 0, "uint8": 1, "int16": 2, "int32": 3}   # DDND_INT8 ... of ddnd_kernels.h
+C_DTYPE = {"int8": "DDND_INT8", "uint8": "DDND_UINT8", "int16": "DDND_INT16", "int32": "DDND_INT32"}
+
+
+def c_int(v: int) -> str:
+    """An integer literal valid in C99 for any int64 (INT32_MIN / INT64_MIN spelled safely)."""
+    v = int(v)
+    if v == -(1 << 63):
+        return "INT64_MIN"
+    if v < -(1 << 31) or v >= (1 << 31):
+        return f"INT64_C({v})"
+    if v == -(1 << 31):
+        return "INT32_MIN"
+    return str(v)
 
 
 def rand(rng, shape, dtype) -> np.ndarray:

@@ -9,8 +9,9 @@ import numpy as np
 from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.fixedpoint import float32_parts, quantize_multiplier, quantize_multiplier_array
 from ddnd_deploy.intops.layouts import concat_copies
-from ddnd_deploy.intops.spec import (DTYPE_CODE, ITEMSIZE, Box, CKernel, Case, Const, FlatTiles, Geometry, In,
-                                     OpSpec, first,
+from ddnd_deploy.intops.intgraph import dtype_range
+from ddnd_deploy.intops.spec import (C_DTYPE, DTYPE_CODE, ITEMSIZE, Box, CKernel, Case, Const, FlatTiles, Geometry,
+                                     In, OpSpec, c_int, first,
                                      one_node_graph, per, prod, qrange, rand, tensor)
 
 _N = "int32_t core, int32_t n_cores"
@@ -107,7 +108,6 @@ class Upsample2x(OpSpec):
     op = "upsample2x"
     kind = "movement"
     lowered_by = ("resize",)
-    tiled_by_hand = True       # emit/tiled.py splits its (plane, row) pairs itself (the _rows kernels)
     _T = "int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t planes"
     _B = "int32_t band_h, int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1, int32_t y_row0, int32_t y_rows"
     kernels = (
@@ -132,6 +132,41 @@ class Upsample2x(OpSpec):
         return Geometry([Box(node.inputs[0], planes, h, w * ITEMSIZE[x.dtype], "chunk", "up2")],
                         Box(node.outputs[0], planes, 2 * h, 2 * w * ITEMSIZE[y.dtype], "chunk", "same"),
                         planes, 2 * h, True, True)
+
+    def tiled_body(self, node, graph, param_l1):
+        """The _rows kernels on the tile: its (plane, output row) pairs split over the cores
+        (ddnd_share), so that a tile of few rows and many planes keeps every core busy, one call
+        per plane of the core's run."""
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        p = node.params
+        qmin, qmax = dtype_range(y.dtype)
+        w, xb, yb = x.shape[-1], ITEMSIZE[x.dtype], ITEMSIZE[y.dtype]
+        if graph.rounding == "gap8":
+            table = param_l1.get("in_table")
+            tab = "NULL, 0" if table is None else \
+                f"(const int32_t *)((const uint8_t *)t->par + {table}), {node.attrs['in_min']}"
+            kernel = (f"ddnd_upsample2x_gap8_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
+                      f"{x.zero_point}, {tab}, {c_int(first(p['multiplier']))}, "
+                      f"{c_int(first(p['shift']))}, ")
+        elif "in_table" in p:
+            table = param_l1["in_table"]
+            ups = ", ".join(c_int(first(p[k])) for k in ("out_mant", "exp"))
+            kernel = (f"ddnd_upsample2x_table_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
+                      f"(const int64_t *)(const void *)((const uint8_t *)t->par + {table}), "
+                      f"{node.attrs['in_min']}, {ups}, ")
+        else:
+            ups = ", ".join(c_int(first(p[k])) for k in ("in_mant", "out_mant", "exp"))
+            kernel = (f"ddnd_upsample2x_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
+                      f"{x.zero_point}, {ups}, ")
+        return ("{\n        const int32_t n = t->r1 - t->r0;\n        int32_t u, e;\n"
+                "        ddnd_share((t->c1 - t->c0) * n, 1, core, n_cores, &u, &e);\n"
+                "        while (u < e) {\n"
+                "            const int32_t pl = u / n, a = u - pl * n, b = e - pl * n < n ? e - pl * n : n;\n"
+                f"            {kernel}"
+                f"{y.zero_point}, {qmin}, {qmax}, {C_DTYPE[x.dtype]}, 1, "
+                f"t->in_rows[0], {w}, t->in_r0[0], {x.shape[-2]}, t->r0 + a, t->r0 + b, t->r0, n, "
+                f"(uint8_t *)t->out + pl * n * {2 * w * yb}, {C_DTYPE[y.dtype]});\n"
+                "            u += b - a;\n        }\n    }")
 
     def run(self, node, graph, env):
         t, p, a = graph.tensors, node.params, node.attrs
