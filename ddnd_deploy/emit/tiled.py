@@ -1,14 +1,17 @@
 """The tiled program of an IntGraph: its plan (``program``) and its C (``layer_sources``).
 
 ``program(graph, profile, placement)`` builds one ``LayerTiles`` per node (operands as box
-views, tile grid, L1 layout, parameters and where they live); ``budget`` reports it and
+views, tile grid, L1 layout, parameters and where they live; the operands, the node on one tile
+and whether the layer aliases its input are the op spec's: ``OpSpec.operands``, ``tile_node``,
+``output_aliases``, so nothing here names an op); ``budget`` reports it and
 ``emit`` writes it. The C of a layer is a ``static const ddnd_layer_t`` (ddnd_tiles.h) and a
 compute function that calls the layer's kernel on one tile's L1 buffers: one call per distinct
 tile geometry, its values those of the op spec's ``c_call`` on a copy of the node whose shapes,
 pads and parameters are the tile's, passed as one ``static const`` parameter struct to the
 kernel's generated wrapper (emit/abi.py: ``ddnd_<kernel>_run(&L012_a0, t, core, n_cores)``). Every core runs the compute function on the tile and the kernel
 computes that core's share of the tile's output (ddnd_tiles.c then waits for all cores at a
-barrier before the tile goes back to L2).
+barrier before the tile goes back to L2). An op whose spec writes its tile's C itself
+(``OpSpec.tiled_body``, upsample2x) has that body instead.
 """
 
 from __future__ import annotations

@@ -1,9 +1,16 @@
 """The registry of integer op specs: op name -> its ``OpSpec`` (intops/ops/), looked up by the
-oracle, the budget's layer classes, the emitter's C calls and the generated C kernel tests.
+oracle, the budget's layer classes and compute cycles (the spec's ``throughput``), the tiled
+program (emit/tiled.py: ``operands``, ``tile_node``, ``output_aliases``, ``tiled_body``), the
+emitter's C calls, the table folding (quant/fold_tables.py: ``per_element``) and the generated C
+kernel tests.
 
-Adding an op means its spec (a class in intops/ops/ added to its module's ``SPECS``), its numpy
-kernel (intops/kernels.py) and its C kernel (ddnd_kernels.{h,c}); nothing else dispatches on
-op names.
+Adding an op means its spec (a class in intops/ops/ added to its module's ``SPECS``; its tile
+geometry may stay the default, one tile holding the whole layer), its numpy kernel
+(intops/kernels.py), its C kernel (ddnd_kernels.{h,c}) and the lowering handler its spec names in
+``lowered_by``; the tiled program, the budget and the C tests need nothing else. What still names
+ops outside the specs: the lowering (which op a pattern becomes), the graph rewrites that make or
+fuse given ops (quant/fold_tables.py tabulates into ``lut``, fuses a reflect pad into a
+``conv2d``), and the budget's layer geometry (budget/layers.py, conv_cost.py, memory.py).
 """
 
 from __future__ import annotations

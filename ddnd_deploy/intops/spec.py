@@ -1,7 +1,16 @@
 """What an integer op spec is: its numpy kernel as the oracle calls it, its C entry points and their
-argument fields, its budget class and throughput key, the lowering handlers that make it, and a
-generator of test cases, and the check of the ONNX nodes the lowering turns into it (``onnx_rules``,
-applied by ir/lowerable.py when a model is loaded). One ``OpSpec`` subclass per op lives in
+argument fields, its budget class and throughput key, its tile geometry, the lowering handlers that
+make it, and a generator of test cases, and the check of the ONNX nodes the lowering turns into it
+(``onnx_rules``, applied by ir/lowerable.py when a model is loaded).
+
+The tile geometry is what emit/tiled.py asks of a node: ``operands`` (its inputs and output as box
+views ``Box``, the output's channel and row totals, whether its channels chunk and its rows band;
+``flat_operands`` / ``FlatTiles`` for runs of elements), ``tile_node`` (the node on one tile: its
+shapes, pads and per-channel parameters cut to the tile; a ``TileView`` says which), whether its
+output is its input's buffer (``output_aliases``) and, for an op whose tile call is not one
+``c_call`` per tile geometry, its own C of a tile (``tiled_body``: upsample2x). The defaults are
+one tile holding the whole layer, the generic calls, no alias. ``per_element`` tells
+quant/fold_tables.py which nodes it may tabulate. One ``OpSpec`` subclass per op lives in
 ``intops/ops/``; ``registry`` collects them.
 
 A C entry point (``CKernel``) is written as its C prototype, the one in ddnd_kernels.h or
