@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ddnd_deploy.intops.registry import spec_of
+from ddnd_deploy.intops.registry import SPECS, spec_of
 
 # params the float model also has (4 bytes each there); the rest (multipliers, shifts, LUTs)
 # exist only in the integer form
@@ -89,8 +89,9 @@ class Layer:
 
     @property
     def is_alias(self) -> bool:
-        """A reshape is a view: its output shares its input's buffer, no kernel runs."""
-        return self.op == "reshape"
+        """A view (reshape; the spec's ``view``): its output shares its input's buffer, no kernel runs."""
+        spec = SPECS.get(self.op)
+        return spec is not None and spec.view
 
 
 @dataclass

@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Protocol
 
 from ddnd_deploy.budget.layers import LayerGraph, as_layer_graph
+from ddnd_deploy.intops.registry import SPECS
 
 
 @dataclass(frozen=True)
@@ -152,15 +153,18 @@ class MemoryPlan:
         return bad
 
 
-INPLACE_OPS = ("lut", "requant")   # elementwise one-to-one kernels that may write over their input
+def _in_place(op: str) -> bool:
+    spec = SPECS.get(op)
+    return spec is not None and spec.in_place
 
 
 def alias_map(g: LayerGraph, inplace: bool = True) -> dict[str, str]:
     """Output tensor -> root tensor whose buffer it shares.
 
-    A reshape always shares its input's buffer. With ``inplace``, a ``lut``/``requant`` whose
-    input dies at that layer (not a graph input or output, same byte size) writes over it:
-    element i is read before element i is written, so the kernels are safe in place.
+    A view (reshape) always shares its input's buffer. With ``inplace``, an op whose spec says
+    ``in_place`` (lut, requant) whose input dies at that layer (not a graph input or output, same
+    byte size) writes over it: element i is read before element i is written, so the kernels are
+    safe in place.
     """
     last_use: dict[str, int] = {}
     for step, layer in enumerate(g.layers):
@@ -175,7 +179,7 @@ def alias_map(g: LayerGraph, inplace: bool = True) -> dict[str, str]:
         root = aliases.get(src, src)
         if layer.is_alias:
             aliases[out] = root
-        elif (inplace and layer.op in INPLACE_OPS and len(layer.inputs) == 1 and last_use.get(src) == step
+        elif (inplace and _in_place(layer.op) and len(layer.inputs) == 1 and last_use.get(src) == step
               and src not in protected and out not in protected and root not in protected
               and g.tensors[src].nbytes == g.tensors[out].nbytes
               and all(last_use.get(m, -1) <= step for m in (root, *(a for a, r in aliases.items() if r == root)))):

@@ -1,8 +1,8 @@
 """The registry of integer op specs: op name -> its ``OpSpec`` (intops/ops/), looked up by the
-oracle, the budget's layer classes and compute cycles (the spec's ``throughput``), the tiled
-program (emit/tiled.py: ``operands``, ``tile_node``, ``output_aliases``, ``tiled_body``), the
-emitter's C calls, the table folding (quant/fold_tables.py: ``per_element``) and the generated C
-kernel tests.
+oracle, the budget's layer classes, views and in-place ops (``view``, ``in_place``) and compute
+cycles (the spec's ``throughput``), the tiled program (emit/tiled.py: ``operands``,
+``tile_node``, ``output_aliases``, ``tiled_body``), the emitter's C calls, the table folding
+(quant/fold_tables.py: ``per_element``) and the generated C kernel tests.
 
 Adding an op means its spec (a class in intops/ops/ added to its module's ``SPECS``; its tile
 geometry may stay the default, one tile holding the whole layer), its numpy kernel
@@ -10,7 +10,8 @@ geometry may stay the default, one tile holding the whole layer), its numpy kern
 ``lowered_by``; the tiled program, the budget and the C tests need nothing else. What still names
 ops outside the specs: the lowering (which op a pattern becomes), the graph rewrites that make or
 fuse given ops (quant/fold_tables.py tabulates into ``lut``, fuses a reflect pad into a
-``conv2d``), and the budget's layer geometry (budget/layers.py, conv_cost.py, memory.py).
+``conv2d``), and the budget's layer geometry (budget/layers.py: conv and matmul shapes, row
+lengths) and its fitted im2col cost (budget/conv_cost.py).
 """
 
 from __future__ import annotations

@@ -197,6 +197,8 @@ class OpSpec:
     op: str = ""
     kind: str = "elementwise"        # the budget's kernel class (budget/layers.py)
     lowered_by: tuple[str, ...] = ()  # the lowering's handlers (quant Builder methods) emitting it
+    in_place: bool = False           # its kernel may write over its one input (element i read before written)
+    view: bool = False               # its output is always its input's buffer: no kernel runs (reshape)
     kernels: tuple[CKernel, ...] = ()  # every C entry point of the op
     # what the lowering supports of the ONNX ops that become this op: ONNX op -> (check of a node
     # view returning what is wrong or None, what is supported); ir/lowerable.py applies them

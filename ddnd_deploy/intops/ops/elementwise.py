@@ -39,6 +39,7 @@ def broadcast_strides(b_shape, y_shape) -> list[int]:
 
 class Lut(FlatTiles, OpSpec):
     op = "lut"
+    in_place = True
     lowered_by = ("lut", "_prefix_lut", "_emit_requant_lut")
     kernels = (
         CKernel.of("ddnd_lut(const void *x, const void *table, int32_t in_min, int32_t x_dtype, int32_t n, "
@@ -303,6 +304,7 @@ class Mul(Add):
 
 class Requant(FlatTiles, OpSpec):
     op = "requant"
+    in_place = True
     lowered_by = ("_requant_to",)
     kernels = (CKernel.of("ddnd_requant(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift, "
                           "int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t n, void *y, "

@@ -325,6 +325,7 @@ class Transpose(OpSpec):
 
 class Reshape(FlatTiles, OpSpec):
     op = "reshape"
+    view = True
     kind = "movement"
     lowered_by = ("movement",)
     kernels = (CKernel.of(f"ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y, {_N})"),)
