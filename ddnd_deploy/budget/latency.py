@@ -3,7 +3,8 @@
 compute: MAC kernels take macs / (MAC per cycle of their class); the others take output elements
 / (elements per cycle of their op); which table and key is the op spec's ``throughput``. DMA:
 L2<->L1 bytes / cluster-DMA bytes per cycle, plus L3 bytes / HyperBus bytes per cycle and a setup
-latency per L3 transfer (the L3 -> L2 -> L1 path is chained, so its time adds). Double buffering overlaps compute and DMA, hence the max.
+latency per L3 transfer (the L3 -> L2 -> L1 path is chained, so its time adds). Double buffering
+overlaps compute and DMA, hence the max.
 """
 
 from __future__ import annotations

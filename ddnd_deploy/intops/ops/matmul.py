@@ -11,8 +11,8 @@ from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.intgraph import dtype_range
 from ddnd_deploy.intops.fixedpoint import quantize_multiplier, quantize_multiplier_array
 from ddnd_deploy.intops.layouts import FAST_OUT, MAX_K_ACT, fold_bias, int8_fast_kernel, interleave4, padded_rows
-from ddnd_deploy.intops.spec import (DTYPE_CODE, ITEMSIZE, Box, CKernel, Case, Const, Geometry, In, NULL, OpSpec, first,
-                                     one_node_graph, per, prod, qrange, rand, tensor)
+from ddnd_deploy.intops.spec import (DTYPE_CODE, ITEMSIZE, NULL, Box, CKernel, Case, Const, Geometry, In, OpSpec,
+                                     first, one_node_graph, per, prod, qrange, rand, tensor)
 
 _W = "const int32_t *multiplier, const int32_t *shift, int32_t y_zp, int32_t qmin, int32_t qmax"
 
