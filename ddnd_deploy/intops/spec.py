@@ -1,7 +1,16 @@
 """What an integer op spec is: its numpy kernel as the oracle calls it, its C entry points and their
-argument fields, its budget class and throughput key, the lowering handlers that make it, and a
-generator of test cases, and the check of the ONNX nodes the lowering turns into it (``onnx_rules``,
-applied by ir/lowerable.py when a model is loaded). One ``OpSpec`` subclass per op lives in
+argument fields, its budget class and throughput key, its tile geometry, the lowering handlers that
+make it, and a generator of test cases, and the check of the ONNX nodes the lowering turns into it
+(``onnx_rules``, applied by ir/lowerable.py when a model is loaded).
+
+The tile geometry is what emit/tiled.py asks of a node: ``operands`` (its inputs and output as box
+views ``Box``, the output's channel and row totals, whether its channels chunk and its rows band;
+``flat_operands`` / ``FlatTiles`` for runs of elements), ``tile_node`` (the node on one tile: its
+shapes, pads and per-channel parameters cut to the tile; a ``TileView`` says which), whether its
+output is its input's buffer (``output_aliases``) and, for an op whose tile call is not one
+``c_call`` per tile geometry, its own C of a tile (``tiled_body``: upsample2x). The defaults are
+one tile holding the whole layer, the generic calls, no alias. ``per_element`` tells
+quant/fold_tables.py which nodes it may tabulate. One ``OpSpec`` subclass per op lives in
 ``intops/ops/``; ``registry`` collects them.
 
 A C entry point (``CKernel``) is written as its C prototype, the one in ddnd_kernels.h or
@@ -25,7 +34,7 @@ a per-core scratch (``need_scratch``), channel alignment (``align_channels``) an
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -33,6 +42,7 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.intops.intgraph import IntGraph, IntNode, TensorInfo, dtype_range
 
 TILE_SOURCES = {"y": "out", "scratch": "scratch", "xs": "inputs"}
+ITEMSIZE = {"int8": 1, "uint8": 1, "int16": 2, "int32": 4}
 
 
 @dataclass(frozen=True)
@@ -127,25 +137,119 @@ class Case:
         return self.graph.nodes[0]
 
 
+@dataclass(frozen=True)
+class Box:
+    """One operand of a tiled layer as a 3-D box view ``(c, h, wb)`` of its tensor (channels, rows,
+    bytes per row) and how a tile's box follows (the fields of budget/program.Operand, which
+    documents the modes)."""
+
+    tensor: str
+    c: int
+    h: int
+    wb: int
+    c_mode: str = "all"     # all | chunk
+    r_mode: str = "same"    # all | same | conv | up2
+    stride: int = 1
+    pad_t: int = 0
+    keff: int = 1
+
+
+@dataclass
+class Geometry:
+    """A node's tiling: its inputs and output as boxes, the output's channel and row totals, and
+    whether its channels may be chunked and its rows banded."""
+
+    inputs: list
+    output: Box
+    c_total: int
+    r_total: int
+    chunkable: bool
+    bandable: bool
+
+
+@dataclass
+class TileView:
+    """One tile of a layer as ``OpSpec.tile_node`` sees it: output channels [c0, c1) and rows
+    [r0, r1), the layer's input operands (boxes, with their modes), each input's box for the tile
+    (channel first, channels, row first, rows, pad_t) and the layer's channel and row totals."""
+
+    c0: int
+    c1: int
+    r0: int
+    r1: int
+    inputs: list
+    boxes: list
+    c_total: int
+    r_total: int
+
+    @property
+    def nc(self) -> int:
+        return self.c1 - self.c0
+
+    @property
+    def nr(self) -> int:
+        return self.r1 - self.r0
+
+
 class OpSpec:
     """The base of every op spec (one subclass per op, in ``intops/ops/``)."""
 
     op: str = ""
     kind: str = "elementwise"        # the budget's kernel class (budget/layers.py)
     lowered_by: tuple[str, ...] = ()  # the lowering's handlers (quant Builder methods) emitting it
+    in_place: bool = False           # its kernel may write over its one input (element i read before written)
+    view: bool = False               # its output is always its input's buffer: no kernel runs (reshape)
     kernels: tuple[CKernel, ...] = ()  # every C entry point of the op
-    tiled_by_hand: bool = False      # emit/tiled.py writes its tiled call itself (upsample2x)
     # what the lowering supports of the ONNX ops that become this op: ONNX op -> (check of a node
     # view returning what is wrong or None, what is supported); ir/lowerable.py applies them
     onnx_rules: dict = {}
 
     @property
     def throughput(self) -> tuple[str, str]:
-        """The target profile's key of this op's throughput: (table, key)."""
+        """The target profile's key of this op's throughput: (table, key); table
+        ``mac_per_cycle`` (MACs per cycle of a kernel class) or ``elements_per_cycle`` (output
+        elements per cycle of an op, the profile's ``default`` where it has no entry)."""
         return ("elements_per_cycle", self.op)
+
+    def throughput_of(self, kind: str) -> tuple[str, str]:
+        """``throughput`` for a node whose budget class (``layer_kind``) is ``kind``: a MAC op's
+        key is the node's class (a 1x1 conv2d is priced as pointwise)."""
+        table, key = self.throughput
+        return (table, kind) if table == "mac_per_cycle" else (table, key)
 
     def layer_kind(self, node: IntNode) -> str:
         return self.kind
+
+    def operands(self, node: IntNode, graph: IntGraph) -> Geometry:
+        """The node's tiling (emit/tiled.py): by default one tile holding the whole layer."""
+        t = graph.tensors
+        ins = [Box(nm, 1, 1, t[nm].nbytes, "all", "all") for nm in node.inputs]
+        return Geometry(ins, Box(node.outputs[0], 1, 1, t[node.outputs[0]].nbytes, "all", "same"), 1, 1, False, False)
+
+    def tile_node(self, node: IntNode, graph: IntGraph, tile: TileView) -> tuple[dict, dict, list, TensorInfo]:
+        """(attrs, params, input tensor infos, output tensor info) of the node on one tile: its
+        shapes, pads and sliced per-channel parameters (the C call of the tile is ``c_call`` of
+        a node so made). By default the node's own (the whole layer)."""
+        t = graph.tensors
+        return dict(node.attrs), dict(node.params), [t[n] for n in node.inputs], t[node.outputs[0]]
+
+    def tiled_body(self, node: IntNode, graph: IntGraph, param_l1: dict) -> str | None:
+        """The C statement of a tile's compute function where the op writes it itself (on
+        ``const ddnd_tile_t *t``, ``core``, ``n_cores``; ``param_l1``: parameter key -> its offset
+        in the tile's L1 parameter buffer ``t->par``), or None: emit/tiled.py calls ``c_call``
+        of ``tile_node`` for every tile geometry (the default)."""
+        return None
+
+    def per_element(self, node: IntNode) -> bool:
+        """Whether each output element is a function of the same-position element of input 0
+        alone (given one input and an output of its shape), so that quant/fold_tables.py may
+        tabulate the node over the input's values."""
+        return False
+
+    def output_aliases(self, node: IntNode, aliases: dict) -> bool:
+        """Whether the node writes nothing: its output shares its input's buffer (``aliases``:
+        tensor -> the root of its buffer, from the memory plan)."""
+        return False
 
     def run(self, node: IntNode, graph: IntGraph, env: dict) -> np.ndarray:
         """The node's output from its numpy kernel (the oracle's call)."""
@@ -199,6 +303,19 @@ def prod(shape) -> int:
 
 
 DTYPE_CODE = {"int8": 0, "uint8": 1, "int16": 2, "int32": 3}   # DDND_INT8 ... of ddnd_kernels.h
+C_DTYPE = {"int8": "DDND_INT8", "uint8": "DDND_UINT8", "int16": "DDND_INT16", "int32": "DDND_INT32"}
+
+
+def c_int(v: int) -> str:
+    """An integer literal valid in C99 for any int64 (INT32_MIN / INT64_MIN spelled safely)."""
+    v = int(v)
+    if v == -(1 << 63):
+        return "INT64_MIN"
+    if v < -(1 << 31) or v >= (1 << 31):
+        return f"INT64_C({v})"
+    if v == -(1 << 31):
+        return "INT32_MIN"
+    return str(v)
 
 
 def rand(rng, shape, dtype) -> np.ndarray:
@@ -212,6 +329,34 @@ def one_node_graph(op: str, inputs: list[TensorInfo], output: TensorInfo, attrs=
     node = IntNode(op, op, [t.name for t in inputs], [output.name], dict(attrs or {}), dict(params or {}))
     tensors = {t.name: t for t in [*inputs, output]}
     return IntGraph([node], tensors, [inputs[0].name], [output.name], rounding=rounding)
+
+
+def flat_operands(node: IntNode, graph: IntGraph) -> Geometry:
+    """Every input and the output as one row of n elements, tiled in runs of elements."""
+    t = graph.tensors
+    y = t[node.outputs[0]]
+    n = y.numel
+    return Geometry([Box(nm, 1, n, ITEMSIZE[t[nm].dtype]) for nm in node.inputs],
+                    Box(node.outputs[0], 1, n, ITEMSIZE[y.dtype]), 1, n, False, True)
+
+
+def flat_tile(node: IntNode, graph: IntGraph, tile: TileView) -> tuple[dict, dict, list, TensorInfo]:
+    """The tile of ``flat_operands``: every tensor a run of ``tile.nr`` elements (when banded)."""
+    t = graph.tensors
+    attrs, params, xs, y = dict(node.attrs), dict(node.params), [t[n] for n in node.inputs], t[node.outputs[0]]
+    if tile.r_total > 1:
+        xs, y = [replace(x, shape=(tile.nr,)) for x in xs], replace(y, shape=(tile.nr,))
+    return attrs, params, xs, y
+
+
+class FlatTiles:
+    """Mixin of the ops tiled as flat runs of elements (``flat_operands``)."""
+
+    def operands(self, node, graph):
+        return flat_operands(node, graph)
+
+    def tile_node(self, node, graph, tile):
+        return flat_tile(node, graph, tile)
 
 
 def tensor(name, shape, dtype, zp, scale=0.05) -> TensorInfo:
