@@ -191,6 +191,12 @@ def fast_cases(d, rnd):
         fast_conv_case(d, name, "conv", yd, 3, 5, 6, len(edge), 3, 3, pads=(1, 1, 1, 1),
                        ms=quantize_multiplier_array(np.array(edge)), table=table, rnd=rnd)
     fast_conv_case(d, "f_dw_dil", "dw", "int8", 5, 7, 9, 5, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2), rnd=rnd)
+    # the 3x3 pairs path (int8 out, stride_w 1, dilation 1 or 2): odd and even interiors, one
+    # interior column, rows off the image at both ends, a row stride
+    fast_conv_case(d, "f_dw_3", "dw", "int8", 6, 7, 9, 6, 3, 3, pads=(1, 1, 1, 1), rnd=rnd)
+    fast_conv_case(d, "f_dw_3e", "dw", "int8", 3, 5, 8, 3, 3, 3, pads=(0, 1, 2, 0), rnd=rnd)
+    fast_conv_case(d, "f_dw_3n", "dw", "int8", 2, 4, 3, 2, 3, 3, pads=(1, 1, 1, 1), rnd=rnd)
+    fast_conv_case(d, "f_dw_dil_s", "dw", "int8", 4, 9, 11, 4, 3, 3, (2, 1), (2, 2), (2, 2, 1, 2), rnd=rnd)
     fast_conv_case(d, "f_dw_s2", "dw", "int16", 6, 8, 7, 6, 3, 3, (2, 2), (1, 1), (1, 1, 0, 1), rnd=rnd)
     fast_conv_case(d, "f_dw_k5", "dw", "int8", 4, 9, 10, 4, 5, 5, pads=(2, 2, 2, 2), rnd=rnd)  # not 3x3
 
@@ -261,6 +267,15 @@ def gap8_cases(d, rnd):
         mm, ss = quantize_multiplier(real)
         d.case(name, K.upsample2x_gap8(x, 5, mm, ss, -1, -128, 127), "int8",
                f"ddnd_upsample2x_gap8(u8_x, 5, {mm}, {ss}, -1, -128, 127, DDND_INT8, 3, 4, 5, {{y}}, {{yd}}, {{core}}, {{n}})")
+    # the int8 power-of-two path: one column, one row, extreme codes (saturation, ties)
+    mm, ss = quantize_multiplier(1 / 16)
+    for name, xe, zx, zy in (("up_gap8_w1", rand((1, 2, 3, 1), "int8"), 3, 2),
+                             ("up_gap8_h1", rand((1, 2, 1, 6), "int8"), -4, 0),
+                             ("up_gap8_ext", RNG.choice(np.array([-128, -127, 126, 127], np.int8), (1, 2, 4, 7)), -100, 90)):
+        n_, c_, h_, w_ = xe.shape
+        d.case(name, K.upsample2x_gap8(xe, zx, mm, ss, zy, -128, 127), "int8",
+               f"ddnd_upsample2x_gap8({d.arr(name + '_x', xe)}, {zx}, {mm}, {ss}, {zy}, -128, 127, DDND_INT8, "
+               f"{c_}, {h_}, {w_}, {{y}}, {{yd}}, {{core}}, {{n}})")
     x16 = rand((1, 2, 3, 3), "int16"); mm, ss = quantize_multiplier(0.9 / 16)
     d.case("up_gap8_i16", K.upsample2x_gap8(x16, 7, mm, ss, 0, -32768, 32767), "int16",
            f"ddnd_upsample2x_gap8({d.arr('u16_x', x16)}, 7, {mm}, {ss}, 0, -32768, 32767, DDND_INT16, "

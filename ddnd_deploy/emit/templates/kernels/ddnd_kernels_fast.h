@@ -358,9 +358,47 @@ static inline int32_t ddnd_dw_border(const int8_t *xp, int32_t x_zp, const int8_
     return acc;
 }
 
+/* The word of the 4 int8 at p (any alignment: the GAP8 loads it misaligned in one lw) and
+ * acc + the dot product of two such words (pv.sdotsp.b on the GAP8; bytes elsewhere). */
+#if defined(DDND_TARGET_GAP8)
+#define DDND_LDW(p) (*(const uint32_t *)(const void *)(p))
+#define DDND_WDOT(acc, a, b) ddnd_sdot4((acc), (a), (b))
+#else
+static inline uint32_t ddnd_ldw(const int8_t *p)
+{
+    return (uint32_t)(uint8_t)p[0] | (uint32_t)(uint8_t)p[1] << 8 | (uint32_t)(uint8_t)p[2] << 16
+           | (uint32_t)(uint8_t)p[3] << 24;
+}
+static inline int32_t ddnd_wdot(int32_t acc, uint32_t a, uint32_t b)
+{
+    int32_t j;
+    for (j = 0; j < 32; j += 8) {
+        acc += (int32_t)(int8_t)(uint8_t)(a >> j) * (int32_t)(int8_t)(uint8_t)(b >> j);
+    }
+    return acc;
+}
+#define DDND_LDW(p) ddnd_ldw(p)
+#define DDND_WDOT(acc, a, b) ddnd_wdot((acc), (a), (b))
+#endif
+
+/* The usual requantization (as ddnd_rows_put's fast branch: lsh = 0, rsh = -1 - shift in
+ * [1, 30], symmetric [qmin, qmax]) of the int32 accumulator t. */
+DDND_INLINE int32_t ddnd_rq_usual(int32_t t, int32_t m, int32_t rsh, int32_t rnd, int32_t zp,
+                                  int32_t qmax)
+{
+    t = t < -DDND_INT32_LIM ? -DDND_INT32_LIM : t;
+    t = ((int32_t)(((int64_t)t * m) >> 32) + rnd) >> rsh;
+    return ddnd_clip_sym(t + zp, qmax);
+}
+
 /* ddnd_dwconv2d for int8 input (weight (c, kh kw), bias_fold per channel). Core's slice:
  * channels. In rows [oy_lo, oy_hi) the columns [ox_lo, ox_hi) read x with no checks; the
- * border reads x_zp on padded taps (folded as in ddnd_dot.h). Overflow: |acc| <= kh kw 2^14. */
+ * border reads x_zp on padded taps (folded as in ddnd_dot.h). Overflow: |acc| <= kh kw 2^14.
+ * The common case (3x3, stride_w 1, dilation 1 or 2, int8 out, no table, the usual
+ * multiplier) goes two outputs at a time: each tap row one or two words (misaligned) times
+ * the row's weights packed in words (zero bytes between the dilated taps), a tap row off
+ * the image zero weights and its x_zp sum(w) in the bias (the same integer sum); the
+ * columns whose window crosses the left or right edge take ddnd_dw_border. */
 DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t *weight,
                                        const int32_t *bias_fold, const int32_t *multiplier,
                                        const int32_t *shift, int32_t y_zp, int32_t stride_h,
@@ -379,56 +417,101 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
     for (ch = ch_begin; ch < ch_end; ++ch) {
         const int8_t *xp = x + (int64_t)ch * h * w;
         const int8_t *wk = weight + (int64_t)ch * kh * kw;
-        /* the channel's requantization constants made once; bias_fold + acc is the oracle's
-         * accumulator, an int32 (|acc| <= kh kw 2^14 + |bias|, below 2^31: the lowering's bound) */
+        /* bias_fold + acc is the oracle's accumulator, an int32 (|acc| <= kh kw 2^14 + |bias|,
+         * below 2^31: the lowering's bound) */
         const int32_t bias = bias_fold[ch];
-        const ddnd_rq_t q = ddnd_rq_make(multiplier[ch], shift[ch]);
-        const int32_t k3 = kh == 3 && kw == 3;
-        const int32_t w0 = wk[0], w1 = k3 ? wk[1] : 0, w2 = k3 ? wk[2] : 0, w3 = k3 ? wk[3] : 0;
-        const int32_t w4 = k3 ? wk[4] : 0, w5 = k3 ? wk[5] : 0, w6 = k3 ? wk[6] : 0;
-        const int32_t w7 = k3 ? wk[7] : 0, w8 = k3 ? wk[8] : 0;
-        for (oy = 0; oy < ho; ++oy) {
-            const int32_t iy0 = oy * stride_h - pad_t;
-            const int32_t lo = (oy >= oy_lo && oy < oy_hi) ? ox_lo : wo;
-            const int32_t hi = (oy >= oy_lo && oy < oy_hi) ? ox_hi : wo;
-            const int64_t yrow = ((int64_t)ch * ho + oy) * wo;
-            if (k3) {  /* 3x3: the nine weights in registers */
-                for (ox = 0; ox < lo; ++ox) {
-                    ddnd_put(y, yrow + ox, out16,
-                             ddnd_rq_apply(&q, bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h,
-                                                                      dil_w, iy0, ox * stride_w - pad_l),
-                                           y_zp, qmin, qmax), lut);
-                }
-                for (; ox < hi; ++ox) {
-                    const int8_t *r0 = xp + (int64_t)iy0 * w + ox * stride_w - pad_l;
-                    const int8_t *r1 = r0 + (int64_t)dil_h * w, *r2 = r1 + (int64_t)dil_h * w;
-                    const int32_t acc = w0 * r0[0] + w1 * r0[dil_w] + w2 * r0[2 * dil_w]
-                                        + w3 * r1[0] + w4 * r1[dil_w] + w5 * r1[2 * dil_w]
-                                        + w6 * r2[0] + w7 * r2[dil_w] + w8 * r2[2 * dil_w];
-                    ddnd_put(y, yrow + ox, out16, ddnd_rq_apply(&q, bias + acc, y_zp, qmin, qmax), lut);
-                }
-                for (; ox < wo; ++ox) {
-                    ddnd_put(y, yrow + ox, out16,
-                             ddnd_rq_apply(&q, bias + ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h,
-                                                                      dil_w, iy0, ox * stride_w - pad_l),
-                                           y_zp, qmin, qmax), lut);
-                }
-                continue;
-            }
-            for (ox = 0; ox < wo; ++ox) {
-                int32_t acc = 0;
-                if (ox >= lo && ox < hi) {
-                    const int8_t *win = xp + (int64_t)iy0 * w + ox * stride_w - pad_l;
-                    for (ky = 0; ky < kh; ++ky, win += (int64_t)dil_h * w) {
-                        for (kx = 0; kx < kw; ++kx) {
-                            acc += wk[ky * kw + kx] * win[kx * dil_w];
+#if !DDND_ROUNDING_ORT
+        const int32_t m = multiplier[ch], sh = shift[ch];
+        if (!out16 && lut == NULL && kh == 3 && kw == 3 && stride_w == 1 && dil_w == dil_h
+            && (dil_w == 1 || dil_w == 2) && sh <= -2 && sh >= -31 && m != (int32_t)1 << 30
+            && qmin == -qmax - 1) {
+            const int32_t d = dil_w, rsh = -1 - sh, rnd = (int32_t)1 << (rsh - 1);
+            /* the pairs' columns [plo, phi): ox_lo .. ox_hi, none when fewer than two */
+            const int32_t plo = ox_lo, phi = ox_hi - ox_lo >= 2 ? ox_hi : ox_lo;
+            int8_t *yc = (int8_t *)y + ch * ho * wo;
+            for (oy = 0; oy < ho; ++oy, yc += wo) {
+                const int32_t iy0 = oy * stride_h - pad_t;
+                const int8_t *rp[3];
+                uint32_t wa[3], wb[3];
+                int32_t b = bias;
+                for (ky = 0; ky < 3; ++ky) {
+                    const int32_t iy = iy0 + ky * d;
+                    const int32_t w0 = wk[3 * ky], w1 = wk[3 * ky + 1], w2 = wk[3 * ky + 2];
+                    if (iy >= 0 && iy < h) {
+                        rp[ky] = xp + iy * w - pad_l;
+                        if (d == 1) {  /* (w0, w1, w2, 0) at ix0; ix0 + 1: shifted a byte */
+                            wa[ky] = (uint32_t)(uint8_t)w0 | (uint32_t)(uint8_t)w1 << 8
+                                     | (uint32_t)(uint8_t)w2 << 16;
+                            wb[ky] = 0;
+                        } else {  /* (w0, 0, w1, 0) at ix0 and (0, 0, w2, 0) at ix0 + 2 */
+                            wa[ky] = (uint32_t)(uint8_t)w0 | (uint32_t)(uint8_t)w1 << 16;
+                            wb[ky] = (uint32_t)(uint8_t)w2 << 16;
                         }
+                    } else {  /* a row of x_zp: a constant of the row */
+                        rp[ky] = xp - pad_l;
+                        wa[ky] = wb[ky] = 0;
+                        b += x_zp * (w0 + w1 + w2);
+                    }
+                }
+                if (d == 1) {
+                    for (ox = plo; ox < phi; ox += 2) {
+                        const int32_t o = ox + 1 < phi ? ox : phi - 2; /* odd: the last pair again */
+                        const uint32_t u0 = DDND_LDW(rp[0] + o), u1 = DDND_LDW(rp[1] + o);
+                        const uint32_t u2 = DDND_LDW(rp[2] + o);
+                        int32_t s0 = DDND_WDOT(b, u0, wa[0]), s1 = DDND_WDOT(b, u0, wa[0] << 8);
+                        s0 = DDND_WDOT(s0, u1, wa[1]);
+                        s1 = DDND_WDOT(s1, u1, wa[1] << 8);
+                        s0 = DDND_WDOT(s0, u2, wa[2]);
+                        s1 = DDND_WDOT(s1, u2, wa[2] << 8);
+                        yc[o] = (int8_t)ddnd_rq_usual(s0, m, rsh, rnd, y_zp, qmax);
+                        yc[o + 1] = (int8_t)ddnd_rq_usual(s1, m, rsh, rnd, y_zp, qmax);
                     }
                 } else {
-                    acc = ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w, iy0,
-                                         ox * stride_w - pad_l);
+                    for (ox = plo; ox < phi; ox += 2) {
+                        const int32_t o = ox + 1 < phi ? ox : phi - 2;
+                        int32_t s0 = b, s1 = b;
+                        for (ky = 0; ky < 3; ++ky) {
+                            const uint32_t u = DDND_LDW(rp[ky] + o), v = DDND_LDW(rp[ky] + o + 2);
+                            s0 = DDND_WDOT(DDND_WDOT(s0, u, wa[ky]), v, wb[ky]);
+                            s1 = DDND_WDOT(DDND_WDOT(s1, u, wa[ky] << 8), v, wb[ky] << 8);
+                        }
+                        yc[o] = (int8_t)ddnd_rq_usual(s0, m, rsh, rnd, y_zp, qmax);
+                        yc[o + 1] = (int8_t)ddnd_rq_usual(s1, m, rsh, rnd, y_zp, qmax);
+                    }
                 }
-                ddnd_put(y, yrow + ox, out16, ddnd_rq_apply(&q, bias + acc, y_zp, qmin, qmax), lut);
+                /* the other columns, [0, plo) and [phi, wo) */
+                for (ox = plo > 0 ? 0 : phi; ox < wo; ox = ox + 1 == plo ? phi : ox + 1) {
+                    yc[ox] = (int8_t)ddnd_rq_usual(
+                        bias + ddnd_dw_border(xp, x_zp, wk, h, w, 3, 3, d, d, iy0, ox - pad_l), m,
+                        rsh, rnd, y_zp, qmax);
+                }
+            }
+            continue;
+        }
+#endif
+        {
+            const ddnd_rq_t q = ddnd_rq_make(multiplier[ch], shift[ch]);
+            for (oy = 0; oy < ho; ++oy) {
+                const int32_t iy0 = oy * stride_h - pad_t;
+                const int32_t lo = (oy >= oy_lo && oy < oy_hi) ? ox_lo : wo;
+                const int32_t hi = (oy >= oy_lo && oy < oy_hi) ? ox_hi : wo;
+                const int64_t yrow = ((int64_t)ch * ho + oy) * wo;
+                for (ox = 0; ox < wo; ++ox) {
+                    int32_t acc = 0;
+                    if (ox >= lo && ox < hi) {
+                        const int8_t *win = xp + (int64_t)iy0 * w + ox * stride_w - pad_l;
+                        for (ky = 0; ky < kh; ++ky, win += (int64_t)dil_h * w) {
+                            for (kx = 0; kx < kw; ++kx) {
+                                acc += wk[ky * kw + kx] * win[kx * dil_w];
+                            }
+                        }
+                    } else {
+                        acc = ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w, iy0,
+                                             ox * stride_w - pad_l);
+                    }
+                    ddnd_put(y, yrow + ox, out16, ddnd_rq_apply(&q, bias + acc, y_zp, qmin, qmax),
+                             lut);
+                }
             }
         }
     }
