@@ -64,12 +64,35 @@ static inline int64_t ddnd_floordiv(int64_t a, int64_t b)
     return (a % b != 0 && a < 0) ? q - 1 : q;
 }
 
-/* floor(sqrt(n)), n >= 0, digit by digit over 32 iterations: fixedpoint.isqrt. */
-static inline int64_t ddnd_isqrt(int64_t n)
+/* floor(sqrt(n)), n >= 0, digit by digit: fixedpoint.isqrt. Its 32 iterations from bit 2^62
+ * leave root 0 and rem n while bit > n, so they start here at the highest power of 4 <= n
+ * (the same steps after it), in 32-bit words when n < 2^32. One copy per file (not inlined: the rows' kernels call it once
+ * a row). */
+#if defined(__GNUC__)
+__attribute__((noinline, unused))
+#endif
+static int64_t ddnd_isqrt(int64_t n)
 {
     int64_t rem = n, root = 0, bit = (int64_t)1 << 62;
-    int i;
-    for (i = 0; i < 32; ++i) {
+    if (n >= 0 && (n >> 32) == 0) {  /* in 32-bit words: root < 2^16, root + bit < 2^32 */
+        uint32_t r32 = (uint32_t)n, o32 = 0, b32 = (uint32_t)1 << 30;
+        while (b32 > r32 && b32 != 0) {
+            b32 >>= 2;
+        }
+        for (; b32 != 0; b32 >>= 2) {
+            if (r32 >= o32 + b32) {
+                r32 -= o32 + b32;
+                o32 = (o32 >> 1) + b32;
+            } else {
+                o32 >>= 1;
+            }
+        }
+        return o32;
+    }
+    while (bit > rem && bit != 0) {
+        bit >>= 2;
+    }
+    for (; bit != 0; bit >>= 2) {
         const int64_t trial = root + bit;
         if (rem >= trial) {
             rem -= trial;
@@ -77,15 +100,15 @@ static inline int64_t ddnd_isqrt(int64_t n)
         } else {
             root >>= 1;
         }
-        bit >>= 2;
     }
     return root;
 }
 
-/* round(2^bits / v) for v >= 1: fixedpoint.reciprocal (v >= 1, bits <= 62). */
+/* round(2^bits / v) for v >= 1: fixedpoint.reciprocal (v >= 1, bits <= 62). The dividend is
+ * positive, so C's truncating division is the floor (one division, no remainder). */
 static inline int64_t ddnd_reciprocal(int64_t v, int32_t bits)
 {
-    return ddnd_floordiv(((int64_t)1 << bits) + (v >> 1), v);
+    return (((int64_t)1 << bits) + (v >> 1)) / v;
 }
 
 /* ---- float32 emulation (fixedpoint.py's bit_length, round_sig24, f32_div_rint) ----------
