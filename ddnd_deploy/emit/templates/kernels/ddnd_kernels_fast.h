@@ -341,8 +341,12 @@ DDND_KERNEL void ddnd_conv2d_s8_y16(const int8_t *x, int32_t x_zp, const int8_t 
                         n_cores);
 }
 
-/* One border output of a depthwise window at (iy0, ix0): x inside, x_zp on padded taps. */
-static inline int32_t ddnd_dw_border(const int8_t *xp, int32_t x_zp, const int8_t *wk,
+/* One border output of a depthwise window at (iy0, ix0): x inside, x_zp on padded taps. One
+ * copy (not inlined: the few border columns call it). */
+#if defined(__GNUC__)
+__attribute__((noinline, unused))
+#endif
+static int32_t ddnd_dw_border(const int8_t *xp, int32_t x_zp, const int8_t *wk,
                                      int32_t h, int32_t w, int32_t kh, int32_t kw,
                                      int32_t dil_h, int32_t dil_w, int32_t iy0, int32_t ix0)
 {
