@@ -1269,6 +1269,22 @@ void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, cons
         q = ddnd_compose_multiplier((int64_t)c * ddnd_reciprocal(root, 46), q_bits - 46,
                                     (int32_t)1 << 30, 1);
         sum = (int32_t)s1;
+        if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && !q.even) {
+            /* int8 in and out: ddnd_rq_gap8's multiply branch with its constants in registers */
+            const int8_t *xr = (const int8_t *)x + base;
+            int8_t *yr = (int8_t *)y + base;
+            const int32_t lim = q.lim, lmul = q.lmul, m = q.m, rsh = q.rsh;
+            const int32_t half = (int32_t)1 << (rsh - 1);
+            for (i = j0; i < j1; ++i) {
+                int32_t a = c * (xr[i] - x_zp) - sum, n, hi, o;
+                a = a > lim ? lim : (a < -lim ? -lim : a);
+                n = ((int32_t)(((int64_t)(a * lmul) * m) >> 32) + half) >> rsh;
+                hi = (int32_t)(((int64_t)n * gamma[i]) >> 32);
+                o = ((hi + beta[i] + rnd) >> shift) + y_zp;
+                yr[i] = (int8_t)(o < qmin ? qmin : (o > qmax ? qmax : o));
+            }
+            continue;
+        }
         for (i = j0; i < j1; ++i) {
             const int32_t n = ddnd_rq_gap8(&q, c * (ld(x, x_dtype, base + i) - x_zp) - sum);
             const int32_t hi = (int32_t)(((int64_t)n * gamma[i]) >> 32);
@@ -1334,9 +1350,17 @@ void ddnd_l2norm_gap8(const void *x, int32_t x_zp, int64_t eps_q, int32_t multip
         ddnd_rq_t q;
         if (narrow) {
             int32_t q32 = 0;
-            for (i = 0; i < c; ++i) {
-                const int32_t d = ld(x, x_dtype, base + i) - x_zp;
-                q32 += d * d;
+            if (x_dtype == DDND_INT8) {
+                const int8_t *xr = (const int8_t *)x + base;
+                for (i = 0; i < c; ++i) {
+                    const int32_t d = xr[i] - x_zp;
+                    q32 += d * d;
+                }
+            } else {
+                for (i = 0; i < c; ++i) {
+                    const int32_t d = ld(x, x_dtype, base + i) - x_zp;
+                    q32 += d * d;
+                }
             }
             sq = q32;
         } else {
@@ -1348,6 +1372,20 @@ void ddnd_l2norm_gap8(const void *x, int32_t x_zp, int64_t eps_q, int32_t multip
         root = ddnd_isqrt(sq << 16);
         root = root < floor_r ? floor_r : root;
         q = ddnd_compose_multiplier(ddnd_reciprocal(root, 46), -8, multiplier, shift);
+        if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && !q.even) {
+            /* int8 in and out: ddnd_rq_apply_gap8's multiply branch, its constants in registers */
+            const int8_t *xr = (const int8_t *)x + base;
+            int8_t *yr = (int8_t *)y + base;
+            const int32_t lim = q.lim, lmul = q.lmul, m = q.m, rsh = q.rsh;
+            const int32_t half = (int32_t)1 << (rsh - 1);
+            for (i = j0; i < j1; ++i) {
+                int32_t a = xr[i] - x_zp, v;
+                a = a > lim ? lim : (a < -lim ? -lim : a);
+                v = (((int32_t)(((int64_t)(a * lmul) * m) >> 32) + half) >> rsh) + y_zp;
+                yr[i] = (int8_t)(v < qmin ? qmin : (v > qmax ? qmax : v));
+            }
+            continue;
+        }
         for (i = j0; i < j1; ++i) {
             st(y, y_dtype, base + i,
                ddnd_rq_apply_gap8(&q, ld(x, x_dtype, base + i) - x_zp, y_zp, qmin, qmax));
