@@ -932,8 +932,17 @@ DDND_BODY void transpose_body(const void *x, const int32_t perm[4], int32_t dtyp
     }
     ddnd_share(od[0] * od[1] * od[2] * od[3], 4, core, n_cores, &begin, &end);
     pos_at(&pos, begin, od, ystride_of_x);
-    for (i = begin; i < end; ++i) {
-        st(y, dtype, i, ld(x, dtype, pos.si));
+    /* by runs along y's last axis (x read with one stride), pos stepped once a run */
+    for (i = begin; i < end;) {
+        const int32_t s3 = ystride_of_x[3];
+        int32_t n = od[3] - pos.d[3], t, si = pos.si;
+        n = n < end - i ? n : end - i;
+        for (t = 0; t < n; ++t, si += s3) {
+            st(y, dtype, i + t, ld(x, dtype, si));
+        }
+        i += n;
+        pos.si += (n - 1) * s3;
+        pos.d[3] += n - 1;
         pos_next(&pos, od, ystride_of_x);
     }
 }
