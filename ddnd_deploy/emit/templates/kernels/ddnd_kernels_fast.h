@@ -396,13 +396,13 @@ DDND_INLINE int32_t ddnd_rq_usual(int32_t t, int32_t m, int32_t rsh, int32_t rnd
 }
 
 /* ddnd_dwconv2d for int8 input (weight (c, kh kw), bias_fold per channel). Core's slice:
- * channels. In rows [oy_lo, oy_hi) the columns [ox_lo, ox_hi) read x with no checks; the
- * border reads x_zp on padded taps (folded as in ddnd_dot.h). Overflow: |acc| <= kh kw 2^14.
+ * channels. Padded taps read x_zp (folded as in ddnd_dot.h). Overflow: |acc| <= kh kw 2^14.
  * The common case (3x3, stride_w 1, dilation 1 or 2, int8 out, no table, the usual
  * multiplier) goes two outputs at a time: each tap row one or two words (misaligned) times
  * the row's weights packed in words (zero bytes between the dilated taps), a tap row off
  * the image zero weights and its x_zp sum(w) in the bias (the same integer sum); the
- * columns whose window crosses the left or right edge take ddnd_dw_border. */
+ * columns whose window crosses the left or right edge take ddnd_dw_border, as every output
+ * of the other cases does. */
 DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t *weight,
                                        const int32_t *bias_fold, const int32_t *multiplier,
                                        const int32_t *shift, int32_t y_zp, int32_t stride_h,
@@ -414,8 +414,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
 {
     const int32_t ho = (h + pad_t + pad_b - dil_h * (kh - 1) - 1) / stride_h + 1;
     const int32_t wo = (w + pad_l + pad_r - dil_w * (kw - 1) - 1) / stride_w + 1;
-    int32_t ch, ch_begin, ch_end, oy, ox, ky, kx, oy_lo, oy_hi, ox_lo, ox_hi;
-    ddnd_interior(ho, h, stride_h, pad_t, dil_h * (kh - 1), &oy_lo, &oy_hi);
+    int32_t ch, ch_begin, ch_end, oy, ox, ox_lo, ox_hi;
     ddnd_interior(wo, w, stride_w, pad_l, dil_w * (kw - 1), &ox_lo, &ox_hi);
     ddnd_split(c, core, n_cores, &ch_begin, &ch_end);
     for (ch = ch_begin; ch < ch_end; ++ch) {
@@ -430,6 +429,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
             && (dil_w == 1 || dil_w == 2) && sh <= -2 && sh >= -31 && m != (int32_t)1 << 30
             && qmin == -qmax - 1) {
             const int32_t d = dil_w, rsh = -1 - sh, rnd = (int32_t)1 << (rsh - 1);
+            int32_t ky;
             /* the pairs' columns [plo, phi): ox_lo .. ox_hi, none when fewer than two */
             const int32_t plo = ox_lo, phi = ox_hi - ox_lo >= 2 ? ox_hi : ox_lo;
             int8_t *yc = (int8_t *)y + ch * ho * wo;
@@ -493,26 +493,13 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
             continue;
         }
 #endif
-        {
+        {  /* any other channel: every output by ddnd_dw_border (shorter code) */
             const ddnd_rq_t q = ddnd_rq_make(multiplier[ch], shift[ch]);
             for (oy = 0; oy < ho; ++oy) {
-                const int32_t iy0 = oy * stride_h - pad_t;
-                const int32_t lo = (oy >= oy_lo && oy < oy_hi) ? ox_lo : wo;
-                const int32_t hi = (oy >= oy_lo && oy < oy_hi) ? ox_hi : wo;
                 const int64_t yrow = ((int64_t)ch * ho + oy) * wo;
                 for (ox = 0; ox < wo; ++ox) {
-                    int32_t acc = 0;
-                    if (ox >= lo && ox < hi) {
-                        const int8_t *win = xp + (int64_t)iy0 * w + ox * stride_w - pad_l;
-                        for (ky = 0; ky < kh; ++ky, win += (int64_t)dil_h * w) {
-                            for (kx = 0; kx < kw; ++kx) {
-                                acc += wk[ky * kw + kx] * win[kx * dil_w];
-                            }
-                        }
-                    } else {
-                        acc = ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w, iy0,
-                                             ox * stride_w - pad_l);
-                    }
+                    const int32_t acc = ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w,
+                                                       oy * stride_h - pad_t, ox * stride_w - pad_l);
                     ddnd_put(y, yrow + ox, out16, ddnd_rq_apply(&q, bias + acc, y_zp, qmin, qmax),
                              lut);
                 }
