@@ -339,4 +339,52 @@ static inline ddnd_rq_t ddnd_compose_multiplier(int64_t v, int32_t e, int32_t m,
     return ddnd_rq_make(mp, sh > 30 ? 30 : sh);
 }
 
+#if defined(__GNUC__)
+/* A word that may alias any object (the copies move int8 tensors by 32-bit words). */
+typedef uint32_t __attribute__((__may_alias__)) ddnd_word_t;
+#define DDND_WORDS 1
+#define DDND_COPY_FN static __attribute__((unused))
+#else
+#define DDND_COPY_FN static
+#endif
+
+/* Copy n bytes (dst and src do not overlap): by 32-bit words where both are equally
+ * aligned, else byte by byte. The GAP8's libc memcpy (and picolibc's on rv32) moves one
+ * byte a step. */
+DDND_COPY_FN void ddnd_copy_bytes(void *dst, const void *src, int32_t n)
+{
+    uint8_t *d = (uint8_t *)dst;
+    const uint8_t *s = (const uint8_t *)src;
+#if defined(DDND_WORDS)
+    if ((((uintptr_t)d ^ (uintptr_t)s) & 3u) == 0) {
+        for (; n > 0 && ((uintptr_t)d & 3u) != 0; --n) {
+            *d++ = *s++;
+        }
+        for (; n >= 16; n -= 16, d += 16, s += 16) {
+            const ddnd_word_t w0 = ((const ddnd_word_t *)(const void *)s)[0];
+            const ddnd_word_t w1 = ((const ddnd_word_t *)(const void *)s)[1];
+            const ddnd_word_t w2 = ((const ddnd_word_t *)(const void *)s)[2];
+            const ddnd_word_t w3 = ((const ddnd_word_t *)(const void *)s)[3];
+            ((ddnd_word_t *)(void *)d)[0] = w0;
+            ((ddnd_word_t *)(void *)d)[1] = w1;
+            ((ddnd_word_t *)(void *)d)[2] = w2;
+            ((ddnd_word_t *)(void *)d)[3] = w3;
+        }
+        for (; n >= 4; n -= 4, d += 4, s += 4) {
+            *(ddnd_word_t *)(void *)d = *(const ddnd_word_t *)(const void *)s;
+        }
+    }
+#endif
+    for (; n >= 4; n -= 4, d += 4, s += 4) {
+        const uint8_t b0 = s[0], b1 = s[1], b2 = s[2], b3 = s[3];
+        d[0] = b0;
+        d[1] = b1;
+        d[2] = b2;
+        d[3] = b3;
+    }
+    for (; n > 0; --n) {
+        *d++ = *s++;
+    }
+}
+
 #endif /* DDND_ARITH_H */

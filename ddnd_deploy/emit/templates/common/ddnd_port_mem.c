@@ -4,6 +4,7 @@
  * ddnd_l3_image.c holds; DMA transfers are synchronous copies that count their bytes, and the
  * L3 image is reached only through ddnd_port_l3_read. */
 #include "ddnd_port.h"
+#include "ddnd_arith.h"
 
 #include <string.h>
 
@@ -27,42 +28,8 @@ static const uint8_t *l3_at(uint32_t l3_addr, uint32_t bytes)
 }
 
 #if defined(__riscv)
-/* rv32 under qemu: picolibc's memcpy goes a byte at a time (6 instructions a byte); here
- * 16 bytes a step by words where dst and src are alike modulo 4, else by bytes unrolled. */
-typedef uint32_t __attribute__((may_alias)) ddnd_word_t;
-static void mem_copy(void *dst, const void *src, uint32_t n)
-{
-    uint8_t *d = (uint8_t *)dst;
-    const uint8_t *s = (const uint8_t *)src;
-    if ((((uintptr_t)d ^ (uintptr_t)s) & 3u) == 0) {
-        for (; n > 0 && ((uintptr_t)d & 3u) != 0; --n) {
-            *d++ = *s++;
-        }
-        for (; n >= 16; n -= 16, d += 16, s += 16) {
-            const uint32_t a = ((const ddnd_word_t *)s)[0], b = ((const ddnd_word_t *)s)[1];
-            const uint32_t c = ((const ddnd_word_t *)s)[2], e = ((const ddnd_word_t *)s)[3];
-            ((ddnd_word_t *)d)[0] = a;
-            ((ddnd_word_t *)d)[1] = b;
-            ((ddnd_word_t *)d)[2] = c;
-            ((ddnd_word_t *)d)[3] = e;
-        }
-        for (; n >= 4; n -= 4, d += 4, s += 4) {
-            *(ddnd_word_t *)d = *(const ddnd_word_t *)s;
-        }
-    } else {
-        for (; n >= 4; n -= 4, d += 4, s += 4) {
-            const uint8_t a = s[0], b = s[1], c = s[2], e = s[3];
-            d[0] = a;
-            d[1] = b;
-            d[2] = c;
-            d[3] = e;
-        }
-    }
-    for (; n > 0; --n) {
-        *d++ = *s++;
-    }
-}
-#define memcpy(dst, src, n) mem_copy((dst), (src), (n))
+/* rv32 under qemu: picolibc's memcpy goes a byte at a time (6 instructions a byte) */
+#define memcpy(dst, src, n) ddnd_copy_bytes((dst), (src), (int32_t)(n))
 #endif
 
 /* lines x line_bytes bytes from src (lines src_stride apart) to dst (dst_stride apart) */

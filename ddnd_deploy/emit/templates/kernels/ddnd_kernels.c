@@ -23,9 +23,6 @@
 
 #if defined(__GNUC__)
 #define DDND_BODY static inline __attribute__((always_inline))
-/* A word that may alias any object (the copies move int8 tensors by 32-bit words). */
-typedef uint32_t __attribute__((__may_alias__)) ddnd_word_t;
-#define DDND_WORDS 1
 #else
 #define DDND_BODY static inline
 #endif
@@ -54,44 +51,6 @@ DDND_BODY void st(void *p, int32_t dtype, int64_t i, int64_t v)
 DDND_BODY int32_t dtype_bytes(int32_t dtype)
 {
     return dtype == DDND_INT32 ? 4 : (dtype == DDND_INT16 ? 2 : 1);
-}
-
-/* Copy n bytes (dst and src do not overlap): by 32-bit words where both are equally
- * aligned, else byte by byte. The GAP8's libc memcpy moves one byte a step. */
-static void copy_bytes(void *dst, const void *src, int32_t n)
-{
-    uint8_t *d = (uint8_t *)dst;
-    const uint8_t *s = (const uint8_t *)src;
-#if defined(DDND_WORDS)
-    if ((((uintptr_t)d ^ (uintptr_t)s) & 3u) == 0) {
-        for (; n > 0 && ((uintptr_t)d & 3u) != 0; --n) {
-            *d++ = *s++;
-        }
-        for (; n >= 16; n -= 16, d += 16, s += 16) {
-            const ddnd_word_t w0 = ((const ddnd_word_t *)(const void *)s)[0];
-            const ddnd_word_t w1 = ((const ddnd_word_t *)(const void *)s)[1];
-            const ddnd_word_t w2 = ((const ddnd_word_t *)(const void *)s)[2];
-            const ddnd_word_t w3 = ((const ddnd_word_t *)(const void *)s)[3];
-            ((ddnd_word_t *)(void *)d)[0] = w0;
-            ((ddnd_word_t *)(void *)d)[1] = w1;
-            ((ddnd_word_t *)(void *)d)[2] = w2;
-            ((ddnd_word_t *)(void *)d)[3] = w3;
-        }
-        for (; n >= 4; n -= 4, d += 4, s += 4) {
-            *(ddnd_word_t *)(void *)d = *(const ddnd_word_t *)(const void *)s;
-        }
-    }
-#endif
-    for (; n >= 4; n -= 4, d += 4, s += 4) {
-        const uint8_t b0 = s[0], b1 = s[1], b2 = s[2], b3 = s[3];
-        d[0] = b0;
-        d[1] = b1;
-        d[2] = b2;
-        d[3] = b3;
-    }
-    for (; n > 0; --n) {
-        *d++ = *s++;
-    }
 }
 
 /* A running position in a row-major 4-D index space dims, with the flat index of a second
@@ -499,7 +458,7 @@ DDND_BODY void concat_body(const void *const *xs, const int32_t *x_zps,
             const uint8_t *s = (const uint8_t *)src + ((int64_t)o * inner[i] + j) * yb;
             uint8_t *d = (uint8_t *)y + (int64_t)pos * yb;
             if (s != d) {
-                copy_bytes(d, s, stop * yb);
+                ddnd_copy_bytes(d, s, stop * yb);
             }
         } else {
             const int32_t xd = x_dtypes != NULL ? x_dtypes[i] : x_dtype;
@@ -672,7 +631,7 @@ DDND_BODY void pad_reflect_body(const void *x, int32_t pad_t, int32_t pad_l, int
             st(y, dtype, dst + ox, ld(x, dtype, src + pad_l + reflect(ox - pad_l, w)));
         }
         if (m1 > m0) {
-            copy_bytes((uint8_t *)y + (dst + m0) * eb, (const uint8_t *)x + (src + m0) * eb,
+            ddnd_copy_bytes((uint8_t *)y + (dst + m0) * eb, (const uint8_t *)x + (src + m0) * eb,
                        (m1 - m0) * eb);
         }
         for (ox = x0 > pad_l + w ? x0 : pad_l + w; ox < x1; ++ox) {
@@ -1002,7 +961,7 @@ void ddnd_reshape(const void *x, int32_t dtype, int32_t n, void *y, int32_t core
         return;
     }
     ddnd_share(bytes, 4, core, n_cores, &begin, &end);
-    copy_bytes(d + begin, s + begin, end - begin);
+    ddnd_copy_bytes(d + begin, s + begin, end - begin);
 }
 
 
