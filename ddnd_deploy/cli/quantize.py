@@ -37,6 +37,10 @@ from ddnd_deploy.emit.writer import build_program
                    "grid: the whole input range, scale not snapped, lossless.")
 @click.option("--int16-head/--int8-head", "int16_head", default=True, show_default=True,
               help="Keep the input of the Sigmoid that makes the first output (disp_0) in int16.")
+@click.option("--act-window", "act_window", type=click.IntRange(0, 4096), default=1024, show_default=True,
+              metavar="N", help="Keep each GELU/ELU input that a conv or matmul makes at int16, on a grid that spreads the "
+                                "activation's non-constant span over N codes; the lowering fuses the N-entry window of its "
+                                "table into the layer, so nothing int16 is stored (N bytes of table each). 0: int8.")
 @click.option("--int16", "int16", multiple=True, metavar="NAME", help="Keep this tensor in int16 (repeatable), e.g. disp_0.")
 @click.option("--rounding", type=click.Choice(["gap8", "ort"]), default="gap8", show_default=True,
               help="The rounding the model is lowered with (stored as metadata ddnd.rounding, which emit, "
@@ -59,12 +63,14 @@ from ddnd_deploy.emit.writer import build_program
 @click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
               help="Calibration cache folder [default: $DDND_DEPLOY_CACHE or ~/.cache/ddnd-deploy].")
 @click.option("--cle", is_flag=True, help="Cross-layer equalization of conv pairs with nothing (or ReLU) between them.")
-@click.option("--adaround", is_flag=True, help="Learn each weight's up/down rounding, layer by layer, on the calibration frames.")
+@click.option("--adaround/--no-adaround", default=True, show_default=True,
+              help="Learn each weight's up/down rounding, layer by layer, on the calibration frames (AdaRound; "
+                   "--no-adaround: nearest rounding, seconds instead of a minute or two).")
 @click.option("--bias-correction", is_flag=True, help="Correct each layer's bias by its mean output shift on the calibration frames.")
 @click.option("--adaround-iters", type=click.IntRange(1, 100000), default=300, show_default=True, help="AdaRound steps per layer.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of AdaRound's batches.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def quantize(model, calib, method, search_frames, percentile, symmetric, snap, exact_input, int16_head, int16, rounding, auto_int16, auto_frames,
+def quantize(model, calib, method, search_frames, percentile, symmetric, snap, exact_input, int16_head, act_window, int16, rounding, auto_int16, auto_frames,
              auto_measure, auto_pricing, limit, output, no_cache, cache_dir, cle, adaround, bias_correction,
              adaround_iters, seed, as_json):
     """Calibrate MODEL (float ONNX) on frames and write its int8 QDQ ONNX."""
@@ -82,7 +88,7 @@ def quantize(model, calib, method, search_frames, percentile, symmetric, snap, e
                              auto_int16=auto_int16, auto_frames=auto_frames,
                              auto_measure=auto_measure, auto_pricing=auto_pricing,
                              plan_cost=plan_cost(build_program, "gap8") if auto_int16 is not None else None,
-                             search_frames=search_frames, exact_input=exact_input)
+                             search_frames=search_frames, exact_input=exact_input, act_window=act_window)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
         return

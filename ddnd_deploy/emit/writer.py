@@ -246,11 +246,11 @@ def staging_layout(reads: list[tuple[int, int]]) -> tuple[list[int], int]:
     return offsets, top
 
 
-L3_PARAM_THRESHOLD = 256     # layers with more parameter bytes keep them in L3 (HyperRAM)
+L3_PARAM_THRESHOLD = 64      # layers with more parameter bytes keep them in L3 (HyperRAM)
 
 
 def default_placement(graph) -> dict[str, str]:
-    """Where each layer's parameters live: L3 for every layer with more than 256 bytes of them.
+    """Where each layer's parameters live: L3 for every layer with more than 64 bytes of them.
 
     The activation arena (about 340 KB for the shipped model at 128x160) and the code leave
     no room in the GAP8's 512 KB L2 for the 330 KB of weights, so they stream from HyperRAM

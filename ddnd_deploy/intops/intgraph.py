@@ -57,8 +57,10 @@ requant        [x]; params multiplier/shift (1): change scale/zero point/dtype
 =============  =====================================================================
 
 Fusions (quant/fold_tables.py) add to conv2d, pointwise, dwconv2d and weight matmul nodes that
-take the int8 fast kernels: params out_lut (256 int8, indexed by v + 128) with attrs
-mid_zero_point, mid_dtype (the activation table applied in the output stage), and attrs
+take the int8 fast kernels: params out_lut (int8, indexed by v - mid_qmin) with attrs
+mid_zero_point, mid_dtype, mid_qmin, mid_qmax (the activation table applied in the output stage:
+the layer requantizes into [mid_qmin, mid_qmax], the int8 range, or for an int16 pre-activation
+the window outside which the table is constant, and stores the table's entry), and attrs
 pad_mode "reflect" (a conv2d that reads its reflection pad itself).
 
 ``IntGraph.rounding`` says how every requantization rounds (fixedpoint.py): "gap8" (32-bit,

@@ -13,7 +13,7 @@ import numpy as np
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.intops import kernels as K
-from ddnd_deploy.intops.intgraph import DTYPES, IntGraph, IntNode
+from ddnd_deploy.intops.intgraph import DTYPES, IntGraph, IntNode, dtype_range
 from ddnd_deploy.intops.registry import spec_of
 
 
@@ -35,7 +35,11 @@ def node_output(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> n
     mid = replace(graph.tensors[out], zero_point=node.attrs["mid_zero_point"],
                   dtype=node.attrs["mid_dtype"])
     y = spec.run(node, replace(graph, tensors={**graph.tensors, out: mid}), env)
-    return np.asarray(node.params["out_lut"]).reshape(-1)[np.asarray(y, np.int64) + 128]
+    # the layer requantizes into the table's window [mid_qmin, mid_qmax] (the int8 range, or an
+    # int16 pre-activation's window outside which the table is constant) and stores its entry
+    lo, hi = dtype_range(node.attrs["mid_dtype"])
+    lo, hi = int(node.attrs.get("mid_qmin", lo)), int(node.attrs.get("mid_qmax", hi))
+    return np.asarray(node.params["out_lut"]).reshape(-1)[np.clip(np.asarray(y, np.int64), lo, hi) - lo]
 
 
 def run_oracle(graph: IntGraph, image_u8: np.ndarray) -> dict[str, np.ndarray]:

@@ -19,7 +19,7 @@ from ddnd_deploy.intops.fixedpoint import DEFAULT_ROUNDING, check_rounding
 from ddnd_deploy.quant.lower import ROUNDING_KEY
 from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
 from ddnd_deploy.quant.observers import METHODS
-from ddnd_deploy.quant.qdq import choose_qparams, read_qparams, write_qdq
+from ddnd_deploy.quant.qdq import WINDOW_ACTS, choose_qparams, read_qparams, write_qdq
 from ddnd_deploy.quant.range_search import searched_ranges
 from ddnd_deploy.quant.weight_rounding import equalize, improve_rounding, stderr_log
 
@@ -38,6 +38,15 @@ DEFAULT_INT16_HEAD = True
 # scale (s_in * 1/0.225): lossless. Held-out frames: oracle abs_rel 0.00938 -> 0.00901 (calib/ 0.00835
 # -> 0.00828, the 24 oakd-indoor frames 0.00869 -> 0.00853).
 DEFAULT_EXACT_INPUT = True
+# GELU/ELU inputs made by a Conv or MatMul at int16 on a grid that puts the activation's
+# non-constant span on about 1024 codes (quant/qdq.window_qparams); the lowering fuses the 1024-entry
+# window of the table into the producing layer, so no int16 tensor is stored (issue 15).
+DEFAULT_ACT_WINDOW = 1024
+# ``quantize`` (and the pipeline) learn the weights' rounding with AdaRound by default (300 steps a
+# layer, seed 0: deterministic; about 1.5 minutes for the student at 128x160 on 2 cores). With the
+# windows above, held-out oracle abs_rel 0.00763 -> 0.00642 (issue 15). ``qdq_bytes`` itself keeps
+# nearest rounding unless told (the library's building block; quantize_model applies the default).
+DEFAULT_WEIGHT_ROUNDING = {"adaround": True}
 # every way ``quantize`` chooses ranges: the observers (and mixed), and ``search`` (quant/range_search.py)
 QUANT_METHODS: tuple[str, ...] = (*METHODS, "search")
 
@@ -80,6 +89,7 @@ def qdq_bytes(
     plan_cost=None,
     search_frames: int = 16,
     exact_input: bool = DEFAULT_EXACT_INPUT,
+    act_window: int = DEFAULT_ACT_WINDOW,
 ) -> tuple[bytes, dict]:
     """Calibrate on ``frames`` (N x H x W uint8, already model-sized) and return (QDQ bytes, info).
 
@@ -95,6 +105,8 @@ def qdq_bytes(
     range and an unsnapped scale, so that it is lossless (``calibrate.input_affine_ranges``).
     ``method="search"``: each activation's range and snapping chosen by the depth error on
     ``search_frames`` calibration frames (``quant.range_search``; its report is ``info["range_search"]``).
+    ``act_window``: GELU/ELU inputs at int16 on ``act_window`` codes of the activation's span
+    (``qdq.window_qparams``), fused as table windows by the lowering; 0 keeps them int8.
     """
     check_rounding(rounding)
     if method not in QUANT_METHODS:
@@ -112,7 +124,7 @@ def qdq_bytes(
     if method == "search":
         ranges, exact, search = searched_ranges(graph, frames, percentile, int16, symmetric, snap, search_frames,
                                                 fixed=affine, cache_dir=cache_dir, use_cache=use_cache,
-                                                progress=progress)
+                                                progress=progress, act_window=act_window)
         info = {"cached": search["cached"], "tensors": len(ranges), "frames": int(len(frames))}
     else:
         ranges, info = calibrate(graph, frames, method, percentile, symmetric, cache_dir, use_cache, progress)
@@ -124,9 +136,11 @@ def qdq_bytes(
             raise DDNDError("--auto-int16 needs the target's plan cost (budget.price.plan_cost)")
         chosen, mixed = choose_int16(graph, ranges, frames, auto_int16, plan_cost, int16, symmetric, snap,
                                      auto_frames, progress=progress, measure=auto_measure, pricing=auto_pricing,
-                                     exact=exact)
+                                     exact=exact, act_window=act_window)
         int16 = int16 + tuple(chosen)
-    qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap, exact=exact)
+    qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap, exact=exact, act_window=act_window)
+    windowed = sorted(n for n, q in qparams.items() if q.dtype == "int16" and n not in set(int16)
+                      and any(c.op in WINDOW_ACTS for c in graph.consumers(n)))
     weights, rinfo = None, {}
     if r["adaround"] or r["bias_correction"]:
         weights, rinfo = improve_rounding(graph, frames, lambda w: write_qdq(graph, qparams, None, w),
@@ -142,6 +156,7 @@ def qdq_bytes(
         **({"ddnd.quant.search": f"frames={min(search_frames, len(frames))};unsnapped={len(exact)}"}
            if method == "search" else {}),
         "ddnd.quant.int16": ",".join(int16),
+        "ddnd.quant.act_window": f"{int(act_window)}:{len(windowed)}" if act_window else "0",
         "ddnd.quant.calib_frames": str(len(frames)),
         **({"ddnd.quant.auto_int16": str(int(auto_int16))} if auto_int16 is not None else {}),
         "ddnd.quant.source_sha256": hashlib.sha256(source).hexdigest() if source else "",
@@ -165,6 +180,8 @@ def qdq_bytes(
         "tensors_quantized": len(qparams),
         "activation_dtypes": dict(sorted(dtypes.items())),
         "int16": list(int16),
+        "act_window": int(act_window),
+        "act_window_tensors": windowed,
         "parameters": graph.param_count(),
         "passes": graph.meta.get("ddnd.passes", ""),
         "cle_pairs": cle,
@@ -227,9 +244,11 @@ def quantize_model(
     plan_cost=None,
     search_frames: int = 16,
     exact_input: bool = DEFAULT_EXACT_INPUT,
+    act_window: int = DEFAULT_ACT_WINDOW,
 ) -> dict:
     """Quantize ``float_onnx`` on frames from ``calib_src`` and write the QDQ ONNX atomically to ``out``.
 
+    ``weight_rounding`` None: ``DEFAULT_WEIGHT_ROUNDING`` (AdaRound); {} for nearest rounding.
     Returns a summary: output path, method, frames, op counts of the float IR and of the QDQ file,
     tensors quantized, whether the calibration cache answered, and the wall time in seconds.
     """
@@ -242,9 +261,10 @@ def quantize_model(
     frames, names = load_frames(calib_src, height, width, limit=limit, channels=channels)
     data, info = qdq_bytes(float_onnx, frames, method, percentile, symmetric, int16, cache_dir, use_cache, progress,
                            snap=snap, int16_head=int16_head, rounding=rounding,
-                           weight_rounding=weight_rounding, auto_int16=auto_int16, auto_frames=auto_frames,
+                           weight_rounding=DEFAULT_WEIGHT_ROUNDING if weight_rounding is None else weight_rounding,
+                           auto_int16=auto_int16, auto_frames=auto_frames,
                            auto_measure=auto_measure, auto_pricing=auto_pricing, plan_cost=plan_cost,
-                           search_frames=search_frames, exact_input=exact_input)
+                           search_frames=search_frames, exact_input=exact_input, act_window=act_window)
     write_bytes(out, data)
     return {
         "output": str(out),

@@ -16,6 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.intgraph import DTYPES, IntGraph, IntNode, dtype_range
 from ddnd_deploy.intops.layouts import FUSABLE, int8_fast_kernel
 from ddnd_deploy.intops.oracle import node_output
@@ -103,12 +104,54 @@ def fold_tables(graph: IntGraph) -> IntGraph:
 
 # ---- activation tables fused into the producing layer's output stage ---------------------
 
+# the longest table a fused int16 pre-activation may keep (int8 entries, in the layer's L1 tile)
+MAX_WINDOW = 4096
+
+
+def table_window(table: np.ndarray, in_min: int) -> tuple[int, int]:
+    """[lo, hi]: the input codes outside which ``table`` (indexed by code - in_min) is constant,
+    widened to the symmetric [-(h + 1), h] that the fast kernels clip to in one instruction."""
+    t = np.asarray(table).reshape(-1)
+    changes = np.nonzero(t[1:] != t[:-1])[0]
+    if not len(changes):
+        return -1, 0
+    lo, hi = int(changes[0]) + in_min, int(changes[-1]) + 1 + in_min
+    h = max(hi, -lo - 1, 0)
+    return -h - 1, h
+
+
+def _output_table(table_node: IntNode, mid) -> tuple[np.ndarray, int, int] | None:
+    """(table indexed by v - qmin, qmin, qmax) that the producer of ``mid`` stores through, or None.
+
+    An int8 mid takes its 256-entry table as it is; an int16 mid (a pre-activation kept at 16
+    bits) takes the window of its 65536-entry table (or of the steps it was kept as) outside
+    which the table is constant: clipping v to that window first changes no output, so the
+    layer requantizes into [qmin, qmax] and looks up a table of qmax - qmin + 1 entries."""
+    if table_node.op == "lut_steps":
+        codes = np.arange(-32768, 32768)
+        full = K.lut_steps(codes, table_node.params["thresholds"], table_node.attrs["y0"])
+        in_min = -32768
+    else:
+        full, in_min = np.asarray(table_node.params["lut"]).reshape(-1), int(table_node.attrs["in_min"])
+    if mid.dtype == "int8":
+        return full[np.arange(-128, 128) - in_min].astype(np.int8), -128, 127
+    if mid.dtype != "int16" or len(full) != 65536 or in_min != -32768:
+        return None
+    lo, hi = table_window(full, in_min)
+    if hi - lo + 1 > MAX_WINDOW:
+        return None
+    return full[np.arange(lo, hi + 1) - in_min].astype(np.int8), lo, hi
+
+
 def fuse_output_tables(graph: IntGraph) -> IntGraph:
-    """Each int8 table (an activation, or a requantization into a concat's scale) that is the
-    only reader of a fast-kernel layer's int8 output moves into that layer: the layer keeps its
-    own output quantization as ``mid_zero_point`` / ``mid_dtype`` and stores
-    ``out_lut[v + 128]`` of each requantized v (the oracle and ddnd_store do the same), and the
-    table's output becomes the layer's. One pass over memory and one activation buffer fewer."""
+    """Each int8-output table (an activation, or a requantization into a concat's scale) that is
+    the only reader of a fast-kernel layer's int8 or int16 output moves into that layer: the
+    layer keeps its own output quantization as ``mid_zero_point`` / ``mid_dtype``, requantizes
+    into ``[mid_qmin, mid_qmax]`` (the dtype's range for int8; for int16 the window outside which
+    the table is constant, ``_output_table``) and stores ``out_lut[v - mid_qmin]`` of each
+    requantized v (the oracle and ddnd_store do the same), and the table's output becomes the
+    layer's. One pass over memory and one activation buffer fewer; an int16 pre-activation is
+    never stored at all."""
     t = graph.tensors
     dropped, fused = set(), {}
     for node in graph.nodes:
@@ -116,17 +159,19 @@ def fuse_output_tables(graph: IntGraph) -> IntGraph:
             continue
         mid = t[node.outputs[0]]
         users = _consumers(graph, mid.name)
-        if (mid.dtype != "int8" or mid.name in graph.outputs or len(users) != 1
-                or users[0].op != "lut" or t[users[0].outputs[0]].dtype != "int8"
+        if (mid.dtype not in ("int8", "int16") or mid.name in graph.outputs or len(users) != 1
+                or users[0].op not in ("lut", "lut_steps") or t[users[0].outputs[0]].dtype != "int8"
                 or not int8_fast_kernel(node, graph)):
             continue
         table_node = users[0]
-        table = np.asarray(table_node.params["lut"]).reshape(-1)
-        lo = int(table_node.attrs["in_min"])
-        full = table[np.arange(-128, 128) - lo].astype(np.int8)     # indexed by v + 128
+        got = _output_table(table_node, mid)
+        if got is None:
+            continue
+        table, qmin, qmax = got
         new = IntNode(node.name, node.op, list(node.inputs), list(table_node.outputs),
-                      {**node.attrs, "mid_zero_point": mid.zero_point, "mid_dtype": mid.dtype},
-                      {**node.params, "out_lut": full}, node.macs)
+                      {**node.attrs, "mid_zero_point": mid.zero_point, "mid_dtype": mid.dtype,
+                       "mid_qmin": qmin, "mid_qmax": qmax},
+                      {**node.params, "out_lut": table}, node.macs)
         fused[id(node)] = new
         dropped.add(id(table_node))
     return _rebuilt(graph, fused, dropped)

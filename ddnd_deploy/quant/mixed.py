@@ -50,7 +50,7 @@ from ddnd_deploy.ortsession import ort_session
 from ddnd_deploy.quant.calibrate import quantized_tensors
 from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.intops.oracle import dequantize, run_oracle
-from ddnd_deploy.quant.qdq import KEEP_SCALE, choose_qparams, write_qdq
+from ddnd_deploy.quant.qdq import KEEP_SCALE, choose_qparams, window_qparams, write_qdq
 
 # the plan of an integer graph on the target: {"param_bytes", "arena_bytes", "cycles"}; raises
 # DDNDError (DoesNotFit) when it does not plan. The caller supplies it (budget.price.plan_price),
@@ -93,7 +93,7 @@ class Trial:
     """Builds, lowers, plans and runs the model for one set of int16 tensors."""
 
     def __init__(self, graph, ranges, symmetric: bool, snap: bool, plan_cost: PlanCost, measure: str = "fakequant",
-                 pricing: str = "plan", exact=()):
+                 pricing: str = "plan", exact=(), act_window: int = 0):
         if measure not in MEASURES:
             raise DDNDError(f"unknown sensitivity measure {measure!r}; choose one of {', '.join(MEASURES)}")
         self.graph, self.ranges, self.symmetric, self.snap = graph, ranges, symmetric, snap
@@ -102,9 +102,11 @@ class Trial:
             raise DDNDError(f"unknown pricing {pricing!r}; choose one of {', '.join(PRICINGS)}")
         self.measure, self.pricing = measure, pricing
         self.exact = tuple(exact)  # tensors whose int8 scale is not snapped (``--method search``)
+        self.act_window = act_window  # GELU/ELU inputs on int16 table windows (qdq.choose_qparams)
 
     def qdq(self, int16):
-        qparams = choose_qparams(self.graph, self.ranges, self.symmetric, tuple(int16), self.snap, exact=self.exact)
+        qparams = choose_qparams(self.graph, self.ranges, self.symmetric, tuple(int16), self.snap, exact=self.exact,
+                                 act_window=self.act_window)
         return write_qdq(self.graph, qparams, {})
 
     def lower(self, int16):
@@ -166,12 +168,13 @@ def float_disp(graph, frames: np.ndarray) -> np.ndarray:
 def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, plan_cost: PlanCost, base_int16=(),
                symmetric: bool = False, snap: bool = True, n_frames: int = 8, target: str = "gap8",
                progress: bool = False, candidates=None, measure: str = "fakequant",
-               pricing: str = "plan", exact=()) -> tuple[list, dict]:
+               pricing: str = "plan", exact=(), act_window: int = 0) -> tuple[list, dict]:
     """The int16 tensors to add to ``base_int16`` within ``budget_bytes``, and the report of the choice.
 
     ``plan_cost``: see ``PlanCost``; ``target`` names its target in the report.
     ``candidates``: measure only these tensors (default: every ``candidate_roots`` tensor).
     ``exact``: tensors whose int8 scale is not snapped (``--method search``).
+    ``act_window``: see ``qdq.choose_qparams``; the windowed GELU/ELU inputs are not candidates.
     """
     if budget_bytes < 0:
         raise DDNDError(f"--auto-int16 {budget_bytes}: the byte budget must be >= 0")
@@ -179,7 +182,7 @@ def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, plan_cost: 
         raise DDNDError(f"--auto-int16 measures the output {OUTPUT!r}, which the model does not have "
                         f"(outputs: {', '.join(graph.outputs)})")
     base_int16 = list(base_int16)
-    trial = Trial(graph, ranges, symmetric, snap, plan_cost, measure, pricing, exact)
+    trial = Trial(graph, ranges, symmetric, snap, plan_cost, measure, pricing, exact, act_window)
     base = trial.cost(trial.lower(base_int16))
     report = {"budget_bytes": int(budget_bytes), "measure": measure, "measure_means": MEASURES[measure],
               "error": "abs_rel of depth against float", "target": target,
@@ -193,7 +196,9 @@ def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, plan_cost: 
     ref = float_disp(graph, sample)
     base_err = trial.error(base_int16, sample, ref)
     report.update({"frames": int(len(sample)), "default_error": base_err})
-    roots = candidate_roots(graph, exclude=set(base_int16))
+    windowed = set(window_qparams(graph, choose_qparams(graph, ranges, symmetric, tuple(base_int16), snap),
+                                  act_window, skip=set(base_int16))) if act_window else set()
+    roots = candidate_roots(graph, exclude=set(base_int16) | windowed)
     if candidates is not None:
         roots = [r for r in roots if r in set(candidates)]
     cands = []

@@ -78,10 +78,13 @@ def activation_qparams(lo: float, hi: float, dtype: str = "int8", symmetric: boo
 
 
 def choose_qparams(graph: Graph, ranges: dict, symmetric: bool = False, int16=(),
-                   snap: bool = False, exact=()) -> dict[str, QParams]:
+                   snap: bool = False, exact=(), act_window: int = 0) -> dict[str, QParams]:
     """QParams of every quantized tensor: input uint8 1/255, KEEP_SCALE ops inherit, int16 on request.
 
-    ``exact``: tensors whose int8 scale is not snapped even with ``snap`` (``--method search``)."""
+    ``exact``: tensors whose int8 scale is not snapped even with ``snap`` (``--method search``).
+    ``act_window``: the inputs of GELU/ELU activations made by a Conv or MatMul become int16 on
+    the grid that spreads the activation's non-constant span over ``act_window`` codes
+    (``window_qparams``); 0 keeps them int8."""
     names = quantized_tensors(graph)
     root = {n: n for n in names}
     for node in graph.nodes:
@@ -105,7 +108,69 @@ def choose_qparams(graph: Graph, ranges: dict, symmetric: bool = False, int16=()
             lo, hi = ranges[src]
             qp[name] = activation_qparams(lo, hi, "int16" if src in wide else "int8", symmetric,
                                           snap and src not in exact)
+    if act_window:
+        for name, q in window_qparams(graph, qp, act_window, skip=wide).items():
+            qp.update({n: q for n in names if root[n] == name})
     return qp
+
+
+# activations whose int16 input the lowering fuses into the producing layer through the window of
+# their table: their output is constant below and above a span of inputs (GELU rounds to its zero
+# point below about -3, ELU to -1 below about -5, and both saturate at the output's top)
+WINDOW_ACTS = ("Gelu", "Elu")
+WINDOW_PRODUCERS = ("Conv", "MatMul")
+
+
+def _activation(node, x: np.ndarray) -> np.ndarray:
+    if node.op == "Elu":
+        alpha = float(node.attrs.get("alpha", 1.0))
+        return np.where(x > 0, x, alpha * np.expm1(np.minimum(x, 0.0)))
+    if node.attrs.get("approximate", "none") == "tanh":
+        return 0.5 * x * (1.0 + np.tanh(np.sqrt(2.0 / np.pi) * (x + 0.044715 * x ** 3)))
+    return 0.5 * x * (1.0 + _erf(x / np.sqrt(2.0)))
+
+
+def _erf(x: np.ndarray) -> np.ndarray:
+    from math import erf
+    return np.frompyfunc(erf, 1, 1)(x).astype(np.float64)
+
+
+def _span(node, out: QParams) -> tuple[float, float] | None:
+    """[x_lo, x_hi]: the inputs outside which the activation's output code is constant."""
+    _, qmin, qmax = DTYPES[out.dtype]
+    x = np.linspace(-64.0, 64.0, 128 * 1024 + 1)
+    q = np.clip(np.round(_activation(node, x) / out.scale) + out.zero_point, qmin, qmax)
+    moves = np.nonzero(q[1:] != q[:-1])[0]
+    if not len(moves):
+        return None
+    step = x[1] - x[0]
+    return float(x[moves[0]] - step), float(x[moves[-1] + 1] + step)
+
+
+def window_qparams(graph: Graph, qp: dict[str, QParams], window: int, skip=()) -> dict[str, QParams]:
+    """int16 QParams of each GELU/ELU input that a Conv or MatMul makes (and nothing else reads):
+    scale and zero point put the activation's non-constant span [x_lo, x_hi] (given the int8
+    QParams of its output) on about ``window`` codes centred on 0. Outside the span the output
+    code does not change, so the lowering keeps only that window of the int16 -> int8 table
+    (fold_tables.fuse_output_tables) and the layer stores the activation from its int16
+    requantized value: a pre-activation ``window / 256`` times finer than int8 for no activation
+    memory (the int16 tensor is never stored) and ``window`` bytes of table."""
+    if window < 16 or window > 4096:
+        raise DDNDError(f"--act-window {window}: choose 0 (off) or 16 .. 4096 table entries")
+    out: dict[str, QParams] = {}
+    for name in qp:
+        prod, users = graph.producer(name), graph.consumers(name)
+        if (name in skip or name in graph.outputs or prod is None or prod.op not in WINDOW_PRODUCERS
+                or len(users) != 1 or users[0].op not in WINDOW_ACTS or qp[name].dtype != "int8"):
+            continue
+        y = qp.get(users[0].outputs[0])
+        span = _span(users[0], y) if y is not None and y.dtype == "int8" else None
+        if span is None:
+            continue
+        scale = float(np.float32((span[1] - span[0]) / (window - 4)))
+        zp = int(np.round(-(span[0] + span[1]) / (2.0 * scale)))
+        out[name] = QParams("int16", scale, zp)
+    return out
 
 
 def quantize_weight(w: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:

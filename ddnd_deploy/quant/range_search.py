@@ -36,7 +36,7 @@ from ddnd_deploy.ir import to_onnx
 from ddnd_deploy.quant.calibrate import (CACHE_VERSION, _content_sha256, cache_key, calibrate, default_cache_dir,
                                          quantized_tensors, range_critical_tensors, read_cache)
 from ddnd_deploy.quant.mixed import OUTPUT, abs_rel, candidate_roots, float_disp, pick_frames
-from ddnd_deploy.quant.qdq import activation_qparams, choose_qparams, write_qdq
+from ddnd_deploy.quant.qdq import activation_qparams, choose_qparams, window_qparams, write_qdq
 
 SEARCH_VERSION = 1  # part of the cache key: bump when the search changes
 # (name, calibration method, percentile): the ranges each tensor may take; ``mixed`` first (the start)
@@ -46,7 +46,7 @@ CANDIDATES = (("mixed", "mixed", 99.99), ("minmax", "minmax", 100.0),
 
 def search_ranges(graph, candidates: dict[str, dict], frames: np.ndarray, int16=(), symmetric: bool = False,
                   snap: bool = True, n_frames: int = 16, agree: float = 0.75, fixed=None, only=None,
-                  progress: bool = False):
+                  progress: bool = False, act_window: int = 0):
     """(ranges, unsnapped tensors, report): the range of every tensor and the tensors whose int8
     scale stays unsnapped, chosen as the module docstring says.
 
@@ -55,6 +55,7 @@ def search_ranges(graph, candidates: dict[str, dict], frames: np.ndarray, int16=
     the frames (a change that helps a few frames by chance is not kept).
     ``fixed``: {tensor: (lo, hi)} kept as given, unsnapped, and not searched (the input's normalisation).
     ``only``: search only these tensors (default: all of them).
+    ``act_window``: see ``qdq.choose_qparams``; the windowed GELU/ELU inputs are not searched.
     """
     if OUTPUT not in graph.outputs:
         raise DDNDError(f"--method search measures the output {OUTPUT!r}, which the model does not have "
@@ -68,12 +69,14 @@ def search_ranges(graph, candidates: dict[str, dict], frames: np.ndarray, int16=
     ref = float_disp(graph, sample)
     feed = graph.inputs[0]
 
-    roots = [t for t in candidate_roots(graph, exclude=set(int16) | set(fixed))
+    windowed = set(window_qparams(graph, choose_qparams(graph, ranges, symmetric, tuple(int16), snap),
+                                  act_window, skip=set(int16))) if act_window else set()
+    roots = [t for t in candidate_roots(graph, exclude=set(int16) | set(fixed) | windowed)
              if t not in range_critical_tensors(graph) and (only is None or t in set(only))]
 
     def error() -> np.ndarray:
         """abs_rel on each search frame."""
-        qp = choose_qparams(graph, ranges, symmetric, tuple(int16), snap, exact=exact)
+        qp = choose_qparams(graph, ranges, symmetric, tuple(int16), snap, exact=exact, act_window=act_window)
         sess = ort_session(write_qdq(graph, qp, {}).SerializeToString(), 1, optimize=False)
         return np.array([abs_rel(r[None], sess.run([OUTPUT], {feed: frame_to_input(f)})[0].reshape(r.shape)[None]
                                  .astype(np.float64)) for f, r in zip(sample, ref)])
@@ -111,7 +114,7 @@ def _qparams(option, symmetric: bool, snap: bool):
 
 def searched_ranges(graph, frames: np.ndarray, percentile: float = 99.99, int16=(), symmetric: bool = False,
                     snap: bool = True, n_frames: int = 16, agree: float = 0.75, fixed=None, cache_dir=None,
-                    use_cache: bool = True, progress: bool = False):
+                    use_cache: bool = True, progress: bool = False, act_window: int = 0):
     """``search_ranges`` on the ``CANDIDATES`` calibrations of ``frames`` (each from the calibration
     cache when it has it), itself cached under a key of the model, the frames and every option.
 
@@ -124,7 +127,8 @@ def searched_ranges(graph, frames: np.ndarray, percentile: float = 99.99, int16=
     names = quantized_tensors(graph)
     options = {"search": SEARCH_VERSION, "percentile": percentile, "int16": sorted(int16), "symmetric": bool(symmetric),
                "snap": bool(snap), "n_frames": int(n_frames), "agree": float(agree), "candidates": CANDIDATES,
-               "fixed": sorted([k, list(v)] for k, v in (fixed or {}).items())}
+               "fixed": sorted([k, list(v)] for k, v in (fixed or {}).items()),
+               **({"act_window": int(act_window)} if act_window else {})}
     key = cache_key(to_onnx(graph).SerializeToString(deterministic=True), frames, options)
     cache_file = Path(cache_dir or default_cache_dir()) / f"search-{key[:32]}.json"
     if use_cache and cache_file.is_file():
@@ -136,7 +140,7 @@ def searched_ranges(graph, frames: np.ndarray, percentile: float = 99.99, int16=
         print(f"warning: range-search cache {cache_file} is damaged ({problem or 'bad unsnapped list'}); "
               "searching again", file=sys.stderr)
     ranges, exact, report = search_ranges(graph, candidates, frames, int16, symmetric, snap, n_frames=n_frames,
-                                          agree=agree, fixed=fixed, progress=progress)
+                                          agree=agree, fixed=fixed, progress=progress, act_window=act_window)
     if use_cache:
         payload = {"key": key, "version": CACHE_VERSION, "options": options,
                    "ranges": {k: [v[0], v[1]] for k, v in ranges.items()}, "exact": exact, "report": report}

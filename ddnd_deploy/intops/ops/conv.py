@@ -11,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.layouts import (CHANNEL_ALIGN, FAST_OUT, fold_bias, int8_fast_kernel,
                                         interleave4, padded_rows)
@@ -41,15 +42,26 @@ def _geo_values(node) -> dict:
                 pad_b=pads[2], pad_r=pads[3])
 
 
-def _fast_head(node, graph, ctx):
-    """(values common to the fast kernels, output dtype): zero points, saturation, table."""
+def fast_head(node, graph):
+    """(values common to the fast kernels, stored dtype): zero point, saturation, table.
+
+    With a fused table (fold_tables.fuse_output_tables) the layer requantizes into the table's
+    input window [mid_qmin, mid_qmax] (an int8 range, or an int16 pre-activation's window) and
+    stores the int8 table value; ``lut`` is then the table's entry for v = 0, so the kernels
+    index it by v."""
     a, p = node.attrs, node.params
     yi = graph.tensors[node.outputs[0]]
-    zy, ydt = a.get("mid_zero_point", yi.zero_point), a.get("mid_dtype", yi.dtype)
-    lut = (Const("out_lut", np.asarray(p["out_lut"]).reshape(1, -1), "int8",
-                 "fused output table, indexed by v + 128") if "out_lut" in p else NULL)
-    qmin, qmax = dtype_range(ydt)
-    return dict(y_zp=zy, qmin=qmin, qmax=qmax, lut=lut), ydt
+    if "out_lut" not in p:
+        qmin, qmax = dtype_range(yi.dtype)
+        return dict(y_zp=yi.zero_point, qmin=qmin, qmax=qmax, lut=NULL), yi.dtype
+    qmin, qmax = dtype_range(a["mid_dtype"])
+    qmin, qmax = int(a.get("mid_qmin", qmin)), int(a.get("mid_qmax", qmax))
+    table = np.asarray(p["out_lut"]).reshape(1, -1)
+    if table.shape[1] != qmax - qmin + 1:
+        raise DDNDError(f"node {node.name!r}: its fused table has {table.shape[1]} entries for the "
+                        f"window [{qmin}, {qmax}]")
+    lut = Const("out_lut", table, "int8", f"fused output table, indexed by v - ({qmin}) for v in [{qmin}, {qmax}]")
+    return dict(y_zp=a["mid_zero_point"], qmin=qmin, qmax=qmax, lut=lut), "int8"
 
 
 def _requant(p, n) -> dict:
@@ -66,7 +78,7 @@ def fast_conv_call(spec: OpSpec, node, graph, ctx):
     """The fast kernel call of a conv2d (groups 1), pointwise or dwconv2d."""
     p = node.params
     xi = graph.tensors[node.inputs[0]]
-    head, ydt = _fast_head(node, graph, ctx)
+    head, ydt = fast_head(node, graph)
     zx = xi.zero_point
     w = np.asarray(p["weight"])
     cout, cin_g, kh, kw = w.shape
@@ -102,7 +114,10 @@ def _mults(rng, n, real):
 
 def conv_case(rng, op, rounding, xd, yd, cin, h, w, cout, kh, kw, stride=(1, 1), dil=(1, 1),
               pads=(0, 0, 0, 0), groups=1, table=False, reflect=False, name=None) -> Case:
-    """A one-node conv2d / dwconv2d / pointwise case with random weights and zero points."""
+    """A one-node conv2d / dwconv2d / pointwise case with random weights and zero points.
+
+    ``table``: True for a fused 256-entry table on an int8 mid; an int h for an int16 mid whose
+    fused table is its window [-(h + 1), h] (requantized values reach past it both ways)."""
     x = rand(rng, (1, cin, h, w), xd)
     wt = rand(rng, (cout, cin // groups, kh, kw), "int8")
     bias = rng.integers(-5000, 5000, cout).astype(np.int32)
@@ -117,9 +132,15 @@ def conv_case(rng, op, rounding, xd, yd, cin, h, w, cout, kh, kw, stride=(1, 1),
     ydt, zy = yd, int(rng.integers(-5, 5))
     if reflect:
         attrs["pad_mode"] = "reflect"
-    if table:
+    if table is True:
         attrs.update(mid_zero_point=zy, mid_dtype="int8")
         params["out_lut"] = rng.integers(-128, 128, 256).astype(np.int8)
+        zy = 0
+    elif table:  # an int16 pre-activation fused with the window [-(table + 1), table] of its table
+        zy, hw = int(rng.integers(-300, 300)), int(table)
+        attrs.update(mid_zero_point=zy, mid_dtype="int16", mid_qmin=-hw - 1, mid_qmax=hw)
+        params["multiplier"], params["shift"] = _mults(rng, cout, 4.0 * hw / (255 * 127 * np.sqrt(cin // groups * kh * kw)))
+        params["out_lut"] = rng.integers(-128, 128, 2 * hw + 2).astype(np.int8)
         zy = 0
     g = one_node_graph(op, [tensor("x", x.shape, xd, zx)], tensor("y", (1, cout, ph, pw), ydt, zy),
                        attrs, params, rounding)
@@ -226,6 +247,7 @@ class Conv2d(OpSpec):
                 c("int16", "int8", 2, 5, 6, 3, 3, 3, pads=(1, 1, 1, 1)),
                 c("int8", "int8", 4, 5, 6, 4, 3, 3, pads=(1, 1, 1, 1), groups=2),
                 c("int8", "int8", 6, 4, 7, 9, 3, 3, pads=(1, 1, 1, 1), table=True),
+                c("int8", "int8", 5, 5, 6, 6, 3, 3, pads=(1, 1, 1, 1), table=300, name="conv2d_window"),
                 c("int8", "int8", 5, 6, 7, 8, 3, 3, pads=(1, 1, 1, 1), reflect=True, name="conv2d_reflect"),
                 c("int8", "int8", 16, 3, 9, 7, 1, 3, pads=(0, 1, 0, 1))]
 
@@ -272,7 +294,9 @@ class DwConv2d(Conv2d):
                 c(6, "int8", "int16", 8, 7, 3, 3, (2, 2), (1, 1), (1, 1, 0, 1)),
                 c(4, "int8", "int8", 9, 10, 5, 5, (1, 1), (1, 1), (2, 2, 2, 2)),
                 c(3, "uint8", "int8", 6, 6, 3, 3, (1, 1), (1, 1), (1, 1, 1, 1)),
-                c(4, "int16", "int8", 5, 7, 3, 3, (1, 1), (1, 1), (1, 1, 1, 1))]
+                c(4, "int16", "int8", 5, 7, 3, 3, (1, 1), (1, 1), (1, 1, 1, 1)),
+                c(5, "int8", "int8", 6, 9, 3, 3, (1, 1), (1, 1), (1, 1, 1, 1), table=True, name="dwconv2d_lut"),
+                c(5, "int8", "int8", 6, 9, 3, 3, (1, 1), (2, 2), (2, 2, 2, 2), table=200, name="dwconv2d_window")]
 
 
 class Pointwise(Conv2d):
@@ -324,7 +348,8 @@ class Pointwise(Conv2d):
     def cases(self, rng, rounding):
         c = lambda *a, **k: conv_case(rng, "pointwise", rounding, *a, **k)   # noqa: E731
         return [c("int8", "int8", 20, 3, 5, 9, 1, 1), c("int8", "int16", 12, 1, 17, 11, 1, 1),
-                c("uint8", "int8", 3, 4, 4, 5, 1, 1), c("int8", "int8", 6, 4, 4, 8, 1, 1, table=True)]
+                c("uint8", "int8", 3, 4, 4, 5, 1, 1), c("int8", "int8", 6, 4, 4, 8, 1, 1, table=True),
+                c("int8", "int8", 9, 3, 5, 8, 1, 1, table=511, name="pointwise_window")]
 
 
 

@@ -11,6 +11,7 @@ from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.intgraph import dtype_range
 from ddnd_deploy.intops.fixedpoint import quantize_multiplier, quantize_multiplier_array
 from ddnd_deploy.intops.layouts import FAST_OUT, MAX_K_ACT, fold_bias, int8_fast_kernel, interleave4, padded_rows
+from ddnd_deploy.intops.ops.conv import fast_head
 from ddnd_deploy.intops.spec import (DTYPE_CODE, ITEMSIZE, NULL, Box, CKernel, Case, Const, Geometry, In, OpSpec,
                                      first, one_node_graph, per, prod, qrange, rand, tensor)
 
@@ -87,20 +88,17 @@ class Matmul(OpSpec):
             k, n = w.shape
             rows = prod(xi.shape[:-1])
             if int8_fast_kernel(node, graph):
-                zy, ydt = a.get("mid_zero_point", yi.zero_point), a.get("mid_dtype", yi.dtype)
-                qmin, qmax = dtype_range(ydt)
-                lut = (Const("out_lut", np.asarray(p["out_lut"]).reshape(1, -1), "int8",
-                             "fused output table, indexed by v + 128") if "out_lut" in p else NULL)
+                head, ydt = fast_head(node, graph)
                 wrows, k_pad = padded_rows(w.T)
                 ctx.need_scratch(2 * k_pad)
                 return self.call(
-                    f"ddnd_matmul_s8_{FAST_OUT[ydt]}", a=In(0), lut=lut,
+                    f"ddnd_matmul_s8_{FAST_OUT[ydt]}", a=In(0), **head,
                     weight_t=Const("weight", interleave4(wrows), "int8",
                                    f"transposed (n, k) rows zero-padded to {k_pad}, interleaved by 4"),
                     bias_fold=Const("bias_fold", fold_bias(per(p["bias"], n), wrows, xi.zero_point), "int32",
                                     "bias - a_zp * sum(w)"),
                     multiplier=Const("multiplier", per(p["multiplier"], n)),
-                    shift=Const("shift", per(p["shift"], n)), y_zp=zy, qmin=qmin, qmax=qmax,
+                    shift=Const("shift", per(p["shift"], n)),
                     rows=rows, k=k, n=n, k_pad=k_pad)
             qmin, qmax = qrange(graph, node)
             return self.call("ddnd_matmul", a=In(0), a_zp=xi.zero_point, weight=Const("weight", w, "int8"),
@@ -125,18 +123,25 @@ class Matmul(OpSpec):
         out = []
         for rows, k, n, xd, yd, lut in ((11, 24, 5, "int8", "int8", False), (6, 32, 4, "int8", "int16", False),
                                         (7, 40, 15, "int8", "int8", True), (5, 9, 6, "uint8", "int8", False),
+                                        (6, 24, 9, "int8", "int8", 400),
                                         (4, 7, 3, "int16", "int16", False)):
             x, wt = rand(rng, (1, rows, k), xd), rand(rng, (k, n), "int8")
             m, s = quantize_multiplier_array(rng.uniform(0.5, 2, n) / (40.0 * k))
             params = {"weight": wt, "bias": rng.integers(-900, 900, n).astype(np.int32), "multiplier": m, "shift": s}
             attrs, zy = {}, int(rng.integers(-5, 5))
-            if lut:
+            if lut is True:
                 attrs = {"mid_zero_point": zy, "mid_dtype": yd}
                 params["out_lut"] = rng.integers(-128, 128, 256).astype(np.int8)
+            elif lut:  # an int16 pre-activation fused with its table's window [-(lut + 1), lut]
+                zy = int(rng.integers(-300, 300))
+                attrs = {"mid_zero_point": zy, "mid_dtype": "int16", "mid_qmin": -lut - 1, "mid_qmax": lut}
+                params["multiplier"], params["shift"] = quantize_multiplier_array(rng.uniform(0.5, 2, n) * lut / (1000.0 * k))
+                params["out_lut"] = rng.integers(-128, 128, 2 * lut + 2).astype(np.int8)
             zx = int(rng.integers(-9, 9)) if xd != "uint8" else 3
             g = one_node_graph("matmul", [tensor("x", x.shape, xd, zx)], tensor("y", (1, rows, n), yd, zy),
                                attrs, params, rounding)
-            out.append(Case(f"matmul_{xd}_{yd}_{rows}x{k}x{n}" + ("_lut" if lut else ""), g, {"x": x}))
+            out.append(Case(f"matmul_{xd}_{yd}_{rows}x{k}x{n}" + ("_lut" if lut is True else f"_window{lut}" if lut else ""),
+                            g, {"x": x}))
         for bt, mm, kk, nn, xd, yd in ((2, 5, 7, 37, "int8", "int8"), (1, 3, 40, 8, "int8", "int8"),
                                        (2, 3, 5, 4, "uint8", "int16")):
             a, b = rand(rng, (bt, mm, kk), xd), rand(rng, (bt, kk, nn), "int8")

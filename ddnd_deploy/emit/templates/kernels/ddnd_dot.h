@@ -89,11 +89,11 @@ static inline void ddnd_interior(int32_t n_out, int32_t n_in, int32_t stride, in
 
 /* Store the requantized v as int8 or int16 (out16 is a constant once inlined); with a table
  * (an activation fused into this layer, fold_tables.fuse_output_tables), the stored value is
- * lut[v + 128] of the int8 v. */
-DDND_INLINE void ddnd_put(void *y, int64_t i, int32_t out16, int32_t v, const int8_t *lut)
+ * lut0[v]: lut0 is the table's entry for v = 0 (table - qmin, v being in [qmin, qmax]). */
+DDND_INLINE void ddnd_put(void *y, int64_t i, int32_t out16, int32_t v, const int8_t *lut0)
 {
-    if (lut != NULL) {
-        v = lut[v + 128];
+    if (lut0 != NULL) {
+        v = lut0[v];
     }
     if (out16) {
         ((int16_t *)y)[i] = (int16_t)v;
@@ -107,7 +107,7 @@ DDND_INLINE void ddnd_store(void *y, int64_t i, int32_t out16, int64_t acc, int3
                             int32_t s, int32_t zp, int32_t qmin, int32_t qmax,
                             const int8_t *lut)
 {
-    ddnd_put(y, i, out16, ddnd_requantize(acc, m, s, zp, qmin, qmax), lut);
+    ddnd_put(y, i, out16, ddnd_requantize(acc, m, s, zp, qmin, qmax), lut != NULL ? lut - qmin : NULL);
 }
 
 /* s = {c0.w0, c0.w1, c1.w0, c1.w1} over k int8 (k a multiple of DDND_KALIGN).
@@ -441,7 +441,7 @@ typedef struct {
                             * n_out % 4 last rows plain; else every row plain */
     const int32_t *bias;   /* bias_fold: the input zero point folded in */
     const int32_t *multiplier, *shift;
-    const int8_t *lut;     /* NULL, or the fused activation's table (ddnd_put) */
+    const int8_t *lut;     /* NULL, or the fused activation's table at v = 0 (ddnd_put) */
     int32_t n_out, k, grouped, y_zp, qmin, qmax;
     int32_t k_dot;         /* the bytes the dot products run over: DDND_KDOT(k, k_pad) */
     int32_t out_stride;    /* distance in y between consecutive output rows (channels); the
@@ -492,8 +492,8 @@ DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int3
         v1 = two ? ddnd_rq_apply(&q, b + a1, r->y_zp, r->qmin, r->qmax) : 0;
     }
     if (has_lut) {
-        v0 = r->lut[v0 + 128];
-        v1 = two ? r->lut[v1 + 128] : 0;
+        v0 = r->lut[v0];
+        v1 = two ? r->lut[v1] : 0;
     }
     if (out16) {
         ((int16_t *)y)[yo0] = (int16_t)v0;
@@ -574,7 +574,7 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
 DDND_KERNEL void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
                                  void *y, int32_t i0, int32_t i1, int32_t out16)
 {
-    /* int8 out with and without a fused table (fold_tables: int8 only) specialised; int16 out
+    /* int8 out with and without a fused table (fold_tables: int8 out only) specialised; int16 out
      * (the heads' borders, the rarer layers) in one general copy */
     if (out16) {
         ddnd_rows_body(r, c0, c1, y, i0, i1, out16, r->lut != NULL, 0);

@@ -268,7 +268,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     r.y_zp = y_zp;
     r.qmin = qmin;
     r.qmax = qmax;
-    r.lut = lut;
+    r.lut = lut != NULL ? lut - qmin : NULL; /* the table's entry for v = 0 */
     r.out_stride = ho * wo;
     /* the core's share: a run of output pixel pairs in raster order (pairs may straddle two
      * rows), so that every core has work even when a tile holds a single output row */
@@ -441,6 +441,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
 {
     const int32_t ho = (h + pad_t + pad_b - dil_h * (kh - 1) - 1) / stride_h + 1;
     const int32_t wo = (w + pad_l + pad_r - dil_w * (kw - 1) - 1) / stride_w + 1;
+    const int8_t *lut0 = lut != NULL ? lut - qmin : NULL; /* the table's entry for v = 0 */
     int32_t ch, ch_begin, ch_end, oy, ox, ox_lo, ox_hi;
     ddnd_interior(wo, w, stride_w, pad_l, dil_w * (kw - 1), &ox_lo, &ox_hi);
     ddnd_split(c, core, n_cores, &ch_begin, &ch_end);
@@ -528,7 +529,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                     const int32_t acc = ddnd_dw_border(xp, x_zp, wk, h, w, kh, kw, dil_h, dil_w,
                                                        oy * stride_h - pad_t, ox * stride_w - pad_l);
                     ddnd_put(y, yrow + ox, out16, ddnd_rq_apply(&q, bias + acc, y_zp, qmin, qmax),
-                             lut);
+                             lut0);
                 }
             }
         }
@@ -602,7 +603,7 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
     r.y_zp = y_zp;
     r.qmin = qmin;
     r.qmax = qmax;
-    r.lut = lut;
+    r.lut = lut != NULL ? lut - qmin : NULL; /* the table's entry for v = 0 */
     r.out_stride = 1;
     ddnd_split(rows, core, n_cores, &begin, &end);
     for (row = begin; row < end; row += 2) {
