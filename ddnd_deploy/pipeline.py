@@ -72,6 +72,13 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
     return res
 
 
+# quantize options the pipeline also runs, for verify's variants table (name -> quantize_model options)
+VARIANTS = {
+    "no_adaround": {"weight_rounding": {}},                                   # --no-adaround
+    "no_adaround_int8_preact": {"weight_rounding": {}, "act_window": 0},      # --no-adaround --act-window 0
+}
+
+
 def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, reports, rv32_frames,
                 method, echo, rounding="gap8") -> None:
     def stage(name, artifact, t0, detail=""):
@@ -91,6 +98,15 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     kwargs = {"method": method} if method else {}
     q = quantize_model(onnx_path, calib, qdq_path, progress=False, rounding=rounding, **kwargs)
     stage("quantize", qdq_path, t, f"{q['method']} on {q['frames']} frames, {rounding} rounding")
+
+    # two of quantize's own options beside the default in verify's variants table: without
+    # AdaRound, and without AdaRound or the activation windows (the default before issue 15)
+    t = time.perf_counter()
+    variants = {}
+    for vname, opts in VARIANTS.items():
+        variants[vname] = build_dir / f"{cfg.preset}.{vname}.int8.onnx"
+        quantize_model(onnx_path, calib, variants[vname], progress=False, rounding=rounding, **kwargs, **opts)
+    stage("variants", build_dir, t, ", ".join(f"{k}: {v.name}" for k, v in variants.items()))
 
     t = time.perf_counter()
     graph = lower_qdq(qdq_path)
@@ -115,7 +131,8 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     t = time.perf_counter()
     gvsoc_frames = 2 if gvsoc_missing() is None else 0      # the GAP8 application on GVSoC
     summary = verify_models(onnx_path, qdq_path, frames, reports, calib_src=calib, c_build=c_dir,
-                            rv32_frames=rv32_frames, gvsoc_frames=gvsoc_frames)
+                            rv32_frames=rv32_frames, gvsoc_frames=gvsoc_frames,
+                            variants={k: str(v) for k, v in variants.items()})
     res.verify = summary
     gap8_elf = c_dir / "BUILD" / "GAP8_V3" / "GCC_RISCV_FREERTOS" / "ddnd"
     if "c_gvsoc" in summary["executors"] and gap8_elf.is_file():

@@ -205,7 +205,7 @@ def test_quantize_on_a_full_disk(models, tmp_path, monkeypatch, oakd_dir):
     fail_replace(monkeypatch, errno.ENOSPC)
     out = tmp_path / "q.onnx"
     assert "ENOSPC" in one_line(run_cli("quantize", models[0], "--calib", oakd_dir, "--limit", 2,
-                                        "--no-cache", "-o", out), 2)
+                                        "--no-cache", "--no-adaround", "-o", out), 2)
     assert not out.exists() and leftovers(tmp_path) == []
 
 
@@ -220,7 +220,7 @@ def test_quantize_runs_without_an_unusable_cache_folder(models, tmp_path, oakd_d
     (tmp_path / "afile").write_text("x")
     cache = tmp_path / "afile" / "cache" if where == "file" else tmp_path / "new" / "cache"
     r = run_cli("quantize", models[0], "--calib", oakd_dir, "--limit", 2, "--cache-dir", cache,
-                "-o", tmp_path / "q.onnx")
+                "--no-adaround", "-o", tmp_path / "q.onnx")
     assert r.exit_code == 0, r.output
     assert (tmp_path / "q.onnx").is_file()
     assert ("unusable" in r.stderr) == (where == "file")

@@ -31,7 +31,9 @@ def test_quantize_writes_a_qdq_model_and_summary(setup, cli_run):
     summary = json.loads(res.stdout)
     out = tmp / "tiny.int8.onnx"
     assert summary["output"] == str(out) and out.is_file()
-    assert summary["frames"] == 3 and summary["activation_dtypes"] == {"int16": 1, "int8": 10, "uint8": 1}
+    # disp_0 and the GELU's input (c0, made by a conv: its table's window, --act-window) are int16
+    assert summary["frames"] == 3 and summary["activation_dtypes"] == {"int16": 2, "int8": 9, "uint8": 1}
+    assert summary["act_window"] == 1024 and summary["act_window_tensors"] == ["c0"]
     assert summary["qdq_ops"]["QuantizeLinear"] == summary["tensors_quantized"] == 12
     q = onnx.load(out)
     meta = {p.key: p.value for p in q.metadata_props}
@@ -43,7 +45,7 @@ def test_quantize_writes_a_qdq_model_and_summary(setup, cli_run):
     default = cli_run("quantize", model, "--calib", calib, "--method", "minmax", "-o", tmp / "c.onnx", "--json")
     assert default.exit_code == 0, default.output
     summary = json.loads(default.stdout)
-    assert summary["activation_dtypes"] == {"int16": 1, "int8": 10, "uint8": 1}
+    assert summary["activation_dtypes"] == {"int16": 2, "int8": 9, "uint8": 1}
     head = {p.key: p.value for p in onnx.load(tmp / "c.onnx").metadata_props}["ddnd.quant.int16"]
     sigmoid = next(n for n in onnx.load(model).graph.node if n.op_type == "Sigmoid" and n.output[0] == "disp_0")
     assert head == sigmoid.input[0]

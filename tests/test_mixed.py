@@ -111,9 +111,9 @@ def test_quantize_auto_int16_cli(tiny, cli_run, tmp_path, monkeypatch):
 
     for name in sorted(p.name for p in (REPO / "calib").glob("*.png"))[:2]:
         cv2.imwrite(str(frames_dir / name), cv2.imread(str(REPO / "calib" / name), cv2.IMREAD_GRAYSCALE))
-    zero = cli_run("quantize", f32, "--calib", frames_dir, "--auto-int16", 0, "-o", tmp_path / "z.onnx", "--json")
+    zero = cli_run("quantize", f32, "--calib", frames_dir, "--no-adaround", "--auto-int16", 0, "-o", tmp_path / "z.onnx", "--json")
     assert zero.exit_code == 0, zero.output
-    plain = cli_run("quantize", f32, "--calib", frames_dir, "-o", tmp_path / "p.onnx", "--json")
+    plain = cli_run("quantize", f32, "--calib", frames_dir, "--no-adaround", "-o", tmp_path / "p.onnx", "--json")
     zs, ps = json.loads(zero.stdout), json.loads(plain.stdout)
     assert zs["int16"] == ps["int16"] and zs["auto_int16"]["price"]["bytes"] == 0
     from ddnd_deploy.quant.lower import lower_qdq
@@ -121,9 +121,9 @@ def test_quantize_auto_int16_cli(tiny, cli_run, tmp_path, monkeypatch):
     assert lower_qdq(tmp_path / "z.onnx").param_bytes == lower_qdq(tmp_path / "p.onnx").param_bytes
     meta = {p.key: p.value for p in onnx.load(tmp_path / "z.onnx").metadata_props}
     assert meta["ddnd.quant.auto_int16"] == "0"
-    text = cli_run("quantize", f32, "--calib", frames_dir, "--auto-int16", 0, "-o", tmp_path / "z2.onnx")
+    text = cli_run("quantize", f32, "--calib", frames_dir, "--no-adaround", "--auto-int16", 0, "-o", tmp_path / "z2.onnx")
     assert text.exit_code == 0 and "auto-int16: budget 0 B" in text.stdout and "estimated cycles" in text.stdout
-    bad = cli_run("quantize", f32, "--calib", frames_dir, "--auto-int16", -5, "-o", tmp_path / "n.onnx")
+    bad = cli_run("quantize", f32, "--calib", frames_dir, "--no-adaround", "--auto-int16", -5, "-o", tmp_path / "n.onnx")
     assert bad.exit_code == 2 and not (tmp_path / "n.onnx").exists()
 
 

@@ -43,6 +43,9 @@ def test_pipeline_runs_every_stage_and_regenerates_reports_byte_for_byte(cli_run
     assert "verify.md" in index and "budget-gap8-32x48.md" in index
     v = json.loads((tiny / "reports" / "verify.json").read_text())
     assert v["executors"]["c_host"]["bit_exact"] is True
+    # quantize's default beside itself without AdaRound, and without AdaRound or the activation windows
+    assert {"ours", "no_adaround", "no_adaround_int8_preact"} <= set(v["variants"])
+    assert "variants" in r.stdout and len(list((tiny / "build").glob("*.no_adaround.int8.onnx"))) == 1
     assert (tiny / "build" / "gap8" / "ddnd_network.c").is_file()
     first = _digests(tiny / "reports")
     r = cli_run(*args)
@@ -88,7 +91,12 @@ def tiny_qdq(tiny):
 
     model, cfg = load_model(tiny / "tiny.pt")
     export_onnx(model, cfg, tiny / "tiny.onnx")
-    quantize_model(tiny / "tiny.onnx", tiny / "frames", tiny / "tiny.int8.onnx", progress=False)
+    # nearest rounding and int8 pre-activations: this barely trained checkpoint's int8 disparity is
+    # then still different on most test frames (with the default's windows it is nearly constant,
+    # which would make the estimator comparisons below trivially equal); the windows and AdaRound
+    # have their own tests (test_act_window.py, test_weight_rounding.py, test_emit.py)
+    quantize_model(tiny / "tiny.onnx", tiny / "frames", tiny / "tiny.int8.onnx", progress=False,
+                   weight_rounding={}, act_window=0)
     return tiny / "tiny.int8.onnx"
 
 

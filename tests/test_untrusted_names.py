@@ -65,7 +65,7 @@ def test_a_name_that_survives_quantize_stays_harmless(models, tmp_path, oakd_dir
     evil_float = tmp_path / "evil.onnx"
     rename_first_conv_output(models[0], evil_float, name)
     qdq = tmp_path / "evil.int8.onnx"
-    r = run_cli("quantize", evil_float, "--calib", oakd_dir, "--limit", "2", "--no-cache", "-o", qdq)
+    r = run_cli("quantize", evil_float, "--calib", oakd_dir, "--limit", "2", "--no-cache", "--no-adaround", "-o", qdq)
     assert r.exit_code == 0, r.output
     names = {v for n in onnx.load(str(qdq)).graph.node for v in n.output}
     assert any(name in v for v in names)  # the name is kept as data in the QDQ file

@@ -13,7 +13,7 @@ import onnx
 from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import write_bytes
-from ddnd_deploy.ir import load_graph
+from ddnd_deploy.ir import load_graph, to_onnx
 from ddnd_deploy.quant.calibrate import calibrate, input_affine_ranges, ort_session, quantized_tensors
 from ddnd_deploy.intops.fixedpoint import DEFAULT_ROUNDING, check_rounding
 from ddnd_deploy.quant.lower import ROUNDING_KEY
@@ -21,7 +21,9 @@ from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
 from ddnd_deploy.quant.observers import METHODS
 from ddnd_deploy.quant.qdq import WINDOW_ACTS, choose_qparams, read_qparams, write_qdq
 from ddnd_deploy.quant.range_search import searched_ranges
-from ddnd_deploy.quant.weight_rounding import equalize, improve_rounding, stderr_log
+from ddnd_deploy.quant.rounding_cache import cache_file as rounding_cache_file
+from ddnd_deploy.quant.rounding_cache import read_rounding, rounding_key, write_rounding
+from ddnd_deploy.quant.weight_rounding import equalize, improve_rounding, stderr_log, weighted_nodes
 
 # The default: minmax on the outputs and Sigmoid inputs, percentile 99.99 elsewhere, int8 scales
 # snapped to 1/n. On held-out real frames it beat ONNX Runtime's quantize_static (MinMax) on
@@ -141,10 +143,22 @@ def qdq_bytes(
     qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap, exact=exact, act_window=act_window)
     windowed = sorted(n for n, q in qparams.items() if q.dtype == "int16" and n not in set(int16)
                       and any(c.op in WINDOW_ACTS for c in graph.consumers(n)))
-    weights, rinfo = None, {}
+    weights, rinfo, rounding_cached = None, {}, False
     if r["adaround"] or r["bias_correction"]:
-        weights, rinfo = improve_rounding(graph, frames, lambda w: write_qdq(graph, qparams, None, w),
-                                          r["adaround"], r["bias_correction"], r["iters"], r["seed"], log)
+        # AdaRound alone is cached under its inputs (quant/rounding_cache.py); bias correction is not
+        cached = r["adaround"] and not r["bias_correction"] and use_cache
+        if cached:
+            key = rounding_key(to_onnx(graph).SerializeToString(deterministic=True), frames, qparams,
+                               r["iters"], r["seed"])
+            path = rounding_cache_file(cache_dir, key)
+            hit = read_rounding(path, key, {n.name: graph.params[n.inputs[1]].shape for n in weighted_nodes(graph)})
+            if hit is not None:
+                (weights, rinfo), rounding_cached = hit, True
+        if weights is None:
+            weights, rinfo = improve_rounding(graph, frames, lambda w: write_qdq(graph, qparams, None, w),
+                                              r["adaround"], r["bias_correction"], r["iters"], r["seed"], log)
+            if cached:
+                write_rounding(path, key, weights, rinfo)
     source = Path(float_onnx).read_bytes() if not isinstance(float_onnx, (bytes, onnx.ModelProto)) else b""
     meta = {
         "ddnd.quant.scheme": "sq8",
@@ -186,6 +200,7 @@ def qdq_bytes(
         "passes": graph.meta.get("ddnd.passes", ""),
         "cle_pairs": cle,
         "weight_rounding": rinfo,
+        "weight_rounding_cached": rounding_cached,
     })
     if mixed is not None:
         info["auto_int16"] = mixed

@@ -27,6 +27,7 @@ Layout of the file (opset 21, the patterns ONNX Runtime's own quantizer writes):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,8 +132,7 @@ def _activation(node, x: np.ndarray) -> np.ndarray:
 
 
 def _erf(x: np.ndarray) -> np.ndarray:
-    from math import erf
-    return np.frompyfunc(erf, 1, 1)(x).astype(np.float64)
+    return np.frompyfunc(math.erf, 1, 1)(x).astype(np.float64)
 
 
 def _span(node, out: QParams) -> tuple[float, float] | None:
