@@ -67,7 +67,9 @@ def _requantize(cli_run, tiny, monkeypatch, out):
 def _corrupt(tiny, edit, rechecksum=False):
     from ddnd_deploy.quant.calibrate import _content_sha256
 
-    (path,) = sorted((tiny / "cache" / "calib").glob("*.json"))
+    # the calibration entry (the folder also holds AdaRound's rounding-*.json and search-*.json)
+    (path,) = [p for p in sorted((tiny / "cache" / "calib").glob("*.json"))
+               if not p.name.startswith(("rounding-", "search-"))]
     data = json.loads(path.read_text())
     name = sorted(data["ranges"])[0]
     data["ranges"][name] = edit(data["ranges"][name])

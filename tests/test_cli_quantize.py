@@ -106,9 +106,11 @@ def test_default_student_on_real_frames(tmp_path, oakd_dir, cli_run, monkeypatch
     model.write_bytes(export.onnx_bytes(build_model(cfg), cfg))
     listing = tmp_path / "calib.txt"
     listing.write_text("\n".join(str(p) for p in sorted(oakd_dir.glob("*_left.png"))[:2]))
-    res = cli_run("quantize", model, "--calib", listing, "--json")
+    # the default flow, AdaRound included (a few steps a layer: the numbers are not the subject here)
+    res = cli_run("quantize", model, "--calib", listing, "--adaround-iters", "5", "--json")
     assert res.exit_code == 0, res.output
     s = json.loads(res.stdout)
+    assert s["weight_rounding"] and s["act_window_tensors"] and not s["weight_rounding_cached"]
     assert s["frames"] == 2 and s["method"] == "mixed" and s["snap"] and s["float_ops"]["Gelu"] >= 1
     assert s["float_ops"]["L2Norm"] == 2 and "Erf" not in s["qdq_ops"]
 
