@@ -52,7 +52,7 @@ def tiny(tmp_path_factory):
     onnx.save(tiny_depth_model(), tmp / "m.onnx")
     mp = pytest.MonkeyPatch()
     mp.setenv("DDND_DEPLOY_CACHE", str(tmp / "cache"))
-    r = run_cli("quantize", tmp / "m.onnx", "--calib", REPO / "calib", "-o", tmp / "m.int8.onnx")
+    r = run_cli("quantize", tmp / "m.onnx", "--calib", REPO / "calib", "--no-adaround", "-o", tmp / "m.int8.onnx")
     mp.undo()
     assert r.exit_code == 0, r.output
     return tmp
@@ -61,7 +61,7 @@ def tiny(tmp_path_factory):
 # ---- item 2: the calibration cache --------------------------------------------------------
 def _requantize(cli_run, tiny, monkeypatch, out):
     monkeypatch.setenv("DDND_DEPLOY_CACHE", str(tiny / "cache"))
-    return cli_run("quantize", tiny / "m.onnx", "--calib", REPO / "calib", "-o", out)
+    return cli_run("quantize", tiny / "m.onnx", "--calib", REPO / "calib", "--no-adaround", "-o", out)
 
 
 def _corrupt(tiny, edit, rechecksum=False):
