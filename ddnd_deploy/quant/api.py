@@ -19,7 +19,7 @@ from ddnd_deploy.intops.fixedpoint import DEFAULT_ROUNDING, check_rounding
 from ddnd_deploy.quant.lower import ROUNDING_KEY
 from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
 from ddnd_deploy.quant.observers import METHODS
-from ddnd_deploy.quant.qdq import WINDOW_ACTS, choose_qparams, read_qparams, write_qdq
+from ddnd_deploy.quant.qdq import choose_qparams, read_qparams, window_tensors, write_qdq
 from ddnd_deploy.quant.range_search import searched_ranges
 from ddnd_deploy.quant.rounding_cache import cache_file as rounding_cache_file
 from ddnd_deploy.quant.rounding_cache import read_rounding, rounding_key, write_rounding
@@ -141,8 +141,7 @@ def qdq_bytes(
                                      exact=exact, act_window=act_window)
         int16 = int16 + tuple(chosen)
     qparams = choose_qparams(graph, ranges, symmetric, tuple(int16), snap, exact=exact, act_window=act_window)
-    windowed = sorted(n for n, q in qparams.items() if q.dtype == "int16" and n not in set(int16)
-                      and any(c.op in WINDOW_ACTS for c in graph.consumers(n)))
+    windowed = window_tensors(graph, qparams, int16)
     weights, rinfo, rounding_cached = None, {}, False
     if r["adaround"] or r["bias_correction"]:
         # AdaRound alone is cached under its inputs (quant/rounding_cache.py); bias correction is not

@@ -149,7 +149,7 @@ def fuse_output_tables(graph: IntGraph) -> IntGraph:
     layer keeps its own output quantization as ``mid_zero_point`` / ``mid_dtype``, requantizes
     into ``[mid_qmin, mid_qmax]`` (the dtype's range for int8; for int16 the window outside which
     the table is constant, ``_output_table``) and stores ``out_lut[v - mid_qmin]`` of each
-    requantized v (the oracle and ddnd_store do the same), and the table's output becomes the
+    requantized v (the oracle and ddnd_put do the same), and the table's output becomes the
     layer's. One pass over memory and one activation buffer fewer; an int16 pre-activation is
     never stored at all."""
     t = graph.tensors

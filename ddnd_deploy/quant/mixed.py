@@ -50,7 +50,7 @@ from ddnd_deploy.ortsession import ort_session
 from ddnd_deploy.quant.calibrate import quantized_tensors
 from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.intops.oracle import dequantize, run_oracle
-from ddnd_deploy.quant.qdq import KEEP_SCALE, choose_qparams, window_qparams, write_qdq
+from ddnd_deploy.quant.qdq import KEEP_SCALE, choose_qparams, window_tensors, write_qdq
 
 # the plan of an integer graph on the target: {"param_bytes", "arena_bytes", "cycles"}; raises
 # DDNDError (DoesNotFit) when it does not plan. The caller supplies it (budget.price.plan_price),
@@ -196,8 +196,8 @@ def auto_int16(graph, ranges, frames: np.ndarray, budget_bytes: int, plan_cost: 
     ref = float_disp(graph, sample)
     base_err = trial.error(base_int16, sample, ref)
     report.update({"frames": int(len(sample)), "default_error": base_err})
-    windowed = set(window_qparams(graph, choose_qparams(graph, ranges, symmetric, tuple(base_int16), snap),
-                                  act_window, skip=set(base_int16))) if act_window else set()
+    windowed = set(window_tensors(graph, choose_qparams(graph, ranges, symmetric, tuple(base_int16), snap,
+                                                        act_window=act_window), base_int16))
     roots = candidate_roots(graph, exclude=set(base_int16) | windowed)
     if candidates is not None:
         roots = [r for r in roots if r in set(candidates)]

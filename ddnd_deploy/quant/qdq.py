@@ -147,6 +147,13 @@ def _span(node, out: QParams) -> tuple[float, float] | None:
     return float(x[moves[0]] - step), float(x[moves[-1] + 1] + step)
 
 
+def window_tensors(graph: Graph, qp: dict[str, QParams], exclude=()) -> list[str]:
+    """The tensors ``choose_qparams`` put on activation windows: int16 GELU/ELU inputs not in ``exclude``
+    (the tensors asked for at int16)."""
+    return sorted(n for n, q in qp.items() if q.dtype == "int16" and n not in set(exclude)
+                  and any(c.op in WINDOW_ACTS for c in graph.consumers(n)))
+
+
 def window_qparams(graph: Graph, qp: dict[str, QParams], window: int, skip=()) -> dict[str, QParams]:
     """int16 QParams of each GELU/ELU input that a Conv or MatMul makes (and nothing else reads):
     scale and zero point put the activation's non-constant span [x_lo, x_hi] (given the int8

@@ -36,7 +36,7 @@ from ddnd_deploy.ir import to_onnx
 from ddnd_deploy.quant.calibrate import (CACHE_VERSION, _content_sha256, cache_key, calibrate, default_cache_dir,
                                          quantized_tensors, range_critical_tensors, read_cache)
 from ddnd_deploy.quant.mixed import OUTPUT, abs_rel, candidate_roots, float_disp, pick_frames
-from ddnd_deploy.quant.qdq import activation_qparams, choose_qparams, window_qparams, write_qdq
+from ddnd_deploy.quant.qdq import activation_qparams, choose_qparams, window_tensors, write_qdq
 
 SEARCH_VERSION = 1  # part of the cache key: bump when the search changes
 # (name, calibration method, percentile): the ranges each tensor may take; ``mixed`` first (the start)
@@ -69,8 +69,8 @@ def search_ranges(graph, candidates: dict[str, dict], frames: np.ndarray, int16=
     ref = float_disp(graph, sample)
     feed = graph.inputs[0]
 
-    windowed = set(window_qparams(graph, choose_qparams(graph, ranges, symmetric, tuple(int16), snap),
-                                  act_window, skip=set(int16))) if act_window else set()
+    windowed = set(window_tensors(graph, choose_qparams(graph, ranges, symmetric, tuple(int16), snap,
+                                                        act_window=act_window), int16))
     roots = [t for t in candidate_roots(graph, exclude=set(int16) | set(fixed) | windowed)
              if t not in range_critical_tensors(graph) and (only is None or t in set(only))]
 

@@ -47,8 +47,7 @@ def fast_head(node, graph):
 
     With a fused table (fold_tables.fuse_output_tables) the layer requantizes into the table's
     input window [mid_qmin, mid_qmax] (an int8 range, or an int16 pre-activation's window) and
-    stores the int8 table value; ``lut`` is then the table's entry for v = 0, so the kernels
-    index it by v."""
+    stores the int8 table value lut[v - qmin] (the kernels offset the pointer by -qmin once)."""
     a, p = node.attrs, node.params
     yi = graph.tensors[node.outputs[0]]
     if "out_lut" not in p:

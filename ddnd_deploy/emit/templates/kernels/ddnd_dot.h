@@ -102,13 +102,6 @@ DDND_INLINE void ddnd_put(void *y, int64_t i, int32_t out16, int32_t v, const in
     }
 }
 
-/* Requantize acc (the multiplier's constants made here) and store it: ddnd_put. */
-DDND_INLINE void ddnd_store(void *y, int64_t i, int32_t out16, int64_t acc, int32_t m,
-                            int32_t s, int32_t zp, int32_t qmin, int32_t qmax,
-                            const int8_t *lut)
-{
-    ddnd_put(y, i, out16, ddnd_requantize(acc, m, s, zp, qmin, qmax), lut != NULL ? lut - qmin : NULL);
-}
 
 /* s = {c0.w0, c0.w1, c1.w0, c1.w1} over k int8 (k a multiple of DDND_KALIGN).
  * Overflow: |x w| <= 128 * 128 = 2^14, so k terms stay below 2^31 for k < 2^17 (the emitter
