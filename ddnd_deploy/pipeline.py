@@ -76,6 +76,7 @@ def run_pipeline(checkpoint=None, preset=None, calib="calib", frames="calib/hold
 VARIANTS = {
     "no_adaround": {"weight_rounding": {}},                                   # --no-adaround
     "no_adaround_int8_preact": {"weight_rounding": {}, "act_window": 0},      # --no-adaround --act-window 0
+    "int16_disp": {"int16": ("disp_0",)},                                     # --int16 disp_0 (AdaRound cached)
 }
 
 

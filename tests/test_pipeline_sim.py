@@ -44,7 +44,7 @@ def test_pipeline_runs_every_stage_and_regenerates_reports_byte_for_byte(cli_run
     v = json.loads((tiny / "reports" / "verify.json").read_text())
     assert v["executors"]["c_host"]["bit_exact"] is True
     # quantize's default beside itself without AdaRound, and without AdaRound or the activation windows
-    assert {"ours", "no_adaround", "no_adaround_int8_preact"} <= set(v["variants"])
+    assert {"ours", "no_adaround", "no_adaround_int8_preact", "int16_disp"} <= set(v["variants"])
     assert "variants" in r.stdout and len(list((tiny / "build").glob("*.no_adaround.int8.onnx"))) == 1
     assert (tiny / "build" / "gap8" / "ddnd_network.c").is_file()
     first = _digests(tiny / "reports")

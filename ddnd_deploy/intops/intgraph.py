@@ -25,6 +25,10 @@ lut            [x]; params lut (256 entries for 8-bit x, 65536 for int16 x; dtyp
                output) indexed by x - in_min; attrs in_min
 lut_steps      [x] (int16); params thresholds (sorted, <= 255): y = y0 + #{thresholds <= x},
                a monotone 65536-entry table kept as its steps; attrs y0
+lut_interp     [x] (int16 -> int16); params knots int32: an int16-output 65536-entry table (a
+               Sigmoid to an int16 disp_0) as linear interpolation between knots 2^shift
+               codes apart, within 1 LSB of it (kernels.table_interp; exact under ort);
+               attrs in_min, span, shift, qmin, qmax
 add            [a, b] or [a] + params const (broadcast) with attrs const_zp. ort: params
                multiplier (2: float32 mantissas of s_a/s_y, s_b/s_y), shift (3: a_shift,
                b_shift, right), fixed (1): ORT's float32 QLinearAdd, emulated in integers.

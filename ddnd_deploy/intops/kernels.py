@@ -148,6 +148,72 @@ def table_steps(table, in_min: int):
     return thresholds.astype(I64), y0
 
 
+def lut_interp(x, knots, in_min, span, shift, qmin, qmax):
+    """A table of 16-bit inputs as linear interpolation between knots 2^shift codes apart.
+
+    u = clip(x - in_min, 0, span); i = u >> shift, f = u & (2^shift - 1);
+    y = clip(knots[i] + (((knots[i + 1] - knots[i]) f + 2^(shift - 1)) >> shift), qmin, qmax)
+    with an arithmetic (floor) shift; knots has ceil(span / 2^shift) + 2 entries (int32; the
+    last repeats the one before, so the top code reads no further). shift 0 is a plain table.
+    ``table_interp`` makes them and bounds the error against the table they replace.
+    C loop: for i: one clip, two loads, one multiply-add, one shift and one clip (no branch).
+    Overflow: |knots[i + 1] - knots[i]| < 2^16 (table_interp checks) and f < 2^15.
+    """
+    k = np.asarray(knots, dtype=I64)
+    u = np.clip(np.asarray(x, dtype=I64) - int(in_min), 0, int(span))
+    i = u >> int(shift)
+    f = u & ((1 << int(shift)) - 1)
+    half = (1 << int(shift)) >> 1
+    return np.clip(k[i] + (((k[i + 1] - k[i]) * f + half) >> int(shift)), int(qmin), int(qmax))
+
+
+def _line(t, p, q, at):
+    """The value at code ``at`` of the line through table[p] and table[q] (rounded)."""
+    return int(t[p] + np.round((t[q] - t[p]) * (at - p) / (q - p))) if q != p else int(t[p])
+
+
+def table_interp(table, in_min: int, qmin: int, qmax: int, max_knots: int = 1026, tol: int = 1):
+    """(knots, attrs) of ``lut_interp`` for a table of 16-bit inputs, or None.
+
+    The table is constant below its first change (code lo) and from its last (code hi) on, so
+    only [lo, hi] needs knots, at lo + j 2^shift. A knot inside takes the table's value there; a
+    knot at an end that the table reaches with a jump (where it saturates at qmin or qmax) is
+    put on the line of the knots next to it instead, and the output clip makes the saturation;
+    the last knot, past hi, continues the line of the last segment. The largest shift whose
+    interpolation stays within ``tol`` of the table on every one of its codes, with at most
+    ``max_knots`` knots, is chosen; None when even shift 0 (the table itself) needs more.
+    """
+    t = np.asarray(table, dtype=I64)
+    change = np.nonzero(np.diff(t))[0]
+    lo, hi = (int(change[0]), int(change[-1]) + 1) if change.size else (0, 0)
+    span = hi - lo
+    codes = np.arange(t.size, dtype=I64) + int(in_min)
+    for shift in range(15, -1, -1):
+        step = 1 << shift
+        n = -(-span // step)                               # segments: ceil(span / 2^shift)
+        if n + 2 > max_knots:
+            continue
+        pos = lo + np.arange(n + 1, dtype=I64) * step
+        for ends in ("table", "line"):
+            knots = t[np.minimum(pos, hi)].copy()
+            a, b = (lo, hi) if ends == "table" else (min(lo + 1, hi), max(hi - 1, lo))
+            if n and ends == "line":
+                knots[0] = _line(t, a, min(a + step, b), lo)
+            if n and pos[-1] > b or ends == "line" and n:
+                p0 = int(pos[-2]) if n > 1 else a
+                p0 = max(p0, a)
+                knots[-1] = _line(t, p0, b, int(pos[-1]))
+            knots = np.append(knots, knots[-1])
+            if knots.size > 1 and int(np.max(np.abs(np.diff(knots)))) >= 1 << 16:
+                continue
+            attrs = {"in_min": lo + int(in_min), "span": span, "shift": shift, "qmin": int(qmin),
+                     "qmax": int(qmax)}
+            y = lut_interp(codes, knots, **attrs)
+            if int(np.max(np.abs(y - t))) <= tol:
+                return knots, attrs
+    return None
+
+
 def add(a, b, a_mant, b_mant, a_shift, b_shift, fixed, right, qmin, qmax, b_scalar=False):
     """y = rint(fma(a, r_a, fma(b, r_b, F))), saturated: ONNX Runtime's x86 (AVX2) QLinearAdd.
 

@@ -69,6 +69,22 @@ def default_output(float_onnx) -> Path:
     return p.with_name(p.name[: -len(".onnx")] + ".int8.onnx" if p.name.endswith(".onnx") else p.name + ".int8.onnx")
 
 
+def upstream_qparams(graph, qparams: dict) -> dict:
+    """The QParams AdaRound's result depends on: those of the tensors upstream of a weighted
+    layer's input (it fits each layer to the float output on the QDQ model's input of it), so
+    that a choice below the last weighted layer (an int16 disp_0) reuses the cached rounding."""
+    producer = {o: n for n in graph.nodes for o in n.outputs}
+    seen, todo = set(), [n.inputs[0] for n in weighted_nodes(graph)]
+    while todo:
+        t = todo.pop()
+        if t in seen:
+            continue
+        seen.add(t)
+        if t in producer:
+            todo.extend(producer[t].inputs)
+    return {n: q for n, q in qparams.items() if n in seen}
+
+
 def qdq_bytes(
     float_onnx,
     frames: np.ndarray,
@@ -147,8 +163,8 @@ def qdq_bytes(
         # AdaRound alone is cached under its inputs (quant/rounding_cache.py); bias correction is not
         cached = r["adaround"] and not r["bias_correction"] and use_cache
         if cached:
-            key = rounding_key(to_onnx(graph).SerializeToString(deterministic=True), frames, qparams,
-                               r["iters"], r["seed"])
+            key = rounding_key(to_onnx(graph).SerializeToString(deterministic=True), frames,
+                               upstream_qparams(graph, qparams), r["iters"], r["seed"])
             path = rounding_cache_file(cache_dir, key)
             hit = read_rounding(path, key, {n.name: graph.params[n.inputs[1]].shape for n in weighted_nodes(graph)})
             if hit is not None:

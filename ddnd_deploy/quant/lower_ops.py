@@ -67,6 +67,12 @@ class Builder(OtherHandlers):
             steps = K.table_steps(params["lut"], attrs["in_min"])
             if steps is not None:  # a monotone int16 -> 8-bit table (a Sigmoid): keep its steps
                 op, attrs, params = "lut_steps", {"y0": steps[1]}, {"thresholds": steps[0].astype(np.int16)}
+        elif op == "lut" and len(params["lut"]) == 65536 and np.asarray(params["lut"]).dtype.itemsize == 2:
+            # an int16 -> int16 table (a Sigmoid to an int16 disp_0): 128 KiB, no L1 tile holds
+            # it; gap8 keeps it as linear interpolation within 1 LSB, ort only where that is exact
+            interp = K.table_interp(params["lut"], attrs["in_min"], -32768, 32767, tol=1 if self.gap8 else 0)
+            if interp is not None:
+                op, attrs, params = "lut_interp", interp[1], {"knots": interp[0].astype(np.int32)}
         self.nodes.append(IntNode(name, op, list(inputs), list(outputs), attrs or {},
                                   params or {}, int(macs)))
 

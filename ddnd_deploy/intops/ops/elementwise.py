@@ -1,4 +1,4 @@
-"""lut, lut_steps, add, mul, requant: the element-wise ops (add and mul broadcast b)."""
+"""lut, lut_steps, lut_interp, add, mul, requant: the element-wise ops (add and mul broadcast b)."""
 
 from __future__ import annotations
 
@@ -106,6 +106,47 @@ class LutSteps(FlatTiles, OpSpec):
             g = one_node_graph("lut_steps", [tensor("x", x.shape, xd, 0)], tensor("y", x.shape, yd, 0),
                                {"y0": y0}, {"thresholds": th}, rounding)
             out.append(Case(f"lut_steps_{xd}_{yd}_{steps}", g, {"x": x}))
+        return out
+
+
+class LutInterp(FlatTiles, OpSpec):
+    op = "lut_interp"
+    in_place = True
+    lowered_by = ("lut",)
+    kernels = (
+        CKernel.of("ddnd_lut_interp_s16_y16(const int16_t *x, const int32_t *knots, int32_t in_min, "
+                   f"int32_t span, int32_t shift, int32_t qmin, int32_t qmax, int32_t n, int16_t *y, {_N})"),)
+
+    def per_element(self, node):
+        return True
+
+    def run(self, node, graph, env):
+        return K.lut_interp(env[node.inputs[0]], node.params["knots"], **node.attrs)
+
+    def c_call(self, node, graph, ctx):
+        xi = graph.tensors[node.inputs[0]]
+        knots = np.asarray(node.params["knots"]).astype(np.int32)
+        a = node.attrs
+        return self.call("ddnd_lut_interp_s16_y16", x=In(0), knots=Const("knots", knots, "int32"),
+                         in_min=a["in_min"], span=a["span"], shift=a["shift"], qmin=a["qmin"], qmax=a["qmax"],
+                         n=prod(xi.shape))
+
+    def cases(self, rng, rounding):
+        out = []
+        codes = np.arange(-32768, 32768)
+        tables = {  # a saturating sigmoid, a full-range one, a random walk (shift 0 or small), a step
+            "sigmoid": np.clip(np.round(65535 / (1 + np.exp(-codes * 3e-4)) * 8) - 32768, -32768, 32767),
+            "wide": np.round(65535 / (1 + np.exp(-codes * 1.2e-4)) - 32768),
+            "walk": np.clip(np.cumsum(rng.integers(-3, 4, 65536)) + rng.integers(-32768, 0), -32768, 32767)
+            * (np.abs(codes - 300) < 400),
+            "step": np.where(codes > 1000, 30000, -30000)}
+        for name, table in tables.items():
+            knots, attrs = K.table_interp(table.astype(np.int64), -32768, -32768, 32767)
+            x = rand(rng, (1, 2, 75), "int16")
+            x.reshape(-1)[:4] = (-32768, 32767, attrs["in_min"], attrs["in_min"] + attrs["span"])
+            g = one_node_graph("lut_interp", [tensor("x", x.shape, "int16", 0)], tensor("y", x.shape, "int16", 0),
+                               attrs, {"knots": knots.astype(np.int32)}, rounding)
+            out.append(Case(f"lut_interp_{name}_s{attrs['shift']}", g, {"x": x}))
         return out
 
 
@@ -339,4 +380,4 @@ class Requant(FlatTiles, OpSpec):
         return out
 
 
-SPECS = (Lut(), LutSteps(), Add(), Mul(), Requant())
+SPECS = (Lut(), LutSteps(), LutInterp(), Add(), Mul(), Requant())

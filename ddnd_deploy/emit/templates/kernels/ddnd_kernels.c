@@ -323,6 +323,24 @@ void ddnd_lut_steps_s16_y8(const int16_t *x, const int16_t *thresholds, int32_t 
     lut_steps_body(x, thresholds, n_steps, y0, DDND_INT16, n, y, DDND_INT8, core, n_cores);
 }
 
+void ddnd_lut_interp_s16_y16(const int16_t *x, const int32_t *knots, int32_t in_min, int32_t span,
+                             int32_t shift, int32_t qmin, int32_t qmax, int32_t n, int16_t *y,
+                             int32_t core, int32_t n_cores)
+{
+    /* Linear interpolation between knots 2^shift codes apart (intops/kernels.py lut_interp);
+     * each element is read before it is written (x may be y). */
+    const int32_t mask = (1 << shift) - 1, half = (1 << shift) >> 1;
+    int32_t i, begin, end;
+    ddnd_share(n, 4, core, n_cores, &begin, &end);
+    for (i = begin; i < end; ++i) {
+        int32_t u = (int32_t)x[i] - in_min;
+        u = u < 0 ? 0 : (u > span ? span : u);
+        const int32_t k0 = knots[u >> shift], k1 = knots[(u >> shift) + 1];
+        int32_t v = k0 + (((k1 - k0) * (u & mask) + half) >> shift);
+        y[i] = (int16_t)(v < qmin ? qmin : (v > qmax ? qmax : v));
+    }
+}
+
 DDND_BODY void add_body(const void *a, const void *b, int32_t a_mant, int32_t b_mant,
                         int32_t a_shift, int32_t b_shift, int64_t fixed, int32_t right,
                         int32_t qmin, int32_t qmax, int32_t b_scalar, int32_t a_dtype,

@@ -119,6 +119,12 @@ void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, i
 void ddnd_lut_steps_s16_y8(const int16_t *x, const int16_t *thresholds, int32_t n_steps,
                            int32_t y0, int32_t n, int8_t *y, int32_t core, int32_t n_cores);
 
+/* A 16-bit table as linear interpolation between knots 2^shift codes apart, the input clipped
+ * to [in_min, in_min + span], the output to [qmin, qmax] (see intops/kernels.py lut_interp). */
+void ddnd_lut_interp_s16_y16(const int16_t *x, const int32_t *knots, int32_t in_min, int32_t span,
+                             int32_t shift, int32_t qmin, int32_t qmax, int32_t n, int16_t *y,
+                             int32_t core, int32_t n_cores);
+
 /* Elementwise add on raw operands (zero points folded into fixed, see intops/kernels.py add);
  * a has the output's 4-D shape dims, b is read with b_strides (0 where it broadcasts). */
 void ddnd_add(const void *a, const void *b, int32_t a_mant, int32_t b_mant, int32_t a_shift,
