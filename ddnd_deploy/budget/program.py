@@ -20,8 +20,10 @@ layer are the bytes the host build's port measures (``tests/test_program.py``).
 
 Parameters (weights, biases, requantization vectors, tables) move into L1 once per layer, or
 per channel chunk when the layer's output channels are chunked (rows of per-channel arrays).
-L1 holds, per layer: the parameters (two buffers when chunked), two buffers per operand when
-the layer has more than one tile, and the per-core im2col scratch of the fast kernels.
+L1 holds, per layer: the whole parameters once (``param_whole``: tables and per-layer arrays,
+loaded with the first chunk and read by every tile), the chunked ones' rows (two buffers when
+chunked), two buffers per operand when the layer has more than one tile, and the per-core
+im2col scratch of the fast kernels.
 """
 
 from __future__ import annotations
@@ -146,13 +148,17 @@ class LayerTiles:
         for c0, c1, r0, r1 in self.tiles():
             act_in += sum(op.box_bytes(c0, c1, r0, r1) for op in self.inputs)
             out += self.output.box_bytes(c0, c1, r0, r1)
-        # chunked arrays move one chunk at a time; whole ones once into each parameter buffer
-        params = sum(b * self.c_total if ch else b * min(self.n_chunks, 2) for b, ch in self.param_sizes)
+        # chunked arrays move one chunk at a time; whole ones once, into their own region
+        params = sum(b * self.c_total if ch else b for b, ch in self.param_sizes)
         return {"l2_to_l1": act_in, "l1_to_l2": out, "param_to_l1": params}
 
     def param_buffer_bytes(self, cc: int) -> int:
-        """The parameter buffer for a chunk of cc channels (each array 8-byte aligned)."""
-        return sum(align(b * cc if ch else b) for b, ch in self.param_sizes)
+        """The parameter buffer for a chunk of cc channels: its chunked rows (each array 8-byte aligned)."""
+        return sum(align(b * cc) for b, ch in self.param_sizes if ch)
+
+    def whole_param_bytes(self) -> int:
+        """The whole parameters' region, loaded once per layer (each array 8-byte aligned)."""
+        return sum(align(b) for b, ch in self.param_sizes if not ch)
 
     def footprint(self, cc: int, rr: int) -> tuple[int, dict]:
         """L1 bytes and layout for chunk sizes (cc, rr)."""
@@ -166,6 +172,7 @@ class LayerTiles:
             layout[name] = (top, int(nbytes))
             top += align(nbytes)
 
+        put("param_whole", self.whole_param_bytes())
         pbytes = self.param_buffer_bytes(cc)
         for b in range(2 if n_chunks > 1 else 1):
             put(f"param{b}", pbytes)

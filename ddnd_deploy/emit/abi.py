@@ -16,7 +16,8 @@ of the positional call it replaces (measured on GVSoC: a plain ``static inline``
 late, cost 17% of the cycles through kernels compiled for unknown arguments).
 
 A pointer member's ``_at``: DDND_AT_PTR, the member's own pointer (an L2 array, or NULL);
-DDND_AT_IN0 + i, the tile's input i; anything else, a byte offset in the tile's parameter buffer.
+DDND_AT_IN0 + i, the tile's input i; DDND_AT_WHOLE + b, byte b of the layer's whole-parameter
+region; anything else, a byte offset in the tile's parameter buffer (its chunk's rows).
 """
 
 from __future__ import annotations
@@ -27,10 +28,15 @@ from ddnd_deploy.intops.spec import CCall, CKernel, In
 
 AT_PTR = 0xFFFFFFFF
 AT_IN0 = 0xFFFFFFF0
+AT_WHOLE = 0x80000000
 
 
 class ParAt(int):
-    """A constant array at this byte offset of the tile's parameter buffer."""
+    """A constant array at this byte offset of the tile's parameter buffer (a chunk's rows)."""
+
+
+class WholeAt(int):
+    """A constant array at this byte offset of the layer's whole-parameter region in L1."""
 
 
 class LocalArr(str):
@@ -99,17 +105,19 @@ def kernel_args_header() -> str:
         " * offset in the tile's parameter buffer, the core's scratch) and calls the kernel, whose\n"
         " * body keeps its positional parameters. A pointer member's _at says where it points:\n"
         " * DDND_AT_PTR the member itself (an L2 array or NULL), DDND_AT_IN0 + i the tile's input i,\n"
-        " * else a byte offset in t->par. The wrappers are always inlined (DDND_ARGS_INLINE), so\n"
+        " * DDND_AT_WHOLE + b byte b of t->whole (the layer's whole parameters), else a byte offset in\n"
+        " * t->par (the chunk's rows). The wrappers are always inlined (DDND_ARGS_INLINE), so\n"
         " * that the compiler reads each layer's struct as constants before it propagates them into\n"
         " * the kernels: the calls are those of positional arguments. */\n"
         "#ifndef DDND_KERNEL_ARGS_H\n#define DDND_KERNEL_ARGS_H\n\n#include <stddef.h>\n#include <stdint.h>\n\n"
         "#include \"ddnd_kernels.h\"\n#include \"ddnd_kernels_fast.h\"\n#include \"ddnd_tiles.h\"\n\n"
         "#if defined(__GNUC__)\n#define DDND_ARGS_INLINE static inline __attribute__((always_inline))\n"
         "#else\n#define DDND_ARGS_INLINE static inline\n#endif\n\n"
-        f"#define DDND_AT_PTR 0x{AT_PTR:08x}u\n#define DDND_AT_IN0 0x{AT_IN0:08x}u\n\n"
+        f"#define DDND_AT_PTR 0x{AT_PTR:08x}u\n#define DDND_AT_IN0 0x{AT_IN0:08x}u\n#define DDND_AT_WHOLE 0x{AT_WHOLE:08x}u\n\n"
         "DDND_ARGS_INLINE const void *ddnd_arg(const ddnd_tile_t *t, uint32_t at, const void *p)\n{\n"
         "    if (at == DDND_AT_PTR) {\n        return p;\n    }\n"
         "    if (at >= DDND_AT_IN0) {\n        return t->in[at - DDND_AT_IN0];\n    }\n"
+        "    if (at >= DDND_AT_WHOLE) {\n        return (const uint8_t *)t->whole + (at - DDND_AT_WHOLE);\n    }\n"
         "    return (const uint8_t *)t->par + at;\n}\n"]
     for k in tiled_kernels():
         parts.append(f"\n/* {k.name} */\n" + _struct(k) + _wrapper(k))
@@ -126,6 +134,8 @@ def args_initializer(name: str, call: CCall, values: dict, scratch_bytes: int) -
         if f.is_pointer:
             if isinstance(v, In):
                 at, p = f"DDND_AT_IN0 + {v.index}u", "NULL"
+            elif isinstance(v, WholeAt):
+                at, p = f"DDND_AT_WHOLE + {int(v)}u", "NULL"
             elif isinstance(v, ParAt):
                 at, p = f"{int(v)}u", "NULL"
             elif v is None or isinstance(v, LocalArr):

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from ddnd_deploy.budget.program import DoesNotFit, LayerTiles, Operand, align, choose_tiles
-from ddnd_deploy.emit.abi import LocalArr, ParAt, args_initializer
+from ddnd_deploy.emit.abi import LocalArr, ParAt, WholeAt, args_initializer
 from ddnd_deploy.emit.calls import node_call, placed, spec_call
 from ddnd_deploy.emit.carray import CTYPES, c_int
 from ddnd_deploy.emit.cnames import c_comment
@@ -54,9 +54,9 @@ class Param:
         return int(self.array.nbytes)
 
     def frame_bytes(self, n_chunks: int) -> int:
-        """Bytes it moves per frame: a chunked array once (a chunk at a time), a whole one
-        into each of the (at most two) parameter buffers its layer's chunks use."""
-        return self.nbytes if self.chunked else self.nbytes * min(max(n_chunks, 1), 2)
+        """Bytes it moves per frame: a chunked array once (a chunk at a time), a whole one once
+        (into its layer's whole region, with the first chunk)."""
+        return self.nbytes
 
 
 @dataclass
@@ -122,7 +122,7 @@ class _TileConsts:
             name = f"{self.layer_prefix}_{key}_{digest}"
             self.extra[name] = (arr, dtype)
             return name
-        return ParAt(p.l1)
+        return ParAt(p.l1) if p.chunked else WholeAt(p.l1)
 
     def need_scratch(self, nbytes):
         pass
@@ -214,11 +214,17 @@ def _record_params(tl: TiledLayer, graph, placement: dict[str, str], l1_usable: 
 
 
 def _place_params(tl: TiledLayer) -> None:
-    """Offsets of the parameters in the layer's parameter buffer (whole ones first)."""
-    top = 0
+    """Offsets of the parameters: a whole one in the layer's whole-parameter region (loaded once),
+    a chunked one in its parameter buffer (one chunk's rows)."""
+    top = {False: 0, True: 0}
     for p in tl.params:
-        p.l1 = top
-        top += align(p.nbytes // tl.tiles.c_total * tl.tiles.c_chunk if p.chunked else p.nbytes)
+        p.l1 = top[p.chunked]
+        top[p.chunked] += align(p.nbytes // tl.tiles.c_total * tl.tiles.c_chunk if p.chunked else p.nbytes)
+
+
+def param_pointer(p: Param) -> str:
+    """C of the address of parameter p in a tile's L1 (by-hand tile bodies, ``tiled_body``)."""
+    return f"((const uint8_t *)t->{'par' if p.chunked else 'whole'} + {p.l1})"
 
 
 
@@ -242,7 +248,7 @@ def layer_source(tl: TiledLayer, graph, offsets: dict[str, int], extra: dict) ->
             f"L1 {lt.l1_bytes} B */\n")
     structs: list[str] = []
     body = [f"static void {tag}_compute(const ddnd_tile_t *t, int32_t core, int32_t n_cores)\n{{\n"]
-    by_hand = spec_of(node.op).tiled_body(node, graph, {p.key: p.l1 for p in tl.params})
+    by_hand = spec_of(node.op).tiled_body(node, graph, {p.key: param_pointer(p) for p in tl.params})
     if by_hand is not None:       # the spec's own C of a tile (upsample2x: its (plane, row) pairs over the cores)
         body.append(f"    {by_hand}\n}}\n")
     else:
@@ -286,6 +292,6 @@ def layer_source(tl: TiledLayer, graph, offsets: dict[str, int], extra: dict) ->
     desc = (f"static const ddnd_layer_t {tag} = {{\n    {len(lt.inputs)},\n    {tag}_in,\n"
             f"    {_operand_c(lt.output, offsets[lt.output.tensor], lt.l1, 'out')},\n"
             f"    {lt.c_total}, {lt.c_chunk}, {lt.r_total}, {lt.r_chunk},\n"
-            f"    {len(tl.params)}, {tag}_params, {{{p0}u, {p1}u}}, {lt.l1['scratch'][0]}u, "
+            f"    {len(tl.params)}, {tag}_params, {lt.l1['param_whole'][0]}u, {{{p0}u, {p1}u}}, {lt.l1['scratch'][0]}u, "
             f"{lt.scratch_per_core}u, {tag}_compute\n}};\n")
     return head + "".join(structs) + "".join(body) + ptable + itable + desc

@@ -215,8 +215,8 @@ def choose_spills(graph, profile, plan, layers, staging: int, strategy: str) -> 
 
 def l3_reads(layers) -> list[tuple[int, int]]:
     """Every L3 -> L2 read of a frame in program order (ddnd_tiles.c params_in): per layer and
-    channel chunk, its L3 parameters in order, the chunked ones' rows of the chunk and the
-    whole ones into the first two chunks' buffers."""
+    channel chunk, its L3 parameters in order, the chunked ones' rows of the chunk and, with the
+    first chunk, the whole ones (into the layer's whole region)."""
     reads = []
     for tl in layers:
         lt = tl.tiles
@@ -225,7 +225,7 @@ def l3_reads(layers) -> list[tuple[int, int]]:
         for chunk, c0 in enumerate(range(0, lt.c_total, lt.c_chunk)):
             nc = min(lt.c_chunk, lt.c_total - c0)
             for p in tl.params:
-                if p.where != "L3" or (not p.chunked and chunk >= 2):
+                if p.where != "L3" or (not p.chunked and chunk >= 1):
                     continue
                 per = p.nbytes // lt.c_total
                 reads.append((p.l3_addr + per * c0, per * nc) if p.chunked else (p.l3_addr, p.nbytes))

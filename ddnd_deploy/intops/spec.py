@@ -235,8 +235,8 @@ class OpSpec:
 
     def tiled_body(self, node: IntNode, graph: IntGraph, param_l1: dict) -> str | None:
         """The C statement of a tile's compute function where the op writes it itself (on
-        ``const ddnd_tile_t *t``, ``core``, ``n_cores``; ``param_l1``: parameter key -> its offset
-        in the tile's L1 parameter buffer ``t->par``), or None: emit/tiled.py calls ``c_call``
+        ``const ddnd_tile_t *t``, ``core``, ``n_cores``; ``param_l1``: parameter key -> the C of its
+        address in L1, a ``const uint8_t *`` into ``t->par`` or ``t->whole``), or None: emit/tiled.py calls ``c_call``
         of ``tile_node`` for every tile geometry (the default)."""
         return None
 

@@ -144,7 +144,7 @@ class Upsample2x(OpSpec):
         if graph.rounding == "gap8":
             table = param_l1.get("in_table")
             tab = "NULL, 0" if table is None else \
-                f"(const int32_t *)((const uint8_t *)t->par + {table}), {node.attrs['in_min']}"
+                f"(const int32_t *)(const void *){table}, {node.attrs['in_min']}"
             kernel = (f"ddnd_upsample2x_gap8_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
                       f"{x.zero_point}, {tab}, {c_int(first(p['multiplier']))}, "
                       f"{c_int(first(p['shift']))}, ")
@@ -152,7 +152,7 @@ class Upsample2x(OpSpec):
             table = param_l1["in_table"]
             ups = ", ".join(c_int(first(p[k])) for k in ("out_mant", "exp"))
             kernel = (f"ddnd_upsample2x_table_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
-                      f"(const int64_t *)(const void *)((const uint8_t *)t->par + {table}), "
+                      f"(const int64_t *)(const void *){table}, "
                       f"{node.attrs['in_min']}, {ups}, ")
         else:
             ups = ", ".join(c_int(first(p[k])) for k in ("in_mant", "out_mant", "exp"))

@@ -23,12 +23,18 @@ static void guard_tile(const ddnd_layer_t *L, const ddnd_tile_t *t, uint8_t *l1)
     }
     ASAN_UNPOISON_MEMORY_REGION(t->out, (size_t)(L->out.c_mode == DDND_C_ALL ? L->out.c : nc) *
                                 (size_t)(L->out.r_mode == DDND_R_ALL ? L->out.h : t->r1 - t->r0) * (size_t)L->out.wb);
+    uint32_t whole_end = 0;
     for (i = 0; i < L->n_params; ++i) {
         const ddnd_param_t *p = &L->params[i];
-        const uint32_t end = p->l1 + (p->chunked ? p->bytes * (uint32_t)nc : p->bytes);
-        par_end = end > par_end ? end : par_end;
+        if (p->chunked) {
+            const uint32_t end = p->l1 + p->bytes * (uint32_t)nc;
+            par_end = end > par_end ? end : par_end;
+        } else {
+            whole_end = p->l1 + p->bytes > whole_end ? p->l1 + p->bytes : whole_end;
+        }
     }
     ASAN_UNPOISON_MEMORY_REGION(t->par, par_end);
+    ASAN_UNPOISON_MEMORY_REGION(t->whole, whole_end);
     ASAN_UNPOISON_MEMORY_REGION(t->scratch, (size_t)L->scratch_bytes * DDND_N_CORES);
 }
 #endif
@@ -134,27 +140,28 @@ static const uint8_t *l3_take(uint32_t l3_addr, uint32_t bytes)
     return g_l3_staging + g_l3_reads[k].staging;
 }
 
-/* The parameters of channel chunk `chunk` into its buffer: the chunked ones' rows, and the
- * whole ones for the first two chunks only (each of the two buffers keeps its copy). */
-static int32_t params_in(const ddnd_layer_t *L, ddnd_dma_t *d, uint8_t *par, uint8_t *staging,
-                         int32_t chunk, int32_t c0, int32_t nc)
+/* The parameters of channel chunk `chunk`: the chunked ones' rows into its buffer, and with the
+ * first chunk the whole ones into the layer's whole region (every tile reads that one copy). */
+static int32_t params_in(const ddnd_layer_t *L, ddnd_dma_t *d, uint8_t *par, uint8_t *whole,
+                         uint8_t *staging, int32_t chunk, int32_t c0, int32_t nc)
 {
     int32_t i, n = 0;
     (void)staging;              /* the L3 stream keeps its own pointer to it */
     for (i = 0; i < L->n_params; ++i) {
         const ddnd_param_t *p = &L->params[i];
-        if (!p->chunked && chunk >= 2) {
+        if (!p->chunked && chunk >= 1) {
             continue;
         }
         const uint32_t skip = p->chunked ? p->bytes * (uint32_t)c0 : 0;
         const uint32_t bytes = p->chunked ? p->bytes * (uint32_t)nc : p->bytes;
+        uint8_t *dst = (p->chunked ? par : whole) + p->l1;
         if (p->src != NULL) {
-            ddnd_port_dma_in(&d[n++], par + p->l1, (const uint8_t *)p->src + skip, 1, bytes, bytes);
+            ddnd_port_dma_in(&d[n++], dst, (const uint8_t *)p->src + skip, 1, bytes, bytes);
         } else {
             /* L3: HyperRAM -> L2 staging (started by the read before), then L2 -> L1; its
              * staging place is free again once this DMA is done */
             const uint8_t *l2 = l3_take(p->l3_addr + skip, bytes);
-            ddnd_port_dma_in(&d[n], par + p->l1, l2, 1, bytes, bytes);
+            ddnd_port_dma_in(&d[n], dst, l2, 1, bytes, bytes);
             ddnd_port_dma_wait(&d[n]);
         }
         if (n == DDND_MAX_XFER) {
@@ -174,7 +181,8 @@ static int32_t tile_in(const ddnd_layer_t *L, const ddnd_tile_t *t, int32_t inde
     int32_t i, n = 0;
     if (index % n_r == 0 && L->n_params > 0) {
         const int32_t chunk = index / n_r;
-        n = params_in(L, d, l1 + L->par_l1[chunk & 1], staging, chunk, t->c0, t->c1 - t->c0);
+        n = params_in(L, d, l1 + L->par_l1[chunk & 1], l1 + L->whole_l1, staging, chunk, t->c0,
+                      t->c1 - t->c0);
     }
     for (i = 0; i < L->n_in; ++i) {
         if (n == DDND_MAX_XFER) {
@@ -210,6 +218,7 @@ static void tile_pointers(const ddnd_layer_t *L, ddnd_tile_t *t, int32_t index, 
     }
     t->out = l1 + L->out.l1[t->buf];
     t->par = l1 + L->par_l1[(index / n_r) & 1];
+    t->whole = l1 + L->whole_l1;
     t->scratch = l1 + L->scratch_l1;
 }
 

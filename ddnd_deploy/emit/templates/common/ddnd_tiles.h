@@ -32,7 +32,7 @@ typedef struct {
     const void *src;          /* L2 array, or NULL for an L3 one */
     uint32_t l3_addr;         /* its address in the L3 image */
     uint32_t bytes;           /* whole: all of it; chunked: bytes per output channel */
-    uint32_t l1;              /* offset inside the parameter buffer */
+    uint32_t l1;              /* offset in the parameter buffer (chunked) or the whole region */
     uint8_t chunked;
 } ddnd_param_t;
 
@@ -43,7 +43,8 @@ typedef struct {
     int32_t in_r0[DDND_MAX_IN], in_rows[DDND_MAX_IN], in_pt[DDND_MAX_IN], in_pb[DDND_MAX_IN];
     void *in[DDND_MAX_IN];
     void *out;
-    void *par;
+    void *par;                /* the chunk's parameter buffer (chunked parameters' rows) */
+    void *whole;              /* the layer's whole parameters (loaded with its first chunk) */
     uint8_t *scratch;         /* core k's im2col scratch: scratch + k * the layer's scratch_bytes */
     int32_t buf;
 } ddnd_tile_t;
@@ -57,7 +58,8 @@ typedef struct {
     int32_t c_total, c_chunk, r_total, r_chunk;
     int32_t n_params;
     const ddnd_param_t *params;
-    uint32_t par_l1[2];       /* the parameter buffers (par_l1[1] used when chunked) */
+    uint32_t whole_l1;        /* the whole parameters' region, loaded once */
+    uint32_t par_l1[2];       /* the chunked parameters' buffers (par_l1[1] used when chunked) */
     uint32_t scratch_l1;      /* per-core im2col scratch */
     uint32_t scratch_bytes;   /* per core */
     ddnd_compute_fn compute;
