@@ -89,6 +89,28 @@ def test_host_moves_the_planned_bytes_per_layer(tiny, tight, tmp_path):
     assert multi >= 5       # the small L1 really cuts layers into several tiles (8 here)
 
 
+def test_whole_parameters_sit_once_in_l1_and_move_once(tight):
+    """A channel-chunked layer's whole parameters (its table, per-layer arrays) have one L1 region
+    of their own, loaded with the first chunk: the two chunk buffers hold only chunked rows, and
+    each whole array moves once per frame (the host measures that in the test above)."""
+    from ddnd_deploy.budget.program import align
+
+    _, prog, _ = tight
+    seen = 0
+    for tl in prog.layers:
+        lt = tl.tiles
+        whole = [p for p in tl.params if not p.chunked]
+        if lt.alias or lt.n_chunks < 2 or not whole:
+            continue
+        seen += 1
+        assert lt.l1["param_whole"][1] == sum(align(p.nbytes) for p in whole)
+        chunk_rows = sum(align(p.nbytes // lt.c_total * lt.c_chunk) for p in tl.params if p.chunked)
+        assert lt.l1["param0"][1] == lt.l1["param1"][1] == chunk_rows
+        assert lt.traffic()["param_to_l1"] == sum(p.nbytes for p in tl.params)
+        assert all(p.l1 + p.nbytes <= lt.l1["param_whole"][1] for p in whole)
+    assert seen >= 1
+
+
 def test_l3_reads_stream_through_a_double_buffered_staging(tight):
     """The frame's L3 reads (one started while the one before it is used) are every L3 byte the
     plan moves, each inside the staging buffer and never over the read before it."""
