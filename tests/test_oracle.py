@@ -68,12 +68,16 @@ def test_wrong_frame_is_refused(tmp_path, bad):
         run_oracle(g, bad)
 
 
-def test_int16_activations_lower_and_agree(tmp_path):
+@pytest.mark.parametrize("rounding", ["gap8", "ort"])
+def test_int16_activations_lower_and_agree(tmp_path, rounding):
     q = _model(tmp_path, QuantType.QInt16)
-    g = lower_qdq(q)
+    g = lower_qdq(q, rounding=rounding)
     assert g.tensors["y"].dtype == "int16"
-    lut = next(n for n in g.nodes if n.op == "lut" and g.tensors[n.inputs[0]].dtype == "int16")
-    assert lut.params["lut"].shape == (65536,)
+    sig = next(n for n in g.nodes if n.op in ("lut", "lut_interp") and g.tensors[n.inputs[0]].dtype == "int16")
+    if rounding == "gap8":   # the 65,536-entry int16 -> int16 table as knots within 1 LSB of it
+        assert sig.op == "lut_interp" and len(sig.params["knots"]) <= 1026
+    else:                    # ort keeps it exact: this one needs more knots than a plain table saves
+        assert sig.op == "lut" and sig.params["lut"].shape == (65536,)
     img = np.random.default_rng(2).integers(0, 256, (H, W)).astype(np.uint8)
     env = run_oracle(g, img)
     sess = ort_session(q, optimize=False)
