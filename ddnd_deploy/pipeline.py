@@ -100,8 +100,7 @@ def _run_stages(res, checkpoint, preset, calib, frames, target, build_dir, repor
     q = quantize_model(onnx_path, calib, qdq_path, progress=False, rounding=rounding, **kwargs)
     stage("quantize", qdq_path, t, f"{q['method']} on {q['frames']} frames, {rounding} rounding")
 
-    # two of quantize's own options beside the default in verify's variants table: without
-    # AdaRound, and without AdaRound or the activation windows (the default before issue 15)
+    # quantize's own options beside the default in verify's variants table (VARIANTS)
     t = time.perf_counter()
     variants = {}
     for vname, opts in VARIANTS.items():

@@ -90,7 +90,7 @@ def test_int16_disparity_c_equals_oracle_and_plans(tiny16, tmp_path, target):
 
 def test_adaround_cache_key_ignores_what_no_weighted_layer_reads(tmp_path, oakd_dir):
     """An int16 disp_0 (below the last weighted layer) keys the same AdaRound result as int8."""
-    from ddnd_deploy.quant.api import upstream_qparams
+    from ddnd_deploy.quant.rounding_cache import upstream_qparams
     from ddnd_deploy.ir import load_graph
     from ddnd_deploy.quant.qdq import choose_qparams
     from tests.conftest import tiny_student

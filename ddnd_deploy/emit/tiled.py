@@ -53,11 +53,6 @@ class Param:
     def nbytes(self) -> int:
         return int(self.array.nbytes)
 
-    def frame_bytes(self, n_chunks: int) -> int:
-        """Bytes it moves per frame: a chunked array once (a chunk at a time), a whole one once
-        (into its layer's whole region, with the first chunk)."""
-        return self.nbytes
-
 
 @dataclass
 class TiledLayer:
@@ -69,8 +64,9 @@ class TiledLayer:
     plain_rows: bool = False    # fast-kernel weights in plain rows (chunks of any size)
 
     def param_frame_bytes(self, where: str) -> int:
-        """Parameter bytes per frame read from L2 or L3 (Param.frame_bytes)."""
-        return sum(p.frame_bytes(self.tiles.n_chunks) for p in self.params if p.where == where)
+        """Parameter bytes per frame read from L2 or L3: each array once (a chunked one a chunk at
+        a time, a whole one with the first chunk)."""
+        return sum(p.nbytes for p in self.params if p.where == where)
 
 
 class _Recorder:

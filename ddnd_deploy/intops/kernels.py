@@ -195,16 +195,14 @@ def table_interp(table, in_min: int, qmin: int, qmax: int, max_knots: int = 1026
             continue
         pos = lo + np.arange(n + 1, dtype=I64) * step
         for ends in ("table", "line"):
-            knots = t[np.minimum(pos, hi)].copy()
+            knots = t[np.minimum(pos, hi)]
             a, b = (lo, hi) if ends == "table" else (min(lo + 1, hi), max(hi - 1, lo))
             if n and ends == "line":
                 knots[0] = _line(t, a, min(a + step, b), lo)
-            if n and pos[-1] > b or ends == "line" and n:
-                p0 = int(pos[-2]) if n > 1 else a
-                p0 = max(p0, a)
-                knots[-1] = _line(t, p0, b, int(pos[-1]))
+            if n and (ends == "line" or pos[-1] > hi):
+                knots[-1] = _line(t, max(int(pos[-2]), a), b, int(pos[-1]))
             knots = np.append(knots, knots[-1])
-            if knots.size > 1 and int(np.max(np.abs(np.diff(knots)))) >= 1 << 16:
+            if int(np.max(np.abs(np.diff(knots)))) >= 1 << 16:
                 continue
             attrs = {"in_min": lo + int(in_min), "span": span, "shift": shift, "qmin": int(qmin),
                      "qmax": int(qmax)}

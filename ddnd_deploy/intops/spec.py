@@ -233,9 +233,9 @@ class OpSpec:
         t = graph.tensors
         return dict(node.attrs), dict(node.params), [t[n] for n in node.inputs], t[node.outputs[0]]
 
-    def tiled_body(self, node: IntNode, graph: IntGraph, param_l1: dict) -> str | None:
+    def tiled_body(self, node: IntNode, graph: IntGraph, param_at: dict) -> str | None:
         """The C statement of a tile's compute function where the op writes it itself (on
-        ``const ddnd_tile_t *t``, ``core``, ``n_cores``; ``param_l1``: parameter key -> the C of its
+        ``const ddnd_tile_t *t``, ``core``, ``n_cores``; ``param_at``: parameter key -> the C of its
         address in L1, a ``const uint8_t *`` into ``t->par`` or ``t->whole``), or None: emit/tiled.py calls ``c_call``
         of ``tile_node`` for every tile geometry (the default)."""
         return None

@@ -22,7 +22,7 @@ from ddnd_deploy.quant.observers import METHODS
 from ddnd_deploy.quant.qdq import choose_qparams, read_qparams, window_tensors, write_qdq
 from ddnd_deploy.quant.range_search import searched_ranges
 from ddnd_deploy.quant.rounding_cache import cache_file as rounding_cache_file
-from ddnd_deploy.quant.rounding_cache import read_rounding, rounding_key, write_rounding
+from ddnd_deploy.quant.rounding_cache import read_rounding, rounding_key, upstream_qparams, write_rounding
 from ddnd_deploy.quant.weight_rounding import equalize, improve_rounding, stderr_log, weighted_nodes
 
 # The default: minmax on the outputs and Sigmoid inputs, percentile 99.99 elsewhere, int8 scales
@@ -67,22 +67,6 @@ def default_output(float_onnx) -> Path:
     """``MODEL.onnx`` -> ``MODEL.int8.onnx`` beside it."""
     p = Path(float_onnx)
     return p.with_name(p.name[: -len(".onnx")] + ".int8.onnx" if p.name.endswith(".onnx") else p.name + ".int8.onnx")
-
-
-def upstream_qparams(graph, qparams: dict) -> dict:
-    """The QParams AdaRound's result depends on: those of the tensors upstream of a weighted
-    layer's input (it fits each layer to the float output on the QDQ model's input of it), so
-    that a choice below the last weighted layer (an int16 disp_0) reuses the cached rounding."""
-    producer = {o: n for n in graph.nodes for o in n.outputs}
-    seen, todo = set(), [n.inputs[0] for n in weighted_nodes(graph)]
-    while todo:
-        t = todo.pop()
-        if t in seen:
-            continue
-        seen.add(t)
-        if t in producer:
-            todo.extend(producer[t].inputs)
-    return {n: q for n, q in qparams.items() if n in seen}
 
 
 def qdq_bytes(

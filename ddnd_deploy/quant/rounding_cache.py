@@ -1,8 +1,8 @@
 """The AdaRound cache: learned int8 weights kept beside the calibration cache.
 
 AdaRound takes a minute or two for the student; its result is a function of the float graph, the
-calibration frames, every activation's QParams, the steps and the seed, so ``quantize`` keeps it
-under a key of all of them (``rounding-<key>.json`` in the calibration cache folder) and a rerun
+calibration frames, the QParams of the tensors upstream of a weighted layer (``upstream_qparams``),
+the steps and the seed, so ``quantize`` keeps it under a key of all of them (``rounding-<key>.json`` in the calibration cache folder) and a rerun
 on the same inputs reads it back: the same bytes, in a second. The file is JSON (weights as
 base64 int8 with their shapes) with a content checksum; a damaged or foreign entry is ignored
 with a warning and AdaRound runs again. Bias correction changes the graph's biases as it goes, so
@@ -20,8 +20,23 @@ import numpy as np
 
 from ddnd_deploy.fileio import write_text
 from ddnd_deploy.quant.calibrate import _content_sha256, cache_key, default_cache_dir
+from ddnd_deploy.quant.weight_rounding import weighted_nodes
 
 ROUNDING_CACHE_VERSION = "adaround-v1"
+
+
+def upstream_qparams(graph, qparams: dict) -> dict:
+    """The QParams AdaRound's result depends on: those of the tensors upstream of a weighted
+    layer's input (it fits each layer to the float output on the QDQ model's input of it), so
+    that a choice below the last weighted layer (an int16 disp_0) reuses the cached rounding."""
+    seen, todo = set(), [n.inputs[0] for n in weighted_nodes(graph)]
+    while todo:
+        t = todo.pop()
+        if t not in seen:
+            seen.add(t)
+            node = graph.producer(t)
+            todo.extend(node.inputs if node is not None else ())
+    return {n: q for n, q in qparams.items() if n in seen}
 
 
 def rounding_key(model_bytes: bytes, frames: np.ndarray, qparams: dict, iters: int, seed: int) -> str:

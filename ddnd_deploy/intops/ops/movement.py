@@ -133,7 +133,7 @@ class Upsample2x(OpSpec):
                         Box(node.outputs[0], planes, 2 * h, 2 * w * ITEMSIZE[y.dtype], "chunk", "same"),
                         planes, 2 * h, True, True)
 
-    def tiled_body(self, node, graph, param_l1):
+    def tiled_body(self, node, graph, param_at):
         """The _rows kernels on the tile: its (plane, output row) pairs split over the cores
         (ddnd_share), so that a tile of few rows and many planes keeps every core busy, one call
         per plane of the core's run."""
@@ -142,14 +142,14 @@ class Upsample2x(OpSpec):
         qmin, qmax = dtype_range(y.dtype)
         w, xb, yb = x.shape[-1], ITEMSIZE[x.dtype], ITEMSIZE[y.dtype]
         if graph.rounding == "gap8":
-            table = param_l1.get("in_table")
+            table = param_at.get("in_table")
             tab = "NULL, 0" if table is None else \
                 f"(const int32_t *)(const void *){table}, {node.attrs['in_min']}"
             kernel = (f"ddnd_upsample2x_gap8_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
                       f"{x.zero_point}, {tab}, {c_int(first(p['multiplier']))}, "
                       f"{c_int(first(p['shift']))}, ")
         elif "in_table" in p:
-            table = param_l1["in_table"]
+            table = param_at["in_table"]
             ups = ", ".join(c_int(first(p[k])) for k in ("out_mant", "exp"))
             kernel = (f"ddnd_upsample2x_table_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {w * xb}, "
                       f"(const int64_t *)(const void *){table}, "
