@@ -15,7 +15,7 @@ extern const uint32_t ddnd_l1_bytes;
 static void guard_tile(const ddnd_layer_t *L, const ddnd_tile_t *t, uint8_t *l1)
 {
     int32_t i;
-    uint32_t par_end = 0;
+    uint32_t par_end = 0, whole_end = 0;
     const int32_t nc = t->c1 - t->c0;
     ASAN_POISON_MEMORY_REGION(l1, ddnd_l1_bytes);
     for (i = 0; i < L->n_in; ++i) {
@@ -23,15 +23,11 @@ static void guard_tile(const ddnd_layer_t *L, const ddnd_tile_t *t, uint8_t *l1)
     }
     ASAN_UNPOISON_MEMORY_REGION(t->out, (size_t)(L->out.c_mode == DDND_C_ALL ? L->out.c : nc) *
                                 (size_t)(L->out.r_mode == DDND_R_ALL ? L->out.h : t->r1 - t->r0) * (size_t)L->out.wb);
-    uint32_t whole_end = 0;
     for (i = 0; i < L->n_params; ++i) {
         const ddnd_param_t *p = &L->params[i];
-        if (p->chunked) {
-            const uint32_t end = p->l1 + p->bytes * (uint32_t)nc;
-            par_end = end > par_end ? end : par_end;
-        } else {
-            whole_end = p->l1 + p->bytes > whole_end ? p->l1 + p->bytes : whole_end;
-        }
+        const uint32_t end = p->l1 + (p->chunked ? p->bytes * (uint32_t)nc : p->bytes);
+        uint32_t *top = p->chunked ? &par_end : &whole_end;
+        *top = end > *top ? end : *top;
     }
     ASAN_UNPOISON_MEMORY_REGION(t->par, par_end);
     ASAN_UNPOISON_MEMORY_REGION(t->whole, whole_end);
