@@ -231,7 +231,8 @@ def test_activations_quantize_and_lower(tmp_path, op, attrs):
     # conv -> Add (so a Relu has a conv output with two readers: a table, not the conv's clamp) -> op
     m = _conv_then([h.make_node("Add", ["c", "c"], ["a"]), h.make_node(op, ["a"], ["y"], **attrs)])
     ig = lower_qdq(_qdq(m, tmp_path))
-    assert [n.op for n in ig.nodes][-1] in ("lut", "lut_steps")
+    last = ig.nodes[-1]     # the activation: a table, or one fused into the convolution's output stage
+    assert last.op in ("lut", "lut_steps") or (last.op == "conv2d" and "out_lut" in last.params)
     x = _frames(1)[0]
     got = run_oracle(ig, x)["y"]
     y = ig.tensors["y"]
@@ -344,7 +345,11 @@ def test_standalone_elementwise_ops_by_constants(tmp_path, op, k):
     m = _conv_then([h.make_node("Add", ["c", "c"], ["a"]), node], extra_inits=inits)
     q = _qdq(m, tmp_path)
     ig = lower_qdq(q)
-    assert [n.op for n in ig.nodes][-1] == ("lut" if op == "Clip" else "dwconv2d")
+    last = ig.nodes[-1]     # Clip: a table, or one fused into the convolution's output stage
+    if op == "Clip":
+        assert last.op == "lut" or (last.op == "conv2d" and "out_lut" in last.params)
+    else:
+        assert last.op == "dwconv2d"
     x = _frames(1)[0]
     got = run_oracle(ig, x)["y"]
     y = ig.tensors["y"]

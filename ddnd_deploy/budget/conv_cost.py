@@ -1,8 +1,9 @@
 """Cycles of the im2col convolution kernel (conv2d, pointwise) of one tiled layer, tile by tile.
 
 The kernel (``ddnd_conv2d_*_body`` in ddnd_kernels_fast.h) cuts each tile's output pixels into
-pairs and gives every core a run of pairs (``ddnd_split``): a tile takes as long as the core
-with the most pairs, and the layer is the sum of its tiles. For each of its pixels that core
+pairs and gives every core a run of pairs (``ddnd_split``), or, when the tile has fewer pairs
+than cores, a run of single pixels (a lone pixel takes a pair's dot products): a tile takes as
+long as the busiest core, and the layer is the sum of its tiles. For each of its pixels that core
 
 - builds the pixel's im2col column of ``k_pad`` bytes (K = cin kh kw rounded up to KALIGN):
   a window inside the image by an unrolled copy, one that crosses the image's edge (zero or
@@ -54,13 +55,17 @@ def im2col_work(node, tensors, tiles, cores: int) -> dict[str, float] | None:
     work = dict.fromkeys(("macs", *COST_KEYS), 0.0)
     for c0, c1, r0, r1 in tiles.tiles():
         px = (r1 - r0) * wo
-        n = min(2 * math.ceil(math.ceil(px / 2) / cores), px)        # the busiest core's pixels
+        if math.ceil(px / 2) >= cores:      # runs of pairs: the busiest core's pixels
+            n = n_dot = min(2 * math.ceil(math.ceil(px / 2) / cores), px)
+        else:                               # single pixels; a lone one takes a pair's dot products
+            n = math.ceil(px / cores)
+            n_dot = 2 * math.ceil(n / 2)
         rows_in = sum(_inside(o, sh, pads[0], dh * (kh - 1) + 1, hi) for o in range(r0, r1))
         edge = 1.0 - rows_in * cols_in / px
         ch = c1 - c0
         blocks = ch // 4 * 4
-        work["macs"] += n * k_pad * blocks
-        work["tail_mac"] += n * k_pad * (ch - blocks)
+        work["macs"] += n_dot * k_pad * blocks
+        work["tail_mac"] += n_dot * k_pad * (ch - blocks)
         work["im2col_byte"] += n * (1.0 - edge) * k_pad
         work["border_byte"] += n * edge * k
         work["output"] += n * ch

@@ -203,3 +203,53 @@ def fuse_reflect_pads(graph: IntGraph) -> IntGraph:
         fused[id(conv)] = new
         dropped.add(id(pad))
     return _rebuilt(graph, fused, dropped)
+
+
+# ---- uint8 inputs of the fast kernels made int8 ------------------------------------------
+
+def _signed_fast(node: IntNode, graph: IntGraph, tensor: str, signed) -> bool:
+    """Whether ``node`` takes the int8 fast kernel once its input ``tensor`` is ``signed``."""
+    if node.op not in FUSABLE or node.inputs[0] != tensor:
+        return False
+    return int8_fast_kernel(node, replace(graph, tensors={**graph.tensors, tensor: signed}))
+
+
+def signed_inputs(graph: IntGraph) -> IntGraph:
+    """The uint8 tensors a convolution or weight matmul reads, as int8: q - 128 with zero point
+    zp - 128 is the same real value, so every sum w (x - zp) the layer makes is the same integer
+    and so are its outputs, but the layer takes the int8 fast kernel (ddnd_kernels_fast.h) instead
+    of the generic one. A table that writes the tensor and has no other reader is shifted in place
+    (its entries - 128); any other uint8 tensor (the image itself) gets a table q -> q - 128 before
+    the layers that read it, one pass over it."""
+    t = graph.tensors
+    producer = {o: n for n in graph.nodes for o in n.outputs}
+    nodes, tensors = list(graph.nodes), dict(t)
+    for name, x in t.items():
+        if x.dtype != "uint8" or name in graph.outputs:
+            continue
+        signed = replace(x, dtype="int8", zero_point=int(x.zero_point) - 128)
+        users = [n for n in nodes if name in n.inputs]
+        fast = [n for n in users if _signed_fast(n, graph, name, signed)]
+        if not fast:
+            continue
+        table_node = producer.get(name)
+        if (len(fast) == len(users) and table_node is not None and table_node.op == "lut"
+                and name not in graph.inputs):
+            table = (np.asarray(table_node.params["lut"]).astype(np.int16) - 128).astype(np.int8)
+            nodes[nodes.index(table_node)] = IntNode(table_node.name, "lut", list(table_node.inputs),
+                                                     [name], dict(table_node.attrs), {"lut": table},
+                                                     table_node.macs)
+            tensors[name] = signed
+            continue
+        s_name = name + "_s8"
+        if s_name in tensors:
+            continue
+        tensors[s_name] = replace(signed, name=s_name)
+        shift = IntNode(s_name, "lut", [name], [s_name], {"in_min": 0},
+                        {"lut": (np.arange(256, dtype=np.int16) - 128).astype(np.int8)})
+        first = min(nodes.index(n) for n in fast)
+        for n in fast:
+            nodes[nodes.index(n)] = IntNode(n.name, n.op, [s_name, *n.inputs[1:]], list(n.outputs),
+                                            dict(n.attrs), dict(n.params), n.macs)
+        nodes.insert(first, shift)
+    return replace(graph, nodes=nodes, tensors=tensors)

@@ -35,7 +35,7 @@ from ddnd_deploy.onnx_static import evaluate_node, infer_shapes, shape_slice, st
 from ddnd_deploy.intops.fixedpoint import DEFAULT_ROUNDING, ROUNDINGS, check_rounding
 from ddnd_deploy.intops.intgraph import IntGraph, TensorInfo
 from ddnd_deploy.quant import lower_ops
-from ddnd_deploy.quant.fold_tables import fold_tables, fuse_output_tables, fuse_reflect_pads
+from ddnd_deploy.quant.fold_tables import fold_tables, fuse_output_tables, fuse_reflect_pads, signed_inputs
 from ddnd_deploy.quant.lower_tables import SHAPE_OPS
 
 ONNX_DTYPES = {onnx.TensorProto.INT8: "int8", onnx.TensorProto.UINT8: "uint8",
@@ -261,7 +261,7 @@ def lower_qdq(model: str | Path | onnx.ModelProto, rounding: str | None = None,
               "input_dtype": "uint8", "input_scale": 1.0 / 255.0,
               "producer": model.producer_name},
         rounding=rounding)
-    return fuse_output_tables(fuse_reflect_pads(fold_tables(graph))) if fuse else graph
+    return fuse_output_tables(fuse_reflect_pads(signed_inputs(fold_tables(graph)))) if fuse else graph
 
 
 def check_lowerable(qm: QDQModel) -> None:

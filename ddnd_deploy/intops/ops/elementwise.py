@@ -44,7 +44,8 @@ class Lut(FlatTiles, OpSpec):
     kernels = (
         CKernel.of("ddnd_lut(const void *x, const void *table, int32_t in_min, int32_t x_dtype, int32_t n, "
                    f"void *y, int32_t y_dtype, {_N})"),
-        CKernel.of(f"ddnd_lut_s8_y8(const int8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y, {_N})"))
+        CKernel.of(f"ddnd_lut_s8_y8(const int8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y, {_N})"),
+        CKernel.of(f"ddnd_lut_u8_y8(const uint8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y, {_N})"))
 
     def per_element(self, node):
         return True
@@ -58,6 +59,8 @@ class Lut(FlatTiles, OpSpec):
         v = dict(x=In(0), table=Const("lut", table, yi.dtype), in_min=node.attrs["in_min"], n=prod(xi.shape))
         if (xi.dtype, yi.dtype) == ("int8", "int8"):
             return self.call("ddnd_lut_s8_y8", **v)
+        if (xi.dtype, yi.dtype) == ("uint8", "int8"):
+            return self.call("ddnd_lut_u8_y8", **v)
         return self.call("ddnd_lut", **v, x_dtype=DTYPE_CODE[xi.dtype], y_dtype=DTYPE_CODE[yi.dtype])
 
     def cases(self, rng):

@@ -288,6 +288,7 @@ static inline int32_t ddnd_requantize_gap8(int64_t acc, int32_t m, int32_t shift
  *   ddnd_requantize  requantize an int64 accumulator, + output zero point, saturated
  *                    (fixedpoint.requantize);
  *   ddnd_rq_apply    the same with the constants made once (ddnd_rq_make): the per-channel form;
+ *   ddnd_rq_usual_m  whether (m, shift) is the usual multiplier ddnd_rq_fast names, any range;
  *   ddnd_rq_fast     whether a kernel's fast path applies, which inlines ddnd_rq_gap8 for the usual
  *                    multiplier (M < 1/2, not a power of two: shift in [-31, -2], m != 2^30) on a
  *                    two's-complement range [-(qmax + 1), qmax]; never in an ort build, where the
@@ -310,6 +311,12 @@ static inline int32_t ddnd_rq_fast(int32_t m, int32_t shift, int32_t qmin, int32
     (void)m, (void)shift, (void)qmin, (void)qmax;
     return 0;
 }
+
+static inline int32_t ddnd_rq_usual_m(int32_t m, int32_t shift)
+{
+    (void)m, (void)shift;
+    return 0;
+}
 #else
 static inline int32_t ddnd_requantize(int64_t acc, int32_t m, int32_t shift, int32_t zp,
                                       int32_t qmin, int32_t qmax)
@@ -323,9 +330,15 @@ static inline int32_t ddnd_rq_apply(const ddnd_rq_t *q, int32_t acc, int32_t zp,
     return ddnd_rq_apply_gap8(q, acc, zp, qmin, qmax);
 }
 
+/* The usual multiplier alone (any clamp range): ddnd_rq_fast without its range condition. */
+static inline int32_t ddnd_rq_usual_m(int32_t m, int32_t shift)
+{
+    return shift <= -2 && shift >= -31 && m != (int32_t)1 << 30;
+}
+
 static inline int32_t ddnd_rq_fast(int32_t m, int32_t shift, int32_t qmin, int32_t qmax)
 {
-    return shift <= -2 && shift >= -31 && m != (int32_t)1 << 30 && qmin == -qmax - 1;
+    return ddnd_rq_usual_m(m, shift) && qmin == -qmax - 1;
 }
 #endif
 

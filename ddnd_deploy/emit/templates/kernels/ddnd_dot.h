@@ -439,7 +439,58 @@ typedef struct {
     int32_t k_dot;         /* the bytes the dot products run over: DDND_KDOT(k, k_pad) */
     int32_t out_stride;    /* distance in y between consecutive output rows (channels); the
                             * kernels' outputs are L1 tiles or arena tensors, < 2^31 elements */
+    int32_t fast;          /* every row takes the usual multiplier (ddnd_rows_fast) */
 } ddnd_rows_t;
+
+/* Whether every one of the n_out rows takes the usual multiplier (ddnd_rq_usual_m): then the
+ * output stage is the short one for all of them (decided once per call, not per output). */
+DDND_INLINE int32_t ddnd_rows_fast(const ddnd_rows_t *r)
+{
+    int32_t o;
+    for (o = 0; o < r->n_out; ++o) {
+        if (!ddnd_rq_usual_m(r->multiplier[o], r->shift[o])) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* The high word of a * b (one mulh on RISC-V, kept apart from the general path's 64-bit
+ * products so that the compiler does not merge them). */
+DDND_INLINE int32_t ddnd_mulh(int32_t a, int32_t b)
+{
+#if defined(__riscv)
+    int32_t h;
+    __asm__("mulh %0, %1, %2" : "=r"(h) : "r"(a), "r"(b));
+    return h;
+#else
+    return (int32_t)(((int64_t)a * b) >> 32);
+#endif
+}
+
+/* v clamped to [lo, hi]: p.max and p.min on the GAP8. */
+DDND_INLINE int32_t ddnd_clamp(int32_t v, int32_t lo, int32_t hi)
+{
+#if defined(DDND_TARGET_GAP8)
+    __asm__(".insn r 0x33, 6, 0x02, %0, %1, %2" : "=r"(v) : "r"(v), "r"(lo));   /* p.max */
+    __asm__(".insn r 0x33, 4, 0x02, %0, %1, %2" : "=r"(v) : "r"(v), "r"(hi));   /* p.min */
+    return v;
+#else
+    return v < lo ? lo : (v > hi ? hi : v);
+#endif
+}
+
+/* max(v, -(2^31 - 1)): p.max on the GAP8. */
+DDND_INLINE int32_t ddnd_max_lim(int32_t v)
+{
+#if defined(DDND_TARGET_GAP8)
+    int32_t m;
+    __asm__(".insn r 0x33, 6, 0x02, %0, %1, %2" : "=r"(m) : "r"(v), "r"(-DDND_INT32_LIM));
+    return m;
+#else
+    return v < -DDND_INT32_LIM ? -DDND_INT32_LIM : v;
+#endif
+}
 
 /* v clamped to [-(hi + 1), hi]: p.clipr on the GAP8 (one instruction), else two compares. */
 DDND_INLINE int32_t ddnd_clip_sym(int32_t v, int32_t hi)
@@ -456,26 +507,23 @@ DDND_INLINE int32_t ddnd_clip_sym(int32_t v, int32_t hi)
  * yo0 and, when two, yo1 (element offsets in y). out16 and has_lut are constants where this
  * is inlined (ddnd_rows_body), so the store is one instruction. The int32 sum bias_fold + dot
  * is the oracle's accumulator (|acc| < 2^31: the lowering's bound), so it does not overflow. */
-DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int32_t a1,
-                               int32_t two, void *y, int32_t yo0, int32_t yo1, int32_t out16,
-                               int32_t has_lut)
+DDND_INLINE void ddnd_rows_put_q(const ddnd_rows_t *r, int32_t o, int32_t a0, int32_t a1,
+                                 int32_t two, void *y, int32_t yo0, int32_t yo1, int32_t out16,
+                                 int32_t has_lut, int32_t fast_only)
 {
     const int32_t b = r->bias[o];
     int32_t v0, v1;
-    const int32_t m = r->multiplier[o], sh = r->shift[o];
-    if (ddnd_rq_fast(m, sh, r->qmin, r->qmax)) {
+    if (fast_only || r->fast) {
         /* the usual multiplier (M < 1/2, not a power of two): ddnd_rq_make gives lsh = 0
          * (no pre-shift, lim = 2^31 - 1) and rsh = -1 - shift in [1, 30], so ddnd_rq_gap8
          * is y = (mulh(max(acc, -lim), m) + 2^(rsh - 1)) >> rsh: the same operations with
-         * the constants known, an upper clamp of an int32 to 2^31 - 1 being none */
-        const int32_t rsh = -1 - sh, rnd = (int32_t)1 << (rsh - 1);
-        int32_t t0 = b + a0, t1 = b + a1;
-        t0 = t0 < -DDND_INT32_LIM ? -DDND_INT32_LIM : t0;
-        t1 = t1 < -DDND_INT32_LIM ? -DDND_INT32_LIM : t1;
-        v0 = ((int32_t)(((int64_t)t0 * m) >> 32) + rnd) >> rsh;
-        v1 = ((int32_t)(((int64_t)t1 * m) >> 32) + rnd) >> rsh;
-        v0 = ddnd_clip_sym(v0 + r->y_zp, r->qmax);  /* [qmin, qmax] = [-(qmax + 1), qmax] */
-        v1 = ddnd_clip_sym(v1 + r->y_zp, r->qmax);
+         * the constants known, an upper clamp of an int32 to 2^31 - 1 being none; then + zp
+         * and the clamp to [qmin, qmax] (a fused ReLU's range or the type's) */
+        const int32_t m = r->multiplier[o], rsh = -1 - r->shift[o], rnd = (int32_t)1 << (rsh - 1);
+        v0 = (ddnd_mulh(ddnd_max_lim(b + a0), m) + rnd) >> rsh;
+        v1 = (ddnd_mulh(ddnd_max_lim(b + a1), m) + rnd) >> rsh;
+        v0 = ddnd_clamp(v0 + r->y_zp, r->qmin, r->qmax);
+        v1 = ddnd_clamp(v1 + r->y_zp, r->qmin, r->qmax);
     } else {
         const ddnd_rq_t q = ddnd_rq_make(r->multiplier[o], r->shift[o]);
         v0 = ddnd_rq_apply(&q, b + a0, r->y_zp, r->qmin, r->qmax);
@@ -497,6 +545,10 @@ DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int3
         }
     }
 }
+
+/* ddnd_rows_put_q for any multiplier (r->fast says whether all are the usual one). */
+#define ddnd_rows_put(r, o, a0, a1, two, y, yo0, yo1, out16, has_lut) \
+    ddnd_rows_put_q((r), (o), (a0), (a1), (two), (y), (yo0), (yo1), (out16), (has_lut), 0)
 
 /* ddnd_rows_apply for one output type and table use (constants once inlined). */
 DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
@@ -529,12 +581,13 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
         if (unroll) {
         /* unrolled, so that s[] stays in registers (the conv loop's own copy only: L2 holds
          * the code; the scalar dot products of other RISC-V cores need those registers) */
-        ddnd_rows_put(&rl, o, s[0], s[4], two, y, y0 + i0, y0 + i1, out16, has_lut);
-        ddnd_rows_put(&rl, o + 1, s[1], s[5], two, y, y0 + st + i0, y0 + st + i1, out16, has_lut);
-        ddnd_rows_put(&rl, o + 2, s[2], s[6], two, y, y0 + 2 * st + i0, y0 + 2 * st + i1, out16,
-                      has_lut);
-        ddnd_rows_put(&rl, o + 3, s[3], s[7], two, y, y0 + 3 * st + i0, y0 + 3 * st + i1, out16,
-                      has_lut);
+        ddnd_rows_put_q(&rl, o, s[0], s[4], two, y, y0 + i0, y0 + i1, out16, has_lut, 1);
+        ddnd_rows_put_q(&rl, o + 1, s[1], s[5], two, y, y0 + st + i0, y0 + st + i1, out16,
+                        has_lut, 1);
+        ddnd_rows_put_q(&rl, o + 2, s[2], s[6], two, y, y0 + 2 * st + i0, y0 + 2 * st + i1,
+                        out16, has_lut, 1);
+        ddnd_rows_put_q(&rl, o + 3, s[3], s[7], two, y, y0 + 3 * st + i0, y0 + 3 * st + i1,
+                        out16, has_lut, 1);
             continue;
         }
 #endif

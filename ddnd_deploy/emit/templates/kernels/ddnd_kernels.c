@@ -332,6 +332,29 @@ void ddnd_lut_s8_y8(const int8_t *x, const int8_t *table, int32_t in_min, int32_
     }
 }
 
+void ddnd_lut_u8_y8(const uint8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y,
+                    int32_t core, int32_t n_cores)
+{
+    /* A table over every uint8 value (in_min 0: the camera pixel's first table), four elements
+     * a step, every load before the stores. */
+    int32_t i, begin, end;
+    if (in_min != 0) {
+        lut_body(x, table, in_min, DDND_UINT8, n, y, DDND_INT8, core, n_cores);
+        return;
+    }
+    ddnd_share(n, 4, core, n_cores, &begin, &end);
+    for (i = begin; i + 4 <= end; i += 4) {
+        const int8_t v0 = table[x[i]], v1 = table[x[i + 1]], v2 = table[x[i + 2]], v3 = table[x[i + 3]];
+        y[i] = v0;
+        y[i + 1] = v1;
+        y[i + 2] = v2;
+        y[i + 3] = v3;
+    }
+    for (; i < end; ++i) {
+        y[i] = table[x[i]];
+    }
+}
+
 DDND_BODY void lut_steps_body(const void *x, const int16_t *thresholds, int32_t n_steps,
                               int32_t y0, int32_t x_dtype, int32_t n, void *y, int32_t y_dtype,
                               int32_t core, int32_t n_cores)
@@ -822,13 +845,77 @@ void ddnd_maxpool(const void *x, int32_t kh, int32_t kw, int32_t stride_h, int32
                  core, n_cores);
 }
 
+static inline int32_t ddnd_max32(int32_t a, int32_t b)
+{
+#if defined(DDND_TARGET_GAP8)
+    int32_t m;
+    __asm__(".insn r 0x33, 6, 0x02, %0, %1, %2" : "=r"(m) : "r"(a), "r"(b));   /* p.max */
+    return m;
+#else
+    return a > b ? a : b;
+#endif
+}
+
+/* The largest of the window rows [y0, y0 + n) x columns [x0, x0 + kw) of an int8 plane. */
+static inline int32_t ddnd_window_max_s8(const int8_t *p, int32_t w, int32_t n, int32_t kw)
+{
+    int32_t m = p[0], ky, kx;
+    for (ky = 0; ky < n; ++ky, p += w) {
+        for (kx = 0; kx < kw; ++kx) {
+            m = ddnd_max32(m, p[kx]);
+        }
+    }
+    return m;
+}
+
+/* int8 max pool. Core's share: output rows (channel, row) in order; per row the window's rows
+ * clipped once, the interior columns without bounds checks (2x2 stride 2 by pairs of bytes),
+ * the border ones through the generic body's rule (padded taps ignored). */
 void ddnd_maxpool_s8(const int8_t *x, int32_t kh, int32_t kw, int32_t stride_h,
                      int32_t stride_w, int32_t pad_t, int32_t pad_l, int32_t pad_b,
                      int32_t pad_r, int32_t c, int32_t h, int32_t w, int8_t *y, int32_t core,
                      int32_t n_cores)
 {
-    maxpool_body(x, kh, kw, stride_h, stride_w, pad_t, pad_l, pad_b, pad_r, DDND_INT8, c, h, w,
-                 y, core, n_cores);
+    const int32_t ho = (h + pad_t + pad_b - kh) / stride_h + 1;
+    const int32_t wo = (w + pad_l + pad_r - kw) / stride_w + 1;
+    /* interior columns: ix0 = ox * stride_w - pad_l >= 0 and ix0 + kw <= w */
+    int32_t ox_lo = (pad_l + stride_w - 1) / stride_w;
+    int32_t ox_hi = w >= kw ? (w - kw + pad_l) / stride_w + 1 : 0;
+    int32_t begin, end, r;
+    ox_lo = ox_lo < wo ? ox_lo : wo;
+    ox_hi = ox_hi < wo ? ox_hi : wo;
+    ox_hi = ox_hi > ox_lo ? ox_hi : ox_lo;
+    ddnd_share(c * ho, 1, core, n_cores, &begin, &end);
+    for (r = begin; r < end; ++r) {
+        const int32_t ch = r / ho, oy = r - ch * ho, iy0 = oy * stride_h - pad_t;
+        const int32_t ky0 = iy0 < 0 ? -iy0 : 0, ky1 = iy0 + kh > h ? h - iy0 : kh;
+        const int8_t *rows = x + ((int64_t)ch * h + iy0 + ky0) * w;
+        const int32_t n = ky1 - ky0;
+        int8_t *yr = y + (int64_t)r * wo;
+        int32_t ox;
+        for (ox = 0; ox < wo; ++ox) {
+            if (ox == ox_lo) {
+                const int8_t *p = rows + ox_lo * stride_w - pad_l;
+                if (kh == 2 && kw == 2 && stride_w == 2 && n == 2) {
+                    for (; ox < ox_hi; ++ox, p += 2) {
+                        yr[ox] = (int8_t)ddnd_max32(ddnd_max32(p[0], p[1]), ddnd_max32(p[w], p[w + 1]));
+                    }
+                } else {
+                    for (; ox < ox_hi; ++ox, p += stride_w) {
+                        yr[ox] = (int8_t)ddnd_window_max_s8(p, w, n, kw);
+                    }
+                }
+                if (ox == wo) {
+                    break;
+                }
+            }
+            {
+                const int32_t ix0 = ox * stride_w - pad_l;
+                const int32_t kx0 = ix0 < 0 ? -ix0 : 0, kx1 = ix0 + kw > w ? w - ix0 : kw;
+                yr[ox] = (int8_t)ddnd_window_max_s8(rows + ix0 + kx0, w, n, kx1 - kx0);
+            }
+        }
+    }
 }
 
 /* ---- row-wise (core's share: ddnd_share_rows) -------------------------------------------- */

@@ -119,6 +119,8 @@ void ddnd_lut(const void *x, const void *table, int32_t in_min,
               int32_t n_cores);
 void ddnd_lut_s8_y8(const int8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y,
                     int32_t core, int32_t n_cores);
+void ddnd_lut_u8_y8(const uint8_t *x, const int8_t *table, int32_t in_min, int32_t n, int8_t *y,
+                    int32_t core, int32_t n_cores);
 
 /* A monotone 16-bit-input table kept as its n_steps sorted thresholds (see intops/kernels.py
  * lut_steps): y = y0 + number of thresholds <= x. */

@@ -39,6 +39,35 @@ static inline void ddnd_im2col3_pair(const int8_t *x, int32_t cin, int32_t h, in
     const int8_t *r0 = x + (int64_t)iy0 * w + ix0, *r1 = r0 + w, *r2 = r1 + w;
     int8_t *p = c0, *q = c1;
     int32_t ci;
+#if defined(DDND_TARGET_GAP8)
+    /* The GAP8 loads and stores words at any alignment: each window row of each column one
+     * word read and one written, whose fourth byte is the next row's first and is written again
+     * after it (every column whole before the other's); the last channel by bytes below, so
+     * that nothing lands past a column. A word read takes one byte past the pair's windows,
+     * inside the next channel's plane. */
+    if (cin > 1) {
+        typedef uint32_t __attribute__((may_alias)) ddnd_w32;
+        int32_t col;
+        for (col = 0; col < 2; ++col) {
+            const int8_t *a = col ? r0 + sx : r0;
+            int8_t *d = col ? q : p;
+            for (ci = 0; ci < cin - 1; ++ci, a += plane, d += 9) {
+                const uint32_t u0 = *(const ddnd_w32 *)(const void *)a;
+                const uint32_t u1 = *(const ddnd_w32 *)(const void *)(a + w);
+                const uint32_t u2 = *(const ddnd_w32 *)(const void *)(a + 2 * w);
+                *(ddnd_w32 *)(void *)d = u0;
+                *(ddnd_w32 *)(void *)(d + 3) = u1;
+                *(ddnd_w32 *)(void *)(d + 6) = u2;
+            }
+        }
+        r0 += (cin - 1) * plane;
+        r1 += (cin - 1) * plane;
+        r2 += (cin - 1) * plane;
+        p += 9 * (cin - 1);
+        q += 9 * (cin - 1);
+        cin = 1;
+    }
+#endif
     if (sx == 1) {
         for (ci = 0; ci < cin; ++ci, r0 += plane, r1 += plane, r2 += plane, p += 9, q += 9) {
             int8_t a = r0[0], b = r0[1], c = r0[2], d = r0[3];
@@ -132,9 +161,9 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
             }
             ox[kx] = ix >= 0 && ix < w ? ix : -1;
         }
-#if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
+#if defined(DDND_DOT_BY4) || defined(DDND_TARGET_GAP8)
         if (kh == 3 && kw == 3) {
-            /* rv32imc: the nine taps' offsets (-1: x_zp) in registers, one step a channel */
+            /* RISC-V: the nine taps' offsets (-1: x_zp) in registers, one step a channel */
             const int32_t o0 = oy[0] >= 0 && ox[0] >= 0 ? oy[0] + ox[0] : -1;
             const int32_t o1 = oy[0] >= 0 && ox[1] >= 0 ? oy[0] + ox[1] : -1;
             const int32_t o2 = oy[0] >= 0 && ox[2] >= 0 ? oy[0] + ox[2] : -1;
@@ -270,11 +299,18 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     r.qmax = qmax;
     r.lut = lut != NULL ? lut - qmin : NULL; /* the table's entry for v = 0 */
     r.out_stride = ho * wo;
+    r.fast = ddnd_rows_fast(&r);
     /* the core's share: a run of output pixel pairs in raster order (pairs may straddle two
      * rows), so that every core has work even when a tile holds a single output row */
-    ddnd_split((int32_t)((r.out_stride + 1) / 2), core, n_cores, &p_begin, &p_end);
-    p_begin *= 2;
-    p_end = 2 * p_end < r.out_stride ? 2 * p_end : (int32_t)r.out_stride;
+    if ((r.out_stride + 1) / 2 >= n_cores) {
+        ddnd_split((int32_t)((r.out_stride + 1) / 2), core, n_cores, &p_begin, &p_end);
+        p_begin *= 2;
+        p_end = 2 * p_end < r.out_stride ? 2 * p_end : (int32_t)r.out_stride;
+    } else {
+        /* fewer pairs than cores: single pixels, so that more cores share the tile and no core
+         * takes a border window beside another pixel */
+        ddnd_split((int32_t)r.out_stride, core, n_cores, &p_begin, &p_end);
+    }
     oy = p_begin / wo;
     ox = p_begin % wo;
 #if defined(__riscv)
@@ -325,7 +361,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
             }
         }
         /* one call site: the rows step is inlined here once per kernel variant */
-        if (inline_rows) {
+        if (inline_rows && r.fast) {   /* the inlined copy has the usual multiplier's stage only */
             DDND_CONV_ROWS(&r, c0, i1 >= 0 ? c1 : c0, y, i, i1, out16, has_lut);
         } else {
             ddnd_rows_apply(&r, c0, i1 >= 0 ? c1 : c0, y, i, i1, out16);
@@ -417,8 +453,7 @@ static inline int32_t ddnd_wdot(int32_t acc, uint32_t a, uint32_t b)
 DDND_INLINE int32_t ddnd_rq_usual(int32_t t, int32_t m, int32_t rsh, int32_t rnd, int32_t zp,
                                   int32_t qmax)
 {
-    t = t < -DDND_INT32_LIM ? -DDND_INT32_LIM : t;
-    t = ((int32_t)(((int64_t)t * m) >> 32) + rnd) >> rsh;
+    t = (ddnd_mulh(ddnd_max_lim(t), m) + rnd) >> rsh;
     return ddnd_clip_sym(t + zp, qmax);
 }
 
@@ -602,6 +637,7 @@ DDND_INLINE void ddnd_matmul_s8_body(const int8_t *a, const int8_t *weight_t,
     r.qmax = qmax;
     r.lut = lut != NULL ? lut - qmin : NULL; /* the table's entry for v = 0 */
     r.out_stride = 1;
+    r.fast = ddnd_rows_fast(&r);
     ddnd_split(rows, core, n_cores, &begin, &end);
     for (row = begin; row < end; row += 2) {
         const int8_t *c0 = ddnd_padded_row(a, row, k, k_pad, scratch);
