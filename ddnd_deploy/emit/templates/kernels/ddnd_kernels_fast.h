@@ -258,7 +258,7 @@ static inline void ddnd_dot3x3_pair(const int8_t *win, int64_t plane, int32_t w,
  * the GAP8 (the output stage's constants and stores the loop's own; one call site, so one
  * copy per kernel variant in L2), the one shared copy elsewhere (shorter code; on scalar
  * RISC-V the inlined form spills registers). */
-#if defined(DDND_TARGET_GAP8)
+#if defined(DDND_TARGET_GAP8) || defined(__x86_64__)
 #define DDND_CONV_ROWS(r, c0, c1, y, i0, i1, out16, has_lut) \
     ddnd_rows_body((r), (c0), (c1), (y), (i0), (i1), (out16), (has_lut), 1)
 #else
