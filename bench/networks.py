@@ -23,7 +23,8 @@ tests/test_networks.py and bench/networks_table.py take through quantize, budget
 - ``fastdepth``: a FastDepth-style encoder-decoder: a MobileNetV1 0.25 encoder (stride 32) and
   five NNConv5 decoder stages (5x5 depthwise, BN, ReLU, pointwise, BN, ReLU, a x2 upsample), the
   encoder's stride-2, -4 and -8 maps added to the decoder's (FastDepth's additive skips), a 1x1
-  conv to one depth channel with ReLU. 128x128 in, 128x128 out. The upsample is bilinear.
+  conv to one depth channel with ReLU. 128x128 in, 128x128 out. The upsample is nearest, as
+  FastDepth's NNConv5.
 
 Every network takes one grey channel (the AI-deck camera's). BatchNorm statistics are drawn away
 from the identity (so folding them matters).
@@ -223,7 +224,7 @@ class FastDepth(nn.Module):
             if i in (0, 2, 4):          # stride 2 (c(64)), 4 (c(128)), 8 (c(256)): FastDepth's skips
                 skips.append(x)
         for i, layer in enumerate(self.dec):
-            x = F.interpolate(layer(x), scale_factor=2, mode="bilinear", align_corners=False)
+            x = F.interpolate(layer(x), scale_factor=2, mode="nearest")
             if i in (1, 2, 3):          # c(256) at stride 8, c(128) at stride 4, c(64) at stride 2
                 x = x + skips[3 - i]
         return self.head(x)
@@ -259,7 +260,7 @@ ARCHS: tuple[Arch, ...] = (
     Arch("resnet8", "ResNet-8", ResNet8, (("classes", 10),), (1, 1, 32, 32), ("logits",), 17,
          frozenset({"conv2d", "add", "avgpool", "pointwise"}), 2),
     Arch("fastdepth", "FastDepth-style enc-dec", FastDepth, (("alpha", 0.25),), (1, 1, 128, 128), ("depth",), 17,
-         frozenset({"conv2d", "dwconv2d", "pointwise", "add", "upsample2x"}), 5),
+         frozenset({"conv2d", "dwconv2d", "pointwise", "add", "upsample_nearest"}), 5),
 )
 BY_NAME = {a.name: a for a in ARCHS}
 

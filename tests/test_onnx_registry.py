@@ -417,3 +417,54 @@ def test_a_standalone_batch_norm_is_a_per_channel_affine(tmp_path):
     want = session(q).run(None, {"image": (x / 255.0).astype(np.float32)[None, None]})[0]
     assert np.abs(y.scale * (got.astype(np.float64) - y.zero_point) - want).max() <= 1.01 * y.scale
     _against_float(m, ig, lsb=2)
+
+
+# ---- Resize nearest by integer factors --------------------------------------------------------------
+
+def _nearest(scales, ctm="asymmetric", nearest_mode="floor", conv_after=True):
+    """conv -> Resize nearest (scales of H and W) [-> conv]: the model and its output shape."""
+    sh, sw = scales
+    rs = h.make_node("Resize", ["c", "", "sc"], ["r" if conv_after else "y"], mode="nearest",
+                     coordinate_transformation_mode=ctm, nearest_mode=nearest_mode)
+    inits = {"sc": np.array([1, 1, sh, sw], np.float32)}
+    nodes = [rs]
+    shape = (1, 4, 12 * sh, 14 * sw)
+    if conv_after:
+        rng = np.random.default_rng(4)
+        inits.update(w2=rng.standard_normal((2, 4, 3, 3)) * 0.3, b2=rng.standard_normal(2) * 0.1)
+        nodes.append(h.make_node("Conv", ["r", "w2", "b2"], ["y"], kernel_shape=[3, 3], pads=[1, 1, 1, 1]))
+        shape = (1, 2, *shape[2:])
+    return _conv_then(nodes, out_shape=shape, extra_inits=inits), shape
+
+
+@pytest.mark.parametrize("scales", [(2, 2), (3, 1), (2, 4)])
+def test_nearest_resize_by_integer_factors_copies_codes(tmp_path, scales):
+    """A nearest Resize lowers to upsample_nearest, which repeats the input's codes: the integer
+    graph gives ONNX Runtime's QDQ output exactly where the Resize is the output, and the chain
+    through a conv after it within an LSB of the float model."""
+    m, _ = _nearest(scales, conv_after=False)
+    q = _qdq(m, tmp_path)
+    ig = lower_qdq(q)
+    assert [n.op for n in ig.nodes][-1] == "upsample_nearest"
+    x = _frames(1)[0]
+    got = run_oracle(ig, x)["y"]
+    y = ig.tensors["y"]
+    want = session(q).run(None, {"image": (x / 255.0).astype(np.float32)[None, None]})[0]
+    assert np.array_equal(np.rint(want.astype(np.float64) / y.scale).astype(np.int64) + y.zero_point, got)
+    m2, _ = _nearest(scales)
+    ig2 = lower_qdq(_qdq(m2, tmp_path))
+    assert "upsample_nearest" in [n.op for n in ig2.nodes]
+    _against_float(m2, ig2, lsb=4)
+
+
+@pytest.mark.parametrize("ctm,mode", [("half_pixel", "floor"), ("asymmetric", "round_prefer_floor")])
+def test_a_nearest_resize_of_other_coordinates_is_refused(tmp_path, cli_run, ctm, mode):
+    m, _ = _nearest((2, 2), ctm=ctm, nearest_mode=mode)
+    path = tmp_path / "m.onnx"
+    path.write_bytes(m.SerializeToString())
+    calib = tmp_path / "calib"
+    calib.mkdir()
+    cv2.imwrite(str(calib / "f.png"), _frames(1)[0])
+    line = one_line(cli_run("quantize", path, "--calib", calib, "--no-adaround"), 2)
+    assert "Resize" in line and "nearest" in line and "asymmetric" in line
+    assert not (tmp_path / "m.int8.onnx").exists()

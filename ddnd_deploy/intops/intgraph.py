@@ -45,6 +45,8 @@ concat         [x0, x1, ...]; attrs axis; params multiplier/shift per input. ort
 upsample2x     [x]; bilinear x2, half-pixel. ort: in_mant, out_mant, exp (1): float32
                emulation (in_table int64 with attrs in_min: ELU values before the Resize).
                gap8: multiplier/shift (1) of s_x / (16 s_y) (in_table int32, on its own scale)
+upsample_nearest  [x]; attrs scale (sh, sw): nearest x sh, x sw (codes copied; the output keeps
+               x's type, scale and zero point)
 pad_reflect    [x]; attrs pads (t,l,b,r)
 avgpool        [x]; attrs kernel_shape, stride, pads, count_include_pad; multiplier/shift
 maxpool        [x]; attrs kernel_shape, stride, pads (padded taps ignored); the output keeps

@@ -16,6 +16,7 @@ from ddnd_deploy.intops.fixedpoint import (INT32_LIM, bit_length, dequantize_int
 from ddnd_deploy.intops.f32ops import f32_bits
 from ddnd_deploy.intops.intgraph import TensorInfo, dtype_range
 from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.ops.movement import resize_factors
 
 # ORT 1.32 runs a LayerNormalization row of C >= 8 floats with MLAS's AVX2 kernel on x86, which
 # the ort form emulates (kernels.layernorm_f32); shorter rows (ORT: another loop), epsilon <= 0
@@ -147,8 +148,18 @@ class OtherHandlers:
 
     def resize(self, node, acts, out, table=None):
         """Bilinear x2 of DQ(x), or with ``table`` = (A, in_min, ex) of the float32 values that
-        elementwise ops before the Resize make of each code (``lower_tables.float32_grid``)."""
+        elementwise ops before the Resize make of each code (``lower_tables.float32_grid``); a
+        nearest Resize copies codes (its output keeps the input's quantization)."""
         x, y = self.t(acts[0]), self.t(out)     # (mode, coordinates, x2: upsample2x's onnx_rules)
+        mode = self.qm.attr(node, "mode", b"nearest")
+        if (mode.decode() if isinstance(mode, bytes) else mode) == "nearest":
+            factors = resize_factors(x.shape, y.shape)
+            if table is not None or factors is None or (x.dtype, x.scale, x.zero_point) != (
+                    y.dtype, y.scale, y.zero_point):
+                raise DDNDError(f"node {node.name!r} (Resize): a nearest Resize runs on its input's codes; "
+                                "supported: the same quantization in and out and integer factors of H and W")
+            self.emit(node.name, "upsample_nearest", acts, [out], {"scale": factors}, {}, 0)
+            return
         attrs = {"scale": 2}
         if self.gap8:
             # one exact integer sum of the four weighted taps (weights k / 16), one requantization

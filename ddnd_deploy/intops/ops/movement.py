@@ -1,4 +1,4 @@
-"""concat, upsample2x, pad_reflect, transpose, reshape, gather: the data-movement ops."""
+"""concat, upsample2x, upsample_nearest, pad_reflect, transpose, reshape, gather: the data-movement ops."""
 
 from __future__ import annotations
 
@@ -294,6 +294,50 @@ class PadReflect(OpSpec):
         return out
 
 
+class UpsampleNearest(OpSpec):
+    """Nearest-neighbour upsampling by integer factors of H and W: codes copied, the input's
+    quantization kept (ONNX Resize nearest, asymmetric coordinates, floor)."""
+
+    op = "upsample_nearest"
+    kind = "movement"
+    lowered_by = ("resize",)
+    kernels = (CKernel.of("ddnd_upsample_nearest(const void *x, int32_t sh, int32_t sw, int32_t dtype, "
+                          f"int32_t planes, int32_t h, int32_t w, void *y, {_N})"),)
+
+    def operands(self, node, graph):     # chunks of whole planes
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        planes = prod(x.shape[:-2])
+        return Geometry([Box(node.inputs[0], planes, x.shape[-2], x.shape[-1] * ITEMSIZE[x.dtype], "chunk", "all")],
+                        Box(node.outputs[0], planes, y.shape[-2], y.shape[-1] * ITEMSIZE[y.dtype], "chunk", "all"),
+                        planes, y.shape[-2], True, False)
+
+    def tile_node(self, node, graph, tile):
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, tile.nc, *x.shape[-2:]))],
+                replace(y, shape=(1, tile.nc, *y.shape[-2:])))
+
+    def run(self, node, graph, env):
+        sh, sw = node.attrs["scale"]
+        return K.upsample_nearest(env[node.inputs[0]], sh, sw)
+
+    def c_call(self, node, graph, ctx):
+        xi = graph.tensors[node.inputs[0]]
+        sh, sw = node.attrs["scale"]
+        return self.call("ddnd_upsample_nearest", x=In(0), sh=sh, sw=sw, dtype=DTYPE_CODE[xi.dtype],
+                         planes=prod(xi.shape[:-2]), h=int(xi.shape[-2]), w=int(xi.shape[-1]))
+
+    def cases(self, rng):
+        out = []
+        for xd, shape, (sh, sw) in (("int8", (1, 3, 4, 5), (2, 2)), ("int16", (1, 2, 3, 3), (2, 3)),
+                                    ("uint8", (1, 1, 2, 7), (3, 1)), ("int8", (1, 2, 5, 1), (1, 4))):
+            x = rand(rng, shape, xd)
+            ysh = (*shape[:2], shape[2] * sh, shape[3] * sw)
+            g = one_node_graph("upsample_nearest", [tensor("x", shape, xd, 3)], tensor("y", ysh, xd, 3),
+                               {"scale": (sh, sw)}, {}, self.rounding)
+            out.append(Case(f"upsample_nearest_{xd}_{sh}x{sw}", g, {"x": x}))
+        return out
+
+
 class Transpose(OpSpec):
     op = "transpose"
     kind = "movement"
@@ -438,21 +482,39 @@ def _pad(v) -> str | None:
     return None
 
 
+def resize_factors(x, y) -> tuple[int, int] | None:
+    """(sh, sw) when y is x upsampled by integer factors of H and W (N and C kept), else None."""
+    if x is None or y is None or len(x) != 4 or len(y) != 4 or tuple(y[:2]) != tuple(x[:2]):
+        return None
+    if any(int(b) % int(a) or int(b) < int(a) for a, b in zip(x[2:], y[2:])):
+        return None
+    return int(y[2]) // int(x[2]), int(y[3]) // int(x[3])
+
+
 def _resize(v) -> str | None:
     mode = v.attr("mode", "nearest")
     ctm = v.attr("coordinate_transformation_mode", "half_pixel")
+    x, y = v.in_shapes[0], v.out_shapes[0]
+    if mode == "nearest":
+        if ctm != "asymmetric" or v.attr("nearest_mode", "round_prefer_floor") != "floor":
+            return (f"nearest with coordinate_transformation_mode {ctm!r} and nearest_mode "
+                    f"{v.attr('nearest_mode', 'round_prefer_floor')!r} is not supported (PyTorch's nearest "
+                    "interpolation gives asymmetric and floor)")
+        if x is not None and y is not None and resize_factors(x, y) is None:
+            return f"resizes {tuple(x)} to {tuple(y)}, not by integer factors of H and W"
+        return None
     if mode != "linear":
         return f"mode {mode!r} is not supported"
     if ctm not in ("half_pixel", "pytorch_half_pixel"):
         return f"coordinate_transformation_mode {ctm!r} is not supported (align_corners=False gives half_pixel)"
-    x, y = v.in_shapes[0], v.out_shapes[0]
     if x is not None and y is not None and (len(x) != 4 or tuple(y) != (*x[:2], 2 * x[2], 2 * x[3])):
         return f"resizes {tuple(x)} to {tuple(y)}, not x2 in H and W"
     return None
 
 
 Upsample2x.onnx_rules = {
-    "Resize": (_resize, "Resize runs as bilinear x2 (mode linear, half_pixel coordinates) of N x C x H x W"),
+    "Resize": (_resize, "Resize runs as bilinear x2 (mode linear, half_pixel coordinates) or nearest by "
+                        "integer factors (asymmetric coordinates, floor) of N x C x H x W"),
 }
 PadReflect.onnx_rules = {
     "Pad": (_pad, "Pad runs as reflect padding of H and W"),
@@ -462,5 +524,5 @@ Gather.onnx_rules = {
 }
 
 
-SPECS = (Concat(), Upsample2x(), PadReflect(), Transpose(), Reshape(), Gather())
+SPECS = (Concat(), Upsample2x(), UpsampleNearest(), PadReflect(), Transpose(), Reshape(), Gather())
 ORT_SPECS = (Upsample2xOrt(),)   # the ort forms that differ (registry.py derives the others)

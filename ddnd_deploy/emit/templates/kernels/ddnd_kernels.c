@@ -743,6 +743,48 @@ void ddnd_pad_reflect_b8(const void *x, int32_t pad_t, int32_t pad_l, int32_t pa
     pad_reflect_body(x, pad_t, pad_l, pad_b, pad_r, DDND_INT8, planes, h, w, y, core, n_cores);
 }
 
+/* Nearest-neighbour upsampling of planes x h x w by sh, sw (kernels.upsample_nearest); y has
+ * x's type. Core's share: output rows (plane, row), each built from its input row: every input
+ * element repeated sw times (bytes by a run of stores, wider types element by element). */
+void ddnd_upsample_nearest(const void *x, int32_t sh, int32_t sw, int32_t dtype, int32_t planes,
+                           int32_t h, int32_t w, void *y, int32_t core, int32_t n_cores)
+{
+    const int32_t ho = h * sh, wo = w * sw, eb = dtype_bytes(dtype);
+    int32_t begin, end, row;
+    ddnd_share(planes * ho, 1, core, n_cores, &begin, &end);
+    for (row = begin; row < end; ++row) {
+        const int32_t p = row / ho, iy = (row - p * ho) / sh;
+        const int64_t src = ((int64_t)p * h + iy) * w;
+        const int64_t dst = (int64_t)row * wo;
+        int32_t ix, k;
+        if (eb == 1) {
+            const uint8_t *xr = (const uint8_t *)x + src;
+            uint8_t *yr = (uint8_t *)y + dst;
+            if (sw == 2) {
+                for (ix = 0; ix < w; ++ix) {
+                    const uint8_t v = xr[ix];
+                    yr[2 * ix] = v;
+                    yr[2 * ix + 1] = v;
+                }
+            } else {
+                for (ix = 0; ix < w; ++ix) {
+                    const uint8_t v = xr[ix];
+                    for (k = 0; k < sw; ++k) {
+                        yr[ix * sw + k] = v;
+                    }
+                }
+            }
+        } else {
+            for (ix = 0; ix < w; ++ix) {
+                const int32_t v = ld(x, dtype, src + ix);
+                for (k = 0; k < sw; ++k) {
+                    st(y, dtype, dst + ix * sw + k, v);
+                }
+            }
+        }
+    }
+}
+
 DDND_BODY void avgpool_body(const void *x, int32_t x_zp, int32_t kh, int32_t kw,
                             int32_t stride_h, int32_t stride_w, int32_t pad_t, int32_t pad_l,
                             int32_t pad_b, int32_t pad_r, int32_t multiplier, int32_t shift,

@@ -205,6 +205,9 @@ void ddnd_upsample2x_table_rows(const void *x, const int64_t *table, int32_t in_
                                 int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
                                 int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype);
 
+/* Nearest-neighbour upsampling of planes x h x w by integer factors sh, sw; y has x's type. */
+void ddnd_upsample_nearest(const void *x, int32_t sh, int32_t sw, int32_t dtype, int32_t planes,
+                           int32_t h, int32_t w, void *y, int32_t core, int32_t n_cores);
 /* Reflection padding of planes x h x w; y has the same type as x (_b8: any 8-bit type). */
 void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
                       int32_t pad_r, int32_t dtype, int32_t planes, int32_t h, int32_t w,
