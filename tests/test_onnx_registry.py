@@ -468,3 +468,41 @@ def test_a_nearest_resize_of_other_coordinates_is_refused(tmp_path, cli_run, ctm
     line = one_line(cli_run("quantize", path, "--calib", calib, "--no-adaround"), 2)
     assert "Resize" in line and "nearest" in line and "asymmetric" in line
     assert not (tmp_path / "m.int8.onnx").exists()
+
+
+# ---- Slice of an activation ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("axis,start,end", [(1, 1, 3), (2, 2, -3), (3, 0, 7), (-1, 5, 100)])
+def test_a_slice_of_an_activation_copies_codes(tmp_path, axis, start, end):
+    """conv -> Slice (one axis, step 1, constant bounds, ONNX's clipping) -> Relu: the slice
+    lowers to the slice op, whose codes are ONNX Runtime's QDQ output where it is the output."""
+    ins = {"st": np.array([start], np.int64), "en": np.array([end], np.int64), "ax": np.array([axis], np.int64)}
+    shape = [1, 4, 12, 14]
+    ax = axis % 4
+    n = shape[ax]
+    lo, hi = (max(0, min(n, v + n if v < 0 else v)) for v in (start, end))
+    shape[ax] = hi - lo
+    m = _conv_then([h.make_node("Slice", ["c", "st", "en", "ax"], ["y"])], out_shape=tuple(shape), extra_inits=ins)
+    q = _qdq(m, tmp_path)
+    ig = lower_qdq(q)
+    assert [n.op for n in ig.nodes][-1] == "slice"
+    x = _frames(1)[0]
+    got = run_oracle(ig, x)["y"]
+    y = ig.tensors["y"]
+    want = session(q).run(None, {"image": (x / 255.0).astype(np.float32)[None, None]})[0]
+    assert got.shape == want.shape == tuple(shape)
+    assert np.array_equal(np.rint(want.astype(np.float64) / y.scale).astype(np.int64) + y.zero_point, got)
+
+
+def test_a_slice_with_a_step_or_of_two_axes_is_refused(tmp_path, cli_run):
+    ins = {"st": np.array([0, 0], np.int64), "en": np.array([2, 6], np.int64), "ax": np.array([1, 2], np.int64)}
+    m = _conv_then([h.make_node("Slice", ["c", "st", "en", "ax"], ["y"], name="sl")], out_shape=(1, 2, 6, 14),
+                   extra_inits=ins)
+    path = tmp_path / "m.onnx"
+    path.write_bytes(m.SerializeToString())
+    calib = tmp_path / "calib"
+    calib.mkdir()
+    cv2.imwrite(str(calib / "f.png"), _frames(1)[0])
+    line = one_line(cli_run("quantize", path, "--calib", calib, "--no-adaround"), 2)
+    assert "'sl'" in line and "Slice" in line and "one axis" in line
+    assert not (tmp_path / "m.int8.onnx").exists()

@@ -47,6 +47,7 @@ upsample2x     [x]; bilinear x2, half-pixel. ort: in_mant, out_mant, exp (1): fl
                gap8: multiplier/shift (1) of s_x / (16 s_y) (in_table int32, on its own scale)
 upsample_nearest  [x]; attrs scale (sh, sw): nearest x sh, x sw (codes copied; the output keeps
                x's type, scale and zero point)
+slice          [x]; attrs axis (1..3), start, end: x[start:end] on that axis (codes copied)
 pad_reflect    [x]; attrs pads (t,l,b,r)
 avgpool        [x]; attrs kernel_shape, stride, pads, count_include_pad; multiplier/shift
 maxpool        [x]; attrs kernel_shape, stride, pads (padded taps ignored); the output keeps

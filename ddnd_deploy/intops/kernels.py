@@ -367,6 +367,12 @@ def upsample2x_gap8(x, x_zp, multiplier, shift, y_zp, qmin, qmax, table=None, in
     acc = tap(y1, x1, wy1, wx1) + tap(y1, x2, wy1, wx2) + tap(y2, x1, wy2, wx1) + tap(y2, x2, wy2, wx2)
     return requantize_gap8(acc, multiplier, shift, y_zp, qmin, qmax)
 
+def slice_axis(x, axis, start, end):
+    """x[start:end] along one axis (step 1): a copy of codes (ONNX Slice)."""
+    x = np.asarray(x)
+    return x[(slice(None),) * axis + (slice(start, end),)].copy()
+
+
 def upsample_nearest(x, sh, sw):
     """Nearest-neighbour upsampling of the last two axes by integer factors: y[.., oy, ox] =
     x[.., oy // sh, ox // sw] (ONNX Resize nearest, asymmetric coordinates, floor)."""

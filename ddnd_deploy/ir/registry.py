@@ -126,6 +126,8 @@ REGISTRY: tuple[OnnxOp, ...] = (
            handler="movement"),
     OnnxOp("Gather", "movement", "constant indices (x[:, i] picks an output)", quant="input",
            lowers_to=("gather",), handler="movement"),
+    OnnxOp("Slice", "movement", "one axis of N x C x H x W other than N, step 1, constant bounds; a copy",
+           quant="input", lowers_to=("slice",), handler="movement"),
     # ---- only inside patterns -----------------------------------------------------------------
     OnnxOp("BatchNormalization", "pattern", "folded into the Conv before it, else a 1x1 depthwise conv", quant="none",
            patterns=("BN",)),
@@ -146,7 +148,7 @@ REGISTRY: tuple[OnnxOp, ...] = (
     OnnxOp("Expand", "pattern", "L2 normalisation", quant="none", patterns=("L2 normalisation",)),
     OnnxOp("Dropout", "pattern", "removed (inference)", quant="none", patterns=("constants",)),
     *(OnnxOp(op, "pattern", "constant subgraphs (folded)", quant="none", patterns=("constants",))
-      for op in ("Constant", "ConstantOfShape", "Shape", "Cast", "Slice", "Range", "Equal", "Where",
+      for op in ("Constant", "ConstantOfShape", "Shape", "Cast", "Range", "Equal", "Where",
                  "Sin", "Cos")),
 )
 

@@ -16,7 +16,7 @@ from ddnd_deploy.intops.fixedpoint import (INT32_LIM, bit_length, dequantize_int
 from ddnd_deploy.intops.f32ops import f32_bits
 from ddnd_deploy.intops.intgraph import TensorInfo, dtype_range
 from ddnd_deploy.intops import kernels as K
-from ddnd_deploy.intops.ops.movement import resize_factors
+from ddnd_deploy.intops.ops.movement import resize_factors, slice_bounds
 
 # ORT 1.32 runs a LayerNormalization row of C >= 8 floats with MLAS's AVX2 kernel on x86, which
 # the ort form emulates (kernels.layernorm_f32); shorter rows (ORT: another loop), epsilon <= 0
@@ -330,6 +330,10 @@ class OtherHandlers:
         if node.op_type == "Transpose":
             perm = qm.attr(node, "perm") or list(range(len(x.shape)))[::-1]
             self.emit(node.name, "transpose", [src], [inner], {"perm": tuple(perm)}, {}, 0)
+        elif node.op_type == "Slice":
+            consts = [None] + [qm.const.get(i) if i else None for i in node.input[1:]]
+            axis, lo, hi = slice_bounds(consts, x.shape)       # a valid Slice (slice's onnx_rules)
+            self.emit(node.name, "slice", [src], [inner], {"axis": axis, "start": lo, "end": hi}, {}, 0)
         elif node.op_type == "Gather":
             idx = qm.const[node.input[1]]     # a constant (gather's onnx_rules)
             axis = int(qm.attr(node, "axis", 0)) % len(x.shape)

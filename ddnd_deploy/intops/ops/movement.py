@@ -1,4 +1,4 @@
-"""concat, upsample2x, upsample_nearest, pad_reflect, transpose, reshape, gather: the data-movement ops."""
+"""concat, upsample2x, upsample_nearest, pad_reflect, slice, transpose, reshape, gather: the data-movement ops."""
 
 from __future__ import annotations
 
@@ -338,6 +338,60 @@ class UpsampleNearest(OpSpec):
         return out
 
 
+class Slice(OpSpec):
+    """x[start:end] along one axis of N x C x H x W other than N (step 1): codes copied, the
+    input's quantization kept (ONNX Slice on an activation)."""
+
+    op = "slice"
+    kind = "movement"
+    lowered_by = ("movement",)
+    kernels = (CKernel.of("ddnd_slice(const void *x, int32_t outer, int32_t n_in, int32_t start, int32_t n_out, "
+                          f"int32_t inner_bytes, void *y, {_N})"),)
+
+    def operands(self, node, graph):
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        xb, yb = x.shape[-1] * ITEMSIZE[x.dtype], y.shape[-1] * ITEMSIZE[y.dtype]
+        if node.attrs["axis"] == 1:      # channels: bands of rows, every channel of each
+            return Geometry([Box(node.inputs[0], x.shape[1], x.shape[2], xb, "all", "same")],
+                            Box(node.outputs[0], y.shape[1], y.shape[2], yb, "all", "same"),
+                            y.shape[1], y.shape[2], False, True)
+        planes = prod(x.shape[:-2])      # rows or columns: chunks of whole planes
+        return Geometry([Box(node.inputs[0], planes, x.shape[-2], xb, "chunk", "all")],
+                        Box(node.outputs[0], planes, y.shape[-2], yb, "chunk", "all"),
+                        planes, y.shape[-2], True, False)
+
+    def tile_node(self, node, graph, tile):
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        if node.attrs["axis"] == 1:
+            return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, x.shape[1], tile.nr, x.shape[3]))],
+                    replace(y, shape=(1, y.shape[1], tile.nr, y.shape[3])))
+        return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, tile.nc, *x.shape[-2:]))],
+                replace(y, shape=(1, tile.nc, *y.shape[-2:])))
+
+    def run(self, node, graph, env):
+        a = node.attrs
+        return K.slice_axis(env[node.inputs[0]], a["axis"], a["start"], a["end"])
+
+    def c_call(self, node, graph, ctx):
+        xi, yi = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        a = node.attrs
+        ax = a["axis"]
+        return self.call("ddnd_slice", x=In(0), outer=prod(xi.shape[:ax]), n_in=int(xi.shape[ax]), start=a["start"],
+                         n_out=int(yi.shape[ax]), inner_bytes=prod(xi.shape[ax + 1:]) * ITEMSIZE[xi.dtype])
+
+    def cases(self, rng):
+        out = []
+        for xd, shape, axis, (s0, s1) in (("int8", (1, 6, 3, 5), 1, (2, 5)), ("int16", (1, 2, 7, 4), 2, (1, 6)),
+                                          ("uint8", (1, 3, 4, 9), 3, (0, 4)), ("int8", (1, 4, 5, 6), 3, (5, 6))):
+            x = rand(rng, shape, xd)
+            ysh = list(shape)
+            ysh[axis] = s1 - s0
+            g = one_node_graph("slice", [tensor("x", shape, xd, 2)], tensor("y", tuple(ysh), xd, 2),
+                               {"axis": axis, "start": s0, "end": s1}, {}, self.rounding)
+            out.append(Case(f"slice_{xd}_axis{axis}_{s0}_{s1}", g, {"x": x}))
+        return out
+
+
 class Transpose(OpSpec):
     op = "transpose"
     kind = "movement"
@@ -462,6 +516,37 @@ class Gather(OpSpec):
 
 # ---- what the lowering supports of the ONNX ops it lowers to these (ir/lowerable.py applies it) ----
 
+def slice_bounds(v_consts, shape) -> tuple[int, int, int] | str:
+    """(axis, start, end) of a Slice of one axis with step 1, its bounds clipped as ONNX does, or
+    what is wrong."""
+    if len(v_consts) < 3 or any(c is None for c in v_consts[1:]):
+        return "starts, ends, axes and steps must be constants"
+    starts, ends = (np.asarray(c).reshape(-1) for c in v_consts[1:3])
+    axes = np.asarray(v_consts[3]).reshape(-1) if len(v_consts) > 3 and v_consts[3] is not None \
+        else np.arange(starts.size)
+    steps = np.asarray(v_consts[4]).reshape(-1) if len(v_consts) > 4 and v_consts[4] is not None \
+        else np.ones(starts.size, np.int64)
+    if shape is None or len(shape) != 4:
+        return "only a Slice of an N x C x H x W tensor is supported"
+    if starts.size != 1 or int(steps[0]) != 1:
+        return "only a Slice of one axis with step 1 is supported"
+    axis = int(axes[0]) % 4
+    if axis == 0:
+        return "a Slice of the batch axis is not supported"
+    n = int(shape[axis])
+    lo, hi = int(starts[0]), int(ends[0])
+    lo = max(0, min(n, lo + n if lo < 0 else lo))
+    hi = max(0, min(n, hi + n if hi < 0 else hi))
+    if hi <= lo:
+        return f"the Slice of axis {axis} is empty"
+    return axis, lo, hi
+
+
+def _slice(v) -> str | None:
+    got = slice_bounds(v.consts, v.in_shapes[0])
+    return got if isinstance(got, str) else None
+
+
 def _gather(v) -> str | None:
     return "the indices must be a constant" if len(v.consts) < 2 or v.consts[1] is None else None
 
@@ -519,10 +604,13 @@ Upsample2x.onnx_rules = {
 PadReflect.onnx_rules = {
     "Pad": (_pad, "Pad runs as reflect padding of H and W"),
 }
+Slice.onnx_rules = {
+    "Slice": (_slice, "Slice runs on one axis of N x C x H x W other than N, step 1, constant bounds"),
+}
 Gather.onnx_rules = {
     "Gather": (_gather, "Gather runs with constant indices"),
 }
 
 
-SPECS = (Concat(), Upsample2x(), UpsampleNearest(), PadReflect(), Transpose(), Reshape(), Gather())
+SPECS = (Concat(), Upsample2x(), UpsampleNearest(), PadReflect(), Slice(), Transpose(), Reshape(), Gather())
 ORT_SPECS = (Upsample2xOrt(),)   # the ort forms that differ (registry.py derives the others)

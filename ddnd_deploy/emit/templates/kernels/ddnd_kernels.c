@@ -743,6 +743,20 @@ void ddnd_pad_reflect_b8(const void *x, int32_t pad_t, int32_t pad_l, int32_t pa
     pad_reflect_body(x, pad_t, pad_l, pad_b, pad_r, DDND_INT8, planes, h, w, y, core, n_cores);
 }
 
+/* x viewed as (outer, n_in, inner_bytes): y = its rows [start, start + n_out) of every outer
+ * index (kernels.slice_axis, any type). Core's share: (outer, row) pairs, each one copy. */
+void ddnd_slice(const void *x, int32_t outer, int32_t n_in, int32_t start, int32_t n_out,
+                int32_t inner_bytes, void *y, int32_t core, int32_t n_cores)
+{
+    int32_t begin, end, i;
+    ddnd_share(outer * n_out, 1, core, n_cores, &begin, &end);
+    for (i = begin; i < end; ++i) {
+        const int32_t o = i / n_out, r = i - o * n_out;
+        ddnd_copy_bytes((uint8_t *)y + (int64_t)i * inner_bytes,
+                        (const uint8_t *)x + ((int64_t)o * n_in + start + r) * inner_bytes, inner_bytes);
+    }
+}
+
 /* Nearest-neighbour upsampling of planes x h x w by sh, sw (kernels.upsample_nearest); y has
  * x's type. Core's share: output rows (plane, row), each built from its input row: every input
  * element repeated sw times (bytes by a run of stores, wider types element by element). */

@@ -205,6 +205,9 @@ void ddnd_upsample2x_table_rows(const void *x, const int64_t *table, int32_t in_
                                 int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
                                 int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype);
 
+/* x as (outer, n_in, inner_bytes): y = rows [start, start + n_out) of each outer index. */
+void ddnd_slice(const void *x, int32_t outer, int32_t n_in, int32_t start, int32_t n_out,
+                int32_t inner_bytes, void *y, int32_t core, int32_t n_cores);
 /* Nearest-neighbour upsampling of planes x h x w by integer factors sh, sw; y has x's type. */
 void ddnd_upsample_nearest(const void *x, int32_t sh, int32_t sw, int32_t dtype, int32_t planes,
                            int32_t h, int32_t w, void *y, int32_t core, int32_t n_cores);
