@@ -275,7 +275,7 @@ def test_malformed_checkpoints_are_one_line(tmp_path, content):
     ("cores = 8 ", "cores = 0 ", "clocks.cores"),
     ("cores = 8 ", "cores = 65 ", "clocks.cores"),
     ("tile_cycles = 400", "tile_cycles = -4", "overhead.tile_cycles"),
-    ("conv = 19.17 ", "conv = nan ", "compute.mac_per_cycle.conv"),
+    ("conv = 19.11 ", "conv = nan ", "compute.mac_per_cycle.conv"),
     ("depthwise = 1.127 ", "depthwise = 0.0 ", "compute.mac_per_cycle.depthwise"),
     ("l3_l2_bytes_per_s = 100_000_000.0", "l3_l2_bytes_per_s = inf", "bandwidth.l3_l2_bytes_per_s"),
     ("[bandwidth]", "[bandwidthx]", "bandwidth.l2_l1_bytes_per_cycle"),

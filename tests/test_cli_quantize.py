@@ -118,8 +118,9 @@ def test_default_student_on_real_frames(tmp_path, oakd_dir, cli_run, monkeypatch
 
 
 def test_a_nearest_resize_is_refused_by_quantize_as_the_lowering_would(setup, cli_run):
-    """What quantize accepts is what the integer lowering runs: a nearest-mode Resize, which the
-    lowering has no kernel for, fails at load with one line naming the node, the op and the mode."""
+    """What quantize accepts is what the integer lowering runs: a nearest-mode Resize of half-pixel
+    coordinates (the lowering runs nearest of asymmetric coordinates only) fails at load with one
+    line naming the node, the op and the coordinates."""
     tmp, _, calib = setup
     rng = np.random.default_rng(0)
     inits = [nh.from_array(rng.standard_normal((4, 1, 3, 3)).astype(np.float32), "w0"),
@@ -134,6 +135,7 @@ def test_a_nearest_resize_is_refused_by_quantize_as_the_lowering_would(setup, cl
     path = tmp / "nearest.onnx"
     onnx.save(h.make_model(g, opset_imports=[h.make_opsetid("", 17)]), path)
     res = cli_run("quantize", path, "--calib", calib)
-    _assert_clean_failure(res, tmp, "node 'up_nearest' (Resize): mode 'nearest' is not supported")
-    assert "bilinear x2" in res.stderr and res.exit_code == 2
+    _assert_clean_failure(res, tmp, "node 'up_nearest' (Resize): nearest with coordinate_transformation_mode "
+                                    "'half_pixel'")
+    assert "bilinear x2" in res.stderr and "asymmetric" in res.stderr and res.exit_code == 2
     assert not (tmp / "nearest.int8.onnx").exists()

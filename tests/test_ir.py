@@ -167,7 +167,7 @@ def test_what_the_lowering_refuses_is_refused_on_reading():
     """ir.load_graph applies the lowering's check: nothing it accepts fails to lower later."""
     sc = P("sc", value=[1, 1, 2, 2])
     cases = [
-        (h.make_node("Resize", ["x", "", "sc"], ["y"], mode="nearest", name="up"), [sc], "(Resize): mode 'nearest'"),
+        (h.make_node("Resize", ["x", "", "sc"], ["y"], mode="nearest", name="up"), [sc], "(Resize): nearest with coordinate_transformation_mode 'half_pixel'"),
         (h.make_node("Resize", ["x", "", "sc"], ["y"], mode="linear", coordinate_transformation_mode="align_corners",
                      name="up"), [sc], "coordinate_transformation_mode 'align_corners'"),
         (h.make_node("Resize", ["x", "", "s3"], ["y"], mode="linear", name="up"), [P("s3", value=[1, 1, 3, 3])],

@@ -201,15 +201,17 @@ def test_unsupported_op_names_node_and_supported_list(tmp_path):
 
 
 def test_a_nearest_resize_in_a_qdq_model_is_refused_when_it_is_loaded(tmp_path):
-    """ORT's quantizer writes a QDQ model with a nearest Resize; the lowering refuses it before
-    lowering anything, with the same line as ir.load_graph (node, op, mode, what is supported)."""
+    """ORT's quantizer writes a QDQ model with a nearest Resize of half-pixel coordinates; the
+    lowering refuses it before lowering anything, with the same line as ir.load_graph (node, op,
+    mode, what is supported)."""
     n0, i0 = _conv("c0", "image", "a", 1, 4)
     nodes = [helper.make_node("Resize", ["a", "", "sc"], ["r"], mode="nearest", name="near")]
     n2, i2 = _conv("c1", "r", "y", 4, 4)
     sc = numpy_helper.from_array(np.array([1, 1, 2, 2], np.float32), "sc")
     q8 = _quantized(tmp_path, n0 + nodes + n2, i0 + i2 + [sc], [1, 4, 2 * H, 2 * W])
-    with pytest.raises(DDNDError, match=r"node 'near' \(Resize\): mode 'nearest' is not supported; "
-                                        r"the integer lowering supports: Resize runs as bilinear x2"):
+    with pytest.raises(DDNDError, match=r"node 'near' \(Resize\): nearest with coordinate_transformation_mode "
+                                        r"'half_pixel' .* is not supported .*; the integer lowering supports: "
+                                        r"Resize runs as bilinear x2"):
         lower_qdq(q8)
 
 

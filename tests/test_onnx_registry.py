@@ -506,3 +506,35 @@ def test_a_slice_with_a_step_or_of_two_axes_is_refused(tmp_path, cli_run):
     line = one_line(cli_run("quantize", path, "--calib", calib, "--no-adaround"), 2)
     assert "'sl'" in line and "Slice" in line and "one axis" in line
     assert not (tmp_path / "m.int8.onnx").exists()
+
+
+@pytest.mark.parametrize("axis,sizes", [(1, (1, 3)), (2, None), (3, (4, 6, 4))])
+def test_a_split_is_one_slice_per_output(tmp_path, axis, sizes):
+    """conv -> Split (constant sizes, or equal parts) -> every part a graph output: one slice op each,
+    every part's codes ONNX Runtime's QDQ output."""
+    shape = [1, 4, 12, 14]
+    n_out = len(sizes) if sizes else 2
+    parts = list(sizes) if sizes else [shape[axis] // 2] * 2
+    outs = [f"y{k}" for k in range(n_out)]
+    inits = {"sp": np.array(parts, np.int64)} if sizes else {}
+    extra = {} if sizes else {"num_outputs": n_out}      # equal parts: opset 18's num_outputs
+    node = h.make_node("Split", ["c", "sp"] if sizes else ["c"], outs, axis=axis, **extra)
+    rng = np.random.default_rng(0)
+    base = {"w": rng.standard_normal((4, 1, 3, 3)) * 0.5, "b": rng.standard_normal(4) * 0.1, **inits}
+    nodes = [h.make_node("Conv", ["image", "w", "b"], ["c"], kernel_shape=[3, 3], pads=[1, 1, 1, 1]), node]
+    out_shapes = {}
+    for o, p in zip(outs, parts):
+        s = list(shape)
+        s[axis] = p
+        out_shapes[o] = tuple(s)
+    m = _model(nodes, base, out_shapes, opset=17 if sizes else 18)
+    q = _qdq(m, tmp_path)
+    ig = lower_qdq(q)
+    assert [n.op for n in ig.nodes].count("slice") == n_out
+    x = _frames(1)[0]
+    got = run_oracle(ig, x)
+    want = session(q).run(None, {"image": (x / 255.0).astype(np.float32)[None, None]})
+    for o, w in zip(outs, want):
+        y = ig.tensors[o]
+        assert got[o].shape == out_shapes[o]
+        assert np.array_equal(np.rint(w.astype(np.float64) / y.scale).astype(np.int64) + y.zero_point, got[o])

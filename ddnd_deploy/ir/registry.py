@@ -128,6 +128,8 @@ REGISTRY: tuple[OnnxOp, ...] = (
            lowers_to=("gather",), handler="movement"),
     OnnxOp("Slice", "movement", "one axis of N x C x H x W other than N, step 1, constant bounds; a copy",
            quant="input", lowers_to=("slice",), handler="movement"),
+    OnnxOp("Split", "movement", "one axis of N x C x H x W other than N, constant sizes or equal parts; "
+           "one slice per output", quant="input", lowers_to=("slice",), handler="movement"),
     # ---- only inside patterns -----------------------------------------------------------------
     OnnxOp("BatchNormalization", "pattern", "folded into the Conv before it, else a 1x1 depthwise conv", quant="none",
            patterns=("BN",)),

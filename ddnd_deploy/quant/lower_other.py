@@ -16,7 +16,7 @@ from ddnd_deploy.intops.fixedpoint import (INT32_LIM, bit_length, dequantize_int
 from ddnd_deploy.intops.f32ops import f32_bits
 from ddnd_deploy.intops.intgraph import TensorInfo, dtype_range
 from ddnd_deploy.intops import kernels as K
-from ddnd_deploy.intops.ops.movement import resize_factors, slice_bounds
+from ddnd_deploy.intops.ops.movement import resize_factors, slice_bounds, split_sizes
 
 # ORT 1.32 runs a LayerNormalization row of C >= 8 floats with MLAS's AVX2 kernel on x86, which
 # the ort form emulates (kernels.layernorm_f32); shorter rows (ORT: another loop), epsilon <= 0
@@ -334,6 +334,17 @@ class OtherHandlers:
             consts = [None] + [qm.const.get(i) if i else None for i in node.input[1:]]
             axis, lo, hi = slice_bounds(consts, x.shape)       # a valid Slice (slice's onnx_rules)
             self.emit(node.name, "slice", [src], [inner], {"axis": axis, "start": lo, "end": hi}, {}, 0)
+        elif node.op_type == "Split":
+            # the output of the Split that dst is (a graph output is named after its DQ)
+            q_out = self.onnx_name.get(dst)
+            part = qm.q_info[q_out][0] if q_out in qm.q_info else dst
+            axis = int(qm.attr(node, "axis", 0)) % len(x.shape)
+            split = qm.const.get(node.input[1]) if len(node.input) > 1 and node.input[1] else qm.attr(node, "split")
+            sizes = split_sizes(split, qm.attr(node, "num_outputs"), len(node.output), int(x.shape[axis]))
+            k = list(node.output).index(part)
+            lo = sum(sizes[:k])
+            self.emit(f"{node.name}_{k}", "slice", [src], [inner], {"axis": axis, "start": lo, "end": lo + sizes[k]},
+                      {}, 0)
         elif node.op_type == "Gather":
             idx = qm.const[node.input[1]]     # a constant (gather's onnx_rules)
             axis = int(qm.attr(node, "axis", 0)) % len(x.shape)

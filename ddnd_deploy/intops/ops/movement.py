@@ -542,6 +542,35 @@ def slice_bounds(v_consts, shape) -> tuple[int, int, int] | str:
     return axis, lo, hi
 
 
+def split_sizes(split, num_outputs, n_out: int, n: int) -> list[int] | str:
+    """The part sizes of a Split of an axis of n elements into n_out outputs: the constant
+    ``split`` input (or attribute), else equal parts (the last smaller, as ONNX's num_outputs)."""
+    if split is not None:
+        sizes = [int(v) for v in np.asarray(split).reshape(-1)]
+        if len(sizes) != n_out or sum(sizes) != n or min(sizes) <= 0:
+            return f"split sizes {sizes} do not cut {n} into {n_out} parts"
+        return sizes
+    part = -(-n // n_out)
+    sizes = [min(part, n - k * part) for k in range(n_out)]
+    if min(sizes) <= 0:
+        return f"{n} does not split into {n_out} parts"
+    return sizes
+
+
+def _split(v) -> str | None:
+    x = v.in_shapes[0]
+    if x is None or len(x) != 4:
+        return "only a Split of an N x C x H x W tensor is supported"
+    axis = int(v.attr("axis", 0)) % 4
+    if axis == 0:
+        return "a Split of the batch axis is not supported"
+    split = v.consts[1] if len(v.consts) > 1 and v.inputs[1] else v.attr("split")
+    if len(v.inputs) > 1 and v.inputs[1] and split is None:
+        return "the split sizes must be a constant"
+    got = split_sizes(split, v.attr("num_outputs"), len(v.out_shapes), int(x[axis]))
+    return got if isinstance(got, str) else None
+
+
 def _slice(v) -> str | None:
     got = slice_bounds(v.consts, v.in_shapes[0])
     return got if isinstance(got, str) else None
@@ -606,6 +635,7 @@ PadReflect.onnx_rules = {
 }
 Slice.onnx_rules = {
     "Slice": (_slice, "Slice runs on one axis of N x C x H x W other than N, step 1, constant bounds"),
+    "Split": (_split, "Split runs on one axis of N x C x H x W other than N, constant sizes or equal parts"),
 }
 Gather.onnx_rules = {
     "Gather": (_gather, "Gather runs with constant indices"),
