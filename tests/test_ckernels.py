@@ -215,12 +215,18 @@ def fast_cases(d, rnd):
                      f"{d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, 3, {lo}, {hi}, NULL, {rows}, {k}, {n}, "
                      f"{k_pad}, {scratch}, {{y}}, {{core}}, {{n}})")
 
-    for name, (bt, mm_, kk, nn) in (("f_ma_wide", (2, 5, 7, 37)), ("f_ma_narrow", (1, 3, 40, 8))):
+    # k % 4 != 0: rows over the cores; else the columns of b packed cols at a time (blocks of one
+    # column and odd tails, odd m, each zero point zero or not, the attention's extreme codes)
+    for name, (bt, mm_, kk, nn), cols, (za, zb), real in (
+            ("f_ma_wide", (2, 5, 7, 37), 0, (-5, 7), 1 / 3000), ("f_ma_narrow", (1, 3, 40, 8), 3, (-5, 7), 1 / 3000),
+            ("f_ma_pack", (2, 5, 12, 37), 4, (-5, 7), 1 / 3000), ("f_ma_one", (1, 8, 64, 9), 1, (0, 7), 1 / 9000),
+            ("f_ma_attn", (1, 8, 8, 60), 8, (-128, 9), 1 / 200), ("f_ma_bz0", (3, 2, 16, 5), 2, (3, 0), 1 / 900)):
         a, bb = rand((bt, mm_, kk), "int8"), rand((bt, kk, nn), "int8")
-        mm, ss = quantize_multiplier(1.0 / 3000)
-        d.split_case(name, K.matmul_act(a, -5, bb, 7, mm, ss, 1, -128, 127, rnd), "int8",
-                     f"ddnd_matmul_act_s8_y8({d.arr(name + '_a', a)}, -5, {d.arr(name + '_b', bb)}, 7, "
-                     f"{mm}, {ss}, 1, -128, 127, {bt}, {mm_}, {kk}, {nn}, {{y}}, {{core}}, {{n}})")
+        mm, ss = quantize_multiplier(real)
+        scratch = d.scratch(name, 4 * mm_ + max(cols, 1) * kk)
+        d.split_case(name, K.matmul_act(a, za, bb, zb, mm, ss, 1, -128, 127, rnd), "int8",
+                     f"ddnd_matmul_act_s8_y8({d.arr(name + '_a', a)}, {za}, {d.arr(name + '_b', bb)}, {zb}, "
+                     f"{mm}, {ss}, 1, -128, 127, {bt}, {mm_}, {kk}, {nn}, {cols}, {scratch}, {{y}}, {{core}}, {{n}})")
     matmul_slices_cases(d, rnd)
 
 

@@ -15,6 +15,11 @@ from ddnd_deploy.intops.ops.conv import fast_head
 from ddnd_deploy.intops.spec import (DTYPE_CODE, c_int, ITEMSIZE, NULL, Box, CKernel, Case, Const, Geometry, In, OpSpec,
                                      first, one_node_graph, per, prod, qrange, rand, tensor)
 
+# ddnd_matmul_act_s8_y8: the columns of b each core packs at a time, as many as its share of
+# the cores' split (8 cluster cores: DDND_SCRATCH_SLOTS) within this many bytes of scratch
+ACT_CORES = 8
+ACT_PACK_BYTES = 2048
+
 _W = "const int32_t *multiplier, const int32_t *shift, int32_t y_zp, int32_t qmin, int32_t qmax"
 
 
@@ -40,7 +45,8 @@ class Matmul(OpSpec):
                    "void *y, int32_t y_dtype, int32_t core, int32_t n_cores)"),
         CKernel.of("ddnd_matmul_act_s8_y8(const int8_t *a, int32_t a_zp, const int8_t *b, int32_t b_zp, "
                    "int32_t multiplier, int32_t shift, int32_t y_zp, int32_t qmin, int32_t qmax, int32_t batch, "
-                   "int32_t m, int32_t k, int32_t n, int8_t *y, int32_t core, int32_t n_cores)"),
+                   "int32_t m, int32_t k, int32_t n, int32_t cols, int8_t *scratch, int8_t *y, int32_t core, "
+                   "int32_t n_cores)"),
     )
 
     @property
@@ -166,7 +172,12 @@ class Matmul(OpSpec):
         if prod(xi.shape[:-2]) != prod(bi.shape[:-2]):
             raise DDNDError(f"node {node.name}: batched matmul with broadcast batch is not supported in C")
         if xi.dtype == bi.dtype == yi.dtype == "int8" and int(xi.shape[-1]) <= MAX_K_ACT:
-            return self.call("ddnd_matmul_act_s8_y8", **v)
+            k, n = v["k"], v["n"]
+            cols = 0           # k not a multiple of 4: rows of y over the cores, no scratch
+            if k % 4 == 0:     # columns of b packed in the core's scratch, ACT_PACK_BYTES at most
+                cols = min(-(-n // ACT_CORES), max(1, ACT_PACK_BYTES // k))
+                ctx.need_scratch(4 * v["m"] + cols * k)
+            return self.call("ddnd_matmul_act_s8_y8", **v, cols=cols)
         return self.call("ddnd_matmul_act", **v, a_dtype=DTYPE_CODE[xi.dtype], b_dtype=DTYPE_CODE[bi.dtype],
                          y_dtype=DTYPE_CODE[yi.dtype])
 

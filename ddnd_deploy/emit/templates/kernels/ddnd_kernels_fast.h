@@ -638,18 +638,14 @@ DDND_KERNEL void ddnd_matmul_s8_y16(const int8_t *a, const int8_t *weight_t,
                         n, k_pad, scratch, y, 1, core, n_cores);
 }
 
-/* ddnd_matmul_act for int8 a (batch, m, k) and b (batch, k, n), int8 output: rows of y
- * accumulated DDND_JBLOCK columns at a time (b's rows are contiguous). Core's slice: the
- * batch * m rows. Overflow: |(a - a_zp)(b - b_zp)| <= 255^2 < 2^16, so k terms stay below
- * 2^31 for k <= 2^15 (the emitter's condition for this path). */
-DDND_KERNEL void ddnd_matmul_act_s8_y8(const int8_t *a, int32_t a_zp, const int8_t *b,
-                                         int32_t b_zp, int32_t multiplier, int32_t shift,
-                                         int32_t y_zp, int32_t qmin, int32_t qmax,
-                                         int32_t batch, int32_t m, int32_t k, int32_t n,
-                                         int8_t *y, int32_t core, int32_t n_cores)
+/* The rows [begin, end) of ddnd_matmul_act_s8_y8 for any k: rows of y accumulated
+ * DDND_JBLOCK columns at a time (b's rows are contiguous), each term (a - a_zp)(b - b_zp). */
+DDND_INLINE void ddnd_matmul_act_rows(const int8_t *a, int32_t a_zp, const int8_t *b,
+                                      int32_t b_zp, int32_t multiplier, int32_t shift,
+                                      int32_t y_zp, int32_t qmin, int32_t qmax, int32_t m,
+                                      int32_t k, int32_t n, int32_t begin, int32_t end, int8_t *y)
 {
-    int32_t row, begin, end, j0, j, t;
-    ddnd_split(batch * m, core, n_cores, &begin, &end);
+    int32_t row, j0, j, t;
     for (row = begin; row < end; ++row) {
         const int8_t *arow = a + (int64_t)row * k;
         const int8_t *bmat = b + (int64_t)(row / m) * k * n;
@@ -672,6 +668,149 @@ DDND_KERNEL void ddnd_matmul_act_s8_y8(const int8_t *a, int32_t a_zp, const int8
             for (j = 0; j < jn; ++j) {
                 y[(int64_t)row * n + j0 + j] =
                     (int8_t)ddnd_requantize(acc[j], multiplier, shift, y_zp, qmin, qmax);
+            }
+        }
+    }
+}
+
+/* The sum of the k int8 at p (k a multiple of 4, p 4-byte aligned on the GAP8). */
+DDND_INLINE int32_t ddnd_sum_s8(const int8_t *p, int32_t k)
+{
+    int32_t s = 0, t;
+#if defined(DDND_TARGET_GAP8)
+    for (t = 0; t < k; t += 4) {
+        s = ddnd_sdot4(s, *(const uint32_t *)(const void *)(p + t), 0x01010101u);
+    }
+#else
+    for (t = 0; t < k; ++t) {
+        s += p[t];
+    }
+#endif
+    return s;
+}
+
+/* s = {a0.c0, a0.c1, a1.c0, a1.c1} over k int8 (k a multiple of 4), raw products. */
+DDND_INLINE void ddnd_act_dot2x2(const int8_t *a0, const int8_t *a1, const int8_t *c0,
+                                 const int8_t *c1, int32_t k, int32_t s[4])
+{
+    int32_t s00 = 0, s01 = 0, s10 = 0, s11 = 0, t;
+    for (t = 0; t < k; t += 4) {
+        s00 = DDND_SDOT4(s00, a0 + t, c0 + t);
+        s01 = DDND_SDOT4(s01, a0 + t, c1 + t);
+        s10 = DDND_SDOT4(s10, a1 + t, c0 + t);
+        s11 = DDND_SDOT4(s11, a1 + t, c1 + t);
+    }
+    s[0] = s00;
+    s[1] = s01;
+    s[2] = s10;
+    s[3] = s11;
+}
+
+/* The requantization of ddnd_matmul_act_s8_y8's one multiplier: q made once, and the constants
+ * of its usual form (ddnd_rq_fast: rsh = -1 - shift, as in ddnd_rows_put). */
+typedef struct {
+    ddnd_rq_t q;
+    int32_t fast, m, rsh, rnd, y_zp, qmin, qmax;
+} ddnd_act_rq_t;
+
+DDND_INLINE int32_t ddnd_act_rq(const ddnd_act_rq_t *r, int32_t acc)
+{
+    if (r->fast) {
+        const int32_t t = acc < -DDND_INT32_LIM ? -DDND_INT32_LIM : acc;
+        const int32_t v = ((int32_t)(((int64_t)t * r->m) >> 32) + r->rnd) >> r->rsh;
+        return ddnd_clip_sym(v + r->y_zp, r->qmax);
+    }
+    return ddnd_rq_apply(&r->q, acc, r->y_zp, r->qmin, r->qmax);
+}
+
+/* ddnd_matmul_act for int8 a (batch, m, k) and b (batch, k, n), int8 output.
+ * k a multiple of 4 (a's rows 4-byte aligned): the core's share of the columns of b
+ * (ddnd_split of n), cols at a time, is packed into its scratch as rows of k bytes (the
+ * columns transposed, each with its sum), then every row of a is dotted with them by
+ * DDND_SDOT4, 2 rows x 2 columns a step, on the raw int8. The zero points come in after:
+ *   acc = sum a b - b_zp sum_t a - a_zp sum_t b + k a_zp b_zp,
+ * the row sums of a made once per batch at the start of the scratch. scratch: 4 m + cols k
+ * bytes, 4-byte aligned. Overflow: |a b| <= 2^14, so the raw dot stays below 2^29 for
+ * k <= 2^15, each correction below 2^30 in magnitude; they are added modulo 2^32 (uint32),
+ * and the sum is the oracle's accumulator, |acc| <= k 255^2 < 2^31, exactly.
+ * Any other k: rows of y over the cores (ddnd_matmul_act_rows), DDND_JBLOCK columns at a
+ * time. The emitter's condition for this kernel is k <= 2^15. */
+DDND_KERNEL void ddnd_matmul_act_s8_y8(const int8_t *a, int32_t a_zp, const int8_t *b,
+                                         int32_t b_zp, int32_t multiplier, int32_t shift,
+                                         int32_t y_zp, int32_t qmin, int32_t qmax,
+                                         int32_t batch, int32_t m, int32_t k, int32_t n,
+                                         int32_t cols, int8_t *scratch, int8_t *y,
+                                         int32_t core, int32_t n_cores)
+{
+    int32_t begin, end, s, j0, jj, i, t;
+    ddnd_act_rq_t r;
+    int32_t *rsum = (int32_t *)(void *)scratch;
+    int8_t *packed = scratch + 4 * m;
+    int32_t csum[2];
+    if ((k & 3) != 0 || cols < 1) {
+        ddnd_split(batch * m, core, n_cores, &begin, &end);
+        ddnd_matmul_act_rows(a, a_zp, b, b_zp, multiplier, shift, y_zp, qmin, qmax, m, k, n,
+                             begin, end, y);
+        return;
+    }
+    r.q = ddnd_rq_make(multiplier, shift);
+    r.fast = ddnd_rq_fast(multiplier, shift, qmin, qmax);
+    r.m = multiplier;
+    r.rsh = -1 - shift;
+    r.rnd = r.fast ? (int32_t)1 << (r.rsh - 1) : 0;
+    r.y_zp = y_zp;
+    r.qmin = qmin;
+    r.qmax = qmax;
+    ddnd_split(n, core, n_cores, &begin, &end);
+    if (begin >= end) {
+        return;
+    }
+    for (s = 0; s < batch; ++s) {
+        const int8_t *as = a + (int64_t)s * m * k, *bs = b + (int64_t)s * k * n;
+        int8_t *ys = y + (int64_t)s * m * n;
+        /* the row terms: k a_zp b_zp - b_zp sum_t a[i][t] (modulo 2^32) */
+        const uint32_t kzz = (uint32_t)k * (uint32_t)a_zp * (uint32_t)b_zp;
+        for (i = 0; i < m; ++i) {
+            rsum[i] = b_zp == 0 ? (int32_t)kzz
+                      : (int32_t)(kzz - (uint32_t)b_zp * (uint32_t)ddnd_sum_s8(as + (int64_t)i * k, k));
+        }
+        for (j0 = begin; j0 < end; j0 += cols) {
+            const int32_t jn = end - j0 < cols ? end - j0 : cols;
+            for (jj = 0; jj < jn; ++jj) {     /* column j0 + jj of b as a row of k bytes */
+                const int8_t *src = bs + j0 + jj;
+                int8_t *dst = packed + (int64_t)jj * k;
+                for (t = 0; t < k; ++t) {
+                    dst[t] = src[(int64_t)t * n];
+                }
+            }
+            for (jj = 0; jj < jn; jj += 2) {
+                const int32_t two = jj + 1 < jn;
+                const int8_t *c0 = packed + (int64_t)jj * k, *c1 = two ? c0 + k : c0;
+                /* the column terms: - a_zp sum_t b[t][j] */
+                csum[0] = a_zp == 0 ? 0 : (int32_t)(0u - (uint32_t)a_zp * (uint32_t)ddnd_sum_s8(c0, k));
+                csum[1] = a_zp == 0 ? 0 : (int32_t)(0u - (uint32_t)a_zp * (uint32_t)ddnd_sum_s8(c1, k));
+                for (i = 0; i < m; i += 2) {
+                    const int32_t i2 = i + 1 < m;
+                    const int8_t *a0 = as + (int64_t)i * k, *a1 = i2 ? a0 + k : a0;
+                    int32_t d[4];
+                    int8_t *yo = ys + (int64_t)i * n + j0 + jj;
+                    ddnd_act_dot2x2(a0, a1, c0, c1, k, d);
+                    yo[0] = (int8_t)ddnd_act_rq(&r, (int32_t)((uint32_t)d[0] + (uint32_t)rsum[i] +
+                                                              (uint32_t)csum[0]));
+                    if (two) {
+                        yo[1] = (int8_t)ddnd_act_rq(&r, (int32_t)((uint32_t)d[1] + (uint32_t)rsum[i] +
+                                                                  (uint32_t)csum[1]));
+                    }
+                    if (i2) {
+                        yo[n] = (int8_t)ddnd_act_rq(&r, (int32_t)((uint32_t)d[2] + (uint32_t)rsum[i + 1] +
+                                                                  (uint32_t)csum[0]));
+                        if (two) {
+                            yo[n + 1] = (int8_t)ddnd_act_rq(&r, (int32_t)((uint32_t)d[3] +
+                                                                          (uint32_t)rsum[i + 1] +
+                                                                          (uint32_t)csum[1]));
+                        }
+                    }
+                }
             }
         }
     }
