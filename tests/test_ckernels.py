@@ -24,6 +24,7 @@ from ddnd_deploy.emit import build
 from ddnd_deploy.intops.layouts import fold_bias, interleave4, padded_rows
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_array
 from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.ops.elementwise import LutSteps
 from ddnd_deploy.intops.f32ops import f32_bits
 from ddnd_deploy.intops.fixedpoint import (float32_parts, quantize_multiplier,
                                           quantize_multiplier_array, quantize_multiplier_shared)
@@ -220,9 +221,15 @@ def fast_cases(d, rnd):
     for name, (bt, mm_, kk, nn), cols, (za, zb), real in (
             ("f_ma_wide", (2, 5, 7, 37), 0, (-5, 7), 1 / 3000), ("f_ma_narrow", (1, 3, 40, 8), 3, (-5, 7), 1 / 3000),
             ("f_ma_pack", (2, 5, 12, 37), 4, (-5, 7), 1 / 3000), ("f_ma_one", (1, 8, 64, 9), 1, (0, 7), 1 / 9000),
-            ("f_ma_attn", (1, 8, 8, 60), 8, (-128, 9), 1 / 200), ("f_ma_bz0", (3, 2, 16, 5), 2, (3, 0), 1 / 900)):
+            ("f_ma_attn", (1, 8, 8, 60), 8, (-128, 9), 1 / 200), ("f_ma_bz0", (3, 2, 16, 5), 2, (3, 0), 1 / 900),
+            ("f_ma_col1", (2, 5, 12, 7), 1, (-5, 7), 1 / 3000),
+            # the multipliers of the attention's two products
+            ("f_ma_attn_v", (1, 3, 8, 9), 2, (60, -100), (1754215424, -9)),
+            ("f_ma_attn_qk", (1, 4, 256, 6), 1, (0, 7), (1403815808, -13)),
+            # M >= 1/2 (not ddnd_rq_fast): the general requantization
+            ("f_ma_big_m", (1, 3, 8, 10), 2, (-5, 7), 0.75), ("f_ma_big_m1", (1, 5, 8, 3), 1, (-5, 7), 0.6)):
         a, bb = rand((bt, mm_, kk), "int8"), rand((bt, kk, nn), "int8")
-        mm, ss = quantize_multiplier(real)
+        mm, ss = real if isinstance(real, tuple) else quantize_multiplier(real)
         scratch = d.scratch(name, 4 * mm_ + max(cols, 1) * kk)
         d.split_case(name, K.matmul_act(a, za, bb, zb, mm, ss, 1, -128, 127, rnd), "int8",
                      f"ddnd_matmul_act_s8_y8({d.arr(name + '_a', a)}, {za}, {d.arr(name + '_b', bb)}, {zb}, "
@@ -461,9 +468,10 @@ def typed_cases(d, rnd):
     x = rand((1, 2, 5, 31), "int16")
     table = np.clip(np.cumsum(np.random.default_rng(6).integers(0, 3, 65536)) // 300 - 128, -128, 127)
     th, y0 = K.table_steps(table, -32768)
+    first, shift = LutSteps.buckets(th)
     d.case("lut_steps_s16", K.lut_steps(x, th, y0), "int8",
            f"ddnd_lut_steps_s16_y8({d.arr('lss_x', x)}, {d.arr('lss_t', th.astype(np.int16), 'int16')}, "
-           f"{len(th)}, {y0}, 310, {{y}}, {{core}}, {{n}})")
+           f"{len(th)}, {y0}, {d.arr('lss_f', first, 'uint8')}, {shift}, 310, {{y}}, {{core}}, {{n}})")
 
     a = rand((1, 6, 5, 7), "int8"); bc = rand((1, 6, 1, 1), "int8"); b2 = rand((1, 6, 5, 7), "int8")
     brow = rand((1, 1, 5, 7), "int8")

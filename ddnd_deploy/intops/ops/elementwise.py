@@ -80,7 +80,20 @@ class LutSteps(FlatTiles, OpSpec):
         CKernel.of("ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, int32_t y0, "
                    f"int32_t x_dtype, int32_t n, void *y, int32_t y_dtype, {_N})"),
         CKernel.of("ddnd_lut_steps_s16_y8(const int16_t *x, const int16_t *thresholds, int32_t n_steps, "
-                   f"int32_t y0, int32_t n, int8_t *y, {_N})"))
+                   f"int32_t y0, const uint8_t *first, int32_t bucket_shift, int32_t n, int8_t *y, {_N})"))
+
+    BUCKETS = 256      # ddnd_lut_steps_s16_y8: at most this many buckets of 2^bucket_shift codes
+
+    @classmethod
+    def buckets(cls, th):
+        """(first, bucket_shift) of the sorted thresholds: buckets of 2^bucket_shift codes from
+        th[0] up to th[-1] - 1, at most BUCKETS of them, first[b] = #(th < th[0] + b 2^bucket_shift)."""
+        lo, hi = int(th[0]), int(th[-1])
+        shift = 0
+        while (max(hi - 1 - lo, 0) >> shift) + 1 > cls.BUCKETS:
+            shift += 1
+        starts = lo + (np.arange((max(hi - 1 - lo, 0) >> shift) + 1, dtype=np.int64) << shift)
+        return np.searchsorted(th.astype(np.int64), starts, side="left").astype(np.uint8), shift
 
     def run(self, node, graph, env):
         return K.lut_steps(env[node.inputs[0]], node.params["thresholds"], node.attrs["y0"])
@@ -90,18 +103,24 @@ class LutSteps(FlatTiles, OpSpec):
         th = np.asarray(node.params["thresholds"]).astype(np.int16)
         v = dict(x=In(0), thresholds=Const("thresholds", th, "int16"), n_steps=len(th), y0=node.attrs["y0"],
                  n=prod(xi.shape))
-        if (xi.dtype, yi.dtype) == ("int16", "int8"):
-            return self.call("ddnd_lut_steps_s16_y8", **v)
+        if (xi.dtype, yi.dtype) == ("int16", "int8") and 1 <= len(th) <= 255:
+            first, shift = self.buckets(th)
+            return self.call("ddnd_lut_steps_s16_y8", **v, bucket_shift=shift,
+                             first=Const("first", first, "uint8", "thresholds below each bucket"))
         return self.call("ddnd_lut_steps", **v, x_dtype=DTYPE_CODE[xi.dtype], y_dtype=DTYPE_CODE[yi.dtype])
 
     def cases(self, rng):
         out = []
         for xd, yd, steps in (("int16", "int8", 200), ("int16", "int8", 1), ("int8", "int8", 40),
-                              ("int16", "uint8", 255)):
+                              ("int16", "uint8", 255), ("int16", "int8", 255), ("int16", "int8", 7)):
             lo, hi = (-32768, 32767) if xd == "int16" else (-128, 127)
             x = rand(rng, (1, 3, 41), xd)
             x.reshape(-1)[:2] = (lo, hi)
             th = np.sort(rng.integers(lo, hi + 1, steps)).astype(np.int64)
+            if steps == 255 and yd == "int8":   # dense steps with repeats, the input around and on them
+                th = np.sort(rng.integers(-300, 301, steps)).astype(np.int64)
+                x.reshape(-1)[2:] = rng.integers(-310, 311, x.size - 2)
+                x.reshape(-1)[2:6] = (th[0], th[-1], th[0] - 1, th[-1] - 1)
             y0 = -128 if yd == "int8" else 0
             g = one_node_graph("lut_steps", [tensor("x", x.shape, xd, 0)], tensor("y", x.shape, yd, 0),
                                {"y0": y0}, {"thresholds": th}, self.rounding)

@@ -362,9 +362,31 @@ void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, i
 }
 
 void ddnd_lut_steps_s16_y8(const int16_t *x, const int16_t *thresholds, int32_t n_steps,
-                           int32_t y0, int32_t n, int8_t *y, int32_t core, int32_t n_cores)
+                           int32_t y0, const uint8_t *first, int32_t bucket_shift, int32_t n,
+                           int8_t *y, int32_t core, int32_t n_cores)
 {
-    lut_steps_body(x, thresholds, n_steps, y0, DDND_INT16, n, y, DDND_INT8, core, n_cores);
+    /* y = y0 + (number of thresholds <= x), by buckets of 2^bucket_shift codes from
+     * thresholds[0]: first[b] counts the thresholds below bucket b, the scan from it passes
+     * the bucket's own; below thresholds[0] the count is 0, from thresholds[n_steps - 1] on
+     * n_steps (so the scan stops before n_steps). n_steps in [1, 255]. */
+    int32_t i, begin, end;
+    const int32_t lo = thresholds[0], hi = thresholds[n_steps - 1];
+    ddnd_share(n, 4, core, n_cores, &begin, &end);
+    for (i = begin; i < end; ++i) {
+        const int32_t v = x[i];
+        int32_t c;
+        if (v >= hi) {
+            c = n_steps;
+        } else if (v < lo) {
+            c = 0;
+        } else {
+            c = first[(v - lo) >> bucket_shift];
+            while (thresholds[c] <= v) {
+                ++c;
+            }
+        }
+        y[i] = (int8_t)(y0 + c);
+    }
 }
 
 void ddnd_lut_interp_s16_y16(const int16_t *x, const int32_t *knots, int32_t in_min, int32_t span,

@@ -126,7 +126,8 @@ void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, i
                     int32_t x_dtype, int32_t n, void *y, int32_t y_dtype, int32_t core,
                     int32_t n_cores);
 void ddnd_lut_steps_s16_y8(const int16_t *x, const int16_t *thresholds, int32_t n_steps,
-                           int32_t y0, int32_t n, int8_t *y, int32_t core, int32_t n_cores);
+                           int32_t y0, const uint8_t *first, int32_t bucket_shift, int32_t n,
+                           int8_t *y, int32_t core, int32_t n_cores);
 
 /* A 16-bit table as linear interpolation between knots 2^shift codes apart, the input clipped
  * to [in_min, in_min + span], the output to [qmin, qmax] (see intops/kernels.py lut_interp). */

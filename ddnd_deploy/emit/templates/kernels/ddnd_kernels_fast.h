@@ -673,68 +673,244 @@ DDND_INLINE void ddnd_matmul_act_rows(const int8_t *a, int32_t a_zp, const int8_
     }
 }
 
-/* The sum of the k int8 at p (k a multiple of 4, p 4-byte aligned on the GAP8). */
+/* The 4 bytes at p as a word (p 4-byte aligned on the GAP8). */
+DDND_INLINE uint32_t ddnd_ld32(const int8_t *p)
+{
+#if defined(DDND_TARGET_GAP8)
+    return *(const uint32_t *)(const void *)p;
+#else
+    uint32_t w;
+    memcpy(&w, p, 4);
+    return w;
+#endif
+}
+
+/* acc + the dot product of the 4 int8 of the words a and b (pv.sdotsp.b on the GAP8; byte i
+ * of a word is the int8 at address + i, both stored the same way). */
+DDND_INLINE int32_t ddnd_sdot4w(int32_t acc, uint32_t a, uint32_t b)
+{
+#if defined(DDND_TARGET_GAP8)
+    return ddnd_sdot4(acc, a, b);
+#else
+    int8_t x[4], y[4];
+    memcpy(x, &a, 4);
+    memcpy(y, &b, 4);
+    return acc + x[0] * y[0] + x[1] * y[1] + x[2] * y[2] + x[3] * y[3];
+#endif
+}
+
+/* The sum of the k int8 at p (k a multiple of 4). */
 DDND_INLINE int32_t ddnd_sum_s8(const int8_t *p, int32_t k)
 {
     int32_t s = 0, t;
-#if defined(DDND_TARGET_GAP8)
     for (t = 0; t < k; t += 4) {
-        s = ddnd_sdot4(s, *(const uint32_t *)(const void *)(p + t), 0x01010101u);
+        s = ddnd_sdot4w(s, ddnd_ld32(p + t), 0x01010101u);
     }
-#else
-    for (t = 0; t < k; ++t) {
-        s += p[t];
-    }
-#endif
     return s;
 }
 
-/* s = {a0.c0, a0.c1, a1.c0, a1.c1} over k int8 (k a multiple of 4), raw products. */
-DDND_INLINE void ddnd_act_dot2x2(const int8_t *a0, const int8_t *a1, const int8_t *c0,
-                                 const int8_t *c1, int32_t k, int32_t s[4])
+/* s[r] = a_r.c for the 4 rows a0 + r k over k int8 (k a multiple of 4), raw products, from
+ * byte t0 to k then from 0 to t0 (a multiple of 4: the cores start apart, in other L1 banks);
+ * with sums, sum[r] = the sum of row r in the same loop. */
+DDND_INLINE void ddnd_act_dot4x1(const int8_t *a0, int32_t k, const int8_t *c, int32_t sums,
+                                 int32_t t0, int32_t s[4], int32_t sum[4])
 {
-    int32_t s00 = 0, s01 = 0, s10 = 0, s11 = 0, t;
-    for (t = 0; t < k; t += 4) {
-        s00 = DDND_SDOT4(s00, a0 + t, c0 + t);
-        s01 = DDND_SDOT4(s01, a0 + t, c1 + t);
-        s10 = DDND_SDOT4(s10, a1 + t, c0 + t);
-        s11 = DDND_SDOT4(s11, a1 + t, c1 + t);
+    const int8_t *a1 = a0 + k, *a2 = a1 + k, *a3 = a2 + k;
+    int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0, u0 = 0, u1 = 0, u2 = 0, u3 = 0, t, lo, hi, part;
+    for (part = 0; part < 2; ++part) {
+        lo = part == 0 ? t0 : 0;
+        hi = part == 0 ? k : t0;
+        if (sums) {
+            for (t = lo; t < hi; t += 4) {
+                const uint32_t w0 = ddnd_ld32(a0 + t), w1 = ddnd_ld32(a1 + t);
+                const uint32_t w2 = ddnd_ld32(a2 + t), w3 = ddnd_ld32(a3 + t), wc = ddnd_ld32(c + t);
+                s0 = ddnd_sdot4w(s0, w0, wc);
+                s1 = ddnd_sdot4w(s1, w1, wc);
+                s2 = ddnd_sdot4w(s2, w2, wc);
+                s3 = ddnd_sdot4w(s3, w3, wc);
+                u0 = ddnd_sdot4w(u0, w0, 0x01010101u);
+                u1 = ddnd_sdot4w(u1, w1, 0x01010101u);
+                u2 = ddnd_sdot4w(u2, w2, 0x01010101u);
+                u3 = ddnd_sdot4w(u3, w3, 0x01010101u);
+            }
+        } else {
+            for (t = lo; t < hi; t += 4) {
+                const uint32_t wc = ddnd_ld32(c + t);
+                s0 = ddnd_sdot4w(s0, ddnd_ld32(a0 + t), wc);
+                s1 = ddnd_sdot4w(s1, ddnd_ld32(a1 + t), wc);
+                s2 = ddnd_sdot4w(s2, ddnd_ld32(a2 + t), wc);
+                s3 = ddnd_sdot4w(s3, ddnd_ld32(a3 + t), wc);
+            }
+        }
     }
-    s[0] = s00;
-    s[1] = s01;
-    s[2] = s10;
-    s[3] = s11;
+    s[0] = s0;
+    s[1] = s1;
+    s[2] = s2;
+    s[3] = s3;
+    sum[0] = u0;
+    sum[1] = u1;
+    sum[2] = u2;
+    sum[3] = u3;
+}
+
+/* The dot product of a and c over k int8 (k a multiple of 4), raw products, and the sum of a. */
+DDND_INLINE int32_t ddnd_act_dot1(const int8_t *a, const int8_t *c, int32_t k, int32_t *sum)
+{
+    int32_t d = 0, u = 0, t;
+    for (t = 0; t < k; t += 4) {
+        const uint32_t w = ddnd_ld32(a + t);
+        d = ddnd_sdot4w(d, w, ddnd_ld32(c + t));
+        u = ddnd_sdot4w(u, w, 0x01010101u);
+    }
+    *sum = u;
+    return d;
 }
 
 /* The requantization of ddnd_matmul_act_s8_y8's one multiplier: q made once, and the constants
  * of its usual form (ddnd_rq_fast: rsh = -1 - shift, as in ddnd_rows_put). */
 typedef struct {
     ddnd_rq_t q;
-    int32_t fast, m, rsh, rnd, y_zp, qmin, qmax;
+    int32_t m, rsh, rnd, y_zp, qmin, qmax;
 } ddnd_act_rq_t;
 
-DDND_INLINE int32_t ddnd_act_rq(const ddnd_act_rq_t *r, int32_t acc)
+/* acc requantized; fast (a constant where inlined): the usual form, y = (mulh(acc, m) +
+ * 2^(rsh - 1)) >> rsh, + y_zp, clipped, ddnd_rq_gap8's with its lower clamp to -(2^31 - 1)
+ * left out: the accumulators here are the oracle's, |acc| <= k 255^2 < 2^31 - 1. */
+DDND_INLINE int32_t ddnd_act_rq(const ddnd_act_rq_t *r, int32_t fast, int32_t acc)
 {
-    if (r->fast) {
-        const int32_t t = acc < -DDND_INT32_LIM ? -DDND_INT32_LIM : acc;
-        const int32_t v = ((int32_t)(((int64_t)t * r->m) >> 32) + r->rnd) >> r->rsh;
+    if (fast) {
+        const int32_t v = ((int32_t)(((int64_t)acc * r->m) >> 32) + r->rnd) >> r->rsh;
         return ddnd_clip_sym(v + r->y_zp, r->qmax);
     }
     return ddnd_rq_apply(&r->q, acc, r->y_zp, r->qmin, r->qmax);
 }
 
+/* Column j of the (k, n) int8 matrix b (b points at its first element) as k bytes at dst. */
+DDND_INLINE void ddnd_act_gather(const int8_t *b, int32_t k, int32_t n, int8_t *dst)
+{
+    const int8_t *src = b;
+    int32_t t;
+    for (t = 0; t + 4 <= k; t += 4, src += 4 * n) {
+        const int8_t v0 = src[0], v1 = src[n], v2 = src[2 * n], v3 = src[3 * n];
+        dst[t] = v0;
+        dst[t + 1] = v1;
+        dst[t + 2] = v2;
+        dst[t + 3] = v3;
+    }
+    for (; t < k; ++t, src += n) {
+        dst[t] = src[0];
+    }
+}
+
+/* (int32)(a + b + c) modulo 2^32. */
+DDND_INLINE int32_t ddnd_add3(int32_t a, int32_t b, int32_t c)
+{
+    return (int32_t)((uint32_t)a + (uint32_t)b + (uint32_t)c);
+}
+
+/* ddnd_matmul_act_s8_y8's packed path on the core's columns [begin, end) (see there); fast is
+ * a constant where this is inlined. */
+DDND_INLINE void ddnd_act_body(const ddnd_act_rq_t *r, int32_t fast, const int8_t *a,
+                               int32_t a_zp, const int8_t *b, int32_t b_zp, int32_t batch,
+                               int32_t m, int32_t k, int32_t n, int32_t cols, int32_t begin,
+                               int32_t end, int32_t core, int8_t *scratch, int8_t *y)
+{
+    int32_t *rsum = (int32_t *)(void *)scratch;
+    int8_t *packed = scratch + 4 * m;
+    /* where each core starts along k: 8 bytes (2 L1 banks) apart */
+    const int32_t t0 = (core * 8) % k;
+    int32_t s, j0, jj, i, q;
+    for (s = 0; s < batch; ++s) {
+        const int8_t *as = a + (int64_t)s * m * k, *bs = b + (int64_t)s * k * n;
+        int8_t *ys = y + (int64_t)s * m * n;
+        /* the row terms: k a_zp b_zp - b_zp sum_t a[i][t] (modulo 2^32) */
+        const uint32_t kzz = (uint32_t)k * (uint32_t)a_zp * (uint32_t)b_zp;
+        if (cols == 1) {     /* long rows: 4 rows x 1 column, the row sums in the same loop */
+            for (j0 = begin; j0 < end; ++j0) {
+                int32_t cs;
+                ddnd_act_gather(bs + j0, k, n, packed);
+                cs = a_zp == 0 ? 0 : (int32_t)(0u - (uint32_t)a_zp * (uint32_t)ddnd_sum_s8(packed, k));
+                for (i = 0; i + 4 <= m; i += 4) {
+                    int32_t d[4], u[4];
+                    ddnd_act_dot4x1(as + (int64_t)i * k, k, packed, b_zp != 0, t0, d, u);
+                    for (q = 0; q < 4; ++q) {
+                        const int32_t row = (int32_t)(kzz - (uint32_t)b_zp * (uint32_t)u[q]);
+                        ys[(int64_t)(i + q) * n + j0] = (int8_t)ddnd_act_rq(r, fast, ddnd_add3(d[q], row, cs));
+                    }
+                }
+                for (; i < m; ++i) {
+                    int32_t u;
+                    const int32_t d = ddnd_act_dot1(as + (int64_t)i * k, packed, k, &u);
+                    const int32_t row = (int32_t)(kzz - (uint32_t)b_zp * (uint32_t)u);
+                    ys[(int64_t)i * n + j0] = (int8_t)ddnd_act_rq(r, fast, ddnd_add3(d, row, cs));
+                }
+            }
+            continue;
+        }
+        for (i = 0; i < m; ++i) {
+            rsum[i] = b_zp == 0 ? (int32_t)kzz
+                      : (int32_t)(kzz - (uint32_t)b_zp * (uint32_t)ddnd_sum_s8(as + (int64_t)i * k, k));
+        }
+        for (j0 = begin; j0 < end; j0 += cols) {
+            const int32_t jn = end - j0 < cols ? end - j0 : cols;
+            /* the block's columns from the core's own first one on (4 columns, one L1 bank of
+             * each row of b and y, apart), so that the cores' strided reads and stores of one
+             * step fall in other banks */
+            const int32_t jr = (4 * core) % jn;
+            for (q = 0, jj = jr; q < jn; ++q, jj = jj + 1 == jn ? 0 : jj + 1) {
+                ddnd_act_gather(bs + j0 + jj, k, n, packed + (int64_t)jj * k);
+            }
+            for (q = 0, jj = jr; q < jn; q += 2) {     /* two columns with every row */
+                const int32_t j1 = jj + 1 == jn ? 0 : jj + 1, two = q + 1 < jn;
+                const int8_t *c0 = packed + (int64_t)jj * k, *c1 = packed + (int64_t)j1 * k;
+                const int32_t cs0 = a_zp == 0 ? 0 : (int32_t)(0u - (uint32_t)a_zp * (uint32_t)ddnd_sum_s8(c0, k));
+                const int32_t cs1 = a_zp == 0 ? 0 : (int32_t)(0u - (uint32_t)a_zp * (uint32_t)ddnd_sum_s8(c1, k));
+                int8_t *y0 = ys + j0 + jj, *y1 = ys + j0 + j1;
+                const int8_t *ar = as;
+                if (k == 8 && two) {   /* the attention's short rows: the columns in registers */
+                    const uint32_t w0 = ddnd_ld32(c0), w1 = ddnd_ld32(c0 + 4);
+                    const uint32_t w2 = ddnd_ld32(c1), w3 = ddnd_ld32(c1 + 4);
+                    for (i = 0; i < m; ++i, ar += 8, y0 += n, y1 += n) {
+                        const uint32_t x0 = ddnd_ld32(ar), x1 = ddnd_ld32(ar + 4);
+                        const int32_t rs = rsum[i];
+                        const int32_t d0 = ddnd_sdot4w(ddnd_sdot4w(0, x0, w0), x1, w1);
+                        const int32_t d1 = ddnd_sdot4w(ddnd_sdot4w(0, x0, w2), x1, w3);
+                        *y0 = (int8_t)ddnd_act_rq(r, fast, ddnd_add3(d0, rs, cs0));
+                        *y1 = (int8_t)ddnd_act_rq(r, fast, ddnd_add3(d1, rs, cs1));
+                    }
+                } else {
+                    for (i = 0; i < m; ++i, ar += k, y0 += n, y1 += n) {
+                        int32_t d0 = 0, d1 = 0, t;
+                        for (t = 0; t < k; t += 4) {
+                            const uint32_t x = ddnd_ld32(ar + t);
+                            d0 = ddnd_sdot4w(d0, x, ddnd_ld32(c0 + t));
+                            d1 = ddnd_sdot4w(d1, x, ddnd_ld32(c1 + t));
+                        }
+                        *y0 = (int8_t)ddnd_act_rq(r, fast, ddnd_add3(d0, rsum[i], cs0));
+                        if (two) {
+                            *y1 = (int8_t)ddnd_act_rq(r, fast, ddnd_add3(d1, rsum[i], cs1));
+                        }
+                    }
+                }
+                jj = j1 + 1 == jn ? 0 : j1 + 1;
+            }
+        }
+    }
+}
+
 /* ddnd_matmul_act for int8 a (batch, m, k) and b (batch, k, n), int8 output.
  * k a multiple of 4 (a's rows 4-byte aligned): the core's share of the columns of b
  * (ddnd_split of n), cols at a time, is packed into its scratch as rows of k bytes (the
- * columns transposed, each with its sum), then every row of a is dotted with them by
- * DDND_SDOT4, 2 rows x 2 columns a step, on the raw int8. The zero points come in after:
- *   acc = sum a b - b_zp sum_t a - a_zp sum_t b + k a_zp b_zp,
- * the row sums of a made once per batch at the start of the scratch. scratch: 4 m + cols k
- * bytes, 4-byte aligned. Overflow: |a b| <= 2^14, so the raw dot stays below 2^29 for
- * k <= 2^15, each correction below 2^30 in magnitude; they are added modulo 2^32 (uint32),
- * and the sum is the oracle's accumulator, |acc| <= k 255^2 < 2^31, exactly.
- * Any other k: rows of y over the cores (ddnd_matmul_act_rows), DDND_JBLOCK columns at a
- * time. The emitter's condition for this kernel is k <= 2^15. */
+ * columns transposed), then dotted with the rows of a by 4-byte dot products on the raw int8.
+ * The zero points come in after:
+ *   acc = sum a b - b_zp sum_t a - a_zp sum_t b + k a_zp b_zp.
+ * cols > 1: each column with every row, the row sums of a made once per batch (at the start
+ * of the scratch); cols == 1 (long rows): 4 rows x 1 column a step, the row sums in the same
+ * loop. scratch: 4 m + cols k bytes, 4-byte aligned. Overflow: |a b| <= 2^14, so the raw dot
+ * stays below 2^29 for k <= 2^15, each correction below 2^30 in magnitude; they are added
+ * modulo 2^32 (uint32), and the sum is the oracle's accumulator, |acc| <= k 255^2 < 2^31,
+ * exactly. Any other k: rows of y over the cores (ddnd_matmul_act_rows), DDND_JBLOCK columns
+ * at a time. The emitter's condition for this kernel is k <= 2^15. */
 DDND_KERNEL void ddnd_matmul_act_s8_y8(const int8_t *a, int32_t a_zp, const int8_t *b,
                                          int32_t b_zp, int32_t multiplier, int32_t shift,
                                          int32_t y_zp, int32_t qmin, int32_t qmax,
@@ -742,77 +918,30 @@ DDND_KERNEL void ddnd_matmul_act_s8_y8(const int8_t *a, int32_t a_zp, const int8
                                          int32_t cols, int8_t *scratch, int8_t *y,
                                          int32_t core, int32_t n_cores)
 {
-    int32_t begin, end, s, j0, jj, i, t;
+    int32_t begin, end;
     ddnd_act_rq_t r;
-    int32_t *rsum = (int32_t *)(void *)scratch;
-    int8_t *packed = scratch + 4 * m;
-    int32_t csum[2];
     if ((k & 3) != 0 || cols < 1) {
         ddnd_split(batch * m, core, n_cores, &begin, &end);
         ddnd_matmul_act_rows(a, a_zp, b, b_zp, multiplier, shift, y_zp, qmin, qmax, m, k, n,
                              begin, end, y);
         return;
     }
-    r.q = ddnd_rq_make(multiplier, shift);
-    r.fast = ddnd_rq_fast(multiplier, shift, qmin, qmax);
-    r.m = multiplier;
-    r.rsh = -1 - shift;
-    r.rnd = r.fast ? (int32_t)1 << (r.rsh - 1) : 0;
-    r.y_zp = y_zp;
-    r.qmin = qmin;
-    r.qmax = qmax;
     ddnd_split(n, core, n_cores, &begin, &end);
     if (begin >= end) {
         return;
     }
-    for (s = 0; s < batch; ++s) {
-        const int8_t *as = a + (int64_t)s * m * k, *bs = b + (int64_t)s * k * n;
-        int8_t *ys = y + (int64_t)s * m * n;
-        /* the row terms: k a_zp b_zp - b_zp sum_t a[i][t] (modulo 2^32) */
-        const uint32_t kzz = (uint32_t)k * (uint32_t)a_zp * (uint32_t)b_zp;
-        for (i = 0; i < m; ++i) {
-            rsum[i] = b_zp == 0 ? (int32_t)kzz
-                      : (int32_t)(kzz - (uint32_t)b_zp * (uint32_t)ddnd_sum_s8(as + (int64_t)i * k, k));
-        }
-        for (j0 = begin; j0 < end; j0 += cols) {
-            const int32_t jn = end - j0 < cols ? end - j0 : cols;
-            for (jj = 0; jj < jn; ++jj) {     /* column j0 + jj of b as a row of k bytes */
-                const int8_t *src = bs + j0 + jj;
-                int8_t *dst = packed + (int64_t)jj * k;
-                for (t = 0; t < k; ++t) {
-                    dst[t] = src[(int64_t)t * n];
-                }
-            }
-            for (jj = 0; jj < jn; jj += 2) {
-                const int32_t two = jj + 1 < jn;
-                const int8_t *c0 = packed + (int64_t)jj * k, *c1 = two ? c0 + k : c0;
-                /* the column terms: - a_zp sum_t b[t][j] */
-                csum[0] = a_zp == 0 ? 0 : (int32_t)(0u - (uint32_t)a_zp * (uint32_t)ddnd_sum_s8(c0, k));
-                csum[1] = a_zp == 0 ? 0 : (int32_t)(0u - (uint32_t)a_zp * (uint32_t)ddnd_sum_s8(c1, k));
-                for (i = 0; i < m; i += 2) {
-                    const int32_t i2 = i + 1 < m;
-                    const int8_t *a0 = as + (int64_t)i * k, *a1 = i2 ? a0 + k : a0;
-                    int32_t d[4];
-                    int8_t *yo = ys + (int64_t)i * n + j0 + jj;
-                    ddnd_act_dot2x2(a0, a1, c0, c1, k, d);
-                    yo[0] = (int8_t)ddnd_act_rq(&r, (int32_t)((uint32_t)d[0] + (uint32_t)rsum[i] +
-                                                              (uint32_t)csum[0]));
-                    if (two) {
-                        yo[1] = (int8_t)ddnd_act_rq(&r, (int32_t)((uint32_t)d[1] + (uint32_t)rsum[i] +
-                                                                  (uint32_t)csum[1]));
-                    }
-                    if (i2) {
-                        yo[n] = (int8_t)ddnd_act_rq(&r, (int32_t)((uint32_t)d[2] + (uint32_t)rsum[i + 1] +
-                                                                  (uint32_t)csum[0]));
-                        if (two) {
-                            yo[n + 1] = (int8_t)ddnd_act_rq(&r, (int32_t)((uint32_t)d[3] +
-                                                                          (uint32_t)rsum[i + 1] +
-                                                                          (uint32_t)csum[1]));
-                        }
-                    }
-                }
-            }
-        }
+    r.q = ddnd_rq_make(multiplier, shift);
+    r.m = multiplier;
+    r.rsh = -1 - shift;
+    r.y_zp = y_zp;
+    r.qmin = qmin;
+    r.qmax = qmax;
+    if (ddnd_rq_fast(multiplier, shift, qmin, qmax)) {
+        r.rnd = (int32_t)1 << (r.rsh - 1);
+        ddnd_act_body(&r, 1, a, a_zp, b, b_zp, batch, m, k, n, cols, begin, end, core, scratch, y);
+    } else {
+        r.rnd = 0;
+        ddnd_act_body(&r, 0, a, a_zp, b, b_zp, batch, m, k, n, cols, begin, end, core, scratch, y);
     }
 }
 
