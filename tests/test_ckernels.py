@@ -333,14 +333,20 @@ def gap8_cases(d, rnd):
            f"ddnd_upsample2x_table_gap8(u8_x, {d.arr('ut_t', table)}, -128, {mm}, {ss}, 4, -128, 127, "
            f"DDND_INT8, 3, 4, 5, {{y}}, {{yd}}, {{core}}, {{n}})")
 
-    for name, xd, c in (("ln_gap8", "int8", 16), ("ln_gap8_i16", "int16", 5)):
+    # int8 rows of a multiple of 4 take the sums of x and x^2 with the zero point after (extreme
+    # codes, zero points far from 0, a constant row); other lengths and int16 the direct sums
+    for name, xd, c, zx in (("ln_gap8", "int8", 16, 2), ("ln_gap8_i16", "int16", 5, 2),
+                            ("ln_gap8_c32", "int8", 32, -13), ("ln_gap8_c12", "int8", 12, 127),
+                            ("ln_gap8_c7", "int8", 7, -128)):
         x = rand((1, 6, c), xd)
+        if xd == "int8":
+            x[0, 0, : c // 2], x[0, 0, c // 2:], x[0, 1, :] = -128, 127, 5
         g = RNG.integers(-(2**31 - 1), 2**31, c).astype(np.int32)
         be = RNG.integers(-(2**30 - 1), 2**30, c).astype(np.int32)
         eps, q = int(RNG.integers(0, 1 << 20)), ln_q_bits(c)
         lo, hi = dtype_range(xd)
-        d.case(name, K.layernorm_gap8(x, 2, g, be, eps, q, 27, -3, lo, hi), xd,
-               f"ddnd_layernorm_gap8({d.arr(name + '_x', x)}, 2, {d.arr(name + '_g', g)}, "
+        d.case(name, K.layernorm_gap8(x, zx, g, be, eps, q, 27, -3, lo, hi), xd,
+               f"ddnd_layernorm_gap8({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_g', g)}, "
                f"{d.arr(name + '_b', be)}, {eps}, {q}, 27, -3, {lo}, {hi}, {DTYPE_CODES[xd]}, 6, {c}, "
                f"{{y}}, {{yd}}, {{core}}, {{n}})")
 

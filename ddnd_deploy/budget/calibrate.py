@@ -1,8 +1,9 @@
 """Recalibrate a target profile's throughputs from measured per-layer cycle counts.
 
-For each kernel class (conv / pointwise / depthwise / matmul, or an elementwise op name), over
-the measured layers the model predicts compute-bound: factor = sum(predicted compute cycles)
-/ sum(measured cycles - predicted overhead); the class's throughput is multiplied by it. The
+For each kernel class (conv / pointwise / depthwise / matmul / matmul_act, or an elementwise op
+name), over the measured layers the model predicts compute-bound: factor = sum(predicted compute
+cycles) / sum(measured cycles - predicted overhead); the class's throughput is multiplied by it
+(a class's cycles per output, [compute.output_cycles], are kept as they are). The
 new TOML is the old one with those numbers replaced (comments and sources kept), each marked.
 """
 
@@ -16,7 +17,7 @@ from pathlib import Path
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import read_input_text
 
-MAC_CLASSES = ("conv", "pointwise", "depthwise", "matmul")
+MAC_CLASSES = ("conv", "pointwise", "depthwise", "matmul", "matmul_act")
 
 
 def load_measured(path: str | Path) -> dict[str, int]:

@@ -12,6 +12,8 @@ from ddnd_deploy.fileio import read_input_text
 
 TARGETS_DIR = Path(__file__).resolve().parent
 KERNEL_CLASSES = ("conv", "pointwise", "depthwise", "matmul")
+# MAC classes a profile may leave out, priced then as the class named here
+KERNEL_FALLBACK = {"matmul_act": "matmul"}
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,7 @@ class TargetProfile:
     layer_cycles: int
     compute_scale: float = 1.0
     im2col_cost: dict[str, float] = field(default_factory=dict)   # budget/conv_cost.py
+    output_cycles: dict[str, float] = field(default_factory=dict)  # a MAC class's cycles per output
     l1_base: int | None = None      # the memory map: where L1 and L2 start in the linked image
     l2_base: int | None = None      # (None: not given; a linked image cannot be measured)
     source: str = ""
@@ -59,8 +62,16 @@ class TargetProfile:
         return self.l2_size - sum(self.l2_reserved.values())
 
     def macs_per_cycle(self, kernel: str) -> float:
-        """Throughput of a MAC kernel class ('conv', 'pointwise', 'depthwise', 'matmul')."""
+        """Throughput of a MAC kernel class ('conv', 'pointwise', 'depthwise', 'matmul',
+        'matmul_act'; one the profile leaves out is priced as its KERNEL_FALLBACK)."""
+        if kernel not in self.mac_per_cycle and kernel in KERNEL_FALLBACK:
+            kernel = KERNEL_FALLBACK[kernel]
         return self.mac_per_cycle[kernel] * self.compute_scale
+
+    def cycles_per_output(self, kernel: str) -> float:
+        """Cycles per output element a MAC kernel class takes beyond its MACs (0 unless the
+        profile's [compute.output_cycles] names it)."""
+        return self.output_cycles.get(kernel, 0.0) / self.compute_scale
 
     def elems_per_cycle(self, op: str) -> float:
         """Throughput of an elementwise / data-movement kernel, output elements per cycle."""
@@ -144,6 +155,7 @@ SCHEMA: dict[str, tuple[str, object, bool]] = {
     "compute.mac_per_cycle": ("table:num", "pos", True),
     "compute.elements_per_cycle": ("table:num", "pos", True),
     "compute.im2col_cost": ("table:num", 0, False),
+    "compute.output_cycles": ("table:num", 0, False),
     "overhead.tile_cycles": ("int", 1, True),
     "overhead.layer_cycles": ("int", 1, True),
     "calibration.compute_scale": ("num", "pos", False),
@@ -169,6 +181,7 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "compute.mac_per_cycle": RATE,
     "compute.elements_per_cycle": RATE,
     "compute.im2col_cost": (0, 1e6),
+    "compute.output_cycles": (0, 1e6),
     "overhead.tile_cycles": (1, 1e9),
     "overhead.layer_cycles": (1, 1e9),
     "calibration.compute_scale": (1e-4, 1e4),
@@ -268,6 +281,7 @@ def profile_from_dict(data: dict, source: str = "") -> TargetProfile:
         layer_cycles=int(ovh["layer_cycles"]),
         compute_scale=float(data.get("calibration", {}).get("compute_scale", 1.0)),
         im2col_cost={k: float(v) for k, v in comp.get("im2col_cost", {}).items()},
+        output_cycles={k: float(v) for k, v in comp.get("output_cycles", {}).items()},
         l1_base=int(mem["l1"]["base"]) if "base" in mem["l1"] else None,
         l2_base=int(mem["l2"]["base"]) if "base" in mem["l2"] else None,
         source=source,

@@ -53,6 +53,11 @@ class Matmul(OpSpec):
     def throughput(self):
         return ("mac_per_cycle", self.kind)
 
+    def layer_kind(self, node):
+        """A weight matmul is priced as ``matmul``; a product of two activations (its own kernel,
+        whose output stage weighs as much as its MACs where k is short) as ``matmul_act``."""
+        return self.kind if "weight" in node.params else "matmul_act"
+
     # the tilings of a product of two activations (``tilings``), by index
     BATCH, COLUMNS, SLICES = 0, 1, 2
 

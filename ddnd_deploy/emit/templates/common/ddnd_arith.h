@@ -66,7 +66,8 @@ static inline int64_t ddnd_floordiv(int64_t a, int64_t b)
 
 /* floor(sqrt(n)), n >= 0, digit by digit: fixedpoint.isqrt. Its 32 iterations from bit 2^62
  * leave root 0 and rem n while bit > n, so they start here at the highest power of 4 <= n
- * (the same steps after it), in 32-bit words when n < 2^32. One copy per file (not inlined: the rows' kernels call it once
+ * (the same steps after it), in 32-bit words when n < 2^32, two bits of n a step in 32-bit words
+ * when n < 2^56 (the same root). One copy per file (not inlined: the rows' kernels call it once
  * a row). */
 #if defined(__GNUC__)
 __attribute__((noinline, unused))
@@ -85,6 +86,37 @@ static int64_t ddnd_isqrt(int64_t n)
                 o32 = (o32 >> 1) + b32;
             } else {
                 o32 >>= 1;
+            }
+        }
+        return o32;
+    }
+    if (n > 0 && (n >> 56) == 0) {
+        /* two bits of n a step from its top, in 32-bit words: the root stays below 2^28 and
+         * the remainder below 2 root + 1, so 4 rem + 3 < 2^31 */
+        const uint32_t hi = (uint32_t)(n >> 32), lo = (uint32_t)n;
+        uint32_t r32 = 0, o32 = 0;
+        int32_t i;
+        for (i = 30; i >= 0; i -= 2) {
+            if ((hi >> i) != 0) {
+                break;
+            }
+        }
+        for (; i >= 0; i -= 2) {
+            const uint32_t t = (o32 << 2) | 1u;
+            r32 = (r32 << 2) | ((hi >> i) & 3u);
+            o32 <<= 1;
+            if (r32 >= t) {
+                r32 -= t;
+                o32 |= 1u;
+            }
+        }
+        for (i = 30; i >= 0; i -= 2) {
+            const uint32_t t = (o32 << 2) | 1u;
+            r32 = (r32 << 2) | ((lo >> i) & 3u);
+            o32 <<= 1;
+            if (r32 >= t) {
+                r32 -= t;
+                o32 |= 1u;
             }
         }
         return o32;

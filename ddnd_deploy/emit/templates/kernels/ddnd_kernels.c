@@ -20,6 +20,7 @@
 #include <string.h>
 
 #include "ddnd_arith.h"
+#include "ddnd_port.h"
 
 #if defined(__GNUC__)
 #define DDND_BODY static inline __attribute__((always_inline))
@@ -1353,10 +1354,32 @@ void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, cons
         ddnd_rq_t q;
         if (narrow) {
             int32_t s32 = 0, q32 = 0;
-            for (i = 0; i < c; ++i) {
-                const int32_t d = ld(x, x_dtype, base + i) - x_zp;
-                s32 += d;
-                q32 += d * d;
+            if (x_dtype == DDND_INT8 && (c & 3) == 0) {
+                /* sum x and sum x^2 (four bytes a step by the GAP8's dot product, the rows
+                 * 4-byte aligned in L1), then S = sum x - c zp, D2 = sum x^2 - 2 zp sum x +
+                 * c zp^2: the same integers, every term below 2^27 in magnitude (c <= 2^11) */
+                const int8_t *xr = (const int8_t *)x + base;
+                int32_t sx = 0, sxx = 0;
+#if defined(DDND_TARGET_GAP8)
+                const uint32_t *w = (const uint32_t *)(const void *)xr;
+                for (i = 0; i < c / 4; ++i) {
+                    sx = ddnd_sdot4(sx, w[i], 0x01010101u);
+                    sxx = ddnd_sdot4(sxx, w[i], w[i]);
+                }
+#else
+                for (i = 0; i < c; ++i) {
+                    sx += xr[i];
+                    sxx += xr[i] * xr[i];
+                }
+#endif
+                s32 = sx - c * x_zp;
+                q32 = sxx - 2 * x_zp * sx + c * x_zp * x_zp;
+            } else {
+                for (i = 0; i < c; ++i) {
+                    const int32_t d = ld(x, x_dtype, base + i) - x_zp;
+                    s32 += d;
+                    q32 += d * d;
+                }
             }
             s1 = s32;
             d2 = q32;
@@ -1379,6 +1402,17 @@ void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, cons
             int8_t *yr = (int8_t *)y + base;
             const int32_t lim = q.lim, lmul = q.lmul, m = q.m, rsh = q.rsh;
             const int32_t half = (int32_t)1 << (rsh - 1);
+            if (255 * c <= lim) {
+                /* |c d_i - S| = |sum_j (d_i - d_j)| <= 255 c: the clamp to lim is none */
+                for (i = j0; i < j1; ++i) {
+                    const int32_t a = c * (xr[i] - x_zp) - sum;
+                    const int32_t n = ((int32_t)(((int64_t)(a * lmul) * m) >> 32) + half) >> rsh;
+                    const int32_t hi = (int32_t)(((int64_t)n * gamma[i]) >> 32);
+                    const int32_t o = ((hi + beta[i] + rnd) >> shift) + y_zp;
+                    yr[i] = (int8_t)(o < qmin ? qmin : (o > qmax ? qmax : o));
+                }
+                continue;
+            }
             for (i = j0; i < j1; ++i) {
                 int32_t a = c * (xr[i] - x_zp) - sum, n, hi, o;
                 a = a > lim ? lim : (a < -lim ? -lim : a);
