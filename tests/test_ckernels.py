@@ -328,6 +328,18 @@ def gap8_cases(d, rnd):
     d.case("up_gap8_i16", K.upsample2x_gap8(x16, 7, mm, ss, 0, -32768, 32767), "int16",
            f"ddnd_upsample2x_gap8({d.arr('u16_x', x16)}, 7, {mm}, {ss}, 0, -32768, 32767, DDND_INT16, "
            f"2, 3, 3, {{y}}, {{yd}}, {{core}}, {{n}})")
+    # the int16 power-of-two path (the disparity head's x2): full-range codes, extremes, one
+    # column, one row, a multiplier that saturates
+    for name, xe, zx, zy, real in (
+            ("up_gap8_i16_even", rand((1, 2, 4, 6), "int16"), 0, 0, 1 / 16),
+            ("up_gap8_i16_ext", RNG.choice(np.array([-32768, -32767, 32766, 32767], np.int16), (1, 1, 3, 5)), 3, -2, 1 / 16),
+            ("up_gap8_i16_w1", rand((1, 2, 3, 1), "int16"), -7, 5, 1 / 16),
+            ("up_gap8_i16_h1", rand((1, 1, 1, 4), "int16"), 0, 0, 1 / 8)):
+        n_, c_, h_, w_ = xe.shape
+        mm, ss = quantize_multiplier(real)
+        d.case(name, K.upsample2x_gap8(xe, zx, mm, ss, zy, -32768, 32767), "int16",
+               f"ddnd_upsample2x_gap8({d.arr(name + '_x', xe)}, {zx}, {mm}, {ss}, {zy}, -32768, 32767, "
+               f"DDND_INT16, {c_}, {h_}, {w_}, {{y}}, {{yd}}, {{core}}, {{n}})")
     table = RNG.integers(-(1 << 26), (1 << 26) + 1, 256).astype(np.int32); mm, ss = quantize_multiplier(3e-7)
     d.case("up_gap8_table", K.upsample2x_gap8(x, 0, mm, ss, 4, -128, 127, table, -128), "int8",
            f"ddnd_upsample2x_table_gap8(u8_x, {d.arr('ut_t', table)}, -128, {mm}, {ss}, 4, -128, 127, "

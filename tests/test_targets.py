@@ -72,3 +72,28 @@ def test_bad_profiles(tmp_path):
     broken.write_text((TARGETS_DIR / "gap8.toml").read_text().replace("conv = 19.17 ", "conv = -1.0"))
     with pytest.raises(DDNDError, match="positive"):
         load_target(broken)
+
+
+def test_products_of_two_activations_are_priced_by_macs_and_outputs():
+    """An activation product's compute is its MACs at matmul_act's rate plus its outputs at the
+    class's cycles per output; a profile without a matmul_act entry prices the products as
+    matmul."""
+    from dataclasses import replace
+
+    from ddnd_deploy.budget.latency import compute_cycles
+    from ddnd_deploy.intops.intgraph import IntGraph, IntNode, TensorInfo
+    from ddnd_deploy.plan.layers import layers_from_intgraph
+
+    t = {"a": TensorInfo("a", (1, 4, 8, 1280), "int8", 0.1, 0), "b": TensorInfo("b", (1, 4, 1280, 8), "int8", 0.1, 7),
+         "y": TensorInfo("y", (1, 4, 8, 8), "int8", 0.5, 0)}
+    node = IntNode("qk", "matmul", ["a", "b"], ["y"], {}, {"multiplier": [1 << 30], "shift": [-9]},
+                   macs=4 * 8 * 8 * 1280)
+    g = layers_from_intgraph(IntGraph([node], t, ["a", "b"], ["y"]))
+    layer = g.layers[0]
+    p = load_target("gap8")
+    assert layer.kind == "matmul_act" and layer.macs == 4 * 8 * 8 * 1280
+    want = layer.macs / p.mac_per_cycle["matmul_act"] + 256 * p.output_cycles["matmul_act"]
+    assert compute_cycles(layer, g, p) == pytest.approx(want, abs=1)
+    bare = replace(p, mac_per_cycle={k: v for k, v in p.mac_per_cycle.items() if k != "matmul_act"},
+                   output_cycles={})
+    assert compute_cycles(layer, g, bare) == pytest.approx(layer.macs / p.mac_per_cycle["matmul"], abs=1)

@@ -1242,34 +1242,51 @@ DDND_BODY int32_t rq_even(int32_t acc, int32_t rsh, int32_t zp, int32_t qmin, in
     return v < qmin ? qmin : (v > qmax ? qmax : v);
 }
 
-/* upsample_gap8_body for int8 x and y, no table, a power-of-two multiplier: the sum of the four
- * taps regrouped as wx1 v[x1] + wx2 v[x2] with v[i] = wy1 d(row1[i]) + wy2 d(row2[i]) (the same
- * integers), so each input column's v is made once for its two outputs. The half-pixel taps
- * of output 2i are (i - 1, i) weighted (1, 3) (2i = 0: (0, 1) by (4, 0)), of 2i + 1 (i, i + 1)
- * by (3, 1) (the last, 2w - 1: (w - 1, w - 1) by (2, 2)): bilinear_taps. */
-static void upsample2x_s8_even(const int8_t *x, int32_t x_zp, int32_t rsh, int32_t y_zp,
-                               int32_t qmin, int32_t qmax, int32_t planes, int32_t band_h,
-                               int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
-                               int32_t y_row0, int32_t y_rows, int8_t *y)
+/* upsample_gap8_body for int8 (wide 0) or int16 (wide 1) x and y, no table, a power-of-two
+ * multiplier: the sum of the four taps regrouped as wx1 v[x1] + wx2 v[x2] with v[i] =
+ * wy1 d(row1[i]) + wy2 d(row2[i]) (the same integers), so each input column's v is made once for
+ * its two outputs. The half-pixel taps of output 2i are (i - 1, i) weighted (1, 3) (2i = 0:
+ * (0, 1) by (4, 0)), of 2i + 1 (i, i + 1) by (3, 1) (the last, 2w - 1: (w - 1, w - 1) by (2, 2)):
+ * bilinear_taps. wide is a constant where this is inlined. Overflow: |v| <= 4 2^16, the sums
+ * 16 2^16: int32. */
+DDND_BODY void upsample2x_even_body(const void *x, int32_t x_zp, int32_t rsh, int32_t y_zp,
+                                    int32_t qmin, int32_t qmax, int32_t planes, int32_t band_h,
+                                    int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
+                                    int32_t y_row0, int32_t y_rows, void *y, int32_t wide)
 {
     int32_t p, oy, i, y1, y2, wy1, wy2;
     for (p = 0; p < planes; ++p) {
         for (oy = oy0; oy < oy1; ++oy) {
-            const int8_t *a, *b;
-            int8_t *o = y + (p * y_rows + oy - y_row0) * 2 * w;
-            int32_t vp;
+            const int32_t ob = (p * y_rows + oy - y_row0) * 2 * w;
+            int32_t vp, ra, rb;
             bilinear_taps(oy, h, &y1, &y2, &wy1, &wy2);
-            a = x + (p * band_h + y1 - row0) * w;
-            b = x + (p * band_h + y2 - row0) * w;
-            vp = wy1 * (a[0] - x_zp) + wy2 * (b[0] - x_zp);
-            o[0] = (int8_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
-            for (i = 1; i < w; ++i) {
-                const int32_t vc = wy1 * (a[i] - x_zp) + wy2 * (b[i] - x_zp);
-                o[2 * i - 1] = (int8_t)rq_even(3 * vp + vc, rsh, y_zp, qmin, qmax);
-                o[2 * i] = (int8_t)rq_even(vp + 3 * vc, rsh, y_zp, qmin, qmax);
-                vp = vc;
+            ra = (p * band_h + y1 - row0) * w;
+            rb = (p * band_h + y2 - row0) * w;
+            if (wide) {
+                const int16_t *a = (const int16_t *)x + ra, *b = (const int16_t *)x + rb;
+                int16_t *o = (int16_t *)y + ob;
+                vp = wy1 * (a[0] - x_zp) + wy2 * (b[0] - x_zp);
+                o[0] = (int16_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
+                for (i = 1; i < w; ++i) {
+                    const int32_t vc = wy1 * (a[i] - x_zp) + wy2 * (b[i] - x_zp);
+                    o[2 * i - 1] = (int16_t)rq_even(3 * vp + vc, rsh, y_zp, qmin, qmax);
+                    o[2 * i] = (int16_t)rq_even(vp + 3 * vc, rsh, y_zp, qmin, qmax);
+                    vp = vc;
+                }
+                o[2 * w - 1] = (int16_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
+            } else {
+                const int8_t *a = (const int8_t *)x + ra, *b = (const int8_t *)x + rb;
+                int8_t *o = (int8_t *)y + ob;
+                vp = wy1 * (a[0] - x_zp) + wy2 * (b[0] - x_zp);
+                o[0] = (int8_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
+                for (i = 1; i < w; ++i) {
+                    const int32_t vc = wy1 * (a[i] - x_zp) + wy2 * (b[i] - x_zp);
+                    o[2 * i - 1] = (int8_t)rq_even(3 * vp + vc, rsh, y_zp, qmin, qmax);
+                    o[2 * i] = (int8_t)rq_even(vp + 3 * vc, rsh, y_zp, qmin, qmax);
+                    vp = vc;
+                }
+                o[2 * w - 1] = (int8_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
             }
-            o[2 * w - 1] = (int8_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
         }
     }
 }
@@ -1283,8 +1300,11 @@ void ddnd_upsample2x_gap8_rows(const void *x, int32_t x_zp, const int32_t *table
 {
     const ddnd_rq_t q = ddnd_rq_make(multiplier, shift);
     if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && table == NULL && q.even) {
-        upsample2x_s8_even((const int8_t *)x, x_zp, q.rsh, y_zp, qmin, qmax, planes, band_h, w,
-                           row0, h, oy0, oy1, y_row0, y_rows, (int8_t *)y);
+        upsample2x_even_body(x, x_zp, q.rsh, y_zp, qmin, qmax, planes, band_h, w, row0, h, oy0,
+                             oy1, y_row0, y_rows, y, 0);
+    } else if (x_dtype == DDND_INT16 && y_dtype == DDND_INT16 && table == NULL && q.even) {
+        upsample2x_even_body(x, x_zp, q.rsh, y_zp, qmin, qmax, planes, band_h, w, row0, h, oy0,
+                             oy1, y_row0, y_rows, y, 1);
     } else {
         upsample_gap8_body(x, x_zp, table, in_min, &q, y_zp, qmin, qmax, x_dtype, planes, band_h,
                            w, row0, h, oy0, oy1, y_row0, y_rows, y, y_dtype);
