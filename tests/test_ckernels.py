@@ -371,6 +371,14 @@ def gap8_cases(d, rnd):
     d.case("l2_gap8", K.l2norm_gap8(x, 1, 300, mm, ss, 0, -128, 127), "int8",
            f"ddnd_l2norm_gap8({d.arr('l2g_x', x)}, 1, 300, {mm}, {ss}, 0, -128, 127, DDND_INT8, 5, 12, "
            f"{{y}}, {{yd}}, {{core}}, {{n}})")
+    # rows of a multiple of 4 take sum x and sum x^2 with the zero point after: zero points far
+    # from 0, extreme codes; a row of 10 the direct sum
+    for name, c, zx in (("l2_gap8_zp", 64, -12), ("l2_gap8_ext", 16, 127), ("l2_gap8_c10", 10, 15)):
+        x = rand((1, 3, c), "int8")
+        x[0, 0, ::2], x[0, 0, 1::2] = -128, 127
+        d.case(name, K.l2norm_gap8(x, zx, 300, mm, ss, 0, -128, 127), "int8",
+               f"ddnd_l2norm_gap8({d.arr(name + '_x', x)}, {zx}, 300, {mm}, {ss}, 0, -128, 127, DDND_INT8, 3, {c}, "
+               f"{{y}}, {{yd}}, {{core}}, {{n}})")
     x = np.zeros((1, 2, 12), np.int8); x[0, 1, 3] = 1   # a zero row (eps only) and a tiny one
     d.case("l2_gap8_eps", K.l2norm_gap8(x, 0, 0, mm, ss, 0, -128, 127), "int8",
            f"ddnd_l2norm_gap8({d.arr('l2e_x', x)}, 0, 0, {mm}, {ss}, 0, -128, 127, DDND_INT8, 2, 12, "

@@ -1508,7 +1508,27 @@ void ddnd_l2norm_gap8(const void *x, int32_t x_zp, int64_t eps_q, int32_t multip
         ddnd_rq_t q;
         if (narrow) {
             int32_t q32 = 0;
-            if (x_dtype == DDND_INT8) {
+            if (x_dtype == DDND_INT8 && (c & 3) == 0) {
+                /* sum x and sum x^2 (four bytes a step by the GAP8's dot product, the rows
+                 * 4-byte aligned in L1), then sum d^2 = sum x^2 - 2 zp sum x + c zp^2: the same
+                 * integer, every term below 2^31 in magnitude (c < 2^15) */
+                const int8_t *xr = (const int8_t *)x + base;
+                int32_t sx = 0, sxx = 0;
+#if defined(DDND_TARGET_GAP8)
+                const uint32_t *w = (const uint32_t *)(const void *)xr;
+                for (i = 0; i < c / 4; ++i) {
+                    sx = ddnd_sdot4(sx, w[i], 0x01010101u);
+                    sxx = ddnd_sdot4(sxx, w[i], w[i]);
+                }
+#else
+                for (i = 0; i < c; ++i) {
+                    sx += xr[i];
+                    sxx += xr[i] * xr[i];
+                }
+#endif
+                q32 = (int32_t)((uint32_t)sxx - 2u * (uint32_t)x_zp * (uint32_t)sx +
+                                (uint32_t)c * (uint32_t)x_zp * (uint32_t)x_zp);
+            } else if (x_dtype == DDND_INT8) {
                 const int8_t *xr = (const int8_t *)x + base;
                 for (i = 0; i < c; ++i) {
                     const int32_t d = xr[i] - x_zp;
@@ -1536,6 +1556,14 @@ void ddnd_l2norm_gap8(const void *x, int32_t x_zp, int64_t eps_q, int32_t multip
             int8_t *yr = (int8_t *)y + base;
             const int32_t lim = q.lim, lmul = q.lmul, m = q.m, rsh = q.rsh;
             const int32_t half = (int32_t)1 << (rsh - 1);
+            if (lim >= 255) {   /* |x - x_zp| <= 255: the clamp to lim is none */
+                for (i = j0; i < j1; ++i) {
+                    const int32_t a = xr[i] - x_zp;
+                    const int32_t v = (((int32_t)(((int64_t)(a * lmul) * m) >> 32) + half) >> rsh) + y_zp;
+                    yr[i] = (int8_t)(v < qmin ? qmin : (v > qmax ? qmax : v));
+                }
+                continue;
+            }
             for (i = j0; i < j1; ++i) {
                 int32_t a = xr[i] - x_zp, v;
                 a = a > lim ? lim : (a < -lim ? -lim : a);
