@@ -137,9 +137,23 @@ static int64_t ddnd_isqrt(int64_t n)
 }
 
 /* round(2^bits / v) for v >= 1: fixedpoint.reciprocal (v >= 1, bits <= 62). The dividend is
- * positive, so C's truncating division is the floor (one division, no remainder). */
+ * positive, so C's truncating division is the floor (one division, no remainder). For
+ * v < 2^16 and bits <= 47 the same floor by long division in base 2^16 on 32-bit words: the
+ * dividend's three digits (below 2^48), each step's remainder below v, so (r 2^16 + digit)
+ * < 2^32 (the 32-bit cores divide 32-bit words in hardware, 64-bit ones in a library call). */
 static inline int64_t ddnd_reciprocal(int64_t v, int32_t bits)
 {
+    if (v < 65536 && bits <= 47) {
+        const uint64_t n = ((uint64_t)1 << bits) + (uint64_t)(v >> 1);
+        const uint32_t d = (uint32_t)v, hi = (uint32_t)(n >> 32);
+        const uint32_t q2 = hi / d;
+        uint32_t c = ((hi - q2 * d) << 16) | ((uint32_t)(n >> 16) & 0xFFFFu);
+        const uint32_t q1 = c / d;
+        uint32_t q0;
+        c = ((c - q1 * d) << 16) | ((uint32_t)n & 0xFFFFu);
+        q0 = c / d;
+        return ((int64_t)q2 << 32) + ((int64_t)q1 << 16) + (int64_t)q0;
+    }
     return (((int64_t)1 << bits) + (v >> 1)) / v;
 }
 
