@@ -69,7 +69,9 @@ def test_bad_profiles(tmp_path):
     with pytest.raises(DDNDError, match="lacks the entry"):
         load_target(bad)
     broken = tmp_path / "broken.toml"
-    broken.write_text((TARGETS_DIR / "gap8.toml").read_text().replace("conv = 19.17 ", "conv = -1.0"))
+    text, n = re.subn(r"(?m)^conv = [0-9.]+ ", "conv = -1.0 ", (TARGETS_DIR / "gap8.toml").read_text())
+    assert n == 1
+    broken.write_text(text)
     with pytest.raises(DDNDError, match="positive"):
         load_target(broken)
 
