@@ -24,6 +24,7 @@ from ddnd_deploy.emit import build
 from ddnd_deploy.intops.layouts import fold_bias, interleave4, padded_rows
 from ddnd_deploy.emit.carray import DTYPE_CODES, c_array
 from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.ops.elementwise import LutSteps
 from ddnd_deploy.intops.f32ops import f32_bits
 from ddnd_deploy.intops.fixedpoint import (float32_parts, quantize_multiplier,
                                           quantize_multiplier_array, quantize_multiplier_shared)
@@ -215,12 +216,24 @@ def fast_cases(d, rnd):
                      f"{d.arr(name + '_m', m)}, {d.arr(name + '_s', s)}, 3, {lo}, {hi}, NULL, {rows}, {k}, {n}, "
                      f"{k_pad}, {scratch}, {{y}}, {{core}}, {{n}})")
 
-    for name, (bt, mm_, kk, nn) in (("f_ma_wide", (2, 5, 7, 37)), ("f_ma_narrow", (1, 3, 40, 8))):
+    # k % 4 != 0: rows over the cores; else the columns of b packed cols at a time (blocks of one
+    # column and odd tails, odd m, each zero point zero or not, the attention's extreme codes)
+    for name, (bt, mm_, kk, nn), cols, (za, zb), real in (
+            ("f_ma_wide", (2, 5, 7, 37), 0, (-5, 7), 1 / 3000), ("f_ma_narrow", (1, 3, 40, 8), 3, (-5, 7), 1 / 3000),
+            ("f_ma_pack", (2, 5, 12, 37), 4, (-5, 7), 1 / 3000), ("f_ma_one", (1, 8, 64, 9), 1, (0, 7), 1 / 9000),
+            ("f_ma_attn", (1, 8, 8, 60), 8, (-128, 9), 1 / 200), ("f_ma_bz0", (3, 2, 16, 5), 2, (3, 0), 1 / 900),
+            ("f_ma_col1", (2, 5, 12, 7), 1, (-5, 7), 1 / 3000),
+            # the multipliers of the attention's two products
+            ("f_ma_attn_v", (1, 3, 8, 9), 2, (60, -100), (1754215424, -9)),
+            ("f_ma_attn_qk", (1, 4, 256, 6), 1, (0, 7), (1403815808, -13)),
+            # M >= 1/2 (not ddnd_rq_fast): the general requantization
+            ("f_ma_big_m", (1, 3, 8, 10), 2, (-5, 7), 0.75), ("f_ma_big_m1", (1, 5, 8, 3), 1, (-5, 7), 0.6)):
         a, bb = rand((bt, mm_, kk), "int8"), rand((bt, kk, nn), "int8")
-        mm, ss = quantize_multiplier(1.0 / 3000)
-        d.split_case(name, K.matmul_act(a, -5, bb, 7, mm, ss, 1, -128, 127, rnd), "int8",
-                     f"ddnd_matmul_act_s8_y8({d.arr(name + '_a', a)}, -5, {d.arr(name + '_b', bb)}, 7, "
-                     f"{mm}, {ss}, 1, -128, 127, {bt}, {mm_}, {kk}, {nn}, {{y}}, {{core}}, {{n}})")
+        mm, ss = real if isinstance(real, tuple) else quantize_multiplier(real)
+        scratch = d.scratch(name, 4 * mm_ + max(cols, 1) * kk)
+        d.split_case(name, K.matmul_act(a, za, bb, zb, mm, ss, 1, -128, 127, rnd), "int8",
+                     f"ddnd_matmul_act_s8_y8({d.arr(name + '_a', a)}, {za}, {d.arr(name + '_b', bb)}, {zb}, "
+                     f"{mm}, {ss}, 1, -128, 127, {bt}, {mm_}, {kk}, {nn}, {cols}, {scratch}, {{y}}, {{core}}, {{n}})")
     matmul_slices_cases(d, rnd)
 
 
@@ -315,19 +328,37 @@ def gap8_cases(d, rnd):
     d.case("up_gap8_i16", K.upsample2x_gap8(x16, 7, mm, ss, 0, -32768, 32767), "int16",
            f"ddnd_upsample2x_gap8({d.arr('u16_x', x16)}, 7, {mm}, {ss}, 0, -32768, 32767, DDND_INT16, "
            f"2, 3, 3, {{y}}, {{yd}}, {{core}}, {{n}})")
+    # the int16 power-of-two path (the disparity head's x2): full-range codes, extremes, one
+    # column, one row, a multiplier that saturates
+    for name, xe, zx, zy, real in (
+            ("up_gap8_i16_even", rand((1, 2, 4, 6), "int16"), 0, 0, 1 / 16),
+            ("up_gap8_i16_ext", RNG.choice(np.array([-32768, -32767, 32766, 32767], np.int16), (1, 1, 3, 5)), 3, -2, 1 / 16),
+            ("up_gap8_i16_w1", rand((1, 2, 3, 1), "int16"), -7, 5, 1 / 16),
+            ("up_gap8_i16_h1", rand((1, 1, 1, 4), "int16"), 0, 0, 1 / 8)):
+        n_, c_, h_, w_ = xe.shape
+        mm, ss = quantize_multiplier(real)
+        d.case(name, K.upsample2x_gap8(xe, zx, mm, ss, zy, -32768, 32767), "int16",
+               f"ddnd_upsample2x_gap8({d.arr(name + '_x', xe)}, {zx}, {mm}, {ss}, {zy}, -32768, 32767, "
+               f"DDND_INT16, {c_}, {h_}, {w_}, {{y}}, {{yd}}, {{core}}, {{n}})")
     table = RNG.integers(-(1 << 26), (1 << 26) + 1, 256).astype(np.int32); mm, ss = quantize_multiplier(3e-7)
     d.case("up_gap8_table", K.upsample2x_gap8(x, 0, mm, ss, 4, -128, 127, table, -128), "int8",
            f"ddnd_upsample2x_table_gap8(u8_x, {d.arr('ut_t', table)}, -128, {mm}, {ss}, 4, -128, 127, "
            f"DDND_INT8, 3, 4, 5, {{y}}, {{yd}}, {{core}}, {{n}})")
 
-    for name, xd, c in (("ln_gap8", "int8", 16), ("ln_gap8_i16", "int16", 5)):
+    # int8 rows of a multiple of 4 take the sums of x and x^2 with the zero point after (extreme
+    # codes, zero points far from 0, a constant row); other lengths and int16 the direct sums
+    for name, xd, c, zx in (("ln_gap8", "int8", 16, 2), ("ln_gap8_i16", "int16", 5, 2),
+                            ("ln_gap8_c32", "int8", 32, -13), ("ln_gap8_c12", "int8", 12, 127),
+                            ("ln_gap8_c7", "int8", 7, -128)):
         x = rand((1, 6, c), xd)
+        if xd == "int8":
+            x[0, 0, : c // 2], x[0, 0, c // 2:], x[0, 1, :] = -128, 127, 5
         g = RNG.integers(-(2**31 - 1), 2**31, c).astype(np.int32)
         be = RNG.integers(-(2**30 - 1), 2**30, c).astype(np.int32)
         eps, q = int(RNG.integers(0, 1 << 20)), ln_q_bits(c)
         lo, hi = dtype_range(xd)
-        d.case(name, K.layernorm_gap8(x, 2, g, be, eps, q, 27, -3, lo, hi), xd,
-               f"ddnd_layernorm_gap8({d.arr(name + '_x', x)}, 2, {d.arr(name + '_g', g)}, "
+        d.case(name, K.layernorm_gap8(x, zx, g, be, eps, q, 27, -3, lo, hi), xd,
+               f"ddnd_layernorm_gap8({d.arr(name + '_x', x)}, {zx}, {d.arr(name + '_g', g)}, "
                f"{d.arr(name + '_b', be)}, {eps}, {q}, 27, -3, {lo}, {hi}, {DTYPE_CODES[xd]}, 6, {c}, "
                f"{{y}}, {{yd}}, {{core}}, {{n}})")
 
@@ -340,6 +371,14 @@ def gap8_cases(d, rnd):
     d.case("l2_gap8", K.l2norm_gap8(x, 1, 300, mm, ss, 0, -128, 127), "int8",
            f"ddnd_l2norm_gap8({d.arr('l2g_x', x)}, 1, 300, {mm}, {ss}, 0, -128, 127, DDND_INT8, 5, 12, "
            f"{{y}}, {{yd}}, {{core}}, {{n}})")
+    # rows of a multiple of 4 take sum x and sum x^2 with the zero point after: zero points far
+    # from 0, extreme codes; a row of 10 the direct sum
+    for name, c, zx in (("l2_gap8_zp", 64, -12), ("l2_gap8_ext", 16, 127), ("l2_gap8_c10", 10, 15)):
+        x = rand((1, 3, c), "int8")
+        x[0, 0, ::2], x[0, 0, 1::2] = -128, 127
+        d.case(name, K.l2norm_gap8(x, zx, 300, mm, ss, 0, -128, 127), "int8",
+               f"ddnd_l2norm_gap8({d.arr(name + '_x', x)}, {zx}, 300, {mm}, {ss}, 0, -128, 127, DDND_INT8, 3, {c}, "
+               f"{{y}}, {{yd}}, {{core}}, {{n}})")
     x = np.zeros((1, 2, 12), np.int8); x[0, 1, 3] = 1   # a zero row (eps only) and a tiny one
     d.case("l2_gap8_eps", K.l2norm_gap8(x, 0, 0, mm, ss, 0, -128, 127), "int8",
            f"ddnd_l2norm_gap8({d.arr('l2e_x', x)}, 0, 0, {mm}, {ss}, 0, -128, 127, DDND_INT8, 2, 12, "
@@ -455,9 +494,10 @@ def typed_cases(d, rnd):
     x = rand((1, 2, 5, 31), "int16")
     table = np.clip(np.cumsum(np.random.default_rng(6).integers(0, 3, 65536)) // 300 - 128, -128, 127)
     th, y0 = K.table_steps(table, -32768)
+    first, shift = LutSteps.buckets(th)
     d.case("lut_steps_s16", K.lut_steps(x, th, y0), "int8",
            f"ddnd_lut_steps_s16_y8({d.arr('lss_x', x)}, {d.arr('lss_t', th.astype(np.int16), 'int16')}, "
-           f"{len(th)}, {y0}, 310, {{y}}, {{core}}, {{n}})")
+           f"{len(th)}, {y0}, {d.arr('lss_f', first, 'uint8')}, {shift}, 310, {{y}}, {{core}}, {{n}})")
 
     a = rand((1, 6, 5, 7), "int8"); bc = rand((1, 6, 1, 1), "int8"); b2 = rand((1, 6, 5, 7), "int8")
     brow = rand((1, 1, 5, 7), "int8")

@@ -66,7 +66,8 @@ static inline int64_t ddnd_floordiv(int64_t a, int64_t b)
 
 /* floor(sqrt(n)), n >= 0, digit by digit: fixedpoint.isqrt. Its 32 iterations from bit 2^62
  * leave root 0 and rem n while bit > n, so they start here at the highest power of 4 <= n
- * (the same steps after it), in 32-bit words when n < 2^32. One copy per file (not inlined: the rows' kernels call it once
+ * (the same steps after it), in 32-bit words when n < 2^32, two bits of n a step in 32-bit words
+ * when n < 2^56 (the same root). One copy per file (not inlined: the rows' kernels call it once
  * a row). */
 #if defined(__GNUC__)
 __attribute__((noinline, unused))
@@ -89,6 +90,37 @@ static int64_t ddnd_isqrt(int64_t n)
         }
         return o32;
     }
+    if (n > 0 && (n >> 56) == 0) {
+        /* two bits of n a step from its top, in 32-bit words: the root stays below 2^28 and
+         * the remainder below 2 root + 1, so 4 rem + 3 < 2^31 */
+        const uint32_t hi = (uint32_t)(n >> 32), lo = (uint32_t)n;
+        uint32_t r32 = 0, o32 = 0;
+        int32_t i;
+        for (i = 30; i >= 0; i -= 2) {
+            if ((hi >> i) != 0) {
+                break;
+            }
+        }
+        for (; i >= 0; i -= 2) {
+            const uint32_t t = (o32 << 2) | 1u;
+            r32 = (r32 << 2) | ((hi >> i) & 3u);
+            o32 <<= 1;
+            if (r32 >= t) {
+                r32 -= t;
+                o32 |= 1u;
+            }
+        }
+        for (i = 30; i >= 0; i -= 2) {
+            const uint32_t t = (o32 << 2) | 1u;
+            r32 = (r32 << 2) | ((lo >> i) & 3u);
+            o32 <<= 1;
+            if (r32 >= t) {
+                r32 -= t;
+                o32 |= 1u;
+            }
+        }
+        return o32;
+    }
     while (bit > rem && bit != 0) {
         bit >>= 2;
     }
@@ -105,9 +137,23 @@ static int64_t ddnd_isqrt(int64_t n)
 }
 
 /* round(2^bits / v) for v >= 1: fixedpoint.reciprocal (v >= 1, bits <= 62). The dividend is
- * positive, so C's truncating division is the floor (one division, no remainder). */
+ * positive, so C's truncating division is the floor (one division, no remainder). For
+ * v < 2^16 and bits <= 47 the same floor by long division in base 2^16 on 32-bit words: the
+ * dividend's three digits (below 2^48), each step's remainder below v, so (r 2^16 + digit)
+ * < 2^32 (the 32-bit cores divide 32-bit words in hardware, 64-bit ones in a library call). */
 static inline int64_t ddnd_reciprocal(int64_t v, int32_t bits)
 {
+    if (v < 65536 && bits <= 47) {
+        const uint64_t n = ((uint64_t)1 << bits) + (uint64_t)(v >> 1);
+        const uint32_t d = (uint32_t)v, hi = (uint32_t)(n >> 32);
+        const uint32_t q2 = hi / d;
+        uint32_t c = ((hi - q2 * d) << 16) | ((uint32_t)(n >> 16) & 0xFFFFu);
+        const uint32_t q1 = c / d;
+        uint32_t q0;
+        c = ((c - q1 * d) << 16) | ((uint32_t)n & 0xFFFFu);
+        q0 = c / d;
+        return ((int64_t)q2 << 32) + ((int64_t)q1 << 16) + (int64_t)q0;
+    }
     return (((int64_t)1 << bits) + (v >> 1)) / v;
 }
 

@@ -20,6 +20,7 @@
 #include <string.h>
 
 #include "ddnd_arith.h"
+#include "ddnd_port.h"
 
 #if defined(__GNUC__)
 #define DDND_BODY static inline __attribute__((always_inline))
@@ -385,9 +386,31 @@ void ddnd_lut_steps(const void *x, const int16_t *thresholds, int32_t n_steps, i
 }
 
 void ddnd_lut_steps_s16_y8(const int16_t *x, const int16_t *thresholds, int32_t n_steps,
-                           int32_t y0, int32_t n, int8_t *y, int32_t core, int32_t n_cores)
+                           int32_t y0, const uint8_t *first, int32_t bucket_shift, int32_t n,
+                           int8_t *y, int32_t core, int32_t n_cores)
 {
-    lut_steps_body(x, thresholds, n_steps, y0, DDND_INT16, n, y, DDND_INT8, core, n_cores);
+    /* y = y0 + (number of thresholds <= x), by buckets of 2^bucket_shift codes from
+     * thresholds[0]: first[b] counts the thresholds below bucket b, the scan from it passes
+     * the bucket's own; below thresholds[0] the count is 0, from thresholds[n_steps - 1] on
+     * n_steps (so the scan stops before n_steps). n_steps in [1, 255]. */
+    int32_t i, begin, end;
+    const int32_t lo = thresholds[0], hi = thresholds[n_steps - 1];
+    ddnd_share(n, 4, core, n_cores, &begin, &end);
+    for (i = begin; i < end; ++i) {
+        const int32_t v = x[i];
+        int32_t c;
+        if (v >= hi) {
+            c = n_steps;
+        } else if (v < lo) {
+            c = 0;
+        } else {
+            c = first[(v - lo) >> bucket_shift];
+            while (thresholds[c] <= v) {
+                ++c;
+            }
+        }
+        y[i] = (int8_t)(y0 + c);
+    }
 }
 
 void ddnd_lut_interp_s16_y16(const int16_t *x, const int32_t *knots, int32_t in_min, int32_t span,
@@ -1362,34 +1385,51 @@ DDND_BODY int32_t rq_even(int32_t acc, int32_t rsh, int32_t zp, int32_t qmin, in
     return v < qmin ? qmin : (v > qmax ? qmax : v);
 }
 
-/* upsample_gap8_body for int8 x and y, no table, a power-of-two multiplier: the sum of the four
- * taps regrouped as wx1 v[x1] + wx2 v[x2] with v[i] = wy1 d(row1[i]) + wy2 d(row2[i]) (the same
- * integers), so each input column's v is made once for its two outputs. The half-pixel taps
- * of output 2i are (i - 1, i) weighted (1, 3) (2i = 0: (0, 1) by (4, 0)), of 2i + 1 (i, i + 1)
- * by (3, 1) (the last, 2w - 1: (w - 1, w - 1) by (2, 2)): bilinear_taps. */
-static void upsample2x_s8_even(const int8_t *x, int32_t x_zp, int32_t rsh, int32_t y_zp,
-                               int32_t qmin, int32_t qmax, int32_t planes, int32_t band_h,
-                               int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
-                               int32_t y_row0, int32_t y_rows, int8_t *y)
+/* upsample_gap8_body for int8 (wide 0) or int16 (wide 1) x and y, no table, a power-of-two
+ * multiplier: the sum of the four taps regrouped as wx1 v[x1] + wx2 v[x2] with v[i] =
+ * wy1 d(row1[i]) + wy2 d(row2[i]) (the same integers), so each input column's v is made once for
+ * its two outputs. The half-pixel taps of output 2i are (i - 1, i) weighted (1, 3) (2i = 0:
+ * (0, 1) by (4, 0)), of 2i + 1 (i, i + 1) by (3, 1) (the last, 2w - 1: (w - 1, w - 1) by (2, 2)):
+ * bilinear_taps. wide is a constant where this is inlined. Overflow: |v| <= 4 2^16, the sums
+ * 16 2^16: int32. */
+DDND_BODY void upsample2x_even_body(const void *x, int32_t x_zp, int32_t rsh, int32_t y_zp,
+                                    int32_t qmin, int32_t qmax, int32_t planes, int32_t band_h,
+                                    int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
+                                    int32_t y_row0, int32_t y_rows, void *y, int32_t wide)
 {
     int32_t p, oy, i, y1, y2, wy1, wy2;
     for (p = 0; p < planes; ++p) {
         for (oy = oy0; oy < oy1; ++oy) {
-            const int8_t *a, *b;
-            int8_t *o = y + (p * y_rows + oy - y_row0) * 2 * w;
-            int32_t vp;
+            const int32_t ob = (p * y_rows + oy - y_row0) * 2 * w;
+            int32_t vp, ra, rb;
             bilinear_taps(oy, h, &y1, &y2, &wy1, &wy2);
-            a = x + (p * band_h + y1 - row0) * w;
-            b = x + (p * band_h + y2 - row0) * w;
-            vp = wy1 * (a[0] - x_zp) + wy2 * (b[0] - x_zp);
-            o[0] = (int8_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
-            for (i = 1; i < w; ++i) {
-                const int32_t vc = wy1 * (a[i] - x_zp) + wy2 * (b[i] - x_zp);
-                o[2 * i - 1] = (int8_t)rq_even(3 * vp + vc, rsh, y_zp, qmin, qmax);
-                o[2 * i] = (int8_t)rq_even(vp + 3 * vc, rsh, y_zp, qmin, qmax);
-                vp = vc;
+            ra = (p * band_h + y1 - row0) * w;
+            rb = (p * band_h + y2 - row0) * w;
+            if (wide) {
+                const int16_t *a = (const int16_t *)x + ra, *b = (const int16_t *)x + rb;
+                int16_t *o = (int16_t *)y + ob;
+                vp = wy1 * (a[0] - x_zp) + wy2 * (b[0] - x_zp);
+                o[0] = (int16_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
+                for (i = 1; i < w; ++i) {
+                    const int32_t vc = wy1 * (a[i] - x_zp) + wy2 * (b[i] - x_zp);
+                    o[2 * i - 1] = (int16_t)rq_even(3 * vp + vc, rsh, y_zp, qmin, qmax);
+                    o[2 * i] = (int16_t)rq_even(vp + 3 * vc, rsh, y_zp, qmin, qmax);
+                    vp = vc;
+                }
+                o[2 * w - 1] = (int16_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
+            } else {
+                const int8_t *a = (const int8_t *)x + ra, *b = (const int8_t *)x + rb;
+                int8_t *o = (int8_t *)y + ob;
+                vp = wy1 * (a[0] - x_zp) + wy2 * (b[0] - x_zp);
+                o[0] = (int8_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
+                for (i = 1; i < w; ++i) {
+                    const int32_t vc = wy1 * (a[i] - x_zp) + wy2 * (b[i] - x_zp);
+                    o[2 * i - 1] = (int8_t)rq_even(3 * vp + vc, rsh, y_zp, qmin, qmax);
+                    o[2 * i] = (int8_t)rq_even(vp + 3 * vc, rsh, y_zp, qmin, qmax);
+                    vp = vc;
+                }
+                o[2 * w - 1] = (int8_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
             }
-            o[2 * w - 1] = (int8_t)rq_even(4 * vp, rsh, y_zp, qmin, qmax);
         }
     }
 }
@@ -1403,8 +1443,11 @@ void ddnd_upsample2x_gap8_rows(const void *x, int32_t x_zp, const int32_t *table
 {
     const ddnd_rq_t q = ddnd_rq_make(multiplier, shift);
     if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && table == NULL && q.even) {
-        upsample2x_s8_even((const int8_t *)x, x_zp, q.rsh, y_zp, qmin, qmax, planes, band_h, w,
-                           row0, h, oy0, oy1, y_row0, y_rows, (int8_t *)y);
+        upsample2x_even_body(x, x_zp, q.rsh, y_zp, qmin, qmax, planes, band_h, w, row0, h, oy0,
+                             oy1, y_row0, y_rows, y, 0);
+    } else if (x_dtype == DDND_INT16 && y_dtype == DDND_INT16 && table == NULL && q.even) {
+        upsample2x_even_body(x, x_zp, q.rsh, y_zp, qmin, qmax, planes, band_h, w, row0, h, oy0,
+                             oy1, y_row0, y_rows, y, 1);
     } else {
         upsample_gap8_body(x, x_zp, table, in_min, &q, y_zp, qmin, qmax, x_dtype, planes, band_h,
                            w, row0, h, oy0, oy1, y_row0, y_rows, y, y_dtype);
@@ -1474,10 +1517,32 @@ void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, cons
         ddnd_rq_t q;
         if (narrow) {
             int32_t s32 = 0, q32 = 0;
-            for (i = 0; i < c; ++i) {
-                const int32_t d = ld(x, x_dtype, base + i) - x_zp;
-                s32 += d;
-                q32 += d * d;
+            if (x_dtype == DDND_INT8 && (c & 3) == 0) {
+                /* sum x and sum x^2 (four bytes a step by the GAP8's dot product, the rows
+                 * 4-byte aligned in L1), then S = sum x - c zp, D2 = sum x^2 - 2 zp sum x +
+                 * c zp^2: the same integers, every term below 2^27 in magnitude (c <= 2^11) */
+                const int8_t *xr = (const int8_t *)x + base;
+                int32_t sx = 0, sxx = 0;
+#if defined(DDND_TARGET_GAP8)
+                const uint32_t *w = (const uint32_t *)(const void *)xr;
+                for (i = 0; i < c / 4; ++i) {
+                    sx = ddnd_sdot4(sx, w[i], 0x01010101u);
+                    sxx = ddnd_sdot4(sxx, w[i], w[i]);
+                }
+#else
+                for (i = 0; i < c; ++i) {
+                    sx += xr[i];
+                    sxx += xr[i] * xr[i];
+                }
+#endif
+                s32 = sx - c * x_zp;
+                q32 = sxx - 2 * x_zp * sx + c * x_zp * x_zp;
+            } else {
+                for (i = 0; i < c; ++i) {
+                    const int32_t d = ld(x, x_dtype, base + i) - x_zp;
+                    s32 += d;
+                    q32 += d * d;
+                }
             }
             s1 = s32;
             d2 = q32;
@@ -1500,6 +1565,17 @@ void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, cons
             int8_t *yr = (int8_t *)y + base;
             const int32_t lim = q.lim, lmul = q.lmul, m = q.m, rsh = q.rsh;
             const int32_t half = (int32_t)1 << (rsh - 1);
+            if (255 * c <= lim) {
+                /* |c d_i - S| = |sum_j (d_i - d_j)| <= 255 c: the clamp to lim is none */
+                for (i = j0; i < j1; ++i) {
+                    const int32_t a = c * (xr[i] - x_zp) - sum;
+                    const int32_t n = ((int32_t)(((int64_t)(a * lmul) * m) >> 32) + half) >> rsh;
+                    const int32_t hi = (int32_t)(((int64_t)n * gamma[i]) >> 32);
+                    const int32_t o = ((hi + beta[i] + rnd) >> shift) + y_zp;
+                    yr[i] = (int8_t)(o < qmin ? qmin : (o > qmax ? qmax : o));
+                }
+                continue;
+            }
             for (i = j0; i < j1; ++i) {
                 int32_t a = c * (xr[i] - x_zp) - sum, n, hi, o;
                 a = a > lim ? lim : (a < -lim ? -lim : a);
@@ -1575,7 +1651,27 @@ void ddnd_l2norm_gap8(const void *x, int32_t x_zp, int64_t eps_q, int32_t multip
         ddnd_rq_t q;
         if (narrow) {
             int32_t q32 = 0;
-            if (x_dtype == DDND_INT8) {
+            if (x_dtype == DDND_INT8 && (c & 3) == 0) {
+                /* sum x and sum x^2 (four bytes a step by the GAP8's dot product, the rows
+                 * 4-byte aligned in L1), then sum d^2 = sum x^2 - 2 zp sum x + c zp^2: the same
+                 * integer, every term below 2^31 in magnitude (c < 2^15) */
+                const int8_t *xr = (const int8_t *)x + base;
+                int32_t sx = 0, sxx = 0;
+#if defined(DDND_TARGET_GAP8)
+                const uint32_t *w = (const uint32_t *)(const void *)xr;
+                for (i = 0; i < c / 4; ++i) {
+                    sx = ddnd_sdot4(sx, w[i], 0x01010101u);
+                    sxx = ddnd_sdot4(sxx, w[i], w[i]);
+                }
+#else
+                for (i = 0; i < c; ++i) {
+                    sx += xr[i];
+                    sxx += xr[i] * xr[i];
+                }
+#endif
+                q32 = (int32_t)((uint32_t)sxx - 2u * (uint32_t)x_zp * (uint32_t)sx +
+                                (uint32_t)c * (uint32_t)x_zp * (uint32_t)x_zp);
+            } else if (x_dtype == DDND_INT8) {
                 const int8_t *xr = (const int8_t *)x + base;
                 for (i = 0; i < c; ++i) {
                     const int32_t d = xr[i] - x_zp;
@@ -1603,6 +1699,14 @@ void ddnd_l2norm_gap8(const void *x, int32_t x_zp, int64_t eps_q, int32_t multip
             int8_t *yr = (int8_t *)y + base;
             const int32_t lim = q.lim, lmul = q.lmul, m = q.m, rsh = q.rsh;
             const int32_t half = (int32_t)1 << (rsh - 1);
+            if (lim >= 255) {   /* |x - x_zp| <= 255: the clamp to lim is none */
+                for (i = j0; i < j1; ++i) {
+                    const int32_t a = xr[i] - x_zp;
+                    const int32_t v = (((int32_t)(((int64_t)(a * lmul) * m) >> 32) + half) >> rsh) + y_zp;
+                    yr[i] = (int8_t)(v < qmin ? qmin : (v > qmax ? qmax : v));
+                }
+                continue;
+            }
             for (i = j0; i < j1; ++i) {
                 int32_t a = xr[i] - x_zp, v;
                 a = a > lim ? lim : (a < -lim ? -lim : a);
