@@ -161,9 +161,9 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
             }
             ox[kx] = ix >= 0 && ix < w ? ix : -1;
         }
-#if defined(DDND_DOT_BY4) || defined(DDND_TARGET_GAP8)
+#if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
         if (kh == 3 && kw == 3) {
-            /* RISC-V: the nine taps' offsets (-1: x_zp) in registers, one step a channel */
+            /* rv32imc: the nine taps' offsets (-1: x_zp) in registers, one step a channel */
             const int32_t o0 = oy[0] >= 0 && ox[0] >= 0 ? oy[0] + ox[0] : -1;
             const int32_t o1 = oy[0] >= 0 && ox[1] >= 0 ? oy[0] + ox[1] : -1;
             const int32_t o2 = oy[0] >= 0 && ox[2] >= 0 ? oy[0] + ox[2] : -1;
