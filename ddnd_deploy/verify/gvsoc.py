@@ -91,10 +91,10 @@ def run_gvsoc(c_dir: str | os.PathLike, frames: list[np.ndarray], work_dir: str 
     return parse_log(proc.stdout)
 
 
-def camera_preprocess(cam: np.ndarray, height: int, width: int) -> np.ndarray:
-    """ddnd_crop_resize (ddnd_pgm.c) in numpy: centre crop to the aspect of height x width, then
-    nearest sampling of the pixel centres; what the GAP8 feeds the network from a camera frame."""
-    sh, sw = cam.shape
+def _crop_sources(sh: int, sw: int, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """ddnd_crop_resize_plan (ddnd_pgm.c): the source row of every destination row and the source
+    column of every destination column (centre crop to the aspect of height x width, nearest
+    pixel centres)."""
     cw, ch = sw, sh
     if sw * height > sh * width:
         cw = sh * width // height
@@ -103,7 +103,28 @@ def camera_preprocess(cam: np.ndarray, height: int, width: int) -> np.ndarray:
     x0, y0 = (sw - cw) // 2, (sh - ch) // 2
     ys = y0 + ((2 * np.arange(height) + 1) * ch) // (2 * height)
     xs = x0 + ((2 * np.arange(width) + 1) * cw) // (2 * width)
+    return ys, xs
+
+
+def camera_preprocess(cam: np.ndarray, height: int, width: int) -> np.ndarray:
+    """ddnd_crop_resize (ddnd_pgm.c) in numpy: centre crop to the aspect of height x width, then
+    nearest sampling of the pixel centres; what the GAP8 feeds the network from a camera frame."""
+    ys, xs = _crop_sources(*cam.shape, height, width)
     return np.ascontiguousarray(cam[ys][:, xs], dtype=np.uint8)
+
+
+def bayer_preprocess(raw: np.ndarray, height: int, width: int) -> np.ndarray:
+    """ddnd_bayer_resize (ddnd_pgm.c) in numpy, the grey input of a Bayer (RGGB) frame of even
+    sides (emit --camera bayer): each pixel the rounded mean (R + G + G + B + 2) // 4 of the 2x2
+    quad holding the source pixel camera_preprocess would pick."""
+    sh, sw = raw.shape
+    if sh % 2 or sw % 2:
+        raise ValueError(f"a Bayer frame has even sides; got {sw}x{sh}")
+    ys, xs = _crop_sources(sh, sw, height, width)
+    ys, xs = ys & ~1, xs & ~1
+    q = raw.astype(np.uint32)
+    quad = q[ys][:, xs] + q[ys][:, xs + 1] + q[ys + 1][:, xs] + q[ys + 1][:, xs + 1]
+    return np.ascontiguousarray((quad + 2) >> 2, dtype=np.uint8)
 
 
 def write_pgm(path: Path, img: np.ndarray) -> None:

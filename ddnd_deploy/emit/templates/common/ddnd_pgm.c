@@ -151,15 +151,44 @@ void ddnd_crop_resize_plan(int32_t sw, int32_t sh, int32_t dw, int32_t dh, uint1
     }
 }
 
-void ddnd_crop_resize_apply(const uint8_t *src, int32_t sw, const uint16_t *src_x,
-                            const uint16_t *src_y, uint8_t *dst, int32_t dw, int32_t dh)
+void ddnd_crop_resize_rows(const uint8_t *src, int32_t sw, const uint16_t *src_x,
+                           const uint16_t *src_y, uint8_t *dst, int32_t dw, int32_t y0, int32_t y1)
 {
     int32_t x, y;
-    for (y = 0; y < dh; ++y) {
+    for (y = y0; y < y1; ++y) {
         const uint8_t *row = src + (int32_t)src_y[y] * sw;
         uint8_t *out = dst + y * dw;
         for (x = 0; x < dw; ++x) {
             out[x] = row[src_x[x]];
         }
     }
+}
+
+void ddnd_crop_resize_apply(const uint8_t *src, int32_t sw, const uint16_t *src_x,
+                            const uint16_t *src_y, uint8_t *dst, int32_t dw, int32_t dh)
+{
+    ddnd_crop_resize_rows(src, sw, src_x, src_y, dst, dw, 0, dh);
+}
+
+void ddnd_bayer_resize_rows(const uint8_t *src, int32_t sw, const uint16_t *src_x,
+                            const uint16_t *src_y, uint8_t *dst, int32_t dw, int32_t y0, int32_t y1)
+{
+    int32_t x, y;
+    for (y = y0; y < y1; ++y) {
+        /* the 2x2 quad (R G / G B) that holds the nearest source pixel: its top row is even */
+        const uint8_t *top = src + (int32_t)(src_y[y] & ~1u) * sw;
+        const uint8_t *bottom = top + sw;
+        uint8_t *out = dst + y * dw;
+        for (x = 0; x < dw; ++x) {
+            const int32_t c = (int32_t)(src_x[x] & ~1u);
+            out[x] = (uint8_t)(((uint32_t)top[c] + top[c + 1] + bottom[c] + bottom[c + 1] + 2u) >> 2);
+        }
+    }
+}
+
+void ddnd_bayer_resize(const uint8_t *src, int32_t sw, int32_t sh, uint8_t *dst, int32_t dw,
+                       int32_t dh, uint16_t *src_x, uint16_t *src_y)
+{
+    ddnd_crop_resize_plan(sw, sh, dw, dh, src_x, src_y);
+    ddnd_bayer_resize_rows(src, sw, src_x, src_y, dst, dw, 0, dh);
 }

@@ -34,4 +34,19 @@ void ddnd_crop_resize_plan(int32_t sw, int32_t sh, int32_t dw, int32_t dh, uint1
 void ddnd_crop_resize_apply(const uint8_t *src, int32_t sw, const uint16_t *src_x,
                             const uint16_t *src_y, uint8_t *dst, int32_t dw, int32_t dh);
 
+/* _apply over the destination rows [y0, y1) only: a team of cores splits the rows between
+ * them (each row reads the frame and writes its own row of dst). */
+void ddnd_crop_resize_rows(const uint8_t *src, int32_t sw, const uint16_t *src_x,
+                           const uint16_t *src_y, uint8_t *dst, int32_t dw, int32_t y0, int32_t y1);
+
+/* The grey input of a Bayer (RGGB) frame, sw and sh even: each destination pixel is the
+ * rounded mean (R + G + G + B + 2) / 4 of the 2x2 quad that holds the source pixel
+ * ddnd_crop_resize_plan picks for it (the quad at the even row and column at or below it).
+ * _rows takes the tables of ddnd_crop_resize_plan(sw, sh, ...); ddnd_bayer_resize plans them
+ * into src_x[dw], src_y[dh] and converts the whole frame. */
+void ddnd_bayer_resize_rows(const uint8_t *src, int32_t sw, const uint16_t *src_x,
+                            const uint16_t *src_y, uint8_t *dst, int32_t dw, int32_t y0, int32_t y1);
+void ddnd_bayer_resize(const uint8_t *src, int32_t sw, int32_t sh, uint8_t *dst, int32_t dw,
+                       int32_t dh, uint16_t *src_x, uint16_t *src_y);
+
 #endif /* DDND_PGM_H */

@@ -31,6 +31,10 @@ int32_t ddnd_exp_neg_q30(int64_t x_q16)
     return (int32_t)(k == 0 ? t : ddnd_round_shift(t, (int32_t)k));
 }
 
+/* not inlined: one copy for the map's loops (the GAP8 image's L2 holds the code) */
+#if defined(__GNUC__)
+__attribute__((noinline))
+#endif
 int32_t ddnd_depth_q16(int32_t q, const ddnd_control_params *p)
 {
     /* scaled disparity sd = min_disp + (max_disp - min_disp) * scale * (q - zp), clipped to
@@ -44,6 +48,9 @@ int32_t ddnd_depth_q16(int32_t q, const ddnd_control_params *p)
     return (int32_t)ddnd_reciprocal(sd, 40);
 }
 
+#if defined(__GNUC__)
+__attribute__((noinline))
+#endif
 static int32_t disp_at(const void *disp, int32_t dtype, int32_t index)
 {
     if (dtype == DDND_DISP_INT16) {
@@ -55,12 +62,20 @@ static int32_t disp_at(const void *disp, int32_t dtype, int32_t index)
     return ((const int8_t *)disp)[index];
 }
 
+int ddnd_obstacle_check(const ddnd_control_params *p)
+{
+    return p->n_bins < 1 || p->n_bins > DDND_CONTROL_MAX_BINS || p->window < 1 || p->row0 < 0 ||
+                   p->row0 + p->window > p->height || p->col0 < 0 ||
+                   p->col0 + p->n_bins * p->window > p->width || p->disp_shift < 25 ||
+                   p->disp_shift > 62
+               ? -1
+               : 0;
+}
+
 int ddnd_obstacle_map(const void *disp, const ddnd_control_params *p, int32_t *omap_q16)
 {
     int32_t b, y, x;
-    if (p->n_bins < 1 || p->n_bins > DDND_CONTROL_MAX_BINS || p->window < 1 ||
-        p->row0 < 0 || p->row0 + p->window > p->height || p->col0 < 0 ||
-        p->col0 + p->n_bins * p->window > p->width || p->disp_shift < 25 || p->disp_shift > 62) {
+    if (ddnd_obstacle_check(p) != 0) {
         return -1;
     }
     for (b = 0; b < p->n_bins; ++b) {
@@ -76,6 +91,73 @@ int ddnd_obstacle_map(const void *disp, const ddnd_control_params *p, int32_t *o
         omap_q16[b] = (int32_t)ddnd_floordiv(sum + count / 2, count);
     }
     return 0;
+}
+
+/* [n * core / n_cores, n * (core + 1) / n_cores): core's share of n items (n * n_cores < 2^31) */
+static void share(int32_t n, int32_t core, int32_t n_cores, int32_t *lo, int32_t *hi)
+{
+    *lo = n * core / n_cores;
+    *hi = n * (core + 1) / n_cores;
+}
+
+void ddnd_obstacle_levels(const ddnd_control_params *p, int32_t core, int32_t n_cores,
+                          int32_t *depth_q16)
+{
+    const int32_t base = p->dtype == DDND_DISP_INT8 ? -128 : 0;
+    int32_t lo, hi, k;
+    share(DDND_CONTROL_LEVELS, core, n_cores, &lo, &hi);
+    for (k = lo; k < hi; ++k) {
+        depth_q16[k] = ddnd_depth_q16(base + k, p);
+    }
+}
+
+void ddnd_obstacle_part(const void *disp, const ddnd_control_params *p, const int32_t *depth_q16,
+                        int32_t core, int32_t n_cores, int64_t *sums)
+{
+    /* the band's pixels in row-major order, window rows of n_bins * window columns */
+    const int32_t band_w = p->n_bins * p->window;
+    const int32_t base = p->dtype == DDND_DISP_INT8 ? -128 : 0;
+    int32_t lo, hi, i, y, x, b, left;
+    share(p->window * band_w, core, n_cores, &lo, &hi);
+    for (b = 0; b < p->n_bins; ++b) {
+        sums[b] = 0;
+    }
+    if (lo >= hi) {
+        return;
+    }
+    y = lo / band_w;
+    x = lo - y * band_w;
+    b = x / p->window;
+    left = p->window - (x - b * p->window);      /* pixels of bin b left on this row */
+    for (i = lo; i < hi; ++i) {
+        const int32_t index = (p->row0 + y) * p->width + p->col0 + x;
+        const int32_t q = disp_at(disp, p->dtype, index);
+        /* each sum as in ddnd_obstacle_map: at most window^2 depths below 2^31 */
+        sums[b] += depth_q16 != NULL ? depth_q16[q - base] : ddnd_depth_q16(q, p);
+        ++x;
+        if (--left == 0) {
+            left = p->window;
+            if (++b == p->n_bins) {
+                b = 0;
+                x = 0;
+                ++y;
+            }
+        }
+    }
+}
+
+void ddnd_obstacle_reduce(const int64_t *sums, int32_t n_cores, const ddnd_control_params *p,
+                          int32_t *omap_q16)
+{
+    const int64_t count = (int64_t)p->window * p->window;
+    int32_t b, k;
+    for (b = 0; b < p->n_bins; ++b) {
+        int64_t sum = 0;
+        for (k = 0; k < n_cores; ++k) {
+            sum += sums[k * p->n_bins + b];
+        }
+        omap_q16[b] = (int32_t)ddnd_floordiv(sum + count / 2, count);
+    }
 }
 
 int32_t ddnd_arbitrate(const int32_t *omap_q16, const ddnd_control_params *p)
@@ -197,6 +279,16 @@ int ddnd_control_run(const void *disp, const ddnd_control_params *p, ddnd_contro
 }
 
 static ddnd_control_state g_control_state;
+
+int ddnd_control_step_map(const int32_t *omap_q16, const ddnd_control_params *p,
+                          int32_t *phi_dot_q16, int32_t *speed_q16)
+{
+    if (!law_params_valid(p)) {
+        return -1;
+    }
+    ddnd_control_command(omap_q16, p, &g_control_state, phi_dot_q16, speed_q16, NULL);
+    return 0;
+}
 
 int ddnd_control_step(const void *disp, const ddnd_control_params *p, int32_t *omap_q16,
                       int32_t *phi_dot_q16, int32_t *speed_q16)

@@ -59,6 +59,25 @@ int32_t ddnd_depth_q16(int32_t q, const ddnd_control_params *p);
  * p->dtype. Returns 0, or -1 for parameters that do not describe a valid band. */
 int ddnd_obstacle_map(const void *disp, const ddnd_control_params *p, int32_t *omap_q16);
 
+/* The obstacle map of ddnd_obstacle_map, pooled by a team of n_cores (the GAP8's cluster):
+ *   ddnd_obstacle_check    0, or -1 for parameters that do not describe a valid band;
+ *   ddnd_obstacle_levels   for an 8-bit map, core's share of the depth (m, Q16) of every level:
+ *                          depth_q16[q + 128] (int8) or depth_q16[q] (uint8), of
+ *                          DDND_CONTROL_LEVELS entries, ddnd_depth_q16's values;
+ *   ddnd_obstacle_part     core's share of the band's pixels summed into sums[n_bins]: their
+ *                          depths looked up in depth_q16 (every level filled in by then) or,
+ *                          with depth_q16 NULL (an int16 map), computed;
+ *   ddnd_obstacle_reduce   the map from the n_cores sums (core k's at sums + k * n_bins).
+ * Integer sums in any order: omap_q16 is ddnd_obstacle_map's, bit for bit, for any n_cores. */
+#define DDND_CONTROL_LEVELS 256
+int ddnd_obstacle_check(const ddnd_control_params *p);
+void ddnd_obstacle_levels(const ddnd_control_params *p, int32_t core, int32_t n_cores,
+                          int32_t *depth_q16);
+void ddnd_obstacle_part(const void *disp, const ddnd_control_params *p, const int32_t *depth_q16,
+                        int32_t core, int32_t n_cores, int64_t *sums);
+void ddnd_obstacle_reduce(const int64_t *sums, int32_t n_cores, const ddnd_control_params *p,
+                          int32_t *omap_q16);
+
 /* Yaw rate phi_dot (rad/s, Q16) of the avoid behaviour from the obstacle map. */
 int32_t ddnd_arbitrate(const int32_t *omap_q16, const ddnd_control_params *p);
 
@@ -80,5 +99,10 @@ int ddnd_control_run(const void *disp, const ddnd_control_params *p, ddnd_contro
 int ddnd_control_step(const void *disp, const ddnd_control_params *p, int32_t *omap_q16,
                       int32_t *phi_dot_q16, int32_t *speed_q16);
 void ddnd_control_reset(void);
+
+/* The flying law of ddnd_control_step on an obstacle map already pooled (ddnd_obstacle_reduce),
+ * with the same static state. 0, or -1 for invalid parameters. */
+int ddnd_control_step_map(const int32_t *omap_q16, const ddnd_control_params *p,
+                          int32_t *phi_dot_q16, int32_t *speed_q16);
 
 #endif /* DDND_CONTROL_H */

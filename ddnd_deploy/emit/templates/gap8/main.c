@@ -7,11 +7,14 @@
  * cluster opened, its clock set to DDND_CL_FREQ_HZ and the L1 block the layers tile through
  * allocated. Every driver call that returns a result is checked; the first failure is a fault:
  * no inference runs.
- * Loop: grab a frame, crop and resize it to the model input on the FC (table-driven: the source
- * rows and columns are computed once at boot), run the network on the cluster's 8 cores
- * (ddnd_network_run forks the team; layers move tiles by cluster DMA), then on the FC pool the
- * obstacle map, apply the control law and send the setpoint frame (ddnd_link.h: yaw rate and
- * forward speed, sequence number, status, CRC-16). The FC's timer times each phase.
+ * Loop: grab a frame; crop and resize it to the model input on the cluster's 8 cores, rows split
+ * between them (table-driven: the source rows and columns are computed once at boot; a Bayer
+ * sensor's frame, DDND_CAMERA_BAYER, is averaged over its 2x2 quads to grey on the way); run the
+ * network on the cluster (ddnd_network_run forks the team; layers move tiles by cluster DMA);
+ * pool the obstacle map on the cluster, the band's pixels split between the cores, in the L1
+ * block the network is done with, and apply the control law there; then on the FC send the
+ * setpoint frame (ddnd_link.h: yaw rate and forward speed, sequence number, status, CRC-16).
+ * Each step on the cluster is one cluster task; the FC's timer times each phase.
  *
  * Flows (the Makefile picks them):
  *   board (default; io=uart, no printf): the weight image from the readfs partition of the
@@ -68,13 +71,16 @@
 #define DDND_CL_STACK_BYTES 2048
 #define DDND_CL_SLAVE_STACK_BYTES 1024
 #define DDND_CHUNK 4096
+/* the L1 block: the layers' tiles, then (the network done) the obstacle map's pool scratch */
+#define DDND_L1_ALLOC (DDND_L1_BYTES > DDND_APP_POOL_BYTES ? DDND_L1_BYTES : DDND_APP_POOL_BYTES)
 #define DDND_LED_PIN 2                       /* the AI-deck's GAP8 LED */
 #define HIMAX_IMAGE_ORIENTATION 0x0101       /* HM01B0 register: mirror / flip */
 #define DDND_UART_DRAIN_US 2000              /* 14 bytes at 115200 baud 8N1: 1.2 ms */
 
 /* boot steps, in the "ddnd_fault" line (DDND_BOARD_TRACE) */
 enum { STEP_VOLTAGE = 1, STEP_FC_FREQ, STEP_RAM, STEP_FS, STEP_IMAGE, STEP_CLUSTER, STEP_CL_FREQ,
-       STEP_L1, STEP_UART, STEP_CAMERA, STEP_CAPTURE, STEP_NETWORK, STEP_CONTROL, STEP_SEND };
+       STEP_L1, STEP_UART, STEP_CAMERA, STEP_CAPTURE, STEP_NETWORK, STEP_CONTROL, STEP_SEND,
+       STEP_PREPROCESS };
 
 /* loop phases timed on the FC's timer (microseconds) */
 enum { PH_CAPTURE, PH_PREPROCESS, PH_NETWORK, PH_CONTROL, PH_SEND, PH_N };
@@ -86,6 +92,7 @@ static struct pi_device g_ram;
 static struct pi_device g_cluster;
 static struct pi_device g_fs;
 static uint32_t g_frame_cycles;
+static uint8_t *g_l1;                        /* the layers' L1 block; the pool's scratch after them */
 static uint32_t g_phase[PH_N];
 static uint8_t g_seq;
 static const uint8_t g_model_id[16] = DDND_MODEL_ID_BYTES;
@@ -101,22 +108,59 @@ static void cluster_entry(void *arg)
     g_frame_cycles = pi_perf_read(PI_PERF_CYCLES);
 }
 
-static int run_cluster(void)
+/* One task on the cluster: entry(arg) on its core 0, which may fork the team. */
+static int on_cluster(void (*entry)(void *), void *arg)
 {
     struct pi_cluster_task task;
-    pi_cluster_task(&task, cluster_entry, NULL);
+    pi_cluster_task(&task, entry, arg);
     task.stack_size = DDND_CL_STACK_BYTES;
     task.slave_stack_size = DDND_CL_SLAVE_STACK_BYTES;
     return pi_cluster_send_task_to_cl(&g_cluster, &task);
 }
 
-static int setpoint_from_disparity(int32_t *yaw_deg_q16, int32_t *speed_m_s_q16)
+static int run_cluster(void)
+{
+    return on_cluster(cluster_entry, NULL);
+}
+
+/* The control half on the cluster: every core pools its share of the band (the levels' depths
+ * first, a barrier, then the pixels), then core 0 reduces the map and applies the law. */
+typedef struct {
+    const ddnd_disp_t *disp;
+    int32_t yaw_deg_q16, speed_m_s_q16;
+    int rc;
+} control_job_t;
+
+static void control_core(void *arg)
+{
+    control_job_t *job = (control_job_t *)arg;
+    const int32_t core = (int32_t)pi_core_id();
+    ddnd_app_pool_levels(g_l1, core, DDND_N_CORES);
+    pi_cl_team_barrier();
+    ddnd_app_pool_part(job->disp, g_l1, core, DDND_N_CORES);
+}
+
+static void control_entry(void *arg)
 {
     static int32_t omap[DDND_CONTROL_MAX_BINS];
+    control_job_t *job = (control_job_t *)arg;
+    pi_cl_team_fork(DDND_N_CORES, control_core, arg);
+    job->rc = ddnd_app_setpoint_pooled(g_l1, DDND_N_CORES, omap, &job->yaw_deg_q16, &job->speed_m_s_q16);
+}
+
+static int setpoint_from_disparity(int32_t *yaw_deg_q16, int32_t *speed_m_s_q16)
+{
+    control_job_t job;
     const char *name;
     int32_t nbytes;
-    return ddnd_app_setpoint((const ddnd_disp_t *)ddnd_network_output(0, &name, &nbytes), omap, yaw_deg_q16,
-                             speed_m_s_q16);
+    job.disp = (const ddnd_disp_t *)ddnd_network_output(0, &name, &nbytes);
+    job.rc = -1;
+    if (on_cluster(control_entry, &job) != 0 || job.rc != 0) {
+        return -1;
+    }
+    *yaw_deg_q16 = job.yaw_deg_q16;
+    *speed_m_s_q16 = job.speed_m_s_q16;
+    return 0;
 }
 
 /* The FC's timer (the cycle counter stops while the FC sleeps on the cluster): microseconds. */
@@ -309,6 +353,25 @@ static int g_uart_ok, g_gpio_ok;
 static PI_L2 uint8_t g_wire[DDND_LINK_FRAME_BYTES];
 static uint16_t g_src_x[DDND_IN_WIDTH], g_src_y[DDND_IN_HEIGHT];
 
+/* The model input from the camera frame on the cluster: each core its share of the rows. */
+static void preprocess_core(void *arg)
+{
+    const int32_t core = (int32_t)pi_core_id();
+    const int32_t y0 = DDND_IN_HEIGHT * core / DDND_N_CORES, y1 = DDND_IN_HEIGHT * (core + 1) / DDND_N_CORES;
+#if defined(DDND_CAMERA_BAYER)
+    ddnd_bayer_resize_rows((const uint8_t *)arg, CAM_WIDTH, g_src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
+                           y0, y1);
+#else
+    ddnd_crop_resize_rows((const uint8_t *)arg, CAM_WIDTH, g_src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
+                          y0, y1);
+#endif
+}
+
+static void preprocess_entry(void *arg)
+{
+    pi_cl_team_fork(DDND_N_CORES, preprocess_core, arg);
+}
+
 static void led(int on)
 {
     if (g_gpio_ok) {
@@ -500,8 +563,9 @@ static int frames_loop(void)
         cam_sum = fnv1a(camera, CAM_WIDTH * CAM_HEIGHT);   /* the arena reuses the frame's bytes */
 #endif
         t = fc_us();
-        ddnd_crop_resize_apply(camera, CAM_WIDTH, g_src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
-                               DDND_IN_HEIGHT);
+        if (on_cluster(preprocess_entry, camera) != 0) {
+            fault(STEP_PREPROCESS, DDND_LINK_FAULT_COMPUTE, (int)frame);
+        }
         g_phase[PH_PREPROCESS] = fc_us() - t;
         t = fc_us();
         if (run_cluster() != 0) {
@@ -581,11 +645,12 @@ static void ddnd_main(void)
     if ((rc = pi_freq_set(PI_FREQ_DOMAIN_CL, DDND_CL_FREQ_HZ)) != 0) {
         fault(STEP_CL_FREQ, DDND_LINK_FAULT_BOOT, rc);
     }
-    l1 = (uint8_t *)pi_l1_malloc(&g_cluster, DDND_L1_BYTES);
+    l1 = (uint8_t *)pi_l1_malloc(&g_cluster, DDND_L1_ALLOC);
     if (l1 == NULL) {
-        fault(STEP_L1, DDND_LINK_FAULT_BOOT, (int)DDND_L1_BYTES);
+        fault(STEP_L1, DDND_LINK_FAULT_BOOT, (int)DDND_L1_ALLOC);
     }
     ddnd_network_set_l1(l1);
+    g_l1 = l1;
     TRACE("ddnd_boot model %s image_bytes %u\n", DDND_MODEL_ID_HEX, (unsigned)DDND_IMAGE_PAYLOAD_BYTES);
     pmsis_exit(frames_loop());
 }

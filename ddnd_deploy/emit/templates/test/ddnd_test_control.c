@@ -8,7 +8,9 @@
  * of HEIGHT x WIDTH elements of DTYPE back to back, flown as consecutive control steps (one
  * ddnd_control_state, zeroed at the start, carries the low-pass and commit from map to map). For each
  * map one line is printed: the obstacle map (Q16), phi_dot (Q16), then the speed factor
- * (Q16). Exit status: 0, or 1 on bad arguments/input.
+ * (Q16). Every map's obstacle map is also pooled as a team of 1, 3 and 8 cores would pool it
+ * (ddnd_obstacle_levels, _part, _reduce: the GAP8's cluster), and must equal ddnd_obstacle_map's.
+ * Exit status: 0, or 1 on bad arguments/input or a pooled map that differs.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -20,6 +22,31 @@
 #define N_FIELDS 26
 
 static uint32_t g_batch_words[BATCH_CAP / 4]; /* word-aligned for int16 maps */
+
+/* The obstacle map pooled by n_cores cores (each core's steps one after another, the levels
+ * table complete before any core sums), compared with omap: 0 when equal. */
+static int pooled_differs(const void *disp, const ddnd_control_params *p, int32_t n_cores,
+                          const int32_t *omap)
+{
+    static int32_t levels[DDND_CONTROL_LEVELS];
+    static int64_t sums[8 * DDND_CONTROL_MAX_BINS];
+    int32_t pooled[DDND_CONTROL_MAX_BINS];
+    const int32_t *table = p->dtype == DDND_DISP_INT16 ? NULL : levels;
+    int32_t core, b;
+    for (core = 0; table != NULL && core < n_cores; ++core) {
+        ddnd_obstacle_levels(p, core, n_cores, levels);
+    }
+    for (core = n_cores - 1; core >= 0; --core) {
+        ddnd_obstacle_part(disp, p, table, core, n_cores, sums + core * p->n_bins);
+    }
+    ddnd_obstacle_reduce(sums, n_cores, p, pooled);
+    for (b = 0; b < p->n_bins; ++b) {
+        if (pooled[b] != omap[b]) {
+            return 1;
+        }
+    }
+    return 0;
+}
 
 int main(int argc, char **argv)
 {
@@ -66,6 +93,12 @@ int main(int argc, char **argv)
         if (ddnd_control_run(g_batch + (size_t)i * map_bytes, &p, &state, omap, &phi_dot,
                              &speed) != 0) {
             ddnd_port_print("error: invalid control parameters\n");
+            return 1;
+        }
+        if (pooled_differs(g_batch + (size_t)i * map_bytes, &p, 1, omap) ||
+            pooled_differs(g_batch + (size_t)i * map_bytes, &p, 3, omap) ||
+            pooled_differs(g_batch + (size_t)i * map_bytes, &p, 8, omap)) {
+            ddnd_port_print("error: the obstacle map pooled by a team differs\n");
             return 1;
         }
         pos = 0;
