@@ -118,3 +118,36 @@ def test_board_refuses_a_flipped_byte_and_a_missing_partition(board, board_c):
         sp = res["fault_setpoint"]
         assert sp is not None and sp[3] == FAULT_WEIGHTS and sp[4:12] == bytes(8)
         assert [u["bytes"] for u in res["uart"]] == [sp]
+
+
+def bayer_frames(oakd_dir, names=("corridor_left.png", "desk_right.png")) -> list[np.ndarray]:
+    """Colour frames as the colour HM01B0 gives them: 324 x 244 RGGB mosaics (R G on even rows,
+    G B on odd ones) of 162 x 122 quads: camera_frames' real frames at every second row and
+    column. They are grey, so the three planes are made to differ: R the frame, G the frame
+    upside down, B its negative."""
+    raws = []
+    for grey in camera_frames(oakd_dir, names):
+        q = grey[0::2, 0::2]
+        raw = np.empty((CAM_H, CAM_W), np.uint8)
+        raw[0::2, 0::2], raw[0::2, 1::2], raw[1::2, 0::2], raw[1::2, 1::2] = q, q[::-1], q[::-1], 255 - q
+        raws.append(raw)
+    return raws
+
+
+def test_bayer_board_flow_is_bit_exact_on_the_quads_grey(tiny, oakd_dir, tmp_path):
+    """emit --camera bayer on ai_deck: the captured RGGB frames averaged to grey over their 2x2
+    quads on the cluster, every output bit-exact against the oracle on bayer_preprocess's input
+    (which the plain crop/resize of the same frames is not)."""
+    from ddnd_deploy.emit.writer import emitted_camera
+    from ddnd_deploy.verify.gvsoc import bayer_preprocess, board_outputs
+
+    graph = tiny[1]
+    out = tmp_path / "gap8"
+    emit(graph, out, camera="bayer")
+    assert emitted_camera(out) == "bayer"
+    raws = bayer_frames(oakd_dir)
+    for raw in raws:
+        assert not np.array_equal(bayer_preprocess(raw, H, W), camera_preprocess(raw, H, W))
+    res = board_outputs(out, graph, raws, tmp_path / "work", board="ai_deck", timeout=900)
+    assert res["bit_exact"] and res["mismatched_elements"] == 0, res
+    assert res["setpoints_on_uart"] == 2 and res["frames"] == 2

@@ -143,3 +143,17 @@ def test_bayer_grey_is_the_quads_mean(driver, tmp_path):
 def test_bayer_twin_refuses_odd_sides():
     with pytest.raises(ValueError, match="even sides"):
         bayer_preprocess(np.zeros((5, 6), np.uint8), 2, 2)
+
+
+def test_emit_camera_header_names_the_preprocessing(tmp_path):
+    from ddnd_deploy.emit.writer import camera_header, emitted_camera
+    from ddnd_deploy.errors import DDNDError
+
+    for camera, bayer in (("grey", 0), ("bayer", 1)):
+        (tmp_path / "ddnd_camera.h").write_text(camera_header(camera))
+        assert f"#define DDND_CAMERA_BAYER {bayer}\n" in camera_header(camera)
+        assert emitted_camera(tmp_path) == camera
+    with pytest.raises(DDNDError, match="unknown camera 'rgb'"):
+        camera_header("rgb")
+    with pytest.raises(DDNDError, match="no ddnd_camera.h"):
+        emitted_camera(tmp_path / "elsewhere")

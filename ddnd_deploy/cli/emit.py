@@ -37,6 +37,9 @@ from ddnd_deploy.fileio import check_output, check_replaceable, resolve_output_d
 @click.option("--cruise-speed", type=POSITIVE, default=0.3, show_default=True,
               help="Forward speed (m/s) at speed factor 1: the application sends factor * this.")
 @click.option("--window", type=click.IntRange(1, 1024), default=10, show_default=True, help="Obstacle-map pooling window.")
+@click.option("--camera", type=click.Choice(["grey", "bayer"]), default="grey", show_default=True,
+              help="The HM01B0 the GAP8 application reads: grey (the monochrome sensor), or bayer (the colour "
+                   "sensor's raw RGGB frame, each model input pixel the mean of a 2x2 quad: docs/flying.md).")
 @click.option("--check", type=click.Choice(["none", "host", "asan", "rv32"]), multiple=True,
               help="Build and compare with the oracle on --frames (repeatable).")
 @click.option("--frames", type=click.Path(path_type=Path, exists=True), default=None,
@@ -47,7 +50,7 @@ from ddnd_deploy.fileio import check_output, check_replaceable, resolve_output_d
                    "does not fit) [default: when the SDK is set up; without it the plan's estimate].")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def emit(model, target, output_dir, planner, height, width, checkpoint, output_name, hfov, c_avoid, lambda_avoid,
-         flying_law, cruise_speed, window, check, frames, rounding, link, as_json):
+         flying_law, cruise_speed, window, camera, check, frames, rounding, link, as_json):
     """Write integer-only C for MODEL (a QDQ ONNX) into OUTPUT_DIR: weights, ddnd_network.{c,h},
     ddnd_control, the GAP8 PMSIS application and the host harness (host/)."""
     # imported when the verb runs, not at the top: torch / onnx take seconds and --help needs neither
@@ -79,7 +82,7 @@ def emit(model, target, output_dir, planner, height, width, checkpoint, output_n
         raise DDNDError(f"emit --link: {sdk_missing()}")
     memory = {}
     files = emit_c(graph, output_dir, target, cfg, planner, output=output_name,
-                   model_name=model.name, link=memory if link is not False else None)
+                   model_name=model.name, link=memory if link is not False else None, camera=camera)
     summary = {"output_dir": str(output_dir), "files": [str(f) for f in files],
                "nodes": len(graph.nodes), "macs": graph.macs, "param_bytes": graph.param_bytes,
                "rounding": graph.rounding}

@@ -337,10 +337,13 @@ def board_outputs(c_dir, graph, cams: list[np.ndarray], work_dir, board: str = "
     board, booted with its weight image in the readfs partition, the frames fed to the camera
     model in order. Each captured frame is found among cams by its checksum (the camera model
     streams on between captures, so a capture may get a later image of the stream), cropped and resized the GAP8's way
-    (camera_preprocess) and run through the oracle; every graph output is compared. The loop's
+    (camera_preprocess, or bayer_preprocess for a folder emitted with --camera bayer) and run through the oracle; every graph output is compared. The loop's
     phases (capture, preprocess, network, control, send) give the loop's figures beside the
     network's. DDNDError when the boot is refused or a frame is missing."""
+    from ddnd_deploy.emit.writer import emitted_camera
+
     height, width = graph.tensors[graph.inputs[0]].shape[2:]
+    preprocess = bayer_preprocess if emitted_camera(c_dir) == "bayer" else camera_preprocess
     cams = [np.ascontiguousarray(c, np.uint8) for c in cams]
     app = BoardApp(c_dir, work_dir, board=board, n_frames=len(cams), timeout=timeout)
     rc, res, log = app.run(cams, tag="frames")
@@ -355,7 +358,7 @@ def board_outputs(c_dir, graph, cams: list[np.ndarray], work_dir, board: str = "
         if src is None:
             raise DDNDError(f"the board flow on {board}: frame {k} captured an image that was not fed to the camera")
         captured.append(src)
-        env = run_oracle(graph, camera_preprocess(cams[src], height, width))
+        env = run_oracle(graph, preprocess(cams[src], height, width))
         outs = outputs_by_name(graph, got)
         for name in graph.outputs:
             bad = int(np.count_nonzero(outs[name] != env[name]))

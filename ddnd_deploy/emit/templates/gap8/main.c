@@ -8,8 +8,9 @@
  * allocated. Every driver call that returns a result is checked; the first failure is a fault:
  * no inference runs.
  * Loop: grab a frame; crop and resize it to the model input on the cluster's 8 cores, rows split
- * between them (table-driven: the source rows and columns are computed once at boot; a Bayer
- * sensor's frame, DDND_CAMERA_BAYER, is averaged over its 2x2 quads to grey on the way); run the
+ * between them (table-driven: the source rows and columns are computed once at boot; the colour
+ * sensor's RGGB frame, DDND_CAMERA_BAYER of ddnd_camera.h, is averaged over its 2x2 quads to
+ * grey on the way); run the
  * network on the cluster (ddnd_network_run forks the team; layers move tiles by cluster DMA);
  * pool the obstacle map on the cluster, the band's pixels split between the cores, in the L1
  * block the network is done with, and apply the control law there; then on the FC send the
@@ -44,6 +45,7 @@
 #endif
 
 #include "ddnd_app.h"
+#include "ddnd_camera.h"
 #include "ddnd_control.h"
 #include "ddnd_image.h"
 #include "ddnd_link.h"
@@ -71,8 +73,10 @@
 #define DDND_CL_STACK_BYTES 2048
 #define DDND_CL_SLAVE_STACK_BYTES 1024
 #define DDND_CHUNK 4096
-/* the L1 block: the layers' tiles, then (the network done) the obstacle map's pool scratch */
-#define DDND_L1_ALLOC (DDND_L1_BYTES > DDND_APP_POOL_BYTES ? DDND_L1_BYTES : DDND_APP_POOL_BYTES)
+/* the L1 block: the source columns of the preprocessing, then the layers' tiles, then (the
+ * network done) the obstacle map's pool scratch */
+#define DDND_MAX(a, b) ((a) > (b) ? (a) : (b))
+#define DDND_L1_ALLOC DDND_MAX(DDND_MAX(DDND_L1_BYTES, DDND_APP_POOL_BYTES), 2 * DDND_IN_WIDTH)
 #define DDND_LED_PIN 2                       /* the AI-deck's GAP8 LED */
 #define HIMAX_IMAGE_ORIENTATION 0x0101       /* HM01B0 register: mirror / flip */
 #define DDND_UART_DRAIN_US 2000              /* 14 bytes at 115200 baud 8N1: 1.2 ms */
@@ -353,22 +357,30 @@ static int g_uart_ok, g_gpio_ok;
 static PI_L2 uint8_t g_wire[DDND_LINK_FRAME_BYTES];
 static uint16_t g_src_x[DDND_IN_WIDTH], g_src_y[DDND_IN_HEIGHT];
 
-/* The model input from the camera frame on the cluster: each core its share of the rows. */
+/* The model input from the camera frame on the cluster: each core its share of the rows, the
+ * source columns read from L1. */
 static void preprocess_core(void *arg)
 {
+    const uint16_t *src_x = (const uint16_t *)(const void *)g_l1;
     const int32_t core = (int32_t)pi_core_id();
     const int32_t y0 = DDND_IN_HEIGHT * core / DDND_N_CORES, y1 = DDND_IN_HEIGHT * (core + 1) / DDND_N_CORES;
-#if defined(DDND_CAMERA_BAYER)
-    ddnd_bayer_resize_rows((const uint8_t *)arg, CAM_WIDTH, g_src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
+#if DDND_CAMERA_BAYER
+    ddnd_bayer_resize_rows((const uint8_t *)arg, CAM_WIDTH, src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
                            y0, y1);
 #else
-    ddnd_crop_resize_rows((const uint8_t *)arg, CAM_WIDTH, g_src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
+    ddnd_crop_resize_rows((const uint8_t *)arg, CAM_WIDTH, src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
                           y0, y1);
 #endif
 }
 
 static void preprocess_entry(void *arg)
 {
+    /* the source columns into the L1 block (free until the network runs): every pixel reads one */
+    uint16_t *src_x = (uint16_t *)(void *)g_l1;
+    int32_t x;
+    for (x = 0; x < DDND_IN_WIDTH; ++x) {
+        src_x[x] = g_src_x[x];
+    }
     pi_cl_team_fork(DDND_N_CORES, preprocess_core, arg);
 }
 
