@@ -331,6 +331,21 @@ def test_cli_emit_flying_law_writes_simulates_law(cli_run, tiny, tmp_path):
     assert "options 0:" in (tmp_path / "paper" / "ddnd_control_params.h").read_text()
 
 
+def test_cli_emit_camera_picks_the_preprocessing(cli_run, tiny, tmp_path):
+    """--camera bayer writes DDND_CAMERA_BAYER 1 (the default grey 0) and leaves the model id
+    alone: the weight image is the same; an unknown camera is a usage error, nothing written."""
+    from ddnd_deploy.emit.writer import emitted_camera
+
+    for camera in ("grey", "bayer"):
+        res = cli_run("emit", tiny[0], "-o", tmp_path / camera, "--camera", camera, "--no-link")
+        assert res.exit_code == 0, res.output
+        assert emitted_camera(tmp_path / camera) == camera
+    ids = [(tmp_path / c / "ddnd_model_id.h").read_text() for c in ("grey", "bayer")]
+    assert ids[0] == ids[1]
+    res = cli_run("emit", tiny[0], "-o", tmp_path / "rgb", "--camera", "rgb", "--no-link")
+    assert res.exit_code == 2 and not (tmp_path / "rgb").exists(), res.output
+
+
 def test_emit_link_checks_the_real_l2_and_l1(monkeypatch, tiny, tmp_path):
     """The linked image's L2 and L1 decide: too little heap left beside it, or an L1 block that
     does not fit beside its static L1 and the stacks, is DoesNotFit (exit 3) naming the memory

@@ -293,3 +293,28 @@ def test_spilled_program_is_bit_exact_and_moves_the_planned_bytes(spilled, tmp_p
         back, _ = prog.spill_bytes(tl.tiles.index)
         assert measured[tl.tiles.index] == (l3 + back, tr["l2_to_l1"] + tl.param_frame_bytes("L2") + l3,
                                             tr["l1_to_l2"]), tl.tiles.name
+
+
+def test_camera_window_is_the_one_free_earliest_to_the_end():
+    """camera_window: of the windows clear of the input inside the arena, the one no tensor
+    uses from the earliest step to the end; none when every window is in use at the last step."""
+    from ddnd_deploy.plan.memory import MemoryPlan
+    from ddnd_deploy.plan.program import camera_window
+
+    # in 8-byte units: input [0, 100) step 0; a [100, 300) to step 2; b [300, 500) to step 5
+    # (the end, an output); c [500, 700) to step 3; d [700, 900) to step 1
+    tensors = {"in": (0, 100, (0, 0)), "a": (100, 200, (0, 2)), "b": (300, 200, (1, 5)),
+               "c": (500, 200, (2, 3)), "d": (700, 200, (0, 1))}
+    plan = MemoryPlan("test", 8, 7200, {t: 8 * o for t, (o, _, _) in tensors.items()},
+                      {t: 8 * n for t, (_, n, _) in tensors.items()}, {t: lt for t, (_, _, lt) in tensors.items()})
+    # 400 units: [500, 900) is free from step 4 (c ends at 3, d at 1); [100, 500) holds b to the end
+    assert camera_window(plan, 6, 0, 800, 3200, 7200) == (4000, 4)
+    # 200 units: [700, 900) is free from step 2
+    assert camera_window(plan, 6, 0, 800, 1600, 7200) == (5600, 2)
+    # 600 units fit only over b (in use at the last step), or past the arena
+    assert camera_window(plan, 6, 0, 800, 4800, 7200) is None
+    # a larger arena: past the plan's end, free from step 0
+    assert camera_window(plan, 6, 0, 800, 4800, 12000) == (7200, 0)
+    # a buffer without a lifetime is live to the end: d's place is taken, a's is free from step 3
+    plan.offsets["reload"], plan.sizes["reload"] = 5600, 1600
+    assert camera_window(plan, 6, 0, 800, 1600, 7200) == (800, 3)

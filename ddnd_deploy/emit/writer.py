@@ -131,7 +131,7 @@ def network_sources(graph, plan_strategy: str = "greedy", placement: dict[str, s
         tensor_comments="\n".join(comments) + "\n", layer_sources="\n".join(sources),
         layer_table="\n".join(table), n_tiles=n_tiles, l1_bytes=prog.l1_bytes,
         l3_bytes=prog.l3_bytes, staging_bytes=prog.staging_bytes, bounce_bytes=prog.bounce_bytes,
-        camera_offset=prog.camera_offset,
+        camera_offset=prog.camera_offset, camera_free_layer=prog.camera_free_step,
         n_moves=2 * len(prog.spills),
         moves="\n".join(f"    {{{s.producer}, 1, {plan.offsets[s.tensor]}u, {s.l3_addr}u, {s.nbytes}u}}, "
                          f"/* {c_comment(s.tensor, 50)} to L3 */\n"

@@ -102,6 +102,8 @@ class Program:
     l3_act_bytes: int = 0       # HyperRAM after the L3 image that holds them (and the resident ones)
     resident: dict = None       # tensor -> L3 address: activations held in L3 for their whole life
     bounce_bytes: int = 0       # the L2 buffer their tiles' boxes pass through (L3 <-> L2 <-> L1)
+    camera_free_step: int = 0   # from this layer to the end no tensor uses the camera frame's
+                                # bytes (the next frame is captured meanwhile); len(layers): never
 
     def resident_moves(self, step: int) -> tuple[int, int, int]:
         """(L3 -> L2 bytes, L2 -> L3 bytes, HyperRAM requests) of layer ``step``'s boxes of
@@ -340,11 +342,44 @@ def build_program(graph, profile=None, plan_strategy: str = "greedy",
         act += align_up(rplan.arena_bytes, 8)
     inp = graph.tensors[graph.inputs[0]]
     in_off = plan.offsets[graph.inputs[0]]
+    # the frame after the input at the latest; within the arena that makes, where the plan leaves
+    # a window free to the end
     cam_off = 0 if in_off >= camera_bytes else align_up(in_off + inp.nbytes, 8)
     arena = max(plan.arena_bytes, cam_off + camera_bytes, 8)
+    window = camera_window(plan, len(graph.nodes), in_off, inp.nbytes, camera_bytes, arena)
+    cam_off, free_step = window if window is not None else (cam_off, len(graph.nodes))
     l1 = max([tl.tiles.l1_bytes for tl in layers] + [8])
     return Program(plan, layers, l1, len(l3), staging, cam_off, arena, bytes(l3),
-                   [(a, n, o) for (a, n), o in zip(reads, offsets)], spills, act, at, bounce)
+                   [(a, n, o) for (a, n), o in zip(reads, offsets)], spills, act, at, bounce, free_step)
+
+
+def camera_window(plan, n_steps: int, in_off: int, in_bytes: int, camera_bytes: int,
+                  arena_bytes: int) -> tuple[int, int] | None:
+    """(offset, step) of the camera frame in an arena of arena_bytes: the camera_bytes window,
+    clear of the model input, that the plan's tensors leave alone from the earliest step to the end (the
+    GAP8 application captures the next frame into it from that layer on, while the network
+    finishes); the lowest such offset. None when every window is in use at the last step.
+    A buffer the plan gives no lifetime counts as live to the end, one with no size as reaching
+    the arena's end."""
+    busy = []
+    for t, off in plan.offsets.items():
+        last = plan.lifetimes[t][1] if t in plan.lifetimes else n_steps
+        size = plan.sizes.get(t)
+        busy.append((off, plan.arena_bytes if size is None else off + size, last))
+    starts = {0, align_up(plan.arena_bytes, 8)}
+    for a, b, _ in busy:
+        starts.add(align_up(b, 8))
+        if a - camera_bytes >= 0:
+            starts.add((a - camera_bytes) // 8 * 8)
+    best = None
+    for start in sorted(starts):
+        end = start + camera_bytes
+        if end > arena_bytes or (start < in_off + in_bytes and end > in_off):
+            continue
+        free = max([last + 1 for a, b, last in busy if a < end and b > start], default=0)
+        if free < n_steps and (best is None or free < best[1]):
+            best = (start, free)
+    return best
 
 
 @dataclass(frozen=True)

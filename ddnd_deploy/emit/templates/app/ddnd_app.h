@@ -18,8 +18,8 @@ int ddnd_app_step(const uint8_t *camera, int32_t cam_w, int32_t cam_h, ddnd_disp
 
 /* The control half of a step: obstacle map and control law of the disparity disp; the yaw rate
  * in deg/s (Q16) and the forward speed in m/s (Q16: the law's speed factor times
- * DDND_CRUISE_SPEED_Q16). 0 or negative. (The GAP8 main runs the network on the cluster, then
- * this on the FC.) */
+ * DDND_CRUISE_SPEED_Q16). 0 or negative. (The GAP8 main runs the pooled form below on the
+ * cluster; the host harness runs this.) */
 int ddnd_app_setpoint(const ddnd_disp_t *disp, int32_t *omap_q16, int32_t *yaw_deg_q16,
                       int32_t *speed_m_s_q16);
 

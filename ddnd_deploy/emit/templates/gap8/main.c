@@ -15,7 +15,10 @@
  * pool the obstacle map on the cluster, the band's pixels split between the cores, in the L1
  * block the network is done with, and apply the control law there; then on the FC send the
  * setpoint frame (ddnd_link.h: yaw rate and forward speed, sequence number, status, CRC-16).
- * Each step on the cluster is one cluster task; the FC's timer times each phase.
+ * Each step on the cluster is one cluster task; the FC's timer times each phase. The next frame
+ * is captured while the network finishes, where the memory plan leaves the camera bytes unused
+ * from some layer to the end (DDND_CAMERA_FREE_LAYER): the FC starts that capture as the layer
+ * starts, and the next loop waits for what is left of it.
  *
  * Flows (the Makefile picks them):
  *   board (default; io=uart, no printf): the weight image from the readfs partition of the
@@ -373,6 +376,56 @@ static void preprocess_core(void *arg)
 #endif
 }
 
+/* The capture of the next frame runs while the network finishes: started once the network is
+ * done with the camera bytes (ddnd_network_camera_free, from layer DDND_CAMERA_FREE_LAYER on),
+ * which the FC polls every DDND_POLL_US while the cluster runs; waited for before the frame is
+ * preprocessed. */
+#define DDND_POLL_US 200
+static pi_task_t g_capture;
+static int g_capturing;
+
+static void capture_start(uint8_t *camera)
+{
+    pi_camera_control(&g_camera, PI_CAMERA_CMD_START, 0);
+    pi_camera_capture_async(&g_camera, camera, CAM_WIDTH * CAM_HEIGHT, pi_task_block(&g_capture));
+    g_capturing = 1;
+}
+
+/* The frame in the camera bytes: the capture in flight waited for (one started first where
+ * none is), then the sensor stopped. */
+static void capture_finish(uint8_t *camera)
+{
+    if (!g_capturing) {
+        capture_start(camera);
+    }
+    pi_task_wait_on(&g_capture);
+    pi_camera_control(&g_camera, PI_CAMERA_CMD_STOP, 0);
+    g_capturing = 0;
+}
+
+/* The network on the cluster; with next, the next frame's capture started as it frees the
+ * camera bytes (a network that uses them to its end leaves the capture to the next loop). */
+static int run_network(uint8_t *camera, int next)
+{
+    struct pi_cluster_task task;
+    pi_task_t done;
+    pi_cluster_task(&task, cluster_entry, NULL);
+    task.stack_size = DDND_CL_STACK_BYTES;
+    task.slave_stack_size = DDND_CL_SLAVE_STACK_BYTES;
+    if (pi_cluster_send_task_to_cl_async(&g_cluster, &task, pi_task_block(&done)) != 0) {
+        return -1;
+    }
+    while (next && DDND_CAMERA_FREE_LAYER < DDND_N_LAYERS_TOTAL && !done.done) {
+        if (ddnd_network_camera_free) {
+            capture_start(camera);
+            break;
+        }
+        pi_time_wait_us(DDND_POLL_US);
+    }
+    pi_task_wait_on(&done);
+    return 0;
+}
+
 static void preprocess_entry(void *arg)
 {
     /* the source columns into the L1 block (free until the network runs): every pixel reads one */
@@ -567,9 +620,7 @@ static int frames_loop(void)
     for (frame = 0;; frame = frame == 0x7fffffff ? 0 : frame + 1) {
 #endif
         t = fc_us();
-        pi_camera_control(&g_camera, PI_CAMERA_CMD_START, 0);
-        pi_camera_capture(&g_camera, camera, CAM_WIDTH * CAM_HEIGHT);
-        pi_camera_control(&g_camera, PI_CAMERA_CMD_STOP, 0);
+        capture_finish(camera);     /* the first frame whole; then what is left of its capture */
         g_phase[PH_CAPTURE] = fc_us() - t;
 #if defined(DDND_TRACE)
         cam_sum = fnv1a(camera, CAM_WIDTH * CAM_HEIGHT);   /* the arena reuses the frame's bytes */
@@ -580,7 +631,12 @@ static int frames_loop(void)
         }
         g_phase[PH_PREPROCESS] = fc_us() - t;
         t = fc_us();
-        if (run_cluster() != 0) {
+#if defined(DDND_N_FRAMES)
+        rc = run_network(camera, frame + 1 < DDND_N_FRAMES);
+#else
+        rc = run_network(camera, 1);
+#endif
+        if (rc != 0) {
             fault(STEP_NETWORK, DDND_LINK_FAULT_COMPUTE, (int)frame);
         }
         g_phase[PH_NETWORK] = fc_us() - t;
