@@ -8,6 +8,9 @@
 #define DDND_ONE_Q30 ((int64_t)1 << 30)
 #define DDND_LN2_Q30 ((int64_t)744261118) /* round(ln 2 * 2^30) */
 
+#if defined(__GNUC__)
+__attribute__((noinline))   /* one copy for the arbitration's two calls a bin (L2 holds the code) */
+#endif
 int32_t ddnd_exp_neg_q30(int64_t x_q16)
 {
     /* x = k ln2 + r with r in [0, ln2): exp(-x) = 2^-k exp(-r). exp(-r) by its Taylor series
@@ -25,6 +28,9 @@ int32_t ddnd_exp_neg_q30(int64_t x_q16)
     k = x_q30 / DDND_LN2_Q30;
     r = x_q30 - k * DDND_LN2_Q30;
     t = DDND_ONE_Q30;
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC unroll 1   /* a loop, not 8 copies of the int64 step (L2 holds the code) */
+#endif
     for (n = 8; n >= 1; --n) {
         t = DDND_ONE_Q30 - ((r * t) >> 30) / n;
     }
@@ -180,7 +186,10 @@ int32_t ddnd_arbitrate(const int32_t *omap_q16, const ddnd_control_params *p)
                              INT32_MIN, INT32_MAX);
 }
 
-/* Rounded quotient of num / den for den > 0. */
+/* Rounded quotient of num / den for den > 0 (not inlined: one copy of the int64 division). */
+#if defined(__GNUC__)
+__attribute__((noinline))
+#endif
 static int64_t div_round(int64_t num, int64_t den)
 {
     return ddnd_floordiv(num + den / 2, den);

@@ -149,7 +149,7 @@ static void control_core(void *arg)
 
 static void control_entry(void *arg)
 {
-    static int32_t omap[DDND_CONTROL_MAX_BINS];
+    int32_t omap[DDND_CONTROL_MAX_BINS];       /* on the cluster's stack */
     control_job_t *job = (control_job_t *)arg;
     pi_cl_team_fork(DDND_N_CORES, control_core, arg);
     job->rc = ddnd_app_setpoint_pooled(g_l1, DDND_N_CORES, omap, &job->yaw_deg_q16, &job->speed_m_s_q16);
