@@ -7,11 +7,18 @@
  * cluster opened, its clock set to DDND_CL_FREQ_HZ and the L1 block the layers tile through
  * allocated. Every driver call that returns a result is checked; the first failure is a fault:
  * no inference runs.
- * Loop: grab a frame, crop and resize it to the model input on the FC (table-driven: the source
- * rows and columns are computed once at boot), run the network on the cluster's 8 cores
- * (ddnd_network_run forks the team; layers move tiles by cluster DMA), then on the FC pool the
- * obstacle map, apply the control law and send the setpoint frame (ddnd_link.h: yaw rate and
- * forward speed, sequence number, status, CRC-16). The FC's timer times each phase.
+ * Loop: grab a frame; crop and resize it to the model input on the cluster's 8 cores, rows split
+ * between them (table-driven: the source rows and columns are computed once at boot; the colour
+ * sensor's RGGB frame, DDND_CAMERA_BAYER of ddnd_camera.h, is averaged over its 2x2 quads to
+ * grey on the way); run the
+ * network on the cluster (ddnd_network_run forks the team; layers move tiles by cluster DMA);
+ * pool the obstacle map on the cluster, the band's pixels split between the cores, in the L1
+ * block the network is done with, and apply the control law there; then on the FC send the
+ * setpoint frame (ddnd_link.h: yaw rate and forward speed, sequence number, status, CRC-16).
+ * Each step on the cluster is one cluster task; the FC's timer times each phase. The next frame
+ * is captured while the network finishes, where the memory plan leaves the camera bytes unused
+ * from some layer to the end (DDND_CAMERA_FREE_LAYER): the FC starts that capture as the layer
+ * starts, and the next loop waits for what is left of it.
  *
  * Flows (the Makefile picks them):
  *   board (default; io=uart, no printf): the weight image from the readfs partition of the
@@ -41,6 +48,7 @@
 #endif
 
 #include "ddnd_app.h"
+#include "ddnd_camera.h"
 #include "ddnd_control.h"
 #include "ddnd_image.h"
 #include "ddnd_link.h"
@@ -68,13 +76,18 @@
 #define DDND_CL_STACK_BYTES 2048
 #define DDND_CL_SLAVE_STACK_BYTES 1024
 #define DDND_CHUNK 4096
+/* the L1 block: the source columns of the preprocessing, then the layers' tiles, then (the
+ * network done) the obstacle map's pool scratch */
+#define DDND_MAX(a, b) ((a) > (b) ? (a) : (b))
+#define DDND_L1_ALLOC DDND_MAX(DDND_MAX(DDND_L1_BYTES, DDND_APP_POOL_BYTES), 2 * DDND_IN_WIDTH)
 #define DDND_LED_PIN 2                       /* the AI-deck's GAP8 LED */
 #define HIMAX_IMAGE_ORIENTATION 0x0101       /* HM01B0 register: mirror / flip */
 #define DDND_UART_DRAIN_US 2000              /* 14 bytes at 115200 baud 8N1: 1.2 ms */
 
 /* boot steps, in the "ddnd_fault" line (DDND_BOARD_TRACE) */
 enum { STEP_VOLTAGE = 1, STEP_FC_FREQ, STEP_RAM, STEP_FS, STEP_IMAGE, STEP_CLUSTER, STEP_CL_FREQ,
-       STEP_L1, STEP_UART, STEP_CAMERA, STEP_CAPTURE, STEP_NETWORK, STEP_CONTROL, STEP_SEND };
+       STEP_L1, STEP_UART, STEP_CAMERA, STEP_CAPTURE, STEP_NETWORK, STEP_CONTROL, STEP_SEND,
+       STEP_PREPROCESS };
 
 /* loop phases timed on the FC's timer (microseconds) */
 enum { PH_CAPTURE, PH_PREPROCESS, PH_NETWORK, PH_CONTROL, PH_SEND, PH_N };
@@ -86,6 +99,7 @@ static struct pi_device g_ram;
 static struct pi_device g_cluster;
 static struct pi_device g_fs;
 static uint32_t g_frame_cycles;
+static uint8_t *g_l1;                        /* the layers' L1 block; the pool's scratch after them */
 static uint32_t g_phase[PH_N];
 static uint8_t g_seq;
 static const uint8_t g_model_id[16] = DDND_MODEL_ID_BYTES;
@@ -101,22 +115,59 @@ static void cluster_entry(void *arg)
     g_frame_cycles = pi_perf_read(PI_PERF_CYCLES);
 }
 
-static int run_cluster(void)
+/* One task on the cluster: entry(arg) on its core 0, which may fork the team. */
+static int on_cluster(void (*entry)(void *), void *arg)
 {
     struct pi_cluster_task task;
-    pi_cluster_task(&task, cluster_entry, NULL);
+    pi_cluster_task(&task, entry, arg);
     task.stack_size = DDND_CL_STACK_BYTES;
     task.slave_stack_size = DDND_CL_SLAVE_STACK_BYTES;
     return pi_cluster_send_task_to_cl(&g_cluster, &task);
 }
 
+static int run_cluster(void)
+{
+    return on_cluster(cluster_entry, NULL);
+}
+
+/* The control half on the cluster: every core pools its share of the band (the levels' depths
+ * first, a barrier, then the pixels), then core 0 reduces the map and applies the law. */
+typedef struct {
+    const ddnd_disp_t *disp;
+    int32_t yaw_deg_q16, speed_m_s_q16;
+    int rc;
+} control_job_t;
+
+static void control_core(void *arg)
+{
+    control_job_t *job = (control_job_t *)arg;
+    const int32_t core = (int32_t)pi_core_id();
+    ddnd_app_pool_levels(g_l1, core, DDND_N_CORES);
+    pi_cl_team_barrier();
+    ddnd_app_pool_part(job->disp, g_l1, core, DDND_N_CORES);
+}
+
+static void control_entry(void *arg)
+{
+    int32_t omap[DDND_CONTROL_MAX_BINS];       /* on the cluster's stack */
+    control_job_t *job = (control_job_t *)arg;
+    pi_cl_team_fork(DDND_N_CORES, control_core, arg);
+    job->rc = ddnd_app_setpoint_pooled(g_l1, DDND_N_CORES, omap, &job->yaw_deg_q16, &job->speed_m_s_q16);
+}
+
 static int setpoint_from_disparity(int32_t *yaw_deg_q16, int32_t *speed_m_s_q16)
 {
-    static int32_t omap[DDND_CONTROL_MAX_BINS];
+    control_job_t job;
     const char *name;
     int32_t nbytes;
-    return ddnd_app_setpoint((const ddnd_disp_t *)ddnd_network_output(0, &name, &nbytes), omap, yaw_deg_q16,
-                             speed_m_s_q16);
+    job.disp = (const ddnd_disp_t *)ddnd_network_output(0, &name, &nbytes);
+    job.rc = -1;
+    if (on_cluster(control_entry, &job) != 0 || job.rc != 0) {
+        return -1;
+    }
+    *yaw_deg_q16 = job.yaw_deg_q16;
+    *speed_m_s_q16 = job.speed_m_s_q16;
+    return 0;
 }
 
 /* The FC's timer (the cycle counter stops while the FC sleeps on the cluster): microseconds. */
@@ -309,6 +360,83 @@ static int g_uart_ok, g_gpio_ok;
 static PI_L2 uint8_t g_wire[DDND_LINK_FRAME_BYTES];
 static uint16_t g_src_x[DDND_IN_WIDTH], g_src_y[DDND_IN_HEIGHT];
 
+/* The model input from the camera frame on the cluster: each core its share of the rows, the
+ * source columns read from L1. */
+static void preprocess_core(void *arg)
+{
+    const uint16_t *src_x = (const uint16_t *)(const void *)g_l1;
+    const int32_t core = (int32_t)pi_core_id();
+    const int32_t y0 = DDND_IN_HEIGHT * core / DDND_N_CORES, y1 = DDND_IN_HEIGHT * (core + 1) / DDND_N_CORES;
+#if DDND_CAMERA_BAYER
+    ddnd_bayer_resize_rows((const uint8_t *)arg, CAM_WIDTH, src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
+                           y0, y1);
+#else
+    ddnd_crop_resize_rows((const uint8_t *)arg, CAM_WIDTH, src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
+                          y0, y1);
+#endif
+}
+
+/* The capture of the next frame runs while the network finishes: started once the network is
+ * done with the camera bytes (ddnd_network_camera_free, from layer DDND_CAMERA_FREE_LAYER on),
+ * which the FC polls every DDND_POLL_US while the cluster runs; waited for before the frame is
+ * preprocessed. */
+#define DDND_POLL_US 200
+static pi_task_t g_capture;
+static int g_capturing;
+
+static void capture_start(uint8_t *camera)
+{
+    pi_camera_control(&g_camera, PI_CAMERA_CMD_START, 0);
+    pi_camera_capture_async(&g_camera, camera, CAM_WIDTH * CAM_HEIGHT, pi_task_block(&g_capture));
+    g_capturing = 1;
+}
+
+/* The frame in the camera bytes: the capture in flight waited for (one started first where
+ * none is), then the sensor stopped. */
+static void capture_finish(uint8_t *camera)
+{
+    if (!g_capturing) {
+        capture_start(camera);
+    }
+    pi_task_wait_on(&g_capture);
+    pi_camera_control(&g_camera, PI_CAMERA_CMD_STOP, 0);
+    g_capturing = 0;
+}
+
+/* The network on the cluster; with next, the next frame's capture started as it frees the
+ * camera bytes (a network that uses them to its end leaves the capture to the next loop). */
+static int run_network(uint8_t *camera, int next)
+{
+    struct pi_cluster_task task;
+    pi_task_t done;
+    pi_cluster_task(&task, cluster_entry, NULL);
+    task.stack_size = DDND_CL_STACK_BYTES;
+    task.slave_stack_size = DDND_CL_SLAVE_STACK_BYTES;
+    if (pi_cluster_send_task_to_cl_async(&g_cluster, &task, pi_task_block(&done)) != 0) {
+        return -1;
+    }
+    while (next && DDND_CAMERA_FREE_LAYER < DDND_N_LAYERS_TOTAL && !done.done) {
+        if (ddnd_network_camera_free) {
+            capture_start(camera);
+            break;
+        }
+        pi_time_wait_us(DDND_POLL_US);
+    }
+    pi_task_wait_on(&done);
+    return 0;
+}
+
+static void preprocess_entry(void *arg)
+{
+    /* the source columns into the L1 block (free until the network runs): every pixel reads one */
+    uint16_t *src_x = (uint16_t *)(void *)g_l1;
+    int32_t x;
+    for (x = 0; x < DDND_IN_WIDTH; ++x) {
+        src_x[x] = g_src_x[x];
+    }
+    pi_cl_team_fork(DDND_N_CORES, preprocess_core, arg);
+}
+
 static void led(int on)
 {
     if (g_gpio_ok) {
@@ -492,19 +620,23 @@ static int frames_loop(void)
     for (frame = 0;; frame = frame == 0x7fffffff ? 0 : frame + 1) {
 #endif
         t = fc_us();
-        pi_camera_control(&g_camera, PI_CAMERA_CMD_START, 0);
-        pi_camera_capture(&g_camera, camera, CAM_WIDTH * CAM_HEIGHT);
-        pi_camera_control(&g_camera, PI_CAMERA_CMD_STOP, 0);
+        capture_finish(camera);     /* the first frame whole; then what is left of its capture */
         g_phase[PH_CAPTURE] = fc_us() - t;
 #if defined(DDND_TRACE)
         cam_sum = fnv1a(camera, CAM_WIDTH * CAM_HEIGHT);   /* the arena reuses the frame's bytes */
 #endif
         t = fc_us();
-        ddnd_crop_resize_apply(camera, CAM_WIDTH, g_src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
-                               DDND_IN_HEIGHT);
+        if (on_cluster(preprocess_entry, camera) != 0) {
+            fault(STEP_PREPROCESS, DDND_LINK_FAULT_COMPUTE, (int)frame);
+        }
         g_phase[PH_PREPROCESS] = fc_us() - t;
         t = fc_us();
-        if (run_cluster() != 0) {
+#if defined(DDND_N_FRAMES)
+        rc = run_network(camera, frame + 1 < DDND_N_FRAMES);
+#else
+        rc = run_network(camera, 1);
+#endif
+        if (rc != 0) {
             fault(STEP_NETWORK, DDND_LINK_FAULT_COMPUTE, (int)frame);
         }
         g_phase[PH_NETWORK] = fc_us() - t;
@@ -581,11 +713,12 @@ static void ddnd_main(void)
     if ((rc = pi_freq_set(PI_FREQ_DOMAIN_CL, DDND_CL_FREQ_HZ)) != 0) {
         fault(STEP_CL_FREQ, DDND_LINK_FAULT_BOOT, rc);
     }
-    l1 = (uint8_t *)pi_l1_malloc(&g_cluster, DDND_L1_BYTES);
+    l1 = (uint8_t *)pi_l1_malloc(&g_cluster, DDND_L1_ALLOC);
     if (l1 == NULL) {
-        fault(STEP_L1, DDND_LINK_FAULT_BOOT, (int)DDND_L1_BYTES);
+        fault(STEP_L1, DDND_LINK_FAULT_BOOT, (int)DDND_L1_ALLOC);
     }
     ddnd_network_set_l1(l1);
+    g_l1 = l1;
     TRACE("ddnd_boot model %s image_bytes %u\n", DDND_MODEL_ID_HEX, (unsigned)DDND_IMAGE_PAYLOAD_BYTES);
     pmsis_exit(frames_loop());
 }
