@@ -95,6 +95,10 @@ static inline void ddnd_im2col3_pair(const int8_t *x, int32_t cin, int32_t h, in
  * weight order (ci, ky, kx): x inside the image, on padded taps x_zp or, when reflect, the
  * mirrored tap (row -1 reads row 1, row h reads row h - 2: kernels.pad_reflect's mapping), 0
  * from k to k_pad. In a tile, the rows past the image's top or bottom edge are the band's. */
+#if defined(DDND_TARGET_GAP8)
+/* one copy for every kernel that builds columns (L2 holds the code) */
+__attribute__((noinline))
+#endif
 static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_t h, int32_t w,
                                int32_t kh, int32_t kw, int32_t dil_h, int32_t dil_w,
                                int32_t iy0, int32_t ix0, int32_t k_pad, int32_t reflect,
@@ -161,9 +165,9 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
             }
             ox[kx] = ix >= 0 && ix < w ? ix : -1;
         }
-#if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
+#if defined(DDND_DOT_BY4) || defined(DDND_TARGET_GAP8)
         if (kh == 3 && kw == 3) {
-            /* rv32imc: the nine taps' offsets (-1: x_zp) in registers, one step a channel */
+            /* RISC-V: the nine taps' offsets (-1: x_zp) in registers, one step a channel */
             const int32_t o0 = oy[0] >= 0 && ox[0] >= 0 ? oy[0] + ox[0] : -1;
             const int32_t o1 = oy[0] >= 0 && ox[1] >= 0 ? oy[0] + ox[1] : -1;
             const int32_t o2 = oy[0] >= 0 && ox[2] >= 0 ? oy[0] + ox[2] : -1;
