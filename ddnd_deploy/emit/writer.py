@@ -220,7 +220,7 @@ def emitted_camera(c_dir: str | Path) -> str:
     return "bayer" if "#define DDND_CAMERA_BAYER 1" in text else "grey"
 
 
-LINK_TRIES = 3          # plans made for a linked image whose L2 the estimate undercounts
+LINK_TRIES = 5          # plans made for a linked image whose L2 the estimate undercounts
 
 
 def emit(graph, out_dir: str | Path, target: str = "gap8", cfg: ControlConfig = ControlConfig(),

@@ -33,6 +33,7 @@ import numpy as np
 
 from ddnd_deploy.emit.link import HEAP_RELOC, OVERFLOW, overflow
 from ddnd_deploy.emit.sdk import build_dir, check_make_path, run_make, sdk_environ, sdk_missing
+from ddnd_deploy.emit.writer import emitted_camera
 from ddnd_deploy.errors import DDNDError, DoesNotFit
 from ddnd_deploy.intops.intgraph import DTYPES
 from ddnd_deploy.intops.oracle import run_oracle
@@ -340,8 +341,6 @@ def board_outputs(c_dir, graph, cams: list[np.ndarray], work_dir, board: str = "
     (camera_preprocess, or bayer_preprocess for a folder emitted with --camera bayer) and run through the oracle; every graph output is compared. The loop's
     phases (capture, preprocess, network, control, send) give the loop's figures beside the
     network's. DDNDError when the boot is refused or a frame is missing."""
-    from ddnd_deploy.emit.writer import emitted_camera
-
     height, width = graph.tensors[graph.inputs[0]].shape[2:]
     preprocess = bayer_preprocess if emitted_camera(c_dir) == "bayer" else camera_preprocess
     cams = [np.ascontiguousarray(c, np.uint8) for c in cams]
