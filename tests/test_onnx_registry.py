@@ -114,16 +114,24 @@ def test_the_ops_table_generator_rewrites_only_its_section(tmp_path, capsys):
 
 # ---- refusals: one line naming the node, the op, the attribute and what is supported -----------------
 
-def test_an_unsupported_op_is_refused_at_quantize(tmp_path, cli_run):
-    m = _conv_then([h.make_node("Hardmax", ["c"], ["y"], name="hm", axis=1)])
+def _quantize_refused(tmp_path, cli_run, model, frames=None) -> str:
+    """``quantize`` of ``model`` on calibration frames (one by default): its one error line (exit
+    2), with no QDQ file written."""
     path = tmp_path / "m.onnx"
-    path.write_bytes(m.SerializeToString())
+    path.write_bytes(model.SerializeToString())
     calib = tmp_path / "calib"
     calib.mkdir()
-    cv2.imwrite(str(calib / "f.png"), _frames(1)[0])
+    for i, f in enumerate(_frames(1) if frames is None else frames):
+        cv2.imwrite(str(calib / f"{i}.png"), f)
     line = one_line(cli_run("quantize", path, "--calib", calib, "--no-adaround"), 2)
-    assert "node 'hm'" in line and "op Hardmax is not supported" in line and "MaxPool" in line
     assert not (tmp_path / "m.int8.onnx").exists()
+    return line
+
+
+def test_an_unsupported_op_is_refused_at_quantize(tmp_path, cli_run):
+    m = _conv_then([h.make_node("Hardmax", ["c"], ["y"], name="hm", axis=1)])
+    line = _quantize_refused(tmp_path, cli_run, m)
+    assert "node 'hm'" in line and "op Hardmax is not supported" in line and "MaxPool" in line
 
 
 def _maxpool_ceil(opset=17):
@@ -132,14 +140,8 @@ def _maxpool_ceil(opset=17):
 
 
 def test_an_unsupported_attribute_is_refused_at_quantize(tmp_path, cli_run):
-    path = tmp_path / "m.onnx"
-    path.write_bytes(_maxpool_ceil().SerializeToString())
-    calib = tmp_path / "calib"
-    calib.mkdir()
-    cv2.imwrite(str(calib / "f.png"), _frames(1)[0])
-    line = one_line(cli_run("quantize", path, "--calib", calib, "--no-adaround"), 2)
+    line = _quantize_refused(tmp_path, cli_run, _maxpool_ceil())
     assert "node 'mp' (MaxPool): attribute ceil_mode=1 is not supported; supported: ceil_mode 0" in line
-    assert not (tmp_path / "m.int8.onnx").exists()
 
 
 def _qdq_file(tmp_path, node, out_shape) -> Path:
@@ -386,16 +388,8 @@ def test_reduce_mean_over_h_and_w_is_a_global_pool(tmp_path, keepdims, opset):
 
 def test_reduce_mean_over_other_axes_is_refused(tmp_path, cli_run):
     m = _conv_then([h.make_node("ReduceMean", ["c"], ["y"], axes=[1], keepdims=1)], out_shape=(1, 1, 12, 14))
-    path = tmp_path / "m.onnx"
-    path.write_bytes(m.SerializeToString())
-    calib = tmp_path / "calib"
-    calib.mkdir()
-    for i, f in enumerate(_frames()):
-        cv2.imwrite(str(calib / f"{i}.png"), f)
-    res = cli_run("quantize", path, "--calib", calib, "--no-adaround")
-    line = one_line(res, 2)
+    line = _quantize_refused(tmp_path, cli_run, m, frames=_frames())
     assert "op ReduceMean is left over outside a supported pattern (ReduceMean: the mean over H and W" in line, line
-    assert not (tmp_path / "m.int8.onnx").exists()
 
 
 def test_a_standalone_batch_norm_is_a_per_channel_affine(tmp_path):
@@ -460,14 +454,8 @@ def test_nearest_resize_by_integer_factors_copies_codes(tmp_path, scales):
 @pytest.mark.parametrize("ctm,mode", [("half_pixel", "floor"), ("asymmetric", "round_prefer_floor")])
 def test_a_nearest_resize_of_other_coordinates_is_refused(tmp_path, cli_run, ctm, mode):
     m, _ = _nearest((2, 2), ctm=ctm, nearest_mode=mode)
-    path = tmp_path / "m.onnx"
-    path.write_bytes(m.SerializeToString())
-    calib = tmp_path / "calib"
-    calib.mkdir()
-    cv2.imwrite(str(calib / "f.png"), _frames(1)[0])
-    line = one_line(cli_run("quantize", path, "--calib", calib, "--no-adaround"), 2)
+    line = _quantize_refused(tmp_path, cli_run, m)
     assert "Resize" in line and "nearest" in line and "asymmetric" in line
-    assert not (tmp_path / "m.int8.onnx").exists()
 
 
 # ---- Slice of an activation ---------------------------------------------------------------------------
@@ -498,14 +486,8 @@ def test_a_slice_with_a_step_or_of_two_axes_is_refused(tmp_path, cli_run):
     ins = {"st": np.array([0, 0], np.int64), "en": np.array([2, 6], np.int64), "ax": np.array([1, 2], np.int64)}
     m = _conv_then([h.make_node("Slice", ["c", "st", "en", "ax"], ["y"], name="sl")], out_shape=(1, 2, 6, 14),
                    extra_inits=ins)
-    path = tmp_path / "m.onnx"
-    path.write_bytes(m.SerializeToString())
-    calib = tmp_path / "calib"
-    calib.mkdir()
-    cv2.imwrite(str(calib / "f.png"), _frames(1)[0])
-    line = one_line(cli_run("quantize", path, "--calib", calib, "--no-adaround"), 2)
+    line = _quantize_refused(tmp_path, cli_run, m)
     assert "'sl'" in line and "Slice" in line and "one axis" in line
-    assert not (tmp_path / "m.int8.onnx").exists()
 
 
 @pytest.mark.parametrize("axis,sizes", [(1, (1, 3)), (2, None), (3, (4, 6, 4))])

@@ -138,7 +138,7 @@ class Builder(OtherHandlers):
             return self.lut(qnode, nodes, inputs, acts, out, name)
         pre = self._elementwise_prefix(body)
         if pre and len(body) - len(pre) == 1 and ops[-1] in HANDLERS and len(acts) == 1:
-            if ops[-1] == "Resize" and self.qm.attr(body[-1], "mode", b"nearest") in (b"linear", "linear"):
+            if ops[-1] == "Resize" and self.resize_mode(body[-1]) == "linear":
                 # ORT: DQ -> ELU -> Resize -> Q, all float32: exactly that
                 root, lo, real = self._prefix_values(pre, acts[0])
                 grid = float32_grid(real)

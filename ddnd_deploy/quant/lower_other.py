@@ -146,13 +146,17 @@ class OtherHandlers:
         self.emit(node.name, "concat", names, [out], {"axis": axis},
                   {"multiplier": m, "shift": s}, 0)
 
+    def resize_mode(self, node) -> str:
+        """A Resize node's mode (ONNX's default nearest)."""
+        mode = self.qm.attr(node, "mode", b"nearest")
+        return mode.decode() if isinstance(mode, bytes) else mode
+
     def resize(self, node, acts, out, table=None):
         """Bilinear x2 of DQ(x), or with ``table`` = (A, in_min, ex) of the float32 values that
         elementwise ops before the Resize make of each code (``lower_tables.float32_grid``); a
         nearest Resize copies codes (its output keeps the input's quantization)."""
         x, y = self.t(acts[0]), self.t(out)     # (mode, coordinates, x2: upsample2x's onnx_rules)
-        mode = self.qm.attr(node, "mode", b"nearest")
-        if (mode.decode() if isinstance(mode, bytes) else mode) == "nearest":
+        if self.resize_mode(node) == "nearest":
             factors = resize_factors(x.shape, y.shape)
             if table is not None or factors is None or (x.dtype, x.scale, x.zero_point) != (
                     y.dtype, y.scale, y.zero_point):

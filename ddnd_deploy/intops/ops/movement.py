@@ -250,6 +250,22 @@ class Upsample2xOrt(Upsample2x):
         return params, attrs
 
 
+def plane_operands(node, graph) -> Geometry:
+    """One input and the output tiled by chunks of whole planes (H x W each)."""
+    x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+    planes = prod(x.shape[:-2])
+    return Geometry([Box(node.inputs[0], planes, x.shape[-2], x.shape[-1] * ITEMSIZE[x.dtype], "chunk", "all")],
+                    Box(node.outputs[0], planes, y.shape[-2], y.shape[-1] * ITEMSIZE[y.dtype], "chunk", "all"),
+                    planes, y.shape[-2], True, False)
+
+
+def plane_tile(node, graph, tile):
+    """The node on a tile of ``plane_operands``: its tile.nc planes."""
+    x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+    return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, tile.nc, *x.shape[-2:]))],
+            replace(y, shape=(1, tile.nc, *y.shape[-2:])))
+
+
 class PadReflect(OpSpec):
     op = "pad_reflect"
     kind = "movement"
@@ -258,17 +274,11 @@ class PadReflect(OpSpec):
     kernels = (CKernel.of(f"ddnd_pad_reflect({_P}, int32_t dtype, int32_t planes, int32_t h, int32_t w, void *y, {_N})"),
                CKernel.of(f"ddnd_pad_reflect_b8({_P}, int32_t planes, int32_t h, int32_t w, void *y, {_N})"))
 
-    def operands(self, node, graph):     # chunks of whole planes
-        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
-        planes = prod(x.shape[:-2])
-        return Geometry([Box(node.inputs[0], planes, x.shape[-2], x.shape[-1] * ITEMSIZE[x.dtype], "chunk", "all")],
-                        Box(node.outputs[0], planes, y.shape[-2], y.shape[-1] * ITEMSIZE[y.dtype], "chunk", "all"),
-                        planes, y.shape[-2], True, False)
+    def operands(self, node, graph):
+        return plane_operands(node, graph)
 
     def tile_node(self, node, graph, tile):
-        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
-        return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, tile.nc, *x.shape[-2:]))],
-                replace(y, shape=(1, tile.nc, *y.shape[-2:])))
+        return plane_tile(node, graph, tile)
 
     def run(self, node, graph, env):
         return K.pad_reflect(env[node.inputs[0]], node.attrs["pads"])
@@ -304,17 +314,11 @@ class UpsampleNearest(OpSpec):
     kernels = (CKernel.of("ddnd_upsample_nearest(const void *x, int32_t sh, int32_t sw, int32_t dtype, "
                           f"int32_t planes, int32_t h, int32_t w, void *y, {_N})"),)
 
-    def operands(self, node, graph):     # chunks of whole planes
-        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
-        planes = prod(x.shape[:-2])
-        return Geometry([Box(node.inputs[0], planes, x.shape[-2], x.shape[-1] * ITEMSIZE[x.dtype], "chunk", "all")],
-                        Box(node.outputs[0], planes, y.shape[-2], y.shape[-1] * ITEMSIZE[y.dtype], "chunk", "all"),
-                        planes, y.shape[-2], True, False)
+    def operands(self, node, graph):
+        return plane_operands(node, graph)
 
     def tile_node(self, node, graph, tile):
-        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
-        return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, tile.nc, *x.shape[-2:]))],
-                replace(y, shape=(1, tile.nc, *y.shape[-2:])))
+        return plane_tile(node, graph, tile)
 
     def run(self, node, graph, env):
         sh, sw = node.attrs["scale"]
@@ -355,18 +359,14 @@ class Slice(OpSpec):
             return Geometry([Box(node.inputs[0], x.shape[1], x.shape[2], xb, "all", "same")],
                             Box(node.outputs[0], y.shape[1], y.shape[2], yb, "all", "same"),
                             y.shape[1], y.shape[2], False, True)
-        planes = prod(x.shape[:-2])      # rows or columns: chunks of whole planes
-        return Geometry([Box(node.inputs[0], planes, x.shape[-2], xb, "chunk", "all")],
-                        Box(node.outputs[0], planes, y.shape[-2], yb, "chunk", "all"),
-                        planes, y.shape[-2], True, False)
+        return plane_operands(node, graph)      # rows or columns: chunks of whole planes
 
     def tile_node(self, node, graph, tile):
         x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
         if node.attrs["axis"] == 1:
             return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, x.shape[1], tile.nr, x.shape[3]))],
                     replace(y, shape=(1, y.shape[1], tile.nr, y.shape[3])))
-        return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, tile.nc, *x.shape[-2:]))],
-                replace(y, shape=(1, tile.nc, *y.shape[-2:])))
+        return plane_tile(node, graph, tile)
 
     def run(self, node, graph, env):
         a = node.attrs

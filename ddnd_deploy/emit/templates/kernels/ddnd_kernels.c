@@ -1494,6 +1494,27 @@ void ddnd_upsample2x_table_gap8(const void *x, const int32_t *table, int32_t in_
                           planes, h, w, y, y_dtype, core, n_cores);
 }
 
+/* sum x and sum x^2 of an int8 row of c bytes, c a multiple of 4 and the row 4-byte aligned
+ * (four bytes a step by the GAP8's dot product); |sum x^2| <= c 2^14. */
+static inline void ddnd_sum_sq_s8(const int8_t *xr, int32_t c, int32_t *sum, int32_t *sum_sq)
+{
+    int32_t i, sx = 0, sxx = 0;
+#if defined(DDND_TARGET_GAP8)
+    const uint32_t *w = (const uint32_t *)(const void *)xr;
+    for (i = 0; i < c / 4; ++i) {
+        sx = ddnd_sdot4(sx, w[i], 0x01010101u);
+        sxx = ddnd_sdot4(sxx, w[i], w[i]);
+    }
+#else
+    for (i = 0; i < c; ++i) {
+        sx += xr[i];
+        sxx += xr[i] * xr[i];
+    }
+#endif
+    *sum = sx;
+    *sum_sq = sxx;
+}
+
 void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, const int32_t *beta,
                          int64_t eps_q, int32_t q_bits, int32_t shift, int32_t y_zp,
                          int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows, int32_t c,
@@ -1521,20 +1542,8 @@ void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, cons
                 /* sum x and sum x^2 (four bytes a step by the GAP8's dot product, the rows
                  * 4-byte aligned in L1), then S = sum x - c zp, D2 = sum x^2 - 2 zp sum x +
                  * c zp^2: the same integers, every term below 2^27 in magnitude (c <= 2^11) */
-                const int8_t *xr = (const int8_t *)x + base;
-                int32_t sx = 0, sxx = 0;
-#if defined(DDND_TARGET_GAP8)
-                const uint32_t *w = (const uint32_t *)(const void *)xr;
-                for (i = 0; i < c / 4; ++i) {
-                    sx = ddnd_sdot4(sx, w[i], 0x01010101u);
-                    sxx = ddnd_sdot4(sxx, w[i], w[i]);
-                }
-#else
-                for (i = 0; i < c; ++i) {
-                    sx += xr[i];
-                    sxx += xr[i] * xr[i];
-                }
-#endif
+                int32_t sx, sxx;
+                ddnd_sum_sq_s8((const int8_t *)x + base, c, &sx, &sxx);
                 s32 = sx - c * x_zp;
                 q32 = sxx - 2 * x_zp * sx + c * x_zp * x_zp;
             } else {
@@ -1655,20 +1664,8 @@ void ddnd_l2norm_gap8(const void *x, int32_t x_zp, int64_t eps_q, int32_t multip
                 /* sum x and sum x^2 (four bytes a step by the GAP8's dot product, the rows
                  * 4-byte aligned in L1), then sum d^2 = sum x^2 - 2 zp sum x + c zp^2: the same
                  * integer, every term below 2^31 in magnitude (c < 2^15) */
-                const int8_t *xr = (const int8_t *)x + base;
-                int32_t sx = 0, sxx = 0;
-#if defined(DDND_TARGET_GAP8)
-                const uint32_t *w = (const uint32_t *)(const void *)xr;
-                for (i = 0; i < c / 4; ++i) {
-                    sx = ddnd_sdot4(sx, w[i], 0x01010101u);
-                    sxx = ddnd_sdot4(sxx, w[i], w[i]);
-                }
-#else
-                for (i = 0; i < c; ++i) {
-                    sx += xr[i];
-                    sxx += xr[i] * xr[i];
-                }
-#endif
+                int32_t sx, sxx;
+                ddnd_sum_sq_s8((const int8_t *)x + base, c, &sx, &sxx);
                 q32 = (int32_t)((uint32_t)sxx - 2u * (uint32_t)x_zp * (uint32_t)sx +
                                 (uint32_t)c * (uint32_t)x_zp * (uint32_t)x_zp);
             } else if (x_dtype == DDND_INT8) {
