@@ -601,11 +601,12 @@ def kernel_dir(request, tmp_path_factory):
 SOURCES = ["ddnd_kernels.c", "ddnd_kernels_f32.c", "ddnd_test_kernels.c"]
 
 
-@pytest.mark.parametrize("target", ["host", "asan", "plain", "sse2", "rv32"])
+@pytest.mark.parametrize("target", ["host", "asan", "plain", "sse2", "avx2", "rv32"])
 def test_c_kernels_equal_numpy(kernel_dir, target):
-    """host: the x86 dot products (AVX2 where the CPU has it, else SSE2); sse2: SSE2 only
-    (DDND_NO_AVX2); plain: the portable loops (DDND_NO_SIMD); rv32: the 4-bytes-a-step path
-    the GAP8 takes with its dot-product instruction."""
+    """host: the x86 dot products (VNNI where the CPU has it, else AVX2, else SSE2); avx2: no
+    VNNI (DDND_NO_VNNI); sse2: SSE2 only (DDND_NO_AVX2); plain: the portable loops
+    (DDND_NO_SIMD); rv32: the 4-bytes-a-step path the GAP8 takes with its dot-product
+    instruction."""
     kernel_dir, defines = kernel_dir
     if target == "rv32":
         if build.rv32_missing():
@@ -615,7 +616,8 @@ def test_c_kernels_equal_numpy(kernel_dir, target):
     else:
         exe = build.build_host(kernel_dir, kernel_dir / f"k_{target}", SOURCES + ["ddnd_port_host.c"],
                                sanitize=target == "asan",
-                               defines=defines + {"plain": ["DDND_NO_SIMD"], "sse2": ["DDND_NO_AVX2"]}.get(target, []))
+                               defines=defines + {"plain": ["DDND_NO_SIMD"], "sse2": ["DDND_NO_AVX2"],
+                                                  "avx2": ["DDND_NO_VNNI"]}.get(target, []))
     res = build.run(exe, rv32=target == "rv32")
     assert res.returncode == 0 and res.stdout.strip().endswith("OK"), res.stdout + res.stderr
 

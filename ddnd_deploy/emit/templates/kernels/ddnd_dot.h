@@ -38,6 +38,9 @@
 #if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && !defined(DDND_NO_AVX2)
 #include <immintrin.h>
 #define DDND_DOT_AVX2 1 /* and by AVX2 where the CPU has it (run-time check, same bits) */
+#if !defined(DDND_NO_VNNI) && (defined(__clang__) || __GNUC__ >= 11)
+#define DDND_DOT_VNNI 1 /* and by VNNI's vpdpbusd where the CPU has it (run-time check, same bits) */
+#endif
 #endif
 #endif
 
@@ -228,6 +231,61 @@ ddnd_dot4x2_avx2(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k,
 }
 #endif
 
+#if defined(DDND_DOT_VNNI)
+/* ddnd_dot4x2 by VNNI (AVX-VNNI or AVX512-VNNI on 256-bit registers, called only where the CPU
+ * has it): 32 weight bytes (2 steps of 4 rows x 4) a load against each column's 8 bytes, the
+ * first 4 in the lanes of the first step and the next 4 in those of the second (vpermd).
+ * vpdpbusd multiplies unsigned by signed bytes, so the columns go in as c + 128 (their sign bit
+ * flipped) and 128 times each weight row's sum, made by the same instruction from bytes of 128,
+ * is taken off: the exact int32 sums of every other path (no saturation). Two steps of 8 bytes
+ * a turn with their own accumulators, so the additions' latency overlaps. */
+#define DDND_DOT4X2_VNNI_BODY(DPBUSD)                                                          \
+    const uint32_t n = ((uint32_t)k / DDND_KALIGN) * DDND_KALIGN;                              \
+    const __m256i flip = _mm256_set1_epi8((char)0x80);                                         \
+    const __m256i lanes = _mm256_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1);                           \
+    __m256i p0 = _mm256_setzero_si256(), p1 = p0, q0 = p0, q1 = p0, z0 = p0, z1 = p0;          \
+    uint32_t i;                                                                                \
+    for (i = 0; i < n; i += 16) {                                                              \
+        const __m256i wa = _mm256_loadu_si256((const __m256i *)(const void *)(w + 4 * i));     \
+        const __m256i wb = _mm256_loadu_si256((const __m256i *)(const void *)(w + 4 * i + 32));\
+        const __m256i a0 = _mm256_xor_si256(flip, _mm256_permutevar8x32_epi32(                 \
+            _mm256_castsi128_si256(_mm_loadl_epi64((const __m128i *)(const void *)(c0 + i))), lanes)); \
+        const __m256i b0 = _mm256_xor_si256(flip, _mm256_permutevar8x32_epi32(                 \
+            _mm256_castsi128_si256(_mm_loadl_epi64((const __m128i *)(const void *)(c0 + i + 8))), lanes)); \
+        const __m256i a1 = _mm256_xor_si256(flip, _mm256_permutevar8x32_epi32(                 \
+            _mm256_castsi128_si256(_mm_loadl_epi64((const __m128i *)(const void *)(c1 + i))), lanes)); \
+        const __m256i b1 = _mm256_xor_si256(flip, _mm256_permutevar8x32_epi32(                 \
+            _mm256_castsi128_si256(_mm_loadl_epi64((const __m128i *)(const void *)(c1 + i + 8))), lanes)); \
+        p0 = DPBUSD(p0, a0, wa);                                                               \
+        p1 = DPBUSD(p1, b0, wb);                                                               \
+        q0 = DPBUSD(q0, a1, wa);                                                               \
+        q1 = DPBUSD(q1, b1, wb);                                                               \
+        z0 = DPBUSD(z0, flip, wa);                                                             \
+        z1 = DPBUSD(z1, flip, wb);                                                             \
+    }                                                                                          \
+    {                                                                                          \
+        const __m256i z = _mm256_add_epi32(z0, z1);                                            \
+        const __m256i p = _mm256_sub_epi32(_mm256_add_epi32(p0, p1), z);                       \
+        const __m256i q = _mm256_sub_epi32(_mm256_add_epi32(q0, q1), z);                       \
+        /* lanes (r0..r3 of the even steps | r0..r3 of the odd ones) */                        \
+        _mm256_storeu_si256((__m256i *)(void *)s,                                              \
+                            _mm256_add_epi32(_mm256_permute2x128_si256(p, q, 0x20),            \
+                                             _mm256_permute2x128_si256(p, q, 0x31)));          \
+    }
+
+__attribute__((target("avx2,avxvnni"), noinline, unused)) static void
+ddnd_dot4x2_avxvnni(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k, int32_t s[8])
+{
+    DDND_DOT4X2_VNNI_BODY(_mm256_dpbusd_avx_epi32)
+}
+
+__attribute__((target("avx2,avx512vnni,avx512vl"), noinline, unused)) static void
+ddnd_dot4x2_avx512vnni(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k, int32_t s[8])
+{
+    DDND_DOT4X2_VNNI_BODY(_mm256_dpbusd_epi32)
+}
+#endif
+
 #if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
 /* rv32imc asm pieces: weight byte at OFF(wp) times the column bytes a and b into SA, SB */
 #define DDND_RV_MAC2(off, wp, sa, sb) \
@@ -303,6 +361,16 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
         : [end] "r"(end)
         : "memory");
 #elif defined(DDND_DOT_SSE2)
+#if defined(DDND_DOT_VNNI)
+    if (__builtin_cpu_supports("avxvnni")) {
+        ddnd_dot4x2_avxvnni(c0, c1, w, k, s);
+        return;
+    }
+    if (__builtin_cpu_supports("avx512vnni") && __builtin_cpu_supports("avx512vl")) {
+        ddnd_dot4x2_avx512vnni(c0, c1, w, k, s);
+        return;
+    }
+#endif
 #if defined(DDND_DOT_AVX2)
     if (__builtin_cpu_supports("avx2")) {
         ddnd_dot4x2_avx2(c0, c1, w, k, s);
