@@ -2,8 +2,12 @@
 
 The kernel (``ddnd_conv2d_*_body`` in ddnd_kernels_fast.h) cuts each tile's output pixels into
 pairs and gives every core a run of pairs (``ddnd_split``), or, when the tile has fewer pairs
-than cores, a run of single pixels (a lone pixel takes a pair's dot products): a tile takes as
-long as the busiest core, and the layer is the sum of its tiles. For each of its pixels that core
+than cores, one unit a core: two pixels of a row whose 3x3 windows lie inside the image, else
+one pixel (``ddnd_conv_units``; with more units than cores, or another kernel, a run of single
+pixels). A lone pixel takes a pair's dot products. A tile takes as long as the busiest core,
+and the layer is the sum of its tiles; of the units the busiest is a lone pixel across the edge
+where there is one (its checked im2col costs more than a pair's inside, by the fitted costs),
+else a pair. For each of its pixels that core
 
 - builds the pixel's im2col column of ``k_pad`` bytes (K = cin kh kw rounded up to KALIGN):
   a window inside the image by an unrolled copy, one that crosses the image's edge (zero or
@@ -32,6 +36,23 @@ def _inside(o: int, stride: int, pad: int, span: int, size: int) -> bool:
     return o * stride - pad >= 0 and o * stride - pad + span - 1 < size
 
 
+def _units(r0: int, r1: int, wo: int, sh: int, sw: int, pads, hi: int, wi: int) -> list[tuple[int, bool]]:
+    """ddnd_conv_units' units of output rows r0 .. r1 of a 3x3 convolution, in raster order:
+    (pixels, whether its windows lie inside the image)."""
+    units = []
+    for oy in range(r0, r1):
+        row_in = _inside(oy, sh, pads[0], 3, hi)
+        ox = 0
+        while ox < wo:
+            if row_in and ox + 1 < wo and _inside(ox, sw, pads[1], 3, wi) and _inside(ox + 1, sw, pads[1], 3, wi):
+                units.append((2, True))
+                ox += 2
+            else:
+                units.append((1, row_in and _inside(ox, sw, pads[1], 3, wi)))
+                ox += 1
+    return units
+
+
 def im2col_work(node, tensors, tiles, cores: int) -> dict[str, float] | None:
     """The busiest core's work over the layer's tiles: MACs in 4-channel blocks, the other
     MACs, im2col bytes inside and across the edge, outputs. None for another kernel."""
@@ -53,15 +74,25 @@ def im2col_work(node, tensors, tiles, cores: int) -> dict[str, float] | None:
         (sh, sw), (dh, dw), pads = (1, 1), (1, 1), (0, 0, 0, 0)
     cols_in = sum(_inside(o, sw, pads[1], dw * (kw - 1) + 1, wi) for o in range(wo))
     work = dict.fromkeys(("macs", *COST_KEYS), 0.0)
+    pairable = node.op == "conv2d" and (kh, kw, dh, dw) == (3, 3, 1, 1) and sw <= 2
     for c0, c1, r0, r1 in tiles.tiles():
         px = (r1 - r0) * wo
+        rows_in = sum(_inside(o, sh, pads[0], dh * (kh - 1) + 1, hi) for o in range(r0, r1))
+        edge = 1.0 - rows_in * cols_in / px
+        units = _units(r0, r1, wo, sh, sw, pads, hi, wi) if pairable and math.ceil(px / 2) < cores else None
         if math.ceil(px / 2) >= cores:      # runs of pairs: the busiest core's pixels
             n = n_dot = min(2 * math.ceil(math.ceil(px / 2) / cores), px)
+        elif units is not None and len(units) <= cores:   # one unit a core
+            n_dot = 2
+            if any(size == 1 and not inside for size, inside in units):
+                n, edge = 1, 1.0            # a lone pixel across the edge
+            elif any(size == 2 for size, _ in units):
+                n, edge = 2, 0.0            # a pair inside
+            else:
+                n, edge = 1, 0.0
         else:                               # single pixels; a lone one takes a pair's dot products
             n = math.ceil(px / cores)
             n_dot = 2 * math.ceil(n / 2)
-        rows_in = sum(_inside(o, sh, pads[0], dh * (kh - 1) + 1, hi) for o in range(r0, r1))
-        edge = 1.0 - rows_in * cols_in / px
         ch = c1 - c0
         blocks = ch // 4 * 4
         work["macs"] += n_dot * k_pad * blocks

@@ -299,16 +299,13 @@ ddnd_dot4x2_avx512vnni(const int8_t *c0, const int8_t *c1, const int8_t *w, int3
     DDND_RV_MAC2(8 + j, w, p2, q2) DDND_RV_MAC2(12 + j, w, p3, q3)
 #endif
 
-/* s[4 * p + r] = column p . weight row r, for columns c0, c1 and four weight rows stored
- * interleaved (ddnd_interleave4: 4 bytes of row 0, of row 1, of row 2, of row 3, then the next
- * 4 bytes of each), over k int8 (a multiple of DDND_KALIGN). Eight accumulators: each 4-byte
- * load of a column feeds four dot products and each weight word two, so a step of 8 bytes
- * takes 12 loads for 16 four-way dot products. Overflow as ddnd_dot2x2. */
-DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k,
-                             int32_t s[8])
-{
-    int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0, s4 = 0, s5 = 0, s6 = 0, s7 = 0;
 #if defined(DDND_TARGET_GAP8)
+/* ddnd_dot4x2 on the GAP8, its accumulators starting from b[0..3] (row r's in s[r] and
+ * s[4 + r]): a bias added here costs no instruction per output. */
+DDND_INLINE void ddnd_dot4x2_from(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k,
+                                  int32_t b0_, int32_t b1_, int32_t b2_, int32_t b3_, int32_t s[8])
+{
+    int32_t s0 = b0_, s1 = b1_, s2 = b2_, s3 = b3_, s4 = b0_, s5 = b1_, s6 = b2_, s7 = b3_;
     /* RI5CY: one hardware loop (lp.setup) of k / 4 steps, each 6 post-increment loads
      * (p.lw: a word of each column, the 4 rows' words) and 8 pv.sdotsp.b, no branch or
      * pointer update; .option norvc keeps every instruction 4 bytes, so the loop's end is
@@ -339,6 +336,29 @@ DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w
           [c1] "+r"(c1), [w] "+r"(w)
         : [n] "r"(steps)
         : "memory");
+    s[0] = s0;
+    s[1] = s1;
+    s[2] = s2;
+    s[3] = s3;
+    s[4] = s4;
+    s[5] = s5;
+    s[6] = s6;
+    s[7] = s7;
+}
+#endif
+
+/* s[4 * p + r] = column p . weight row r, for columns c0, c1 and four weight rows stored
+ * interleaved (ddnd_interleave4: 4 bytes of row 0, of row 1, of row 2, of row 3, then the next
+ * 4 bytes of each), over k int8 (a multiple of DDND_KALIGN). Eight accumulators: each 4-byte
+ * load of a column feeds four dot products and each weight word two, so a step of 8 bytes
+ * takes 12 loads for 16 four-way dot products. Overflow as ddnd_dot2x2. */
+DDND_INLINE void ddnd_dot4x2(const int8_t *c0, const int8_t *c1, const int8_t *w, int32_t k,
+                             int32_t s[8])
+{
+    int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0, s4 = 0, s5 = 0, s6 = 0, s7 = 0;
+#if defined(DDND_TARGET_GAP8)
+    ddnd_dot4x2_from(c0, c1, w, k, 0, 0, 0, 0, s);
+    return;
 #elif defined(DDND_DOT_BY4)
     /* scalar RISC-V (rv32imc): one asm loop (the compiler's schedule of the C spilled
      * accumulators), per 4-byte step each of the 8 column bytes and 16 weight bytes loaded
@@ -536,6 +556,18 @@ DDND_INLINE int32_t ddnd_mulh(int32_t a, int32_t b)
 #endif
 }
 
+/* (v + 2^(rsh - 1)) >> rsh for rsh in [1, 30] and no overflow of the sum: one p.addRN on the
+ * GAP8 (rD = (rD + rs1 + 2^(rs2 - 1)) >>> rs2, rs1 = x0). */
+DDND_INLINE int32_t ddnd_rshift_rn(int32_t v, int32_t rsh)
+{
+#if defined(DDND_TARGET_GAP8)
+    __asm__(".insn r 0x5B, 6, 0x20, %0, x0, %1" : "+r"(v) : "r"(rsh));
+    return v;
+#else
+    return (v + ((int32_t)1 << (rsh - 1))) >> rsh;
+#endif
+}
+
 /* v clamped to [lo, hi]: p.max and p.min on the GAP8. */
 DDND_INLINE int32_t ddnd_clamp(int32_t v, int32_t lo, int32_t hi)
 {
@@ -587,9 +619,9 @@ DDND_INLINE void ddnd_rows_put_q(const ddnd_rows_t *r, int32_t o, int32_t a0, in
          * is y = (mulh(max(acc, -lim), m) + 2^(rsh - 1)) >> rsh: the same operations with
          * the constants known, an upper clamp of an int32 to 2^31 - 1 being none; then + zp
          * and the clamp to [qmin, qmax] (a fused ReLU's range or the type's) */
-        const int32_t m = r->multiplier[o], rsh = -1 - r->shift[o], rnd = (int32_t)1 << (rsh - 1);
-        v0 = (ddnd_mulh(ddnd_max_lim(b + a0), m) + rnd) >> rsh;
-        v1 = (ddnd_mulh(ddnd_max_lim(b + a1), m) + rnd) >> rsh;
+        const int32_t m = r->multiplier[o], rsh = -1 - r->shift[o];
+        v0 = ddnd_rshift_rn(ddnd_mulh(ddnd_max_lim(b + a0), m), rsh);
+        v1 = ddnd_rshift_rn(ddnd_mulh(ddnd_max_lim(b + a1), m), rsh);
         v0 = ddnd_clamp(v0 + r->y_zp, r->qmin, r->qmax);
         v1 = ddnd_clamp(v1 + r->y_zp, r->qmin, r->qmax);
     } else {
@@ -614,6 +646,34 @@ DDND_INLINE void ddnd_rows_put_q(const ddnd_rows_t *r, int32_t o, int32_t a0, in
     }
 }
 
+#if defined(DDND_TARGET_GAP8)
+/* *p = v, then p += step: p.sb with register post-increment. */
+#define DDND_SB_POSTINC(p, v, step) \
+    __asm__ volatile(".insn r 0x2B, 4, 0, %[inc], %[ptr], %[val]" \
+                     : [ptr] "+r"(p) : [val] "r"(v), [inc] "r"(step) : "memory")
+
+/* ddnd_rows_put_q's usual-multiplier stage for int8 out: channel o's accumulators a0, a1 (the
+ * bias included) stored at *q0 and *q1, which then step to the next channel's (st on). One
+ * output (the second column a stand-in, c1 = c0): q1 = q0 and a1 = a0, so the second store
+ * writes the same byte again and no branch is needed. The accumulator's clamp to
+ * -(2^31 - 1) is left out: the lowering bounds |acc| by 2^31 - 1. */
+DDND_INLINE void ddnd_put2_usual(const ddnd_rows_t *r, int32_t o, int32_t a0, int32_t a1,
+                                 int8_t **q0, int8_t **q1, int32_t st, int32_t has_lut)
+{
+    const int32_t m = r->multiplier[o], rsh = -1 - r->shift[o];
+    int32_t v0 = ddnd_rshift_rn(ddnd_mulh(a0, m), rsh);
+    int32_t v1 = ddnd_rshift_rn(ddnd_mulh(a1, m), rsh);
+    v0 = ddnd_clamp(v0 + r->y_zp, r->qmin, r->qmax);
+    v1 = ddnd_clamp(v1 + r->y_zp, r->qmin, r->qmax);
+    if (has_lut) {
+        v0 = r->lut[v0];
+        v1 = r->lut[v1];
+    }
+    DDND_SB_POSTINC(*q0, v0, st);
+    DDND_SB_POSTINC(*q1, v1, st);
+}
+#endif
+
 /* ddnd_rows_put_q for any multiplier (r->fast says whether all are the usual one). */
 #define ddnd_rows_put(r, o, a0, a1, two, y, yo0, yo1, out16, has_lut) \
     ddnd_rows_put_q((r), (o), (a0), (a1), (two), (y), (yo0), (yo1), (out16), (has_lut), 0)
@@ -627,6 +687,9 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
     const int32_t two = i1 >= 0, st = rl.out_stride, k = rl.k, kd = rl.k_dot;
     const int8_t *wo = rl.weight;
     int32_t o, j, s[8];
+#if defined(DDND_TARGET_GAP8)
+    int8_t *q0 = NULL, *q1 = NULL;
+#endif
     (void)unroll;
 #if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
     /* rv32imc: eight rows (two interleaved groups) per pass over the columns */
@@ -644,6 +707,30 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
     for (o = 0; rl.grouped && o + 3 < rl.n_out; o += 4, wo += 4 * k) {
 #endif
         const int32_t y0 = o * st;
+#if defined(DDND_TARGET_GAP8)
+        if (o == 0) {   /* the unrolled stage's output pointers: channel 0's two outputs */
+            q0 = (int8_t *)y + i0;
+            q1 = q0 + (two ? i1 - i0 : 0);
+        }
+        if (unroll && !out16) {
+            /* unrolled, so that s[] stays in registers (the conv loop's own copy only: L2
+             * holds the code); the sums start from the biases; two output pointers */
+            ddnd_dot4x2_from(c0, c1, wo, kd, rl.bias[o], rl.bias[o + 1], rl.bias[o + 2],
+                             rl.bias[o + 3], s);
+            if (has_lut) {   /* decided once a block of 4, not once a channel */
+                ddnd_put2_usual(&rl, o, s[0], s[4], &q0, &q1, st, 1);
+                ddnd_put2_usual(&rl, o + 1, s[1], s[5], &q0, &q1, st, 1);
+                ddnd_put2_usual(&rl, o + 2, s[2], s[6], &q0, &q1, st, 1);
+                ddnd_put2_usual(&rl, o + 3, s[3], s[7], &q0, &q1, st, 1);
+            } else {
+                ddnd_put2_usual(&rl, o, s[0], s[4], &q0, &q1, st, 0);
+                ddnd_put2_usual(&rl, o + 1, s[1], s[5], &q0, &q1, st, 0);
+                ddnd_put2_usual(&rl, o + 2, s[2], s[6], &q0, &q1, st, 0);
+                ddnd_put2_usual(&rl, o + 3, s[3], s[7], &q0, &q1, st, 0);
+            }
+            continue;
+        }
+#endif
         ddnd_dot4x2(c0, c1, wo, kd, s);
 #if defined(DDND_TARGET_GAP8)
         if (unroll) {
@@ -689,6 +776,10 @@ DDND_KERNEL void ddnd_rows_apply(const ddnd_rows_t *r, const int8_t *c0, const i
      * (the heads' borders, the rarer layers) in one general copy */
     if (out16) {
         ddnd_rows_body(r, c0, c1, y, i0, i1, out16, r->lut != NULL, 0);
+#if defined(DDND_TARGET_GAP8)
+    } else if (r->fast) {   /* the usual multiplier: the unrolled stage, a table or none */
+        ddnd_rows_body(r, c0, c1, y, i0, i1, 0, r->lut != NULL, 1);
+#endif
     } else if (r->lut != NULL) {
         ddnd_rows_body(r, c0, c1, y, i0, i1, 0, 1, 0);
     } else {

@@ -20,6 +20,7 @@
 #include <string.h>
 
 #include "ddnd_arith.h"
+#include "ddnd_dot.h"
 #include "ddnd_port.h"
 
 #if defined(__GNUC__)
@@ -1270,6 +1271,17 @@ DDND_BODY void add_gap8_body(const void *a, int32_t a_zp, const void *b, int32_t
     int32_t begin, end, i;
     ddnd_pos_t pos;
     const int32_t dense = bcast_share(dims, b_strides, core, n_cores, &pos, &begin, &end);
+    if (dense && a_dtype == DDND_INT8 && b_dtype == DDND_INT8 && y_dtype == DDND_INT8) {
+        /* int8, no broadcast: one pointer walk, the rounding shift and the clamp as
+         * instructions (p.addRN, p.max/p.min on the GAP8) */
+        const int8_t *pa = (const int8_t *)a + begin, *pb = (const int8_t *)b + begin;
+        int8_t *py = (int8_t *)y + begin;
+        for (i = begin; i < end; ++i) {
+            const int32_t acc = a_mult * (*pa++ - a_zp) + b_mult * (*pb++ - b_zp);
+            *py++ = (int8_t)ddnd_clamp(ddnd_rshift_rn(acc, shift) + y_zp, qmin, qmax);
+        }
+        return;
+    }
     for (i = begin; i < end; ++i) {
         const int32_t bi = dense ? i : (int32_t)pos.si;
         const int32_t acc = a_mult * (ld(a, a_dtype, i) - a_zp) + b_mult * (ld(b, b_dtype, bi) - b_zp);
@@ -1308,6 +1320,16 @@ DDND_BODY void add_table_gap8_body(const void *a, const void *b, int32_t a_mult,
     int32_t begin, end, i;
     ddnd_pos_t pos;
     const int32_t dense = bcast_share(dims, b_strides, core, n_cores, &pos, &begin, &end);
+    if (dense && a_dtype == DDND_INT8 && b_dtype == DDND_INT8 && y_dtype == DDND_INT8) {
+        /* int8, no broadcast: one pointer walk, the table at b = 0, the clamp as p.max/p.min */
+        const int8_t *pa = (const int8_t *)a + begin, *pb = (const int8_t *)b + begin;
+        const int32_t *t0 = table - b_min;
+        int8_t *py = (int8_t *)y + begin;
+        for (i = begin; i < end; ++i) {
+            *py++ = (int8_t)ddnd_clamp((a_mult * *pa++ + t0[*pb++]) >> shift, qmin, qmax);
+        }
+        return;
+    }
     for (i = begin; i < end; ++i) {
         const int32_t bi = dense ? i : (int32_t)pos.si;
         const int32_t tb = table[ld(b, b_dtype, bi) - b_min];
@@ -1379,10 +1401,11 @@ DDND_BODY void upsample_gap8_body(const void *x, int32_t x_zp, const int32_t *ta
  * even) plus zp, saturated. */
 DDND_BODY int32_t rq_even(int32_t acc, int32_t rsh, int32_t zp, int32_t qmin, int32_t qmax)
 {
+    /* acc = fl 2^rsh + rem: (acc + 2^(rsh-1) - 1 + (fl & 1)) >> rsh = fl + 1 exactly when
+     * rem > 2^(rsh-1), or rem = 2^(rsh-1) and fl is odd (|acc| + 2^rsh < 2^31) */
     const int32_t fl = acc >> rsh;
-    const uint32_t rem = (uint32_t)acc & (((uint32_t)1 << rsh) - 1u);
-    const int32_t v = fl + (int32_t)(rem + ((uint32_t)fl & 1u) > (uint32_t)1 << (rsh - 1)) + zp;
-    return v < qmin ? qmin : (v > qmax ? qmax : v);
+    const int32_t v = ((acc + (((int32_t)1 << (rsh - 1)) - 1) + (fl & 1)) >> rsh) + zp;
+    return ddnd_clamp(v, qmin, qmax);
 }
 
 /* upsample_gap8_body for int8 (wide 0) or int16 (wide 1) x and y, no table, a power-of-two
@@ -1576,12 +1599,12 @@ void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, cons
             const int32_t half = (int32_t)1 << (rsh - 1);
             if (255 * c <= lim) {
                 /* |c d_i - S| = |sum_j (d_i - d_j)| <= 255 c: the clamp to lim is none */
+                (void)half;
                 for (i = j0; i < j1; ++i) {
                     const int32_t a = c * (xr[i] - x_zp) - sum;
-                    const int32_t n = ((int32_t)(((int64_t)(a * lmul) * m) >> 32) + half) >> rsh;
-                    const int32_t hi = (int32_t)(((int64_t)n * gamma[i]) >> 32);
-                    const int32_t o = ((hi + beta[i] + rnd) >> shift) + y_zp;
-                    yr[i] = (int8_t)(o < qmin ? qmin : (o > qmax ? qmax : o));
+                    const int32_t n = ddnd_rshift_rn(ddnd_mulh(a * lmul, m), rsh);
+                    const int32_t o = ddnd_rshift_rn(ddnd_mulh(n, gamma[i]) + beta[i], shift) + y_zp;
+                    yr[i] = (int8_t)ddnd_clamp(o, qmin, qmax);
                 }
                 continue;
             }

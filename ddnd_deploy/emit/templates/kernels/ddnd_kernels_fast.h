@@ -270,6 +270,39 @@ static inline void ddnd_dot3x3_pair(const int8_t *win, int64_t plane, int32_t w,
     ((void)(has_lut), ddnd_rows_apply((r), (c0), (c1), (y), (i0), (i1), (out16)))
 #endif
 
+/* A tile of n output pixels (rows of wo) with fewer pairs than cores, for a 3x3 kernel (the
+ * one with a pair im2col): its units in raster order are two pixels of one row whose windows
+ * both lie inside the image (the pair path), else one pixel, so that a window across the
+ * edge (the checked im2col) is never beside another. While there are no more units than
+ * cores, core c takes unit c ([*begin, *end), empty past the last) and this returns 1;
+ * else 0, and the caller splits otherwise. */
+static inline int32_t ddnd_conv_units(int32_t n, int32_t wo, int32_t h, int32_t w, int32_t kh,
+                                      int32_t kw, int32_t dil_h, int32_t dil_w, int32_t stride_h,
+                                      int32_t stride_w, int32_t pad_t, int32_t pad_l, int32_t core,
+                                      int32_t n_cores, int32_t *begin, int32_t *end)
+{
+    int32_t q = 0, units = 0;
+    if (kh != 3 || kw != 3 || dil_h != 1 || dil_w != 1 || stride_w > 2) {
+        return 0;
+    }
+    *begin = *end = n;
+    while (q < n) {
+        const int32_t oy = q / wo, ox = q % wo;
+        const int32_t iy0 = oy * stride_h - pad_t, ix0 = ox * stride_w - pad_l;
+        const int32_t len = q + 1 < n && ox + 1 < wo && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0
+                                    && ix0 + stride_w + 2 < w ? 2 : 1;
+        if (units == core) {
+            *begin = q;
+            *end = q + len;
+        }
+        if (++units > n_cores) {
+            return 0;
+        }
+        q += len;
+    }
+    return 1;
+}
+
 /* conv2d (groups = 1; pointwise is the 1x1 case) by im2col over pairs of output pixels.
  * Core's slice: a run of output pixels. weight is (cout, k_pad) rows, in groups of 4
  * interleaved when grouped (ddnd_rows_t). Overflow: ddnd_dot2x2; the int64 sum
@@ -310,7 +343,8 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
         ddnd_split((int32_t)((r.out_stride + 1) / 2), core, n_cores, &p_begin, &p_end);
         p_begin *= 2;
         p_end = 2 * p_end < r.out_stride ? 2 * p_end : (int32_t)r.out_stride;
-    } else {
+    } else if (!ddnd_conv_units(r.out_stride, wo, h, w, kh, kw, dil_h, dil_w, stride_h, stride_w,
+                                pad_t, pad_l, core, n_cores, &p_begin, &p_end)) {
         /* fewer pairs than cores: single pixels, so that more cores share the tile and no core
          * takes a border window beside another pixel */
         ddnd_split((int32_t)r.out_stride, core, n_cores, &p_begin, &p_end);
@@ -454,10 +488,9 @@ static inline int32_t ddnd_wdot(int32_t acc, uint32_t a, uint32_t b)
 
 /* The usual requantization (as ddnd_rows_put's fast branch: lsh = 0, rsh = -1 - shift in
  * [1, 30], symmetric [qmin, qmax]) of the int32 accumulator t. */
-DDND_INLINE int32_t ddnd_rq_usual(int32_t t, int32_t m, int32_t rsh, int32_t rnd, int32_t zp,
-                                  int32_t qmax)
+DDND_INLINE int32_t ddnd_rq_usual(int32_t t, int32_t m, int32_t rsh, int32_t zp, int32_t qmax)
 {
-    t = (ddnd_mulh(ddnd_max_lim(t), m) + rnd) >> rsh;
+    t = ddnd_rshift_rn(ddnd_mulh(ddnd_max_lim(t), m), rsh);
     return ddnd_clip_sym(t + zp, qmax);
 }
 
@@ -493,7 +526,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
         const int32_t m = multiplier[ch], sh = shift[ch];
         if (!out16 && lut == NULL && kh == 3 && kw == 3 && stride_w == 1 && dil_w == dil_h
             && (dil_w == 1 || dil_w == 2) && ddnd_rq_fast(m, sh, qmin, qmax)) {
-            const int32_t d = dil_w, rsh = -1 - sh, rnd = (int32_t)1 << (rsh - 1);
+            const int32_t d = dil_w, rsh = -1 - sh;
             int32_t ky;
             /* the pairs' columns [plo, phi): ox_lo .. ox_hi, none when fewer than two */
             const int32_t plo = ox_lo, phi = ox_hi - ox_lo >= 2 ? ox_hi : ox_lo;
@@ -532,8 +565,8 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                         s1 = DDND_WDOT(s1, u1, wa[1] << 8);
                         s0 = DDND_WDOT(s0, u2, wa[2]);
                         s1 = DDND_WDOT(s1, u2, wa[2] << 8);
-                        yc[o] = (int8_t)ddnd_rq_usual(s0, m, rsh, rnd, y_zp, qmax);
-                        yc[o + 1] = (int8_t)ddnd_rq_usual(s1, m, rsh, rnd, y_zp, qmax);
+                        yc[o] = (int8_t)ddnd_rq_usual(s0, m, rsh, y_zp, qmax);
+                        yc[o + 1] = (int8_t)ddnd_rq_usual(s1, m, rsh, y_zp, qmax);
                     }
                 } else {
                     for (ox = plo; ox < phi; ox += 2) {
@@ -544,15 +577,15 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                             s0 = DDND_WDOT(DDND_WDOT(s0, u, wa[ky]), v, wb[ky]);
                             s1 = DDND_WDOT(DDND_WDOT(s1, u, wa[ky] << 8), v, wb[ky] << 8);
                         }
-                        yc[o] = (int8_t)ddnd_rq_usual(s0, m, rsh, rnd, y_zp, qmax);
-                        yc[o + 1] = (int8_t)ddnd_rq_usual(s1, m, rsh, rnd, y_zp, qmax);
+                        yc[o] = (int8_t)ddnd_rq_usual(s0, m, rsh, y_zp, qmax);
+                        yc[o + 1] = (int8_t)ddnd_rq_usual(s1, m, rsh, y_zp, qmax);
                     }
                 }
                 /* the other columns, [0, plo) and [phi, wo) */
                 for (ox = plo > 0 ? 0 : phi; ox < wo; ox = ox + 1 == plo ? phi : ox + 1) {
                     yc[ox] = (int8_t)ddnd_rq_usual(
                         bias + ddnd_dw_border(xp, x_zp, wk, h, w, 3, 3, d, d, iy0, ox - pad_l), m,
-                        rsh, rnd, y_zp, qmax);
+                        rsh, y_zp, qmax);
                 }
             }
             continue;
