@@ -165,6 +165,52 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
             }
             ox[kx] = ix >= 0 && ix < w ? ix : -1;
         }
+        ci = 0;
+#if defined(DDND_TARGET_GAP8)
+        if (kh == 3 && kw == 3 && cin > 1) {
+            /* The GAP8: each window row one (misaligned) word from its row's first valid
+             * column cmin, its bytes put in tap order by pv.shuffle.b, the padded taps' bytes
+             * masked and filled with x_zp (a padded row: all of them), written as a word
+             * whose fourth byte the next row's write replaces; every channel but the last
+             * (its words would reach past the column and its reads past the tile), which
+             * takes the byte loop below. Needs the valid taps within 4 bytes of cmin. */
+            int32_t cmin = w, fits = 1;
+            uint32_t sel = 0, keep = 0, fill = 0;
+            const uint32_t zp4 = (uint32_t)(uint8_t)x_zp * 0x01010101u;
+            for (kx = 0; kx < 3; ++kx) {
+                cmin = ox[kx] >= 0 && ox[kx] < cmin ? ox[kx] : cmin;
+            }
+            for (kx = 0; kx < 3; ++kx) {
+                if (ox[kx] >= 0) {
+                    fits = fits && ox[kx] - cmin <= 3;
+                    sel |= (uint32_t)(ox[kx] - cmin) << (8 * kx);
+                    keep |= 0xFFu << (8 * kx);
+                } else {
+                    fill |= zp4 & (0xFFu << (8 * kx));
+                }
+            }
+            if (fits && cmin < w) {
+                typedef uint32_t __attribute__((may_alias)) ddnd_w32;
+                const int32_t r0 = (oy[0] >= 0 ? oy[0] : 0) + cmin;
+                const int32_t r1 = (oy[1] >= 0 ? oy[1] : 0) + cmin;
+                const int32_t r2 = (oy[2] >= 0 ? oy[2] : 0) + cmin;
+                const uint32_t k0 = oy[0] >= 0 ? keep : 0, f0 = oy[0] >= 0 ? fill : zp4;
+                const uint32_t k1 = oy[1] >= 0 ? keep : 0, f1 = oy[1] >= 0 ? fill : zp4;
+                const uint32_t k2 = oy[2] >= 0 ? keep : 0, f2 = oy[2] >= 0 ? fill : zp4;
+                for (; ci < cin - 1; ++ci, base += plane, p += 9) {
+                    uint32_t u0 = *(const ddnd_w32 *)(const void *)(base + r0);
+                    uint32_t u1 = *(const ddnd_w32 *)(const void *)(base + r1);
+                    uint32_t u2 = *(const ddnd_w32 *)(const void *)(base + r2);
+                    __asm__(".insn r 0x57, 1, 0x60, %0, %0, %1" : "+r"(u0) : "r"(sel)); /* pv.shuffle.b */
+                    __asm__(".insn r 0x57, 1, 0x60, %0, %0, %1" : "+r"(u1) : "r"(sel));
+                    __asm__(".insn r 0x57, 1, 0x60, %0, %0, %1" : "+r"(u2) : "r"(sel));
+                    *(ddnd_w32 *)(void *)p = (u0 & k0) | f0;
+                    *(ddnd_w32 *)(void *)(p + 3) = (u1 & k1) | f1;
+                    *(ddnd_w32 *)(void *)(p + 6) = (u2 & k2) | f2;
+                }
+            }
+        }
+#endif
 #if defined(DDND_DOT_BY4) || defined(DDND_TARGET_GAP8)
         if (kh == 3 && kw == 3) {
             /* RISC-V: the nine taps' offsets (-1: x_zp) in registers, one step a channel */
@@ -177,7 +223,7 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
             const int32_t o6 = oy[2] >= 0 && ox[0] >= 0 ? oy[2] + ox[0] : -1;
             const int32_t o7 = oy[2] >= 0 && ox[1] >= 0 ? oy[2] + ox[1] : -1;
             const int32_t o8 = oy[2] >= 0 && ox[2] >= 0 ? oy[2] + ox[2] : -1;
-            for (ci = 0; ci < cin; ++ci, base += plane, p += 9) {
+            for (; ci < cin; ++ci, base += plane, p += 9) {
                 p[0] = o0 >= 0 ? base[o0] : x_zp;
                 p[1] = o1 >= 0 ? base[o1] : x_zp;
                 p[2] = o2 >= 0 ? base[o2] : x_zp;
@@ -192,7 +238,7 @@ static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_
             return;
         }
 #endif
-        for (ci = 0; ci < cin; ++ci, base += plane) {
+        for (; ci < cin; ++ci, base += plane) {
             for (ky = 0; ky < kh; ++ky) {
                 const int8_t *row = base + (oy[ky] >= 0 ? oy[ky] : 0);
                 for (kx = 0; kx < kw; ++kx) {
