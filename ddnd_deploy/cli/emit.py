@@ -37,9 +37,11 @@ from ddnd_deploy.fileio import check_output, check_replaceable, resolve_output_d
 @click.option("--cruise-speed", type=POSITIVE, default=0.3, show_default=True,
               help="Forward speed (m/s) at speed factor 1: the application sends factor * this.")
 @click.option("--window", type=click.IntRange(1, 1024), default=10, show_default=True, help="Obstacle-map pooling window.")
-@click.option("--camera", type=click.Choice(["grey", "bayer"]), default="grey", show_default=True,
+@click.option("--camera", type=click.Choice(["grey", "bayer"]), default=None,
               help="The HM01B0 the GAP8 application reads: grey (the monochrome sensor), or bayer (the colour "
-                   "sensor's raw RGGB frame, each model input pixel the mean of a 2x2 quad: docs/flying.md).")
+                   "sensor's raw RGGB frame: for a grey model each input pixel the mean of a 2x2 quad, "
+                   "docs/flying.md; for an RGB model each quad one R, G, B pixel, docs/inputs.md) "
+                   "[default: grey for a one-channel model, bayer for an RGB one].")
 @click.option("--check", type=click.Choice(["none", "host", "asan", "rv32"]), multiple=True,
               help="Build and compare with the oracle on --frames (repeatable).")
 @click.option("--frames", type=click.Path(path_type=Path, exists=True), default=None,
@@ -75,6 +77,8 @@ def emit(model, target, output_dir, planner, height, width, checkpoint, output_n
         graph = load_intgraph(model, height, width, checkpoint, rounding=rounding)
     else:
         graph = lower_qdq(model, rounding=rounding)
+    if camera is None:
+        camera = "bayer" if graph.tensors[graph.inputs[0]].shape[1] == 3 else "grey"
     law = dict(FLYING_LAW) if flying_law else dict(c_avoid=0.1, lambda_avoid=1.0)
     law.update({k: v for k, v in (("c_avoid", c_avoid), ("lambda_avoid", lambda_avoid)) if v is not None})
     cfg = ControlConfig(hfov_deg=hfov, window=window, cruise_speed=cruise_speed, **law)
@@ -104,10 +108,10 @@ def emit(model, target, output_dir, planner, height, width, checkpoint, output_n
         from ddnd_deploy.data.frames import load_frames
         from ddnd_deploy.emit.check import compare_with_oracle
 
-        _, _, h, w = graph.tensors[graph.inputs[0]].shape
-        imgs, _ = load_frames(frames, h, w, limit=2)
+        _, channels, h, w = graph.tensors[graph.inputs[0]].shape
+        imgs, _ = load_frames(frames, h, w, limit=2, channels=channels)
         for c in checks:
-            entry = compare_with_oracle(output_dir, graph, [np.squeeze(i) for i in imgs], c,
+            entry = compare_with_oracle(output_dir, graph, list(imgs), c,
                                         count_instructions=c == "rv32")
             entry.pop("outputs")
             summary[f"c_{c}"] = entry

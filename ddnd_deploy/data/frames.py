@@ -2,8 +2,11 @@
 
 Sources: an image folder (sorted by name; png, jpg, jpeg, pgm, bmp), a video file (OpenCV),
 or a text file listing image paths (one per line, relative to the list's folder; ``#`` starts
-a comment). Frames are converted to the model's channel count and resized with
-``cv2.INTER_AREA``; the model's float input is ``pixel / 255``.
+a comment). Frames are converted to the model's channel count (1: grey; 3: RGB, a colour
+frame's channels in R, G, B order) and resized with ``cv2.INTER_AREA``; the model's float input
+is ``pixel / 255``. A frame in memory is H x W (grey) or H x W x 3 (RGB); a frame file of the C
+(host, rv32, GVSoC) holds its channels as planes, one after another (C x H x W,
+``frame_planes``), the layout of the network's input tensor.
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ def _convert(img: np.ndarray, channels: int, where: str) -> np.ndarray:
             return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if have == 3 else cv2.COLOR_BGRA2GRAY)
     elif channels == 3 and have in (3, 4):
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB if have == 3 else cv2.COLOR_BGRA2RGB)
+    if channels not in (1, 3):
+        raise DDNDError(f"{where}: the model takes {channels} input channels; frames give 1 (grey) or 3 (RGB)")
     raise DDNDError(
         f"{where}: frame has {have} channel(s) but the model needs {channels}; "
         f"give {'colour' if channels == 3 else 'grayscale or colour'} frames"
@@ -132,6 +137,22 @@ def load_frames(src, height: int, width: int, limit: int | None = None, channels
     else:
         raise DDNDError(f"{src}: not an image folder, a video ({', '.join(VIDEO_SUFFIXES)}) or a list of paths (.txt)")
     return np.stack(frames).astype(np.uint8), names
+
+
+def frame_planes(frame: np.ndarray) -> np.ndarray:
+    """H x W or H x W x C uint8 -> C x H x W: the channels as planes, one after another (the
+    network input tensor's layout, and that of a frame file for the C)."""
+    f = np.asarray(frame)
+    if f.ndim == 2:
+        return np.ascontiguousarray(f[None])
+    if f.ndim != 3:
+        raise DDNDError(f"a frame is H x W or H x W x C; got shape {f.shape}")
+    return np.ascontiguousarray(f.transpose(2, 0, 1))
+
+
+def frame_hw(frame: np.ndarray) -> tuple[int, int]:
+    """(H, W) of an H x W or H x W x C frame."""
+    return tuple(np.shape(frame)[:2])
 
 
 def frame_to_input(frame: np.ndarray) -> np.ndarray:

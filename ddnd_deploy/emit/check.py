@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ddnd_deploy.data.frames import frame_planes
 from ddnd_deploy.emit import build
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.intops.intgraph import DTYPES
@@ -29,9 +30,11 @@ HARNESS_SOURCES = [*NETWORK_SOURCES, "ddnd_control.c", "ddnd_pgm.c",
 
 
 def write_pgm(path: Path, image: np.ndarray) -> None:
-    """A binary P5 file of an H x W uint8 image."""
-    h, w = image.shape
-    path.write_bytes(f"P5\n{w} {h}\n255\n".encode() + np.ascontiguousarray(image, np.uint8).tobytes())
+    """A binary P5 file of an H x W uint8 image; an H x W x C frame as its C planes stacked top to
+    bottom (a W x (C * H) PGM: the host harness's frame of a C-channel model)."""
+    planes = frame_planes(np.asarray(image, np.uint8))
+    c, h, w = planes.shape
+    path.write_bytes(f"P5\n{w} {c * h}\n255\n".encode() + planes.tobytes())
 
 
 def build_emitted(out_dir: str | Path, target: str, exe_dir: str | Path | None = None) -> Path:

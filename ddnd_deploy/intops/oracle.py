@@ -44,14 +44,18 @@ def node_output(node: IntNode, graph: IntGraph, env: dict[str, np.ndarray]) -> n
 
 
 def run_oracle(graph: IntGraph, image_u8: np.ndarray) -> dict[str, np.ndarray]:
-    """Run ``graph`` on one H x W uint8 frame; every tensor name -> integer array."""
+    """Run ``graph`` on one uint8 frame (H x W grey, H x W x C as ``load_frames`` gives colour
+    frames, or the input tensor's 1 x C x H x W); every tensor name -> integer array."""
     image = np.asarray(image_u8)
     inp = graph.tensors[graph.inputs[0]]
     if image.ndim == 2:
         image = image[None, None]
+    elif image.ndim == 3:       # H x W x C -> 1 x C x H x W
+        image = np.ascontiguousarray(image.transpose(2, 0, 1))[None]
     if image.dtype != np.uint8 or tuple(image.shape) != tuple(inp.shape):
-        raise DDNDError(f"oracle input must be a uint8 frame of shape {inp.shape[2:]}, got "
-                        f"{image.dtype} {tuple(image.shape)}")
+        want = (*inp.shape[2:], inp.shape[1]) if inp.shape[1] > 1 else inp.shape[2:]
+        raise DDNDError(f"oracle input must be a uint8 frame of shape {tuple(want)}, got "
+                        f"{image.dtype} {tuple(np.asarray(image_u8).shape)}")
     env: dict[str, np.ndarray] = {graph.inputs[0]: image}
     for node in graph.nodes:
         y = node_output(node, graph, env)

@@ -233,8 +233,8 @@ def lower_qdq(model: str | Path | onnx.ModelProto, rounding: str | None = None,
 
     b = lower_ops.Builder(qm, rounding)
     shape = qm.shapes.get(image)
-    if shape is None or len(shape) != 4 or shape[:2] != (1, 1):
-        raise DDNDError(f"image input {image!r} must have static shape 1x1xHxW, got {shape}")
+    if shape is None or len(shape) != 4 or shape[0] != 1 or not all(isinstance(d, int) and d > 0 for d in shape):
+        raise DDNDError(f"image input {image!r} must have static shape 1xCxHxW, got {shape}")
     b.tensors[image] = TensorInfo(image, shape, "uint8", 1.0 / 255.0, 0)
     b.int_name[image] = image
 
@@ -257,7 +257,7 @@ def lower_qdq(model: str | Path | onnx.ModelProto, rounding: str | None = None,
     graph = IntGraph(
         nodes=b.nodes, tensors={k: v for k, v in b.tensors.items() if k in b.live_tensors()},
         inputs=[image], outputs=graph_outputs,
-        meta={"scheme": "sq8", "source": source, "input_size": list(shape[2:]),
+        meta={"scheme": "sq8", "source": source, "input_size": list(shape[2:]), "input_channels": int(shape[1]),
               "input_dtype": "uint8", "input_scale": 1.0 / 255.0,
               "producer": model.producer_name},
         rounding=rounding)

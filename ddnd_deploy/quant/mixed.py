@@ -154,7 +154,7 @@ def float_disp(graph, frames: np.ndarray) -> np.ndarray:
     """disp_0 of the float IR graph (ONNX Runtime) on ``frames``."""
     sess = ort_session(to_onnx(graph).SerializeToString(), 1)
     name = graph.inputs[0]
-    return np.stack([sess.run([OUTPUT], {name: frame_to_input(f)})[0].reshape(f.shape[-2:]).astype(np.float64)
+    return np.stack([sess.run([OUTPUT], {name: frame_to_input(f)})[0].reshape(f.shape[:2]).astype(np.float64)
                      for f in frames])
 
 

@@ -47,7 +47,7 @@ def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv
     results = []
     for name, target, n in targets:
         res = run_emitted(c_build, graph, list(frames[:n]), target, count_instructions=target == "rv32")
-        q = np.stack([o[OUTPUT].reshape(frames.shape[1:]) for o in res["outputs"]]).astype(np.int64)
+        q = np.stack([o[OUTPUT].reshape(frames.shape[1:3]) for o in res["outputs"]]).astype(np.int64)
         mismatched = int(np.count_nonzero(q != oracle_q[:n]))
         extra = {"bit_exact": mismatched == 0, "mismatched_elements": mismatched, "frames": n}
         for key in ("instructions_per_frame", "text_bytes", "data_bytes", "bss_bytes", "dma_bytes"):
@@ -74,7 +74,7 @@ def run_gvsoc_executor(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray,
         if board_run is not None:
             board_entry = board_outputs(c_build, graph, list(board_run[1]), Path(tmp) / "board", board_run[0])
     outs = entry.pop("outputs")
-    q = np.stack([o[OUTPUT].reshape(frames.shape[1:]) for o in outs]).astype(np.int64)
+    q = np.stack([o[OUTPUT].reshape(frames.shape[1:3]) for o in outs]).astype(np.int64)
     by_output = {name: 0 for name in graph.outputs}
     for f, o in zip(frames, outs):
         env = run_oracle(graph, f)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 
-from ddnd_deploy.data.frames import frame_to_input
+from ddnd_deploy.data.frames import frame_hw, frame_planes, frame_to_input
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.ir import load_graph, to_onnx
 from ddnd_deploy.onnx_static import infer_shapes
@@ -38,7 +38,7 @@ def _input_feed(sess, frame_u8: np.ndarray) -> dict:
     inp = sess.get_inputs()[0]
     x = frame_to_input(frame_u8)
     if inp.type == "tensor(uint8)":
-        x = frame_u8[None, None].astype(np.uint8)
+        x = frame_planes(frame_u8)[None].astype(np.uint8)
     if inp.shape[1] == 3 and x.shape[1] == 1:
         x = np.repeat(x, 3, axis=1)
     return {inp.name: x}
@@ -62,7 +62,7 @@ def run_ort(name: str, model, frames: np.ndarray, grid: tuple[float, int] | None
     outs = [o.name for o in sess.get_outputs()]
     if OUTPUT not in outs:
         raise DDNDError(f"{model}: the model has no output '{OUTPUT}' (outputs: {', '.join(outs)})")
-    disp = np.stack([sess.run([OUTPUT], _input_feed(sess, f))[0].reshape(f.shape) for f in frames])
+    disp = np.stack([sess.run([OUTPUT], _input_feed(sess, f))[0].reshape(frame_hw(f)) for f in frames])
     q = None
     if grid is not None:
         scale, zp = grid
@@ -101,8 +101,9 @@ def run_oracle_all(graph, frames: np.ndarray) -> tuple[ExecutorResult, list[dict
     """The numpy oracle on every frame: the result, and every frame's integer tensors."""
     out = graph.outputs[graph.outputs.index(OUTPUT)] if OUTPUT in graph.outputs else graph.outputs[0]
     envs = [run_oracle(graph, f) for f in frames]
-    q = np.stack([e[out].reshape(frames.shape[1:]) for e in envs]).astype(np.int64)
-    disp = np.stack([dequantize(graph, out, e[out]).reshape(frames.shape[1:]) for e in envs])
+    hw = frames.shape[1:3]
+    q = np.stack([e[out].reshape(hw) for e in envs]).astype(np.int64)
+    disp = np.stack([dequantize(graph, out, e[out]).reshape(hw) for e in envs])
     return ExecutorResult("oracle", disp, q), envs
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ddnd_deploy.data.frames import frame_planes
 from ddnd_deploy.emit.link import HEAP_RELOC, OVERFLOW, overflow
 from ddnd_deploy.emit.sdk import build_dir, check_make_path, run_make, sdk_environ, sdk_missing
 from ddnd_deploy.emit.writer import emitted_camera
@@ -77,13 +78,13 @@ def _failed(proc, work: Path, what: str) -> DDNDError:
 
 def run_gvsoc(c_dir: str | os.PathLike, frames: list[np.ndarray], work_dir: str | os.PathLike,
               timeout: float = 1800.0, board: str = "gapuino_v3") -> dict:
-    """Build and run the application in c_dir on GVSoC over frames (H x W uint8 each), frames
-    and weight image from host files."""
+    """Build and run the application in c_dir on GVSoC over frames (H x W or H x W x C uint8
+    each, written as their planes: frames.frame_planes), frames and weight image from host files."""
     app, work = _work_copy(c_dir, work_dir)
     fdir = work / "frames"
     fdir.mkdir(parents=True, exist_ok=True)
     for i, f in enumerate(frames):
-        (fdir / f"frame_{i:03d}.raw").write_bytes(np.ascontiguousarray(f, np.uint8).tobytes())
+        (fdir / f"frame_{i:03d}.raw").write_bytes(frame_planes(np.asarray(f, np.uint8)).tobytes())
     proc = run_make(app, ["all", "run"], {"FRAMES_DIR": str(fdir), "N_FRAMES": str(len(frames))},
                     board=board, timeout=timeout)
     (work / "gvsoc.log").write_text(proc.stdout + proc.stderr, encoding="latin-1")
@@ -126,6 +127,36 @@ def bayer_preprocess(raw: np.ndarray, height: int, width: int) -> np.ndarray:
     q = raw.astype(np.uint32)
     quad = q[ys][:, xs] + q[ys][:, xs + 1] + q[ys + 1][:, xs] + q[ys + 1][:, xs + 1]
     return np.ascontiguousarray((quad + 2) >> 2, dtype=np.uint8)
+
+
+def bayer_rgb_preprocess(raw: np.ndarray, height: int, width: int) -> np.ndarray:
+    """ddnd_bayer_rgb (ddnd_pgm.c) in numpy, the RGB input (H x W x 3) of a Bayer (RGGB) frame of
+    even sides (emit --camera bayer for an RGB model): each 2x2 quad (R G1 / G2 B) is one pixel
+    (R, (G1 + G2 + 1) // 2, B) of the half-resolution frame, which camera_preprocess's crop and
+    nearest sampling then resize."""
+    sh, sw = raw.shape
+    if sh % 2 or sw % 2:
+        raise ValueError(f"a Bayer frame has even sides; got {sw}x{sh}")
+    q = raw.astype(np.uint32)
+    rgb = np.stack([q[0::2, 0::2], (q[0::2, 1::2] + q[1::2, 0::2] + 1) >> 1, q[1::2, 1::2]], axis=-1)
+    ys, xs = _crop_sources(sh // 2, sw // 2, height, width)
+    return np.ascontiguousarray(rgb[ys][:, xs], dtype=np.uint8)
+
+
+def bayer_mosaic(rgb: np.ndarray) -> np.ndarray:
+    """The RGGB frame a colour sensor makes of an H x W x 3 RGB image of even sides: R at even rows
+    and columns, G at the two mixed places, B at odd rows and columns (what verify --board feeds
+    the camera model for an RGB model)."""
+    h, w = rgb.shape[:2]
+    if h % 2 or w % 2 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"an RGGB mosaic is made of an RGB image of even sides; got {rgb.shape}")
+    raw = np.empty((h, w), np.uint8)
+    raw[0::2, 0::2], raw[0::2, 1::2] = rgb[0::2, 0::2, 0], rgb[0::2, 1::2, 1]
+    raw[1::2, 0::2], raw[1::2, 1::2] = rgb[1::2, 0::2, 1], rgb[1::2, 1::2, 2]
+    return raw
+
+
+PREPROCESS = {"grey": camera_preprocess, "bayer": bayer_preprocess, "rgb": bayer_rgb_preprocess}
 
 
 def write_pgm(path: Path, img: np.ndarray) -> None:
@@ -338,11 +369,12 @@ def board_outputs(c_dir, graph, cams: list[np.ndarray], work_dir, board: str = "
     board, booted with its weight image in the readfs partition, the frames fed to the camera
     model in order. Each captured frame is found among cams by its checksum (the camera model
     streams on between captures, so a capture may get a later image of the stream), cropped and resized the GAP8's way
-    (camera_preprocess, or bayer_preprocess for a folder emitted with --camera bayer) and run through the oracle; every graph output is compared. The loop's
+    (camera_preprocess, or bayer_preprocess / bayer_rgb_preprocess for a folder emitted with --camera
+    bayer for a grey / an RGB model) and run through the oracle; every graph output is compared. The loop's
     phases (capture, preprocess, network, control, send) give the loop's figures beside the
     network's. DDNDError when the boot is refused or a frame is missing."""
     height, width = graph.tensors[graph.inputs[0]].shape[2:]
-    preprocess = bayer_preprocess if emitted_camera(c_dir) == "bayer" else camera_preprocess
+    preprocess = PREPROCESS[emitted_camera(c_dir)]
     cams = [np.ascontiguousarray(c, np.uint8) for c in cams]
     app = BoardApp(c_dir, work_dir, board=board, n_frames=len(cams), timeout=timeout)
     rc, res, log = app.run(cams, tag="frames")

@@ -23,7 +23,7 @@ from ddnd_deploy.verify.c_exec import check_c_rounding, run_c_executors
 from ddnd_deploy.verify.executors import (ORT_STATIC_VARIANTS, OUTPUT, FloatProbe, ort_quantize_static, run_oracle_all,
                                           run_ort)
 from ddnd_deploy.verify.figures import frame_figure, histogram_figure
-from ddnd_deploy.verify.gvsoc import CAM_H, CAM_W
+from ddnd_deploy.verify.gvsoc import CAM_H, CAM_W, bayer_mosaic
 from ddnd_deploy.verify.outputs import verify_outputs
 from ddnd_deploy.verify.report import markdown
 from ddnd_deploy.verify.variants import run_variant, variant_row
@@ -96,14 +96,17 @@ def verify_models(
     if graph.rounding == "ort":
         check_ort_arithmetic("verify in the ort rounding")
     inp = graph.tensors[graph.inputs[0]]
-    frames, names = load_frames(frames_src, inp.shape[2], inp.shape[3], limit=limit)
+    channels = inp.shape[1]
+    frames, names = load_frames(frames_src, inp.shape[2], inp.shape[3], limit=limit, channels=channels)
     board_run = None
     if board is not None:
         if board not in BOARDS:
             raise DDNDError(f"unknown GAP8 board {board!r}; the boards are {', '.join(BOARDS)}")
         if c_build is None or not gvsoc_frames:
             raise DDNDError("--board runs the board flow beside c_gvsoc: it needs --c DIR and --gvsoc-frames N")
-        cams, _ = load_frames(frames_src, CAM_H, CAM_W, limit=min(gvsoc_frames, len(frames)))
+        cams, _ = load_frames(frames_src, CAM_H, CAM_W, limit=min(gvsoc_frames, len(frames)), channels=channels)
+        if channels == 3:       # the colour sensor's RGGB frames of the colour frames
+            cams = np.stack([bayer_mosaic(c) for c in cams])
         board_run = (board, cams)
     if OUTPUT not in graph.outputs:     # not a depth network: every output, C bit-exact (verify/outputs.py)
         return verify_outputs(float_onnx, qdq_onnx, graph, frames, names, out_dir, c_build, rv32_frames,
@@ -164,7 +167,7 @@ def variant_table(graph, qdq_onnx, float_onnx, oracle, frames, ref, control, var
     if calib_src is not None:
         say("ONNX Runtime quantize_static variants (per tensor, per channel, per channel + reduce_range)")
         inp = graph.tensors[graph.inputs[0]]
-        calib, _ = load_frames(calib_src, inp.shape[2], inp.shape[3])
+        calib, _ = load_frames(calib_src, inp.shape[2], inp.shape[3], channels=inp.shape[1])
         for vname, opts in ORT_STATIC_VARIANTS.items():
             label = ", ".join(f"{k}={v}" for k, v in opts.items())
             rows[vname] = run_variant(f"onnxruntime quantize_static ({label})",
@@ -176,7 +179,7 @@ def run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src, c_build,
                   say, board_run=None) -> tuple[list, list]:
     """(results of ort_qdq, ort_qdq_default, the oracle, the ort_quantize_static peer when
     ``calib_src`` is given, and the compiled C when ``c_build`` is; every frame's oracle tensors)."""
-    height, width = graph.tensors[graph.inputs[0]].shape[2:]
+    channels, height, width = graph.tensors[graph.inputs[0]].shape[1:]
     say("ONNX Runtime on the QDQ model (int8 kernels, and default options)")
     results = [run_ort("ort_qdq", qdq_onnx, frames, grid, int8_kernels=True),
                run_ort("ort_qdq_default", qdq_onnx, frames, grid)]
@@ -185,7 +188,7 @@ def run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src, c_build,
     results.append(oracle)
     if calib_src is not None:
         say("ONNX Runtime quantize_static peer (QDQ, per-channel, MinMax)")
-        calib, _ = load_frames(calib_src, height, width)
+        calib, _ = load_frames(calib_src, height, width, channels=channels)
         peer_bytes = ort_quantize_static(float_onnx, calib)
         results.append(run_ort("ort_quantize_static", peer_bytes, frames, int8_kernels=True))
     if c_build is not None:

@@ -73,7 +73,16 @@ int ddnd_app_step(const uint8_t *camera, int32_t cam_w, int32_t cam_h, ddnd_disp
                   int32_t *omap_q16, int32_t *yaw_deg_q16, int32_t *speed_m_s_q16)
 {
     /* the model input is resized straight into its place in the network's arena */
+#if DDND_IN_CHANNELS > 1
+    int32_t c;
+    for (c = 0; c < DDND_IN_CHANNELS; ++c) {    /* plane by plane */
+        ddnd_crop_resize(camera + (int64_t)c * cam_w * cam_h, cam_w, cam_h,
+                         ddnd_network_input() + c * DDND_IN_HEIGHT * DDND_IN_WIDTH, DDND_IN_WIDTH,
+                         DDND_IN_HEIGHT);
+    }
+#else
     ddnd_crop_resize(camera, cam_w, cam_h, ddnd_network_input(), DDND_IN_WIDTH, DDND_IN_HEIGHT);
+#endif
     ddnd_network_run(ddnd_network_input(), disp);
     if (ddnd_app_setpoint(disp, omap_q16, yaw_deg_q16, speed_m_s_q16) != 0) {
         return -1;

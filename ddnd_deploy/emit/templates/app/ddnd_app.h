@@ -9,7 +9,8 @@
 #include "ddnd_control.h"
 #include "ddnd_network.h"
 
-/* Process one camera frame (cam_w x cam_h grey). disp receives the disparity map, omap_q16
+/* Process one camera frame (cam_w x cam_h grey; for a model of DDND_IN_CHANNELS > 1, that many
+ * planes of cam_w x cam_h one after another, each cropped and resized as a grey frame). disp receives the disparity map, omap_q16
  * the obstacle map (DDND_CONTROL_MAX_BINS entries at most), *yaw_deg_q16 the yaw rate (deg/s,
  * Q16) and *speed_m_s_q16 the forward speed (m/s, Q16), both also sent through
  * ddnd_port_send_setpoint. 0 or negative. */

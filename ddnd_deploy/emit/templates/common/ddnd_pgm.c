@@ -192,3 +192,34 @@ void ddnd_bayer_resize(const uint8_t *src, int32_t sw, int32_t sh, uint8_t *dst,
     ddnd_crop_resize_plan(sw, sh, dw, dh, src_x, src_y);
     ddnd_bayer_resize_rows(src, sw, src_x, src_y, dst, dw, 0, dh);
 }
+
+#if defined(DDND_TARGET_GAP8)
+#include "ddnd_camera.h"
+#endif
+#if !defined(DDND_TARGET_GAP8) || DDND_CAMERA_RGB
+void ddnd_bayer_rgb_rows(const uint8_t *src, int32_t sw, const uint16_t *src_x, const uint16_t *src_y,
+                         uint8_t *dst, int32_t dw, int32_t dh, int32_t y0, int32_t y1)
+{
+    const int32_t plane = dw * dh;
+    int32_t x, y;
+    for (y = y0; y < y1; ++y) {
+        /* row src_y[y] of the half-resolution frame: the quad rows 2 src_y, 2 src_y + 1 */
+        const uint8_t *top = src + 2 * (int32_t)src_y[y] * sw;
+        const uint8_t *bottom = top + sw;
+        uint8_t *r = dst + y * dw, *g = r + plane, *b = g + plane;
+        for (x = 0; x < dw; ++x) {
+            const int32_t c = 2 * (int32_t)src_x[x];
+            r[x] = top[c];
+            g[x] = (uint8_t)(((uint32_t)top[c + 1] + bottom[c] + 1u) >> 1);
+            b[x] = bottom[c + 1];
+        }
+    }
+}
+
+void ddnd_bayer_rgb(const uint8_t *src, int32_t sw, int32_t sh, uint8_t *dst, int32_t dw, int32_t dh,
+                    uint16_t *src_x, uint16_t *src_y)
+{
+    ddnd_crop_resize_plan(sw / 2, sh / 2, dw, dh, src_x, src_y);
+    ddnd_bayer_rgb_rows(src, sw, src_x, src_y, dst, dw, dh, 0, dh);
+}
+#endif

@@ -9,7 +9,7 @@
 #   the board image under GVSoC, printing its outputs (DDND_BOARD_TRACE, io=host), the camera model
 #   fed PGM files (324x244, a %d in the name is the frame number):
 #       make all run DDND_BOARD_TRACE=1 N_FRAMES=2 CAMERA_IMAGES=/abs/dir/cam_%d.pgm
-#   GVSoC, frames from host files (raw DDND_IN_HEIGHT x DDND_IN_WIDTH bytes, frame_000.raw, ...),
+#   GVSoC, frames from host files (raw DDND_IN_BYTES: the input's planes, frame_000.raw, ...),
 #   the weight image through hostfs (verify's c_gvsoc):
 #       make all run FRAMES_DIR=/abs/dir N_FRAMES=2
 APP = ddnd

@@ -10,7 +10,8 @@
  * Loop: grab a frame; crop and resize it to the model input on the cluster's 8 cores, rows split
  * between them (table-driven: the source rows and columns are computed once at boot; the colour
  * sensor's RGGB frame, DDND_CAMERA_BAYER of ddnd_camera.h, is averaged over its 2x2 quads to
- * grey on the way); run the
+ * grey on the way, or for an RGB model, DDND_CAMERA_RGB, each quad made one R, G, B pixel of the
+ * half-resolution frame that is cropped and resized); run the
  * network on the cluster (ddnd_network_run forks the team; layers move tiles by cluster DMA);
  * pool the obstacle map on the cluster, the band's pixels split between the cores, in the L1
  * block the network is done with, and apply the control law there; then on the FC send the
@@ -29,8 +30,8 @@
  *   DDND_BOARD_TRACE (the board flow under GVSoC, io=host): the same code, and every network
  *     output as hex lines, the setpoint frame and the loop's phases printed; DDND_N_FRAMES
  *     frames, then it exits; a fault prints "ddnd_fault" and exits with 16 + its code.
- *   DDND_FILES (GVSoC, io=host; verify's c_gvsoc): frames are raw DDND_IN_HEIGHT x DDND_IN_WIDTH
- *     files and the weight image a file, all through hostfs (DDND_FRAME_FMT, DDND_N_FRAMES,
+ *   DDND_FILES (GVSoC, io=host; verify's c_gvsoc): frames are raw files of DDND_IN_BYTES (the
+ *     input's DDND_IN_CHANNELS planes of DDND_IN_HEIGHT x DDND_IN_WIDTH, one after another) and the weight image a file, all through hostfs (DDND_FRAME_FMT, DDND_N_FRAMES,
  *     DDND_L3_FILE); outputs, per-layer cycles and the loop's phases printed.
  */
 #include "pmsis.h"
@@ -325,8 +326,7 @@ static int frames_loop(void)
     for (frame = 0; frame < DDND_N_FRAMES; ++frame) {
         sprintf(path, DDND_FRAME_FMT, (int)frame);
         t = fc_us();
-        if (read_host_file(path, ddnd_network_input(), DDND_IN_HEIGHT * DDND_IN_WIDTH)
-                != DDND_IN_HEIGHT * DDND_IN_WIDTH) {
+        if (read_host_file(path, ddnd_network_input(), DDND_IN_BYTES) != DDND_IN_BYTES) {
             printf("ddnd: cannot read frame %s\n", path);
             fault(STEP_CAPTURE, DDND_LINK_FAULT_CAMERA, (int)frame);
         }
@@ -367,7 +367,10 @@ static void preprocess_core(void *arg)
     const uint16_t *src_x = (const uint16_t *)(const void *)g_l1;
     const int32_t core = (int32_t)pi_core_id();
     const int32_t y0 = DDND_IN_HEIGHT * core / DDND_N_CORES, y1 = DDND_IN_HEIGHT * (core + 1) / DDND_N_CORES;
-#if DDND_CAMERA_BAYER
+#if DDND_CAMERA_RGB
+    ddnd_bayer_rgb_rows((const uint8_t *)arg, CAM_WIDTH, src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
+                        DDND_IN_HEIGHT, y0, y1);
+#elif DDND_CAMERA_BAYER
     ddnd_bayer_resize_rows((const uint8_t *)arg, CAM_WIDTH, src_x, g_src_y, ddnd_network_input(), DDND_IN_WIDTH,
                            y0, y1);
 #else
@@ -610,7 +613,12 @@ static int frames_loop(void)
 #if defined(DDND_TRACE)
     uint32_t cam_sum;
 #endif
+#if DDND_CAMERA_RGB
+    /* the RGB frame of the RGGB quads is half the sensor's size */
+    ddnd_crop_resize_plan(CAM_WIDTH / 2, CAM_HEIGHT / 2, DDND_IN_WIDTH, DDND_IN_HEIGHT, g_src_x, g_src_y);
+#else
     ddnd_crop_resize_plan(CAM_WIDTH, CAM_HEIGHT, DDND_IN_WIDTH, DDND_IN_HEIGHT, g_src_x, g_src_y);
+#endif
     if ((rc = open_camera()) != 0) {
         fault(STEP_CAMERA, DDND_LINK_FAULT_CAMERA, rc);
     }

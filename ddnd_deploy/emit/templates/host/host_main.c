@@ -1,6 +1,8 @@
 /* host_main.c: the host (and qemu) harness of the emitted network.
  *
  * usage: host_main OUT_DIR FRAME.pgm [FRAME.pgm ...]
+ * A frame is a binary PGM; for a model of DDND_IN_CHANNELS > 1 its DDND_IN_CHANNELS planes stacked
+ * top to bottom (a W x (C * H) PGM: R, then G, then B for RGB).
  * For frame k it runs ddnd_app_step (crop/resize, network, control), prints the setpoint (yaw
  * rate and forward speed), and writes OUT_DIR/frame<k>_out<i>.raw (graph output i, raw
  * integers) and OUT_DIR/frame<k>_disp.pgm (the disparity shifted to 0..255 for viewing).
@@ -60,9 +62,15 @@ int main(int argc, char **argv)
             ddnd_port_print(line);
             return 1;
         }
+        if (h % DDND_IN_CHANNELS != 0) {
+            snprintf(line, sizeof line, "error: PGM frame %s is %d rows, not %d planes of equal height\n",
+                     argv[k], (int)h, (int)DDND_IN_CHANNELS);
+            ddnd_port_print(line);
+            return 1;
+        }
         snprintf(line, sizeof line, "frame %d %s\n", k - 2, argv[k]);
         ddnd_port_print(line);
-        if (ddnd_app_step(g_frame, w, h, g_disp, omap, &yaw, &speed) != 0 ||
+        if (ddnd_app_step(g_frame, w, h / DDND_IN_CHANNELS, g_disp, omap, &yaw, &speed) != 0 ||
             write_outputs(argv[1], k - 2) != 0) {
             ddnd_port_print("error: control or output writing failed\n");
             return 1;
