@@ -61,6 +61,15 @@ def _choice(name: str) -> click.Choice:
 @click.option("--auto-int16-price", "auto_pricing", type=_choice("auto_pricing"), default=DEFAULT.auto_pricing,
               show_default=True, help="Bytes --auto-int16 spends: parameters + the GAP8 plan's activation arena, or "
                                       "parameters + every activation tensor's bytes.")
+@click.option("--input-scale", "input_scale", default=None, metavar="S",
+              help="For a model exported without its input normalisation: its float input is "
+                   "(pixel * S - mean) / std; S a number or a fraction [default: 1/255 when --input-mean or "
+                   "--input-std is given]. The normalisation goes into the QDQ file as its first nodes and its "
+                   "metadata (docs/inputs.md).")
+@click.option("--input-mean", "input_mean", default=None, metavar="M[,M,M]",
+              help="The mean subtracted from pixel * S: one value, or one per input channel [default: 0].")
+@click.option("--input-std", "input_std", default=None, metavar="S[,S,S]",
+              help="The standard deviation dividing it, > 0: one value, or one per input channel [default: 1].")
 @click.option("--limit", type=int, default=None, help="Use at most N calibration frames.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Output QDQ ONNX [default: MODEL.int8.onnx beside MODEL].")
@@ -96,6 +105,8 @@ def quantize(model, calib, output, no_cache, cache_dir, as_json, **options):
     how += f"; lowers with the {settings.rounding} rounding"
     cached = " (calibration cache)" if summary["cached"] else ""
     click.echo(f"calibration: {how} on {summary['frames']} frames{cached}")
+    if summary.get("input_normalisation"):
+        click.echo(f"input normalisation: {summary['input_normalisation']} (the QDQ file's first nodes)")
     dts = ", ".join(f"{n} {k}" for k, n in summary["activation_dtypes"].items())
     click.echo(f"tensors quantized: {summary['tensors_quantized']} ({dts})")
     click.echo(f"QuantizeLinear {q.get('QuantizeLinear', 0)}, DequantizeLinear {q.get('DequantizeLinear', 0)}")

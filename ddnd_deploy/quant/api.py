@@ -16,6 +16,7 @@ from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import write_bytes
 from ddnd_deploy.ir import load_graph, to_onnx
 from ddnd_deploy.quant.calibrate import calibrate, input_affine_ranges, ort_session, quantized_tensors
+from ddnd_deploy.quant.input_norm import norm_from_meta, normalised_model
 from ddnd_deploy.quant.lower import ROUNDING_KEY
 from ddnd_deploy.quant.mixed import auto_int16 as choose_int16
 from ddnd_deploy.quant.qdq import choose_qparams, quantize_weight, read_qparams, window_tensors, write_qdq
@@ -43,6 +44,14 @@ from ddnd_deploy.quant.weight_rounding import improve_rounding, stderr_log, weig
 #   128x160 on 2 cores). With the windows above, held-out oracle abs_rel 0.00763 -> 0.00642.
 #   ``qdq_bytes`` itself takes ``NEAREST`` (nearest rounding) unless told: the library's
 #   building block.
+
+
+def _input_channels(model: onnx.ModelProto) -> int:
+    """C of the float model's 1xCxHxW image input (1 when the file does not say)."""
+    inits = {i.name for i in model.graph.initializer}
+    x = next((i for i in model.graph.input if i.name not in inits), None)
+    dims = x.type.tensor_type.shape.dim if x is not None else []
+    return int(dims[1].dim_value) if len(dims) == 4 and dims[1].HasField("dim_value") else 1
 
 
 def head_sigmoid_input(graph) -> str | None:
@@ -76,6 +85,14 @@ def qdq_bytes(float_onnx, frames: np.ndarray, settings: QuantizeSettings = NEARE
     the file's layout stay the same.
     """
     s = settings
+    norm = s.input_norm
+    source = Path(float_onnx).read_bytes() if not isinstance(float_onnx, (bytes, onnx.ModelProto)) else b""
+    if norm is not None:        # the normalisation's nodes in front of the model (quant/input_norm.py)
+        proto = float_onnx if isinstance(float_onnx, onnx.ModelProto) else \
+            onnx.load_from_string(float_onnx if isinstance(float_onnx, bytes) else source)
+        channels = _input_channels(proto)
+        norm = norm.for_channels(channels)
+        float_onnx = normalised_model(proto, norm)
     graph = load_graph(float_onnx)
     head = head_sigmoid_input(graph) if s.int16_head else None
     int16 = s.int16 + ((head,) if head and head not in s.int16 else ())
@@ -117,7 +134,6 @@ def qdq_bytes(float_onnx, frames: np.ndarray, settings: QuantizeSettings = NEARE
                                               s.adaround_iters, s.seed, log)
             if use_cache:
                 write_rounding(path, key, weights, rinfo)
-    source = Path(float_onnx).read_bytes() if not isinstance(float_onnx, (bytes, onnx.ModelProto)) else b""
     meta = {
         "ddnd.quant.scheme": "sq8",
         "ddnd.quant.method": s.method,
@@ -132,6 +148,7 @@ def qdq_bytes(float_onnx, frames: np.ndarray, settings: QuantizeSettings = NEARE
         "ddnd.quant.source_sha256": hashlib.sha256(source).hexdigest() if source else "",
         ROUNDING_KEY: s.rounding,
         **({"ddnd.quant.weight_rounding": f"adaround;iters={s.adaround_iters};seed={s.seed}"} if s.adaround else {}),
+        **(norm.meta() if norm is not None else {}),
         **(extra_meta or {}),
     }
     model = write_qdq(graph, qparams, meta, weights)
@@ -175,6 +192,13 @@ def qdq_like(float_onnx, qdq: onnx.ModelProto) -> bytes:
         raise DDNDError("the QDQ model was not written by ddnd-deploy's quantizer (no ddnd.quant.scheme sq8 "
                         "metadata): quantize the float model at the size you want instead")
     known = read_qparams(qdq)
+    norm = norm_from_meta(meta)
+    if not isinstance(float_onnx, (bytes, onnx.ModelProto)):
+        float_onnx = Path(float_onnx).read_bytes()
+    source = float_onnx
+    if norm is not None:        # the same normalisation in front (quant/input_norm.py)
+        proto = float_onnx if isinstance(float_onnx, onnx.ModelProto) else onnx.load_from_string(float_onnx)
+        float_onnx = normalised_model(proto, norm)
     graph = load_graph(float_onnx)
     names = quantized_tensors(graph)
     missing = [n for n in names if n not in known]
@@ -182,10 +206,8 @@ def qdq_like(float_onnx, qdq: onnx.ModelProto) -> bytes:
         raise DDNDError(f"the QDQ model has no scale for activation {missing[0]!r} of the float model "
                         f"({len(missing)} missing): they are not the same network")
     quant_meta = {k: v for k, v in meta.items() if k.startswith("ddnd.quant.") or k == ROUNDING_KEY}
-    if not isinstance(float_onnx, (bytes, onnx.ModelProto)):
-        float_onnx = Path(float_onnx).read_bytes()
-    if isinstance(float_onnx, bytes):
-        quant_meta["ddnd.quant.source_sha256"] = hashlib.sha256(float_onnx).hexdigest()
+    if isinstance(source, bytes):
+        quant_meta["ddnd.quant.source_sha256"] = hashlib.sha256(source).hexdigest()
     model = write_qdq(graph, {n: known[n] for n in names}, quant_meta, rounded_weights(graph, qdq))
     return model.SerializeToString(deterministic=True)
 
@@ -236,6 +258,8 @@ def quantize_model(float_onnx, calib_src, out=None, settings: QuantizeSettings =
         "snap": settings.snap,
         "exact_input": settings.exact_input,
         "rounding": settings.rounding,
+        "input_normalisation": (None if settings.input_norm is None else
+                                settings.input_norm.for_channels(channels).describe()),
         "frames": len(names),
         "input": [1, channels, height, width],
         "bytes": len(data),

@@ -22,6 +22,7 @@ from dataclasses import dataclass, fields, replace
 
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.intops.fixedpoint import DEFAULT_ROUNDING, ROUNDINGS
+from ddnd_deploy.quant.input_norm import InputNorm, parse_norm, parse_values
 from ddnd_deploy.quant.observers import METHODS
 
 # what runs each --auto-int16 trial, and the bytes it spends (quant/mixed.py)
@@ -78,8 +79,19 @@ class QuantizeSettings:
     auto_measure: str = "fakequant"  # what runs each trial (MEASURES)
     auto_pricing: str = "plan"       # what the budget counts (PRICINGS)
     limit: int | None = None         # at most this many calibration frames
+    # the model's float input is (pixel * input_scale - input_mean[c]) / input_std[c] (quant/input_norm.py);
+    # None, None, None: the model takes pixel / 255 as it is
+    input_scale: float | None = None
+    input_mean: tuple[float, ...] | None = None
+    input_std: tuple[float, ...] | None = None
 
     def __post_init__(self):
+        norm = parse_norm(self.input_scale, self.input_mean, self.input_std)   # one line on a bad value
+        if norm is not None:
+            object.__setattr__(self, "input_scale", None if self.input_scale is None else norm.scale)
+            for name in ("input_mean", "input_std"):
+                if getattr(self, name) is not None:
+                    object.__setattr__(self, name, parse_values(getattr(self, name), option(name)))
         if isinstance(self.int16, str) or not all(isinstance(t, str) and t for t in self.int16):
             raise DDNDError(f"--int16 takes tensor names, not {self.int16!r}")
         object.__setattr__(self, "int16", tuple(self.int16))
@@ -106,6 +118,11 @@ class QuantizeSettings:
             if hi is not None and not lo <= value <= hi:
                 raise DDNDError(f"{option(name)} {value:g} is outside {lo:g}..{hi:g}")
             object.__setattr__(self, name, kind(value))
+
+    @property
+    def input_norm(self) -> InputNorm | None:
+        """The input normalisation these settings put in front of the model (None: none)."""
+        return parse_norm(self.input_scale, self.input_mean, self.input_std)
 
     @property
     def uses_percentile(self) -> bool:

@@ -47,9 +47,12 @@ def _stats(ref: np.ndarray, real: np.ndarray, scale: float, zp: int, q=None) -> 
 
 def verify_outputs(float_onnx, qdq_onnx, graph, frames: np.ndarray, names: list[str], out_dir, c_build=None,
                    rv32_frames: int | None = None, gvsoc_frames: int = 0, min_within_1lsb: float = 0.995,
-                   say=lambda msg: None, board_run: tuple | None = None) -> dict:
+                   say=lambda msg: None, board_run: tuple | None = None,
+                   float_label: tuple[str, str] | None = None) -> dict:
     """Run every executor on every graph output, write verify.{md,json}; return the summary.
-    ``board_run`` (board, camera frames): c_gvsoc also runs the board flow (gvsoc.board_outputs)."""
+    ``board_run`` (board, camera frames): c_gvsoc also runs the board flow (gvsoc.board_outputs).
+    ``float_label`` (the float model's path, its input normalisation): what the summary names when
+    ``float_onnx`` is that model behind the QDQ file's normalisation (verify.run.verify_models)."""
     outs = list(graph.outputs)
     grid = {o: (graph.tensors[o].scale, graph.tensors[o].zero_point) for o in outs}
     say(f"float ONNX on {len(frames)} frames")
@@ -114,7 +117,9 @@ def verify_outputs(float_onnx, qdq_onnx, graph, frames: np.ndarray, names: list[
                  for name, r in executors.items() if isinstance(r.get("board"), dict) and r["board"]["bit_exact"] is not True]
     if not within >= min_within_1lsb:
         failures.append(f"oracle vs ORT within 1 LSB {within:.4f} < {min_within_1lsb}")
-    summary = {"mode": "outputs", "frames": len(frames), "frame_names": names, "float_model": str(float_onnx),
+    summary = {"mode": "outputs", "frames": len(frames), "frame_names": names,
+               "float_model": float_label[0] if float_label else str(float_onnx),
+               **({"input_normalisation": float_label[1]} if float_label else {}),
                "quantized_model": str(qdq_onnx), "rounding": graph.rounding,
                "outputs": {o: {"dtype": graph.tensors[o].dtype, "shape": list(graph.tensors[o].shape),
                                "scale": grid[o][0], "zero_point": grid[o][1]} for o in outs},

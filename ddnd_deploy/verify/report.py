@@ -23,7 +23,9 @@ def markdown(s: dict, out_dir: Path) -> str:
     lines = [
         "# Verification: float versus int8",
         "",
-        f"- float model: `{s['float_model']}`",
+        f"- float model: `{s['float_model']}`"
+        + (f", its input normalised as the QDQ file's first nodes do: {s['input_normalisation']}"
+           if s.get("input_normalisation") else ""),
         f"- quantized model: `{s['quantized_model']}` (output `{out['name']}` {out['dtype']}, "
         f"scale {out['scale']:.6g}, zero point {out['zero_point']})",
         f"- rounding of the integer graph: {s.get('rounding', 'gap8')} "

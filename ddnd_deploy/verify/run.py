@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,7 +52,42 @@ class Thresholds:
                                    f" >= {lo:g}" if math.isfinite(lo) else ""))
 
 
-def verify_models(
+def verify_models(float_onnx, qdq_onnx, *args, **kwargs) -> dict:
+    """``_verify_models`` of ``float_onnx`` and ``qdq_onnx``; where the QDQ file records an input
+    normalisation (``quantize --input-mean/--input-std/--input-scale``, quant/input_norm.py), the
+    float reference (float ONNX, the per-layer probe, ORT's quantize_static peer and variants) is
+    ``float_onnx`` behind the same normalisation nodes, fed pixel / 255 as the QDQ file is."""
+    norm = qdq_input_norm(qdq_onnx)
+    if norm is None:
+        return _verify_models(float_onnx, qdq_onnx, *args, **kwargs)
+    import onnx
+
+    from ddnd_deploy.quant.input_norm import normalised_model
+
+    try:
+        proto = onnx.load(str(float_onnx))
+    except Exception as exc:  # onnx raises several types for unreadable files
+        raise DDNDError(f"cannot read ONNX model {float_onnx}: {exc}") from None
+    with tempfile.TemporaryDirectory(prefix="ddnd-verify-") as tmp:
+        ref = Path(tmp) / Path(str(float_onnx)).name
+        ref.write_bytes(normalised_model(proto, norm).SerializeToString(deterministic=True))
+        return _verify_models(ref, qdq_onnx, *args, float_label=(str(float_onnx), norm.describe()), **kwargs)
+
+
+def qdq_input_norm(qdq_onnx):
+    """The input normalisation a QDQ file records in its metadata (None: none)."""
+    import onnx
+
+    from ddnd_deploy.quant.input_norm import norm_from_meta
+
+    try:
+        model = onnx.load(str(qdq_onnx), load_external_data=False)
+    except Exception:  # lower_qdq says what is wrong with it
+        return None
+    return norm_from_meta({p.key: p.value for p in model.metadata_props}, str(qdq_onnx))
+
+
+def _verify_models(
     float_onnx,
     qdq_onnx,
     frames_src,
@@ -70,6 +106,7 @@ def verify_models(
     rounding: str | None = None,
     variants: dict | None = None,
     board: str | None = None,
+    float_label: tuple[str, str] | None = None,
 ) -> dict:
     """Run every executor, compare each with float, write verify.{md,json} and figures; return the summary.
 
@@ -110,7 +147,7 @@ def verify_models(
         board_run = (board, cams)
     if OUTPUT not in graph.outputs:     # not a depth network: every output, C bit-exact (verify/outputs.py)
         return verify_outputs(float_onnx, qdq_onnx, graph, frames, names, out_dir, c_build, rv32_frames,
-                              gvsoc_frames, thresholds.min_within_1lsb, say, board_run)
+                              gvsoc_frames, thresholds.min_within_1lsb, say, board_run, float_label)
     if peer and calib_src is None:
         raise DDNDError("the ort_quantize_static peer needs calibration frames: pass --calib DIR (or --no-peer)")
     out_info = graph.tensors[OUTPUT]
@@ -132,7 +169,8 @@ def verify_models(
     summary = {
         "frames": len(frames),
         "frame_names": names,
-        "float_model": str(float_onnx),
+        "float_model": float_label[0] if float_label else str(float_onnx),
+        **({"input_normalisation": float_label[1]} if float_label else {}),
         "quantized_model": str(qdq_onnx),
         "output": {"name": OUTPUT, "dtype": out_info.dtype, "scale": out_info.scale, "zero_point": out_info.zero_point},
         "rounding": graph.rounding,
