@@ -129,6 +129,8 @@ def program_budget(graph, profile, prog, elf: str | None = None, gap8_elf: str |
         "layer_source": "integer graph (lower_qdq), tiled program (emit)"
                         + (f"; QDQ model: {graph.meta['derived_from']}" if graph.meta.get("derived_from") else ""),
         "input": [int(d) for d in graph.tensors[graph.inputs[0]].shape[-2:]],
+        "input_channels": int(graph.tensors[graph.inputs[0]].shape[1]),
+        "input_bytes": int(graph.tensors[graph.inputs[0]].nbytes),
         "fits": True,
         "param_bytes": param_bytes(g),
         "macs": g.macs,

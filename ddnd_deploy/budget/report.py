@@ -29,10 +29,16 @@ def layer_rows(budget: dict) -> list[list[str]]:
 HEADER = ["layer", "op", "output", "MACs", "weight B", "act B", "placement", "tile", "cycles", "bound"]
 
 
+def channels_x(b: dict) -> str:
+    """'3x' before an input of 3 channels ('' for one channel)."""
+    c = b.get("input_channels", 1)
+    return f"{c}x" if c != 1 else ""
+
+
 def summary_lines(b: dict) -> list[str]:
     p, m, lat, l2, l3 = b["param_bytes"], b["memory"], b["latency"], b["l2"], b["l3"]
     lines = [
-        f"target {b['target']}  input {b['input'][0]}x{b['input'][1]}  layers {len(b['layers'])}  "
+        f"target {b['target']}  input {channels_x(b)}{b['input'][0]}x{b['input'][1]}  layers {len(b['layers'])}  "
         f"({b['layer_source']})  fits: {'yes' if b['fits'] else 'NO'}",
         f"parameters  float32 {p['float32']:,} B -> int8 form {p['int8']:,} B (x{p['ratio']:.2f}); "
         f"paper {kb(p['paper']['float32'])} -> {kb(p['paper']['int8'])} B (x{p['paper']['ratio']:.2f})",
