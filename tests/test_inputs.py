@@ -387,3 +387,21 @@ def test_rgb_model_on_gvsoc_files_and_board_flow_bit_exact(rgb, cli_run):
     assert gv["board"]["setpoints_on_uart"] == 1
     # the random tiny model may miss the float-accuracy thresholds; no executor differs from the oracle
     assert not [f for f in summary["failures"] if "bit-exact" in f]
+
+
+def test_frames_verb_writes_rgb_frames_for_an_rgb_model(cli_run, tmp_path):
+    src = tmp_path / "src"
+    frames = colour_frames(4, 40, 50)
+    write_colour(src, frames)
+    res = cli_run("frames", src, "-o", tmp_path / "out", "--height", "32", "--width", "40", "--channels", "3",
+                  "--holdout-every", "0", "--json")
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["channels"] == 3
+    from ddnd_deploy.data.frames import load_frames
+
+    got, _ = load_frames(tmp_path / "out", 32, 40, channels=3)
+    want, _ = load_frames(src, 32, 40, channels=3)
+    assert got.shape == (4, 32, 40, 3) and np.array_equal(got, want)     # R, G, B kept, PNG lossless
+    assert "RGB colour, resized to 40x32" in (tmp_path / "out" / "README.md").read_text()
+    res = cli_run("frames", src, "-o", tmp_path / "out2", "--channels", "2")
+    assert res.exit_code == 2 and not (tmp_path / "out2").exists()

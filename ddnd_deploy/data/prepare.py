@@ -65,12 +65,16 @@ def output_stems(names: list[str]) -> list[str]:
     return out
 
 
-def prepare_frames(src, out, height: int = 128, width: int = 160, holdout_every: int = 3, limit: int | None = None):
-    """Write ``out/*.png`` (calibration) and ``out/holdout/*.png``; copy the source's licence beside them."""
+def prepare_frames(src, out, height: int = 128, width: int = 160, holdout_every: int = 3, limit: int | None = None,
+                   channels: int = 1):
+    """Write ``out/*.png`` (calibration) and ``out/holdout/*.png``, grey (``channels`` 1) or RGB
+    colour (3); copy the source's licence beside them."""
+    if channels not in (1, 3):
+        raise DDNDError(f"--channels {channels}: frames are 1 (grey) or 3 (RGB) channels")
     src, out = Path(src), Path(out)
     check_output(out, [src], replaces_folder=True)
     check_replaceable(resolve_output_dir(out), MARKER)
-    frames, names = load_frames(src, height, width, limit=limit)
+    frames, names = load_frames(src, height, width, limit=limit, channels=channels)
     if "#" in names[0]:  # video frames: consecutive frames are one scene; split by blocks of 30
         keys = [f"clip{int(n.split('#')[1]) // 30:04d}" for n in names]
     else:
@@ -84,7 +88,8 @@ def prepare_frames(src, out, height: int = 128, width: int = 160, holdout_every:
             folder = tmp / part if part else tmp
             folder.mkdir(parents=True, exist_ok=True)
             for i in idx:
-                ok, buf = cv2.imencode(".png", frames[i])
+                img = frames[i] if channels == 1 else cv2.cvtColor(frames[i], cv2.COLOR_RGB2BGR)
+                ok, buf = cv2.imencode(".png", img)
                 (folder / f"{stems[i]}.png").write_bytes(buf.tobytes())
             written = len(list(folder.glob("*.png")))
             if written != len(idx):  # the report says what is on disk, or nothing is written
@@ -99,10 +104,12 @@ def prepare_frames(src, out, height: int = 128, width: int = 160, holdout_every:
         if (base / "README.md").is_file():  # the source's own description and attribution
             shutil.copyfile(base / "README.md", tmp / "SOURCE.md")
             copied.append("SOURCE.md")
-        (tmp / "README.md").write_text(_readme(src, height, width, names, calib, hold, holdout_every, copied))
+        (tmp / "README.md").write_text(_readme(src, height, width, names, calib, hold, holdout_every, copied,
+                                               channels))
     return {
         "out": str(out),
         "size": [height, width],
+        "channels": channels,
         "calibration": [names[i] for i in calib],
         "holdout": [names[i] for i in hold],
         "files": {names[i]: f"{'holdout/' if i in set(hold) else ''}{stems[i]}.png" for i in calib + hold},
@@ -110,12 +117,13 @@ def prepare_frames(src, out, height: int = 128, width: int = 160, holdout_every:
     }
 
 
-def _readme(src, height, width, names, calib, hold, every, copied) -> str:
+def _readme(src, height, width, names, calib, hold, every, copied, channels: int = 1) -> str:
+    colour = " --channels 3" if channels == 3 else ""
     lines = [
         "# Frames",
         "",
-        f"Made by `ddnd-deploy frames {src.name} --height {height} --width {width} --holdout-every {every}`:",
-        f"grayscale, resized to {width}x{height} (cv2.INTER_AREA), 8-bit PNG.",
+        f"Made by `ddnd-deploy frames {src.name} --height {height} --width {width} --holdout-every {every}{colour}`:",
+        f"{'RGB colour' if channels == 3 else 'grayscale'}, resized to {width}x{height} (cv2.INTER_AREA), 8-bit PNG.",
         "",
         f"- calibration ({len(calib)}): this folder",
         f"- held out ({len(hold)}, whole scenes never used for calibration): `holdout/`",
