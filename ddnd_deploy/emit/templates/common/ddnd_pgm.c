@@ -193,10 +193,6 @@ void ddnd_bayer_resize(const uint8_t *src, int32_t sw, int32_t sh, uint8_t *dst,
     ddnd_bayer_resize_rows(src, sw, src_x, src_y, dst, dw, 0, dh);
 }
 
-#if defined(DDND_TARGET_GAP8)
-#include "ddnd_camera.h"
-#endif
-#if !defined(DDND_TARGET_GAP8) || DDND_CAMERA_RGB
 void ddnd_bayer_rgb_rows(const uint8_t *src, int32_t sw, const uint16_t *src_x, const uint16_t *src_y,
                          uint8_t *dst, int32_t dw, int32_t dh, int32_t y0, int32_t y1)
 {
@@ -222,4 +218,3 @@ void ddnd_bayer_rgb(const uint8_t *src, int32_t sw, int32_t sh, uint8_t *dst, in
     ddnd_crop_resize_plan(sw / 2, sh / 2, dw, dh, src_x, src_y);
     ddnd_bayer_rgb_rows(src, sw, src_x, src_y, dst, dw, dh, 0, dh);
 }
-#endif

@@ -54,7 +54,8 @@ void ddnd_bayer_resize(const uint8_t *src, int32_t sw, int32_t sh, uint8_t *dst,
  * ddnd_crop_resize does; dst receives three planes of dw x dh (R, G, B). _rows takes the tables
  * of ddnd_crop_resize_plan(sw / 2, sh / 2, dw, dh, ...) and writes the destination rows [y0, y1)
  * of each plane; ddnd_bayer_rgb plans them into src_x[dw], src_y[dh] and converts the whole
- * frame. (A GAP8 build compiles them for an RGB model's application only, DDND_CAMERA_RGB.) */
+ * frame. (The GAP8 main calls them for an RGB model's application only, DDND_CAMERA_RGB; the
+ * link drops them from any other.) */
 void ddnd_bayer_rgb_rows(const uint8_t *src, int32_t sw, const uint16_t *src_x, const uint16_t *src_y,
                          uint8_t *dst, int32_t dw, int32_t dh, int32_t y0, int32_t y1);
 void ddnd_bayer_rgb(const uint8_t *src, int32_t sw, int32_t sh, uint8_t *dst, int32_t dw, int32_t dh,
