@@ -48,6 +48,9 @@ upsample2x     [x]; bilinear x2, half-pixel. ort: in_mant, out_mant, exp (1): fl
 upsample_nearest  [x]; attrs scale (sh, sw): nearest x sh, x sw (codes copied; the output keeps
                x's type, scale and zero point)
 slice          [x]; attrs axis (1..3), start, end: x[start:end] on that axis (codes copied)
+zero_insert    [x]; attrs stride (sh, sw), pads (t,l,b,r), value: sh - 1 rows and sw - 1 columns of
+               value (x's zero-point code) between x's pixels and borders of it (a ConvTranspose's
+               input to the stride-1 conv2d after it; codes kept: x's type, scale and zero point)
 pad_reflect    [x]; attrs pads (t,l,b,r)
 avgpool        [x]; attrs kernel_shape, stride, pads, count_include_pad; multiplier/shift
 maxpool        [x]; attrs kernel_shape, stride, pads (padded taps ignored); the output keeps

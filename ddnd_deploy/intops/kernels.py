@@ -379,6 +379,21 @@ def upsample_nearest(x, sh, sw):
     return np.repeat(np.repeat(np.asarray(x), sh, axis=-2), sw, axis=-1)
 
 
+def zero_insert(x, stride, pads, value):
+    """The input of a transposed convolution as a stride-1 convolution reads it: s - 1 rows and
+    columns of ``value`` (the input's zero-point code) between the pixels of the last two axes, and
+    borders of ``value`` (pads = top, left, bottom, right).
+
+    C loop: y = value everywhere; y[.., pt + iy * sh, pl + ix * sw] = x[.., iy, ix].
+    """
+    x = np.asarray(x)
+    (sh, sw), (pt, pl, pb, pr) = stride, pads
+    h, w = x.shape[-2:]
+    y = np.full((*x.shape[:-2], pt + (h - 1) * sh + 1 + pb, pl + (w - 1) * sw + 1 + pr), value, dtype=x.dtype)
+    y[..., pt:pt + (h - 1) * sh + 1:sh, pl:pl + (w - 1) * sw + 1:sw] = x
+    return y
+
+
 def pad_reflect(x, pads):
     """Reflection padding of the last two axes by index mapping; pads = (top, left, bottom, right).
 

@@ -93,7 +93,7 @@ def _check_gather(node: Node, graph: Graph) -> None:
 # the IR's own checks of an op (weights, shapes and operands as constants); the ops themselves, their
 # attribute rules and what they lower to are declared once in ``ir.registry``
 _CHECKS: dict[str, Callable[[Node, Graph], None]] = {
-    "Conv": _check_conv, "MatMul": _check_matmul, "Gelu": _check_gelu, "Add": _check_binary,
+    "Conv": _check_conv, "ConvTranspose": _check_conv, "MatMul": _check_matmul, "Gelu": _check_gelu, "Add": _check_binary,
     "Mul": _check_binary, "Pad": _check_pad, "LayerNormalization": _check_layernorm,
     "Reshape": _check_reshape, "Clip": _check_clip, "Squeeze": _check_axes, "Unsqueeze": _check_axes,
     "Gather": _check_gather,

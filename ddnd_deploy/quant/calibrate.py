@@ -48,7 +48,7 @@ SCALE_SHARING = set(registry.SCALE_SHARING)
 
 
 # layers whose output a clamp (Relu, Clip) may take over: no QuantizeLinear between the two
-CLAMP_PRODUCERS = {"Conv", "MatMul"}
+CLAMP_PRODUCERS = {"Conv", "ConvTranspose", "MatMul"}
 
 
 def fused_clamp_inputs(graph: Graph) -> set[str]:

@@ -154,7 +154,7 @@ class Builder(OtherHandlers):
             return self.movement(body[0], acts[0], out)
         if "ReduceL2" in ops and "Div" in ops and set(ops) <= L2NORM:
             return self.l2norm(body, acts, out)
-        if len(body) >= 2 and ops[-1] in registry.FUSABLE and ops[0] in ("Conv", "MatMul", "Gemm") \
+        if len(body) >= 2 and ops[-1] in registry.FUSABLE and ops[0] in ("Conv", "ConvTranspose", "MatMul", "Gemm") \
                 and body[-1].input[0] == body[-2].output[0]:
             return self.clamped(qnode, body, nodes, inputs, acts, out)
         bad = next((n for n in body if n.op_type not in SUPPORTED), body[0] if body else qnode)
@@ -180,7 +180,7 @@ class Builder(OtherHandlers):
                     lo, hi = (float(v.reshape(())), hi) if i == 1 else (lo, float(v.reshape(())))
         start = len(self.nodes)
         self._lower_body(qnode, body[:-1], nodes, inputs, acts, out)
-        made = [n for n in self.nodes[start:] if n.op != "reshape"]     # (a vector matmul's views)
+        made = [n for n in self.nodes[start:] if n.op not in ("reshape", "zero_insert")]  # (views, a deconv's input)
         layer = made[-1] if made else None
         if len(made) != 1 or layer.op not in CLAMPED:
             raise DDNDError(f"unsupported pattern at node {clamp.name!r} (op {clamp.op_type} after "
@@ -342,6 +342,51 @@ class Builder(OtherHandlers):
             self.emit(node.name, "conv2d", acts, [out],
                       {"stride": stride, "dilation": dil, "pads": pads, "groups": groups,
                        "kernel_shape": (kh, kw)}, params, macs)
+
+    def conv_transpose(self, node, acts, out):
+        """ConvTranspose(x, w [I, O/g, kh, kw]) as zero_insert -> a stride-1 conv of padding 0:
+        x's pixels sh, sw apart with sh - 1, sw - 1 rows and columns of its zero-point code between
+        them, borders of kernel - 1 - pad (output_padding more at the bottom and right), then the
+        conv with the kernel flipped in H and W and its in/out channels swapped ([O, I/g, kh, kw]);
+        with stride 1 the borders are the conv's own zero-point padding (no zero_insert). Each output is then the same sum of products as the transposed convolution's (the inserted
+        codes add 0), so the existing conv2d/dwconv2d kernels, tiling and budget run it exactly."""
+        qm = self.qm
+        x, y = self.t(acts[0]), self.t(out)
+        groups = int(qm.attr(node, "group", 1))
+        w, sw = self._weight(node, node.input[1], 1 if groups == 1 else 0)
+        cin, cout_g, kh, kw = w.shape
+        stride = tuple(int(v) for v in qm.attr(node, "strides", [1, 1]))
+        pt, pl, pb, pr = (int(v) for v in qm.attr(node, "pads", [0, 0, 0, 0]))
+        oph, opw = (int(v) for v in qm.attr(node, "output_padding", [0, 0]))
+        # (pads 0 .. kernel - 1 and output_padding below the stride: zero_insert's onnx_rules)
+        if groups == 1:
+            flipped = np.ascontiguousarray(np.transpose(w[:, :, ::-1, ::-1], (1, 0, 2, 3)))
+        else:
+            flipped = np.ascontiguousarray(w[:, :, ::-1, ::-1])
+        cout = flipped.shape[0]
+        sw = np.broadcast_to(sw, (cout,))
+        bias = self._bias(node.input[2] if len(node.input) > 2 else "", x.scale * sw, cout)
+        m, s = _mq(_ort_scale(x.scale, sw, y.scale))
+        # |acc| <= |bias| + max|x - zp| sum|w| per output channel (inserted and border codes add 0)
+        self.check_acc(node, np.abs(bias.astype(np.int64))
+                       + span(x) * np.abs(flipped.astype(np.int64)).reshape(cout, -1).sum(axis=1))
+        n, _, h, wd = x.shape
+        pads = (kh - 1 - pt, kw - 1 - pl, kh - 1 - pb + oph, kw - 1 - pr + opw)
+        params = {"weight": flipped, "bias": bias, "multiplier": m, "shift": s}
+        macs = int(np.prod(y.shape)) * flipped.shape[1] * kh * kw
+        src, conv_pads = acts[0], pads
+        if stride != (1, 1):
+            src, conv_pads = f"{out}/zero_inserted", (0, 0, 0, 0)
+            zshape = (n, cin, pads[0] + (h - 1) * stride[0] + 1 + pads[2], pads[1] + (wd - 1) * stride[1] + 1 + pads[3])
+            self.tensors[src] = TensorInfo(src, zshape, x.dtype, x.scale, x.zero_point)
+            self.emit(f"{node.name}/zero_insert", "zero_insert", acts, [src],
+                      {"stride": stride, "pads": pads, "value": int(x.zero_point)}, {}, 0)
+        # stride 1: the borders are the conv's own padding (filled with the input's zero point)
+        if groups == 1 and (kh, kw) == (1, 1) and conv_pads == (0, 0, 0, 0):
+            self.emit(node.name, "pointwise", [src], [out], {"kernel_shape": (1, 1)}, params, macs)
+            return
+        geo = {"stride": (1, 1), "dilation": (1, 1), "pads": conv_pads, "groups": groups, "kernel_shape": (kh, kw)}
+        self.emit(node.name, "dwconv2d" if groups > 1 else "conv2d", [src], [out], geo, params, macs)
 
     def matmul(self, node, acts, out):
         if node.input[1] in self.qm.dq_source:

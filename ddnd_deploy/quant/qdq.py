@@ -15,6 +15,7 @@ Layout of the file (opset 21, the patterns ONNX Runtime's own quantizer writes):
   layer, an offset no later rounding averages out;
 - Conv weights [O, I/g, kh, kw]: int8 symmetric per output channel in [-127, 127], zero point 0,
   ``DequantizeLinear(axis=0)``; MatMul weights [K, N]: the same per column, ``axis=1``;
+  ConvTranspose weights [I, O/g, kh, kw]: per output channel, ``axis=1`` (depthwise: ``axis=0``);
 - biases: int32 with per-channel scale ``s_in * s_w[c]`` (float32 product), zero point 0, axis 0;
   a MatMul's bias is ``MatMul -> Add(DQ(bias))`` before the output's QuantizeLinear;
 - constant operands of Add/Mul: int8 symmetric per tensor;
@@ -271,6 +272,15 @@ def write_qdq(graph: Graph, qparams: dict[str, QParams], meta: dict[str, str] | 
     return model
 
 
+def weight_axis(node) -> int:
+    """The output-channel axis of a layer's constant weight: a Conv's [O, I/g, kh, kw] axis 0, a
+    MatMul's [K, N] axis 1, a ConvTranspose's [I, O/g, kh, kw] axis 1 (its output channels) when
+    group is 1, axis 0 when depthwise (group = channels: output channel c is weight c)."""
+    if node.op == "ConvTranspose":
+        return 1 if int(node.attrs.get("group", 1)) == 1 else 0
+    return 0 if node.op == "Conv" else 1
+
+
 def _input(graph: Graph, node, index: int, read_as: dict, qparams: dict, b: _Builder, weights=None) -> str:
     """The name a node reads for input ``index``: a DQ of an activation, weight, bias or constant."""
     name = node.inputs[index]
@@ -281,16 +291,15 @@ def _input(graph: Graph, node, index: int, read_as: dict, qparams: dict, b: _Bui
     if not graph.is_param(name):
         raise DDNDError(f"node {node.name!r} reads {name!r} before it is produced")
     value = graph.params[name]
-    weighted = node.op == "Conv" or (node.op == "MatMul" and graph.is_param(node.inputs[1]))
+    weighted = node.op in ("Conv", "ConvTranspose") or (node.op == "MatMul" and graph.is_param(node.inputs[1]))
+    axis = weight_axis(node) if weighted else 0
     if weighted and index == 1:
-        axis = 0 if node.op == "Conv" else 1
         q, scale = quantize_weight(value, axis)
         if weights and node.name in weights:
             q = _rounded(weights[node.name], q, node.name)
         return b.dq(f"{node.name}/weight_q", q, scale, np.zeros(scale.size, np.int8), f"{node.name}/weight_dq", axis)
     if weighted and index == 2:
         s_in = qparams[node.inputs[0]].scale
-        axis = 0 if node.op == "Conv" else 1
         _, s_w = quantize_weight(graph.params[node.inputs[1]], axis)
         q, scale = quantize_bias(value, s_in, s_w)
         return b.dq(f"{node.name}/bias_q", q, scale, np.zeros(scale.size, np.int32), f"{node.name}/bias_dq", 0)

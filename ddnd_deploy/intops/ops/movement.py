@@ -1,4 +1,4 @@
-"""concat, upsample2x, upsample_nearest, pad_reflect, slice, transpose, reshape, gather: the data-movement ops."""
+"""concat, upsample2x, upsample_nearest, zero_insert, pad_reflect, slice, transpose, reshape, gather: the data-movement ops."""
 
 from __future__ import annotations
 
@@ -304,6 +304,51 @@ class PadReflect(OpSpec):
         return out
 
 
+class ZeroInsert(OpSpec):
+    """A transposed convolution's input as the stride-1 conv2d after it reads it: sh - 1 rows and
+    sw - 1 columns of the input's zero-point code between its pixels, and borders of that code
+    (a ConvTranspose's kernel - 1 - pads, its output_padding at the bottom and right). Codes
+    copied, the input's quantization kept."""
+
+    op = "zero_insert"
+    kind = "movement"
+    lowered_by = ("conv_transpose",)
+    kernels = (CKernel.of("ddnd_zero_insert(const void *x, int32_t sh, int32_t sw, int32_t pad_t, int32_t pad_l, "
+                          "int32_t pad_b, int32_t pad_r, int32_t value, int32_t dtype, int32_t planes, int32_t h, "
+                          f"int32_t w, void *y, {_N})"),)
+
+    def operands(self, node, graph):
+        return plane_operands(node, graph)
+
+    def tile_node(self, node, graph, tile):
+        return plane_tile(node, graph, tile)
+
+    def run(self, node, graph, env):
+        a = node.attrs
+        return K.zero_insert(env[node.inputs[0]], a["stride"], a["pads"], a["value"])
+
+    def c_call(self, node, graph, ctx):
+        xi = graph.tensors[node.inputs[0]]
+        (sh, sw), (pt, pl, pb, pr) = node.attrs["stride"], node.attrs["pads"]
+        return self.call("ddnd_zero_insert", x=In(0), sh=sh, sw=sw, pad_t=pt, pad_l=pl, pad_b=pb, pad_r=pr,
+                         value=int(node.attrs["value"]), dtype=DTYPE_CODE[xi.dtype], planes=prod(xi.shape[:-2]),
+                         h=int(xi.shape[-2]), w=int(xi.shape[-1]))
+
+    def cases(self, rng):
+        out = []
+        for xd, shape, stride, pads, zp in (("int8", (1, 3, 4, 5), (2, 2), (1, 1, 2, 2), -3),
+                                            ("int8", (1, 2, 3, 6), (3, 2), (2, 0, 3, 1), 7),
+                                            ("uint8", (1, 2, 5, 4), (2, 1), (0, 2, 1, 0), 128),
+                                            ("int16", (1, 2, 3, 3), (2, 3), (1, 2, 1, 2), -9),
+                                            ("int8", (1, 1, 1, 1), (2, 2), (2, 2, 3, 3), 0)):
+            x = rand(rng, shape, xd)
+            y = K.zero_insert(x, stride, pads, zp)
+            g = one_node_graph("zero_insert", [tensor("x", shape, xd, zp)], tensor("y", y.shape, xd, zp),
+                               {"stride": stride, "pads": pads, "value": zp}, {}, self.rounding)
+            out.append(Case(f"zero_insert_{xd}_s{stride[0]}{stride[1]}_p{''.join(map(str, pads))}", g, {"x": x}))
+        return out
+
+
 class UpsampleNearest(OpSpec):
     """Nearest-neighbour upsampling by integer factors of H and W: codes copied, the input's
     quantization kept (ONNX Resize nearest, asymmetric coordinates, floor)."""
@@ -596,6 +641,28 @@ def _pad(v) -> str | None:
     return None
 
 
+def _conv_transpose(v) -> str | None:
+    x, w = v.in_shapes[0], v.in_shapes[1] if len(v.in_shapes) > 1 else None
+    if w is None or len(w) != 4 or (x is not None and len(x) != 4):
+        return "only a 2-D ConvTranspose (a 4-D weight) is supported"
+    k = tuple(int(d) for d in w[2:])
+    if tuple(v.attr("kernel_shape", k)) != k:
+        return f"kernel_shape {tuple(v.attr('kernel_shape'))} is not the weight's {k}"
+    groups, cin = int(v.attr("group", 1)), int(w[0])
+    if groups != 1 and not (groups == cin and int(w[1]) == 1):
+        return f"group {groups} with a weight of shape {tuple(w)} is neither 1 nor depthwise (group = channels)"
+    strides = tuple(int(d) for d in v.attr("strides", (1, 1)))
+    pads = tuple(int(d) for d in v.attr("pads", (0, 0, 0, 0)))
+    extra = tuple(int(d) for d in v.attr("output_padding", (0, 0)))
+    if len(strides) != 2 or len(pads) != 4 or len(extra) != 2 or min(strides) < 1:
+        return f"strides {strides}, pads {pads}, output_padding {extra} are not those of a 2-D ConvTranspose"
+    if any(p < 0 or p > k[i % 2] - 1 for i, p in enumerate(pads)):
+        return f"pads {pads} are not each 0 .. kernel - 1 of kernel {k}"
+    if any(e < 0 or e >= s for e, s in zip(extra, strides)):
+        return f"output_padding {extra} is not each below its stride {strides}"
+    return None
+
+
 def resize_factors(x, y) -> tuple[int, int] | None:
     """(sh, sw) when y is x upsampled by integer factors of H and W (N and C kept), else None."""
     if x is None or y is None or len(x) != 4 or len(y) != 4 or tuple(y[:2]) != tuple(x[:2]):
@@ -637,10 +704,14 @@ Slice.onnx_rules = {
     "Slice": (_slice, "Slice runs on one axis of N x C x H x W other than N, step 1, constant bounds"),
     "Split": (_split, "Split runs on one axis of N x C x H x W other than N, constant sizes or equal parts"),
 }
+ZeroInsert.onnx_rules = {
+    "ConvTranspose": (_conv_transpose, "ConvTranspose runs 2-D, group 1 or depthwise, pads 0 .. kernel - 1, "
+                                       "output_padding below the stride"),
+}
 Gather.onnx_rules = {
     "Gather": (_gather, "Gather runs with constant indices"),
 }
 
 
-SPECS = (Concat(), Upsample2x(), UpsampleNearest(), PadReflect(), Slice(), Transpose(), Reshape(), Gather())
+SPECS = (Concat(), Upsample2x(), UpsampleNearest(), ZeroInsert(), PadReflect(), Slice(), Transpose(), Reshape(), Gather())
 ORT_SPECS = (Upsample2xOrt(),)   # the ort forms that differ (registry.py derives the others)

@@ -822,6 +822,46 @@ void ddnd_upsample_nearest(const void *x, int32_t sh, int32_t sw, int32_t dtype,
     }
 }
 
+/* A transposed convolution's input as its stride-1 convolution reads it (kernels.zero_insert):
+ * planes x h x w spread to rows and columns sh and sw apart, every other element and borders of
+ * pad_t, pad_l, pad_b, pad_r elements the code value; y has x's type. Core's share: output rows
+ * (plane, row), each filled with value, the input row's elements then stored sw apart. */
+void ddnd_zero_insert(const void *x, int32_t sh, int32_t sw, int32_t pad_t, int32_t pad_l,
+                      int32_t pad_b, int32_t pad_r, int32_t value, int32_t dtype, int32_t planes,
+                      int32_t h, int32_t w, void *y, int32_t core, int32_t n_cores)
+{
+    const int32_t ho = pad_t + (h - 1) * sh + 1 + pad_b, wo = pad_l + (w - 1) * sw + 1 + pad_r;
+    const int32_t eb = dtype_bytes(dtype);
+    int32_t begin, end, row;
+    ddnd_share(planes * ho, 1, core, n_cores, &begin, &end);
+    for (row = begin; row < end; ++row) {
+        const int32_t p = row / ho, oy = row - p * ho - pad_t;
+        const int64_t dst = (int64_t)row * wo;
+        const int32_t iy = oy >= 0 ? oy / sh : -1;
+        int32_t ix;
+        if (eb == 1) {
+            uint8_t *yr = (uint8_t *)y + dst;
+            memset(yr, (uint8_t)value, (size_t)wo);
+            if (iy >= 0 && iy < h && iy * sh == oy) {
+                const uint8_t *xr = (const uint8_t *)x + ((int64_t)p * h + iy) * w;
+                for (ix = 0; ix < w; ++ix) {
+                    yr[pad_l + ix * sw] = xr[ix];
+                }
+            }
+        } else {
+            for (ix = 0; ix < wo; ++ix) {
+                st(y, dtype, dst + ix, value);
+            }
+            if (iy >= 0 && iy < h && iy * sh == oy) {
+                const int64_t src = ((int64_t)p * h + iy) * w;
+                for (ix = 0; ix < w; ++ix) {
+                    st(y, dtype, dst + pad_l + ix * sw, ld(x, dtype, src + ix));
+                }
+            }
+        }
+    }
+}
+
 DDND_BODY void avgpool_body(const void *x, int32_t x_zp, int32_t kh, int32_t kw,
                             int32_t stride_h, int32_t stride_w, int32_t pad_t, int32_t pad_l,
                             int32_t pad_b, int32_t pad_r, int32_t multiplier, int32_t shift,

@@ -212,6 +212,11 @@ void ddnd_slice(const void *x, int32_t outer, int32_t n_in, int32_t start, int32
 /* Nearest-neighbour upsampling of planes x h x w by integer factors sh, sw; y has x's type. */
 void ddnd_upsample_nearest(const void *x, int32_t sh, int32_t sw, int32_t dtype, int32_t planes,
                            int32_t h, int32_t w, void *y, int32_t core, int32_t n_cores);
+/* A transposed convolution's input for its stride-1 convolution: planes x h x w spread sh, sw
+ * apart, the gaps and borders (pad_t, pad_l, pad_b, pad_r) the code value; y has x's type. */
+void ddnd_zero_insert(const void *x, int32_t sh, int32_t sw, int32_t pad_t, int32_t pad_l,
+                      int32_t pad_b, int32_t pad_r, int32_t value, int32_t dtype, int32_t planes,
+                      int32_t h, int32_t w, void *y, int32_t core, int32_t n_cores);
 /* Reflection padding of planes x h x w; y has the same type as x (_b8: any 8-bit type). */
 void ddnd_pad_reflect(const void *x, int32_t pad_t, int32_t pad_l, int32_t pad_b,
                       int32_t pad_r, int32_t dtype, int32_t planes, int32_t h, int32_t w,
