@@ -1,0 +1,260 @@
+"""ConvTranspose through the chain: its lowering (zero_insert, then a stride-1 conv of the flipped
+kernel) against ONNX Runtime's QDQ ConvTranspose code for code, its refusals at ``quantize`` and
+``budget``, and a tiny encoder-decoder through quantize, budget, emit and verify (host and rv32 C,
+and the GAP8 application on GVSoC where the kit is set up), bit-exact with the numpy oracle."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import onnx
+import pytest
+from onnx import helper as h
+from onnx import numpy_helper as nh
+
+from ddnd_deploy.emit.build import rv32_missing
+from ddnd_deploy.emit.link import sdk_missing
+from ddnd_deploy.intops import kernels as K
+from ddnd_deploy.intops.oracle import run_oracle
+from ddnd_deploy.quant.lower import lower_qdq
+from tests.bad_input_helpers import one_line
+from tests.test_onnx_registry import _conv_then, _frames, _qdq, _quantize_refused
+from tests.test_qdq import session
+
+
+def _deconv(k=(4, 4), s=(2, 2), p=(1, 1, 1, 1), op=(0, 0), group=1, bias=True, relu=False, seed=0, **attrs):
+    """image -> 3x3 conv (4 channels) -> ConvTranspose [-> Relu] -> y: the model and y's shape."""
+    rng = np.random.default_rng(seed)
+    cout = 4 if group > 1 else 3
+    w = rng.standard_normal((4, 1 if group > 1 else cout, *k)) * 0.3
+    ho = (12 - 1) * s[0] + op[0] + k[0] - p[0] - p[2]
+    wo = (14 - 1) * s[1] + op[1] + k[1] - p[1] - p[3]
+    inits = {"tw": w}
+    ins = ["c", "tw"]
+    if bias:
+        inits["tb"] = rng.standard_normal(cout) * 0.1
+        ins.append("tb")
+    nodes = [h.make_node("ConvTranspose", ins, ["t" if relu else "y"], name="ct", kernel_shape=list(k),
+                         strides=list(s), pads=list(p), output_padding=list(op), group=group, **attrs)]
+    if relu:
+        nodes.append(h.make_node("Relu", ["t"], ["y"]))
+    shape = (1, cout, ho, wo)
+    return _conv_then(nodes, out_shape=shape, extra_inits=inits, seed=seed), shape
+
+
+def _codes_of_ort(q, ig, x):
+    y = ig.tensors["y"]
+    want = session(q).run(None, {"image": (x / 255.0).astype(np.float32)[None, None]})[0]
+    return np.rint(want.astype(np.float64) / y.scale).astype(np.int64) + y.zero_point
+
+
+GRID = [  # kernel, strides, pads, output_padding, group
+    ((4, 4), (2, 2), (1, 1, 1, 1), (0, 0), 1),
+    ((3, 3), (2, 2), (1, 1, 1, 1), (1, 1), 1),
+    ((3, 3), (2, 2), (1, 1, 1, 1), (1, 1), 4),
+    ((2, 3), (3, 2), (0, 2, 1, 0), (2, 1), 1),
+    ((5, 5), (2, 2), (2, 2, 2, 2), (1, 0), 4),
+    ((3, 1), (1, 2), (0, 0, 2, 0), (0, 1), 1),
+    ((3, 3), (1, 1), (0, 1, 2, 0), (0, 0), 1),
+    ((1, 1), (1, 1), (0, 0, 0, 0), (0, 0), 1),
+    ((2, 2), (2, 2), (0, 0, 0, 0), (0, 0), 4),
+]
+
+
+@pytest.mark.parametrize("rounding", ["gap8", "ort"])
+@pytest.mark.parametrize("k,s,p,op,group", GRID)
+def test_conv_transpose_codes_are_onnx_runtimes(tmp_path, k, s, p, op, group, rounding):
+    """The lowered ConvTranspose (a zero insertion where the stride is over 1, then a stride-1
+    conv2d, dwconv2d or pointwise of the flipped kernel) gives ONNX Runtime's QDQ codes, every one."""
+    m, shape = _deconv(k, s, p, op, group, seed=sum(k) + s[0])
+    q = _qdq(m, tmp_path)
+    weight_dq = next(n for n in q.graph.node if n.op_type == "DequantizeLinear" and n.output[0] == "ct/weight_dq")
+    axis = next(a.i for a in weight_dq.attribute if a.name == "axis")
+    assert axis == (1 if group == 1 else 0)           # the output channels' axis of an [I, O/g, kh, kw] weight
+    ig = lower_qdq(q, rounding=rounding)
+    ops = [n.op for n in ig.nodes]
+    conv = "dwconv2d" if group > 1 else "pointwise" if k == (1, 1) else "conv2d"
+    assert ops[-1] == conv and ("zero_insert" in ops) == (s != (1, 1))
+    last = ig.nodes[-1]
+    assert tuple(last.attrs.get("stride", (1, 1))) == (1, 1)
+    assert last.macs == int(np.prod(shape)) * (1 if group > 1 else 4) * k[0] * k[1]
+    for x in _frames(2, seed=3):
+        got = run_oracle(ig, x)["y"]
+        assert got.shape == shape
+        assert np.array_equal(got, _codes_of_ort(q, ig, x))
+
+
+def test_a_relu_after_a_conv_transpose_is_its_clamp_and_a_bias_is_optional(tmp_path):
+    m, _ = _deconv((3, 3), (2, 2), (1, 1, 1, 1), (1, 1), bias=False, relu=True, seed=5)
+    q = _qdq(m, tmp_path)
+    assert "t" not in {n.input[0] for n in q.graph.node if n.op_type == "QuantizeLinear"}   # no Q between them
+    ig = lower_qdq(q)
+    assert [n.op for n in ig.nodes][-2:] == ["zero_insert", "conv2d"] and "clamp" in ig.nodes[-1].attrs
+    assert not np.any(ig.nodes[-1].params["bias"])
+    x = _frames(1)[0]
+    got = run_oracle(ig, x)["y"]
+    assert got.min() >= ig.tensors["y"].zero_point
+    assert np.array_equal(got, _codes_of_ort(q, ig, x))
+
+
+def test_zero_insert_spreads_codes_between_borders_of_the_zero_point():
+    x = np.arange(6, dtype=np.int8).reshape(1, 1, 2, 3) + 1
+    y = K.zero_insert(x, (2, 3), (1, 0, 2, 1), -5)
+    assert y.shape == (1, 1, 1 + 3 + 2, 0 + 7 + 1) and y.dtype == np.int8
+    assert np.array_equal(y[0, 0, 1::2][:2, 0:7:3], x[0, 0])
+    mask = np.ones(y.shape, bool)
+    mask[0, 0, 1:4:2, 0:7:3] = False
+    assert np.all(y[mask] == -5)
+
+
+# ---- refusals: one line naming the node, the op, the attribute and what is supported ----------------
+
+@pytest.mark.parametrize("change,words", [
+    ({"dilations": [2, 2]}, ("attribute dilations=(2, 2) is not supported", "1 (no dilation)")),
+    ({"auto_pad": "SAME_UPPER", "p": None}, ("attribute auto_pad='SAME_UPPER' is not supported", "NOTSET")),
+    ({"group": 2}, ("group 2", "neither 1 nor depthwise")),
+    ({"p": (4, 1, 1, 1)}, ("pads (4, 1, 1, 1) are not each 0 .. kernel - 1",)),
+    ({"op": (2, 0)}, ("output_padding (2, 0) is not each below its stride",)),
+])
+def test_unsupported_conv_transposes_are_refused_at_quantize(tmp_path, cli_run, change, words):
+    change = dict(change)
+    p = change.pop("p", (1, 1, 1, 1))
+    op = change.pop("op", (0, 0))
+    group = change.pop("group", 1)
+    rng = np.random.default_rng(0)
+    attrs = {"kernel_shape": [4, 4], "strides": [2, 2], "output_padding": list(op), "group": group, **change}
+    if p is not None:
+        attrs["pads"] = list(p)
+    node = h.make_node("ConvTranspose", ["c", "tw"], ["y"], name="ct", **attrs)
+    d = attrs.get("dilations", [1, 1])[0]
+    pt, pl, pb, pr = (0, 0, 0, 0) if p is None else p
+    shape = (1, 4, 24, 28) if p is None else (1, 4, 11 * 2 + d * 3 + 1 + op[0] - pt - pb, 13 * 2 + d * 3 + 1 + op[1] - pl - pr)
+    m = _conv_then([node], out_shape=shape, extra_inits={"tw": rng.standard_normal((4, 4 // group, 4, 4))})
+    line = _quantize_refused(tmp_path, cli_run, m)
+    assert "node 'ct' (ConvTranspose)" in line, line
+    for w in words:
+        assert w in line, line
+
+
+def _qdq_conv_transpose(tmp_path, **attrs):
+    """A QDQ file written by hand: image -> Q -> DQ -> ConvTranspose(DQ(int8 weight)) -> Q -> DQ -> y."""
+    s = {"s": np.float32(1 / 255), "z": np.uint8(0), "ws": np.float32(0.01), "wz": np.int8(0),
+         "wq": np.ones((1, 2, 3, 3), np.int8)}
+    nodes = [h.make_node("QuantizeLinear", ["image", "s", "z"], ["iq"]),
+             h.make_node("DequantizeLinear", ["iq", "s", "z"], ["idq"]),
+             h.make_node("DequantizeLinear", ["wq", "ws", "wz"], ["wdq"]),
+             h.make_node("ConvTranspose", ["idq", "wdq"], ["p"], name="deconv", kernel_shape=[3, 3], **attrs),
+             h.make_node("QuantizeLinear", ["p", "s", "z"], ["pq"]),
+             h.make_node("DequantizeLinear", ["pq", "s", "z"], ["y"])]
+    g = h.make_graph(nodes, "q", [h.make_tensor_value_info("image", onnx.TensorProto.FLOAT, [1, 1, 12, 14])],
+                     [h.make_tensor_value_info("y", onnx.TensorProto.FLOAT, None)],
+                     [nh.from_array(np.asarray(v), k) for k, v in s.items()])
+    m = h.make_model(g, opset_imports=[h.make_opsetid("", 17)])
+    path = tmp_path / "q.onnx"
+    path.write_bytes(m.SerializeToString())
+    return path
+
+
+@pytest.mark.parametrize("attrs,words", [
+    ({"strides": [2, 2], "dilations": [2, 2]}, "attribute dilations=(2, 2) is not supported; supported: dilations 1"),
+    ({"strides": [2, 2], "pads": [3, 0, 0, 0]}, "pads (3, 0, 0, 0) are not each 0 .. kernel - 1 of kernel (3, 3)"),
+    ({"strides": [2, 2], "output_shape": [24, 28]}, "attribute output_shape"),
+])
+def test_unsupported_conv_transposes_are_refused_at_budget(tmp_path, cli_run, attrs, words):
+    path = _qdq_conv_transpose(tmp_path, **attrs)
+    line = one_line(cli_run("budget", path, "-o", tmp_path / "reports"), 2)
+    assert "node 'deconv' (ConvTranspose)" in line and words in line, line
+    assert not (tmp_path / "reports").exists()
+
+
+def test_a_supported_hand_written_conv_transpose_budgets(tmp_path, cli_run):
+    path = _qdq_conv_transpose(tmp_path, strides=[2, 2], pads=[1, 1, 1, 1], output_padding=[1, 1])
+    res = cli_run("budget", path, "-o", tmp_path / "reports", "--json")
+    assert res.exit_code == 0, res.output
+    layers = json.loads(res.stdout)["layers"]
+    assert [r["op"] for r in layers][-2:] == ["zero_insert", "conv2d"]
+
+
+# ---- a tiny encoder-decoder through the chain ----------------------------------------------------------
+
+def encoder_decoder() -> onnx.ModelProto:
+    """1x1x16x20 -> 3x3 conv stride 2 (8) -> ReLU -> ConvTranspose k4 s2 p1 (4) -> ReLU ->
+    depthwise ConvTranspose k3 s2 p1 output_padding 1 -> 3x3 conv (1) -> depth 1x1x32x40."""
+    rng = np.random.default_rng(11)
+    inits = {"w1": rng.standard_normal((8, 1, 3, 3)) * 0.5, "b1": rng.standard_normal(8) * 0.1,
+             "w2": rng.standard_normal((8, 4, 4, 4)) * 0.2, "b2": rng.standard_normal(4) * 0.1,
+             "w3": rng.standard_normal((4, 1, 3, 3)) * 0.4, "b3": rng.standard_normal(4) * 0.1,
+             "w4": rng.standard_normal((1, 4, 3, 3)) * 0.3, "b4": rng.standard_normal(1) * 0.1}
+    nodes = [h.make_node("Conv", ["image", "w1", "b1"], ["e"], name="enc", kernel_shape=[3, 3], strides=[2, 2],
+                         pads=[1, 1, 1, 1]),
+             h.make_node("Relu", ["e"], ["er"]),
+             h.make_node("ConvTranspose", ["er", "w2", "b2"], ["d"], name="up1", kernel_shape=[4, 4], strides=[2, 2],
+                         pads=[1, 1, 1, 1]),
+             h.make_node("Relu", ["d"], ["dr"]),
+             h.make_node("ConvTranspose", ["dr", "w3", "b3"], ["u"], name="up2", kernel_shape=[3, 3], strides=[2, 2],
+                         pads=[1, 1, 1, 1], output_padding=[1, 1], group=4),
+             h.make_node("Conv", ["u", "w4", "b4"], ["depth"], name="head", kernel_shape=[3, 3], pads=[1, 1, 1, 1])]
+    g = h.make_graph(nodes, "deconv_net", [h.make_tensor_value_info("image", onnx.TensorProto.FLOAT, [1, 1, 16, 20])],
+                     [h.make_tensor_value_info("depth", onnx.TensorProto.FLOAT, [1, 1, 32, 40])],
+                     [nh.from_array(np.asarray(v, np.float32), k) for k, v in inits.items()])
+    m = h.make_model(g, opset_imports=[h.make_opsetid("", 17)])
+    m.ir_version = 8
+    return m
+
+
+def _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=0) -> dict:
+    monkeypatch.setenv("DDND_DEPLOY_CACHE", str(tmp_path / "cache"))
+    path = tmp_path / "net.onnx"
+    path.write_bytes(encoder_decoder().SerializeToString())
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(4):
+        cv2.imwrite(str(frames / f"f{i}.png"), rng.integers(0, 256, (16, 20)).astype(np.uint8))
+    res = cli_run("quantize", path, "--calib", frames, "--no-adaround", "--json")
+    assert res.exit_code == 0, res.output
+    qdq = tmp_path / "net.int8.onnx"
+    res = cli_run("budget", qdq, "-o", tmp_path / "reports", "--json")
+    assert res.exit_code == 0, res.output
+    budget = json.loads(res.stdout)
+    assert budget["fits"] is True
+    ops = [layer["op"] for layer in budget["layers"]]
+    assert ops.count("zero_insert") == 2 and "dwconv2d" in ops
+    c_dir = tmp_path / "c"
+    res = cli_run("emit", qdq, "-o", c_dir, "--no-link")
+    assert res.exit_code == 0, res.output
+    res = cli_run("verify", path, qdq, "--frames", frames, "--c", c_dir, "--no-figures", "--no-peer",
+                  "--rv32-frames", "1", "--gvsoc-frames", str(gvsoc_frames), "-o", tmp_path / "verify", "--json")
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["passed"] is True
+    ex = summary["executors"]
+    assert ex["c_host"]["bit_exact"] is True and ex["c_host"]["frames"] == 4
+    if rv32_missing() is None:
+        assert ex["c_rv32"]["bit_exact"] is True
+    if gvsoc_frames:
+        assert ex["c_gvsoc"]["bit_exact"] is True and ex["c_gvsoc"]["frames"] == gvsoc_frames
+    assert summary["oracle_vs_ort_within_1lsb"] >= 0.995
+    summary["_budget"] = budget
+    return summary
+
+
+@pytest.mark.slow
+@pytest.mark.rv32
+def test_an_encoder_decoder_with_conv_transposes_through_the_chain(tmp_path, cli_run, monkeypatch):
+    summary = _chain(tmp_path, cli_run, monkeypatch)
+    assert summary["outputs"]["depth"]["shape"] == [1, 1, 32, 40]
+
+
+@pytest.mark.slow
+@pytest.mark.gvsoc
+@pytest.mark.skipif(sdk_missing() is not None, reason=f"the GAP8 application needs GVSoC: {sdk_missing()}")
+def test_an_encoder_decoder_with_conv_transposes_on_gvsoc(tmp_path, cli_run, monkeypatch):
+    summary = _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=1)
+    gv = summary["executors"]["c_gvsoc"]
+    assert gv["cycles_per_frame"] > 0 and gv["macs_per_frame"] == summary["_budget"]["macs"]
+    inserts = [r for r in gv["layers"] if r["op"] == "zero_insert"] if gv["layers"] and "op" in gv["layers"][0] else []
+    print(f"encoder-decoder 16x20 on GVSoC: {gv['cycles_per_frame']:,} cycles; budget estimate "
+          f"{gv['estimated_cycles_per_frame']:,}; zero_insert layers {[(r.get('name'), r['cycles'], r.get('estimated_cycles')) for r in inserts]}")
