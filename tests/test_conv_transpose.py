@@ -14,6 +14,7 @@ import pytest
 from onnx import helper as h
 from onnx import numpy_helper as nh
 
+from bench.conv_transpose import encoder_decoder, random_frames
 from ddnd_deploy.emit.build import rv32_missing
 from ddnd_deploy.emit.link import sdk_missing
 from ddnd_deploy.intops import kernels as K
@@ -177,32 +178,7 @@ def test_a_supported_hand_written_conv_transpose_budgets(tmp_path, cli_run):
     assert [r["op"] for r in layers][-2:] == ["zero_insert", "conv2d"]
 
 
-# ---- a tiny encoder-decoder through the chain ----------------------------------------------------------
-
-def encoder_decoder() -> onnx.ModelProto:
-    """1x1x16x20 -> 3x3 conv stride 2 (8) -> ReLU -> ConvTranspose k4 s2 p1 (4) -> ReLU ->
-    depthwise ConvTranspose k3 s2 p1 output_padding 1 -> 3x3 conv (1) -> depth 1x1x32x40."""
-    rng = np.random.default_rng(11)
-    inits = {"w1": rng.standard_normal((8, 1, 3, 3)) * 0.5, "b1": rng.standard_normal(8) * 0.1,
-             "w2": rng.standard_normal((8, 4, 4, 4)) * 0.2, "b2": rng.standard_normal(4) * 0.1,
-             "w3": rng.standard_normal((4, 1, 3, 3)) * 0.4, "b3": rng.standard_normal(4) * 0.1,
-             "w4": rng.standard_normal((1, 4, 3, 3)) * 0.3, "b4": rng.standard_normal(1) * 0.1}
-    nodes = [h.make_node("Conv", ["image", "w1", "b1"], ["e"], name="enc", kernel_shape=[3, 3], strides=[2, 2],
-                         pads=[1, 1, 1, 1]),
-             h.make_node("Relu", ["e"], ["er"]),
-             h.make_node("ConvTranspose", ["er", "w2", "b2"], ["d"], name="up1", kernel_shape=[4, 4], strides=[2, 2],
-                         pads=[1, 1, 1, 1]),
-             h.make_node("Relu", ["d"], ["dr"]),
-             h.make_node("ConvTranspose", ["dr", "w3", "b3"], ["u"], name="up2", kernel_shape=[3, 3], strides=[2, 2],
-                         pads=[1, 1, 1, 1], output_padding=[1, 1], group=4),
-             h.make_node("Conv", ["u", "w4", "b4"], ["depth"], name="head", kernel_shape=[3, 3], pads=[1, 1, 1, 1])]
-    g = h.make_graph(nodes, "deconv_net", [h.make_tensor_value_info("image", onnx.TensorProto.FLOAT, [1, 1, 16, 20])],
-                     [h.make_tensor_value_info("depth", onnx.TensorProto.FLOAT, [1, 1, 32, 40])],
-                     [nh.from_array(np.asarray(v, np.float32), k) for k, v in inits.items()])
-    m = h.make_model(g, opset_imports=[h.make_opsetid("", 17)])
-    m.ir_version = 8
-    return m
-
+# ---- a tiny encoder-decoder through the chain (bench/conv_transpose.py) --------------------------------
 
 def _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=0) -> dict:
     monkeypatch.setenv("DDND_DEPLOY_CACHE", str(tmp_path / "cache"))
@@ -210,9 +186,8 @@ def _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=0) -> dict:
     path.write_bytes(encoder_decoder().SerializeToString())
     frames = tmp_path / "frames"
     frames.mkdir()
-    rng = np.random.default_rng(0)
-    for i in range(4):
-        cv2.imwrite(str(frames / f"f{i}.png"), rng.integers(0, 256, (16, 20)).astype(np.uint8))
+    for i, f in enumerate(random_frames(4, 16, 20)):
+        cv2.imwrite(str(frames / f"f{i}.png"), f)
     res = cli_run("quantize", path, "--calib", frames, "--no-adaround", "--json")
     assert res.exit_code == 0, res.output
     qdq = tmp_path / "net.int8.onnx"
@@ -255,6 +230,8 @@ def test_an_encoder_decoder_with_conv_transposes_on_gvsoc(tmp_path, cli_run, mon
     summary = _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=1)
     gv = summary["executors"]["c_gvsoc"]
     assert gv["cycles_per_frame"] > 0 and gv["macs_per_frame"] == summary["_budget"]["macs"]
-    inserts = [r for r in gv["layers"] if r["op"] == "zero_insert"] if gv["layers"] and "op" in gv["layers"][0] else []
-    print(f"encoder-decoder 16x20 on GVSoC: {gv['cycles_per_frame']:,} cycles; budget estimate "
-          f"{gv['estimated_cycles_per_frame']:,}; zero_insert layers {[(r.get('name'), r['cycles'], r.get('estimated_cycles')) for r in inserts]}")
+    inserts = [r for r in gv["layers"] if r["name"].endswith("/zero_insert")]
+    assert len(inserts) == 2 and all(r["cycles"] > 0 and r["estimated_cycles"] for r in inserts)
+    print(f"encoder-decoder 16x20 on GVSoC: {gv['cycles_per_frame']:,} cycles, budget estimate "
+          f"{gv['estimated_cycles_per_frame']:,}; zero_insert (cycles, estimate): "
+          f"{[(r['name'], r['cycles'], r['estimated_cycles']) for r in inserts]}")
