@@ -51,36 +51,46 @@ def _codes_of_ort(q, ig, x):
     return np.rint(want.astype(np.float64) / y.scale).astype(np.int64) + y.zero_point
 
 
-GRID = [  # kernel, strides, pads, output_padding, group
-    ((4, 4), (2, 2), (1, 1, 1, 1), (0, 0), 1),
-    ((3, 3), (2, 2), (1, 1, 1, 1), (1, 1), 1),
-    ((3, 3), (2, 2), (1, 1, 1, 1), (1, 1), 4),
-    ((2, 3), (3, 2), (0, 2, 1, 0), (2, 1), 1),
-    ((5, 5), (2, 2), (2, 2, 2, 2), (1, 0), 4),
-    ((3, 1), (1, 2), (0, 0, 2, 0), (0, 1), 1),
-    ((3, 3), (1, 1), (0, 1, 2, 0), (0, 0), 1),
-    ((1, 1), (1, 1), (0, 0, 0, 0), (0, 0), 1),
-    ((2, 2), (2, 2), (0, 0, 0, 0), (0, 0), 4),
+GRID = [  # kernel, strides, pads, output_padding, group, the form it lowers to
+    ((4, 4), (2, 2), (1, 1, 1, 1), (0, 0), 1, "phases"),
+    ((3, 3), (2, 2), (1, 1, 1, 1), (1, 1), 1, "phases"),
+    ((2, 3), (3, 2), (0, 2, 1, 0), (2, 1), 1, "phases"),      # phases with no tap (k < s): the bias alone
+    ((3, 3), (3, 3), (1, 1, 1, 1), (2, 0), 1, "phases"),
+    ((3, 1), (1, 2), (0, 0, 2, 0), (0, 1), 1, "zero_insert"),  # as many MACs either way (kernel 1 of stride 2)
+    ((3, 4), (2, 2), (2, 0, 1, 3), (1, 0), 1, "phases"),
+    ((2, 2), (2, 2), (0, 0, 0, 0), (1, 1), 1, "zero_insert"),  # a phase past the input's end
+    ((3, 3), (2, 2), (1, 1, 1, 1), (1, 1), 4, "zero_insert"),  # depthwise
+    ((5, 5), (2, 2), (2, 2, 2, 2), (1, 0), 4, "zero_insert"),
+    ((2, 2), (2, 2), (0, 0, 0, 0), (0, 0), 4, "zero_insert"),
+    ((3, 3), (1, 1), (0, 1, 2, 0), (0, 0), 1, "conv"),         # stride 1: the conv's own padding
+    ((1, 1), (1, 1), (0, 0, 0, 0), (0, 0), 1, "conv"),
 ]
 
 
 @pytest.mark.parametrize("rounding", ["gap8", "ort"])
-@pytest.mark.parametrize("k,s,p,op,group", GRID)
-def test_conv_transpose_codes_are_onnx_runtimes(tmp_path, k, s, p, op, group, rounding):
-    """The lowered ConvTranspose (a zero insertion where the stride is over 1, then a stride-1
-    conv2d, dwconv2d or pointwise of the flipped kernel) gives ONNX Runtime's QDQ codes, every one."""
+@pytest.mark.parametrize("k,s,p,op,group,form", GRID)
+def test_conv_transpose_codes_are_onnx_runtimes(tmp_path, k, s, p, op, group, form, rounding):
+    """The lowered ConvTranspose (group 1: one stride-1 conv2d of its sub-pixel phases, then
+    depth_to_space; depthwise, or where a phase reads past the input: a zero insertion, then a
+    stride-1 conv of the flipped kernel; stride 1: the conv alone) gives ONNX Runtime's QDQ codes,
+    every one."""
     m, shape = _deconv(k, s, p, op, group, seed=sum(k) + s[0])
     q = _qdq(m, tmp_path)
     weight_dq = next(n for n in q.graph.node if n.op_type == "DequantizeLinear" and n.output[0] == "ct/weight_dq")
     axis = next(a.i for a in weight_dq.attribute if a.name == "axis")
     assert axis == (1 if group == 1 else 0)           # the output channels' axis of an [I, O/g, kh, kw] weight
     ig = lower_qdq(q, rounding=rounding)
-    ops = [n.op for n in ig.nodes]
+    made = ig.nodes[2:]                               # (after the input's table and the first conv)
+    ops = [n.op for n in made]
     conv = "dwconv2d" if group > 1 else "pointwise" if k == (1, 1) else "conv2d"
-    assert ops[-1] == conv and ("zero_insert" in ops) == (s != (1, 1))
-    last = ig.nodes[-1]
-    assert tuple(last.attrs.get("stride", (1, 1))) == (1, 1)
-    assert last.macs == int(np.prod(shape)) * (1 if group > 1 else 4) * k[0] * k[1]
+    zero_insert_macs = int(np.prod(shape)) * (1 if group > 1 else 4) * k[0] * k[1]
+    if form == "phases":
+        assert ops == ["conv2d", "depth_to_space"]
+        assert made[0].macs < zero_insert_macs and made[0].params["weight"].shape[0] == 3 * s[0] * s[1]
+    else:
+        assert ops == (["zero_insert"] if form == "zero_insert" else []) + [conv]
+        assert made[-1].macs == zero_insert_macs
+    assert tuple(made[0].attrs.get("stride", (1, 1))) == (1, 1) or ops[0] == "zero_insert"
     for x in _frames(2, seed=3):
         got = run_oracle(ig, x)["y"]
         assert got.shape == shape
@@ -92,12 +102,25 @@ def test_a_relu_after_a_conv_transpose_is_its_clamp_and_a_bias_is_optional(tmp_p
     q = _qdq(m, tmp_path)
     assert "t" not in {n.input[0] for n in q.graph.node if n.op_type == "QuantizeLinear"}   # no Q between them
     ig = lower_qdq(q)
-    assert [n.op for n in ig.nodes][-2:] == ["zero_insert", "conv2d"] and "clamp" in ig.nodes[-1].attrs
-    assert not np.any(ig.nodes[-1].params["bias"])
+    conv = ig.nodes[-2]
+    assert [n.op for n in ig.nodes][-2:] == ["conv2d", "depth_to_space"] and "clamp" in conv.attrs
+    assert not np.any(conv.params["bias"])
     x = _frames(1)[0]
     got = run_oracle(ig, x)["y"]
     assert got.min() >= ig.tensors["y"].zero_point
     assert np.array_equal(got, _codes_of_ort(q, ig, x))
+
+
+def test_depth_to_space_is_onnx_depth_to_space_cropped():
+    x = np.random.default_rng(2).integers(-128, 128, (1, 12, 3, 4)).astype(np.int8)
+    node = h.make_node("DepthToSpace", ["x"], ["y"], blocksize=2, mode="CRD")
+    g = h.make_graph([node], "d", [h.make_tensor_value_info("x", onnx.TensorProto.FLOAT, list(x.shape))],
+                     [h.make_tensor_value_info("y", onnx.TensorProto.FLOAT, None)])
+    want = session(h.make_model(g, opset_imports=[h.make_opsetid("", 17)])).run(None, {"x": x.astype(np.float32)})[0]
+    assert np.array_equal(K.depth_to_space(x, (2, 2), (6, 8)), want.astype(np.int8))
+    assert np.array_equal(K.depth_to_space(x, (2, 2), (5, 7)), want[..., :5, :7].astype(np.int8))
+    y = K.depth_to_space(x, (2, 3), (5, 11))     # blocks of 2 x 3: channel (c * 2 + ry) * 3 + rx
+    assert y.shape == (1, 2, 5, 11) and y[0, 1, 3, 7] == x[0, (1 * 2 + 1) * 3 + 1, 1, 2]
 
 
 def test_zero_insert_spreads_codes_between_borders_of_the_zero_point():
@@ -175,7 +198,7 @@ def test_a_supported_hand_written_conv_transpose_budgets(tmp_path, cli_run):
     res = cli_run("budget", path, "-o", tmp_path / "reports", "--json")
     assert res.exit_code == 0, res.output
     layers = json.loads(res.stdout)["layers"]
-    assert [r["op"] for r in layers][-2:] == ["zero_insert", "conv2d"]
+    assert [r["op"] for r in layers][-2:] == ["conv2d", "depth_to_space"]
 
 
 # ---- a tiny encoder-decoder through the chain (bench/conv_transpose.py) --------------------------------
@@ -196,7 +219,7 @@ def _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=0) -> dict:
     budget = json.loads(res.stdout)
     assert budget["fits"] is True
     ops = [layer["op"] for layer in budget["layers"]]
-    assert ops.count("zero_insert") == 2 and "dwconv2d" in ops
+    assert ops.count("zero_insert") == 1 and ops.count("depth_to_space") == 1 and "dwconv2d" in ops
     c_dir = tmp_path / "c"
     res = cli_run("emit", qdq, "-o", c_dir, "--no-link")
     assert res.exit_code == 0, res.output
@@ -230,8 +253,8 @@ def test_an_encoder_decoder_with_conv_transposes_on_gvsoc(tmp_path, cli_run, mon
     summary = _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=1)
     gv = summary["executors"]["c_gvsoc"]
     assert gv["cycles_per_frame"] > 0 and gv["macs_per_frame"] == summary["_budget"]["macs"]
-    inserts = [r for r in gv["layers"] if r["name"].endswith("/zero_insert")]
+    inserts = [r for r in gv["layers"] if r["name"].endswith(("/zero_insert", "/depth_to_space"))]
     assert len(inserts) == 2 and all(r["cycles"] > 0 and r["estimated_cycles"] for r in inserts)
     print(f"encoder-decoder 16x20 on GVSoC: {gv['cycles_per_frame']:,} cycles, budget estimate "
-          f"{gv['estimated_cycles_per_frame']:,}; zero_insert (cycles, estimate): "
+          f"{gv['estimated_cycles_per_frame']:,}; zero_insert and depth_to_space (cycles, estimate): "
           f"{[(r['name'], r['cycles'], r['estimated_cycles']) for r in inserts]}")

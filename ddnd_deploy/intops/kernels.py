@@ -394,6 +394,18 @@ def zero_insert(x, stride, pads, value):
     return y
 
 
+def depth_to_space(x, block, out_hw):
+    """Channels c * sh * sw + ry * sw + rx of x to pixel (ry, rx) of each sh x sw block of output
+    channel c (ONNX DepthToSpace, mode CRD), cropped to out_hw: y[.., c, oy, ox] =
+    x[.., (c * sh + oy % sh) * sw + ox % sw, oy // sh, ox // sw]."""
+    x = np.asarray(x)
+    (sh, sw), (ho, wo) = block, out_hw
+    *lead, ch, h, w = x.shape
+    n = len(lead)
+    y = x.reshape(*lead, ch // (sh * sw), sh, sw, h, w).transpose(*range(n), n, n + 3, n + 1, n + 4, n + 2)
+    return np.ascontiguousarray(y.reshape(*lead, ch // (sh * sw), h * sh, w * sw)[..., :ho, :wo])
+
+
 def pad_reflect(x, pads):
     """Reflection padding of the last two axes by index mapping; pads = (top, left, bottom, right).
 

@@ -74,8 +74,9 @@ REGISTRY: tuple[OnnxOp, ...] = (
     OnnxOp("Conv", "layer", "2-D regular, depthwise, dilated, strided; zero pads fold into it",
            lowers_to=("conv2d", "dwconv2d", "pointwise"), handler="conv", attrs=(AUTO_PAD,)),
     OnnxOp("ConvTranspose", "layer", "2-D, any kernel, stride, pads and output_padding; group 1 or depthwise "
-           "(group = channels); bias optional; a zero insertion (stride > 1), then a stride-1 Conv of the flipped kernel",
-           lowers_to=("zero_insert", "conv2d", "dwconv2d", "pointwise"), handler="conv_transpose",
+           "(group = channels); bias optional; group 1: one stride-1 Conv of its sub-pixel phases, interleaved; "
+           "depthwise: a zero insertion, then a stride-1 Conv of the flipped kernel",
+           lowers_to=("conv2d", "depth_to_space", "zero_insert", "dwconv2d", "pointwise"), handler="conv_transpose",
            attrs=(AUTO_PAD, Attr("dilations", _ones, "1 (no dilation)", (1, 1)),
                   Attr("output_shape", lambda x: False, "absent (explicit pads and output_padding)"))),
     OnnxOp("MatMul", "layer", "constant 2-D weight (+ bias Add), or two activations",

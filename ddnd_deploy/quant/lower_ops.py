@@ -50,6 +50,37 @@ def _ort_scale(s_in, s_w, s_out):
     return (f(s_in) * np.asarray(s_w, dtype=f) / f(s_out)).astype(np.float64)
 
 
+def subpixel_phases(k: int, s: int, p0: int, p1: int, n_in: int, n_out: int):
+    """One axis of a ConvTranspose (kernel k, stride s, pads p0/p1, n_in -> n_out) as the s phases
+    of a stride-1 conv over its input: output r + s m (phase r) sums x[m + q - (J - 1) + u] times
+    w[t0 + s (J - 1 - u)] over the phase's J taps t0, t0 + s, .. < k (t0 = (r + p0) mod s,
+    q = (r + p0 - t0) / s). All phases share one kernel of K taps, phase r's at offset off_r, and
+    the conv's padding P before and A after: (P, A, K, rows, [(t0, J, off_r)] per phase), or None
+    when the padding after would reach a whole kernel (the zero insertion runs it instead)."""
+    taps = []
+    for r in range(s):
+        t0 = (r + p0) % s
+        j = len(range(t0, k, s))
+        taps.append((t0, j, (r + p0 - t0) // s))
+    before = [j - 1 - q for _, j, q in taps if j]
+    pad0 = max(before) if before else 0
+    offs = [pad0 - (j - 1 - q) if j else 0 for _, j, q in taps]
+    kk = max([o + j for o, (_, j, _) in zip(offs, taps)] + [1])
+    rows = -(-n_out // s)
+    pad1 = max(0, rows + kk - 1 - n_in - pad0)
+    if pad0 < 0 or pad0 > kk - 1 or pad1 > kk - 1:
+        return None
+    del p1      # (the output size n_out holds the pad after and output_padding)
+    return pad0, pad1, kk, rows, [(t0, j, o) for (t0, j, _), o in zip(taps, offs)]
+
+
+def _subpixel_macs(phases, cout: int, cin: int) -> int:
+    (ph, pw), n = phases, 1
+    for p, s in ((ph, len(ph[4])), (pw, len(pw[4]))):
+        n *= s
+    return cout * n * ph[3] * pw[3] * cin * ph[2] * pw[2]
+
+
 class Builder(OtherHandlers):
     """Accumulates IntNodes and TensorInfos while lowering regions in graph order."""
 
@@ -180,7 +211,7 @@ class Builder(OtherHandlers):
                     lo, hi = (float(v.reshape(())), hi) if i == 1 else (lo, float(v.reshape(())))
         start = len(self.nodes)
         self._lower_body(qnode, body[:-1], nodes, inputs, acts, out)
-        made = [n for n in self.nodes[start:] if n.op not in ("reshape", "zero_insert")]  # (views, a deconv's input)
+        made = [n for n in self.nodes[start:] if n.op not in ("reshape", "zero_insert", "depth_to_space")]  # (views, a deconv's movement)
         layer = made[-1] if made else None
         if len(made) != 1 or layer.op not in CLAMPED:
             raise DDNDError(f"unsupported pattern at node {clamp.name!r} (op {clamp.op_type} after "
@@ -344,12 +375,15 @@ class Builder(OtherHandlers):
                        "kernel_shape": (kh, kw)}, params, macs)
 
     def conv_transpose(self, node, acts, out):
-        """ConvTranspose(x, w [I, O/g, kh, kw]) as zero_insert -> a stride-1 conv of padding 0:
-        x's pixels sh, sw apart with sh - 1, sw - 1 rows and columns of its zero-point code between
-        them, borders of kernel - 1 - pad (output_padding more at the bottom and right), then the
-        conv with the kernel flipped in H and W and its in/out channels swapped ([O, I/g, kh, kw]);
-        with stride 1 the borders are the conv's own zero-point padding (no zero_insert). Each output is then the same sum of products as the transposed convolution's (the inserted
-        codes add 0), so the existing conv2d/dwconv2d kernels, tiling and budget run it exactly."""
+        """ConvTranspose(x, w [I, O/g, kh, kw]) as stride-1 convolutions that compute its sums of
+        products exactly. Group 1 with a stride over 1: one conv2d of its sub-pixel phases, then
+        depth_to_space (``_subpixel``), where that computes fewer products and no phase reads past
+        the input. Otherwise zero_insert -> a stride-1 conv of padding 0: x's pixels sh, sw apart
+        with sh - 1, sw - 1 rows and columns of its zero-point code between them, borders of
+        kernel - 1 - pad (output_padding more at the bottom and right), then the conv with the
+        kernel flipped in H and W and its in/out channels swapped ([O, I/g, kh, kw]); the inserted
+        codes add 0. With stride 1 the borders are the conv's own zero-point padding (no
+        zero_insert). The existing conv kernels, tiling and budget run every form."""
         qm = self.qm
         x, y = self.t(acts[0]), self.t(out)
         groups = int(qm.attr(node, "group", 1))
@@ -374,6 +408,11 @@ class Builder(OtherHandlers):
         pads = (kh - 1 - pt, kw - 1 - pl, kh - 1 - pb + oph, kw - 1 - pr + opw)
         params = {"weight": flipped, "bias": bias, "multiplier": m, "shift": s}
         macs = int(np.prod(y.shape)) * flipped.shape[1] * kh * kw
+        if groups == 1 and stride != (1, 1):
+            phases = (subpixel_phases(kh, stride[0], pt, pb, h, y.shape[2]),
+                      subpixel_phases(kw, stride[1], pl, pr, wd, y.shape[3]))
+            if None not in phases and _subpixel_macs(phases, cout, cin) < macs:
+                return self._subpixel(node, acts[0], out, w, phases, stride, bias, m, s)
         src, conv_pads = acts[0], pads
         if stride != (1, 1):
             src, conv_pads = f"{out}/zero_inserted", (0, 0, 0, 0)
@@ -387,6 +426,37 @@ class Builder(OtherHandlers):
             return
         geo = {"stride": (1, 1), "dilation": (1, 1), "pads": conv_pads, "groups": groups, "kernel_shape": (kh, kw)}
         self.emit(node.name, "dwconv2d" if groups > 1 else "conv2d", [src], [out], geo, params, macs)
+
+    def _subpixel(self, node, src, out, w, phases, stride, bias, m, s):
+        """A ConvTranspose (group 1) as one stride-1 conv2d of its sh * sw sub-pixel phases, then
+        depth_to_space: output channel o's phase (ry, rx) is conv channel (o sh + ry) sw + rx, whose
+        kernel holds the taps of w that reach that phase (flipped, at the phase's offset in the
+        common kernel: ``subpixel_phases``). Every output is the transposed convolution's sum of
+        products with none of the zero-insertion's zero taps: 1 / (sh sw) of its MACs for a kernel
+        that is a multiple of the stride."""
+        x, y = self.t(src), self.t(out)
+        (ph, pw), (sh, sw) = phases, stride
+        cin, cout = w.shape[0], w.shape[1]
+        kh2, kw2 = ph[2], pw[2]
+        wc = np.zeros((cout, sh, sw, cin, kh2, kw2), np.int8)
+        for ry, (ty, jy, oy) in enumerate(ph[4]):
+            for rx, (tx, jx, ox) in enumerate(pw[4]):
+                for uy in range(jy):
+                    for ux in range(jx):
+                        wc[:, ry, rx, :, oy + uy, ox + ux] = w[:, :, ty + sh * (jy - 1 - uy), tx + sw * (jx - 1 - ux)].T
+        wc = wc.reshape(cout * sh * sw, cin, kh2, kw2)
+        rep = lambda v: np.repeat(np.asarray(v).reshape(-1), sh * sw)  # noqa: E731  (per conv channel)
+        self.check_acc(node, np.abs(rep(bias).astype(np.int64))
+                       + span(x) * np.abs(wc.astype(np.int64)).reshape(len(wc), -1).sum(axis=1))
+        rows, cols = x.shape[2] + ph[0] + ph[1] - kh2 + 1, x.shape[3] + pw[0] + pw[1] - kw2 + 1
+        mid = f"{out}/phases"
+        self.tensors[mid] = TensorInfo(mid, (1, cout * sh * sw, rows, cols), y.dtype, y.scale, y.zero_point)
+        geo = {"stride": (1, 1), "dilation": (1, 1), "pads": (ph[0], pw[0], ph[1], pw[1]), "groups": 1,
+               "kernel_shape": (kh2, kw2)}
+        self.emit(node.name, "conv2d", [src], [mid], geo,
+                  {"weight": wc, "bias": rep(bias).astype(np.int32), "multiplier": rep(m).astype(np.int32),
+                   "shift": rep(s).astype(np.int32)}, cout * sh * sw * rows * cols * cin * kh2 * kw2)
+        self.emit(f"{node.name}/depth_to_space", "depth_to_space", [mid], [out], {"block": (sh, sw)}, {}, 0)
 
     def matmul(self, node, acts, out):
         if node.input[1] in self.qm.dq_source:

@@ -1,4 +1,4 @@
-"""concat, upsample2x, upsample_nearest, zero_insert, pad_reflect, slice, transpose, reshape, gather: the data-movement ops."""
+"""concat, upsample2x, upsample_nearest, zero_insert, depth_to_space, pad_reflect, slice, transpose, reshape, gather: the data-movement ops."""
 
 from __future__ import annotations
 
@@ -346,6 +346,57 @@ class ZeroInsert(OpSpec):
             g = one_node_graph("zero_insert", [tensor("x", shape, xd, zp)], tensor("y", y.shape, xd, zp),
                                {"stride": stride, "pads": pads, "value": zp}, {}, self.rounding)
             out.append(Case(f"zero_insert_{xd}_s{stride[0]}{stride[1]}_p{''.join(map(str, pads))}", g, {"x": x}))
+        return out
+
+
+class DepthToSpace(OpSpec):
+    """Channels c * sh * sw + ry * sw + rx to pixel (ry, rx) of each sh x sw block of output
+    channel c (ONNX DepthToSpace, CRD), cropped to the output's H x W: the sub-pixel phases of a
+    ConvTranspose interleaved. Codes copied, the input's quantization kept."""
+
+    op = "depth_to_space"
+    kind = "movement"
+    lowered_by = ("conv_transpose",)
+    kernels = (CKernel.of("ddnd_depth_to_space(const void *x, int32_t sh, int32_t sw, int32_t dtype, int32_t planes, "
+                          f"int32_t h, int32_t w, int32_t ho, int32_t wo, void *y, {_N})"),)
+
+    def operands(self, node, graph):
+        """Chunks of output planes, each reading its sh * sw input planes (one run of rows)."""
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        sh, sw = node.attrs["block"]
+        planes = prod(y.shape[:-2])
+        return Geometry([Box(node.inputs[0], planes, sh * sw * x.shape[-2], x.shape[-1] * ITEMSIZE[x.dtype],
+                             "chunk", "all")],
+                        Box(node.outputs[0], planes, y.shape[-2], y.shape[-1] * ITEMSIZE[y.dtype], "chunk", "all"),
+                        planes, y.shape[-2], True, False)
+
+    def tile_node(self, node, graph, tile):
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        sh, sw = node.attrs["block"]
+        return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, tile.nc * sh * sw, *x.shape[-2:]))],
+                replace(y, shape=(1, tile.nc, *y.shape[-2:])))
+
+    def run(self, node, graph, env):
+        y = graph.tensors[node.outputs[0]]
+        return K.depth_to_space(env[node.inputs[0]], node.attrs["block"], y.shape[-2:])
+
+    def c_call(self, node, graph, ctx):
+        xi, yi = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        sh, sw = node.attrs["block"]
+        return self.call("ddnd_depth_to_space", x=In(0), sh=sh, sw=sw, dtype=DTYPE_CODE[xi.dtype],
+                         planes=prod(yi.shape[:-2]), h=int(xi.shape[-2]), w=int(xi.shape[-1]), ho=int(yi.shape[-2]),
+                         wo=int(yi.shape[-1]))
+
+    def cases(self, rng):
+        out = []
+        for xd, (c, h, w), (sh, sw), (ho, wo) in (("int8", (3, 4, 5), (2, 2), (8, 10)),
+                                                   ("int8", (2, 5, 3), (2, 3), (9, 8)),
+                                                   ("uint8", (1, 3, 4), (3, 1), (7, 4)),
+                                                   ("int16", (2, 3, 3), (2, 2), (6, 5))):
+            x = rand(rng, (1, c * sh * sw, h, w), xd)
+            g = one_node_graph("depth_to_space", [tensor("x", x.shape, xd, 1)], tensor("y", (1, c, ho, wo), xd, 1),
+                               {"block": (sh, sw)}, {}, self.rounding)
+            out.append(Case(f"depth_to_space_{xd}_{sh}x{sw}_{ho}x{wo}", g, {"x": x}))
         return out
 
 
@@ -713,5 +764,5 @@ Gather.onnx_rules = {
 }
 
 
-SPECS = (Concat(), Upsample2x(), UpsampleNearest(), ZeroInsert(), PadReflect(), Slice(), Transpose(), Reshape(), Gather())
+SPECS = (Concat(), Upsample2x(), UpsampleNearest(), ZeroInsert(), DepthToSpace(), PadReflect(), Slice(), Transpose(), Reshape(), Gather())
 ORT_SPECS = (Upsample2xOrt(),)   # the ort forms that differ (registry.py derives the others)
