@@ -56,12 +56,14 @@ GRID = [  # kernel, strides, pads, output_padding, group, the form it lowers to
     ((3, 3), (2, 2), (1, 1, 1, 1), (1, 1), 1, "phases"),
     ((2, 3), (3, 2), (0, 2, 1, 0), (2, 1), 1, "phases"),      # phases with no tap (k < s): the bias alone
     ((3, 3), (3, 3), (1, 1, 1, 1), (2, 0), 1, "phases"),
-    ((3, 1), (1, 2), (0, 0, 2, 0), (0, 1), 1, "zero_insert"),  # as many MACs either way (kernel 1 of stride 2)
-    ((3, 4), (2, 2), (2, 0, 1, 3), (1, 0), 1, "phases"),
-    ((2, 2), (2, 2), (0, 0, 0, 0), (1, 1), 1, "zero_insert"),  # a phase past the input's end
-    ((3, 3), (2, 2), (1, 1, 1, 1), (1, 1), 4, "zero_insert"),  # depthwise
+    ((3, 3), (2, 2), (1, 1, 1, 1), (1, 1), 4, "zero_insert"),  # depthwise: the dwconv2d's 3x3 kernel
     ((5, 5), (2, 2), (2, 2, 2, 2), (1, 0), 4, "zero_insert"),
     ((2, 2), (2, 2), (0, 0, 0, 0), (0, 0), 4, "zero_insert"),
+    ((3, 4), (2, 2), (2, 0, 1, 3), (1, 0), 1, "zero_insert"),  # an output height not a multiple of the stride
+    ((3, 3), (2, 2), (1, 1, 1, 1), (0, 0), 4, "zero_insert"),
+    ((3, 1), (1, 2), (0, 0, 2, 0), (0, 1), 1, "zero_insert"),  # as many MACs either way (kernel 1 of stride 2)
+    ((2, 2), (2, 4), (0, 0, 0, 0), (1, 3), 1, "zero_insert"),  # a phase past the input's end
+    ((2, 2), (3, 3), (1, 1, 1, 1), (0, 0), 1, "zero_insert_planes"),  # fewer bottom rows than the gaps
     ((3, 3), (1, 1), (0, 1, 2, 0), (0, 0), 1, "conv"),         # stride 1: the conv's own padding
     ((1, 1), (1, 1), (0, 0, 0, 0), (0, 0), 1, "conv"),
 ]
@@ -71,9 +73,9 @@ GRID = [  # kernel, strides, pads, output_padding, group, the form it lowers to
 @pytest.mark.parametrize("k,s,p,op,group,form", GRID)
 def test_conv_transpose_codes_are_onnx_runtimes(tmp_path, k, s, p, op, group, form, rounding):
     """The lowered ConvTranspose (group 1: one stride-1 conv2d of its sub-pixel phases, then
-    depth_to_space; depthwise, or where a phase reads past the input: a zero insertion, then a
-    stride-1 conv of the flipped kernel; stride 1: the conv alone) gives ONNX Runtime's QDQ codes,
-    every one."""
+    depth_to_space; depthwise, or where the phases do not apply: a zero insertion, in groups of sh
+    rows where its borders allow, then a stride-1 conv of the flipped kernel; stride 1: the conv
+    alone) gives ONNX Runtime's QDQ codes, every one."""
     m, shape = _deconv(k, s, p, op, group, seed=sum(k) + s[0])
     q = _qdq(m, tmp_path)
     weight_dq = next(n for n in q.graph.node if n.op_type == "DequantizeLinear" and n.output[0] == "ct/weight_dq")
@@ -85,11 +87,15 @@ def test_conv_transpose_codes_are_onnx_runtimes(tmp_path, k, s, p, op, group, fo
     conv = "dwconv2d" if group > 1 else "pointwise" if k == (1, 1) else "conv2d"
     zero_insert_macs = int(np.prod(shape)) * (1 if group > 1 else 4) * k[0] * k[1]
     if form == "phases":
+        phases = s[0] * s[1]
         assert ops == ["conv2d", "depth_to_space"]
-        assert made[0].macs < zero_insert_macs and made[0].params["weight"].shape[0] == 3 * s[0] * s[1]
+        assert made[0].macs < zero_insert_macs and made[0].params["weight"].shape[0] == 3 * phases
     else:
-        assert ops == (["zero_insert"] if form == "zero_insert" else []) + [conv]
+        assert ops == (["zero_insert"] if form.startswith("zero_insert") else []) + [conv]
         assert made[-1].macs == zero_insert_macs
+    if ops[0] == "zero_insert":     # sh output rows per input row (tiled by input rows), or whole planes
+        grouped = made[0].attrs["pads"][0] == 0 and made[0].attrs["pads"][2] == s[0] - 1
+        assert grouped == (form == "zero_insert")
     assert tuple(made[0].attrs.get("stride", (1, 1))) == (1, 1) or ops[0] == "zero_insert"
     for x in _frames(2, seed=3):
         got = run_oracle(ig, x)["y"]
@@ -111,16 +117,16 @@ def test_a_relu_after_a_conv_transpose_is_its_clamp_and_a_bias_is_optional(tmp_p
     assert np.array_equal(got, _codes_of_ort(q, ig, x))
 
 
-def test_depth_to_space_is_onnx_depth_to_space_cropped():
+def test_depth_to_space_is_onnx_depth_to_space_dcr_cropped():
     x = np.random.default_rng(2).integers(-128, 128, (1, 12, 3, 4)).astype(np.int8)
-    node = h.make_node("DepthToSpace", ["x"], ["y"], blocksize=2, mode="CRD")
+    node = h.make_node("DepthToSpace", ["x"], ["y"], blocksize=2, mode="DCR")
     g = h.make_graph([node], "d", [h.make_tensor_value_info("x", onnx.TensorProto.FLOAT, list(x.shape))],
                      [h.make_tensor_value_info("y", onnx.TensorProto.FLOAT, None)])
     want = session(h.make_model(g, opset_imports=[h.make_opsetid("", 17)])).run(None, {"x": x.astype(np.float32)})[0]
     assert np.array_equal(K.depth_to_space(x, (2, 2), (6, 8)), want.astype(np.int8))
     assert np.array_equal(K.depth_to_space(x, (2, 2), (5, 7)), want[..., :5, :7].astype(np.int8))
-    y = K.depth_to_space(x, (2, 3), (5, 11))     # blocks of 2 x 3: channel (c * 2 + ry) * 3 + rx
-    assert y.shape == (1, 2, 5, 11) and y[0, 1, 3, 7] == x[0, (1 * 2 + 1) * 3 + 1, 1, 2]
+    y = K.depth_to_space(x, (2, 3), (5, 11))     # blocks of 2 x 3: channel (ry * 3 + rx) * 2 + c
+    assert y.shape == (1, 2, 5, 11) and y[0, 1, 3, 7] == x[0, (1 * 3 + 1) * 2 + 1, 1, 2]
 
 
 def test_zero_insert_spreads_codes_between_borders_of_the_zero_point():
@@ -219,7 +225,7 @@ def _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=0) -> dict:
     budget = json.loads(res.stdout)
     assert budget["fits"] is True
     ops = [layer["op"] for layer in budget["layers"]]
-    assert ops.count("zero_insert") == 1 and ops.count("depth_to_space") == 1 and "dwconv2d" in ops
+    assert ops.count("depth_to_space") == 1 and ops.count("zero_insert") == 1 and "dwconv2d" in ops
     c_dir = tmp_path / "c"
     res = cli_run("emit", qdq, "-o", c_dir, "--no-link")
     assert res.exit_code == 0, res.output

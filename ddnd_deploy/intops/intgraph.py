@@ -51,8 +51,8 @@ slice          [x]; attrs axis (1..3), start, end: x[start:end] on that axis (co
 zero_insert    [x]; attrs stride (sh, sw), pads (t,l,b,r), value: sh - 1 rows and sw - 1 columns of
                value (x's zero-point code) between x's pixels and borders of it (a ConvTranspose's
                input to the stride-1 conv2d after it; codes kept: x's type, scale and zero point)
-depth_to_space  [x]; attrs block (sh, sw): channel c * sh * sw + ry * sw + rx to pixel (ry, rx) of
-               each block of channel c (ONNX DepthToSpace, CRD), cropped to the output's H x W (a
+depth_to_space  [x]; attrs block (sh, sw): channel (ry * sw + rx) * C + c to pixel (ry, rx) of
+               each block of channel c (ONNX DepthToSpace, DCR), cropped to the output's W (a
                ConvTranspose's sub-pixel phases interleaved; codes kept)
 pad_reflect    [x]; attrs pads (t,l,b,r)
 avgpool        [x]; attrs kernel_shape, stride, pads, count_include_pad; multiplier/shift

@@ -395,14 +395,14 @@ def zero_insert(x, stride, pads, value):
 
 
 def depth_to_space(x, block, out_hw):
-    """Channels c * sh * sw + ry * sw + rx of x to pixel (ry, rx) of each sh x sw block of output
-    channel c (ONNX DepthToSpace, mode CRD), cropped to out_hw: y[.., c, oy, ox] =
-    x[.., (c * sh + oy % sh) * sw + ox % sw, oy // sh, ox // sw]."""
+    """Channel (ry * sw + rx) * C + c of x to pixel (ry, rx) of each sh x sw block of output
+    channel c (ONNX DepthToSpace, mode DCR), cropped to out_hw: y[.., c, oy, ox] =
+    x[.., ((oy % sh) * sw + ox % sw) * C + c, oy // sh, ox // sw]."""
     x = np.asarray(x)
     (sh, sw), (ho, wo) = block, out_hw
     *lead, ch, h, w = x.shape
     n = len(lead)
-    y = x.reshape(*lead, ch // (sh * sw), sh, sw, h, w).transpose(*range(n), n, n + 3, n + 1, n + 4, n + 2)
+    y = x.reshape(*lead, sh, sw, ch // (sh * sw), h, w).transpose(*range(n), n + 2, n + 3, n, n + 4, n + 1)
     return np.ascontiguousarray(y.reshape(*lead, ch // (sh * sw), h * sh, w * sw)[..., :ho, :wo])
 
 

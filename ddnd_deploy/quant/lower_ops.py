@@ -211,14 +211,19 @@ class Builder(OtherHandlers):
                     lo, hi = (float(v.reshape(())), hi) if i == 1 else (lo, float(v.reshape(())))
         start = len(self.nodes)
         self._lower_body(qnode, body[:-1], nodes, inputs, acts, out)
-        made = [n for n in self.nodes[start:] if n.op not in ("reshape", "zero_insert", "depth_to_space")]  # (views, a deconv's movement)
-        layer = made[-1] if made else None
-        if len(made) != 1 or layer.op not in CLAMPED:
+        made = [n for n in self.nodes[start:] if n.op != "reshape"]     # (a vector matmul's views)
+        convs = [n for n in made if n.op in CLAMPED]
+        if body[0].op_type == "ConvTranspose":   # its conv, between copies of codes
+            fused = len(convs) == 1 and all(n.op in CLAMPED + ("zero_insert", "depth_to_space") for n in made)
+        else:
+            fused = len(made) == 1 and bool(convs)
+        if not fused:
             raise DDNDError(f"unsupported pattern at node {clamp.name!r} (op {clamp.op_type} after "
                             f"{body[0].op_type}): the clamp fuses into one conv or matmul only")
         qlo, qhi = dtype_range(y.dtype)
         code = lambda r: int(np.clip(np.round(np.float32(r) / np.float32(y.scale)) + y.zero_point, qlo, qhi))  # noqa: E731
-        layer.attrs["clamp"] = (code(lo) if np.isfinite(lo) else qlo, code(hi) if np.isfinite(hi) else qhi)
+        for conv in convs:
+            conv.attrs["clamp"] = (code(lo) if np.isfinite(lo) else qlo, code(hi) if np.isfinite(hi) else qhi)
 
     def _elementwise_prefix(self, body):
         """Leading elementwise nodes (scalar constants) that only feed each other / the rest."""
@@ -408,18 +413,24 @@ class Builder(OtherHandlers):
         pads = (kh - 1 - pt, kw - 1 - pl, kh - 1 - pb + oph, kw - 1 - pr + opw)
         params = {"weight": flipped, "bias": bias, "multiplier": m, "shift": s}
         macs = int(np.prod(y.shape)) * flipped.shape[1] * kh * kw
-        if groups == 1 and stride != (1, 1):
+        if groups == 1 and stride != (1, 1) and y.shape[2] % stride[0] == 0:
             phases = (subpixel_phases(kh, stride[0], pt, pb, h, y.shape[2]),
                       subpixel_phases(kw, stride[1], pl, pr, wd, y.shape[3]))
             if None not in phases and _subpixel_macs(phases, cout, cin) < macs:
                 return self._subpixel(node, acts[0], out, w, phases, stride, bias, m, s)
         src, conv_pads = acts[0], pads
         if stride != (1, 1):
-            src, conv_pads = f"{out}/zero_inserted", (0, 0, 0, 0)
-            zshape = (n, cin, pads[0] + (h - 1) * stride[0] + 1 + pads[2], pads[1] + (wd - 1) * stride[1] + 1 + pads[3])
+            # the spread map holds sh rows per input row (its last row's sh - 1 below it): its tiles
+            # band whole input rows; the conv pads the rest of the top and bottom borders itself
+            grouped = 0 <= pads[2] - (stride[0] - 1) <= kh - 1
+            spread = (0, pads[1], stride[0] - 1, pads[3]) if grouped else pads
+            src = f"{out}/zero_inserted"
+            conv_pads = (pads[0], 0, pads[2] - (stride[0] - 1), 0) if grouped else (0, 0, 0, 0)
+            zshape = (n, cin, spread[0] + (h - 1) * stride[0] + 1 + spread[2],
+                      spread[1] + (wd - 1) * stride[1] + 1 + spread[3])
             self.tensors[src] = TensorInfo(src, zshape, x.dtype, x.scale, x.zero_point)
             self.emit(f"{node.name}/zero_insert", "zero_insert", acts, [src],
-                      {"stride": stride, "pads": pads, "value": int(x.zero_point)}, {}, 0)
+                      {"stride": stride, "pads": spread, "value": int(x.zero_point)}, {}, 0)
         # stride 1: the borders are the conv's own padding (filled with the input's zero point)
         if groups == 1 and (kh, kw) == (1, 1) and conv_pads == (0, 0, 0, 0):
             self.emit(node.name, "pointwise", [src], [out], {"kernel_shape": (1, 1)}, params, macs)
@@ -428,34 +439,33 @@ class Builder(OtherHandlers):
         self.emit(node.name, "dwconv2d" if groups > 1 else "conv2d", [src], [out], geo, params, macs)
 
     def _subpixel(self, node, src, out, w, phases, stride, bias, m, s):
-        """A ConvTranspose (group 1) as one stride-1 conv2d of its sh * sw sub-pixel phases, then
-        depth_to_space: output channel o's phase (ry, rx) is conv channel (o sh + ry) sw + rx, whose
-        kernel holds the taps of w that reach that phase (flipped, at the phase's offset in the
-        common kernel: ``subpixel_phases``). Every output is the transposed convolution's sum of
-        products with none of the zero-insertion's zero taps: 1 / (sh sw) of its MACs for a kernel
-        that is a multiple of the stride."""
+        """A ConvTranspose (group 1) of stride over 1 as one stride-1 conv2d of its sh * sw
+        sub-pixel phases, then depth_to_space (DCR): phase (ry, rx) of output channel o is conv
+        channel (ry sw + rx) O + o, its kernel the taps of w that reach that phase (flipped, at the
+        phase's offset in the common kernel: ``subpixel_phases``). Every output is the transposed
+        convolution's sum of products without the zero insertion's zero taps."""
         x, y = self.t(src), self.t(out)
         (ph, pw), (sh, sw) = phases, stride
         cin, cout = w.shape[0], w.shape[1]
         kh2, kw2 = ph[2], pw[2]
-        wc = np.zeros((cout, sh, sw, cin, kh2, kw2), np.int8)
+        wc = np.zeros((sh, sw, cout, cin, kh2, kw2), np.int8)
         for ry, (ty, jy, oy) in enumerate(ph[4]):
             for rx, (tx, jx, ox) in enumerate(pw[4]):
                 for uy in range(jy):
                     for ux in range(jx):
-                        wc[:, ry, rx, :, oy + uy, ox + ux] = w[:, :, ty + sh * (jy - 1 - uy), tx + sw * (jx - 1 - ux)].T
-        wc = wc.reshape(cout * sh * sw, cin, kh2, kw2)
-        rep = lambda v: np.repeat(np.asarray(v).reshape(-1), sh * sw)  # noqa: E731  (per conv channel)
+                        wc[ry, rx, :, :, oy + uy, ox + ux] = w[:, :, ty + sh * (jy - 1 - uy), tx + sw * (jx - 1 - ux)].T
+        wc = wc.reshape(sh * sw * cout, cin, kh2, kw2)
+        rep = lambda v: np.tile(np.asarray(v).reshape(-1), sh * sw).astype(np.int32)  # noqa: E731  (per phase)
         self.check_acc(node, np.abs(rep(bias).astype(np.int64))
                        + span(x) * np.abs(wc.astype(np.int64)).reshape(len(wc), -1).sum(axis=1))
         rows, cols = x.shape[2] + ph[0] + ph[1] - kh2 + 1, x.shape[3] + pw[0] + pw[1] - kw2 + 1
         mid = f"{out}/phases"
-        self.tensors[mid] = TensorInfo(mid, (1, cout * sh * sw, rows, cols), y.dtype, y.scale, y.zero_point)
+        self.tensors[mid] = TensorInfo(mid, (1, sh * sw * cout, rows, cols), y.dtype, y.scale, y.zero_point)
         geo = {"stride": (1, 1), "dilation": (1, 1), "pads": (ph[0], pw[0], ph[1], pw[1]), "groups": 1,
                "kernel_shape": (kh2, kw2)}
         self.emit(node.name, "conv2d", [src], [mid], geo,
-                  {"weight": wc, "bias": rep(bias).astype(np.int32), "multiplier": rep(m).astype(np.int32),
-                   "shift": rep(s).astype(np.int32)}, cout * sh * sw * rows * cols * cin * kh2 * kw2)
+                  {"weight": wc, "bias": rep(bias), "multiplier": rep(m), "shift": rep(s)},
+                  len(wc) * rows * cols * cin * kh2 * kw2)
         self.emit(f"{node.name}/depth_to_space", "depth_to_space", [mid], [out], {"block": (sh, sw)}, {}, 0)
 
     def matmul(self, node, acts, out):

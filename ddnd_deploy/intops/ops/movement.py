@@ -317,11 +317,30 @@ class ZeroInsert(OpSpec):
                           "int32_t pad_b, int32_t pad_r, int32_t value, int32_t dtype, int32_t planes, int32_t h, "
                           f"int32_t w, void *y, {_N})"),)
 
+    @staticmethod
+    def _grouped(node) -> bool:
+        """No top border and sh - 1 rows below the last: sh output rows per input row."""
+        (sh, _), (pt, _, pb, _) = node.attrs["stride"], node.attrs["pads"]
+        return pt == 0 and pb == sh - 1
+
     def operands(self, node, graph):
-        return plane_operands(node, graph)
+        """Grouped (``_grouped``): chunks of planes x bands of input rows, each with its sh output
+        rows; else chunks of whole planes."""
+        if not self._grouped(node):
+            return plane_operands(node, graph)
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        sh, planes, h = node.attrs["stride"][0], prod(x.shape[:-2]), x.shape[-2]
+        return Geometry([Box(node.inputs[0], planes, h, x.shape[-1] * ITEMSIZE[x.dtype], "chunk", "same")],
+                        Box(node.outputs[0], planes, h, sh * y.shape[-1] * ITEMSIZE[y.dtype], "chunk", "same"),
+                        planes, h, True, True)
 
     def tile_node(self, node, graph, tile):
-        return plane_tile(node, graph, tile)
+        if not self._grouped(node):
+            return plane_tile(node, graph, tile)
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        sh = node.attrs["stride"][0]
+        return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, tile.nc, tile.nr, x.shape[-1]))],
+                replace(y, shape=(1, tile.nc, tile.nr * sh, y.shape[-1])))
 
     def run(self, node, graph, env):
         a = node.attrs
@@ -337,6 +356,7 @@ class ZeroInsert(OpSpec):
     def cases(self, rng):
         out = []
         for xd, shape, stride, pads, zp in (("int8", (1, 3, 4, 5), (2, 2), (1, 1, 2, 2), -3),
+                                            ("int8", (1, 4, 5, 6), (2, 2), (0, 2, 1, 1), 4),
                                             ("int8", (1, 2, 3, 6), (3, 2), (2, 0, 3, 1), 7),
                                             ("uint8", (1, 2, 5, 4), (2, 1), (0, 2, 1, 0), 128),
                                             ("int16", (1, 2, 3, 3), (2, 3), (1, 2, 1, 2), -9),
@@ -350,8 +370,8 @@ class ZeroInsert(OpSpec):
 
 
 class DepthToSpace(OpSpec):
-    """Channels c * sh * sw + ry * sw + rx to pixel (ry, rx) of each sh x sw block of output
-    channel c (ONNX DepthToSpace, CRD), cropped to the output's H x W: the sub-pixel phases of a
+    """Channel (ry * sw + rx) * C + c to pixel (ry, rx) of each sh x sw block of output channel c
+    (ONNX DepthToSpace, DCR), cropped to the output's width: the sub-pixel phases of a
     ConvTranspose interleaved. Codes copied, the input's quantization kept."""
 
     op = "depth_to_space"
@@ -361,20 +381,22 @@ class DepthToSpace(OpSpec):
                           f"int32_t h, int32_t w, int32_t ho, int32_t wo, void *y, {_N})"),)
 
     def operands(self, node, graph):
-        """Chunks of output planes, each reading its sh * sw input planes (one run of rows)."""
+        """Bands of output row groups (sh rows each; the output's H is a multiple of sh, the
+        lowering's condition), each reading the same rows of every input plane (all phases of all
+        channels); the channels are not chunked (a chunk's phases are C planes apart)."""
         x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
-        sh, sw = node.attrs["block"]
-        planes = prod(y.shape[:-2])
-        return Geometry([Box(node.inputs[0], planes, sh * sw * x.shape[-2], x.shape[-1] * ITEMSIZE[x.dtype],
-                             "chunk", "all")],
-                        Box(node.outputs[0], planes, y.shape[-2], y.shape[-1] * ITEMSIZE[y.dtype], "chunk", "all"),
-                        planes, y.shape[-2], True, False)
+        sh, _ = node.attrs["block"]
+        groups, planes = y.shape[-2] // sh, prod(y.shape[:-2])
+        return Geometry([Box(node.inputs[0], prod(x.shape[:-2]), x.shape[-2], x.shape[-1] * ITEMSIZE[x.dtype],
+                             "all", "same")],
+                        Box(node.outputs[0], planes, groups, sh * y.shape[-1] * ITEMSIZE[y.dtype], "all", "same"),
+                        planes, groups, False, True)
 
     def tile_node(self, node, graph, tile):
         x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
-        sh, sw = node.attrs["block"]
-        return (dict(node.attrs), dict(node.params), [replace(x, shape=(1, tile.nc * sh * sw, *x.shape[-2:]))],
-                replace(y, shape=(1, tile.nc, *y.shape[-2:])))
+        sh, _ = node.attrs["block"]
+        return (dict(node.attrs), dict(node.params), [replace(x, shape=(*x.shape[:-2], tile.nr, x.shape[-1]))],
+                replace(y, shape=(*y.shape[:-2], tile.nr * sh, y.shape[-1])))
 
     def run(self, node, graph, env):
         y = graph.tensors[node.outputs[0]]
@@ -390,8 +412,8 @@ class DepthToSpace(OpSpec):
     def cases(self, rng):
         out = []
         for xd, (c, h, w), (sh, sw), (ho, wo) in (("int8", (3, 4, 5), (2, 2), (8, 10)),
-                                                   ("int8", (2, 5, 3), (2, 3), (9, 8)),
-                                                   ("uint8", (1, 3, 4), (3, 1), (7, 4)),
+                                                   ("int8", (2, 5, 3), (2, 3), (10, 8)),
+                                                   ("uint8", (1, 3, 4), (3, 1), (9, 4)),
                                                    ("int16", (2, 3, 3), (2, 2), (6, 5))):
             x = rand(rng, (1, c * sh * sw, h, w), xd)
             g = one_node_graph("depth_to_space", [tensor("x", x.shape, xd, 1)], tensor("y", (1, c, ho, wo), xd, 1),

@@ -863,9 +863,9 @@ void ddnd_zero_insert(const void *x, int32_t sh, int32_t sw, int32_t pad_t, int3
 }
 
 /* The sub-pixel phases of a transposed convolution interleaved (kernels.depth_to_space, ONNX
- * DepthToSpace CRD): output plane c of ho x wo takes pixel (oy, ox) from input plane
- * (c * sh + oy % sh) * sw + ox % sw of h x w at (oy / sh, ox / sw); y has x's type. Core's share:
- * output rows (plane, row), each gathered from its sh input rows' sw phases. */
+ * DepthToSpace DCR): output plane c of ho x wo takes pixel (oy, ox) from input plane
+ * ((oy % sh) * sw + ox % sw) * planes + c of h x w at (oy / sh, ox / sw); y has x's type. Core's
+ * share: output rows (plane, row), each gathered from its sw phases' input rows. */
 void ddnd_depth_to_space(const void *x, int32_t sh, int32_t sw, int32_t dtype, int32_t planes,
                          int32_t h, int32_t w, int32_t ho, int32_t wo, void *y, int32_t core,
                          int32_t n_cores)
@@ -876,11 +876,11 @@ void ddnd_depth_to_space(const void *x, int32_t sh, int32_t sw, int32_t dtype, i
     ddnd_share(planes * ho, 1, core, n_cores, &begin, &end);
     for (row = begin; row < end; ++row) {
         const int32_t c = row / ho, oy = row - c * ho, my = oy / sh, ry = oy - my * sh;
-        const int64_t base = ((int64_t)(c * sh + ry) * sw) * plane + (int64_t)my * w;
+        const int64_t base = ((int64_t)ry * sw * planes + c) * plane + (int64_t)my * w;
         const int64_t dst = (int64_t)row * wo;
         int32_t rx;
         for (rx = 0; rx < sw && rx < wo; ++rx) {
-            const int64_t src = base + (int64_t)rx * plane;
+            const int64_t src = base + (int64_t)rx * planes * plane;
             int32_t ox, mx;
             if (eb == 1) {
                 const uint8_t *xr = (const uint8_t *)x + src;

@@ -217,8 +217,8 @@ void ddnd_upsample_nearest(const void *x, int32_t sh, int32_t sw, int32_t dtype,
 void ddnd_zero_insert(const void *x, int32_t sh, int32_t sw, int32_t pad_t, int32_t pad_l,
                       int32_t pad_b, int32_t pad_r, int32_t value, int32_t dtype, int32_t planes,
                       int32_t h, int32_t w, void *y, int32_t core, int32_t n_cores);
-/* Sub-pixel phases interleaved (ONNX DepthToSpace CRD): planes output planes of ho x wo from
- * planes * sh * sw input planes of h x w, pixel (oy, ox) from phase (oy % sh, ox % sw). */
+/* Sub-pixel phases interleaved (ONNX DepthToSpace DCR): planes output planes of ho x wo from
+ * sh * sw * planes input planes of h x w, pixel (oy, ox) from phase (oy % sh, ox % sw). */
 void ddnd_depth_to_space(const void *x, int32_t sh, int32_t sw, int32_t dtype, int32_t planes,
                          int32_t h, int32_t w, int32_t ho, int32_t wo, void *y, int32_t core,
                          int32_t n_cores);
