@@ -50,6 +50,37 @@ def _ort_scale(s_in, s_w, s_out):
     return (f(s_in) * np.asarray(s_w, dtype=f) / f(s_out)).astype(np.float64)
 
 
+def subpixel_phases(k: int, s: int, p0: int, p1: int, n_in: int, n_out: int):
+    """One axis of a ConvTranspose (kernel k, stride s, pads p0/p1, n_in -> n_out) as the s phases
+    of a stride-1 conv over its input: output r + s m (phase r) sums x[m + q - (J - 1) + u] times
+    w[t0 + s (J - 1 - u)] over the phase's J taps t0, t0 + s, .. < k (t0 = (r + p0) mod s,
+    q = (r + p0 - t0) / s). All phases share one kernel of K taps, phase r's at offset off_r, and
+    the conv's padding P before and A after: (P, A, K, rows, [(t0, J, off_r)] per phase), or None
+    when the padding after would reach a whole kernel (the zero insertion runs it instead)."""
+    taps = []
+    for r in range(s):
+        t0 = (r + p0) % s
+        j = len(range(t0, k, s))
+        taps.append((t0, j, (r + p0 - t0) // s))
+    before = [j - 1 - q for _, j, q in taps if j]
+    pad0 = max(before) if before else 0
+    offs = [pad0 - (j - 1 - q) if j else 0 for _, j, q in taps]
+    kk = max([o + j for o, (_, j, _) in zip(offs, taps)] + [1])
+    rows = -(-n_out // s)
+    pad1 = max(0, rows + kk - 1 - n_in - pad0)
+    if pad0 < 0 or pad0 > kk - 1 or pad1 > kk - 1:
+        return None
+    del p1      # (the output size n_out holds the pad after and output_padding)
+    return pad0, pad1, kk, rows, [(t0, j, o) for (t0, j, _), o in zip(taps, offs)]
+
+
+def _subpixel_macs(phases, cout: int, cin: int) -> int:
+    (ph, pw), n = phases, 1
+    for p, s in ((ph, len(ph[4])), (pw, len(pw[4]))):
+        n *= s
+    return cout * n * ph[3] * pw[3] * cin * ph[2] * pw[2]
+
+
 class Builder(OtherHandlers):
     """Accumulates IntNodes and TensorInfos while lowering regions in graph order."""
 
@@ -154,7 +185,7 @@ class Builder(OtherHandlers):
             return self.movement(body[0], acts[0], out)
         if "ReduceL2" in ops and "Div" in ops and set(ops) <= L2NORM:
             return self.l2norm(body, acts, out)
-        if len(body) >= 2 and ops[-1] in registry.FUSABLE and ops[0] in ("Conv", "MatMul", "Gemm") \
+        if len(body) >= 2 and ops[-1] in registry.FUSABLE and ops[0] in ("Conv", "ConvTranspose", "MatMul", "Gemm") \
                 and body[-1].input[0] == body[-2].output[0]:
             return self.clamped(qnode, body, nodes, inputs, acts, out)
         bad = next((n for n in body if n.op_type not in SUPPORTED), body[0] if body else qnode)
@@ -181,13 +212,18 @@ class Builder(OtherHandlers):
         start = len(self.nodes)
         self._lower_body(qnode, body[:-1], nodes, inputs, acts, out)
         made = [n for n in self.nodes[start:] if n.op != "reshape"]     # (a vector matmul's views)
-        layer = made[-1] if made else None
-        if len(made) != 1 or layer.op not in CLAMPED:
+        convs = [n for n in made if n.op in CLAMPED]
+        if body[0].op_type == "ConvTranspose":   # its conv, between copies of codes
+            fused = len(convs) == 1 and all(n.op in CLAMPED + ("zero_insert", "depth_to_space") for n in made)
+        else:
+            fused = len(made) == 1 and bool(convs)
+        if not fused:
             raise DDNDError(f"unsupported pattern at node {clamp.name!r} (op {clamp.op_type} after "
                             f"{body[0].op_type}): the clamp fuses into one conv or matmul only")
         qlo, qhi = dtype_range(y.dtype)
         code = lambda r: int(np.clip(np.round(np.float32(r) / np.float32(y.scale)) + y.zero_point, qlo, qhi))  # noqa: E731
-        layer.attrs["clamp"] = (code(lo) if np.isfinite(lo) else qlo, code(hi) if np.isfinite(hi) else qhi)
+        for conv in convs:
+            conv.attrs["clamp"] = (code(lo) if np.isfinite(lo) else qlo, code(hi) if np.isfinite(hi) else qhi)
 
     def _elementwise_prefix(self, body):
         """Leading elementwise nodes (scalar constants) that only feed each other / the rest."""
@@ -342,6 +378,95 @@ class Builder(OtherHandlers):
             self.emit(node.name, "conv2d", acts, [out],
                       {"stride": stride, "dilation": dil, "pads": pads, "groups": groups,
                        "kernel_shape": (kh, kw)}, params, macs)
+
+    def conv_transpose(self, node, acts, out):
+        """ConvTranspose(x, w [I, O/g, kh, kw]) as stride-1 convolutions that compute its sums of
+        products exactly. Group 1 with a stride over 1: one conv2d of its sub-pixel phases, then
+        depth_to_space (``_subpixel``), where that computes fewer products and no phase reads past
+        the input. Otherwise zero_insert -> a stride-1 conv of padding 0: x's pixels sh, sw apart
+        with sh - 1, sw - 1 rows and columns of its zero-point code between them, borders of
+        kernel - 1 - pad (output_padding more at the bottom and right), then the conv with the
+        kernel flipped in H and W and its in/out channels swapped ([O, I/g, kh, kw]); the inserted
+        codes add 0. With stride 1 the borders are the conv's own zero-point padding (no
+        zero_insert). The existing conv kernels, tiling and budget run every form."""
+        qm = self.qm
+        x, y = self.t(acts[0]), self.t(out)
+        groups = int(qm.attr(node, "group", 1))
+        w, sw = self._weight(node, node.input[1], 1 if groups == 1 else 0)
+        cin, cout_g, kh, kw = w.shape
+        stride = tuple(int(v) for v in qm.attr(node, "strides", [1, 1]))
+        pt, pl, pb, pr = (int(v) for v in qm.attr(node, "pads", [0, 0, 0, 0]))
+        oph, opw = (int(v) for v in qm.attr(node, "output_padding", [0, 0]))
+        # (pads 0 .. kernel - 1 and output_padding below the stride: zero_insert's onnx_rules)
+        if groups == 1:
+            flipped = np.ascontiguousarray(np.transpose(w[:, :, ::-1, ::-1], (1, 0, 2, 3)))
+        else:
+            flipped = np.ascontiguousarray(w[:, :, ::-1, ::-1])
+        cout = flipped.shape[0]
+        sw = np.broadcast_to(sw, (cout,))
+        bias = self._bias(node.input[2] if len(node.input) > 2 else "", x.scale * sw, cout)
+        m, s = _mq(_ort_scale(x.scale, sw, y.scale))
+        # |acc| <= |bias| + max|x - zp| sum|w| per output channel (inserted and border codes add 0)
+        self.check_acc(node, np.abs(bias.astype(np.int64))
+                       + span(x) * np.abs(flipped.astype(np.int64)).reshape(cout, -1).sum(axis=1))
+        n, _, h, wd = x.shape
+        pads = (kh - 1 - pt, kw - 1 - pl, kh - 1 - pb + oph, kw - 1 - pr + opw)
+        params = {"weight": flipped, "bias": bias, "multiplier": m, "shift": s}
+        macs = int(np.prod(y.shape)) * flipped.shape[1] * kh * kw
+        if groups == 1 and stride != (1, 1) and y.shape[2] % stride[0] == 0:
+            phases = (subpixel_phases(kh, stride[0], pt, pb, h, y.shape[2]),
+                      subpixel_phases(kw, stride[1], pl, pr, wd, y.shape[3]))
+            if None not in phases and _subpixel_macs(phases, cout, cin) < macs:
+                return self._subpixel(node, acts[0], out, w, phases, stride, bias, m, s)
+        src, conv_pads = acts[0], pads
+        if stride != (1, 1):
+            # the spread map holds sh rows per input row (its last row's sh - 1 below it): its tiles
+            # band whole input rows; the conv pads the rest of the top and bottom borders itself
+            grouped = 0 <= pads[2] - (stride[0] - 1) <= kh - 1
+            spread = (0, pads[1], stride[0] - 1, pads[3]) if grouped else pads
+            src = f"{out}/zero_inserted"
+            conv_pads = (pads[0], 0, pads[2] - (stride[0] - 1), 0) if grouped else (0, 0, 0, 0)
+            zshape = (n, cin, spread[0] + (h - 1) * stride[0] + 1 + spread[2],
+                      spread[1] + (wd - 1) * stride[1] + 1 + spread[3])
+            self.tensors[src] = TensorInfo(src, zshape, x.dtype, x.scale, x.zero_point)
+            self.emit(f"{node.name}/zero_insert", "zero_insert", acts, [src],
+                      {"stride": stride, "pads": spread, "value": int(x.zero_point)}, {}, 0)
+        # stride 1: the borders are the conv's own padding (filled with the input's zero point)
+        if groups == 1 and (kh, kw) == (1, 1) and conv_pads == (0, 0, 0, 0):
+            self.emit(node.name, "pointwise", [src], [out], {"kernel_shape": (1, 1)}, params, macs)
+            return
+        geo = {"stride": (1, 1), "dilation": (1, 1), "pads": conv_pads, "groups": groups, "kernel_shape": (kh, kw)}
+        self.emit(node.name, "dwconv2d" if groups > 1 else "conv2d", [src], [out], geo, params, macs)
+
+    def _subpixel(self, node, src, out, w, phases, stride, bias, m, s):
+        """A ConvTranspose (group 1) of stride over 1 as one stride-1 conv2d of its sh * sw
+        sub-pixel phases, then depth_to_space (DCR): phase (ry, rx) of output channel o is conv
+        channel (ry sw + rx) O + o, its kernel the taps of w that reach that phase (flipped, at the
+        phase's offset in the common kernel: ``subpixel_phases``). Every output is the transposed
+        convolution's sum of products without the zero insertion's zero taps."""
+        x, y = self.t(src), self.t(out)
+        (ph, pw), (sh, sw) = phases, stride
+        cin, cout = w.shape[0], w.shape[1]
+        kh2, kw2 = ph[2], pw[2]
+        wc = np.zeros((sh, sw, cout, cin, kh2, kw2), np.int8)
+        for ry, (ty, jy, oy) in enumerate(ph[4]):
+            for rx, (tx, jx, ox) in enumerate(pw[4]):
+                for uy in range(jy):
+                    for ux in range(jx):
+                        wc[ry, rx, :, :, oy + uy, ox + ux] = w[:, :, ty + sh * (jy - 1 - uy), tx + sw * (jx - 1 - ux)].T
+        wc = wc.reshape(sh * sw * cout, cin, kh2, kw2)
+        rep = lambda v: np.tile(np.asarray(v).reshape(-1), sh * sw).astype(np.int32)  # noqa: E731  (per phase)
+        self.check_acc(node, np.abs(rep(bias).astype(np.int64))
+                       + span(x) * np.abs(wc.astype(np.int64)).reshape(len(wc), -1).sum(axis=1))
+        rows, cols = x.shape[2] + ph[0] + ph[1] - kh2 + 1, x.shape[3] + pw[0] + pw[1] - kw2 + 1
+        mid = f"{out}/phases"
+        self.tensors[mid] = TensorInfo(mid, (1, sh * sw * cout, rows, cols), y.dtype, y.scale, y.zero_point)
+        geo = {"stride": (1, 1), "dilation": (1, 1), "pads": (ph[0], pw[0], ph[1], pw[1]), "groups": 1,
+               "kernel_shape": (kh2, kw2)}
+        self.emit(node.name, "conv2d", [src], [mid], geo,
+                  {"weight": wc, "bias": rep(bias), "multiplier": rep(m), "shift": rep(s)},
+                  len(wc) * rows * cols * cin * kh2 * kw2)
+        self.emit(f"{node.name}/depth_to_space", "depth_to_space", [mid], [out], {"block": (sh, sw)}, {}, 0)
 
     def matmul(self, node, acts, out):
         if node.input[1] in self.qm.dq_source:
