@@ -97,7 +97,7 @@ static inline void ddnd_im2col3_pair(const int8_t *x, int32_t cin, int32_t h, in
  * from k to k_pad. In a tile, the rows past the image's top or bottom edge are the band's. */
 #if defined(DDND_TARGET_GAP8)
 /* one copy for every kernel that builds columns (L2 holds the code) */
-__attribute__((noinline))
+__attribute__((noinline, noclone))
 #endif
 static inline void ddnd_im2col(const int8_t *x, int8_t x_zp, int32_t cin, int32_t h, int32_t w,
                                int32_t kh, int32_t kw, int32_t dil_h, int32_t dil_w,
