@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import onnx
 
 from ddnd_deploy.pricing import layer_cycles
 from ddnd_deploy.control.arbitration import ControlConfig
@@ -17,6 +18,7 @@ from ddnd_deploy.emit.sdk import BOARDS
 from ddnd_deploy.errors import CheckFailed, DDNDError
 from ddnd_deploy.fileio import write_text
 from ddnd_deploy.ortsession import check_ort_arithmetic
+from ddnd_deploy.quant.input_norm import norm_from_meta, normalised_model
 from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.intops.oracle import dequantize
 from ddnd_deploy.verify import compare
@@ -60,10 +62,6 @@ def verify_models(float_onnx, qdq_onnx, *args, **kwargs) -> dict:
     norm = qdq_input_norm(qdq_onnx)
     if norm is None:
         return _verify_models(float_onnx, qdq_onnx, *args, **kwargs)
-    import onnx
-
-    from ddnd_deploy.quant.input_norm import normalised_model
-
     try:
         proto = onnx.load(str(float_onnx))
     except Exception as exc:  # onnx raises several types for unreadable files
@@ -76,10 +74,6 @@ def verify_models(float_onnx, qdq_onnx, *args, **kwargs) -> dict:
 
 def qdq_input_norm(qdq_onnx):
     """The input normalisation a QDQ file records in its metadata (None: none)."""
-    import onnx
-
-    from ddnd_deploy.quant.input_norm import norm_from_meta
-
     try:
         model = onnx.load(str(qdq_onnx), load_external_data=False)
     except Exception:  # lower_qdq says what is wrong with it
