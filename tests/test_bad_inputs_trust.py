@@ -591,7 +591,7 @@ def test_measured_cycles_that_are_not_cycle_counts(tiny, tmp_path, content, word
 
 
 @pytest.mark.parametrize("old, new, key", [
-    ("conv = 19.11 ", "conv = 1e-300 ", "compute.mac_per_cycle.conv"),
+    ("conv = 19.48 ", "conv = 1e-300 ", "compute.mac_per_cycle.conv"),
     ("l2_l1_bytes_per_cycle = ", "l2_l1_bytes_per_cycle = 1e-300 #", "bandwidth.l2_l1_bytes_per_cycle"),
     ("l3_l2_bytes_per_s = 100_000_000.0", "l3_l2_bytes_per_s = 1e-9", "bandwidth.l3_l2_bytes_per_s"),
     ("cluster_hz = ", "cluster_hz = 1e300 #", "clocks.cluster_hz"),
