@@ -15,12 +15,12 @@ from onnx import helper as h
 from onnx import numpy_helper as nh
 
 from bench.conv_transpose import encoder_decoder, random_frames
-from ddnd_deploy.emit.build import rv32_missing
 from ddnd_deploy.emit.link import sdk_missing
 from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.oracle import run_oracle
 from ddnd_deploy.quant.lower import lower_qdq
 from tests.bad_input_helpers import one_line
+from tests.test_networks import emit_and_verify
 from tests.test_onnx_registry import _conv_then, _frames, _qdq, _quantize_refused
 from tests.test_qdq import session
 
@@ -226,21 +226,7 @@ def _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=0) -> dict:
     assert budget["fits"] is True
     ops = [layer["op"] for layer in budget["layers"]]
     assert ops.count("depth_to_space") == 1 and ops.count("zero_insert") == 1 and "dwconv2d" in ops
-    c_dir = tmp_path / "c"
-    res = cli_run("emit", qdq, "-o", c_dir, "--no-link")
-    assert res.exit_code == 0, res.output
-    res = cli_run("verify", path, qdq, "--frames", frames, "--c", c_dir, "--no-figures", "--no-peer",
-                  "--rv32-frames", "1", "--gvsoc-frames", str(gvsoc_frames), "-o", tmp_path / "verify", "--json")
-    assert res.exit_code == 0, res.output
-    summary = json.loads(res.stdout)
-    assert summary["passed"] is True
-    ex = summary["executors"]
-    assert ex["c_host"]["bit_exact"] is True and ex["c_host"]["frames"] == 4
-    if rv32_missing() is None:
-        assert ex["c_rv32"]["bit_exact"] is True
-    if gvsoc_frames:
-        assert ex["c_gvsoc"]["bit_exact"] is True and ex["c_gvsoc"]["frames"] == gvsoc_frames
-    assert summary["oracle_vs_ort_within_1lsb"] >= 0.995
+    summary = emit_and_verify(tmp_path, cli_run, path, qdq, frames, gvsoc_frames)
     summary["_budget"] = budget
     return summary
 

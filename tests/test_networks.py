@@ -77,6 +77,15 @@ def _chain(tmp_path, cli_run, monkeypatch, arch, gvsoc_frames=0) -> dict:
     assert budget["fits"] is True
     assert set(arch.ops) <= {layer["op"] for layer in budget["layers"]}
 
+    summary = emit_and_verify(tmp_path, cli_run, path, qdq, frames, gvsoc_frames)
+    assert summary["mode"] == "outputs" and summary["rounding"] == arch.rounding
+    summary["_budget"] = budget
+    return summary
+
+
+def emit_and_verify(tmp_path, cli_run, path, qdq, frames, gvsoc_frames: int) -> dict:
+    """Emit ``qdq`` and verify it against ``path`` on the 4 ``frames``: the host C bit-exact on all
+    of them, rv32 (where the toolchain is) and GVSoC (``gvsoc_frames`` > 0) too; the summary."""
     c_dir = tmp_path / "c"
     res = cli_run("emit", qdq, "-o", c_dir, "--no-link")
     assert res.exit_code == 0, res.output
@@ -84,7 +93,7 @@ def _chain(tmp_path, cli_run, monkeypatch, arch, gvsoc_frames=0) -> dict:
                   "--rv32-frames", "1", "--gvsoc-frames", str(gvsoc_frames), "-o", tmp_path / "verify", "--json")
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
-    assert summary["mode"] == "outputs" and summary["passed"] is True and summary["rounding"] == arch.rounding
+    assert summary["passed"] is True
     ex = summary["executors"]
     assert ex["c_host"]["bit_exact"] is True and ex["c_host"]["frames"] == 4
     if rv32_missing() is None:
@@ -92,7 +101,6 @@ def _chain(tmp_path, cli_run, monkeypatch, arch, gvsoc_frames=0) -> dict:
     if gvsoc_frames:
         assert ex["c_gvsoc"]["bit_exact"] is True and ex["c_gvsoc"]["frames"] == gvsoc_frames
     assert summary["oracle_vs_ort_within_1lsb"] >= 0.995
-    summary["_budget"] = budget
     return summary
 
 
