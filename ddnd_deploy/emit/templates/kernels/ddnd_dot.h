@@ -607,13 +607,13 @@ DDND_INLINE int32_t ddnd_clip_sym(int32_t v, int32_t hi)
  * yo0 and, when two, yo1 (element offsets in y). out16 and has_lut are constants where this
  * is inlined (ddnd_rows_body), so the store is one instruction. The int32 sum bias_fold + dot
  * is the oracle's accumulator (|acc| < 2^31: the lowering's bound), so it does not overflow. */
-DDND_INLINE void ddnd_rows_put_q(const ddnd_rows_t *r, int32_t o, int32_t a0, int32_t a1,
-                                 int32_t two, void *y, int32_t yo0, int32_t yo1, int32_t out16,
-                                 int32_t has_lut, int32_t fast_only)
+DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int32_t a1,
+                               int32_t two, void *y, int32_t yo0, int32_t yo1, int32_t out16,
+                               int32_t has_lut)
 {
     const int32_t b = r->bias[o];
     int32_t v0, v1;
-    if (fast_only || r->fast) {
+    if (r->fast) {
         /* the usual multiplier (M < 1/2, not a power of two): ddnd_rq_make gives lsh = 0
          * (no pre-shift, lim = 2^31 - 1) and rsh = -1 - shift in [1, 30], so ddnd_rq_gap8
          * is y = (mulh(max(acc, -lim), m) + 2^(rsh - 1)) >> rsh: the same operations with
@@ -652,7 +652,7 @@ DDND_INLINE void ddnd_rows_put_q(const ddnd_rows_t *r, int32_t o, int32_t a0, in
     __asm__ volatile(".insn r 0x2B, 4, 0, %[inc], %[ptr], %[val]" \
                      : [ptr] "+r"(p) : [val] "r"(v), [inc] "r"(step) : "memory")
 
-/* ddnd_rows_put_q's usual-multiplier stage for int8 out: channel o's accumulators a0, a1 (the
+/* ddnd_rows_put's usual-multiplier stage for int8 out: channel o's accumulators a0, a1 (the
  * bias included) stored at *q0 and *q1, which then step to the next channel's (st on). One
  * output (the second column a stand-in, c1 = c0): q1 = q0 and a1 = a0, so the second store
  * writes the same byte again and no branch is needed. The accumulator's clamp to
@@ -674,9 +674,6 @@ DDND_INLINE void ddnd_put2_usual(const ddnd_rows_t *r, int32_t o, int32_t a0, in
 }
 #endif
 
-/* ddnd_rows_put_q for any multiplier (r->fast says whether all are the usual one). */
-#define ddnd_rows_put(r, o, a0, a1, two, y, yo0, yo1, out16, has_lut) \
-    ddnd_rows_put_q((r), (o), (a0), (a1), (two), (y), (yo0), (yo1), (out16), (has_lut), 0)
 
 /* ddnd_rows_apply for one output type and table use (constants once inlined). */
 DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const int8_t *c1,
@@ -732,20 +729,6 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
         }
 #endif
         ddnd_dot4x2(c0, c1, wo, kd, s);
-#if defined(DDND_TARGET_GAP8)
-        if (unroll) {
-        /* unrolled, so that s[] stays in registers (the conv loop's own copy only: L2 holds
-         * the code; the scalar dot products of other RISC-V cores need those registers) */
-        ddnd_rows_put_q(&rl, o, s[0], s[4], two, y, y0 + i0, y0 + i1, out16, has_lut, 1);
-        ddnd_rows_put_q(&rl, o + 1, s[1], s[5], two, y, y0 + st + i0, y0 + st + i1, out16,
-                        has_lut, 1);
-        ddnd_rows_put_q(&rl, o + 2, s[2], s[6], two, y, y0 + 2 * st + i0, y0 + 2 * st + i1,
-                        out16, has_lut, 1);
-        ddnd_rows_put_q(&rl, o + 3, s[3], s[7], two, y, y0 + 3 * st + i0, y0 + 3 * st + i1,
-                        out16, has_lut, 1);
-            continue;
-        }
-#endif
         for (j = 0; j < 4; ++j) {
             ddnd_rows_put(&rl, o + j, s[j], s[4 + j], two, y, y0 + j * st + i0, y0 + j * st + i1,
                           out16, has_lut);

@@ -1613,6 +1613,14 @@ static inline void ddnd_sum_sq_s8(const int8_t *xr, int32_t c, int32_t *sum, int
     *sum_sq = sxx;
 }
 
+/* LayerNorm's per-element affine step: y = (mulh(n, gamma) + beta + 2^(shift-1)) >> shift + y_zp,
+ * saturated (shift in [1, 30], the sum below 2^31: ddnd_layernorm_gap8's bounds). */
+DDND_BODY int32_t ln_affine(int32_t n, int32_t gamma, int32_t beta, int32_t shift, int32_t y_zp,
+                            int32_t qmin, int32_t qmax)
+{
+    return ddnd_clamp(ddnd_rshift_rn(ddnd_mulh(n, gamma) + beta, shift) + y_zp, qmin, qmax);
+}
+
 void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, const int32_t *beta,
                          int64_t eps_q, int32_t q_bits, int32_t shift, int32_t y_zp,
                          int32_t qmin, int32_t qmax, int32_t x_dtype, int32_t rows, int32_t c,
@@ -1624,7 +1632,6 @@ void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, cons
      * compose(c inv, q_bits - 46, 1). Per element (32-bit): c_i = c d_i - S (|c_i| <= 255 c),
      * n_i = rq(c_i) (|n_i| < 2^26, exactly rounded), hi = mulh(n_i, gamma_i) (|hi| < 2^25),
      * y = (hi + beta_i + 2^(shift-1)) >> shift + y_zp (|.| < 2^31). */
-    const int32_t rnd = (int32_t)1 << (shift - 1);
     const int32_t narrow = x_dtype == DDND_INT8 || x_dtype == DDND_UINT8;
     int32_t r, i;
     int32_t r0, r1, j0, j1;
@@ -1667,37 +1674,26 @@ void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, cons
                                     (int32_t)1 << 30, 1);
         sum = (int32_t)s1;
         if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && !q.even) {
-            /* int8 in and out: ddnd_rq_gap8's multiply branch with its constants in registers */
+            /* int8 in and out: ddnd_rq_gap8's multiply branch with its constants in registers;
+             * |c d_i - S| = |sum_j (d_i - d_j)| <= 255 c, so where 255 c <= lim the clamp to
+             * lim is none */
             const int8_t *xr = (const int8_t *)x + base;
             int8_t *yr = (int8_t *)y + base;
             const int32_t lim = q.lim, lmul = q.lmul, m = q.m, rsh = q.rsh;
-            const int32_t half = (int32_t)1 << (rsh - 1);
-            if (255 * c <= lim) {
-                /* |c d_i - S| = |sum_j (d_i - d_j)| <= 255 c: the clamp to lim is none */
-                (void)half;
-                for (i = j0; i < j1; ++i) {
-                    const int32_t a = c * (xr[i] - x_zp) - sum;
-                    const int32_t n = ddnd_rshift_rn(ddnd_mulh(a * lmul, m), rsh);
-                    const int32_t o = ddnd_rshift_rn(ddnd_mulh(n, gamma[i]) + beta[i], shift) + y_zp;
-                    yr[i] = (int8_t)ddnd_clamp(o, qmin, qmax);
-                }
-                continue;
-            }
+            const int32_t clamp = 255 * c > lim;
             for (i = j0; i < j1; ++i) {
-                int32_t a = c * (xr[i] - x_zp) - sum, n, hi, o;
-                a = a > lim ? lim : (a < -lim ? -lim : a);
-                n = ((int32_t)(((int64_t)(a * lmul) * m) >> 32) + half) >> rsh;
-                hi = (int32_t)(((int64_t)n * gamma[i]) >> 32);
-                o = ((hi + beta[i] + rnd) >> shift) + y_zp;
-                yr[i] = (int8_t)(o < qmin ? qmin : (o > qmax ? qmax : o));
+                int32_t a = c * (xr[i] - x_zp) - sum;
+                if (clamp) {
+                    a = ddnd_clamp(a, -lim, lim);
+                }
+                yr[i] = (int8_t)ln_affine(ddnd_rshift_rn(ddnd_mulh(a * lmul, m), rsh), gamma[i],
+                                          beta[i], shift, y_zp, qmin, qmax);
             }
             continue;
         }
         for (i = j0; i < j1; ++i) {
             const int32_t n = ddnd_rq_gap8(&q, c * (ld(x, x_dtype, base + i) - x_zp) - sum);
-            const int32_t hi = (int32_t)(((int64_t)n * gamma[i]) >> 32);
-            const int32_t o = ((hi + beta[i] + rnd) >> shift) + y_zp;
-            st(y, y_dtype, base + i, o < qmin ? qmin : (o > qmax ? qmax : o));
+            st(y, y_dtype, base + i, ln_affine(n, gamma[i], beta[i], shift, y_zp, qmin, qmax));
         }
     }
 }

@@ -316,6 +316,13 @@ static inline void ddnd_dot3x3_pair(const int8_t *win, int64_t plane, int32_t w,
     ((void)(has_lut), ddnd_rows_apply((r), (c0), (c1), (y), (i0), (i1), (out16)))
 #endif
 
+/* Whether the 3x3 windows at (iy0, ix0) and (iy0, ix0 + sx) both lie inside the h x w input
+ * (the pair im2col's condition). */
+static inline int32_t ddnd_pair_inside(int32_t iy0, int32_t ix0, int32_t sx, int32_t h, int32_t w)
+{
+    return iy0 >= 0 && iy0 + 2 < h && ix0 >= 0 && ix0 + sx + 2 < w;
+}
+
 /* A tile of n output pixels (rows of wo) with fewer pairs than cores, for a 3x3 kernel (the
  * one with a pair im2col): its units in raster order are two pixels of one row whose windows
  * both lie inside the image (the pair path), else one pixel, so that a window across the
@@ -335,8 +342,7 @@ static inline int32_t ddnd_conv_units(int32_t n, int32_t wo, int32_t h, int32_t 
     while (q < n) {
         const int32_t oy = q / wo, ox = q % wo;
         const int32_t iy0 = oy * stride_h - pad_t, ix0 = ox * stride_w - pad_l;
-        const int32_t len = q + 1 < n && ox + 1 < wo && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0
-                                    && ix0 + stride_w + 2 < w ? 2 : 1;
+        const int32_t len = q + 1 < n && ox + 1 < wo && ddnd_pair_inside(iy0, ix0, stride_w, h, w) ? 2 : 1;
         if (units == core) {
             *begin = q;
             *end = q + len;
@@ -419,7 +425,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
         }
 #endif
         if (i + 1 < p_end && ox + 1 < wo && kh == 3 && kw == 3 && dil_h == 1 && dil_w == 1
-            && stride_w <= 2 && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0 && ix0 + stride_w + 2 < w) {
+            && stride_w <= 2 && ddnd_pair_inside(iy0, ix0, stride_w, h, w)) {
             /* two interior 3x3 windows of one row: one pass over their input */
             ddnd_im2col3_pair(x, cin, h, w, iy0, ix0, stride_w, r.k_dot, c0, c1);
             i1 = i + 1;
