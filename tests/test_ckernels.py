@@ -476,6 +476,40 @@ def build_driver(rnd: str) -> str:
            f"ddnd_upsample2x_table_rows(upt_x, upt_t, -128, {om}, 1, 3, -128, 127, DDND_INT8, "
            f"3, 4, 5, 0, 4, 8 * {{core}} / {{n}}, 8 * ({{core}} + 1) / {{n}}, 0, 8, {{y}}, {{yd}})")
 
+    # bilinear by other integer factors, by output rows (the tiled program's split): ORT's float32
+    # at power-of-two factors (from codes and from a table), the gap8 sum at any
+    xb = rand((1, 2, 3, 5), "int8")
+    d.arr("ub_x", xb)
+    want = K.upsample_bilinear(xb, 5, im, om, ex - 5 - ey, (4, 2), -1, -128, 127)
+    d.case("upsample_bilinear_rows", want, "int8",
+           f"ddnd_upsample_bilinear_rows(ub_x, 5, {im}, {om}, {ex - 5 - ey}, 4, 2, -1, -128, 127, DDND_INT8, "
+           f"2, 3, 5, 0, 3, 12 * {{core}} / {{n}}, 12 * ({{core}} + 1) / {{n}}, 0, 12, {{y}}, {{yd}})")
+    want = K.upsample_bilinear(xt, 0, im, om, 1, (1, 4), 3, -128, 127, tab, -128)
+    d.case("upsample_bilinear_table_rows", want, "int8",
+           f"ddnd_upsample_bilinear_table_rows(upt_x, upt_t, -128, {om}, 1, 1, 4, 3, -128, 127, DDND_INT8, "
+           f"3, 4, 5, 0, 4, 4 * {{core}} / {{n}}, 4 * ({{core}} + 1) / {{n}}, 0, 4, {{y}}, {{yd}})")
+    for name, xe, zx, scale, real, table in (
+            ("ub_gap8_3x3", xb, 5, (3, 3), 1.13 / 36, None),
+            ("ub_gap8_ext", RNG.choice(np.array([-128, -127, 126, 127], np.int8), (1, 2, 4, 3)), -100, (3, 5),
+             1 / 60, None),
+            ("ub_gap8_even", xb, -3, (4, 4), 1 / 64, None),
+            ("ub_gap8_table", xt, 0, (3, 1), 3e-7, RNG.integers(-(1 << 26), (1 << 26) + 1, 256).astype(np.int32))):
+        _, c_, h_, w_ = xe.shape
+        sh, sw = scale
+        mm, ss = quantize_multiplier(real)
+        want = K.upsample_bilinear_gap8(xe, zx, mm, ss, scale, 2, -128, 127, table, -128)
+        tab_c = "NULL, 0" if table is None else f"{d.arr(name + '_t', table)}, -128"
+        n_out = sh * h_
+        d.case(name, want, "int8",
+               f"ddnd_upsample_bilinear_gap8_rows({d.arr(name + '_x', xe)}, {zx}, (const int32_t *){tab_c}, {mm}, "
+               f"{ss}, {sh}, {sw}, 2, -128, 127, DDND_INT8, {c_}, {h_}, {w_}, 0, {h_}, "
+               f"{n_out} * {{core}} / {{n}}, {n_out} * ({{core}} + 1) / {{n}}, 0, {n_out}, {{y}}, {{yd}})")
+    x16 = rand((1, 2, 3, 4), "int16")
+    mm, ss = quantize_multiplier(0.9 / 24)
+    d.case("ub_gap8_i16", K.upsample_bilinear_gap8(x16, 7, mm, ss, (2, 3), 0, -32768, 32767), "int16",
+           f"ddnd_upsample_bilinear_gap8_rows({d.arr('ub16_x', x16)}, 7, NULL, 0, {mm}, {ss}, 2, 3, 0, -32768, "
+           f"32767, DDND_INT16, 2, 3, 4, 0, 3, 6 * {{core}} / {{n}}, 6 * ({{core}} + 1) / {{n}}, 0, 6, {{y}}, {{yd}})")
+
     gap8_cases(d, rnd)
     typed_cases(d, rnd)
     return d.source()

@@ -38,6 +38,7 @@ SPLITS = (1, 3, 8)
 # entry points with a hand-written test only (tests/test_ckernels.py): the tiled upsample's row
 # bands and the slices of k of a product of two activations (the tiled program calls them itself)
 BY_HAND = {"ddnd_upsample2x_rows", "ddnd_upsample2x_table_rows", "ddnd_upsample2x_gap8_rows",
+           "ddnd_upsample_bilinear_rows", "ddnd_upsample_bilinear_table_rows", "ddnd_upsample_bilinear_gap8_rows",
            "ddnd_matmul_act_acc"}
 
 
@@ -260,7 +261,7 @@ def test_each_rounding_is_chosen_once_at_lookup():
         assert set(specs) == set(SPECS)
         assert all(s.rounding == rounding and s.op == op for op, s in specs.items()), rounding
     own = {op for op, s in FORMS["ort"].items() if type(s).__dict__.get("run") or type(s).__dict__.get("c_call")}
-    assert own == {"add", "upsample2x", "layernorm"}, own      # softmax, l2norm: another numpy kernel
+    assert own == {"add", "upsample2x", "upsample_bilinear", "layernorm"}, own      # softmax, l2norm: another numpy kernel
     assert FORMS["ort"]["softmax"].kernel_fn is not FORMS["gap8"]["softmax"].kernel_fn
     root = Path(__file__).resolve().parents[1] / "ddnd_deploy"
     for path in sorted((root / "intops" / "ops").glob("*.py")):

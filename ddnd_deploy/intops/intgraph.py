@@ -45,6 +45,10 @@ concat         [x0, x1, ...]; attrs axis; params multiplier/shift per input. ort
 upsample2x     [x]; bilinear x2, half-pixel. ort: in_mant, out_mant, exp (1): float32
                emulation (in_table int64 with attrs in_min: ELU values before the Resize).
                gap8: multiplier/shift (1) of s_x / (16 s_y) (in_table int32, on its own scale)
+upsample_bilinear  [x]; attrs scale (sh, sw) other than (2, 2): bilinear x sh, x sw, half-pixel.
+               gap8: multiplier/shift (1) of s_x / (4 sh sw s_y) (in_table int32 as upsample2x).
+               ort (power-of-two scales): in_mant, out_mant, exp (1) as upsample2x, weights
+               k / (4 sh sw)
 upsample_nearest  [x]; attrs scale (sh, sw): nearest x sh, x sw (codes copied; the output keeps
                x's type, scale and zero point)
 slice          [x]; attrs axis (1..3), start, end: x[start:end] on that axis (codes copied)

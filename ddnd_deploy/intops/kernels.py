@@ -291,18 +291,28 @@ def concat(xs, x_zps, multipliers, shifts, y_zp, axis, qmin, qmax, rounding=DEFA
     return np.concatenate(parts, axis=axis)
 
 
+def bilinear_taps(n, s):
+    """Per output index o of s n: (i1, i2, w1, w2), ORT's half-pixel taps, weights in 1/(2s).
+
+    in = (o + 1/2) / s - 1/2 = (2o + 1 - s) / (2s), clamped to [0, n - 1]: c = 2o + 1 - s
+    clamped to [0, 2s (n - 1)]; i1 = floor(c / 2s), i2 = min(i1 + 1, n - 1); w1 = 2s - frac,
+    w2 = frac (frac = c - 2s i1), except w1 = w2 = s (1/2 and 1/2) when i1 == i2, as ORT does.
+    """
+    c = np.minimum(np.maximum(2 * np.arange(s * n) + 1 - s, 0), 2 * s * (n - 1))
+    i1 = c // (2 * s)
+    i2 = np.minimum(i1 + 1, n - 1)
+    frac = c - 2 * s * i1
+    same = i1 == i2
+    return i1, i2, np.where(same, s, 2 * s - frac), np.where(same, s, frac)
+
+
 def _bilinear_taps(n):
     """Per output index o of 2n: (i1, i2, w1, w2), ORT's half-pixel taps and weights in 1/4.
 
     in = (o + 0.5) / 2 - 0.5 = (2o - 1) / 4, clamped to [0, n - 1]; i1 = floor(in),
     i2 = min(i1 + 1, n - 1); w1 = 1 - frac, w2 = frac, except w1 = w2 = 1/2 when i1 == i2.
     """
-    in4 = np.minimum(np.maximum(2 * np.arange(2 * n) - 1, 0), 4 * (n - 1))
-    i1 = in4 // 4
-    i2 = np.minimum(i1 + 1, n - 1)
-    frac = in4 - 4 * i1
-    same = i1 == i2
-    return i1, i2, np.where(same, 2, 4 - frac), np.where(same, 2, frac)
+    return bilinear_taps(n, 2)
 
 
 def upsample2x(x, x_zp, in_mant, out_mant, exp, y_zp, qmin, qmax, table=None, in_min=0):
@@ -366,6 +376,73 @@ def upsample2x_gap8(x, x_zp, multiplier, shift, y_zp, qmin, qmax, table=None, in
 
     acc = tap(y1, x1, wy1, wx1) + tap(y1, x2, wy1, wx2) + tap(y2, x1, wy2, wx1) + tap(y2, x2, wy2, wx2)
     return requantize_gap8(acc, multiplier, shift, y_zp, qmin, qmax)
+
+def upsample_bilinear(x, x_zp, in_mant, out_mant, exp, scale, y_zp, qmin, qmax, table=None, in_min=0):
+    """Bilinear upsampling by integer factors scale = (sh, sw), both powers of two, half-pixel, as
+    ONNX Runtime's float32 DQ -> Resize -> Q, exactly (``upsample2x`` at any power-of-two scale).
+
+    ORT's coordinates (o + 0.5) / s - 0.5 and weights |in - i| are exact in float32 when s is a
+    power of two: per axis k / (2s) (``bilinear_taps``), their product k / (4 sh sw) with
+    k = ky kx in 0 .. 4 sh sw. So every value is an integer multiple of 2^ex / (4 sh sw): A =
+    round_sig24(d in_mant) (or ``table``) is the dequantized tap, P = round_sig24(k A) a weighted
+    tap, the sums are rounded by round_sig24 in ORT's order (w11 X11 + w21 X21 + w12 X12 +
+    w22 X22) and f32_div_rint(v, out_mant, exp), exp = ex - log2(4 sh sw) - ey, the quantized
+    value. Integer-only, bit-exact. Other scales' weights (1/3, ...) are not dyadic: the lowering
+    refuses them in this rounding.
+    C loop nest: for plane; for oy; for ox: four taps, four round_sig24, one f32_div_rint.
+    Overflow: |d in_mant| < 2^16 2^24 = 2^40 (the table's |A| < 2^40 too); |k A| <= 4 sh sw 2^40,
+    sums < 4 sh sw 2^42: int64 while sh sw <= 2^17 (the lowering checks).
+    """
+    sh, sw = scale
+    h, w = x.shape[-2:]
+    y1, y2, wy1, wy2 = bilinear_taps(h, sh)
+    x1, x2, wx1, wx2 = bilinear_taps(w, sw)
+    if table is None:
+        a = round_sig24((x.astype(I64) - x_zp) * I64(in_mant))
+    else:
+        a = np.asarray(table, dtype=I64)[x.astype(I64) - in_min]
+
+    def tap(rows, cols, wy, wx):
+        k = (wy[:, None] * wx[None, :]).astype(I64)
+        return round_sig24(k * a[..., rows, :][..., :, cols])
+
+    v = round_sig24(tap(y1, x1, wy1, wx1) + tap(y1, x2, wy1, wx2))
+    v = round_sig24(v + tap(y2, x1, wy2, wx1))
+    v = round_sig24(v + tap(y2, x2, wy2, wx2))
+    return np.clip(f32_div_rint(v, out_mant, exp) + y_zp, qmin, qmax)
+
+
+def upsample_bilinear_gap8(x, x_zp, multiplier, shift, scale, y_zp, qmin, qmax, table=None, in_min=0):
+    """Bilinear upsampling by integer factors scale = (sh, sw), half-pixel, as one exact integer
+    sum and one gap8 requantization (``upsample2x_gap8`` at any integer scale).
+
+    The taps are ORT's, with the exact half-pixel coordinate (2o + 1 - s) / (2s) per axis
+    (``bilinear_taps``: weights ky / (2 sh), kx / (2 sw), the clamped borders' 1/2 and 1/2):
+    acc = sum ky kx d over the four taps, exactly (the weights sum to K = 4 sh sw), d = x - x_zp,
+    and y = requantize_gap8(acc, M) + y_zp with M = s_x / (K s_y). ORT's float32 coordinates of
+    a scale that is not a power of two (1/3, ...) are rounded; these are not, so y is within an
+    LSB of ORT's. ``table`` (int32, indexed by x - in_min; C: ddnd_upsample_bilinear_table_gap8)
+    gives d directly, on a scale s_t with zero point 0 (then M = s_t / (K s_y)); the lowering keeps
+    |table| <= 2^(30 - ceil(log2 K)) (2^26 at x2, 2^24 at x3 or x4, 2^25 at (1, 2) or (2, 1)...).
+    C loop nest: for plane; for oy; for ox: four loads, a weighted sum, one requantization.
+    Overflow: |acc| <= K max|d|: K 2^8 (int8), K 2^16 (int16: the lowering needs K <= 2^14, sh sw
+    <= 4096) or 2^30 (table): int32.
+    """
+    sh, sw = scale
+    h, w = x.shape[-2:]
+    y1, y2, wy1, wy2 = bilinear_taps(h, sh)
+    x1, x2, wx1, wx2 = bilinear_taps(w, sw)
+    if table is None:
+        d = x.astype(I64) - x_zp
+    else:
+        d = np.asarray(table, dtype=I64)[x.astype(I64) - in_min]
+
+    def tap(rows, cols, wy, wx):
+        return (wy[:, None] * wx[None, :]).astype(I64) * d[..., rows, :][..., :, cols]
+
+    acc = tap(y1, x1, wy1, wx1) + tap(y1, x2, wy1, wx2) + tap(y2, x1, wy2, wx1) + tap(y2, x2, wy2, wx2)
+    return requantize_gap8(acc, multiplier, shift, y_zp, qmin, qmax)
+
 
 def slice_axis(x, axis, start, end):
     """x[start:end] along one axis (step 1): a copy of codes (ONNX Slice)."""

@@ -27,7 +27,8 @@ from ddnd_deploy.ir.registry import check_attrs
 class OpView:
     """A node as the checks see it: attributes decoded (strings as ``str``), its input names ("" for
     an omitted optional one), the shapes of its inputs and outputs (None where unknown) and the
-    values of its constant inputs (else None)."""
+    values of its constant inputs (else None); the rounding it is lowered with where that is known
+    (what only one rounding refuses: a bilinear Resize's scale in the ort rounding)."""
 
     name: str
     op: str
@@ -36,6 +37,7 @@ class OpView:
     in_shapes: tuple
     out_shapes: tuple
     consts: tuple
+    rounding: str | None = None   # the graph's rounding where known ("gap8", "ort"; None: not yet chosen)
 
     def attr(self, key, default=None):
         value = self.attrs.get(key, default)

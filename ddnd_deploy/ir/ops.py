@@ -10,6 +10,7 @@ ReduceL2/Max/Expand/Div, constant subgraphs).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -131,6 +132,14 @@ def check_supported(node: Node, graph: Graph) -> None:
         raise DDNDError(problem)
     SUPPORTED[node.op](node, graph)
     check_op(_view(node, graph))
+
+
+def check_rounding_support(graph: Graph, rounding: str) -> None:
+    """The lowering's checks of every node again with the rounding known: what one rounding's
+    kernels refuse (``ir.lowerable``; a bilinear Resize by 3 in the ort rounding) is refused by
+    ``quantize`` before any work is done, as ``lower_qdq`` would refuse it."""
+    for node in graph.nodes:
+        check_op(replace(_view(node, graph), rounding=rounding))
 
 
 def _shape(graph: Graph, name: str):

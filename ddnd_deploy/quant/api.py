@@ -15,6 +15,7 @@ from ddnd_deploy.data.frames import load_frames
 from ddnd_deploy.errors import DDNDError
 from ddnd_deploy.fileio import write_bytes
 from ddnd_deploy.ir import load_graph, to_onnx
+from ddnd_deploy.ir.ops import check_rounding_support
 from ddnd_deploy.quant.calibrate import calibrate, input_affine_ranges, ort_session, quantized_tensors
 from ddnd_deploy.quant.input_norm import norm_from_meta, normalised_model
 from ddnd_deploy.quant.lower import ROUNDING_KEY
@@ -94,6 +95,7 @@ def qdq_bytes(float_onnx, frames: np.ndarray, settings: QuantizeSettings = NEARE
         norm = norm.for_channels(channels)
         float_onnx = normalised_model(proto, norm)
     graph = load_graph(float_onnx)
+    check_rounding_support(graph, s.rounding)
     head = head_sigmoid_input(graph) if s.int16_head else None
     int16 = s.int16 + ((head,) if head and head not in s.int16 else ())
     log = stderr_log if progress else None
@@ -244,6 +246,7 @@ def quantize_model(float_onnx, calib_src, out=None, settings: QuantizeSettings =
     if Path(out).resolve() == Path(float_onnx).resolve():
         raise DDNDError(f"{out}: the output would overwrite the float model; choose another -o")
     graph = load_graph(float_onnx)
+    check_rounding_support(graph, settings.rounding)
     _, channels, height, width = graph.tensors[graph.inputs[0]].shape
     frames, names = load_frames(calib_src, height, width, limit=settings.limit, channels=channels)
     data, info = qdq_bytes(float_onnx, frames, settings, cache_dir=cache_dir, use_cache=use_cache, progress=progress,

@@ -219,7 +219,7 @@ def lower_qdq(model: str | Path | onnx.ModelProto, rounding: str | None = None,
         source = model.graph.name
     rounding = resolve_rounding(rounding, model, source)
     qm = QDQModel(model)
-    check_lowerable(qm)
+    check_lowerable(qm, rounding)
     if len(qm.inputs) != 1:
         raise DDNDError(f"the QDQ model must have one image input, it has {qm.inputs}")
     image = qm.inputs[0]
@@ -264,7 +264,7 @@ def lower_qdq(model: str | Path | onnx.ModelProto, rounding: str | None = None,
     return fuse_output_tables(fuse_reflect_pads(signed_inputs(fold_tables(graph)))) if fuse else graph
 
 
-def check_lowerable(qm: QDQModel) -> None:
+def check_lowerable(qm: QDQModel, rounding: str | None = None) -> None:
     """The lowering's supported-op check on every float op of the QDQ model, before any is lowered:
     an op no handler takes, or one whose attributes ``ir.lowerable`` refuses, is one line naming
     the node, the op and what is supported."""
@@ -278,4 +278,5 @@ def check_lowerable(qm: QDQModel) -> None:
                             f"lowering; supported ops: {registry.supported_names()}")
         check_op(OpView(n.name, n.op_type, {a.name: onnx.helper.get_attribute_value(a) for a in n.attribute},
                         tuple(n.input), tuple(qm.shapes.get(i) for i in n.input),
-                        tuple(qm.shapes.get(o) for o in n.output), tuple(qm.const.get(i) for i in n.input)))
+                        tuple(qm.shapes.get(o) for o in n.output), tuple(qm.const.get(i) for i in n.input),
+                        rounding))

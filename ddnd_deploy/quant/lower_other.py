@@ -17,12 +17,23 @@ from ddnd_deploy.intops.f32ops import f32_bits
 from ddnd_deploy.intops.intgraph import TensorInfo, dtype_range
 from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.ops.movement import resize_factors, slice_bounds, split_sizes
+from ddnd_deploy.intops.registry import spec_of
 
 # ORT 1.32 runs a LayerNormalization row of C >= 8 floats with MLAS's AVX2 kernel on x86, which
 # the ort form emulates (kernels.layernorm_f32); shorter rows (ORT: another loop), epsilon <= 0
 # (ORT: NaN on a constant row) and a LayerNorm after an elementwise prefix take the integer form
 LN_F32_MIN_C = 8
 TABLE_BITS = 26   # gap8 upsample2x_table: |table| <= 2^26, so 16 |table| fits int32
+
+
+BILINEAR_MAX_PRODUCT = 4096   # sh sw: K = 4 sh sw <= 2^14, so K |d| fits int32 for int16 inputs
+
+
+def bilinear_table_bits(scale) -> int:
+    """The gap8 bilinear table's bits: |table| <= 2^b with K 2^b <= 2^30, K = 4 sh sw the weights'
+    sum (kernels.upsample_bilinear_gap8): 26 at x2, 24 at x3 and x4."""
+    k = 4 * scale[0] * scale[1]
+    return 30 - (k - 1).bit_length()
 
 
 def span(t: TensorInfo) -> int:
@@ -152,10 +163,11 @@ class OtherHandlers:
         return mode.decode() if isinstance(mode, bytes) else mode
 
     def resize(self, node, acts, out, table=None):
-        """Bilinear x2 of DQ(x), or with ``table`` = (A, in_min, ex) of the float32 values that
-        elementwise ops before the Resize make of each code (``lower_tables.float32_grid``); a
-        nearest Resize copies codes (its output keeps the input's quantization)."""
-        x, y = self.t(acts[0]), self.t(out)     # (mode, coordinates, x2: upsample2x's onnx_rules)
+        """Bilinear by integer factors of DQ(x) (x2: upsample2x; any other: upsample_bilinear), or
+        with ``table`` = (A, in_min, ex) of the float32 values that elementwise ops before the
+        Resize make of each code (``lower_tables.float32_grid``); a nearest Resize copies codes
+        (its output keeps the input's quantization)."""
+        x, y = self.t(acts[0]), self.t(out)     # (mode, coordinates, factors: upsample2x's onnx_rules)
         if self.resize_mode(node) == "nearest":
             factors = resize_factors(x.shape, y.shape)
             if table is not None or factors is None or (x.dtype, x.scale, x.zero_point) != (
@@ -164,6 +176,45 @@ class OtherHandlers:
                                 "supported: the same quantization in and out and integer factors of H and W")
             self.emit(node.name, "upsample_nearest", acts, [out], {"scale": factors}, {}, 0)
             return
+        factors = resize_factors(x.shape, y.shape)    # integer factors (upsample2x's onnx_rules)
+        if factors == (2, 2):
+            return self._upsample2x(node, acts, out, x, y, table)
+        sh, sw = factors
+        if sh * sw > BILINEAR_MAX_PRODUCT:
+            raise DDNDError(f"node {node.name!r} (Resize): a bilinear Resize by {sh}x{sw} is beyond the "
+                            f"integer kernels' bounds; supported: sh sw <= {BILINEAR_MAX_PRODUCT}")
+        k = 4 * sh * sw         # the weights' sum: weights ky kx / k (kernels.bilinear_taps)
+        attrs = {"scale": (sh, sw)}
+        if self.gap8:
+            # one exact integer sum of the four weighted taps, one requantization
+            params, s_in = {}, x.scale
+            if table is not None:   # the float32 values A 2^ex, rounded to the table's bits
+                a = np.asarray(table[0], dtype=np.int64)
+                kb = max(0, int(bit_length(np.max(np.abs(a), initial=0))) - bilinear_table_bits((sh, sw)))
+                tq = a if kb == 0 else round_shift_even(a, kb)
+                params["in_table"] = tq.astype(np.int32)
+                attrs["in_min"] = int(table[1])
+                s_in = 2.0 ** (table[2] + kb)
+            m, s = _mq(s_in / (k * y.scale))
+            params.update(multiplier=m, shift=s)
+            self.emit(node.name, "upsample_bilinear", acts, [out], attrs, params, 4 * int(np.prod(y.shape)))
+            return
+        problem = spec_of("upsample_bilinear", rounding=self.rounding).scale_problem(sh, sw)
+        if problem:             # (checked on reading the model: ir.lowerable)
+            raise DDNDError(f"node {node.name!r} (Resize): {problem}")
+        # ORT runs DQ -> float32 Resize -> Q; with dyadic weights the kernel emulates that exactly
+        in_mant, ex = float32_parts(x.scale) if table is None else (0, table[2])
+        out_mant, ey = float32_parts(y.scale)
+        params = {"in_mant": np.array([in_mant], np.int32),
+                  "out_mant": np.array([out_mant], np.int32),
+                  "exp": np.array([ex - (k.bit_length() - 1) - ey], np.int32)}
+        if table is not None:
+            params["in_table"] = table[0]
+            attrs["in_min"] = int(table[1])
+        self.emit(node.name, "upsample_bilinear", acts, [out], attrs, params, 4 * int(np.prod(y.shape)))
+
+    def _upsample2x(self, node, acts, out, x, y, table):
+        """Bilinear x2 (upsample2x): weights k / 16."""
         attrs = {"scale": 2}
         if self.gap8:
             # one exact integer sum of the four weighted taps (weights k / 16), one requantization

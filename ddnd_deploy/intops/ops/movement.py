@@ -1,4 +1,4 @@
-"""concat, upsample2x, upsample_nearest, zero_insert, depth_to_space, pad_reflect, slice, transpose, reshape, gather: the data-movement ops."""
+"""concat, upsample2x, upsample_bilinear, upsample_nearest, zero_insert, depth_to_space, pad_reflect, slice, transpose, reshape, gather: the data-movement ops."""
 
 from __future__ import annotations
 
@@ -148,8 +148,12 @@ class Upsample2x(OpSpec):
                 f"            {kernel}"
                 f"{y.zero_point}, {qmin}, {qmax}, {C_DTYPE[x.dtype]}, 1, "
                 f"t->in_rows[0], {w}, t->in_r0[0], {x.shape[-2]}, t->r0 + a, t->r0 + b, t->r0, n, "
-                f"(uint8_t *)t->out + pl * n * {2 * w * yb}, {C_DTYPE[y.dtype]});\n"
+                f"(uint8_t *)t->out + pl * n * {self.factor_w(node) * w * yb}, {C_DTYPE[y.dtype]});\n"
                 "            u += b - a;\n        }\n    }")
+
+    def factor_w(self, node) -> int:
+        """The upsampling factor of W."""
+        return 2
 
     def rows_kernel(self, node, x, row_bytes, param_at) -> str:
         """The head of the _rows kernel's call on plane ``pl`` of the tile (through its
@@ -243,6 +247,168 @@ class Upsample2xOrt(Upsample2x):
         attrs = {}
         (im, ex), (om, ey) = float32_parts(1 / 68), float32_parts(1 / 69)
         e = ex - 4 - ey + (8 if xd == "int16" else 0)
+        params = {"in_mant": np.array([im]), "out_mant": np.array([om]), "exp": np.array([e])}
+        if table:
+            params["in_table"] = (rng.integers(-(1 << 30), 1 << 30, 256).astype(np.int64) >> 6) << 6
+            attrs["in_min"] = -128
+        return params, attrs
+
+
+class UpsampleBilinear(Upsample2x):
+    """Bilinear upsampling by integer factors attrs["scale"] = (sh, sw) other than (2, 2) (those
+    are upsample2x's), half-pixel: one exact integer sum and one gap8 requantization
+    (kernels.upsample_bilinear_gap8); the C splits the (plane, output row) pairs over the cores
+    and the tiled program bands the output rows with the input rows they read (r_mode ``up``)."""
+
+    op = "upsample_bilinear"
+    _S = "int32_t sh, int32_t sw"
+    _T, _B = Upsample2x._T, Upsample2x._B
+    kernels = (
+        CKernel.of(f"ddnd_upsample_bilinear(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant, "
+                   f"int32_t exp, {_S}, {_T}, int32_t h, int32_t w, void *y, int32_t y_dtype)"),
+        CKernel.of(f"ddnd_upsample_bilinear_table(const void *x, const int64_t *table, int32_t in_min, "
+                   f"int32_t out_mant, int32_t exp, {_S}, {_T}, int32_t h, int32_t w, void *y, int32_t y_dtype)"),
+        CKernel.of(f"ddnd_upsample_bilinear_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant, "
+                   f"int32_t exp, {_S}, {_T}, {_B}, void *y, int32_t y_dtype)"),
+        CKernel.of(f"ddnd_upsample_bilinear_table_rows(const void *x, const int64_t *table, int32_t in_min, "
+                   f"int32_t out_mant, int32_t exp, {_S}, {_T}, {_B}, void *y, int32_t y_dtype)"),
+        CKernel.of(f"ddnd_upsample_bilinear_gap8(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift, "
+                   f"{_S}, {_T}, int32_t h, int32_t w, void *y, int32_t y_dtype, {_N})"),
+        CKernel.of(f"ddnd_upsample_bilinear_table_gap8(const void *x, const int32_t *table, int32_t in_min, "
+                   f"int32_t multiplier, int32_t shift, {_S}, {_T}, int32_t h, int32_t w, void *y, int32_t y_dtype, "
+                   f"{_N})"),
+        CKernel.of(f"ddnd_upsample_bilinear_gap8_rows(const void *x, int32_t x_zp, const int32_t *table, "
+                   f"int32_t in_min, int32_t multiplier, int32_t shift, {_S}, {_T}, {_B}, void *y, int32_t y_dtype)"))
+    # (x dtype, scale, input shape, table) of the generated C cases
+    CASES = (("int8", (3, 3), (1, 3, 4, 5), False), ("int8", (4, 4), (1, 2, 3, 3), False),
+             ("int16", (2, 3), (1, 2, 3, 4), False), ("int8", (1, 2), (1, 3, 2, 5), False),
+             ("int8", (5, 2), (1, 1, 1, 2), False), ("int8", (3, 1), (1, 3, 4, 5), True),
+             ("int8", (4, 4), (1, 1, 2, 3), True))
+
+    def scale_problem(self, sh: int, sw: int) -> str | None:
+        """What this form's kernel cannot take of the factors (None: any integer factors)."""
+        return None
+
+    def operands(self, node, graph):     # planes chunked, output rows banded (the input rows they read)
+        sh, sw = node.attrs["scale"]
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        planes, h, w = prod(x.shape[:-2]), x.shape[-2], x.shape[-1]
+        return Geometry([Box(node.inputs[0], planes, h, w * ITEMSIZE[x.dtype], "chunk", "up", stride=sh)],
+                        Box(node.outputs[0], planes, sh * h, sw * w * ITEMSIZE[y.dtype], "chunk", "same"),
+                        planes, sh * h, True, True)
+
+    def factor_w(self, node) -> int:
+        return int(node.attrs["scale"][1])
+
+    def rows_kernel(self, node, x, row_bytes, param_at) -> str:
+        """ddnd_upsample_bilinear_gap8_rows's head on plane ``pl``, up to its scale."""
+        p, (sh, sw) = node.params, node.attrs["scale"]
+        table = param_at.get("in_table")
+        tab = "NULL, 0" if table is None else f"(const int32_t *)(const void *){table}, {node.attrs['in_min']}"
+        return (f"ddnd_upsample_bilinear_gap8_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {row_bytes}, "
+                f"{x.zero_point}, {tab}, {c_int(first(p['multiplier']))}, {c_int(first(p['shift']))}, {sh}, {sw}, ")
+
+    def run(self, node, graph, env):
+        t, p, a = graph.tensors, node.params, node.attrs
+        x, zx, zy = env[node.inputs[0]], t[node.inputs[0]].zero_point, t[node.outputs[0]].zero_point
+        qmin, qmax = qrange(graph, node)
+        return K.upsample_bilinear_gap8(x, zx, p["multiplier"][0], p["shift"][0], tuple(a["scale"]), zy, qmin, qmax,
+                                        p.get("in_table"), a.get("in_min", 0))
+
+    def _geo(self, node, graph):
+        xi, yi = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        qmin, qmax = qrange(graph, node)
+        sh, sw = node.attrs["scale"]
+        return dict(sh=int(sh), sw=int(sw), y_zp=yi.zero_point, qmin=qmin, qmax=qmax, x_dtype=DTYPE_CODE[xi.dtype],
+                    planes=prod(xi.shape[:-2]), h=int(xi.shape[-2]), w=int(xi.shape[-1]),
+                    y_dtype=DTYPE_CODE[yi.dtype])
+
+    def c_call(self, node, graph, ctx):
+        p, a = node.params, node.attrs
+        geo = self._geo(node, graph)
+        rq = dict(multiplier=first(p["multiplier"]), shift=first(p["shift"]))
+        if "in_table" in p:
+            return self.call("ddnd_upsample_bilinear_table_gap8", x=In(0),
+                             table=Const("in_table", np.asarray(p["in_table"]), "int32"), in_min=a["in_min"],
+                             **rq, **geo)
+        return self.call("ddnd_upsample_bilinear_gap8", x=In(0), x_zp=graph.tensors[node.inputs[0]].zero_point,
+                         **rq, **geo)
+
+    def cases(self, rng):
+        out = []
+        for i, (xd, (sh, sw), shape, table) in enumerate(self.CASES):
+            x = rand(rng, shape, xd)
+            params, attrs = self.case_params(rng, xd, table, (sh, sw))
+            attrs["scale"] = (sh, sw)
+            g = one_node_graph("upsample_bilinear", [tensor("x", shape, xd, 0 if table else 5)],
+                               tensor("y", (*shape[:2], sh * shape[2], sw * shape[3]), xd, -1), attrs, params,
+                               self.rounding)
+            out.append(Case(f"upsample_bilinear_{i}_{xd}_{sh}x{sw}" + ("_table" if table else ""), g, {"x": x}))
+        return out
+
+    def case_params(self, rng, xd, table, scale=(2, 2)):
+        k = 4 * scale[0] * scale[1]
+        attrs = {}
+        m, s = quantize_multiplier(3e-7 if table else (1.13 if xd == "int8" else 0.9) / k)
+        params = {"multiplier": np.array([m], np.int32), "shift": np.array([s], np.int32)}
+        if table:
+            bits = 30 - (k - 1).bit_length()
+            params["in_table"] = rng.integers(-(1 << bits), (1 << bits) + 1, 1 << ITEMSIZE[xd] * 8).astype(np.int32)
+            attrs["in_min"] = -(1 << (ITEMSIZE[xd] * 8 - 1))
+        return params, attrs
+
+
+class UpsampleBilinearOrt(UpsampleBilinear):
+    """upsample_bilinear in the ort rounding: ORT's float32 bilinear Resize at power-of-two
+    scales, emulated exactly (kernels.upsample_bilinear)."""
+
+    rounding = "ort"
+
+    def scale_problem(self, sh: int, sw: int) -> str | None:
+        """ORT's float32 weights are exact (dyadic) only at power-of-two factors."""
+        if (sh * sw) & (sh * sw - 1):
+            return (f"scale {sh}x{sw}: in the ort rounding a bilinear Resize takes power-of-two scales; "
+                    "quantize with --rounding gap8")
+        return None
+
+    CASES = (("int8", (4, 4), (1, 2, 3, 5), False), ("int8", (1, 2), (1, 3, 2, 5), False),
+             ("int16", (2, 4), (1, 2, 3, 4), False), ("int8", (8, 1), (1, 1, 2, 3), False),
+             ("int8", (4, 2), (1, 3, 4, 5), True))
+
+    def rows_kernel(self, node, x, row_bytes, param_at):
+        p, (sh, sw) = node.params, node.attrs["scale"]
+        if "in_table" in p:
+            ups = ", ".join(c_int(first(p[k])) for k in ("out_mant", "exp"))
+            return (f"ddnd_upsample_bilinear_table_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {row_bytes}, "
+                    f"(const int64_t *)(const void *){param_at['in_table']}, {node.attrs['in_min']}, {ups}, "
+                    f"{sh}, {sw}, ")
+        ups = ", ".join(c_int(first(p[k])) for k in ("in_mant", "out_mant", "exp"))
+        return (f"ddnd_upsample_bilinear_rows((const uint8_t *)t->in[0] + pl * t->in_rows[0] * {row_bytes}, "
+                f"{x.zero_point}, {ups}, {sh}, {sw}, ")
+
+    def run(self, node, graph, env):
+        t, p, a = graph.tensors, node.params, node.attrs
+        x, zx, zy = env[node.inputs[0]], t[node.inputs[0]].zero_point, t[node.outputs[0]].zero_point
+        qmin, qmax = qrange(graph, node)
+        return K.upsample_bilinear(x, zx, p["in_mant"][0], p["out_mant"][0], p["exp"][0], tuple(a["scale"]), zy,
+                                   qmin, qmax, p.get("in_table"), a.get("in_min", 0))
+
+    def c_call(self, node, graph, ctx):
+        p, a = node.params, node.attrs
+        geo = self._geo(node, graph)
+        if "in_table" in p:
+            return self.call("ddnd_upsample_bilinear_table", x=In(0),
+                             table=Const("in_table", np.asarray(p["in_table"]), "int64"), in_min=a["in_min"],
+                             out_mant=first(p["out_mant"]), exp=first(p["exp"]), **geo)
+        # one core (the tiled program calls ddnd_upsample_bilinear_rows, split by rows: emit/tiled.py)
+        return self.call("ddnd_upsample_bilinear", x=In(0), x_zp=graph.tensors[node.inputs[0]].zero_point,
+                         in_mant=first(p["in_mant"]), out_mant=first(p["out_mant"]), exp=first(p["exp"]), **geo)
+
+    def case_params(self, rng, xd, table, scale=(2, 2)):
+        k = 4 * scale[0] * scale[1]
+        attrs = {}
+        (im, ex), (om, ey) = float32_parts(1 / 68), float32_parts(1 / 69)
+        e = ex - (k.bit_length() - 1) - ey + (8 if xd == "int16" else 0)
         params = {"in_mant": np.array([im]), "out_mant": np.array([om]), "exp": np.array([e])}
         if table:
             params["in_table"] = (rng.integers(-(1 << 30), 1 << 30, 256).astype(np.int64) >> 6) << 6
@@ -761,14 +927,20 @@ def _resize(v) -> str | None:
         return f"mode {mode!r} is not supported"
     if ctm not in ("half_pixel", "pytorch_half_pixel"):
         return f"coordinate_transformation_mode {ctm!r} is not supported (align_corners=False gives half_pixel)"
-    if x is not None and y is not None and (len(x) != 4 or tuple(y) != (*x[:2], 2 * x[2], 2 * x[3])):
-        return f"resizes {tuple(x)} to {tuple(y)}, not x2 in H and W"
+    if x is not None and y is not None:
+        factors = resize_factors(x, y)
+        if factors is None:
+            return f"resizes {tuple(x)} to {tuple(y)}, not by integer factors of H and W"
+        if v.rounding is not None and factors != (2, 2):   # what the rounding's kernel takes
+            from ddnd_deploy.intops.registry import spec_of
+            return spec_of("upsample_bilinear", rounding=v.rounding).scale_problem(*factors)
     return None
 
 
 Upsample2x.onnx_rules = {
-    "Resize": (_resize, "Resize runs as bilinear x2 (mode linear, half_pixel coordinates) or nearest by "
-                        "integer factors (asymmetric coordinates, floor) of N x C x H x W"),
+    "Resize": (_resize, "Resize runs as bilinear (mode linear, half_pixel coordinates) by integer factors of H "
+                        "and W (powers of two in the ort rounding) or nearest by integer factors (asymmetric "
+                        "coordinates, floor) of N x C x H x W"),
 }
 PadReflect.onnx_rules = {
     "Pad": (_pad, "Pad runs as reflect padding of H and W"),
@@ -786,5 +958,5 @@ Gather.onnx_rules = {
 }
 
 
-SPECS = (Concat(), Upsample2x(), UpsampleNearest(), ZeroInsert(), DepthToSpace(), PadReflect(), Slice(), Transpose(), Reshape(), Gather())
-ORT_SPECS = (Upsample2xOrt(),)   # the ort forms that differ (registry.py derives the others)
+SPECS = (Concat(), Upsample2x(), UpsampleBilinear(), UpsampleNearest(), ZeroInsert(), DepthToSpace(), PadReflect(), Slice(), Transpose(), Reshape(), Gather())
+ORT_SPECS = (Upsample2xOrt(), UpsampleBilinearOrt())   # the ort forms that differ (registry.py derives the others)

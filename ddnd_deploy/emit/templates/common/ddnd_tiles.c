@@ -57,6 +57,15 @@ static void up2_taps(int32_t o, int32_t h, int32_t *i1, int32_t *i2)
     *i2 = *i1 + 1 < h ? *i1 + 1 : h - 1;
 }
 
+/* The two input rows output row o of a bilinear upsample by s reads (program.up_taps). */
+static void up_taps(int32_t o, int32_t h, int32_t s, int32_t *i1, int32_t *i2)
+{
+    int32_t c = 2 * o + 1 - s;
+    c = c < 0 ? 0 : (c > 2 * s * (h - 1) ? 2 * s * (h - 1) : c);
+    *i1 = c / (2 * s);
+    *i2 = *i1 + 1 < h ? *i1 + 1 : h - 1;
+}
+
 /* The geometry of tile number `index` (row bands inside channel chunks). */
 static void tile_geometry(const ddnd_layer_t *L, int32_t index, ddnd_tile_t *t)
 {
@@ -78,6 +87,11 @@ static void tile_geometry(const ddnd_layer_t *L, int32_t index, ddnd_tile_t *t)
             int32_t i1, i2;
             up2_taps(t->r0, op->h, &lo, &i2);
             up2_taps(t->r1 - 1, op->h, &i1, &i2);
+            rows = i2 + 1 - lo;
+        } else if (op->r_mode == DDND_R_UP) {
+            int32_t i1, i2;
+            up_taps(t->r0, op->h, op->stride, &lo, &i2);
+            up_taps(t->r1 - 1, op->h, op->stride, &i1, &i2);
             rows = i2 + 1 - lo;
         } else if (op->r_mode == DDND_R_CONV) {
             ddnd_band(t->r0, t->r1, op->stride, op->pad_t, op->keff, op->h, &lo, &rows, &pt, &pb);

@@ -206,6 +206,31 @@ void ddnd_upsample2x_table_rows(const void *x, const int64_t *table, int32_t in_
                                 int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
                                 int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype);
 
+/* Bilinear by integer factors sh, sw (half-pixel, edge clamped) of planes x h x w, ORT's float32
+ * emulated for power-of-two factors (one core: the tiled program splits
+ * ddnd_upsample_bilinear_rows over the cores by output rows). */
+void ddnd_upsample_bilinear(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
+                            int32_t exp, int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
+                            int32_t qmax, int32_t x_dtype, int32_t planes, int32_t h, int32_t w,
+                            void *y, int32_t y_dtype);
+/* The same with each input's float32 value (as an integer on one 2^exp grid) from a table. */
+void ddnd_upsample_bilinear_table(const void *x, const int64_t *table, int32_t in_min,
+                                  int32_t out_mant, int32_t exp, int32_t sh, int32_t sw,
+                                  int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                                  int32_t planes, int32_t h, int32_t w, void *y, int32_t y_dtype);
+/* Output rows oy0 .. oy1 of either, banded as ddnd_upsample2x_rows (program.up_band). */
+void ddnd_upsample_bilinear_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
+                                 int32_t exp, int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
+                                 int32_t qmax, int32_t x_dtype, int32_t planes, int32_t band_h,
+                                 int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
+                                 int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype);
+void ddnd_upsample_bilinear_table_rows(const void *x, const int64_t *table, int32_t in_min,
+                                       int32_t out_mant, int32_t exp, int32_t sh, int32_t sw,
+                                       int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                                       int32_t planes, int32_t band_h, int32_t w, int32_t row0,
+                                       int32_t h, int32_t oy0, int32_t oy1, int32_t y_row0,
+                                       int32_t y_rows, void *y, int32_t y_dtype);
+
 /* x as (outer, n_in, inner_bytes): y = rows [start, start + n_out) of each outer index. */
 void ddnd_slice(const void *x, int32_t outer, int32_t n_in, int32_t start, int32_t n_out,
                 int32_t inner_bytes, void *y, int32_t core, int32_t n_cores);
@@ -337,6 +362,27 @@ void ddnd_upsample2x_gap8_rows(const void *x, int32_t x_zp, const int32_t *table
                                int32_t band_h, int32_t w, int32_t row0, int32_t h, int32_t oy0,
                                int32_t oy1, int32_t y_row0, int32_t y_rows, void *y,
                                int32_t y_dtype);
+
+/* Bilinear by integer factors sh, sw: the exact weighted sum of four taps (weights
+ * ky kx / (4 sh sw)), one requantization by (multiplier, shift) = s_x / (4 sh sw s_y). */
+void ddnd_upsample_bilinear_gap8(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift,
+                                 int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin, int32_t qmax,
+                                 int32_t x_dtype, int32_t planes, int32_t h, int32_t w, void *y,
+                                 int32_t y_dtype, int32_t core, int32_t n_cores);
+/* The same with each input's value d from an int32 table (on its own scale, zero point 0). */
+void ddnd_upsample_bilinear_table_gap8(const void *x, const int32_t *table, int32_t in_min,
+                                       int32_t multiplier, int32_t shift, int32_t sh, int32_t sw,
+                                       int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                                       int32_t planes, int32_t h, int32_t w, void *y,
+                                       int32_t y_dtype, int32_t core, int32_t n_cores);
+/* Output rows oy0 .. oy1 of either (table NULL: d = x - x_zp), banded as ddnd_upsample2x_rows. */
+void ddnd_upsample_bilinear_gap8_rows(const void *x, int32_t x_zp, const int32_t *table,
+                                      int32_t in_min, int32_t multiplier, int32_t shift,
+                                      int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
+                                      int32_t qmax, int32_t x_dtype, int32_t planes,
+                                      int32_t band_h, int32_t w, int32_t row0, int32_t h,
+                                      int32_t oy0, int32_t oy1, int32_t y_row0, int32_t y_rows,
+                                      void *y, int32_t y_dtype);
 
 /* Integer LayerNorm over the last axis of (rows, c), 32-bit per element. */
 void ddnd_layernorm_gap8(const void *x, int32_t x_zp, const int32_t *gamma, const int32_t *beta,
