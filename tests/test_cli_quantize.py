@@ -137,5 +137,5 @@ def test_a_nearest_resize_is_refused_by_quantize_as_the_lowering_would(setup, cl
     res = cli_run("quantize", path, "--calib", calib)
     _assert_clean_failure(res, tmp, "node 'up_nearest' (Resize): nearest with coordinate_transformation_mode "
                                     "'half_pixel'")
-    assert "bilinear x2" in res.stderr and "asymmetric" in res.stderr and res.exit_code == 2
+    assert "bilinear (mode linear" in res.stderr and "asymmetric" in res.stderr and res.exit_code == 2
     assert not (tmp / "nearest.int8.onnx").exists()

@@ -211,7 +211,7 @@ def test_a_nearest_resize_in_a_qdq_model_is_refused_when_it_is_loaded(tmp_path):
     q8 = _quantized(tmp_path, n0 + nodes + n2, i0 + i2 + [sc], [1, 4, 2 * H, 2 * W])
     with pytest.raises(DDNDError, match=r"node 'near' \(Resize\): nearest with coordinate_transformation_mode "
                                         r"'half_pixel' .* is not supported .*; the integer lowering supports: "
-                                        r"Resize runs as bilinear x2"):
+                                        r"Resize runs as bilinear \(mode linear"):
         lower_qdq(q8)
 
 

@@ -90,8 +90,9 @@ REGISTRY: tuple[OnnxOp, ...] = (
     OnnxOp("Mul", "layer", "two activations (broadcast), or an activation and a constant",
            lowers_to=("mul",), handler="binary", tabulated=True),
     OnnxOp("Concat", "layer", "any axis, inputs of any scale", lowers_to=("concat",), handler="concat"),
-    OnnxOp("Resize", "layer", "bilinear x2 of H and W, half_pixel; nearest by integer factors, asymmetric, floor",
-           quant="input", lowers_to=("upsample2x", "upsample_nearest"), handler="resize"),
+    OnnxOp("Resize", "layer", "bilinear by integer factors of H and W (ort rounding: powers of two), half_pixel; "
+                              "nearest by integer factors, asymmetric, floor",
+           quant="input", lowers_to=("upsample2x", "upsample_bilinear", "upsample_nearest"), handler="resize"),
     OnnxOp("Pad", "layer", "reflect padding of H and W (zero pads fold into the next Conv)", quant="input",
            lowers_to=("pad_reflect",), handler="pad"),
     OnnxOp("AveragePool", "layer", "2-D, counting the padding", lowers_to=("avgpool",), handler="avgpool",

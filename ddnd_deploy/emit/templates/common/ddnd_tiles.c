@@ -88,13 +88,13 @@ static void tile_geometry(const ddnd_layer_t *L, int32_t index, ddnd_tile_t *t)
             up2_taps(t->r0, op->h, &lo, &i2);
             up2_taps(t->r1 - 1, op->h, &i1, &i2);
             rows = i2 + 1 - lo;
+        } else if (op->r_mode == DDND_R_CONV) {
+            ddnd_band(t->r0, t->r1, op->stride, op->pad_t, op->keff, op->h, &lo, &rows, &pt, &pb);
         } else if (op->r_mode == DDND_R_UP) {
             int32_t i1, i2;
             up_taps(t->r0, op->h, op->stride, &lo, &i2);
             up_taps(t->r1 - 1, op->h, op->stride, &i1, &i2);
             rows = i2 + 1 - lo;
-        } else if (op->r_mode == DDND_R_CONV) {
-            ddnd_band(t->r0, t->r1, op->stride, op->pad_t, op->keff, op->h, &lo, &rows, &pt, &pb);
         }
         t->in_r0[i] = lo;
         t->in_rows[i] = rows;

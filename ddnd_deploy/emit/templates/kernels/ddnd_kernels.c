@@ -1699,6 +1699,13 @@ void ddnd_upsample2x_table_gap8(const void *x, const int32_t *table, int32_t in_
                           planes, h, w, y, y_dtype, core, n_cores);
 }
 
+/* d of element i of x: x - x_zp, or table[x - in_min] (table not NULL). */
+DDND_BODY int32_t bilinear_d(const void *x, int32_t x_dtype, int32_t i, int32_t x_zp,
+                             const int32_t *table, int32_t in_min)
+{
+    return table != NULL ? table[ld(x, x_dtype, i) - in_min] : ld(x, x_dtype, i) - x_zp;
+}
+
 DDND_BODY void upsample_bilinear_gap8_body(const void *x, int32_t x_zp, const int32_t *table,
                                            int32_t in_min, const ddnd_rq_t *q, int32_t sh,
                                            int32_t sw, int32_t y_zp, int32_t qmin, int32_t qmax,
@@ -1707,57 +1714,51 @@ DDND_BODY void upsample_bilinear_gap8_body(const void *x, int32_t x_zp, const in
                                            int32_t oy1, int32_t y_row0, int32_t y_rows, void *y,
                                            int32_t y_dtype)
 {
-    /* acc = wy1 (wx1 d11 + wx2 d21) + wy2 (wx1 d12 + wx2 d22) (weights ky kx / (4 sh sw),
+    /* acc = sum of the four taps ky kx d (weights ky kx / (4 sh sw),
      * kernels.upsample_bilinear_gap8), d = x - x_zp or table[x - in_min]; y = requantize_gap8(acc)
-     * + y_zp. A row's taps from bilinear_taps_s; along the row the column taps step without a
-     * division: f = c - 2 sw x1 for the unclamped coordinate c = 2 ox + 1 - sw, f += 2 a column
-     * (f < 0: the left border, taps (0, 1) by (2 sw, 0); x1 >= w - 1: the right border, (w - 1,
-     * w - 1) by (sw, sw)). Overflow: |acc| <= 4 sh sw max|d|: 4 sh sw 2^16 (int16 x, sh sw <=
-     * 4096) or 2^30 (table, the lowering's bound): int32. */
-    const int32_t wo = sw * w, two = 2 * sw;
-    int32_t p, oy, ox, y1, y2, wy1, wy2;
+     * + y_zp. Regrouped as acc = wx1 v[x1] + wx2 v[x2] with v[i] = wy1 d(row1[i]) + wy2 d(row2[i])
+     * (the same integers), each input column's v made once per output row. A row's taps come
+     * from bilinear_taps_s; its columns in three runs (c = 2 ox + 1 - sw, bilinear_taps):
+     *   the left border, c < 0: the first sw / 2 outputs, taps (0, 1) weighted (2 sw, 0);
+     *   input column i = 0 .. w - 2: sw outputs, frac f = f0 + 2j (j = 0 .. sw - 1, f0 = 1 for
+     *     an even sw, 0 for an odd one), taps (i, i + 1) weighted (2 sw - f, f);
+     *   the right border, c >= 2 sw (w - 1): the last sw - sw / 2 outputs, (w - 1, w - 1)
+     *     weighted (sw, sw);
+     * on both borders acc = 2 sw v[edge]. Overflow: |v| <= 2 sh max|d|, |acc| <= 4 sh sw max|d|
+     * (both weights >= 0): 4 sh sw 2^16 (int16 x, sh sw <= 4096) or 2^30 (table, the lowering's
+     * bound): int32. The constants of the requantization in a local copy (the int8 stores may
+     * alias *q: kept in registers). */
+    const ddnd_rq_t rq = *q;
+    const int32_t wo = sw * w, two = 2 * sw, nl = sw / 2, f0 = 1 - (sw & 1);
+    int32_t p, oy, i, j, y1, y2, wy1, wy2;
     for (p = 0; p < planes; ++p) {
         const int32_t base = p * band_h * w;
         const int32_t obase = p * y_rows * wo;
         for (oy = oy0; oy < oy1; ++oy) {
-            int32_t r1, r2, x1 = 0, f = 1 - sw;
+            int32_t r1, r2, ox = obase + (oy - y_row0) * wo, va, vb = 0, e;
             bilinear_taps_s(oy, h, sh, &y1, &y2, &wy1, &wy2);
             r1 = base + (y1 - row0) * w;
             r2 = base + (y2 - row0) * w;
-            for (ox = 0; ox < wo; ++ox) {
-                int32_t d11, d21, d12, d22, acc, x2, wx1, wx2;
-                if (f >= two) {
-                    f -= two;
-                    ++x1;
+            va = wy1 * bilinear_d(x, x_dtype, r1, x_zp, table, in_min) +
+                 wy2 * bilinear_d(x, x_dtype, r2, x_zp, table, in_min);
+            e = ddnd_rq_apply_gap8(&rq, two * va, y_zp, qmin, qmax);
+            for (j = 0; j < nl; ++j) {
+                st(y, y_dtype, ox++, e);
+            }
+            for (i = 0; i + 1 < w; ++i) {
+                int32_t f = f0;
+                vb = wy1 * bilinear_d(x, x_dtype, r1 + i + 1, x_zp, table, in_min) +
+                     wy2 * bilinear_d(x, x_dtype, r2 + i + 1, x_zp, table, in_min);
+                for (j = 0; j < sw; ++j) {
+                    st(y, y_dtype, ox++,
+                       ddnd_rq_apply_gap8(&rq, (two - f) * va + f * vb, y_zp, qmin, qmax));
+                    f += 2;
                 }
-                if (x1 >= w - 1) {
-                    x2 = w - 1;
-                    wx1 = sw;
-                    wx2 = sw;
-                } else if (f < 0) {
-                    x2 = 1;
-                    wx1 = two;
-                    wx2 = 0;
-                } else {
-                    x2 = x1 + 1;
-                    wx1 = two - f;
-                    wx2 = f;
-                }
-                f += 2;
-                if (table != NULL) {
-                    d11 = table[ld(x, x_dtype, r1 + x1) - in_min];
-                    d21 = table[ld(x, x_dtype, r1 + x2) - in_min];
-                    d12 = table[ld(x, x_dtype, r2 + x1) - in_min];
-                    d22 = table[ld(x, x_dtype, r2 + x2) - in_min];
-                } else {
-                    d11 = ld(x, x_dtype, r1 + x1) - x_zp;
-                    d21 = ld(x, x_dtype, r1 + x2) - x_zp;
-                    d12 = ld(x, x_dtype, r2 + x1) - x_zp;
-                    d22 = ld(x, x_dtype, r2 + x2) - x_zp;
-                }
-                acc = wy1 * (wx1 * d11 + wx2 * d21) + wy2 * (wx1 * d12 + wx2 * d22);
-                st(y, y_dtype, obase + (oy - y_row0) * wo + ox,
-                   ddnd_rq_apply_gap8(q, acc, y_zp, qmin, qmax));
+                va = vb;
+            }
+            e = ddnd_rq_apply_gap8(&rq, two * va, y_zp, qmin, qmax);
+            for (j = nl; j < sw; ++j) {
+                st(y, y_dtype, ox++, e);
             }
         }
     }
@@ -1772,8 +1773,12 @@ void ddnd_upsample_bilinear_gap8_rows(const void *x, int32_t x_zp, const int32_t
                                       void *y, int32_t y_dtype)
 {
     const ddnd_rq_t q = ddnd_rq_make(multiplier, shift);
-    if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8) {
-        upsample_bilinear_gap8_body(x, x_zp, table, in_min, &q, sh, sw, y_zp, qmin, qmax,
+    if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && table == NULL) {
+        upsample_bilinear_gap8_body(x, x_zp, NULL, 0, &q, sh, sw, y_zp, qmin, qmax, DDND_INT8,
+                                    planes, band_h, w, row0, h, oy0, oy1, y_row0, y_rows, y,
+                                    DDND_INT8);
+    } else if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8) {
+        upsample_bilinear_gap8_body(x, 0, table, in_min, &q, sh, sw, y_zp, qmin, qmax,
                                     DDND_INT8, planes, band_h, w, row0, h, oy0, oy1, y_row0,
                                     y_rows, y, DDND_INT8);
     } else {
