@@ -22,6 +22,7 @@ from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.fixedpoint import float32_parts, quantize_multiplier
 from ddnd_deploy.intops.oracle import run_oracle
 from ddnd_deploy.quant.lower import lower_qdq
+from ddnd_deploy.targets.profile import load_target
 from tests.bad_input_helpers import one_line
 from tests.test_networks import emit_and_verify
 from tests.test_onnx_registry import _conv_then, _frames, _qdq, _quantize_refused
@@ -241,8 +242,9 @@ def test_a_hand_written_resize_by_3_budgets_as_upsample_bilinear(tmp_path, cli_r
     assert res.exit_code == 0, res.output
     layers = json.loads(res.stdout)["layers"]
     up = [r for r in layers if r["op"] == "upsample_bilinear"]
-    # priced at the profile's elements per cycle: 720 outputs / 0.2
-    assert len(up) == 1 and up[0]["cycles"]["compute"] == 3600, layers
+    # priced at the profile's elements per cycle of upsample_bilinear: 720 outputs
+    eps = load_target("gap8").elems_per_cycle("upsample_bilinear")
+    assert len(up) == 1 and abs(up[0]["cycles"]["compute"] - 720 / eps) <= 1, layers
 
 
 # ---- a tiny network through the chain (bench/bilinear.py) ---------------------------------------------

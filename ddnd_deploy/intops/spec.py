@@ -213,6 +213,10 @@ class OpSpec:
     # what the lowering supports of the ONNX ops that become this op: ONNX op -> (check of a node
     # view returning what is wrong or None, what is supported); ir/lowerable.py applies them
     onnx_rules: dict = {}
+    # the checks of this form's kernels that the other rounding does not make: ONNX op -> check of
+    # a node view returning what is wrong or None (ir/lowerable.py applies them where the rounding
+    # is known: ``quantize --rounding``, ``lower_qdq``)
+    rounding_rules: dict = {}
 
     @property
     def throughput(self) -> tuple[str, str]:

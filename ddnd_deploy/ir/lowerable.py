@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from ddnd_deploy.errors import DDNDError
-from ddnd_deploy.intops.registry import SPECS
+from ddnd_deploy.intops.registry import FORMS, SPECS
 from ddnd_deploy.ir.registry import check_attrs
 
 
@@ -48,6 +48,11 @@ class OpView:
 # the integer op specs that own them (intops/ops/, ``OpSpec.onnx_rules``)
 RULES: dict[str, tuple[Callable[[OpView], str | None], str]] = {
     onnx: rule for spec in SPECS.values() for onnx, rule in spec.onnx_rules.items()}
+# rounding -> ONNX op -> the checks of one rounding's kernels (``OpSpec.rounding_rules``: what
+# the ort form of bilinear Resize refuses), applied where the view's rounding is known
+ROUNDING_RULES: dict[str, dict[str, Callable[[OpView], str | None]]] = {
+    rounding: {onnx: rule for spec in specs.values() for onnx, rule in spec.rounding_rules.items()}
+    for rounding, specs in FORMS.items()}
 
 
 def check_op(v: OpView) -> None:
@@ -60,5 +65,7 @@ def check_op(v: OpView) -> None:
     if rule is None:
         return
     problem = rule[0](v)
+    if not problem and v.rounding is not None and v.op in ROUNDING_RULES[v.rounding]:
+        problem = ROUNDING_RULES[v.rounding][v.op](v)
     if problem:
         raise DDNDError(f"node {v.name!r} ({v.op}): {problem}; the integer lowering supports: {rule[1]}")

@@ -285,7 +285,8 @@ class UpsampleBilinear(Upsample2x):
              ("int8", (5, 2), (1, 1, 1, 2), False), ("int8", (3, 1), (1, 3, 4, 5), True),
              ("int8", (4, 4), (1, 1, 2, 3), True))
 
-    def scale_problem(self, sh: int, sw: int) -> str | None:
+    @staticmethod
+    def scale_problem(sh: int, sw: int) -> str | None:
         """What this form's kernel cannot take of the factors (None: any integer factors)."""
         return None
 
@@ -364,7 +365,8 @@ class UpsampleBilinearOrt(UpsampleBilinear):
 
     rounding = "ort"
 
-    def scale_problem(self, sh: int, sw: int) -> str | None:
+    @staticmethod
+    def scale_problem(sh: int, sw: int) -> str | None:
         """ORT's float32 weights are exact (dyadic) only at power-of-two factors."""
         if (sh * sw) & (sh * sw - 1):
             return (f"scale {sh}x{sw}: in the ort rounding a bilinear Resize takes power-of-two scales; "
@@ -927,16 +929,19 @@ def _resize(v) -> str | None:
         return f"mode {mode!r} is not supported"
     if ctm not in ("half_pixel", "pytorch_half_pixel"):
         return f"coordinate_transformation_mode {ctm!r} is not supported (align_corners=False gives half_pixel)"
-    if x is not None and y is not None:
-        factors = resize_factors(x, y)
-        if factors is None:
-            return f"resizes {tuple(x)} to {tuple(y)}, not by integer factors of H and W"
-        if v.rounding is not None and factors != (2, 2):   # what the rounding's kernel takes
-            from ddnd_deploy.intops.registry import spec_of
-            return spec_of("upsample_bilinear", rounding=v.rounding).scale_problem(*factors)
+    if x is not None and y is not None and resize_factors(x, y) is None:
+        return f"resizes {tuple(x)} to {tuple(y)}, not by integer factors of H and W"
     return None
 
 
+def _resize_ort(v) -> str | None:
+    """The ort form's factors of a bilinear Resize (after ``_resize``): powers of two."""
+    x, y = v.in_shapes[0], v.out_shapes[0]
+    factors = resize_factors(x, y) if v.attr("mode", "nearest") == "linear" else None
+    return None if factors is None else UpsampleBilinearOrt.scale_problem(*factors)
+
+
+UpsampleBilinearOrt.rounding_rules = {"Resize": _resize_ort}
 Upsample2x.onnx_rules = {
     "Resize": (_resize, "Resize runs as bilinear (mode linear, half_pixel coordinates) by integer factors of H "
                         "and W (powers of two in the ort rounding) or nearest by integer factors (asymmetric "

@@ -710,113 +710,6 @@ void ddnd_upsample2x_table_rows(const void *x, const int64_t *table, int32_t in_
     }
 }
 
-/* ORT's half-pixel taps of output index o (of s n) and their weights in 1/(2s): c = 2o + 1 - s
- * clamped to [0, 2s (n - 1)]; i1 = c / 2s, i2 = min(i1 + 1, n - 1); w1 = 2s - frac, w2 = frac,
- * or s and s when i1 == i2 (kernels.bilinear_taps). */
-static void bilinear_taps_s(int32_t o, int32_t n, int32_t s, int32_t *i1, int32_t *i2,
-                            int32_t *w1, int32_t *w2)
-{
-    const int32_t top = 2 * s * (n - 1);
-    int32_t c = 2 * o + 1 - s;
-    c = c < 0 ? 0 : (c > top ? top : c);
-    *i1 = c / (2 * s);
-    *i2 = *i1 + 1 < n ? *i1 + 1 : n - 1;
-    if (*i1 == *i2) {
-        *w1 = s;
-        *w2 = s;
-    } else {
-        *w2 = c - 2 * s * *i1;
-        *w1 = 2 * s - *w2;
-    }
-}
-
-/* ORT's float32 DQ -> Resize -> Q at power-of-two factors emulated (kernels.upsample_bilinear):
- * ddnd_upsample2x_rows with weights k / (4 sh sw) and A from x (table NULL: A =
- * round_sig24(d in_mant)) or from the int64 table (read by memcpy: an L1 buffer at any 4-byte
- * boundary). Overflow: |A| < 2^40, |k A| <= 4 sh sw 2^40, sums < 4 sh sw 2^42 (sh sw <= 4096,
- * the lowering's bound): int64. */
-static void upsample_bilinear_ort(const void *x, int32_t x_zp, const int64_t *table,
-                                  int32_t in_min, int32_t in_mant, int32_t out_mant, int32_t exp,
-                                  int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
-                                  int32_t qmax, int32_t x_dtype, int32_t planes, int32_t band_h,
-                                  int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
-                                  int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype)
-{
-    const int32_t wo = sw * w;
-    int32_t p, oy, ox, y1, y2, wy1, wy2, x1, x2, wx1, wx2;
-    for (p = 0; p < planes; ++p) {
-        const int64_t base = (int64_t)p * band_h * w;
-        const int64_t obase = (int64_t)p * y_rows * wo;
-        for (oy = oy0; oy < oy1; ++oy) {
-            bilinear_taps_s(oy, h, sh, &y1, &y2, &wy1, &wy2);
-            y1 -= row0;
-            y2 -= row0;
-            for (ox = 0; ox < wo; ++ox) {
-                int64_t a[4], v;
-                const int64_t at[4] = {base + (int64_t)y1 * w, base + (int64_t)y1 * w,
-                                       base + (int64_t)y2 * w, base + (int64_t)y2 * w};
-                int32_t k;
-                bilinear_taps_s(ox, w, sw, &x1, &x2, &wx1, &wx2);
-                for (k = 0; k < 4; ++k) {
-                    const int32_t q = ld(x, x_dtype, at[k] + ((k & 1) ? x2 : x1));
-                    if (table != NULL) {
-                        memcpy(&a[k], table + (q - in_min), sizeof a[k]);
-                    } else {
-                        a[k] = ddnd_round_sig24((int64_t)(q - x_zp) * in_mant);
-                    }
-                }
-                v = ddnd_round_sig24(ddnd_round_sig24((int64_t)(wy1 * wx1) * a[0]) +
-                                     ddnd_round_sig24((int64_t)(wy1 * wx2) * a[1]));
-                v = ddnd_round_sig24(v + ddnd_round_sig24((int64_t)(wy2 * wx1) * a[2]));
-                v = ddnd_round_sig24(v + ddnd_round_sig24((int64_t)(wy2 * wx2) * a[3]));
-                st(y, y_dtype, obase + (int64_t)(oy - y_row0) * wo + ox,
-                   ddnd_sat(ddnd_f32_div_rint(v, out_mant, exp) + y_zp, qmin, qmax));
-            }
-        }
-    }
-}
-
-void ddnd_upsample_bilinear(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
-                            int32_t exp, int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
-                            int32_t qmax, int32_t x_dtype, int32_t planes, int32_t h, int32_t w,
-                            void *y, int32_t y_dtype)
-{
-    upsample_bilinear_ort(x, x_zp, NULL, 0, in_mant, out_mant, exp, sh, sw, y_zp, qmin, qmax,
-                          x_dtype, planes, h, w, 0, h, 0, sh * h, 0, sh * h, y, y_dtype);
-}
-
-void ddnd_upsample_bilinear_table(const void *x, const int64_t *table, int32_t in_min,
-                                  int32_t out_mant, int32_t exp, int32_t sh, int32_t sw,
-                                  int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
-                                  int32_t planes, int32_t h, int32_t w, void *y, int32_t y_dtype)
-{
-    upsample_bilinear_ort(x, 0, table, in_min, 0, out_mant, exp, sh, sw, y_zp, qmin, qmax,
-                          x_dtype, planes, h, w, 0, h, 0, sh * h, 0, sh * h, y, y_dtype);
-}
-
-void ddnd_upsample_bilinear_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
-                                 int32_t exp, int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
-                                 int32_t qmax, int32_t x_dtype, int32_t planes, int32_t band_h,
-                                 int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
-                                 int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype)
-{
-    upsample_bilinear_ort(x, x_zp, NULL, 0, in_mant, out_mant, exp, sh, sw, y_zp, qmin, qmax,
-                          x_dtype, planes, band_h, w, row0, h, oy0, oy1, y_row0, y_rows, y,
-                          y_dtype);
-}
-
-void ddnd_upsample_bilinear_table_rows(const void *x, const int64_t *table, int32_t in_min,
-                                       int32_t out_mant, int32_t exp, int32_t sh, int32_t sw,
-                                       int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
-                                       int32_t planes, int32_t band_h, int32_t w, int32_t row0,
-                                       int32_t h, int32_t oy0, int32_t oy1, int32_t y_row0,
-                                       int32_t y_rows, void *y, int32_t y_dtype)
-{
-    upsample_bilinear_ort(x, 0, table, in_min, 0, out_mant, exp, sh, sw, y_zp, qmin, qmax,
-                          x_dtype, planes, band_h, w, row0, h, oy0, oy1, y_row0, y_rows, y,
-                          y_dtype);
-}
-
 /* i reflected into 0 .. n - 1 (one reflection, as ONNX's reflect pad of at most n - 1). */
 DDND_BODY int32_t reflect(int32_t i, int32_t n)
 {
@@ -1699,135 +1592,6 @@ void ddnd_upsample2x_table_gap8(const void *x, const int32_t *table, int32_t in_
                           planes, h, w, y, y_dtype, core, n_cores);
 }
 
-/* d of element i of x: x - x_zp, or table[x - in_min] (table not NULL). */
-DDND_BODY int32_t bilinear_d(const void *x, int32_t x_dtype, int32_t i, int32_t x_zp,
-                             const int32_t *table, int32_t in_min)
-{
-    return table != NULL ? table[ld(x, x_dtype, i) - in_min] : ld(x, x_dtype, i) - x_zp;
-}
-
-DDND_BODY void upsample_bilinear_gap8_body(const void *x, int32_t x_zp, const int32_t *table,
-                                           int32_t in_min, const ddnd_rq_t *q, int32_t sh,
-                                           int32_t sw, int32_t y_zp, int32_t qmin, int32_t qmax,
-                                           int32_t x_dtype, int32_t planes, int32_t band_h,
-                                           int32_t w, int32_t row0, int32_t h, int32_t oy0,
-                                           int32_t oy1, int32_t y_row0, int32_t y_rows, void *y,
-                                           int32_t y_dtype)
-{
-    /* acc = sum of the four taps ky kx d (weights ky kx / (4 sh sw),
-     * kernels.upsample_bilinear_gap8), d = x - x_zp or table[x - in_min]; y = requantize_gap8(acc)
-     * + y_zp. Regrouped as acc = wx1 v[x1] + wx2 v[x2] with v[i] = wy1 d(row1[i]) + wy2 d(row2[i])
-     * (the same integers), each input column's v made once per output row. A row's taps come
-     * from bilinear_taps_s; its columns in three runs (c = 2 ox + 1 - sw, bilinear_taps):
-     *   the left border, c < 0: the first sw / 2 outputs, taps (0, 1) weighted (2 sw, 0);
-     *   input column i = 0 .. w - 2: sw outputs, frac f = f0 + 2j (j = 0 .. sw - 1, f0 = 1 for
-     *     an even sw, 0 for an odd one), taps (i, i + 1) weighted (2 sw - f, f);
-     *   the right border, c >= 2 sw (w - 1): the last sw - sw / 2 outputs, (w - 1, w - 1)
-     *     weighted (sw, sw);
-     * on both borders acc = 2 sw v[edge]. Overflow: |v| <= 2 sh max|d|, |acc| <= 4 sh sw max|d|
-     * (both weights >= 0): 4 sh sw 2^16 (int16 x, sh sw <= 4096) or 2^30 (table, the lowering's
-     * bound): int32. The constants of the requantization in a local copy (the int8 stores may
-     * alias *q: kept in registers). */
-    const ddnd_rq_t rq = *q;
-    const int32_t wo = sw * w, two = 2 * sw, nl = sw / 2, f0 = 1 - (sw & 1);
-    int32_t p, oy, i, j, y1, y2, wy1, wy2;
-    for (p = 0; p < planes; ++p) {
-        const int32_t base = p * band_h * w;
-        const int32_t obase = p * y_rows * wo;
-        for (oy = oy0; oy < oy1; ++oy) {
-            int32_t r1, r2, ox = obase + (oy - y_row0) * wo, va, vb = 0, e;
-            bilinear_taps_s(oy, h, sh, &y1, &y2, &wy1, &wy2);
-            r1 = base + (y1 - row0) * w;
-            r2 = base + (y2 - row0) * w;
-            va = wy1 * bilinear_d(x, x_dtype, r1, x_zp, table, in_min) +
-                 wy2 * bilinear_d(x, x_dtype, r2, x_zp, table, in_min);
-            e = ddnd_rq_apply_gap8(&rq, two * va, y_zp, qmin, qmax);
-            for (j = 0; j < nl; ++j) {
-                st(y, y_dtype, ox++, e);
-            }
-            for (i = 0; i + 1 < w; ++i) {
-                int32_t f = f0;
-                vb = wy1 * bilinear_d(x, x_dtype, r1 + i + 1, x_zp, table, in_min) +
-                     wy2 * bilinear_d(x, x_dtype, r2 + i + 1, x_zp, table, in_min);
-                for (j = 0; j < sw; ++j) {
-                    st(y, y_dtype, ox++,
-                       ddnd_rq_apply_gap8(&rq, (two - f) * va + f * vb, y_zp, qmin, qmax));
-                    f += 2;
-                }
-                va = vb;
-            }
-            e = ddnd_rq_apply_gap8(&rq, two * va, y_zp, qmin, qmax);
-            for (j = nl; j < sw; ++j) {
-                st(y, y_dtype, ox++, e);
-            }
-        }
-    }
-}
-
-void ddnd_upsample_bilinear_gap8_rows(const void *x, int32_t x_zp, const int32_t *table,
-                                      int32_t in_min, int32_t multiplier, int32_t shift,
-                                      int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
-                                      int32_t qmax, int32_t x_dtype, int32_t planes,
-                                      int32_t band_h, int32_t w, int32_t row0, int32_t h,
-                                      int32_t oy0, int32_t oy1, int32_t y_row0, int32_t y_rows,
-                                      void *y, int32_t y_dtype)
-{
-    const ddnd_rq_t q = ddnd_rq_make(multiplier, shift);
-    if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && table == NULL) {
-        upsample_bilinear_gap8_body(x, x_zp, NULL, 0, &q, sh, sw, y_zp, qmin, qmax, DDND_INT8,
-                                    planes, band_h, w, row0, h, oy0, oy1, y_row0, y_rows, y,
-                                    DDND_INT8);
-    } else if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8) {
-        upsample_bilinear_gap8_body(x, 0, table, in_min, &q, sh, sw, y_zp, qmin, qmax,
-                                    DDND_INT8, planes, band_h, w, row0, h, oy0, oy1, y_row0,
-                                    y_rows, y, DDND_INT8);
-    } else {
-        upsample_bilinear_gap8_body(x, x_zp, table, in_min, &q, sh, sw, y_zp, qmin, qmax,
-                                    x_dtype, planes, band_h, w, row0, h, oy0, oy1, y_row0,
-                                    y_rows, y, y_dtype);
-    }
-}
-
-/* The whole-tensor gap8 bilinear by (sh, sw): core's share is a run of (plane, output row) pairs. */
-static void upsample_bilinear_gap8_share(const void *x, int32_t x_zp, const int32_t *table,
-                                         int32_t in_min, int32_t multiplier, int32_t shift,
-                                         int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
-                                         int32_t qmax, int32_t x_dtype, int32_t planes,
-                                         int32_t h, int32_t w, void *y, int32_t y_dtype,
-                                         int32_t core, int32_t n_cores)
-{
-    const int32_t n = sh * h;
-    int32_t u, e;
-    ddnd_share(planes * n, 1, core, n_cores, &u, &e);
-    while (u < e) {
-        const int32_t pl = u / n, a = u - pl * n, b = e - pl * n < n ? e - pl * n : n;
-        ddnd_upsample_bilinear_gap8_rows(
-            (const uint8_t *)x + (int64_t)pl * h * w * dtype_bytes(x_dtype), x_zp, table, in_min,
-            multiplier, shift, sh, sw, y_zp, qmin, qmax, x_dtype, 1, h, w, 0, h, a, b, 0, n,
-            (uint8_t *)y + (int64_t)pl * n * sw * w * dtype_bytes(y_dtype), y_dtype);
-        u += b - a;
-    }
-}
-
-void ddnd_upsample_bilinear_gap8(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift,
-                                 int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin, int32_t qmax,
-                                 int32_t x_dtype, int32_t planes, int32_t h, int32_t w, void *y,
-                                 int32_t y_dtype, int32_t core, int32_t n_cores)
-{
-    upsample_bilinear_gap8_share(x, x_zp, NULL, 0, multiplier, shift, sh, sw, y_zp, qmin, qmax,
-                                 x_dtype, planes, h, w, y, y_dtype, core, n_cores);
-}
-
-void ddnd_upsample_bilinear_table_gap8(const void *x, const int32_t *table, int32_t in_min,
-                                       int32_t multiplier, int32_t shift, int32_t sh, int32_t sw,
-                                       int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
-                                       int32_t planes, int32_t h, int32_t w, void *y,
-                                       int32_t y_dtype, int32_t core, int32_t n_cores)
-{
-    upsample_bilinear_gap8_share(x, 0, table, in_min, multiplier, shift, sh, sw, y_zp, qmin,
-                                 qmax, x_dtype, planes, h, w, y, y_dtype, core, n_cores);
-}
-
 /* sum x and sum x^2 of an int8 row of c bytes, c a multiple of 4 and the row 4-byte aligned
  * (four bytes a step by the GAP8's dot product); |sum x^2| <= c 2^14. */
 static inline void ddnd_sum_sq_s8(const int8_t *xr, int32_t c, int32_t *sum, int32_t *sum_sq)
@@ -2047,4 +1811,284 @@ void ddnd_l2norm_gap8(const void *x, int32_t x_zp, int64_t eps_q, int32_t multip
                ddnd_rq_apply_gap8(&q, ld(x, x_dtype, base + i) - x_zp, y_zp, qmin, qmax));
         }
     }
+}
+
+/* ---- bilinear by integer factors other than 2 (upsample_bilinear; x2: the upsample2x kernels
+ * above): ORT's float32 at power-of-two factors, then the gap8 sum ---------------------------- */
+
+/* ORT's half-pixel taps of output index o (of s n) and their weights in 1/(2s): c = 2o + 1 - s
+ * clamped to [0, 2s (n - 1)]; i1 = c / 2s, i2 = min(i1 + 1, n - 1); w1 = 2s - frac, w2 = frac,
+ * or s and s when i1 == i2 (kernels.bilinear_taps). */
+static void bilinear_taps_s(int32_t o, int32_t n, int32_t s, int32_t *i1, int32_t *i2,
+                            int32_t *w1, int32_t *w2)
+{
+    const int32_t top = 2 * s * (n - 1);
+    int32_t c = 2 * o + 1 - s;
+    c = c < 0 ? 0 : (c > top ? top : c);
+    *i1 = c / (2 * s);
+    *i2 = *i1 + 1 < n ? *i1 + 1 : n - 1;
+    if (*i1 == *i2) {
+        *w1 = s;
+        *w2 = s;
+    } else {
+        *w2 = c - 2 * s * *i1;
+        *w1 = 2 * s - *w2;
+    }
+}
+
+/* ORT's float32 DQ -> Resize -> Q at power-of-two factors emulated (kernels.upsample_bilinear):
+ * ddnd_upsample2x_rows with weights k / (4 sh sw) and A from x (table NULL: A =
+ * round_sig24(d in_mant)) or from the int64 table (read by memcpy: an L1 buffer at any 4-byte
+ * boundary). Overflow: |A| < 2^40, |k A| <= 4 sh sw 2^40, sums < 4 sh sw 2^42 (sh sw <= 4096,
+ * the lowering's bound): int64. */
+static void upsample_bilinear_ort(const void *x, int32_t x_zp, const int64_t *table,
+                                  int32_t in_min, int32_t in_mant, int32_t out_mant, int32_t exp,
+                                  int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
+                                  int32_t qmax, int32_t x_dtype, int32_t planes, int32_t band_h,
+                                  int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
+                                  int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype)
+{
+    const int32_t wo = sw * w;
+    int32_t p, oy, ox, y1, y2, wy1, wy2, x1, x2, wx1, wx2;
+    for (p = 0; p < planes; ++p) {
+        const int64_t base = (int64_t)p * band_h * w;
+        const int64_t obase = (int64_t)p * y_rows * wo;
+        for (oy = oy0; oy < oy1; ++oy) {
+            bilinear_taps_s(oy, h, sh, &y1, &y2, &wy1, &wy2);
+            y1 -= row0;
+            y2 -= row0;
+            for (ox = 0; ox < wo; ++ox) {
+                int64_t a[4], v;
+                const int64_t at[4] = {base + (int64_t)y1 * w, base + (int64_t)y1 * w,
+                                       base + (int64_t)y2 * w, base + (int64_t)y2 * w};
+                int32_t k;
+                bilinear_taps_s(ox, w, sw, &x1, &x2, &wx1, &wx2);
+                for (k = 0; k < 4; ++k) {
+                    const int32_t q = ld(x, x_dtype, at[k] + ((k & 1) ? x2 : x1));
+                    if (table != NULL) {
+                        memcpy(&a[k], table + (q - in_min), sizeof a[k]);
+                    } else {
+                        a[k] = ddnd_round_sig24((int64_t)(q - x_zp) * in_mant);
+                    }
+                }
+                v = ddnd_round_sig24(ddnd_round_sig24((int64_t)(wy1 * wx1) * a[0]) +
+                                     ddnd_round_sig24((int64_t)(wy1 * wx2) * a[1]));
+                v = ddnd_round_sig24(v + ddnd_round_sig24((int64_t)(wy2 * wx1) * a[2]));
+                v = ddnd_round_sig24(v + ddnd_round_sig24((int64_t)(wy2 * wx2) * a[3]));
+                st(y, y_dtype, obase + (int64_t)(oy - y_row0) * wo + ox,
+                   ddnd_sat(ddnd_f32_div_rint(v, out_mant, exp) + y_zp, qmin, qmax));
+            }
+        }
+    }
+}
+
+void ddnd_upsample_bilinear(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
+                            int32_t exp, int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
+                            int32_t qmax, int32_t x_dtype, int32_t planes, int32_t h, int32_t w,
+                            void *y, int32_t y_dtype)
+{
+    upsample_bilinear_ort(x, x_zp, NULL, 0, in_mant, out_mant, exp, sh, sw, y_zp, qmin, qmax,
+                          x_dtype, planes, h, w, 0, h, 0, sh * h, 0, sh * h, y, y_dtype);
+}
+
+void ddnd_upsample_bilinear_table(const void *x, const int64_t *table, int32_t in_min,
+                                  int32_t out_mant, int32_t exp, int32_t sh, int32_t sw,
+                                  int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                                  int32_t planes, int32_t h, int32_t w, void *y, int32_t y_dtype)
+{
+    upsample_bilinear_ort(x, 0, table, in_min, 0, out_mant, exp, sh, sw, y_zp, qmin, qmax,
+                          x_dtype, planes, h, w, 0, h, 0, sh * h, 0, sh * h, y, y_dtype);
+}
+
+void ddnd_upsample_bilinear_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
+                                 int32_t exp, int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
+                                 int32_t qmax, int32_t x_dtype, int32_t planes, int32_t band_h,
+                                 int32_t w, int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
+                                 int32_t y_row0, int32_t y_rows, void *y, int32_t y_dtype)
+{
+    upsample_bilinear_ort(x, x_zp, NULL, 0, in_mant, out_mant, exp, sh, sw, y_zp, qmin, qmax,
+                          x_dtype, planes, band_h, w, row0, h, oy0, oy1, y_row0, y_rows, y,
+                          y_dtype);
+}
+
+void ddnd_upsample_bilinear_table_rows(const void *x, const int64_t *table, int32_t in_min,
+                                       int32_t out_mant, int32_t exp, int32_t sh, int32_t sw,
+                                       int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                                       int32_t planes, int32_t band_h, int32_t w, int32_t row0,
+                                       int32_t h, int32_t oy0, int32_t oy1, int32_t y_row0,
+                                       int32_t y_rows, void *y, int32_t y_dtype)
+{
+    upsample_bilinear_ort(x, 0, table, in_min, 0, out_mant, exp, sh, sw, y_zp, qmin, qmax,
+                          x_dtype, planes, band_h, w, row0, h, oy0, oy1, y_row0, y_rows, y,
+                          y_dtype);
+}
+
+/* d of element i of x: x - x_zp, or table[x - in_min] (table not NULL). */
+DDND_BODY int32_t bilinear_d(const void *x, int32_t x_dtype, int32_t i, int32_t x_zp,
+                             const int32_t *table, int32_t in_min)
+{
+    return table != NULL ? table[ld(x, x_dtype, i) - in_min] : ld(x, x_dtype, i) - x_zp;
+}
+
+DDND_BODY void upsample_bilinear_gap8_body(const void *x, int32_t x_zp, const int32_t *table,
+                                           int32_t in_min, const ddnd_rq_t *q, int32_t sh,
+                                           int32_t sw, int32_t y_zp, int32_t qmin, int32_t qmax,
+                                           int32_t x_dtype, int32_t planes, int32_t band_h,
+                                           int32_t w, int32_t row0, int32_t h, int32_t oy0,
+                                           int32_t oy1, int32_t y_row0, int32_t y_rows, void *y,
+                                           int32_t y_dtype)
+{
+    /* acc = sum of the four taps ky kx d (weights ky kx / (4 sh sw),
+     * kernels.upsample_bilinear_gap8), d = x - x_zp or table[x - in_min]; y = requantize_gap8(acc)
+     * + y_zp. Regrouped as acc = wx1 v[x1] + wx2 v[x2] with v[i] = wy1 d(row1[i]) + wy2 d(row2[i])
+     * (the same integers), each input column's v made once per output row. A row's taps come
+     * from bilinear_taps_s; its columns in three runs (c = 2 ox + 1 - sw, bilinear_taps):
+     *   the left border, c < 0: the first sw / 2 outputs, taps (0, 1) weighted (2 sw, 0);
+     *   input column i = 0 .. w - 2: sw outputs, frac f = f0 + 2j (j = 0 .. sw - 1, f0 = 1 for
+     *     an even sw, 0 for an odd one), taps (i, i + 1) weighted (2 sw - f, f);
+     *   the right border, c >= 2 sw (w - 1): the last sw - sw / 2 outputs, (w - 1, w - 1)
+     *     weighted (sw, sw);
+     * on both borders acc = 2 sw v[edge]. Overflow: |v| <= 2 sh max|d|, |acc| <= 4 sh sw max|d|
+     * (both weights >= 0): 4 sh sw 2^16 (int16 x, sh sw <= 4096) or 2^30 (table, the lowering's
+     * bound): int32. The constants of the requantization in a local copy (the int8 stores may
+     * alias *q: kept in registers). */
+    const ddnd_rq_t rq = *q;
+    const int32_t wo = sw * w, two = 2 * sw, nl = sw / 2, f0 = 1 - (sw & 1);
+    int32_t p, oy, i, j, y1, y2, wy1, wy2;
+    for (p = 0; p < planes; ++p) {
+        const int32_t base = p * band_h * w;
+        const int32_t obase = p * y_rows * wo;
+        for (oy = oy0; oy < oy1; ++oy) {
+            int32_t r1, r2, ox = obase + (oy - y_row0) * wo, va, vb = 0, e;
+            bilinear_taps_s(oy, h, sh, &y1, &y2, &wy1, &wy2);
+            r1 = base + (y1 - row0) * w;
+            r2 = base + (y2 - row0) * w;
+            va = wy1 * bilinear_d(x, x_dtype, r1, x_zp, table, in_min) +
+                 wy2 * bilinear_d(x, x_dtype, r2, x_zp, table, in_min);
+            e = ddnd_rq_apply_gap8(&rq, two * va, y_zp, qmin, qmax);
+            for (j = 0; j < nl; ++j) {
+                st(y, y_dtype, ox++, e);
+            }
+            for (i = 0; i + 1 < w; ++i) {
+                int32_t f = f0;
+                vb = wy1 * bilinear_d(x, x_dtype, r1 + i + 1, x_zp, table, in_min) +
+                     wy2 * bilinear_d(x, x_dtype, r2 + i + 1, x_zp, table, in_min);
+                for (j = 0; j < sw; ++j) {
+                    st(y, y_dtype, ox++,
+                       ddnd_rq_apply_gap8(&rq, (two - f) * va + f * vb, y_zp, qmin, qmax));
+                    f += 2;
+                }
+                va = vb;
+            }
+            e = ddnd_rq_apply_gap8(&rq, two * va, y_zp, qmin, qmax);
+            for (j = nl; j < sw; ++j) {
+                st(y, y_dtype, ox++, e);
+            }
+        }
+    }
+}
+
+/* upsample_bilinear_gap8_body for int8 x and y and no table, on typed pointers: v[i] = wy1 x1[i]
+ * + wy2 x2[i] - 2 sh x_zp (wy1 + wy2 = 2 sh), the same integers. */
+DDND_BODY void upsample_bilinear_s8_body(const int8_t *x, int32_t x_zp, const ddnd_rq_t *q,
+                                         int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
+                                         int32_t qmax, int32_t planes, int32_t band_h, int32_t w,
+                                         int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
+                                         int32_t y_row0, int32_t y_rows, int8_t *y)
+{
+    const ddnd_rq_t rq = *q;
+    const int32_t wo = sw * w, two = 2 * sw, nl = sw / 2, f0 = 1 - (sw & 1), zs = 2 * sh * x_zp;
+    int32_t p, oy, i, j, y1, y2, wy1, wy2;
+    for (p = 0; p < planes; ++p) {
+        for (oy = oy0; oy < oy1; ++oy) {
+            const int8_t *a, *b;
+            int8_t *o = y + (p * y_rows + oy - y_row0) * wo;
+            int32_t va, e;
+            bilinear_taps_s(oy, h, sh, &y1, &y2, &wy1, &wy2);
+            a = x + (p * band_h + y1 - row0) * w;
+            b = x + (p * band_h + y2 - row0) * w;
+            va = wy1 * a[0] + wy2 * b[0] - zs;
+            e = ddnd_rq_apply_gap8(&rq, two * va, y_zp, qmin, qmax);
+            for (j = 0; j < nl; ++j) {
+                *o++ = (int8_t)e;
+            }
+            for (i = 1; i < w; ++i) {
+                const int32_t vb = wy1 * a[i] + wy2 * b[i] - zs;
+                int32_t wa = two - f0, wb = f0;
+                for (j = 0; j < sw; ++j) {
+                    *o++ = (int8_t)ddnd_rq_apply_gap8(&rq, wa * va + wb * vb, y_zp, qmin, qmax);
+                    wa -= 2;
+                    wb += 2;
+                }
+                va = vb;
+            }
+            e = ddnd_rq_apply_gap8(&rq, two * va, y_zp, qmin, qmax);
+            for (j = nl; j < sw; ++j) {
+                *o++ = (int8_t)e;
+            }
+        }
+    }
+}
+
+void ddnd_upsample_bilinear_gap8_rows(const void *x, int32_t x_zp, const int32_t *table,
+                                      int32_t in_min, int32_t multiplier, int32_t shift,
+                                      int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
+                                      int32_t qmax, int32_t x_dtype, int32_t planes,
+                                      int32_t band_h, int32_t w, int32_t row0, int32_t h,
+                                      int32_t oy0, int32_t oy1, int32_t y_row0, int32_t y_rows,
+                                      void *y, int32_t y_dtype)
+{
+    const ddnd_rq_t q = ddnd_rq_make(multiplier, shift);
+    if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && table == NULL) {
+        upsample_bilinear_s8_body((const int8_t *)x, x_zp, &q, sh, sw, y_zp, qmin, qmax, planes,
+                                  band_h, w, row0, h, oy0, oy1, y_row0, y_rows, (int8_t *)y);
+    } else if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8) {
+        upsample_bilinear_gap8_body(x, 0, table, in_min, &q, sh, sw, y_zp, qmin, qmax,
+                                    DDND_INT8, planes, band_h, w, row0, h, oy0, oy1, y_row0,
+                                    y_rows, y, DDND_INT8);
+    } else {
+        upsample_bilinear_gap8_body(x, x_zp, table, in_min, &q, sh, sw, y_zp, qmin, qmax,
+                                    x_dtype, planes, band_h, w, row0, h, oy0, oy1, y_row0,
+                                    y_rows, y, y_dtype);
+    }
+}
+
+/* The whole-tensor gap8 bilinear by (sh, sw): core's share is a run of (plane, output row) pairs. */
+static void upsample_bilinear_gap8_share(const void *x, int32_t x_zp, const int32_t *table,
+                                         int32_t in_min, int32_t multiplier, int32_t shift,
+                                         int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
+                                         int32_t qmax, int32_t x_dtype, int32_t planes,
+                                         int32_t h, int32_t w, void *y, int32_t y_dtype,
+                                         int32_t core, int32_t n_cores)
+{
+    const int32_t n = sh * h;
+    int32_t u, e;
+    ddnd_share(planes * n, 1, core, n_cores, &u, &e);
+    while (u < e) {
+        const int32_t pl = u / n, a = u - pl * n, b = e - pl * n < n ? e - pl * n : n;
+        ddnd_upsample_bilinear_gap8_rows(
+            (const uint8_t *)x + (int64_t)pl * h * w * dtype_bytes(x_dtype), x_zp, table, in_min,
+            multiplier, shift, sh, sw, y_zp, qmin, qmax, x_dtype, 1, h, w, 0, h, a, b, 0, n,
+            (uint8_t *)y + (int64_t)pl * n * sw * w * dtype_bytes(y_dtype), y_dtype);
+        u += b - a;
+    }
+}
+
+void ddnd_upsample_bilinear_gap8(const void *x, int32_t x_zp, int32_t multiplier, int32_t shift,
+                                 int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin, int32_t qmax,
+                                 int32_t x_dtype, int32_t planes, int32_t h, int32_t w, void *y,
+                                 int32_t y_dtype, int32_t core, int32_t n_cores)
+{
+    upsample_bilinear_gap8_share(x, x_zp, NULL, 0, multiplier, shift, sh, sw, y_zp, qmin, qmax,
+                                 x_dtype, planes, h, w, y, y_dtype, core, n_cores);
+}
+
+void ddnd_upsample_bilinear_table_gap8(const void *x, const int32_t *table, int32_t in_min,
+                                       int32_t multiplier, int32_t shift, int32_t sh, int32_t sw,
+                                       int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
+                                       int32_t planes, int32_t h, int32_t w, void *y,
+                                       int32_t y_dtype, int32_t core, int32_t n_cores)
+{
+    upsample_bilinear_gap8_share(x, 0, table, in_min, multiplier, shift, sh, sw, y_zp, qmin,
+                                 qmax, x_dtype, planes, h, w, y, y_dtype, core, n_cores);
 }
