@@ -7,6 +7,7 @@ the GAP8 application on GVSoC where the kit is set up), bit-exact with the numpy
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import cv2
@@ -17,11 +18,17 @@ from onnx import helper as h
 from onnx import numpy_helper as nh
 
 from bench.bilinear import bilinear_net, random_frames
+from ddnd_deploy.emit import build
 from ddnd_deploy.emit.link import sdk_missing
+from ddnd_deploy.emit.writer import emit
 from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.fixedpoint import float32_parts, quantize_multiplier
 from ddnd_deploy.intops.oracle import run_oracle
+from ddnd_deploy.plan.program import build_program
+from ddnd_deploy.plan.tiles import up_band
+from ddnd_deploy.quant.api import qdq_bytes
 from ddnd_deploy.quant.lower import lower_qdq
+from ddnd_deploy.quant.settings import NEAREST
 from ddnd_deploy.targets.profile import load_target
 from tests.bad_input_helpers import one_line
 from tests.test_networks import emit_and_verify
@@ -245,6 +252,51 @@ def test_a_hand_written_resize_by_3_budgets_as_upsample_bilinear(tmp_path, cli_r
     # priced at the profile's elements per cycle of upsample_bilinear: 720 outputs
     eps = load_target("gap8").elems_per_cycle("upsample_bilinear")
     assert len(up) == 1 and abs(up[0]["cycles"]["compute"] - 720 / eps) <= 1, layers
+
+
+# ---- the tiled program: output row bands with the input rows they read -----------------------------
+
+@pytest.mark.parametrize("s", [1, 2, 3, 4, 5])
+def test_up_band_covers_the_taps(s):
+    for hh in (1, 2, 5, 8):
+        i1, i2, _, _ = K.bilinear_taps(hh, s)
+        for r0 in range(s * hh):
+            for r1 in range(r0 + 1, s * hh + 1):
+                lo, n = up_band(r0, r1, hh, s)
+                assert (lo, lo + n) == (i1[r0:r1].min(), i2[r0:r1].max() + 1)
+
+
+@pytest.mark.slow
+def test_tiles_of_few_rows_give_the_oracles_bits_and_move_the_planned_bytes(tmp_path):
+    """The network at 32x40 emitted for a 24 KB L1 (12 KB usable): each Resize's output rows are cut into bands
+    (r_mode up: the input rows they read), the host build (ASan/UBSan) gives the oracle's bits and
+    moves the bytes the plan counts, layer by layer."""
+    from ddnd_deploy.emit.check import compare_with_oracle
+    from tests.test_program import DUMP_MAIN, SOURCES
+
+    path = tmp_path / "net.onnx"
+    path.write_bytes(bilinear_net(32, 40).SerializeToString())
+    frames = random_frames(3, 32, 40)
+    graph = lower_qdq(onnx.load_from_string(qdq_bytes(path, frames, NEAREST, use_cache=False)[0]))
+    small = dataclasses.replace(load_target("gap8"), l1_size=24 * 1024)
+    prog = build_program(graph, small)
+    ups = [tl.tiles for tl in prog.layers if tl.tiles.op == "upsample_bilinear"]
+    assert len(ups) == 2 and all(t.r_chunk < t.r_total and t.inputs[0].r_mode == "up" for t in ups)
+    out = tmp_path / "gap8"
+    emit(graph, out, profile=small)
+    entry = compare_with_oracle(out, graph, [frames[1], frames[2]], "asan")
+    assert entry["bit_exact"], entry["mismatched_elements"]
+    (out / "traffic_main.c").write_text(DUMP_MAIN)
+    exe = build.build_host(out, tmp_path / "traffic", SOURCES)
+    img = tmp_path / "img.raw"
+    img.write_bytes(np.ascontiguousarray(frames[1], np.uint8).tobytes())
+    res = build.run(exe, [img])
+    assert res.returncode == 0, res.stderr
+    measured = {int(a): (int(b), int(c), int(d)) for a, b, c, d in (ln.split() for ln in res.stdout.splitlines())}
+    for tl in prog.layers:
+        tr = tl.tiles.traffic()
+        l3, l2_params = tl.param_frame_bytes("L3"), tl.param_frame_bytes("L2")
+        assert measured[tl.tiles.index] == (l3, tr["l2_to_l1"] + l2_params + l3, tr["l1_to_l2"]), tl.tiles.name
 
 
 # ---- a tiny network through the chain (bench/bilinear.py) ---------------------------------------------
