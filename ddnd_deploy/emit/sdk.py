@@ -15,7 +15,10 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import subprocess
+import threading
+import time
 from pathlib import Path
 
 from ddnd_deploy.errors import DDNDError
@@ -84,15 +87,85 @@ def build_dir(c_dir: Path, env: dict[str, str], ext: str = "") -> Path:
     return c_dir / "BUILD" / chip / f"GCC_RISCV_FREERTOS{ext}"
 
 
+def make_jobs() -> int:
+    """Parallel compile jobs for the SDK's build: the CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:      # no sched_getaffinity (not Linux)
+        return max(1, os.cpu_count() or 1)
+
+
 def run_make(c_dir: Path, targets: list[str], variables: dict[str, str] | None = None,
              board: str = "gapuino_v3", timeout: float = 900.0) -> subprocess.CompletedProcess:
     """make TARGETS VAR=VALUE... in c_dir with the SDK's environment for board; its output as
-    latin-1 text (every byte kept: GVSoC's UART model writes the bytes the app sends there)."""
+    latin-1 text (every byte kept: GVSoC's UART model writes the bytes the app sends there).
+
+    The ELF (the SDK's ``build`` target: objects, then the link) is made first with one compile
+    job per CPU (``make_jobs``) where the targets need it (after a ``clean`` before it); the other
+    targets then run one after another
+    (the SDK's ``image``, ``flash_fs`` and ``run`` depend on the ELF only, so a parallel make could
+    start GVSoC before gapy wrote the flash image). A failed build is returned as it is."""
     c_dir = check_make_path(c_dir, "the GAP8 application folder")
     env = sdk_environ(board)
-    args = ["make", *targets, *(f"{k}={v}" for k, v in (variables or {}).items())]
+    assigns = [f"{k}={v}" for k, v in (variables or {}).items()]
+    jobs = f"-j{make_jobs()}"
+    first = next((i for i, t in enumerate(targets) if t in ("build", "all")), None)
+    if first is None:
+        steps = [["make", *targets, *assigns]]
+    else:       # what comes before the ELF (clean), the ELF in parallel, then the rest in order
+        rest = [t for t in targets[first:] if t != "build"]
+        steps = ([["make", *targets[:first], *assigns]] if first else []) + [["make", jobs, "build", *assigns]] \
+            + ([["make", *rest, *assigns]] if rest else [])
+    out = err = ""
+    deadline = time.monotonic() + timeout
+    for args in steps:
+        proc = _make(args, c_dir, env, max(1.0, deadline - time.monotonic()), targets, timeout)
+        out, err = out + proc.stdout, err + proc.stderr
+        if proc.returncode != 0:
+            break
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+_LIVE: set[subprocess.Popen] = set()
+_LIVE_LOCK = threading.Lock()
+
+
+def _make(args, c_dir, env, timeout, targets, whole) -> subprocess.CompletedProcess:
+    """One make in a session of its own: on a timeout, or when the caller is interrupted, the
+    whole process group goes (make, gapy and GVSoC under it), not make alone."""
+    proc = subprocess.Popen(args, cwd=c_dir, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, encoding="latin-1", start_new_session=True)
+    with _LIVE_LOCK:
+        _LIVE.add(proc)
     try:
-        return subprocess.run(args, cwd=c_dir, env=env, capture_output=True, text=True, encoding="latin-1",
-                              timeout=timeout)
+        out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired as exc:
-        raise DDNDError(f"make {' '.join(targets)} in {c_dir} took longer than {timeout:.0f} s") from exc
+        _kill(proc)
+        raise DDNDError(f"make {' '.join(targets)} in {c_dir} took longer than {whole:.0f} s") from exc
+    except BaseException:
+        _kill(proc)
+        raise
+    finally:
+        with _LIVE_LOCK:
+            _LIVE.discard(proc)
+    return subprocess.CompletedProcess(args, proc.returncode, out, err)
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    proc.communicate()
+
+
+def kill_running_makes() -> None:
+    """Stop every make this process started that is still running (and what runs under it):
+    for a caller that gives up on a make running in another thread."""
+    with _LIVE_LOCK:
+        live = list(_LIVE)
+    for proc in live:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass

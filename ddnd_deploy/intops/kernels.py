@@ -45,6 +45,50 @@ def _windows(d, kh, kw, stride, dilation, ho, wo):
             yield ky, kx, d[:, y0:y0 + sh * (ho - 1) + 1:sh, x0:x0 + sw * (wo - 1) + 1:sw]
 
 
+EXACT_F64 = 2 ** 53      # integers up to this are exact in float64, and so is every sum of them below it
+
+
+def exact_matmul(a, b):
+    """a @ b of int64 arrays, exactly: in float64 (BLAS) where K max|a| max|b| < 2^53 bounds every
+    partial sum (each an integer, held exactly, in any order of addition), else in int64."""
+    bound = a.shape[-1] * int(np.max(np.abs(a), initial=0)) * int(np.max(np.abs(b), initial=0))
+    if bound < EXACT_F64:
+        return (a.astype(np.float64) @ b.astype(np.float64)).astype(I64)
+    return a @ b
+
+
+def _conv_sums(d, wg, kh, kw, stride, dilation, ho, wo):
+    """sum over ci, ky, kx of wg[g, co, ci, ky, kx] d[g, ci, iy, ix] for every (g, co, oy, ox), exactly.
+
+    d (groups, cin_g, H, W) and wg (groups, cout_g, cin_g, kh, kw) are int64. Where every partial
+    sum is bounded below 2^53 (K max|d| max|w|, K = cin_g kh kw), one float64 matrix product per
+    group computes it (BLAS): each product and each partial sum is an integer below 2^53, so
+    float64 holds it exactly and the order of the additions cannot matter. A depthwise layer
+    (one input and one output channel a group) sums its taps over all channels at once.
+    Otherwise int64 tap by tap.
+    """
+    groups, cout_g, cin_g = wg.shape[:3]
+    if groups > 1 and cin_g == 1 and cout_g == 1:
+        acc = np.zeros((groups, ho, wo), dtype=I64)
+        for ky, kx, patch in _windows(d[:, 0], kh, kw, stride, dilation, ho, wo):
+            acc += wg[:, 0, 0, ky, kx][:, None, None] * patch
+        return acc[:, None]
+    k = cin_g * kh * kw
+    bound = k * int(np.max(np.abs(d), initial=0)) * int(np.max(np.abs(wg), initial=0))
+    acc = np.zeros((groups, cout_g, ho, wo), dtype=I64)
+    for g in range(groups):
+        if bound < EXACT_F64:
+            cols = np.empty((cin_g, kh, kw, ho, wo), dtype=np.float64)
+            for ky, kx, patch in _windows(d[g], kh, kw, stride, dilation, ho, wo):
+                cols[:, ky, kx] = patch
+            prod = wg[g].reshape(cout_g, k).astype(np.float64) @ cols.reshape(k, ho * wo)
+            acc[g] = prod.astype(I64).reshape(cout_g, ho, wo)
+        else:
+            for ky, kx, patch in _windows(d[g], kh, kw, stride, dilation, ho, wo):
+                acc[g] += np.tensordot(wg[g, :, :, ky, kx], patch, axes=([1], [0]))
+    return acc
+
+
 def conv2d(x, x_zp, weight, bias, multiplier, shift, y_zp, stride, dilation, pads, groups,
            qmin, qmax, rounding=DEFAULT_ROUNDING):
     """Grouped 2-D convolution, int8 weights (Cout, Cin/g, kh, kw), int32 bias, per-Cout requant.
@@ -65,11 +109,7 @@ def conv2d(x, x_zp, weight, bias, multiplier, shift, y_zp, stride, dilation, pad
     cout_g = cout // groups
     d = d.reshape(groups, cin_g, d.shape[1], d.shape[2])
     wg = weight.astype(I64).reshape(groups, cout_g, cin_g, kh, kw)
-    acc = np.zeros((groups, cout_g, ho, wo), dtype=I64)
-    for g in range(groups):
-        for ky, kx, patch in _windows(d[g], kh, kw, stride, dilation, ho, wo):
-            acc[g] += np.tensordot(wg[g, :, :, ky, kx], patch, axes=([1], [0]))
-    acc = acc.reshape(cout, ho, wo) + bias.astype(I64)[:, None, None]
+    acc = _conv_sums(d, wg, kh, kw, stride, dilation, ho, wo).reshape(cout, ho, wo) + bias.astype(I64)[:, None, None]
     m = np.asarray(multiplier, dtype=I64).reshape(-1, 1, 1)
     s = np.asarray(shift, dtype=I64).reshape(-1, 1, 1)
     return requantize(acc, m, s, y_zp, qmin, qmax, rounding)[None]
@@ -94,7 +134,7 @@ def pointwise(x, x_zp, weight, bias, multiplier, shift, y_zp, qmin, qmax, roundi
     """
     _, cin, h, w = x.shape
     d = x[0].reshape(cin, h * w).astype(I64) - x_zp
-    acc = weight[:, :, 0, 0].astype(I64) @ d + bias.astype(I64)[:, None]
+    acc = exact_matmul(weight[:, :, 0, 0].astype(I64), d) + bias.astype(I64)[:, None]
     m = np.asarray(multiplier, dtype=I64).reshape(-1, 1)
     s = np.asarray(shift, dtype=I64).reshape(-1, 1)
     return requantize(acc, m, s, y_zp, qmin, qmax, rounding).reshape(1, -1, h, w)
@@ -106,7 +146,7 @@ def matmul(a, a_zp, weight, bias, multiplier, shift, y_zp, qmin, qmax, rounding=
     C loop nest: for row; for n: acc = bias[n]; for k: acc += (a[row,k] - a_zp) * w[k,n].
     Overflow: |acc| <= K * 2^15 + |bias| < 2^31 for K <= 2^15.
     """
-    acc = (a.astype(I64) - a_zp) @ weight.astype(I64) + bias.astype(I64)
+    acc = exact_matmul(a.astype(I64) - a_zp, weight.astype(I64)) + bias.astype(I64)
     return requantize(acc, np.asarray(multiplier, I64), np.asarray(shift, I64), y_zp, qmin, qmax,
                       rounding)
 
@@ -117,7 +157,7 @@ def matmul_act(a, a_zp, b, b_zp, multiplier, shift, y_zp, qmin, qmax, rounding=D
     C loop nest: for batch; for i; for j: acc = 0; for k: acc += (a - a_zp) * (b - b_zp).
     Overflow: each product <= 255 * 255 < 2^16, |acc| <= K * 2^16 < 2^31 for K <= 2^15.
     """
-    acc = np.matmul(a.astype(I64) - a_zp, b.astype(I64) - b_zp)
+    acc = exact_matmul(a.astype(I64) - a_zp, b.astype(I64) - b_zp)
     return requantize(acc, multiplier, shift, y_zp, qmin, qmax, rounding)
 
 

@@ -22,7 +22,7 @@ from ddnd_deploy.quant.input_norm import norm_from_meta, normalised_model
 from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.intops.oracle import dequantize
 from ddnd_deploy.verify import compare
-from ddnd_deploy.verify.c_exec import check_c_rounding, run_c_executors
+from ddnd_deploy.verify.c_exec import GvsocRun, check_c_rounding, run_c_executors
 from ddnd_deploy.verify.executors import (ORT_STATIC_VARIANTS, OUTPUT, FloatProbe, ort_quantize_static, run_oracle_all,
                                           run_ort)
 from ddnd_deploy.verify.figures import frame_figure, histogram_figure
@@ -149,17 +149,25 @@ def _verify_models(
 
     say(f"float ONNX on {len(frames)} frames")
     ref = run_ort("float", float_onnx, frames).disp
-    results, envs = run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src if peer else None,
-                                  c_build, rv32_frames, gvsoc_frames, say, board_run)
+    results, envs, gvsoc = run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src if peer else None,
+                                         c_build, rv32_frames, gvsoc_frames, say, board_run)
     ort_qdq, ort_default, oracle = results[0], results[1], results[2]
-    executors = executor_rows(results, ref, oracle, grid, control)
     diffs = (oracle.q - ort_qdq.q).ravel()
-    variant_rows = variant_table(graph, qdq_onnx, float_onnx, oracle, frames, ref, control,
-                                 variants, calib_src if peer else None, say)
     within = float(np.mean(np.abs(diffs) <= 1))
     out_dir = Path(out_dir)
-    fig_paths = write_figures(out_dir / "figures" / "verify", names, frames, ref, oracle.disp, diffs,
-                              within) if figures else []
+    try:
+        variant_rows = variant_table(graph, qdq_onnx, float_onnx, oracle, frames, ref, control,
+                                     variants, calib_src if peer else None, say)
+        fig_paths = write_figures(out_dir / "figures" / "verify", names, frames, ref, oracle.disp, diffs,
+                                  within) if figures else []
+    except BaseException:
+        if gvsoc is not None:
+            gvsoc.abandon()
+        raise
+    if gvsoc is not None:
+        say("GVSoC's results")
+        results.append(gvsoc.result())
+    executors = executor_rows(results, ref, oracle, grid, control)
     summary = {
         "frames": len(frames),
         "frame_names": names,
@@ -208,32 +216,42 @@ def variant_table(graph, qdq_onnx, float_onnx, oracle, frames, ref, control, var
 
 
 def run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src, c_build, rv32_frames, gvsoc_frames,
-                  say, board_run=None) -> tuple[list, list]:
+                  say, board_run=None) -> tuple[list, list, GvsocRun | None]:
     """(results of ort_qdq, ort_qdq_default, the oracle, the ort_quantize_static peer when
-    ``calib_src`` is given, and the compiled C when ``c_build`` is; every frame's oracle tensors)."""
+    ``calib_src`` is given, and the compiled C on the host and rv32 when ``c_build`` is; every
+    frame's oracle tensors; the GVSoC run when ``gvsoc_frames``, started first and still running:
+    the caller collects it with ``result()``, or ``abandon()`` when it gives up)."""
     channels, height, width = graph.tensors[graph.inputs[0]].shape[1:]
-    say("ONNX Runtime on the QDQ model (int8 kernels, and default options)")
-    results = [run_ort("ort_qdq", qdq_onnx, frames, grid, int8_kernels=True),
-               run_ort("ort_qdq_default", qdq_onnx, frames, grid)]
-    say("numpy integer oracle")
-    oracle, envs = run_oracle_all(graph, frames)
-    results.append(oracle)
-    if calib_src is not None:
-        say("ONNX Runtime quantize_static peer (QDQ, per-channel, MinMax)")
-        calib, _ = load_frames(calib_src, height, width, channels=channels)
-        peer_bytes = ort_quantize_static(float_onnx, calib)
-        results.append(run_ort("ort_quantize_static", peer_bytes, frames, int8_kernels=True))
+    gvsoc = None
     if c_build is not None:
         check_c_rounding(c_build, graph.rounding)
-        say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames or 'all'} frame(s))"
-            + (f", the GAP8 application on GVSoC on {gvsoc_frames} frame(s)" if gvsoc_frames else ""))
-        # the budget's estimate of each layer of the program emitted for the GAP8, beside GVSoC's cycles
-        estimated = layer_cycles(graph) if gvsoc_frames else None
-        if board_run is not None:
-            say(f"the board flow on GVSoC's {board_run[0]} on {len(board_run[1])} camera frame(s)")
-        results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames, gvsoc_frames, estimated,
-                                       board_run))
-    return results, envs
+        if gvsoc_frames:
+            # GVSoC (a build and a single-threaded simulation) runs while the host computes the rest
+            say(f"the GAP8 application on GVSoC on {gvsoc_frames} frame(s), beside the host's work"
+                + (f"; then the board flow on GVSoC's {board_run[0]} on {len(board_run[1])} camera frame(s)"
+                   if board_run is not None else ""))
+            # the budget's estimate of each layer of the program emitted for the GAP8, beside GVSoC's cycles
+            gvsoc = GvsocRun(c_build, graph, frames[:gvsoc_frames], layer_cycles(graph), board_run)
+    try:
+        say("ONNX Runtime on the QDQ model (int8 kernels, and default options)")
+        results = [run_ort("ort_qdq", qdq_onnx, frames, grid, int8_kernels=True),
+                   run_ort("ort_qdq_default", qdq_onnx, frames, grid)]
+        say("numpy integer oracle")
+        oracle, envs = run_oracle_all(graph, frames)
+        results.append(oracle)
+        if calib_src is not None:
+            say("ONNX Runtime quantize_static peer (QDQ, per-channel, MinMax)")
+            calib, _ = load_frames(calib_src, height, width, channels=channels)
+            peer_bytes = ort_quantize_static(float_onnx, calib)
+            results.append(run_ort("ort_quantize_static", peer_bytes, frames, int8_kernels=True))
+        if c_build is not None:
+            say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames or 'all'} frame(s))")
+            results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames))
+    except BaseException:
+        if gvsoc is not None:
+            gvsoc.abandon()
+        raise
+    return results, envs, gvsoc
 
 
 def compare_row(ref: np.ndarray, disp: np.ndarray, q: np.ndarray, grid, control: ControlConfig) -> dict:
