@@ -493,6 +493,7 @@ def build_driver(rnd: str) -> str:
             ("ub_gap8_ext", RNG.choice(np.array([-128, -127, 126, 127], np.int8), (1, 2, 4, 3)), -100, (3, 5),
              1 / 60, None),
             ("ub_gap8_even", xb, -3, (4, 4), 1 / 64, None),
+            ("ub_gap8_m", xb, 1, (2, 3), 0.71, None),       # not the usual multiplier: ddnd_rq_apply_gap8
             ("ub_gap8_table", xt, 0, (3, 1), 3e-7, RNG.integers(-(1 << 26), (1 << 26) + 1, 256).astype(np.int32))):
         _, c_, h_, w_ = xe.shape
         sh, sw = scale

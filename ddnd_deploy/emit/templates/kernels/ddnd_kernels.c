@@ -1989,15 +1989,21 @@ DDND_BODY void upsample_bilinear_gap8_body(const void *x, int32_t x_zp, const in
 }
 
 /* upsample_bilinear_gap8_body for int8 x and y and no table, on typed pointers: v[i] = wy1 x1[i]
- * + wy2 x2[i] - 2 sh x_zp (wy1 + wy2 = 2 sh), the same integers. */
+ * + wy2 x2[i] - 2 sh x_zp (wy1 + wy2 = 2 sh), the same integers. form (a constant where this is
+ * inlined): 1, the usual multiplier on a symmetric range (ddnd_rq_fast), whose requantization is
+ * ddnd_rq_gap8's multiply branch in four instructions on the GAP8 (p.max to -(2^31 - 1), mulh,
+ * p.addRN, p.clipr); 2, a power-of-two multiplier (1 / (4 sh sw) where the Resize keeps its
+ * input's scale, as the QDQ files do, and 4 sh sw is a power of two): rq_even; 0, any other:
+ * ddnd_rq_apply_gap8. The same integers in each. Overflow (rq_even): |acc| + 2^rsh <= 2^23. */
 DDND_BODY void upsample_bilinear_s8_body(const int8_t *x, int32_t x_zp, const ddnd_rq_t *q,
                                          int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
                                          int32_t qmax, int32_t planes, int32_t band_h, int32_t w,
                                          int32_t row0, int32_t h, int32_t oy0, int32_t oy1,
-                                         int32_t y_row0, int32_t y_rows, int8_t *y)
+                                         int32_t y_row0, int32_t y_rows, int8_t *y, int32_t form)
 {
     const ddnd_rq_t rq = *q;
     const int32_t wo = sw * w, two = 2 * sw, nl = sw / 2, f0 = 1 - (sw & 1), zs = 2 * sh * x_zp;
+    const int32_t m = rq.m, rsh = -1 - rq.shift;
     int32_t p, oy, i, j, y1, y2, wy1, wy2;
     for (p = 0; p < planes; ++p) {
         for (oy = oy0; oy < oy1; ++oy) {
@@ -2016,7 +2022,11 @@ DDND_BODY void upsample_bilinear_s8_body(const int8_t *x, int32_t x_zp, const dd
                 const int32_t vb = wy1 * a[i] + wy2 * b[i] - zs;
                 int32_t wa = two - f0, wb = f0;
                 for (j = 0; j < sw; ++j) {
-                    *o++ = (int8_t)ddnd_rq_apply_gap8(&rq, wa * va + wb * vb, y_zp, qmin, qmax);
+                    const int32_t acc = wa * va + wb * vb;
+                    *o++ = (int8_t)(form == 1 ? ddnd_clip_sym(ddnd_rshift_rn(ddnd_mulh(ddnd_max_lim(acc), m), rsh) +
+                                                              y_zp, qmax)
+                                    : form == 2 ? rq_even(acc, rq.rsh, y_zp, qmin, qmax)
+                                                : ddnd_rq_apply_gap8(&rq, acc, y_zp, qmin, qmax));
                     wa -= 2;
                     wb += 2;
                 }
@@ -2039,9 +2049,16 @@ void ddnd_upsample_bilinear_gap8_rows(const void *x, int32_t x_zp, const int32_t
                                       void *y, int32_t y_dtype)
 {
     const ddnd_rq_t q = ddnd_rq_make(multiplier, shift);
-    if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && table == NULL) {
+    if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && table == NULL &&
+        ddnd_rq_fast(multiplier, shift, qmin, qmax)) {
         upsample_bilinear_s8_body((const int8_t *)x, x_zp, &q, sh, sw, y_zp, qmin, qmax, planes,
-                                  band_h, w, row0, h, oy0, oy1, y_row0, y_rows, (int8_t *)y);
+                                  band_h, w, row0, h, oy0, oy1, y_row0, y_rows, (int8_t *)y, 1);
+    } else if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && table == NULL && q.even) {
+        upsample_bilinear_s8_body((const int8_t *)x, x_zp, &q, sh, sw, y_zp, qmin, qmax, planes,
+                                  band_h, w, row0, h, oy0, oy1, y_row0, y_rows, (int8_t *)y, 2);
+    } else if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8 && table == NULL) {
+        upsample_bilinear_s8_body((const int8_t *)x, x_zp, &q, sh, sw, y_zp, qmin, qmax, planes,
+                                  band_h, w, row0, h, oy0, oy1, y_row0, y_rows, (int8_t *)y, 0);
     } else if (x_dtype == DDND_INT8 && y_dtype == DDND_INT8) {
         upsample_bilinear_gap8_body(x, 0, table, in_min, &q, sh, sw, y_zp, qmin, qmax,
                                     DDND_INT8, planes, band_h, w, row0, h, oy0, oy1, y_row0,
