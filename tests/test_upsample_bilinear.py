@@ -135,26 +135,26 @@ def test_resize_codes_against_onnx_runtime(tmp_path, scale, sizes, ctm, rounding
             assert np.abs(got - want).max() <= 1
 
 
-def _elu_resize_qdq(tmp_path, scale, hw=(5, 7)):
+def _elu_resize_qdq(tmp_path, scale, hw=(5, 7), channels=2, elu=True):
     """A QDQ file written by hand, as ORT's quantize_static writes an ELU before a Resize (no Q
     between them: ORT runs DQ -> Elu -> Resize -> Q in float32): image -> Q -> DQ -> 1x1 conv ->
-    Q -> DQ -> Elu -> Resize -> Q -> DQ -> y."""
+    Q -> DQ -> Elu -> Resize -> Q -> DQ -> y (``elu`` False: no Elu)."""
     sh, sw = scale
     s = {"s": np.float32(1 / 255), "z": np.uint8(0), "cs": np.float32(0.031), "cz": np.int8(-7),
          "ys": np.float32(0.017), "yz": np.int8(20), "ws": np.float32(0.02), "wz": np.int8(0),
-         "wq": np.array([[[[100]]], [[[-90]]]], np.int8), "sc": np.array([1, 1, sh, sw], np.float32)}
+         "wq": np.array([[[[100]]], [[[-90]]]][:channels], np.int8), "sc": np.array([1, 1, sh, sw], np.float32)}
     nodes = [h.make_node("QuantizeLinear", ["image", "s", "z"], ["iq"]),
              h.make_node("DequantizeLinear", ["iq", "s", "z"], ["idq"]),
              h.make_node("DequantizeLinear", ["wq", "ws", "wz"], ["wdq"]),
              h.make_node("Conv", ["idq", "wdq"], ["c"], name="conv", kernel_shape=[1, 1]),
              h.make_node("QuantizeLinear", ["c", "cs", "cz"], ["cq"]),
              h.make_node("DequantizeLinear", ["cq", "cs", "cz"], ["cdq"]),
-             h.make_node("Elu", ["cdq"], ["e"], name="elu", alpha=1.0),
-             h.make_node("Resize", ["e", "", "sc"], ["r"], name="up", mode="linear"),
+             *([h.make_node("Elu", ["cdq"], ["e"], name="elu", alpha=1.0)] if elu else []),
+             h.make_node("Resize", ["e" if elu else "cdq", "", "sc"], ["r"], name="up", mode="linear"),
              h.make_node("QuantizeLinear", ["r", "ys", "yz"], ["rq"]),
              h.make_node("DequantizeLinear", ["rq", "ys", "yz"], ["y"])]
     g = h.make_graph(nodes, "q", [h.make_tensor_value_info("image", onnx.TensorProto.FLOAT, [1, 1, *hw])],
-                     [h.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1, 2, hw[0] * sh, hw[1] * sw])],
+                     [h.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1, channels, hw[0] * sh, hw[1] * sw])],
                      [nh.from_array(np.asarray(v), k) for k, v in s.items()])
     m = h.make_model(g, opset_imports=[h.make_opsetid("", 17)])
     m.ir_version = 8
@@ -297,6 +297,27 @@ def test_tiles_of_few_rows_give_the_oracles_bits_and_move_the_planned_bytes(tmp_
         tr = tl.tiles.traffic()
         l3, l2_params = tl.param_frame_bytes("L3"), tl.param_frame_bytes("L2")
         assert measured[tl.tiles.index] == (l3, tr["l2_to_l1"] + l2_params + l3, tr["l1_to_l2"]), tl.tiles.name
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scale,rounding,elu", [((3, 3), "gap8", True), ((4, 2), "gap8", True), ((4, 2), "ort", True),
+                                               ((2, 4), "ort", True), ((2, 4), "ort", False), ((3, 2), "gap8", False)])
+def test_the_emitted_resize_gives_the_oracles_bits(tmp_path, scale, rounding, elu):
+    """upsample_bilinear of both roundings, from codes and from the ELU table, as the tiled
+    program runs it (its own tile body: the _rows kernels, the table in L1), on the host under
+    ASan/UBSan, for a 24 KB L1 (12 KB usable) that cuts the Resize's output rows into bands."""
+    from ddnd_deploy.emit.check import compare_with_oracle
+
+    path, _ = _elu_resize_qdq(tmp_path, scale, hw=(40, 48), channels=1, elu=elu)   # (the harness: one output plane)
+    graph = lower_qdq(path, rounding=rounding)
+    assert graph.nodes[-1].op == "upsample_bilinear" and ("in_table" in graph.nodes[-1].params) == elu
+    small = dataclasses.replace(load_target("gap8"), l1_size=24 * 1024)
+    tiles = next(tl.tiles for tl in build_program(graph, small).layers if tl.tiles.op == "upsample_bilinear")
+    assert tiles.n_tiles > 1
+    out = tmp_path / "gap8"
+    emit(graph, out, profile=small)
+    entry = compare_with_oracle(out, graph, list(_frames(2, 40, 48, seed=4)), "asan")
+    assert entry["bit_exact"], entry["mismatched_elements"]
 
 
 # ---- a tiny network through the chain (bench/bilinear.py) ---------------------------------------------
