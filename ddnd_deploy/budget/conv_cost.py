@@ -1,7 +1,9 @@
 """Cycles of the im2col convolution kernel (conv2d, pointwise) of one tiled layer, tile by tile.
 
 The kernel (``ddnd_conv2d_*_body`` in ddnd_kernels_fast.h) cuts each tile's output pixels into
-pairs and gives every core a run of pairs (``ddnd_split``), or, when the tile has fewer pairs
+pairs and gives every core a run of pairs (``ddnd_split``; where the pairs do not divide among
+the cores and the tile has 8 channels or more, every core the same run and a share of the
+channels of one of the pairs left over), or, when the tile has fewer pairs
 than cores, one unit a core: two pixels of a row whose 3x3 windows lie inside the image, else
 one pixel (``ddnd_conv_units``; with more units than cores, or another kernel, a run of single
 pixels). A lone pixel takes a pair's dot products. A tile takes as long as the busiest core,
@@ -80,8 +82,25 @@ def im2col_work(node, tensors, tiles, cores: int) -> dict[str, float] | None:
         rows_in = sum(_inside(o, sh, pads[0], dh * (kh - 1) + 1, hi) for o in range(r0, r1))
         edge = 1.0 - rows_in * cols_in / px
         units = _units(r0, r1, wo, sh, sw, pads, hi, wi) if pairable and math.ceil(px / 2) < cores else None
-        if math.ceil(px / 2) >= cores:      # runs of pairs: the busiest core's pixels
-            n = n_dot = min(2 * math.ceil(math.ceil(px / 2) / cores), px)
+        ch = c1 - c0
+        pairs = math.ceil(px / 2)
+        if pairs >= cores and pairs % cores and ch >= 8:
+            # a run of pairs a core, and a share of the channels of one left-over pair: the
+            # busiest helps the smallest group, taking its ceiling share of the 4-channel blocks
+            # and the channels past them
+            full, rest = divmod(pairs, cores)
+            sub = min(ch, 4 * math.ceil(ch // 4 / (cores // rest)) + ch % 4)
+            n = 2 * full + 2
+            for count, chans in ((2 * full, ch), (2, sub)):
+                blocks = chans // 4 * 4
+                work["macs"] += count * k_pad * blocks
+                work["tail_mac"] += count * k_pad * (chans - blocks)
+                work["output"] += count * chans
+            work["im2col_byte"] += n * (1.0 - edge) * k_pad
+            work["border_byte"] += n * edge * k
+            continue
+        if pairs >= cores:                  # runs of pairs: the busiest core's pixels
+            n = n_dot = min(2 * math.ceil(pairs / cores), px)
         elif units is not None and len(units) <= cores:   # one unit a core
             n_dot = 2
             if any(size == 1 and not inside for size, inside in units):
@@ -93,7 +112,6 @@ def im2col_work(node, tensors, tiles, cores: int) -> dict[str, float] | None:
         else:                               # single pixels; a lone one takes a pair's dot products
             n = math.ceil(px / cores)
             n_dot = 2 * math.ceil(n / 2)
-        ch = c1 - c0
         blocks = ch // 4 * 4
         work["macs"] += n_dot * k_pad * blocks
         work["tail_mac"] += n_dot * k_pad * (ch - blocks)

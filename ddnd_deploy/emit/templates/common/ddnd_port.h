@@ -88,7 +88,13 @@ typedef struct { uint32_t bytes; } ddnd_l3_req_t;
 #endif
 #define DDND_BARRIER() ((void)0)
 #endif
+/* The share of a kernel's split that core `core` computes: on the GAP8 core 0, which drives
+ * the DMA beside its share, takes the last one (ddnd_tiles.c) */
+#if defined(DDND_TARGET_GAP8)
+#define DDND_LOOP_CORE(core) (DDND_N_CORES - 1 - ddnd_k_)
+#else
 #define DDND_LOOP_CORE(core) ddnd_k_
+#endif
 #define DDND_SHARED
 
 void ddnd_port_dma_in(ddnd_dma_t *d, void *l1, const void *l2, uint32_t lines,

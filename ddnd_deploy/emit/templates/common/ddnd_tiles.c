@@ -276,6 +276,11 @@ static void wait_all(ddnd_dma_t *d, int32_t n)
     }
 }
 
+/* The tile loop. Core 0 drives the DMA: while the other cores compute tile t, it first starts
+ * the output DMA of tile t - 1 and the loads of tile t + 1 (into the buffers tiles t - 1 used),
+ * then computes its own share, the last one of the split (DDND_LOOP_CORE: the kernels' splits
+ * give the last share the fewest outputs). Before tile t starts, core 0 waits for its loads and
+ * for the output DMA of tile t - 2, whose buffer tile t writes. */
 void ddnd_run_layer(const ddnd_layer_t *L, uint8_t *arena, uint8_t *l1, uint8_t *staging,
                     int32_t core)
 {
@@ -287,20 +292,30 @@ void ddnd_run_layer(const ddnd_layer_t *L, uint8_t *arena, uint8_t *l1, uint8_t 
         g_tiles[0].buf = 0;
         tile_pointers(L, &g_tiles[0], 0, l1);
         g_n_in[0] = tile_in(L, &g_tiles[0], 0, arena, l1, staging, g_dma_in[0]);
+        g_out_busy[0] = g_out_busy[1] = 0;
     }
     for (t = 0; t < n_t; ++t) {
         const int32_t b = t & 1;
         if (core == 0) {
             wait_all(g_dma_in[b], g_n_in[b]);
+            if (g_out_busy[b]) {
+                ddnd_port_dma_wait(&g_dma_out[b]);
+                g_out_busy[b] = 0;
+            }
+        }
+        DDND_BARRIER();
+        if (core == 0) {
+            if (t > 0) {
+                g_out_busy[b ^ 1] = tile_out(L, &g_tiles[b ^ 1], arena, l1, &g_dma_out[b ^ 1]);
+            }
             if (t + 1 < n_t) {
                 ddnd_tile_t *nx = &g_tiles[b ^ 1];
                 tile_geometry(L, t + 1, nx);
-                nx->buf = n_t > 1 ? b ^ 1 : 0;
+                nx->buf = b ^ 1;
                 tile_pointers(L, nx, t + 1, l1);
                 g_n_in[b ^ 1] = tile_in(L, nx, t + 1, arena, l1, staging, g_dma_in[b ^ 1]);
             }
         }
-        DDND_BARRIER();
 #if defined(DDND_L1_GUARD)
         guard_tile(L, &g_tiles[b], l1);
 #endif
@@ -311,15 +326,17 @@ void ddnd_run_layer(const ddnd_layer_t *L, uint8_t *arena, uint8_t *l1, uint8_t 
         ASAN_UNPOISON_MEMORY_REGION(l1, ddnd_l1_bytes);
 #endif
         DDND_BARRIER();
-        if (core == 0) {
-            if (t > 0 && g_out_busy[b ^ 1]) {
-                ddnd_port_dma_wait(&g_dma_out[b ^ 1]);
-            }
-            g_out_busy[b] = tile_out(L, &g_tiles[b], arena, l1, &g_dma_out[b]);
-        }
     }
-    if (core == 0 && n_t > 0 && g_out_busy[(n_t - 1) & 1]) {
-        ddnd_port_dma_wait(&g_dma_out[(n_t - 1) & 1]);
+    if (core == 0 && n_t > 0) {
+        const int32_t last = (n_t - 1) & 1;
+        g_out_busy[last] = tile_out(L, &g_tiles[last], arena, l1, &g_dma_out[last]);
+        if (g_out_busy[last ^ 1]) {
+            ddnd_port_dma_wait(&g_dma_out[last ^ 1]);
+        }
+        if (g_out_busy[last]) {
+            ddnd_port_dma_wait(&g_dma_out[last]);
+        }
+        g_out_busy[0] = g_out_busy[1] = 0;
     }
     DDND_BARRIER();
 }

@@ -374,7 +374,7 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     const int32_t wo = (w + pad_l + pad_r - dil_w * (kw - 1) - 1) / stride_w + 1;
     int8_t *c0 = scratch, *c1 = scratch + k_pad;
     ddnd_rows_t r;
-    int32_t oy, ox, i, p_begin, p_end;
+    int32_t oy, ox, i, p_begin, p_end, seg, e_begin = 0, e_end = 0, e_c0 = 0, e_c1 = 0;
     r.weight = weight;
     r.bias = bias_fold;
     r.multiplier = multiplier;
@@ -392,69 +392,105 @@ DDND_INLINE void ddnd_conv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t
     /* the core's share: a run of output pixel pairs in raster order (pairs may straddle two
      * rows), so that every core has work even when a tile holds a single output row */
     if ((r.out_stride + 1) / 2 >= n_cores) {
-        ddnd_split((int32_t)((r.out_stride + 1) / 2), core, n_cores, &p_begin, &p_end);
-        p_begin *= 2;
-        p_end = 2 * p_end < r.out_stride ? 2 * p_end : (int32_t)r.out_stride;
+        const int32_t pairs = (int32_t)((r.out_stride + 1) / 2), full = pairs / n_cores;
+        const int32_t rest = pairs - full * n_cores;
+        if (rest != 0 && cout >= 8) {
+            /* every core a run of `full` pairs, and the `rest` pairs left over shared out by
+             * channels: core c helps with left-over pair c rest / n_cores, taking its share of
+             * that pair's blocks of 4 channels (the last helper the channels past them too) */
+            const int32_t j = core * rest / n_cores;
+            const int32_t g0 = (j * n_cores + rest - 1) / rest;
+            const int32_t g1 = ((j + 1) * n_cores + rest - 1) / rest;
+            int32_t b0, b1;
+            ddnd_split(cout / 4, core - g0, g1 - g0, &b0, &b1);
+            p_begin = 2 * core * full;
+            p_end = p_begin + 2 * full;
+            e_begin = 2 * (n_cores * full + j);
+            e_end = e_begin + 2 < r.out_stride ? e_begin + 2 : (int32_t)r.out_stride;
+            e_c0 = 4 * b0;
+            e_c1 = core == g1 - 1 ? cout : 4 * b1;
+        } else {
+            ddnd_split(pairs, core, n_cores, &p_begin, &p_end);
+            p_begin *= 2;
+            p_end = 2 * p_end < r.out_stride ? 2 * p_end : (int32_t)r.out_stride;
+        }
     } else if (!ddnd_conv_units(r.out_stride, wo, h, w, kh, kw, dil_h, dil_w, stride_h, stride_w,
                                 pad_t, pad_l, core, n_cores, &p_begin, &p_end)) {
         /* fewer pairs than cores: single pixels, so that more cores share the tile and no core
          * takes a border window beside another pixel */
         ddnd_split((int32_t)r.out_stride, core, n_cores, &p_begin, &p_end);
     }
-    oy = p_begin / wo;
-    ox = p_begin % wo;
 #if defined(__riscv)
     const int32_t direct = cout == 1 && kh == 3 && kw == 3 && dil_h == 1 && dil_w == 1
                            && stride_w == 1;
 #endif
-    for (i = p_begin; i < p_end; i += 2) {
-        const int32_t iy0 = oy * stride_h - pad_t, ix0 = ox * stride_w - pad_l;
-        int32_t i1 = -1;
-#if defined(__riscv)
-        if (direct && i + 1 < p_end && ox + 1 < wo && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0
-            && ix0 + 4 < w) {
-            /* one output channel, two interior windows: dot products straight from x */
-            int32_t a0, a1;
-            ddnd_dot3x3_pair(x + (int64_t)iy0 * w + ix0, (int64_t)h * w, w, weight, cin, &a0, &a1);
-            ddnd_rows_put(&r, 0, a0, a1, 1, y, i, i + 1, out16, has_lut);
-            if ((ox += 2) >= wo) {
-                ox -= wo;
-                ++oy;
+    /* segment 0: the core's run over every channel; segment 1: its share of a left-over pair */
+    for (seg = 0; seg < 2; ++seg) {
+        if (seg == 1) {
+            if (e_c1 <= e_c0) {
+                break;
             }
-            continue;
+            p_begin = e_begin;
+            p_end = e_end;
+            r.weight += (int64_t)e_c0 * k_pad;
+            r.bias += e_c0;
+            r.multiplier += e_c0;
+            r.shift += e_c0;
+            r.n_out = e_c1 - e_c0;
+            y = out16 ? (void *)((int16_t *)y + (int64_t)e_c0 * r.out_stride)
+                      : (void *)((int8_t *)y + (int64_t)e_c0 * r.out_stride);
         }
+        oy = p_begin / wo;
+        ox = p_begin % wo;
+        for (i = p_begin; i < p_end; i += 2) {
+            const int32_t iy0 = oy * stride_h - pad_t, ix0 = ox * stride_w - pad_l;
+            int32_t i1 = -1;
+#if defined(__riscv)
+            if (direct && i + 1 < p_end && ox + 1 < wo && iy0 >= 0 && iy0 + 2 < h && ix0 >= 0
+                && ix0 + 4 < w) {
+                /* one output channel, two interior windows: dot products straight from x */
+                int32_t a0, a1;
+                ddnd_dot3x3_pair(x + (int64_t)iy0 * w + ix0, (int64_t)h * w, w, weight, cin, &a0, &a1);
+                ddnd_rows_put(&r, 0, a0, a1, 1, y, i, i + 1, out16, has_lut);
+                if ((ox += 2) >= wo) {
+                    ox -= wo;
+                    ++oy;
+                }
+                continue;
+            }
 #endif
-        if (i + 1 < p_end && ox + 1 < wo && kh == 3 && kw == 3 && dil_h == 1 && dil_w == 1
-            && stride_w <= 2 && ddnd_pair_inside(iy0, ix0, stride_w, h, w)) {
-            /* two interior 3x3 windows of one row: one pass over their input */
-            ddnd_im2col3_pair(x, cin, h, w, iy0, ix0, stride_w, r.k_dot, c0, c1);
-            i1 = i + 1;
-            if ((ox += 2) >= wo) {
-                ox -= wo;
-                ++oy;
-            }
-        } else {
-            ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0, ix0, r.k_dot,
-                        reflect, c0);
-            if (++ox == wo) {
-                ox = 0;
-                ++oy;
-            }
-            if (i + 1 < p_end) {
-                ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w,
-                            oy * stride_h - pad_t, ox * stride_w - pad_l, r.k_dot, reflect, c1);
+            if (i + 1 < p_end && ox + 1 < wo && kh == 3 && kw == 3 && dil_h == 1 && dil_w == 1
+                && stride_w <= 2 && ddnd_pair_inside(iy0, ix0, stride_w, h, w)) {
+                /* two interior 3x3 windows of one row: one pass over their input */
+                ddnd_im2col3_pair(x, cin, h, w, iy0, ix0, stride_w, r.k_dot, c0, c1);
                 i1 = i + 1;
+                if ((ox += 2) >= wo) {
+                    ox -= wo;
+                    ++oy;
+                }
+            } else {
+                ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w, iy0, ix0, r.k_dot,
+                            reflect, c0);
                 if (++ox == wo) {
                     ox = 0;
                     ++oy;
                 }
+                if (i + 1 < p_end) {
+                    ddnd_im2col(x, (int8_t)x_zp, cin, h, w, kh, kw, dil_h, dil_w,
+                                oy * stride_h - pad_t, ox * stride_w - pad_l, r.k_dot, reflect, c1);
+                    i1 = i + 1;
+                    if (++ox == wo) {
+                        ox = 0;
+                        ++oy;
+                    }
+                }
             }
-        }
-        /* one call site: the rows step is inlined here once per kernel variant */
-        if (inline_rows && r.fast) {   /* the inlined copy has the usual multiplier's stage only */
-            DDND_CONV_ROWS(&r, c0, i1 >= 0 ? c1 : c0, y, i, i1, out16, has_lut);
-        } else {
-            ddnd_rows_apply(&r, c0, i1 >= 0 ? c1 : c0, y, i, i1, out16);
+            /* one call site: the rows step is inlined here once per kernel variant */
+            if (inline_rows && r.fast) {   /* the inlined copy has the usual multiplier's stage only */
+                DDND_CONV_ROWS(&r, c0, i1 >= 0 ? c1 : c0, y, i, i1, out16, has_lut);
+            } else {
+                ddnd_rows_apply(&r, c0, i1 >= 0 ? c1 : c0, y, i, i1, out16);
+            }
         }
     }
 }
