@@ -25,7 +25,7 @@ from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.fixedpoint import float32_parts, quantize_multiplier
 from ddnd_deploy.intops.oracle import run_oracle
 from ddnd_deploy.plan.program import build_program
-from ddnd_deploy.plan.tiles import up_band
+from ddnd_deploy.plan.tiles import band
 from ddnd_deploy.quant.api import qdq_bytes
 from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.quant.settings import NEAREST
@@ -257,19 +257,21 @@ def test_a_hand_written_resize_by_3_budgets_as_upsample_bilinear(tmp_path, cli_r
 # ---- the tiled program: output row bands with the input rows they read -----------------------------
 
 @pytest.mark.parametrize("s", [1, 2, 3, 4, 5])
-def test_up_band_covers_the_taps(s):
+def test_a_band_of_input_rows_covers_the_taps_of_its_output_rows(s):
+    """upsample_bilinear tiles by input rows r0 .. r1 (output rows s r0 .. s r1), its input box a
+    3-row window of stride 1 and pad 1: rows r0 - 1 .. r1 inside the image hold every tap."""
     for hh in (1, 2, 5, 8):
         i1, i2, _, _ = K.bilinear_taps(hh, s)
-        for r0 in range(s * hh):
-            for r1 in range(r0 + 1, s * hh + 1):
-                lo, n = up_band(r0, r1, hh, s)
-                assert (lo, lo + n) == (i1[r0:r1].min(), i2[r0:r1].max() + 1)
+        for r0 in range(hh):
+            for r1 in range(r0 + 1, hh + 1):
+                lo, n, _, _ = band(r0, r1, 1, 1, 3, hh)
+                assert lo <= i1[s * r0:s * r1].min() and i2[s * r0:s * r1].max() < lo + n
 
 
 @pytest.mark.slow
 def test_tiles_of_few_rows_give_the_oracles_bits_and_move_the_planned_bytes(tmp_path):
     """The network at 32x40 emitted for a 24 KB L1 (12 KB usable): each Resize's output rows are cut into bands
-    (r_mode up: the input rows they read), the host build (ASan/UBSan) gives the oracle's bits and
+    (sh output rows per input row, with the input rows they read), the host build (ASan/UBSan) gives the oracle's bits and
     moves the bytes the plan counts, layer by layer."""
     from ddnd_deploy.emit.check import compare_with_oracle
     from tests.test_program import DUMP_MAIN, SOURCES
@@ -281,7 +283,7 @@ def test_tiles_of_few_rows_give_the_oracles_bits_and_move_the_planned_bytes(tmp_
     small = dataclasses.replace(load_target("gap8"), l1_size=24 * 1024)
     prog = build_program(graph, small)
     ups = [tl.tiles for tl in prog.layers if tl.tiles.op == "upsample_bilinear"]
-    assert len(ups) == 2 and all(t.r_chunk < t.r_total and t.inputs[0].r_mode == "up" for t in ups)
+    assert len(ups) == 2 and all(t.r_chunk < t.r_total and t.inputs[0].r_mode == "conv" for t in ups)
     out = tmp_path / "gap8"
     emit(graph, out, profile=small)
     entry = compare_with_oracle(out, graph, [frames[1], frames[2]], "asan")

@@ -95,8 +95,6 @@ def _geometry_key(lt: LayerTiles, tile) -> tuple:
         key += [nc, rows, pt]
         if op.r_mode == "up2":
             key += [lo - r0 // 2, r0 % 2]
-        elif op.r_mode == "up":
-            key += [lo - r0 // op.stride, r0 % op.stride]
     return tuple(key)
 
 
@@ -107,7 +105,7 @@ def param_pointer(p: Param) -> str:
 
 
 C_MODE = {"all": "DDND_C_ALL", "chunk": "DDND_C_CHUNK"}
-R_MODE = {"all": "DDND_R_ALL", "same": "DDND_R_SAME", "conv": "DDND_R_CONV", "up2": "DDND_R_UP2", "up": "DDND_R_UP"}
+R_MODE = {"all": "DDND_R_ALL", "same": "DDND_R_SAME", "conv": "DDND_R_CONV", "up2": "DDND_R_UP2"}
 
 
 def _operand_c(op: Operand, offsets: dict[str, int], resident: dict[str, int], l1: dict, prefix: str) -> str:

@@ -12,11 +12,10 @@ channel chunks x row bands; for each tile every input box follows by its modes:
             conv   the tile's rows through a window (stride, pad_t, k_eff): a halo band, with
                    the pads that fall outside the image given to the kernel
             up2    the input rows a bilinear x2 needs for the tile's output rows
-            up     the input rows a bilinear upsample by the integer factor ``stride`` needs
 
 A box is one 2-D DMA: ``lines = c1 - c0`` lines of ``rows * wb`` bytes, ``h * wb`` apart in
 L2, packed in L1. The C executor (``templates/common/ddnd_tiles.c``) computes the same boxes
-with the same integer formulas (``band``, ``up2_band``, ``up_band``), so the bytes this module counts per
+with the same integer formulas (``band``, ``up2_band``), so the bytes this module counts per
 layer are the bytes the host build's port measures (``tests/test_program.py``).
 
 Parameters (weights, biases, requantization vectors, tables) move into L1 once per layer, or
@@ -68,19 +67,6 @@ def up2_band(r0: int, r1: int, h: int) -> tuple[int, int]:
     return lo, hi - lo
 
 
-def up_taps(o: int, h: int, s: int) -> tuple[int, int]:
-    """The two input rows output row o of a half-pixel bilinear upsample by s reads (kernels.bilinear_taps)."""
-    c = min(max(2 * o + 1 - s, 0), 2 * s * (h - 1))
-    i1 = c // (2 * s)
-    return i1, min(i1 + 1, h - 1)
-
-
-def up_band(r0: int, r1: int, h: int, s: int) -> tuple[int, int]:
-    """Input rows [first, first + rows) that bilinear upsample-by-s output rows [r0, r1) read."""
-    lo, hi = up_taps(r0, h, s)[0], up_taps(r1 - 1, h, s)[1] + 1
-    return lo, hi - lo
-
-
 @dataclass
 class Operand:
     """One activation operand of a layer as a 3-D box view of its tensor."""
@@ -104,9 +90,6 @@ class Operand:
             return cc0, cc1 - cc0, r0, r1 - r0, 0
         if self.r_mode == "up2":
             lo, n = up2_band(r0, r1, self.h)
-            return cc0, cc1 - cc0, lo, n, 0
-        if self.r_mode == "up":
-            lo, n = up_band(r0, r1, self.h, self.stride)
             return cc0, cc1 - cc0, lo, n, 0
         lo, n, pt, _ = band(r0, r1, self.stride, self.pad_t, self.keff, self.h)
         return cc0, cc1 - cc0, lo, n, pt

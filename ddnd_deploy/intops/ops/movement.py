@@ -148,12 +148,8 @@ class Upsample2x(OpSpec):
                 f"            {kernel}"
                 f"{y.zero_point}, {qmin}, {qmax}, {C_DTYPE[x.dtype]}, 1, "
                 f"t->in_rows[0], {w}, t->in_r0[0], {x.shape[-2]}, t->r0 + a, t->r0 + b, t->r0, n, "
-                f"(uint8_t *)t->out + pl * n * {self.factor_w(node) * w * yb}, {C_DTYPE[y.dtype]});\n"
+                f"(uint8_t *)t->out + pl * n * {2 * w * yb}, {C_DTYPE[y.dtype]});\n"
                 "            u += b - a;\n        }\n    }")
-
-    def factor_w(self, node) -> int:
-        """The upsampling factor of W."""
-        return 2
 
     def rows_kernel(self, node, x, row_bytes, param_at) -> str:
         """The head of the _rows kernel's call on plane ``pl`` of the tile (through its
@@ -258,7 +254,8 @@ class UpsampleBilinear(Upsample2x):
     """Bilinear upsampling by integer factors attrs["scale"] = (sh, sw) other than (2, 2) (those
     are upsample2x's), half-pixel: one exact integer sum and one gap8 requantization
     (kernels.upsample_bilinear_gap8); the C splits the (plane, output row) pairs over the cores
-    and the tiled program bands the output rows with the input rows they read (r_mode ``up``)."""
+    and the tiled program bands them by input rows (sh output rows each) with the input rows they
+    read (``operands``)."""
 
     op = "upsample_bilinear"
     _S = "int32_t sh, int32_t sw"
@@ -290,16 +287,39 @@ class UpsampleBilinear(Upsample2x):
         """What this form's kernel cannot take of the factors (None: any integer factors)."""
         return None
 
-    def operands(self, node, graph):     # planes chunked, output rows banded (the input rows they read)
+    def operands(self, node, graph):
+        """Planes chunked; rows banded by input rows, a box row of the output being the sh output
+        rows of one input row (contiguous in memory). Output rows sh r0 .. sh r1 read input rows
+        r0 - 1 .. r1 (clamped; kernels.bilinear_taps: output sh r reads from row r - 1, output
+        sh r + sh - 1 up to row r + 1): the input's box is a 3-row window of stride 1 and pad 1
+        (r_mode conv), its pads read by no one."""
         sh, sw = node.attrs["scale"]
         x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
         planes, h, w = prod(x.shape[:-2]), x.shape[-2], x.shape[-1]
-        return Geometry([Box(node.inputs[0], planes, h, w * ITEMSIZE[x.dtype], "chunk", "up", stride=sh)],
-                        Box(node.outputs[0], planes, sh * h, sw * w * ITEMSIZE[y.dtype], "chunk", "same"),
-                        planes, sh * h, True, True)
+        return Geometry([Box(node.inputs[0], planes, h, w * ITEMSIZE[x.dtype], "chunk", "conv", 1, 1, 3)],
+                        Box(node.outputs[0], planes, h, sh * sw * w * ITEMSIZE[y.dtype], "chunk", "same"),
+                        planes, h, True, True)
 
-    def factor_w(self, node) -> int:
-        return int(node.attrs["scale"][1])
+    def tiled_body(self, node, graph, param_at, variant=0):
+        """The _rows kernel on the tile (input rows t->r0 .. t->r1: output rows sh t->r0 ..
+        sh t->r1): its (plane, output row) pairs split over the cores (ddnd_share), one call per
+        plane of the core's run."""
+        sh, sw = node.attrs["scale"]
+        x, y = graph.tensors[node.inputs[0]], graph.tensors[node.outputs[0]]
+        qmin, qmax = dtype_range(y.dtype)
+        w, xb, yb = x.shape[-1], ITEMSIZE[x.dtype], ITEMSIZE[y.dtype]
+        kernel = self.rows_kernel(node, x, w * xb, param_at)
+        return ("{\n"
+                f"        const int32_t n = {sh} * (t->r1 - t->r0), o0 = {sh} * t->r0;\n"
+                "        int32_t u, e;\n"
+                "        ddnd_share((t->c1 - t->c0) * n, 1, core, n_cores, &u, &e);\n"
+                "        while (u < e) {\n"
+                "            const int32_t pl = u / n, a = u - pl * n, b = e - pl * n < n ? e - pl * n : n;\n"
+                f"            {kernel}"
+                f"{y.zero_point}, {qmin}, {qmax}, {C_DTYPE[x.dtype]}, 1, "
+                f"t->in_rows[0], {w}, t->in_r0[0], {x.shape[-2]}, o0 + a, o0 + b, o0, n, "
+                f"(uint8_t *)t->out + pl * n * {sw * w * yb}, {C_DTYPE[y.dtype]});\n"
+                "            u += b - a;\n        }\n    }")
 
     def rows_kernel(self, node, x, row_bytes, param_at) -> str:
         """ddnd_upsample_bilinear_gap8_rows's head on plane ``pl``, up to its scale."""

@@ -57,8 +57,6 @@ static void up2_taps(int32_t o, int32_t h, int32_t *i1, int32_t *i2)
     *i2 = *i1 + 1 < h ? *i1 + 1 : h - 1;
 }
 
-static void up_band(int32_t r0, int32_t r1, int32_t h, int32_t s, int32_t *lo, int32_t *rows);
-
 /* The geometry of tile number `index` (row bands inside channel chunks). */
 static void tile_geometry(const ddnd_layer_t *L, int32_t index, ddnd_tile_t *t)
 {
@@ -83,8 +81,6 @@ static void tile_geometry(const ddnd_layer_t *L, int32_t index, ddnd_tile_t *t)
             rows = i2 + 1 - lo;
         } else if (op->r_mode == DDND_R_CONV) {
             ddnd_band(t->r0, t->r1, op->stride, op->pad_t, op->keff, op->h, &lo, &rows, &pt, &pb);
-        } else if (op->r_mode == DDND_R_UP) {
-            up_band(t->r0, t->r1, op->h, op->stride, &lo, &rows);
         }
         t->in_r0[i] = lo;
         t->in_rows[i] = rows;
@@ -343,18 +339,4 @@ void ddnd_run_layer(const ddnd_layer_t *L, uint8_t *arena, uint8_t *l1, uint8_t 
         g_out_busy[0] = g_out_busy[1] = 0;
     }
     DDND_BARRIER();
-}
-
-/* The input rows [lo, lo + rows) that output rows r0 .. r1 of a bilinear upsample by s read
- * (program.up_band): output row o reads rows c / 2s and the next (clamped to h - 1), c = 2o + 1 - s
- * clamped to [0, 2s (h - 1)]. */
-static void up_band(int32_t r0, int32_t r1, int32_t h, int32_t s, int32_t *lo, int32_t *rows)
-{
-    const int32_t top = 2 * s * (h - 1);
-    int32_t a = 2 * r0 + 1 - s, b = 2 * (r1 - 1) + 1 - s, i2;
-    a = a < 0 ? 0 : (a > top ? top : a);
-    b = b < 0 ? 0 : (b > top ? top : b);
-    *lo = a / (2 * s);
-    i2 = b / (2 * s) + 1 < h ? b / (2 * s) + 1 : h - 1;
-    *rows = i2 + 1 - *lo;
 }

@@ -23,14 +23,14 @@
 #define DDND_SCRATCH_SLOTS 8
 
 enum { DDND_C_ALL = 0, DDND_C_CHUNK = 1 };
-enum { DDND_R_ALL = 0, DDND_R_SAME = 1, DDND_R_CONV = 2, DDND_R_UP2 = 3, DDND_R_UP = 4 };
+enum { DDND_R_ALL = 0, DDND_R_SAME = 1, DDND_R_CONV = 2, DDND_R_UP2 = 3 };
 enum { DDND_MEM_L2 = 0, DDND_MEM_L3 = 1 };
 
 typedef struct {
     uint32_t offset;          /* byte offset in the arena, or the L3 address (mem DDND_MEM_L3) */
     int32_t c, h, wb;         /* the box view */
     uint8_t c_mode, r_mode;
-    int16_t stride, pad_t, keff;   /* DDND_R_CONV window; DDND_R_UP: stride is the upsampling factor */
+    int16_t stride, pad_t, keff;   /* DDND_R_CONV window */
     uint32_t l1[2];           /* L1 offsets of the operand's two buffers */
     uint8_t mem;              /* DDND_MEM_L2: in the arena; DDND_MEM_L3: a tensor held in L3, whose
                                * boxes pass through the bounce buffer (blocking HyperRAM copies) */

@@ -218,7 +218,7 @@ void ddnd_upsample_bilinear_table(const void *x, const int64_t *table, int32_t i
                                   int32_t out_mant, int32_t exp, int32_t sh, int32_t sw,
                                   int32_t y_zp, int32_t qmin, int32_t qmax, int32_t x_dtype,
                                   int32_t planes, int32_t h, int32_t w, void *y, int32_t y_dtype);
-/* Output rows oy0 .. oy1 of either, banded as ddnd_upsample2x_rows (program.up_band). */
+/* Output rows oy0 .. oy1 of either, banded as ddnd_upsample2x_rows (the rows they read). */
 void ddnd_upsample_bilinear_rows(const void *x, int32_t x_zp, int32_t in_mant, int32_t out_mant,
                                  int32_t exp, int32_t sh, int32_t sw, int32_t y_zp, int32_t qmin,
                                  int32_t qmax, int32_t x_dtype, int32_t planes, int32_t band_h,
