@@ -69,9 +69,10 @@ def test_spec_kernels_are_the_c_prototypes():
     for name, k in mine.items():
         assert name in protos, name
         assert [(f.name, f.ctype) for f in k.fields] == [(f.name, f.ctype) for f in protos[name].fields], name
-    # the fast kernels' helpers (work shares, im2col, the 3x3 one-channel dot, the activation
-    # product's row path, 4x1 dot, column gather and body), not entry points
-    helpers = {"ddnd_im2col", "ddnd_im2col3_pair", "ddnd_zero_tail", "ddnd_dot3x3_pair", "ddnd_share", "ddnd_share_rows",
+    # the fast kernels' helpers (work shares, im2col, the 3x3 one-channel dot, the x86 depthwise
+    # row, the activation product's row path, 4x1 dot, column gather and body), not entry points
+    helpers = {"ddnd_im2col", "ddnd_im2col3_pair", "ddnd_zero_tail", "ddnd_dot3x3_pair", "ddnd_dw3_row8",
+               "ddnd_share", "ddnd_share_rows",
                "ddnd_matmul_act_rows", "ddnd_act_dot4x1", "ddnd_act_gather",
                "ddnd_act_body"}
     assert set(protos) - set(mine) <= helpers, set(protos) - set(mine)

@@ -646,6 +646,49 @@ DDND_INLINE void ddnd_rows_put(const ddnd_rows_t *r, int32_t o, int32_t a0, int3
     }
 }
 
+#if defined(DDND_DOT_AVX2)
+/* ddnd_rows_put's usual-multiplier stage, int8 out, for a block of 4 channels x 2 pixels by
+ * AVX2 (compiled for it here, called only where the CPU has it): s[j] and s[4 + j] are channel
+ * o + j's dot products of the two pixels, stored (through the table r->lut where there is one)
+ * at y[(o + j) st + i0] and [(o + j) st + i1] (i1 < 0: the first pixel only). The same
+ * operations lane by lane (the high word of the 64-bit product by vpmuldq on the even and the
+ * odd lanes), so the same bits. */
+__attribute__((target("avx2"), noinline, unused)) static void
+ddnd_put4x2_avx2(const ddnd_rows_t *r, int32_t o, const int32_t s[8], int8_t *y, int32_t i0,
+                 int32_t i1, int32_t st)
+{
+    const __m256i one = _mm256_set1_epi32(1);
+    const __m256i b = _mm256_broadcastsi128_si256(_mm_loadu_si128((const __m128i *)(const void *)(r->bias + o)));
+    const __m256i m = _mm256_broadcastsi128_si256(_mm_loadu_si128((const __m128i *)(const void *)(r->multiplier + o)));
+    const __m256i rsh = _mm256_sub_epi32(_mm256_set1_epi32(-1), _mm256_broadcastsi128_si256(
+        _mm_loadu_si128((const __m128i *)(const void *)(r->shift + o))));
+    __m256i a = _mm256_add_epi32(_mm256_loadu_si256((const __m256i *)(const void *)s), b);
+    __m256i pe, po, v;
+    int32_t t[8], j;
+    a = _mm256_max_epi32(a, _mm256_set1_epi32(-DDND_INT32_LIM));
+    pe = _mm256_mul_epi32(a, m);
+    po = _mm256_mul_epi32(_mm256_srli_epi64(a, 32), _mm256_srli_epi64(m, 32));
+    v = _mm256_blend_epi32(_mm256_srli_epi64(pe, 32), po, 0xAA);
+    v = _mm256_srav_epi32(_mm256_add_epi32(v, _mm256_sllv_epi32(one, _mm256_sub_epi32(rsh, one))), rsh);
+    v = _mm256_add_epi32(v, _mm256_set1_epi32(r->y_zp));
+    v = _mm256_min_epi32(_mm256_max_epi32(v, _mm256_set1_epi32(r->qmin)), _mm256_set1_epi32(r->qmax));
+    _mm256_storeu_si256((__m256i *)(void *)t, v);
+    if (r->lut != NULL) {
+        for (j = 0; j < 8; ++j) {
+            t[j] = r->lut[t[j]];
+        }
+    }
+    for (j = 0; j < 4; ++j) {
+        y[(o + j) * st + i0] = (int8_t)t[j];
+    }
+    if (i1 >= 0) {
+        for (j = 0; j < 4; ++j) {
+            y[(o + j) * st + i1] = (int8_t)t[4 + j];
+        }
+    }
+}
+#endif
+
 #if defined(DDND_TARGET_GAP8)
 /* *p = v, then p += step: p.sb with register post-increment. */
 #define DDND_SB_POSTINC(p, v, step) \
@@ -688,6 +731,10 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
     int8_t *q0 = NULL, *q1 = NULL;
 #endif
     (void)unroll;
+#if defined(DDND_DOT_AVX2)
+    const int32_t vec = rl.fast && !out16 && (has_lut || rl.lut == NULL) && rl.grouped
+                        && rl.n_out >= 4 && __builtin_cpu_supports("avx2");
+#endif
 #if defined(DDND_DOT_BY4) && !defined(DDND_TARGET_GAP8)
     /* rv32imc: eight rows (two interleaved groups) per pass over the columns */
     for (o = 0; rl.grouped && o + 7 < rl.n_out; o += 8, wo += 8 * k) {
@@ -729,6 +776,12 @@ DDND_INLINE void ddnd_rows_body(const ddnd_rows_t *r, const int8_t *c0, const in
         }
 #endif
         ddnd_dot4x2(c0, c1, wo, kd, s);
+#if defined(DDND_DOT_AVX2)
+        if (vec) {
+            ddnd_put4x2_avx2(&rl, o, s, (int8_t *)y, i0, two ? i1 : -1, st);
+            continue;
+        }
+#endif
         for (j = 0; j < 4; ++j) {
             ddnd_rows_put(&rl, o + j, s[j], s[4 + j], two, y, y0 + j * st + i0, y0 + j * st + i1,
                           out16, has_lut);

@@ -39,25 +39,35 @@ static inline void ddnd_im2col3_pair(const int8_t *x, int32_t cin, int32_t h, in
     const int8_t *r0 = x + (int64_t)iy0 * w + ix0, *r1 = r0 + w, *r2 = r1 + w;
     int8_t *p = c0, *q = c1;
     int32_t ci;
-#if defined(DDND_TARGET_GAP8)
-    /* The GAP8 loads and stores words at any alignment: each window row of each column one
-     * word read and one written, whose fourth byte is the next row's first and is written again
-     * after it (every column whole before the other's); the last channel by bytes below, so
-     * that nothing lands past a column. A word read takes one byte past the pair's windows,
-     * inside the next channel's plane. */
+#if defined(DDND_TARGET_GAP8) || defined(DDND_DOT_SSE2)
+    /* The GAP8 (and x86) loads and stores words at any alignment: each window row of each
+     * column one word read and one written, whose fourth byte is the next row's first and is
+     * written again after it (every column whole before the other's); the last channel by bytes
+     * below, so that nothing lands past a column. A word read takes one byte past the pair's
+     * windows, inside the next channel's plane. */
     if (cin > 1) {
-        typedef uint32_t __attribute__((may_alias)) ddnd_w32;
         int32_t col;
         for (col = 0; col < 2; ++col) {
             const int8_t *a = col ? r0 + sx : r0;
             int8_t *d = col ? q : p;
             for (ci = 0; ci < cin - 1; ++ci, a += plane, d += 9) {
+#if defined(DDND_TARGET_GAP8)
+                typedef uint32_t __attribute__((may_alias)) ddnd_w32;
                 const uint32_t u0 = *(const ddnd_w32 *)(const void *)a;
                 const uint32_t u1 = *(const ddnd_w32 *)(const void *)(a + w);
                 const uint32_t u2 = *(const ddnd_w32 *)(const void *)(a + 2 * w);
                 *(ddnd_w32 *)(void *)d = u0;
                 *(ddnd_w32 *)(void *)(d + 3) = u1;
                 *(ddnd_w32 *)(void *)(d + 6) = u2;
+#else
+                uint32_t u0, u1, u2;
+                memcpy(&u0, a, 4);
+                memcpy(&u1, a + w, 4);
+                memcpy(&u2, a + 2 * w, 4);
+                memcpy(d, &u0, 4);
+                memcpy(d + 3, &u1, 4);
+                memcpy(d + 6, &u2, 4);
+#endif
             }
         }
         r0 += (cin - 1) * plane;
@@ -590,6 +600,37 @@ DDND_INLINE int32_t ddnd_rq_usual(int32_t t, int32_t m, int32_t rsh, int32_t zp,
  * the image zero weights and its x_zp sum(w) in the bias (the same integer sum); the
  * columns whose window crosses the left or right edge take ddnd_dw_border, as every output
  * of the other cases does. */
+#if defined(DDND_DOT_SSE2)
+/* Eight interior outputs o .. o + 7 of a depthwise 3x3 row (dilation d, stride 1): s[j] = b +
+ * sum over ky, kx of w[3 ky + kx] rp[ky][o + j + kx d], exactly (int8 taps widened to int16, pairs of
+ * products summed into int32 by pmaddwd; each product below 2^14). Reads rp[ky][o .. o + 7 + 2d]. */
+static inline void ddnd_dw3_row8(const int8_t *const *rp, int32_t o, int32_t d, const int16_t *w,
+                                 int32_t b, int32_t *s)
+{
+    const __m128i zero = _mm_setzero_si128();
+    __m128i lo = _mm_set1_epi32(b), hi = lo;
+    int32_t ky;
+    for (ky = 0; ky < 3; ++ky) {
+        const int8_t *r = rp[ky] + o;
+        __m128i x0 = _mm_loadl_epi64((const __m128i *)(const void *)r);
+        __m128i x1 = _mm_loadl_epi64((const __m128i *)(const void *)(r + d));
+        __m128i x2 = _mm_loadl_epi64((const __m128i *)(const void *)(r + 2 * d));
+        const __m128i w01 = _mm_set1_epi32((int32_t)((uint32_t)(uint16_t)w[3 * ky + 1] << 16
+                                                     | (uint16_t)w[3 * ky]));
+        const __m128i w2 = _mm_set1_epi32((int32_t)(uint16_t)w[3 * ky + 2]);
+        x0 = _mm_srai_epi16(_mm_unpacklo_epi8(x0, x0), 8);
+        x1 = _mm_srai_epi16(_mm_unpacklo_epi8(x1, x1), 8);
+        x2 = _mm_srai_epi16(_mm_unpacklo_epi8(x2, x2), 8);
+        lo = _mm_add_epi32(lo, _mm_add_epi32(_mm_madd_epi16(_mm_unpacklo_epi16(x0, x1), w01),
+                                             _mm_madd_epi16(_mm_unpacklo_epi16(x2, zero), w2)));
+        hi = _mm_add_epi32(hi, _mm_add_epi32(_mm_madd_epi16(_mm_unpackhi_epi16(x0, x1), w01),
+                                             _mm_madd_epi16(_mm_unpackhi_epi16(x2, zero), w2)));
+    }
+    _mm_storeu_si128((__m128i *)(void *)s, lo);
+    _mm_storeu_si128((__m128i *)(void *)(s + 4), hi);
+}
+#endif
+
 DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8_t *weight,
                                        const int32_t *bias_fold, const int32_t *multiplier,
                                        const int32_t *shift, int32_t y_zp, int32_t stride_h,
@@ -643,8 +684,27 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                         b += x_zp * (w0 + w1 + w2);
                     }
                 }
+                ox = plo;
+#if defined(DDND_DOT_SSE2)
+                {   /* x86 hosts: eight outputs a step, the taps' exact sums by pmaddwd */
+                    int16_t wr[9];
+                    int32_t sv[8], j;
+                    for (ky = 0; ky < 3; ++ky) {
+                        const int32_t live = wa[ky] != 0 || wb[ky] != 0;
+                        for (j = 0; j < 3; ++j) {
+                            wr[3 * ky + j] = (int16_t)(live ? wk[3 * ky + j] : 0);
+                        }
+                    }
+                    for (; ox + 8 <= phi; ox += 8) {
+                        ddnd_dw3_row8(rp, ox, d, wr, b, sv);
+                        for (j = 0; j < 8; ++j) {
+                            yc[ox + j] = (int8_t)ddnd_rq_usual(sv[j], m, rsh, y_zp, qmax);
+                        }
+                    }
+                }
+#endif
                 if (d == 1) {
-                    for (ox = plo; ox < phi; ox += 2) {
+                    for (; ox < phi; ox += 2) {
                         const int32_t o = ox + 1 < phi ? ox : phi - 2; /* odd: the last pair again */
                         const uint32_t u0 = DDND_LDW(rp[0] + o), u1 = DDND_LDW(rp[1] + o);
                         const uint32_t u2 = DDND_LDW(rp[2] + o);
@@ -657,7 +717,7 @@ DDND_INLINE void ddnd_dwconv2d_s8_body(const int8_t *x, int32_t x_zp, const int8
                         yc[o + 1] = (int8_t)ddnd_rq_usual(s1, m, rsh, y_zp, qmax);
                     }
                 } else {
-                    for (ox = plo; ox < phi; ox += 2) {
+                    for (; ox < phi; ox += 2) {
                         const int32_t o = ox + 1 < phi ? ox : phi - 2;
                         int32_t s0 = b, s1 = b;
                         for (ky = 0; ky < 3; ++ky) {
