@@ -12,13 +12,12 @@ through the whole chain.
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
 import numpy as np
 import onnx
 from onnx import helper as h
 from onnx import numpy_helper as nh
+
+from bench.conv_transpose import random_frames, write_tiny_net
 
 
 def bilinear_net(hh: int = 16, ww: int = 20) -> onnx.ModelProto:
@@ -47,27 +46,8 @@ def bilinear_net(hh: int = 16, ww: int = 20) -> onnx.ModelProto:
     return m
 
 
-def random_frames(n: int, hh: int, ww: int, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).integers(0, 256, (n, hh, ww)).astype(np.uint8)
-
-
 def main(argv=None) -> int:
-    from ddnd_deploy.fileio import write_bytes
-    from ddnd_deploy.quant.api import qdq_bytes
-    from ddnd_deploy.quant.settings import NEAREST
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--height", type=int, default=16)
-    ap.add_argument("--width", type=int, default=20)
-    ap.add_argument("-o", "--out", type=Path, required=True, help="folder for net.onnx and net.int8.onnx")
-    args = ap.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "net.onnx"
-    write_bytes(path, bilinear_net(args.height, args.width).SerializeToString())
-    data, _ = qdq_bytes(path, random_frames(4, args.height, args.width), NEAREST, use_cache=False)
-    write_bytes(args.out / "net.int8.onnx", data)
-    print(f"wrote {path} and {args.out / 'net.int8.onnx'} ({args.height}x{args.width})")
-    return 0
+    return write_tiny_net(bilinear_net, __doc__.splitlines()[0], argv)
 
 
 if __name__ == "__main__":

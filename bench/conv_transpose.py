@@ -49,23 +49,29 @@ def random_frames(n: int, hh: int, ww: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, (n, hh, ww)).astype(np.uint8)
 
 
-def main(argv=None) -> int:
+def write_tiny_net(build, description: str, argv=None) -> int:
+    """The command line of a tiny bench network: ``build(height, width)`` (an onnx.ModelProto) as
+    OUT/net.onnx and its QDQ file (nearest rounding, 4 random frames) as OUT/net.int8.onnx."""
     from ddnd_deploy.fileio import write_bytes
     from ddnd_deploy.quant.api import qdq_bytes
     from ddnd_deploy.quant.settings import NEAREST
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--height", type=int, default=16)
     ap.add_argument("--width", type=int, default=20)
     ap.add_argument("-o", "--out", type=Path, required=True, help="folder for net.onnx and net.int8.onnx")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "net.onnx"
-    write_bytes(path, encoder_decoder(args.height, args.width).SerializeToString())
+    write_bytes(path, build(args.height, args.width).SerializeToString())
     data, _ = qdq_bytes(path, random_frames(4, args.height, args.width), NEAREST, use_cache=False)
     write_bytes(args.out / "net.int8.onnx", data)
     print(f"wrote {path} and {args.out / 'net.int8.onnx'} ({args.height}x{args.width})")
     return 0
+
+
+def main(argv=None) -> int:
+    return write_tiny_net(encoder_decoder, __doc__.splitlines()[0], argv)
 
 
 if __name__ == "__main__":
