@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 
-import cv2
 import numpy as np
 import onnx
 import pytest
@@ -20,7 +19,7 @@ from ddnd_deploy.intops import kernels as K
 from ddnd_deploy.intops.oracle import run_oracle
 from ddnd_deploy.quant.lower import lower_qdq
 from tests.bad_input_helpers import one_line
-from tests.test_networks import emit_and_verify
+from tests.test_networks import tiny_chain
 from tests.test_onnx_registry import _conv_then, _frames, _qdq, _quantize_refused
 from tests.test_qdq import session
 
@@ -210,24 +209,9 @@ def test_a_supported_hand_written_conv_transpose_budgets(tmp_path, cli_run):
 # ---- a tiny encoder-decoder through the chain (bench/conv_transpose.py) --------------------------------
 
 def _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=0) -> dict:
-    monkeypatch.setenv("DDND_DEPLOY_CACHE", str(tmp_path / "cache"))
-    path = tmp_path / "net.onnx"
-    path.write_bytes(encoder_decoder().SerializeToString())
-    frames = tmp_path / "frames"
-    frames.mkdir()
-    for i, f in enumerate(random_frames(4, 16, 20)):
-        cv2.imwrite(str(frames / f"f{i}.png"), f)
-    res = cli_run("quantize", path, "--calib", frames, "--no-adaround", "--json")
-    assert res.exit_code == 0, res.output
-    qdq = tmp_path / "net.int8.onnx"
-    res = cli_run("budget", qdq, "-o", tmp_path / "reports", "--json")
-    assert res.exit_code == 0, res.output
-    budget = json.loads(res.stdout)
-    assert budget["fits"] is True
-    ops = [layer["op"] for layer in budget["layers"]]
+    summary = tiny_chain(tmp_path, cli_run, monkeypatch, encoder_decoder(), random_frames(4, 16, 20), gvsoc_frames)
+    ops = [layer["op"] for layer in summary["_budget"]["layers"]]
     assert ops.count("depth_to_space") == 1 and ops.count("zero_insert") == 1 and "dwconv2d" in ops
-    summary = emit_and_verify(tmp_path, cli_run, path, qdq, frames, gvsoc_frames)
-    summary["_budget"] = budget
     return summary
 
 

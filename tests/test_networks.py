@@ -83,6 +83,28 @@ def _chain(tmp_path, cli_run, monkeypatch, arch, gvsoc_frames=0) -> dict:
     return summary
 
 
+def tiny_chain(tmp_path, cli_run, monkeypatch, model: onnx.ModelProto, frames_u8, gvsoc_frames: int) -> dict:
+    """A tiny bench network through quantize (nearest weight rounding, the frames as PNGs), budget
+    (it must fit) and emit_and_verify; the summary, the budget under ``_budget``."""
+    monkeypatch.setenv("DDND_DEPLOY_CACHE", str(tmp_path / "cache"))
+    path = tmp_path / "net.onnx"
+    path.write_bytes(model.SerializeToString())
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, f in enumerate(frames_u8):
+        cv2.imwrite(str(frames / f"f{i}.png"), f)
+    res = cli_run("quantize", path, "--calib", frames, "--no-adaround", "--json")
+    assert res.exit_code == 0, res.output
+    qdq = tmp_path / "net.int8.onnx"
+    res = cli_run("budget", qdq, "-o", tmp_path / "reports", "--json")
+    assert res.exit_code == 0, res.output
+    budget = json.loads(res.stdout)
+    assert budget["fits"] is True
+    summary = emit_and_verify(tmp_path, cli_run, path, qdq, frames, gvsoc_frames)
+    summary["_budget"] = budget
+    return summary
+
+
 def emit_and_verify(tmp_path, cli_run, path, qdq, frames, gvsoc_frames: int) -> dict:
     """Emit ``qdq`` and verify it against ``path`` on the 4 ``frames``: the host C bit-exact on all
     of them, rv32 (where the toolchain is) and GVSoC (``gvsoc_frames`` > 0) too; the summary."""

@@ -31,7 +31,7 @@ from ddnd_deploy.quant.lower import lower_qdq
 from ddnd_deploy.quant.settings import NEAREST
 from ddnd_deploy.targets.profile import load_target
 from tests.bad_input_helpers import one_line
-from tests.test_networks import emit_and_verify
+from tests.test_networks import tiny_chain
 from tests.test_onnx_registry import _conv_then, _frames, _qdq, _quantize_refused
 from tests.test_qdq import session
 
@@ -325,23 +325,8 @@ def test_the_emitted_resize_gives_the_oracles_bits(tmp_path, scale, rounding, el
 # ---- a tiny network through the chain (bench/bilinear.py) ---------------------------------------------
 
 def _chain(tmp_path, cli_run, monkeypatch, gvsoc_frames=0) -> dict:
-    monkeypatch.setenv("DDND_DEPLOY_CACHE", str(tmp_path / "cache"))
-    path = tmp_path / "net.onnx"
-    path.write_bytes(bilinear_net().SerializeToString())
-    frames = tmp_path / "frames"
-    frames.mkdir()
-    for i, f in enumerate(random_frames(4, 16, 20)):
-        cv2.imwrite(str(frames / f"f{i}.png"), f)
-    res = cli_run("quantize", path, "--calib", frames, "--no-adaround", "--json")
-    assert res.exit_code == 0, res.output
-    qdq = tmp_path / "net.int8.onnx"
-    res = cli_run("budget", qdq, "-o", tmp_path / "reports", "--json")
-    assert res.exit_code == 0, res.output
-    budget = json.loads(res.stdout)
-    assert budget["fits"] is True
-    assert [r["op"] for r in budget["layers"]].count("upsample_bilinear") == 2
-    summary = emit_and_verify(tmp_path, cli_run, path, qdq, frames, gvsoc_frames)
-    summary["_budget"] = budget
+    summary = tiny_chain(tmp_path, cli_run, monkeypatch, bilinear_net(), random_frames(4, 16, 20), gvsoc_frames)
+    assert [r["op"] for r in summary["_budget"]["layers"]].count("upsample_bilinear") == 2
     return summary
 
 

@@ -372,23 +372,7 @@ def upsample2x(x, x_zp, in_mant, out_mant, exp, y_zp, qmin, qmax, table=None, in
     float32 values, on the grid 2^ex, of elementwise ops that ORT runs before the Resize with no
     Q between them (ELU in ORT's quantize_static files); the lowering keeps |A| < 2^40.
     """
-    h, w = x.shape[-2:]
-    y1, y2, wy1, wy2 = _bilinear_taps(h)
-    x1, x2, wx1, wx2 = _bilinear_taps(w)
-    if table is None:
-        a = round_sig24((x.astype(I64) - x_zp) * I64(in_mant))
-    else:
-        a = np.asarray(table, dtype=I64)[x.astype(I64) - in_min]
-
-    def tap(rows, cols, wy, wx):
-        k = (wy[:, None] * wx[None, :]).astype(I64)
-        return round_sig24(k * a[..., rows, :][..., :, cols])
-
-    v = round_sig24(tap(y1, x1, wy1, wx1) + tap(y1, x2, wy1, wx2))
-    v = round_sig24(v + tap(y2, x1, wy2, wx1))
-    v = round_sig24(v + tap(y2, x2, wy2, wx2))
-    return np.clip(f32_div_rint(v, out_mant, exp) + y_zp, qmin, qmax)
-
+    return upsample_bilinear(x, x_zp, in_mant, out_mant, exp, (2, 2), y_zp, qmin, qmax, table, in_min)
 
 
 def upsample2x_gap8(x, x_zp, multiplier, shift, y_zp, qmin, qmax, table=None, in_min=0):
@@ -403,19 +387,8 @@ def upsample2x_gap8(x, x_zp, multiplier, shift, y_zp, qmin, qmax, table=None, in
     C loop nest: for plane; for oy; for ox: four loads, a weighted sum, one requantization.
     Overflow: |acc| <= 16 max|d| <= 16 * 2^16 (int16 input) or 16 * 2^26 = 2^30 (table): int32.
     """
-    h, w = x.shape[-2:]
-    y1, y2, wy1, wy2 = _bilinear_taps(h)
-    x1, x2, wx1, wx2 = _bilinear_taps(w)
-    if table is None:
-        d = x.astype(I64) - x_zp
-    else:
-        d = np.asarray(table, dtype=I64)[x.astype(I64) - in_min]
+    return upsample_bilinear_gap8(x, x_zp, multiplier, shift, (2, 2), y_zp, qmin, qmax, table, in_min)
 
-    def tap(rows, cols, wy, wx):
-        return (wy[:, None] * wx[None, :]).astype(I64) * d[..., rows, :][..., :, cols]
-
-    acc = tap(y1, x1, wy1, wx1) + tap(y1, x2, wy1, wx2) + tap(y2, x1, wy2, wx1) + tap(y2, x2, wy2, wx2)
-    return requantize_gap8(acc, multiplier, shift, y_zp, qmin, qmax)
 
 def upsample_bilinear(x, x_zp, in_mant, out_mant, exp, scale, y_zp, qmin, qmax, table=None, in_min=0):
     """Bilinear upsampling by integer factors scale = (sh, sw), both powers of two, half-pixel, as
