@@ -53,7 +53,7 @@ def test_exact_matmul_at_and_past_the_float64_bound():
     assert int(exact_matmul(big, one)[0, 0]) == 2 ** 60 + 1
 
 
-def _planned(targets):
+def _planned():
     calls = []
 
     def fake(args, c_dir, env, timeout, wanted, whole):
@@ -70,7 +70,7 @@ def _planned(targets):
     (["image", "flash_fs", "run"], [["image", "flash_fs", "run"]]),
 ])
 def test_run_make_builds_the_elf_in_parallel_then_the_targets_in_order(monkeypatch, tmp_path, targets, steps):
-    calls, fake = _planned(targets)
+    calls, fake = _planned()
     monkeypatch.setattr(sdk, "_make", fake)
     monkeypatch.setattr(sdk, "sdk_environ", lambda board: {})
     monkeypatch.setattr(sdk, "make_jobs", lambda: 5)

@@ -81,43 +81,38 @@ def im2col_work(node, tensors, tiles, cores: int) -> dict[str, float] | None:
         px = (r1 - r0) * wo
         rows_in = sum(_inside(o, sh, pads[0], dh * (kh - 1) + 1, hi) for o in range(r0, r1))
         edge = 1.0 - rows_in * cols_in / px
-        units = _units(r0, r1, wo, sh, sw, pads, hi, wi) if pairable and math.ceil(px / 2) < cores else None
         ch = c1 - c0
         pairs = math.ceil(px / 2)
+        units = _units(r0, r1, wo, sh, sw, pads, hi, wi) if pairable and pairs < cores else None
         if pairs >= cores and pairs % cores and ch >= 8:
             # a run of pairs a core, and a share of the channels of one left-over pair: the
             # busiest helps the smallest group, taking its ceiling share of the 4-channel blocks
             # and the channels past them
             full, rest = divmod(pairs, cores)
-            sub = min(ch, 4 * math.ceil(ch // 4 / (cores // rest)) + ch % 4)
             n = 2 * full + 2
-            for count, chans in ((2 * full, ch), (2, sub)):
-                blocks = chans // 4 * 4
-                work["macs"] += count * k_pad * blocks
-                work["tail_mac"] += count * k_pad * (chans - blocks)
-                work["output"] += count * chans
-            work["im2col_byte"] += n * (1.0 - edge) * k_pad
-            work["border_byte"] += n * edge * k
-            continue
-        if pairs >= cores:                  # runs of pairs: the busiest core's pixels
-            n = n_dot = min(2 * math.ceil(pairs / cores), px)
-        elif units is not None and len(units) <= cores:   # one unit a core
-            n_dot = 2
-            if any(size == 1 and not inside for size, inside in units):
-                n, edge = 1, 1.0            # a lone pixel across the edge
-            elif any(size == 2 for size, _ in units):
-                n, edge = 2, 0.0            # a pair inside
-            else:
-                n, edge = 1, 0.0
-        else:                               # single pixels; a lone one takes a pair's dot products
-            n = math.ceil(px / cores)
-            n_dot = 2 * math.ceil(n / 2)
-        blocks = ch // 4 * 4
-        work["macs"] += n_dot * k_pad * blocks
-        work["tail_mac"] += n_dot * k_pad * (ch - blocks)
+            segments = [(2 * full, 2 * full, ch), (2, 2, min(ch, 4 * math.ceil(ch // 4 / (cores // rest)) + ch % 4))]
+        else:
+            if pairs >= cores:                  # runs of pairs: the busiest core's pixels
+                n = n_dot = min(2 * math.ceil(pairs / cores), px)
+            elif units is not None and len(units) <= cores:   # one unit a core
+                n_dot = 2
+                if any(size == 1 and not inside for size, inside in units):
+                    n, edge = 1, 1.0            # a lone pixel across the edge
+                elif any(size == 2 for size, _ in units):
+                    n, edge = 2, 0.0            # a pair inside
+                else:
+                    n, edge = 1, 0.0
+            else:                               # single pixels; a lone one takes a pair's dot products
+                n = math.ceil(px / cores)
+                n_dot = 2 * math.ceil(n / 2)
+            segments = [(n_dot, n, ch)]
+        for dots, outs, chans in segments:      # (pixels' dot products, outputs, channels)
+            blocks = chans // 4 * 4
+            work["macs"] += dots * k_pad * blocks
+            work["tail_mac"] += dots * k_pad * (chans - blocks)
+            work["output"] += outs * chans
         work["im2col_byte"] += n * (1.0 - edge) * k_pad
         work["border_byte"] += n * edge * k
-        work["output"] += n * ch
     return work
 
 

@@ -151,11 +151,15 @@ def _make(args, c_dir, env, timeout, targets, whole) -> subprocess.CompletedProc
     return subprocess.CompletedProcess(args, proc.returncode, out, err)
 
 
-def _kill(proc: subprocess.Popen) -> None:
+def _killpg(proc: subprocess.Popen) -> None:
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
         pass
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    _killpg(proc)
     proc.communicate()
 
 
@@ -165,7 +169,4 @@ def kill_running_makes() -> None:
     with _LIVE_LOCK:
         live = list(_LIVE)
     for proc in live:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
+        _killpg(proc)

@@ -30,42 +30,31 @@ def check_c_rounding(c_build, rounding: str) -> None:
                         f"{rounding}; emit and verify with the same --rounding")
 
 
-def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray, rv32_frames: int | None = None,
-                    gvsoc_frames: int = 0, estimated_cycles: dict | None = None,
-                    board_run: tuple | None = None, gvsoc: "GvsocRun | None" = None) -> list:
-    """Build and run the emitted C; each result carries ``bit_exact`` against the oracle.
+def run_c_executors(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray,
+                    rv32_frames: int | None = None) -> list:
+    """Build and run the emitted C on the host and rv32; each result carries ``bit_exact``
+    against the oracle (c_gvsoc is GvsocRun's).
 
     rv32 runs under instruction-counting emulation (about 0.5 s a frame here: 7.6 s for the 8
     held-out frames against 4.0 s for one), so it sees the first ``rv32_frames`` frames (None:
-    all of them, the default); the host build sees them all. ``board_run`` (board, camera
-    frames): c_gvsoc also runs the board flow (see run_gvsoc_executor). ``gvsoc``: that run
-    already started (GvsocRun), collected here instead of starting one.
+    all of them, the default); the host build sees them all.
     """
     targets = [("c_host", "host", len(frames))]
     missing = rv32_missing()
     n_rv32 = len(frames) if rv32_frames is None else min(rv32_frames, len(frames))
     if missing is None and n_rv32 > 0:
         targets.append(("c_rv32", "rv32", n_rv32))
-    if gvsoc is None and gvsoc_frames > 0:
-        gvsoc = GvsocRun(c_build, graph, frames[:gvsoc_frames], estimated_cycles, board_run)
     results = []
-    try:
-        for name, target, n in targets:
-            res = run_emitted(c_build, graph, list(frames[:n]), target, count_instructions=target == "rv32")
-            q = np.stack([o[OUTPUT].reshape(frames.shape[1:3]) for o in res["outputs"]]).astype(np.int64)
-            mismatched = int(np.count_nonzero(q != oracle_q[:n]))
-            extra = {"bit_exact": mismatched == 0, "mismatched_elements": mismatched, "frames": n}
-            for key in ("instructions_per_frame", "text_bytes", "data_bytes", "bss_bytes", "dma_bytes"):
-                if key in res:
-                    extra[key] = res[key] if key == "dma_bytes" else int(res[key])
-            disp = np.stack([dequantize(graph, OUTPUT, qi) for qi in q])
-            results.append(ExecutorResult(name, disp, q, extra))
-    except BaseException:
-        if gvsoc is not None:
-            gvsoc.abandon()
-        raise
-    if gvsoc is not None:
-        results.append(gvsoc.result())
+    for name, target, n in targets:
+        res = run_emitted(c_build, graph, list(frames[:n]), target, count_instructions=target == "rv32")
+        q = np.stack([o[OUTPUT].reshape(frames.shape[1:3]) for o in res["outputs"]]).astype(np.int64)
+        mismatched = int(np.count_nonzero(q != oracle_q[:n]))
+        extra = {"bit_exact": mismatched == 0, "mismatched_elements": mismatched, "frames": n}
+        for key in ("instructions_per_frame", "text_bytes", "data_bytes", "bss_bytes", "dma_bytes"):
+            if key in res:
+                extra[key] = res[key] if key == "dma_bytes" else int(res[key])
+        disp = np.stack([dequantize(graph, OUTPUT, qi) for qi in q])
+        results.append(ExecutorResult(name, disp, q, extra))
     return results
 
 
@@ -124,8 +113,3 @@ class GvsocRun:
         disp = np.stack([dequantize(graph, OUTPUT, qi) for qi in q])
         return ExecutorResult("c_gvsoc", disp, q, entry)
 
-
-def run_gvsoc_executor(c_build, graph, frames: np.ndarray, oracle_q: np.ndarray,
-                       estimated_cycles: dict | None = None, board_run: tuple | None = None) -> ExecutorResult:
-    """c_gvsoc run to its end (GvsocRun)."""
-    return GvsocRun(c_build, graph, frames, estimated_cycles, board_run).result()

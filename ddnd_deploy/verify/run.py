@@ -149,13 +149,14 @@ def _verify_models(
 
     say(f"float ONNX on {len(frames)} frames")
     ref = run_ort("float", float_onnx, frames).disp
-    results, envs, gvsoc = run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src if peer else None,
-                                         c_build, rv32_frames, gvsoc_frames, say, board_run)
-    ort_qdq, ort_default, oracle = results[0], results[1], results[2]
-    diffs = (oracle.q - ort_qdq.q).ravel()
-    within = float(np.mean(np.abs(diffs) <= 1))
+    gvsoc = start_gvsoc(c_build, graph, frames, gvsoc_frames, say, board_run)
     out_dir = Path(out_dir)
     try:
+        results, envs = run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src if peer else None,
+                                      c_build, rv32_frames, say)
+        ort_qdq, ort_default, oracle = results[0], results[1], results[2]
+        diffs = (oracle.q - ort_qdq.q).ravel()
+        within = float(np.mean(np.abs(diffs) <= 1))
         variant_rows = variant_table(graph, qdq_onnx, float_onnx, oracle, frames, ref, control,
                                      variants, calib_src if peer else None, say)
         fig_paths = write_figures(out_dir / "figures" / "verify", names, frames, ref, oracle.disp, diffs,
@@ -215,43 +216,44 @@ def variant_table(graph, qdq_onnx, float_onnx, oracle, frames, ref, control, var
     return rows
 
 
-def run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src, c_build, rv32_frames, gvsoc_frames,
-                  say, board_run=None) -> tuple[list, list, GvsocRun | None]:
+def start_gvsoc(c_build, graph, frames, gvsoc_frames: int, say, board_run=None) -> GvsocRun | None:
+    """The emitted C's rounding checked against the graph's; then, with ``gvsoc_frames``, the GAP8
+    application's GVSoC build and run started in a thread of its own (a build and a
+    single-threaded simulation), so that it runs while the host computes the other executors:
+    the caller collects it with ``result()``, or ``abandon()``s it when it gives up."""
+    if c_build is None:
+        return None
+    check_c_rounding(c_build, graph.rounding)
+    if not gvsoc_frames:
+        return None
+    say(f"the GAP8 application on GVSoC on {gvsoc_frames} frame(s), beside the host's work"
+        + (f"; then the board flow on GVSoC's {board_run[0]} on {len(board_run[1])} camera frame(s)"
+           if board_run is not None else ""))
+    # the budget's estimate of each layer of the program emitted for the GAP8, beside GVSoC's cycles
+    return GvsocRun(c_build, graph, frames[:gvsoc_frames], layer_cycles(graph), board_run)
+
+
+def run_executors(float_onnx, qdq_onnx, graph, frames, grid, calib_src, c_build, rv32_frames,
+                  say) -> tuple[list, list]:
     """(results of ort_qdq, ort_qdq_default, the oracle, the ort_quantize_static peer when
     ``calib_src`` is given, and the compiled C on the host and rv32 when ``c_build`` is; every
-    frame's oracle tensors; the GVSoC run when ``gvsoc_frames``, started first and still running:
-    the caller collects it with ``result()``, or ``abandon()`` when it gives up)."""
+    frame's oracle tensors)."""
     channels, height, width = graph.tensors[graph.inputs[0]].shape[1:]
-    gvsoc = None
+    say("ONNX Runtime on the QDQ model (int8 kernels, and default options)")
+    results = [run_ort("ort_qdq", qdq_onnx, frames, grid, int8_kernels=True),
+               run_ort("ort_qdq_default", qdq_onnx, frames, grid)]
+    say("numpy integer oracle")
+    oracle, envs = run_oracle_all(graph, frames)
+    results.append(oracle)
+    if calib_src is not None:
+        say("ONNX Runtime quantize_static peer (QDQ, per-channel, MinMax)")
+        calib, _ = load_frames(calib_src, height, width, channels=channels)
+        peer_bytes = ort_quantize_static(float_onnx, calib)
+        results.append(run_ort("ort_quantize_static", peer_bytes, frames, int8_kernels=True))
     if c_build is not None:
-        check_c_rounding(c_build, graph.rounding)
-        if gvsoc_frames:
-            # GVSoC (a build and a single-threaded simulation) runs while the host computes the rest
-            say(f"the GAP8 application on GVSoC on {gvsoc_frames} frame(s), beside the host's work"
-                + (f"; then the board flow on GVSoC's {board_run[0]} on {len(board_run[1])} camera frame(s)"
-                   if board_run is not None else ""))
-            # the budget's estimate of each layer of the program emitted for the GAP8, beside GVSoC's cycles
-            gvsoc = GvsocRun(c_build, graph, frames[:gvsoc_frames], layer_cycles(graph), board_run)
-    try:
-        say("ONNX Runtime on the QDQ model (int8 kernels, and default options)")
-        results = [run_ort("ort_qdq", qdq_onnx, frames, grid, int8_kernels=True),
-                   run_ort("ort_qdq_default", qdq_onnx, frames, grid)]
-        say("numpy integer oracle")
-        oracle, envs = run_oracle_all(graph, frames)
-        results.append(oracle)
-        if calib_src is not None:
-            say("ONNX Runtime quantize_static peer (QDQ, per-channel, MinMax)")
-            calib, _ = load_frames(calib_src, height, width, channels=channels)
-            peer_bytes = ort_quantize_static(float_onnx, calib)
-            results.append(run_ort("ort_quantize_static", peer_bytes, frames, int8_kernels=True))
-        if c_build is not None:
-            say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames or 'all'} frame(s))")
-            results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames))
-    except BaseException:
-        if gvsoc is not None:
-            gvsoc.abandon()
-        raise
-    return results, envs, gvsoc
+        say(f"compiled C in {c_build} (host, and rv32 under qemu on {rv32_frames or 'all'} frame(s))")
+        results.extend(run_c_executors(c_build, graph, frames, oracle.q, rv32_frames))
+    return results, envs
 
 
 def compare_row(ref: np.ndarray, disp: np.ndarray, q: np.ndarray, grid, control: ControlConfig) -> dict:
