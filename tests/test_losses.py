@@ -61,7 +61,7 @@ def test_min_reprojection_takes_the_per_pixel_minimum_and_automask():
 
 def test_identity_pose_warp_returns_the_target():
     img = _img(h=8, w=10)
-    depth = torch.rand(1, 1, 8, 10, dtype=torch.float64) * 5 + 1
+    depth = torch.rand(1, 1, 8, 10, generator=torch.Generator().manual_seed(1), dtype=torch.float64) * 5 + 1
     k = geometry.intrinsics_to_pixels(torch.tensor([[0.6, 0, 0.5], [0, 0.8, 0.5], [0, 0, 1.0]], dtype=torch.float64), 8, 10)
     pose = geometry.pose_to_matrix(torch.zeros(1, 3, dtype=torch.float64), torch.zeros(1, 3, dtype=torch.float64))
     assert torch.allclose(pose[0], torch.eye(4, dtype=torch.float64))
